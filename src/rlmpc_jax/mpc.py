@@ -1,0 +1,291 @@
+"""Single-rigid-body convex MPC with the policy's dynamics compensation (paper §III, SPEC §2).
+
+State x = [Θ (roll, pitch, yaw), p, ω (world), v (world), 1] ∈ R¹³; input u = [F_FR, F_FL, F_RR,
+F_RL] ∈ R¹² (world-frame ground reaction forces). Continuous model, yaw-only rotation:
+
+    Θ̇ = R_z(ψ)ᵀ ω,   ṗ = v,   ω̇ = I_w⁻¹ Σ r_i × F_i + Δα,   v̇ = Σ F_i / m + Δa + g
+
+with I_w = R_z I_b R_zᵀ. The compensation sits in A's last column (the column of the constant
+state), so B, and the QP's size, are those of the nominal MPC. Δα and Δa are given in the
+heading (yaw) frame, which keeps the policy's action independent of the robot's heading, and are
+rotated into the world frame here.
+
+Discretisation: matrix exponential of [[A, B], [0, 0]]·dt. Condensed QP over the horizon:
+X = A_qp x0 + B_qp U, cost ‖X − X_ref‖²_L + α‖U‖², i.e. H = 2(B_qpᵀ L B_qp + αI),
+g = 2 B_qpᵀ L (A_qp x0 − X_ref). Constraints per foot and step: friction pyramid
+|f_x| ≤ μ f_z, |f_y| ≤ μ f_z and 0 ≤ f_z ≤ f_max·contact; a swing foot's rows become equalities
+(l = u = 0), forcing its whole force to zero.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rlmpc_jax.qp import DenseQP
+from rlmpc_jax.robots import RobotConfig
+
+GRAVITY = 9.81
+NUM_STATES = 13
+NUM_LEGS = 4
+ROWS_PER_FOOT = 5
+
+# Authors' training weights, order rpy, p, ω, v, 1.
+AUTHORS_WEIGHTS = (0.25, 0.25, 10.0, 1.5, 1.5, 20.0, 0.0, 0.0, 0.2, 0.1, 0.1, 0.1, 0.0)
+MIT_WEIGHTS = (0.25, 0.25, 10.0, 2.0, 2.0, 50.0, 0.0, 0.0, 0.3, 0.2, 0.2, 0.1, 0.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class MPCConfig:
+    """MPC parameters; defaults are the paper's / authors' values.
+
+    horizon: steps N.  dt: step length (s), also the MPC period.
+    weights: (13,) diagonal of L per step.  alpha: force regularisation.
+    mu: friction coefficient of the pyramid.  f_max_scale: per-foot f_z bound in robot weights
+      (authors: 375 N for A1 ≈ 3 m g).  reanchor_distance: the position reference restarts from the
+      measured position when they are farther apart than this (m).
+    """
+
+    horizon: int = 10
+    dt: float = 0.03
+    weights: tuple[float, ...] = AUTHORS_WEIGHTS
+    alpha: float = 4e-5
+    mu: float = 0.4
+    f_max_scale: float = 3.0
+    reanchor_distance: float = 0.1
+
+    def __post_init__(self):
+        if len(self.weights) != NUM_STATES:
+            raise ValueError(f"weights must have {NUM_STATES} entries, got {len(self.weights)}")
+        if self.horizon < 1 or self.dt <= 0:
+            raise ValueError(f"horizon={self.horizon} must be >= 1 and dt={self.dt} > 0")
+        if not 0.0 < self.mu <= 2.0:
+            raise ValueError(f"mu={self.mu} outside (0, 2]")
+
+    @property
+    def num_variables(self) -> int:
+        return 3 * NUM_LEGS * self.horizon
+
+    @property
+    def num_constraints(self) -> int:
+        return ROWS_PER_FOOT * NUM_LEGS * self.horizon
+
+
+class BodyState(NamedTuple):
+    """Measured single-rigid-body state (world frame). rpy (3,), pos (3,) COM position, omega (3,),
+    vel (3,)."""
+
+    rpy: jnp.ndarray
+    pos: jnp.ndarray
+    omega: jnp.ndarray
+    vel: jnp.ndarray
+
+
+class Command(NamedTuple):
+    """Velocity command: vel_heading (2,) forward/lateral speed in the heading frame (m/s),
+    yaw_rate () (rad/s), height () desired COM height (m)."""
+
+    vel_heading: jnp.ndarray
+    yaw_rate: jnp.ndarray
+    height: jnp.ndarray
+
+
+def rot_z(yaw):
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    zero, one = jnp.zeros_like(yaw), jnp.ones_like(yaw)
+    return jnp.stack([jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]),
+                      jnp.stack([zero, zero, one])])
+
+
+def skew(v):
+    x, y, z = v[0], v[1], v[2]
+    zero = jnp.zeros_like(x)
+    return jnp.stack([jnp.stack([zero, -z, y]), jnp.stack([z, zero, -x]),
+                      jnp.stack([-y, x, zero])])
+
+
+def continuous_dynamics(robot: RobotConfig, yaw, feet_rel_com, d_alpha_world, d_accel_world):
+    """Continuous SRB model.
+
+    Args:
+      yaw: () heading.  feet_rel_com: (4, 3) foot positions minus COM, world frame.
+      d_alpha_world, d_accel_world: (3,) compensation accelerations, world frame.
+    Returns:
+      A (13, 13), B (13, 12).
+    """
+    dtype = feet_rel_com.dtype
+    Rz = rot_z(yaw).astype(dtype)
+    inertia_world = Rz @ jnp.asarray(robot.body_inertia, dtype) @ Rz.T
+    inertia_world_inv = jnp.linalg.inv(inertia_world)
+    A = jnp.zeros((NUM_STATES, NUM_STATES), dtype)
+    A = A.at[0:3, 6:9].set(Rz.T)
+    A = A.at[3:6, 9:12].set(jnp.eye(3, dtype=dtype))
+    A = A.at[6:9, 12].set(d_alpha_world)
+    gravity = jnp.array([0.0, 0.0, -GRAVITY], dtype)
+    A = A.at[9:12, 12].set(d_accel_world + gravity)
+    B = jnp.zeros((NUM_STATES, 3 * NUM_LEGS), dtype)
+    for leg in range(NUM_LEGS):
+        B = B.at[6:9, 3 * leg:3 * leg + 3].set(inertia_world_inv @ skew(feet_rel_com[leg]))
+        B = B.at[9:12, 3 * leg:3 * leg + 3].set(jnp.eye(3, dtype=dtype) / robot.mass)
+    return A, B
+
+
+def discretize(A, B, dt):
+    """Exact zero-order-hold discretisation: expm([[A, B], [0, 0]] dt). Returns (Ad, Bd)."""
+    n, k = B.shape
+    block = jnp.zeros((n + k, n + k), A.dtype)
+    block = block.at[:n, :n].set(A * dt).at[:n, n:].set(B * dt)
+    e = jax.scipy.linalg.expm(block)
+    return e[:n, :n], e[:n, n:]
+
+
+def condense(Ad, Bd, horizon: int):
+    """Prediction matrices: X = A_qp x0 + B_qp U with X = [x1..xN], U = [u0..u_{N-1}].
+
+    Returns A_qp (13N, 13), B_qp (13N, 12N).
+    """
+    n, k = Bd.shape
+
+    def step(power, _):
+        nxt = Ad @ power
+        return nxt, nxt
+
+    _, powers = jax.lax.scan(step, jnp.eye(n, dtype=Ad.dtype), None, length=horizon)  # Ad^1..Ad^N
+    A_qp = powers.reshape(horizon * n, n)
+    # Block (i, j) = Ad^(i-j) Bd for j <= i: impulse responses Ad^p Bd, p = 0..N-1.
+    responses = jnp.concatenate([Bd[None], powers[:-1] @ Bd], axis=0)  # (N, n, k)
+    i = np.arange(horizon)[:, None]
+    j = np.arange(horizon)[None, :]
+    lag = np.clip(i - j, 0, horizon - 1)
+    blocks = responses[lag] * jnp.asarray((i >= j), Ad.dtype)[:, :, None, None]  # (N, N, n, k)
+    B_qp = blocks.transpose(0, 2, 1, 3).reshape(horizon * n, horizon * k)
+    return A_qp, B_qp
+
+
+def state_vector(state: BodyState):
+    """(13,) = [rpy, pos, omega, vel, 1]."""
+    one = jnp.ones((1,), state.pos.dtype)
+    return jnp.concatenate([state.rpy, state.pos, state.omega, state.vel, one])
+
+
+def reference_trajectory(config: MPCConfig, state: BodyState, command: Command,
+                         ref_xy0=None, ref_yaw0=None):
+    """Desired states x_ref_1..x_ref_N (N, 13) from the command.
+
+    Yaw integrates the yaw-rate command from ref_yaw0 (default: the measured yaw); x, y integrate
+    the commanded velocity (rotated by the integrated yaw) from ref_xy0 (default: measured); z is
+    the commanded height; roll = pitch = 0; ω = (0, 0, yaw_rate); v is the commanded velocity.
+    """
+    dtype = state.pos.dtype
+    yaw0 = state.rpy[2] if ref_yaw0 is None else ref_yaw0
+    xy0 = state.pos[:2] if ref_xy0 is None else ref_xy0
+    k = jnp.arange(1, config.horizon + 1, dtype=dtype)
+    yaw = yaw0 + command.yaw_rate * config.dt * k
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    vx = c * command.vel_heading[0] - s * command.vel_heading[1]
+    vy = s * command.vel_heading[0] + c * command.vel_heading[1]
+    # Position integrates the rotating velocity (midpoint of each step's heading).
+    yaw_mid = yaw0 + command.yaw_rate * config.dt * (k - 0.5)
+    cm, sm = jnp.cos(yaw_mid), jnp.sin(yaw_mid)
+    dx = (cm * command.vel_heading[0] - sm * command.vel_heading[1]) * config.dt
+    dy = (sm * command.vel_heading[0] + cm * command.vel_heading[1]) * config.dt
+    x = xy0[0] + jnp.cumsum(dx)
+    y = xy0[1] + jnp.cumsum(dy)
+    zeros = jnp.zeros_like(k)
+    height = jnp.broadcast_to(command.height, k.shape).astype(dtype)
+    yaw_rate = jnp.broadcast_to(command.yaw_rate, k.shape).astype(dtype)
+    return jnp.stack([zeros, zeros, yaw, x, y, height, zeros, zeros, yaw_rate,
+                      vx, vy, zeros, jnp.ones_like(k)], axis=-1)
+
+
+def friction_constraints(config: MPCConfig, robot: RobotConfig, contact_plan, dtype=jnp.float32):
+    """Constraint rows of the friction pyramid and f_z bounds.
+
+    Args:
+      contact_plan: (N, 4) planned contacts (1 stance, 0 swing).
+    Returns:
+      C (5·4·N, 12N) constant matrix, l, u (5·4·N,). Rows per foot: f_x − μf_z ≤ 0,
+      f_x + μf_z ≥ 0, f_y − μf_z ≤ 0, f_y + μf_z ≥ 0, 0 ≤ f_z ≤ f_max·contact; for a swing foot all
+      five rows are equalities (l = u = 0).
+    """
+    mu = config.mu
+    block = np.array([[1.0, 0.0, -mu], [1.0, 0.0, mu], [0.0, 1.0, -mu], [0.0, 1.0, mu],
+                      [0.0, 0.0, 1.0]])
+    feet = NUM_LEGS * config.horizon
+    C = jnp.asarray(np.kron(np.eye(feet), block), dtype)
+    inf = jnp.inf
+    f_max = config.f_max_scale * robot.mass * GRAVITY
+    contact = jnp.asarray(contact_plan, dtype).reshape(feet) > 0.5  # (N*4,) step-major
+    lower_stance = jnp.array([-inf, 0.0, -inf, 0.0, 0.0], dtype)
+    upper_stance = jnp.array([0.0, inf, 0.0, inf, f_max], dtype)
+    zeros = jnp.zeros(ROWS_PER_FOOT, dtype)
+    l = jnp.where(contact[:, None], lower_stance[None], zeros[None]).reshape(-1)
+    u = jnp.where(contact[:, None], upper_stance[None], zeros[None]).reshape(-1)
+    return C, l, u
+
+
+def build_qp(robot: RobotConfig, config: MPCConfig, state: BodyState, command: Command,
+             feet_world, contact_plan, d_alpha=None, d_accel=None, weights=None,
+             ref_xy0=None, ref_yaw0=None) -> DenseQP:
+    """The MPC's condensed QP.
+
+    Args:
+      robot: mass and body_inertia are used.
+      state: measured BodyState (COM position).
+      command: Command.
+      feet_world: (4, 3) foot positions, world frame (lever arms r_i = feet − COM; one B for the
+        horizon).
+      contact_plan: (N, 4) planned contacts over the horizon.
+      d_alpha, d_accel: (3,) compensation accelerations in the heading frame (zeros: baseline).
+      weights: (13,) state weights; default config.weights.
+      ref_xy0, ref_yaw0: start of the integrated position / yaw reference (default: measured).
+    Returns:
+      DenseQP with n = 12N variables (U, step-major, feet FR, FL, RR, RL, xyz) and 20N rows.
+    """
+    dtype = jnp.asarray(state.pos).dtype
+    if d_alpha is None:
+        d_alpha = jnp.zeros(3, dtype)
+    if d_accel is None:
+        d_accel = jnp.zeros(3, dtype)
+    Rz = rot_z(state.rpy[2]).astype(dtype)
+    A, B = continuous_dynamics(robot, state.rpy[2], jnp.asarray(feet_world, dtype) - state.pos,
+                               Rz @ d_alpha, Rz @ d_accel)
+    Ad, Bd = discretize(A, B, config.dt)
+    A_qp, B_qp = condense(Ad, Bd, config.horizon)
+    w = jnp.asarray(config.weights if weights is None else weights, dtype)
+    L = jnp.tile(w, config.horizon)  # diagonal (13N,)
+    x0 = state_vector(state)
+    x_ref = reference_trajectory(config, state, command, ref_xy0, ref_yaw0).reshape(-1)
+    LB = L[:, None] * B_qp
+    H = 2.0 * (B_qp.T @ LB + config.alpha * jnp.eye(config.num_variables, dtype=dtype))
+    H = 0.5 * (H + H.T)
+    g = 2.0 * LB.T @ (A_qp @ x0 - x_ref)
+    C, l, u = friction_constraints(config, robot, contact_plan, dtype)
+    return DenseQP(H, g, C, l, u)
+
+
+def first_forces(solution):
+    """(12N,) QP solution -> (4, 3) world-frame ground reaction forces of the first step."""
+    return solution[:3 * NUM_LEGS].reshape(NUM_LEGS, 3)
+
+
+def predict(robot: RobotConfig, config: MPCConfig, state: BodyState, feet_world, forces_seq,
+            d_alpha=None, d_accel=None):
+    """Roll the discrete model forward: (N, 12) forces -> (N, 13) states x1..xN (for checks)."""
+    dtype = jnp.asarray(state.pos).dtype
+    d_alpha = jnp.zeros(3, dtype) if d_alpha is None else d_alpha
+    d_accel = jnp.zeros(3, dtype) if d_accel is None else d_accel
+    Rz = rot_z(state.rpy[2]).astype(dtype)
+    A, B = continuous_dynamics(robot, state.rpy[2], jnp.asarray(feet_world, dtype) - state.pos,
+                               Rz @ d_alpha, Rz @ d_accel)
+    Ad, Bd = discretize(A, B, config.dt)
+
+    def step(x, u):
+        nxt = Ad @ x + Bd @ u
+        return nxt, nxt
+
+    _, xs = jax.lax.scan(step, state_vector(state), forces_seq)
+    return xs

@@ -1,0 +1,18 @@
+"""Dense convex QPs and their solvers.
+
+    min_x ½ xᵀ H x + gᵀ x   s.t.   l ≤ C x ≤ u      (±inf allowed in l, u; l = u: equality)
+
+`DenseQP` is a pytree (a NamedTuple of arrays), so a batch of QPs is a `DenseQP` whose arrays
+carry a leading batch axis. Solvers:
+  solve_admm  fixed-iteration OSQP-style ADMM in JAX (jit/vmap, float32 friendly, warm start)
+  solve_piqp  PIQP's dense interior-point solver on the CPU (numpy in, numpy out): the reference
+"""
+from rlmpc_jax.qp.dense import DenseQP, constraint_violation, objective
+from rlmpc_jax.qp.admm import ADMMInfo, ADMMSettings, ADMMWarmStart, solve_admm
+from rlmpc_jax.qp.piqp_backend import PIQPError, solve_piqp, solve_piqp_batch
+
+__all__ = [
+    "DenseQP", "objective", "constraint_violation",
+    "ADMMSettings", "ADMMWarmStart", "ADMMInfo", "solve_admm",
+    "PIQPError", "solve_piqp", "solve_piqp_batch",
+]

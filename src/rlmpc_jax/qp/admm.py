@@ -1,0 +1,179 @@
+"""Fixed-iteration OSQP-style ADMM for dense QPs, in JAX.
+
+The solver follows OSQP (Stellato et al. 2020) with the choices that make it a pure function of
+fixed cost, usable inside `jax.jit`, `jax.vmap` and `lax.scan` on thousands of robots at once:
+
+  * modified Ruiz equilibration of the KKT matrix plus cost scaling, a fixed number of passes;
+  * per-row penalty ρ: stiff (ρ·rho_eq_scale) on equality rows (l = u), ρ_min on free rows;
+  * the linear system's matrix K = H + σI + Cᵀ diag(ρ) C is constant over the iterations, so it is
+    inverted once (Cholesky) and each iteration is mat-vecs only;
+  * over-relaxation α; no ρ adaptation, no early exit (fixed cost on every robot);
+  * warm start from the unscaled (x, z, y) of a previous solve.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+from jax.scipy.linalg import cho_solve
+
+from rlmpc_jax.qp.dense import DenseQP
+
+
+@dataclasses.dataclass(frozen=True)
+class ADMMSettings:
+    """ADMM parameters (defaults tuned on the locomotion MPC's QPs, see tests/test_qp.py).
+
+    iters: fixed number of ADMM iterations.
+    rho: penalty of inequality rows (after scaling).
+    rho_eq_scale: equality rows get rho * rho_eq_scale.
+    rho_min: penalty of rows with both bounds infinite.
+    sigma: proximal regularisation of x.
+    alpha: over-relaxation in (0, 2).
+    scaling_iters: Ruiz equilibration passes (0 disables scaling).
+    """
+
+    iters: int = 40
+    rho: float = 0.003
+    rho_eq_scale: float = 1e3
+    rho_min: float = 1e-6
+    sigma: float = 1e-6
+    alpha: float = 1.6
+    scaling_iters: int = 10
+
+    def __post_init__(self):
+        if self.iters < 1:
+            raise ValueError(f"iters={self.iters} must be >= 1")
+        if not 0.0 < self.alpha < 2.0:
+            raise ValueError(f"alpha={self.alpha} outside (0, 2)")
+        if self.rho <= 0.0 or self.sigma <= 0.0:
+            raise ValueError(f"rho={self.rho} and sigma={self.sigma} must be > 0")
+
+
+class ADMMWarmStart(NamedTuple):
+    """Unscaled iterates: x (n,), z (m,) = C x at the solution, y (m,) constraint multipliers."""
+
+    x: jnp.ndarray
+    z: jnp.ndarray
+    y: jnp.ndarray
+
+
+class ADMMInfo(NamedTuple):
+    """primal_residual = ‖Cx − z‖∞, dual_residual = ‖Hx + g + Cᵀy‖∞ (unscaled), warm_start."""
+
+    primal_residual: jnp.ndarray
+    dual_residual: jnp.ndarray
+    warm_start: ADMMWarmStart
+
+
+def _inf_norm_cols(a):
+    return jnp.max(jnp.abs(a), axis=0)
+
+
+def _equilibrate(H, g, C, iters: int):
+    """Modified Ruiz equilibration. Returns (D (n,), E (m,), c scalar, H̄, ḡ, C̄)."""
+    dtype = H.dtype
+    n, m = H.shape[0], C.shape[0]
+    D = jnp.ones(n, dtype)
+    E = jnp.ones(m, dtype)
+    c = jnp.ones((), dtype)
+
+    def clip(s):
+        return jnp.clip(s, 1e-4, 1e4)
+
+    for _ in range(iters):  # static, small: unrolled
+        col = jnp.maximum(_inf_norm_cols(H), _inf_norm_cols(C))
+        row = jnp.max(jnp.abs(C), axis=1)
+        dD = 1.0 / jnp.sqrt(clip(col))
+        dE = 1.0 / jnp.sqrt(clip(row))
+        H = dD[:, None] * H * dD[None, :]
+        C = dE[:, None] * C * dD[None, :]
+        g = dD * g
+        D, E = D * dD, E * dE
+        # Cost scaling: keep the objective's curvature and gradient of order one.
+        gamma = 1.0 / clip(jnp.maximum(jnp.mean(_inf_norm_cols(H)), jnp.max(jnp.abs(g))))
+        H, g, c = gamma * H, gamma * g, gamma * c
+    return D, E, c, H, g, C
+
+
+def _solve_one(qp: DenseQP, warm_start: ADMMWarmStart | None, s: ADMMSettings):
+    H, g, C, l, u = qp
+    dtype = H.dtype
+    n, m = g.shape[0], l.shape[0]
+    if s.scaling_iters > 0:
+        D, E, c, Hs, gs, Cs = _equilibrate(H, g, C, s.scaling_iters)
+    else:
+        D, E, c = jnp.ones(n, dtype), jnp.ones(m, dtype), jnp.ones((), dtype)
+        Hs, gs, Cs = H, g, C
+    ls, us = E * l, E * u  # ±inf stays ±inf (E > 0)
+
+    is_eq = jnp.isfinite(l) & jnp.isfinite(u) & (l == u)
+    is_free = ~jnp.isfinite(l) & ~jnp.isfinite(u)
+    rho = jnp.where(is_eq, s.rho * s.rho_eq_scale, jnp.where(is_free, s.rho_min, s.rho)).astype(dtype)
+
+    K = Hs + s.sigma * jnp.eye(n, dtype=dtype) + Cs.T @ (rho[:, None] * Cs)
+    chol = jnp.linalg.cholesky(K)
+    K_inv = cho_solve((chol, True), jnp.eye(n, dtype=dtype))
+    # x̃ = K⁻¹(σx − ḡ + C̄ᵀ(ρz − y)) = K⁻¹(σx − ḡ) + M(ρz − y), M = K⁻¹C̄ᵀ precomputed.
+    M = K_inv @ Cs.T
+    K_inv_g = K_inv @ gs
+
+    if warm_start is None:
+        x0, z0, y0 = jnp.zeros(n, dtype), jnp.zeros(m, dtype), jnp.zeros(m, dtype)
+    else:
+        x0 = warm_start.x.astype(dtype) / D
+        z0 = E * warm_start.z.astype(dtype)
+        y0 = c * warm_start.y.astype(dtype) / E
+        # The bounds may have moved since the warm start: start from a feasible z.
+        z0 = jnp.clip(z0, ls, us)
+
+    alpha, sigma = s.alpha, s.sigma
+
+    def body(_, carry):
+        x, z, y = carry
+        x_tilde = sigma * (K_inv @ x) - K_inv_g + M @ (rho * z - y)
+        z_tilde = Cs @ x_tilde
+        x_new = alpha * x_tilde + (1.0 - alpha) * x
+        z_relax = alpha * z_tilde + (1.0 - alpha) * z
+        z_new = jnp.clip(z_relax + y / rho, ls, us)
+        y_new = y + rho * (z_relax - z_new)
+        return x_new, z_new, y_new
+
+    xs, zs, ys = jax.lax.fori_loop(0, s.iters, body, (x0, z0, y0))
+    x = D * xs
+    z = zs / E
+    y = E * ys / c
+    primal = jnp.max(jnp.abs(C @ x - z))
+    dual = jnp.max(jnp.abs(H @ x + g + C.T @ y))
+    return x, ADMMInfo(primal, dual, ADMMWarmStart(x, z, y))
+
+
+def solve_admm(qp: DenseQP, iters: int | None = None, warm_start: ADMMWarmStart | None = None,
+               settings: ADMMSettings | None = None):
+    """Solve a QP (or a batch of QPs with a leading axis) with a fixed number of ADMM iterations.
+
+    Args:
+      qp: DenseQP with H (n, n), g (n,), C (m, n), l, u (m,), or (B, ...) batched.
+      iters: iteration count; overrides settings.iters.
+      warm_start: ADMMWarmStart of a previous solve (same batch shape) or None (cold: zeros).
+      settings: ADMMSettings; defaults when None.
+    Returns:
+      x: (n,) or (B, n) solution in qp's dtype.
+      info: ADMMInfo (residuals () or (B,), warm_start for the next solve).
+    """
+    s = settings or ADMMSettings()
+    if iters is not None:
+        s = dataclasses.replace(s, iters=int(iters))
+    H = qp.H
+    if H.ndim == 3:
+        return jax.vmap(lambda q, w: _solve_one(q, w, s))(qp, warm_start)
+    if H.ndim != 2:
+        raise ValueError(f"DenseQP.H must be (n, n) or (B, n, n), got shape {H.shape}")
+    n = qp.g.shape[-1]
+    m = qp.l.shape[-1]
+    if H.shape != (n, n) or qp.C.shape != (m, n) or qp.u.shape != (m,):
+        raise ValueError(f"inconsistent QP shapes: H {H.shape}, g {qp.g.shape}, C {qp.C.shape}, "
+                         f"l {qp.l.shape}, u {qp.u.shape}")
+    return _solve_one(qp, warm_start, s)
