@@ -97,7 +97,13 @@ def test_piqp_known_solution():
 
 
 def test_piqp_reports_infeasible():
+    # Caught by the presolve (single-variable rows): x ≥ 1 and x ≤ 0.
     problem = qp.DenseQP(np.eye(1), np.zeros(1), np.array([[1.0], [1.0]]),
+                         np.array([1.0, -np.inf]), np.array([np.inf, 0.0]))
+    with pytest.raises(qp.PIQPError, match="infeasible"):
+        qp.solve_piqp(problem)
+    # Reported by PIQP itself: x1 + x2 ≥ 1 and x1 + x2 ≤ 0.
+    problem = qp.DenseQP(np.eye(2), np.zeros(2), np.array([[1.0, 1.0], [1.0, 1.0]]),
                          np.array([1.0, -np.inf]), np.array([np.inf, 0.0]))
     with pytest.raises(qp.PIQPError, match="status"):
         qp.solve_piqp(problem)

@@ -33,6 +33,8 @@ class ADMMSettings:
     sigma: proximal regularisation of x.
     alpha: over-relaxation in (0, 2).
     scaling_iters: Ruiz equilibration passes (0 disables scaling).
+    linear_solver: "inverse" (K⁻¹ formed once, mat-vecs per iteration) or "cholesky" (two
+      triangular solves per iteration); same iterates, different speed.
     """
 
     iters: int = 40
@@ -42,8 +44,11 @@ class ADMMSettings:
     sigma: float = 1e-6
     alpha: float = 1.6
     scaling_iters: int = 10
+    linear_solver: str = "inverse"
 
     def __post_init__(self):
+        if self.linear_solver not in ("inverse", "cholesky"):
+            raise ValueError(f"linear_solver={self.linear_solver!r}; allowed: inverse, cholesky")
         if self.iters < 1:
             raise ValueError(f"iters={self.iters} must be >= 1")
         if not 0.0 < self.alpha < 2.0:
@@ -73,52 +78,75 @@ def _inf_norm_cols(a):
 
 
 def _equilibrate(H, g, C, iters: int):
-    """Modified Ruiz equilibration. Returns (D (n,), E (m,), c scalar, H̄, ḡ, C̄)."""
+    """Modified Ruiz equilibration of the KKT matrix [[H, Cᵀ], [C, 0]] plus cost scaling.
+
+    The scaled problem is H̄ = c D H D, ḡ = c D g, C̄ = E C D. C̄ is never formed: C is usually the
+    same constant for every robot of a batch, and keeping it unscaled lets XLA multiply a whole
+    batch of vectors by it as one matrix product.
+    Returns (D (n,), E (m,), c (), H̄, ḡ).
+    """
     dtype = H.dtype
     n, m = H.shape[0], C.shape[0]
     D = jnp.ones(n, dtype)
     E = jnp.ones(m, dtype)
     c = jnp.ones((), dtype)
+    abs_C = jnp.abs(C)
 
     def clip(s):
         return jnp.clip(s, 1e-4, 1e4)
 
     for _ in range(iters):  # static, small: unrolled
-        col = jnp.maximum(_inf_norm_cols(H), _inf_norm_cols(C))
-        row = jnp.max(jnp.abs(C), axis=1)
+        scaled_abs_C = E[:, None] * abs_C * D[None, :]
+        col = jnp.maximum(_inf_norm_cols(H), jnp.max(scaled_abs_C, axis=0))
+        row = jnp.max(scaled_abs_C, axis=1)
         dD = 1.0 / jnp.sqrt(clip(col))
         dE = 1.0 / jnp.sqrt(clip(row))
         H = dD[:, None] * H * dD[None, :]
-        C = dE[:, None] * C * dD[None, :]
         g = dD * g
         D, E = D * dD, E * dE
         # Cost scaling: keep the objective's curvature and gradient of order one.
         gamma = 1.0 / clip(jnp.maximum(jnp.mean(_inf_norm_cols(H)), jnp.max(jnp.abs(g))))
         H, g, c = gamma * H, gamma * g, gamma * c
-    return D, E, c, H, g, C
+    return D, E, c, H, g
 
 
 def _solve_one(qp: DenseQP, warm_start: ADMMWarmStart | None, s: ADMMSettings):
     H, g, C, l, u = qp
     dtype = H.dtype
     n, m = g.shape[0], l.shape[0]
+    if H.shape != (n, n) or C.shape != (m, n) or u.shape != (m,) or g.shape != (n,):
+        raise ValueError(f"inconsistent QP shapes: H {H.shape}, g {g.shape}, C {C.shape}, "
+                         f"l {l.shape}, u {u.shape} (expected H (n, n), g (n,), C (m, n), l, u (m,))")
     if s.scaling_iters > 0:
-        D, E, c, Hs, gs, Cs = _equilibrate(H, g, C, s.scaling_iters)
+        D, E, c, Hs, gs = _equilibrate(H, g, C, s.scaling_iters)
     else:
         D, E, c = jnp.ones(n, dtype), jnp.ones(m, dtype), jnp.ones((), dtype)
-        Hs, gs, Cs = H, g, C
+        Hs, gs = H, g
     ls, us = E * l, E * u  # ±inf stays ±inf (E > 0)
+
+    def scaled_C(v):  # C̄ v = E ⊙ C (D ⊙ v)
+        return E * (C @ (D * v))
+
+    def scaled_C_T(w):  # C̄ᵀ w = D ⊙ Cᵀ (E ⊙ w)
+        return D * (C.T @ (E * w))
 
     is_eq = jnp.isfinite(l) & jnp.isfinite(u) & (l == u)
     is_free = ~jnp.isfinite(l) & ~jnp.isfinite(u)
     rho = jnp.where(is_eq, s.rho * s.rho_eq_scale, jnp.where(is_free, s.rho_min, s.rho)).astype(dtype)
 
-    K = Hs + s.sigma * jnp.eye(n, dtype=dtype) + Cs.T @ (rho[:, None] * Cs)
+    # K = H̄ + σI + C̄ᵀ diag(ρ) C̄, formed and factorised once per solve.
+    weighted = (rho * E * E)[:, None] * C
+    K = Hs + s.sigma * jnp.eye(n, dtype=dtype) + D[:, None] * (C.T @ weighted) * D[None, :]
     chol = jnp.linalg.cholesky(K)
-    K_inv = cho_solve((chol, True), jnp.eye(n, dtype=dtype))
-    # x̃ = K⁻¹(σx − ḡ + C̄ᵀ(ρz − y)) = K⁻¹(σx − ḡ) + M(ρz − y), M = K⁻¹C̄ᵀ precomputed.
-    M = K_inv @ Cs.T
-    K_inv_g = K_inv @ gs
+    if s.linear_solver == "inverse":
+        K_inv = cho_solve((chol, True), jnp.eye(n, dtype=dtype))
+        K_inv_g = K_inv @ gs
+
+        def solve_linear(x, z, y):  # K⁻¹(σx − ḡ + C̄ᵀ(ρz − y)): one mat-vec a robot
+            return K_inv @ (s.sigma * x + scaled_C_T(rho * z - y)) - K_inv_g
+    else:
+        def solve_linear(x, z, y):  # two triangular solves a robot
+            return cho_solve((chol, True), s.sigma * x - gs + scaled_C_T(rho * z - y))
 
     if warm_start is None:
         x0, z0, y0 = jnp.zeros(n, dtype), jnp.zeros(m, dtype), jnp.zeros(m, dtype)
@@ -129,12 +157,12 @@ def _solve_one(qp: DenseQP, warm_start: ADMMWarmStart | None, s: ADMMSettings):
         # The bounds may have moved since the warm start: start from a feasible z.
         z0 = jnp.clip(z0, ls, us)
 
-    alpha, sigma = s.alpha, s.sigma
+    alpha = s.alpha
 
     def body(_, carry):
         x, z, y = carry
-        x_tilde = sigma * (K_inv @ x) - K_inv_g + M @ (rho * z - y)
-        z_tilde = Cs @ x_tilde
+        x_tilde = solve_linear(x, z, y)
+        z_tilde = scaled_C(x_tilde)
         x_new = alpha * x_tilde + (1.0 - alpha) * x
         z_relax = alpha * z_tilde + (1.0 - alpha) * z
         z_new = jnp.clip(z_relax + y / rho, ls, us)
@@ -168,12 +196,10 @@ def solve_admm(qp: DenseQP, iters: int | None = None, warm_start: ADMMWarmStart 
         s = dataclasses.replace(s, iters=int(iters))
     H = qp.H
     if H.ndim == 3:
-        return jax.vmap(lambda q, w: _solve_one(q, w, s))(qp, warm_start)
+        # A constraint matrix shared by the batch stays unbatched (one matrix product a step).
+        c_axis = 0 if qp.C.ndim == 3 else None
+        axes = DenseQP(0, 0, c_axis, 0, 0)
+        return jax.vmap(lambda q, w: _solve_one(q, w, s), in_axes=(axes, 0))(qp, warm_start)
     if H.ndim != 2:
         raise ValueError(f"DenseQP.H must be (n, n) or (B, n, n), got shape {H.shape}")
-    n = qp.g.shape[-1]
-    m = qp.l.shape[-1]
-    if H.shape != (n, n) or qp.C.shape != (m, n) or qp.u.shape != (m,):
-        raise ValueError(f"inconsistent QP shapes: H {H.shape}, g {qp.g.shape}, C {qp.C.shape}, "
-                         f"l {qp.l.shape}, u {qp.u.shape}")
     return _solve_one(qp, warm_start, s)

@@ -1,0 +1,218 @@
+"""Benchmark of the MPC's QP: build + solve throughput on the current device, ADMM accuracy
+against PIQP on the same QPs, and PIQP's own time per QP on one CPU core, all in one run.
+
+    python -m rlmpc_jax.bench.qp [robot=a1] [batches=1,16,256,1024,4096,16384] [repeats=20]
+        [iters=40] [accuracy_qps=200] [solvers=inverse,cholesky] [out=results/bench]
+
+Writes <out>/qp_<device>.json and .md. Times are medians over `repeats` calls of a jitted,
+vmapped build+solve on fresh inputs (device synchronised); compile time is reported apart.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import pathlib
+import platform
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rlmpc_jax import mpc, qp, robots
+from rlmpc_jax.bench import problems
+
+ALLOWED = {"robot", "batches", "repeats", "iters", "accuracy_qps", "solvers", "out", "input_sets"}
+
+
+def parse(argv):
+    args = {}
+    for a in argv:
+        if "=" not in a:
+            raise SystemExit(f"argument {a!r} is not key=value; allowed keys: {sorted(ALLOWED)}")
+        k, v = a.split("=", 1)
+        if k not in ALLOWED:
+            raise SystemExit(f"unknown argument {k!r}; allowed: {sorted(ALLOWED)}")
+        args[k] = v
+    return args
+
+
+def device_description():
+    dev = jax.devices()[0]
+    return {"platform": dev.platform, "device_kind": dev.device_kind,
+            "num_devices": jax.device_count(), "cpu": platform.processor() or platform.machine(),
+            "cpu_count": os.cpu_count(), "jax": jax.__version__}
+
+
+def accuracy(robot, config, settings, count, seed=0):
+    """ADMM (float32, on the device) against PIQP (float64, CPU) on the same QPs."""
+    samples = problems.sample(robot, config, count, seed=seed)
+    build = problems.build_batch_fn(robot, config)
+    with jax.enable_x64(True):
+        qp64 = build(*[jnp.asarray(a, jnp.float64) for a in samples])
+        qp64 = qp.DenseQP(*[np.asarray(a) for a in qp64])
+    qp32 = build(*[jnp.asarray(a, jnp.float32) for a in samples])
+    reference = qp.solve_piqp_batch(qp64)
+    x, info = jax.jit(lambda q: qp.solve_admm(q, settings=settings))(qp32)
+    x = np.asarray(x, np.float64)
+    err = np.linalg.norm(x - reference, axis=1) / np.maximum(np.linalg.norm(reference, axis=1), 1e-9)
+    viol = np.asarray(qp.constraint_violation(qp64, x))
+    # Warm start: the same robots 2 ms later (slowly changing problems).
+    drift = samples._replace(pos=samples.pos + samples.vel * 0.002, vel=samples.vel + 0.02,
+                             omega=samples.omega + 0.02)
+    with jax.enable_x64(True):
+        qp64b = build(*[jnp.asarray(a, jnp.float64) for a in drift])
+        qp64b = qp.DenseQP(*[np.asarray(a) for a in qp64b])
+    ref_b = qp.solve_piqp_batch(qp64b)
+    qp32b = build(*[jnp.asarray(a, jnp.float32) for a in drift])
+    warm = {}
+    for iters in sorted({10, 20, settings.iters}):
+        s = dataclasses.replace(settings, iters=iters)
+        solve = jax.jit(lambda q, w, s=s: qp.solve_admm(q, warm_start=w, settings=s))
+        cold_x, _ = jax.jit(lambda q, s=s: qp.solve_admm(q, settings=s))(qp32b)
+        warm_x, _ = solve(qp32b, info.warm_start)
+
+        def med(v):
+            v = np.asarray(v, np.float64)
+            return float(np.median(np.linalg.norm(v - ref_b, axis=1)
+                                   / np.maximum(np.linalg.norm(ref_b, axis=1), 1e-9)))
+
+        warm[iters] = {"cold_median_rel_err": med(cold_x), "warm_median_rel_err": med(warm_x)}
+    return {
+        "qps": count,
+        "iters": settings.iters,
+        "median_rel_err": float(np.median(err)),
+        "p95_rel_err": float(np.percentile(err, 95)),
+        "max_rel_err": float(err.max()),
+        "max_violation_N": float(viol.max()),
+        "warm_start": warm,
+        "piqp_qps": qp64,
+    }
+
+
+def piqp_time_one_core(qp64, repeats=1):
+    """Median wall time of solve_piqp per QP with the calling thread pinned to one core."""
+    have_affinity = hasattr(os, "sched_setaffinity")
+    if have_affinity:
+        old = os.sched_getaffinity(0)
+        os.sched_setaffinity(0, {min(old)})
+    try:
+        times = []
+        for _ in range(repeats):
+            for i in range(qp64.g.shape[0]):
+                one = qp.DenseQP(*(a[i] for a in qp64))
+                t = time.perf_counter()
+                qp.solve_piqp(one)
+                times.append(time.perf_counter() - t)
+    finally:
+        if have_affinity:
+            os.sched_setaffinity(0, old)
+    return {"median_ms": 1e3 * float(np.median(times)), "p95_ms": 1e3 * float(np.percentile(times, 95)),
+            "pinned_to_one_core": have_affinity, "qps_timed": len(times)}
+
+
+def throughput(robot, config, settings, batches, repeats, input_sets=3):
+    def build_only(*a):
+        return jax.vmap(lambda *x: _build(robot, config, *x).H[0, 0])(*a)
+
+    def build_and_solve(*a):
+        def one(*x):
+            problem = _build(robot, config, *x)
+            sol, info = qp.solve_admm(problem, settings=settings)
+            return mpc.first_forces(sol)
+        return jax.vmap(one)(*a)
+
+    rows = []
+    for batch in batches:
+        sets = [[jnp.asarray(a, jnp.float32) for a in problems.sample(robot, config, batch, seed=s)]
+                for s in range(input_sets)]
+        row = {"batch": batch}
+        for name, fn in (("build", build_only), ("build_solve", build_and_solve)):
+            t = time.perf_counter()
+            compiled = jax.jit(fn).lower(*sets[0]).compile()
+            row[f"{name}_compile_s"] = time.perf_counter() - t
+            jax.block_until_ready(compiled(*sets[0]))
+            times = []
+            for r in range(repeats):
+                args = sets[r % input_sets]
+                t = time.perf_counter()
+                jax.block_until_ready(compiled(*args))
+                times.append(time.perf_counter() - t)
+            row[f"{name}_ms"] = 1e3 * float(np.median(times))
+        row["qps_per_s"] = batch / (row["build_solve_ms"] / 1e3)
+        rows.append(row)
+        print(f"  batch {batch:6d}: build {row['build_ms']:8.3f} ms, build+solve "
+              f"{row['build_solve_ms']:8.3f} ms, {row['qps_per_s']:12.0f} QP/s "
+              f"(compile {row['build_solve_compile_s']:.1f} s)", flush=True)
+    return rows
+
+
+def _build(robot, config, rpy, pos, omega, vel, vel_cmd, yaw_rate, height, feet, plan, d_alpha, d_accel):
+    state = mpc.BodyState(rpy, pos, omega, vel)
+    command = mpc.Command(vel_cmd, yaw_rate, height)
+    return mpc.build_qp(robot, config, state, command, feet, plan, d_alpha, d_accel)
+
+
+def main(argv):
+    args = parse(argv)
+    robot = robots.get(args.get("robot", "a1"))
+    config = mpc.MPCConfig()
+    dev = device_description()
+    on_gpu = dev["platform"] == "gpu"
+    default_batches = "1,16,256,1024,4096,16384" if on_gpu else "1,16,256,1024"
+    batches = [int(b) for b in args.get("batches", default_batches).split(",")]
+    repeats = int(args.get("repeats", 20))
+    iters = int(args.get("iters", qp.ADMMSettings().iters))
+    solvers = args.get("solvers", "inverse,cholesky").split(",")
+    out = pathlib.Path(args.get("out", "results/bench"))
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"device: {dev['device_kind']} ({dev['platform']}), robot {robot.name}, ADMM iters {iters}")
+
+    settings = qp.ADMMSettings(iters=iters)
+    print("accuracy: float32 ADMM (cold) against float64 PIQP ...", flush=True)
+    acc = accuracy(robot, config, settings, int(args.get("accuracy_qps", 200)))
+    qp64 = acc.pop("piqp_qps")
+    print(f"  median rel err {acc['median_rel_err']:.2e}, p95 {acc['p95_rel_err']:.2e}, "
+          f"max violation {acc['max_violation_N']:.3f} N; warm start {acc['warm_start']}")
+    print("PIQP on one CPU core ...", flush=True)
+    piqp_t = piqp_time_one_core(qp64)
+    print(f"  median {piqp_t['median_ms']:.3f} ms per QP")
+
+    result = {"device": dev, "robot": robot.name, "n": config.num_variables,
+              "m": config.num_constraints, "repeats": repeats, "accuracy": acc,
+              "piqp_one_core": piqp_t, "throughput": {}}
+    for solver in solvers:
+        print(f"throughput, ADMM linear solver '{solver}':", flush=True)
+        s = dataclasses.replace(settings, linear_solver=solver)
+        result["throughput"][solver] = throughput(robot, config, s, batches, repeats,
+                                                  int(args.get("input_sets", 3)))
+
+    tag = dev["device_kind"].replace(" ", "_").replace("/", "_")
+    (out / f"qp_{tag}.json").write_text(json.dumps(result, indent=1))
+    lines = [f"# MPC QP benchmark: {dev['device_kind']} ({dev['platform']}), robot {robot.name}",
+             "",
+             f"n = {config.num_variables} variables, m = {config.num_constraints} rows, ADMM "
+             f"{iters} iterations, float32; median of {repeats} calls, compile time apart.",
+             "",
+             f"ADMM (cold) vs PIQP on {acc['qps']} QPs: median rel. error {acc['median_rel_err']:.2e}, "
+             f"p95 {acc['p95_rel_err']:.2e}, max constraint violation {acc['max_violation_N']:.3f} N.",
+             "Warm start (same robots 2 ms later), median rel. error cold -> warm: "
+             + ", ".join(f"{k} it {v['cold_median_rel_err']:.1e} -> {v['warm_median_rel_err']:.1e}"
+                         for k, v in acc["warm_start"].items()) + ".",
+             f"PIQP (dense, float64, one CPU core): median {piqp_t['median_ms']:.3f} ms per QP.",
+             "",
+             "| linear solver | batch | build (ms) | build+solve (ms) | QP/s | compile (s) |",
+             "|---|---|---|---|---|---|"]
+    for solver, rows in result["throughput"].items():
+        for r in rows:
+            lines.append(f"| {solver} | {r['batch']} | {r['build_ms']:.3f} | {r['build_solve_ms']:.3f} | "
+                         f"{r['qps_per_s']:.0f} | {r['build_solve_compile_s']:.1f} |")
+    (out / f"qp_{tag}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
