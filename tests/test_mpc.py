@@ -9,11 +9,12 @@ from rlmpc_jax import mpc, qp, robots
 
 ROBOT = robots.get("a1")
 CONFIG = mpc.MPCConfig()
-# With the paper's α = 4e-5 and weights, the optimal plan lets the force taper off towards the end
-# of the horizon (regularisation outweighs the last steps' tracking) and front-loads the first step
-# by about 12 %; with a vanishing α the plan holds the reference exactly and the compensation
-# identities hold exactly. Both are checked.
+# With the paper's α‖U‖² (regularize_to_support=False), α = 4e-5 and the default weights, the
+# optimal plan lets the force fade towards the end of the horizon and front-loads the first step
+# by about 12 %. With a vanishing α, or regularising towards the support forces (the default), the
+# hover is an exact optimum and the compensation identities hold exactly. All three are checked.
 EXACT = mpc.MPCConfig(alpha=1e-9)
+PAPER = mpc.MPCConfig(regularize_to_support=False)
 
 
 def hover_state(yaw=0.0, dtype=jnp.float64):
@@ -102,8 +103,10 @@ def solve_hover(d_alpha=(0, 0, 0), d_accel=(0, 0, 0), plan=None, yaw=0.0, config
 def test_hover_forces_carry_the_weight():
     forces, _ = solve_hover()
     assert forces[:, 2].sum() == pytest.approx(ROBOT.weight, rel=1e-4)
-    paper, _ = solve_hover(config=CONFIG)
-    assert 1.0 < paper[:, 2].sum() / ROBOT.weight < 1.15  # front-loaded, see above
+    default, _ = solve_hover(config=CONFIG)
+    assert default[:, 2].sum() == pytest.approx(ROBOT.weight, rel=1e-4)
+    paper, _ = solve_hover(config=PAPER)
+    assert 1.05 < paper[:, 2].sum() / ROBOT.weight < 1.15  # front-loaded, see above
 
 
 @pytest.mark.parametrize("delta", [-3.0, 2.0, 5.0])
@@ -115,24 +118,31 @@ def test_vertical_compensation_lowers_vertical_force(delta):
     base, _ = solve_hover(config=CONFIG)
     comp, _ = solve_hover(d_accel=(0, 0, delta), config=CONFIG)
     drop = base[:, 2].sum() - comp[:, 2].sum()
+    assert drop == pytest.approx(ROBOT.mass * delta, rel=1e-3)
+    base, _ = solve_hover(config=PAPER)
+    comp, _ = solve_hover(d_accel=(0, 0, delta), config=PAPER)
+    drop = base[:, 2].sum() - comp[:, 2].sum()
     assert drop == pytest.approx(ROBOT.mass * delta, rel=0.15)
 
 
+@pytest.mark.parametrize("config, tolerance", [(EXACT, 2e-3), (CONFIG, 2e-3), (PAPER, 0.3)])
 @pytest.mark.parametrize("yaw", [0.0, 1.2])
 @pytest.mark.parametrize("delta", [-4.0, 6.0])
-def test_pitch_compensation_lowers_pitch_moment(delta, yaw):
+def test_pitch_compensation_lowers_pitch_moment(delta, yaw, config, tolerance):
+    # Exact with the support-force regularisation or a vanishing α; the paper's α‖U‖² front-loads
+    # the moment response like the force response (here by about 26 %).
     def moment(forces, state):
         feet = feet_under(state.pos, yaw) - np.asarray(state.pos)
         return sum(np.cross(feet[i], forces[i]) for i in range(4))
 
-    base_forces, state = solve_hover(yaw=yaw)
-    comp_forces, _ = solve_hover(d_alpha=(0, delta, 0), yaw=yaw)
+    base_forces, state = solve_hover(yaw=yaw, config=config)
+    comp_forces, _ = solve_hover(d_alpha=(0, delta, 0), yaw=yaw, config=config)
     c, s = np.cos(yaw), np.sin(yaw)
     rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
     inertia_world = rz @ ROBOT.body_inertia @ rz.T
     expected_drop = inertia_world @ (rz @ np.array([0.0, delta, 0.0]))
     drop = moment(base_forces, state) - moment(comp_forces, state)
-    np.testing.assert_allclose(drop, expected_drop, atol=2e-3 * abs(expected_drop).max())
+    np.testing.assert_allclose(drop, expected_drop, atol=tolerance * abs(expected_drop).max())
 
 
 def test_swing_feet_get_no_force():

@@ -120,3 +120,62 @@ def leg_ik(robot: RobotConfig, feet_trunk: jax.Array) -> tuple[jax.Array, jax.Ar
     q_clipped = jnp.clip(q, lower, upper)
     ok_range = jnp.all((q_clipped == q).reshape(4, 3), axis=-1)
     return q_clipped, ok_lateral & ok_length & ok_range
+
+
+def _rot_x(a):
+    c, s = jnp.cos(a), jnp.sin(a)
+    o, z = jnp.ones_like(a), jnp.zeros_like(a)
+    return jnp.stack([jnp.stack([o, z, z], -1), jnp.stack([z, c, -s], -1),
+                      jnp.stack([z, s, c], -1)], -2)
+
+
+def _rot_y(a):
+    c, s = jnp.cos(a), jnp.sin(a)
+    o, z = jnp.ones_like(a), jnp.zeros_like(a)
+    return jnp.stack([jnp.stack([c, z, s], -1), jnp.stack([z, o, z], -1),
+                      jnp.stack([-s, z, c], -1)], -2)
+
+
+def link_com_positions(robot: RobotConfig, q: jax.Array) -> jax.Array:
+    """COMs of every leg's hip, thigh and calf bodies in the trunk frame.
+
+    Args:
+      q: (12,) joint angles.
+    Returns:
+      (4, 3, 3): [leg, (hip, thigh, calf), xyz].
+    """
+    q = jnp.asarray(q)
+    dtype = q.dtype
+    hip, lateral, l1, _ = _leg_geometry(robot, dtype)
+    q_legs = q.reshape(4, 3)
+    coms = jnp.asarray(robot.link_coms, dtype)  # (4, 3, 3)
+    r_hip = _rot_x(q_legs[:, 0])  # (4, 3, 3)
+    r_thigh = r_hip @ _rot_y(q_legs[:, 1])
+    r_calf = r_thigh @ _rot_y(q_legs[:, 2])
+    thigh_origin = hip + jnp.einsum("lij,lj->li", r_hip, jnp.stack(
+        [jnp.zeros_like(lateral), lateral, jnp.zeros_like(lateral)], -1))
+    calf_origin = thigh_origin + r_thigh[:, :, 2] * (-l1)
+    hip_com = hip + jnp.einsum("lij,lj->li", r_hip, coms[:, 0])
+    thigh_com = thigh_origin + jnp.einsum("lij,lj->li", r_thigh, coms[:, 1])
+    calf_com = calf_origin + jnp.einsum("lij,lj->li", r_calf, coms[:, 2])
+    return jnp.stack([hip_com, thigh_com, calf_com], axis=1)
+
+
+def leg_gravity_torques(robot: RobotConfig, q: jax.Array, rot: jax.Array,
+                        gravity: float = 9.81) -> jax.Array:
+    """Joint torques that hold the leg links against gravity with the trunk fixed.
+
+    τ = ∂V/∂q, V(q) = Σ m_k g z_k(q), z_k the world height of link k's COM for trunk orientation
+    `rot` (3, 3). Adding τ to a stance leg's Jᵀ(−Rᵀf) makes f the force the foot actually exerts
+    (statically), however heavy the leg.
+
+    Returns:
+      (12,) torques (N m).
+    """
+    masses = jnp.asarray(robot.link_masses, jnp.asarray(q).dtype)
+
+    def potential(qq):
+        heights = (link_com_positions(robot, qq) @ rot.T)[..., 2]  # (4, 3)
+        return gravity * jnp.sum(masses * heights)
+
+    return jax.grad(potential)(jnp.asarray(q))

@@ -32,6 +32,9 @@ GRAVITY = 9.81
 NUM_STATES = 13
 NUM_LEGS = 4
 ROWS_PER_FOOT = 5
+# Relative damping of the least-norm support forces: with two stance feet the wrench map has rank
+# 5, and a smaller damping amplifies float32 rounding along the unattainable moment.
+SUPPORT_DAMPING = 1e-4
 
 # Authors' training weights, order rpy, p, ω, v, 1.
 AUTHORS_WEIGHTS = (0.25, 0.25, 10.0, 1.5, 1.5, 20.0, 0.0, 0.0, 0.2, 0.1, 0.1, 0.1, 0.0)
@@ -47,6 +50,13 @@ class MPCConfig:
     mu: friction coefficient of the pyramid.  f_max_scale: per-foot f_z bound in robot weights
       (authors: 375 N for A1 ≈ 3 m g).  reanchor_distance: the position reference restarts from the
       measured position when they are farther apart than this (m).
+    regularize_to_support: regularise the forces towards the static support forces (the least-norm
+      stance forces whose wrench cancels gravity and the compensation, `support_forces`) instead of
+      towards zero: α‖U − U_s‖². With
+      α‖U‖² (the paper's form, False) the optimal plan lets the forces fade towards the end of the
+      horizon and front-loads the first step by about 12 % for the default weights, which the
+      closed loop turns into a standing-height error of several centimetres; with U_s the hover
+      is an exact optimum, Δa lowers the forces by exactly m·Δa and Δα the moment by I·Δα.
     """
 
     horizon: int = 10
@@ -56,6 +66,7 @@ class MPCConfig:
     mu: float = 0.4
     f_max_scale: float = 3.0
     reanchor_distance: float = 0.1
+    regularize_to_support: bool = True
 
     def __post_init__(self):
         if len(self.weights) != NUM_STATES:
@@ -251,8 +262,8 @@ def build_qp(robot: RobotConfig, config: MPCConfig, state: BodyState, command: C
     if d_accel is None:
         d_accel = jnp.zeros(3, dtype)
     Rz = rot_z(state.rpy[2]).astype(dtype)
-    A, B = continuous_dynamics(robot, state.rpy[2], jnp.asarray(feet_world, dtype) - state.pos,
-                               Rz @ d_alpha, Rz @ d_accel)
+    feet_rel_com = jnp.asarray(feet_world, dtype) - state.pos
+    A, B = continuous_dynamics(robot, state.rpy[2], feet_rel_com, Rz @ d_alpha, Rz @ d_accel)
     Ad, Bd = discretize(A, B, config.dt)
     A_qp, B_qp = condense(Ad, Bd, config.horizon)
     w = jnp.asarray(config.weights if weights is None else weights, dtype)
@@ -263,8 +274,45 @@ def build_qp(robot: RobotConfig, config: MPCConfig, state: BodyState, command: C
     H = 2.0 * (B_qp.T @ LB + config.alpha * jnp.eye(config.num_variables, dtype=dtype))
     H = 0.5 * (H + H.T)
     g = 2.0 * LB.T @ (A_qp @ x0 - x_ref)
+    if config.regularize_to_support:
+        inertia_world = Rz @ jnp.asarray(robot.body_inertia, dtype) @ Rz.T
+        support = support_forces(robot, contact_plan, feet_rel_com, Rz @ d_alpha, Rz @ d_accel,
+                                 inertia_world)
+        g = g - 2.0 * config.alpha * support.reshape(-1)
     C, l, u = friction_constraints(config, robot, contact_plan, dtype)
     return DenseQP(H, g, C, l, u)
+
+
+def support_forces(robot: RobotConfig, contact_plan, feet_rel_com, d_alpha_world, d_accel_world,
+                   inertia_world):
+    """Static support forces U_s (N, 4, 3): per step, the least-norm stance-foot forces whose
+    wrench holds the body still under the model, i.e. Σ F = −m(g + Δa) and Σ r × F = −I_w Δα,
+    scaled up by N / (steps with any contact) so that flight phases are carried on average.
+
+    Args:
+      contact_plan: (N, 4).  feet_rel_com: (4, 3) lever arms, world.  d_alpha_world,
+      d_accel_world: (3,).  inertia_world: (3, 3).
+    """
+    dtype = d_accel_world.dtype
+    plan = jnp.asarray(contact_plan, dtype)
+    gravity = jnp.array([0.0, 0.0, -GRAVITY], dtype)
+    wrench = jnp.concatenate([-robot.mass * (d_accel_world + gravity), -inertia_world @ d_alpha_world])
+    eye = jnp.eye(3, dtype=dtype)
+    # Wrench map of the four feet: [[I, I, I, I], [r1×, r2×, r3×, r4×]] (6, 12).
+    wrench_map = jnp.concatenate([jnp.concatenate([eye] * NUM_LEGS, axis=1),
+                                  jnp.concatenate([skew(r) for r in feet_rel_com], axis=1)], axis=0)
+
+    def one_step(contact):
+        cols = jnp.repeat(contact, 3)
+        A = wrench_map * cols[None, :]
+        # Least-norm solution, regularised so that one or two feet (rank-deficient) stay finite.
+        gram = A @ A.T
+        damping = SUPPORT_DAMPING * jnp.trace(gram) / 6.0 + 1e-9  # > 0 also in flight (A = 0)
+        gram = gram + damping * jnp.eye(6, dtype=dtype)
+        return (A.T @ jnp.linalg.solve(gram, wrench)).reshape(NUM_LEGS, 3)
+
+    steps_with_contact = jnp.maximum((plan.sum(axis=1) > 0).sum(), 1).astype(dtype)
+    return jax.vmap(one_step)(plan) * (plan.shape[0] / steps_with_contact)
 
 
 def first_forces(solution):

@@ -74,6 +74,8 @@ class RobotConfig:
       nominal_feet: (4, 3) foot centres at the nominal stance, trunk frame (m).
       joint_lower, joint_upper: (12,) joint ranges (rad).
       torque_limits: (12,) motor torque limits (N m).
+      link_masses: (4, 3) masses of each leg's hip, thigh and calf bodies (kg).
+      link_coms: (4, 3, 3) their COMs in their own body frames (m).
       gains: default PD gains.
       fall_height: trunk height under which an episode or a run counts as fallen (m).
     """
@@ -95,6 +97,8 @@ class RobotConfig:
     joint_lower: np.ndarray
     joint_upper: np.ndarray
     torque_limits: np.ndarray
+    link_masses: np.ndarray
+    link_coms: np.ndarray
     gains: PDGains
     fall_height: float
 
@@ -179,6 +183,10 @@ def get(name: str) -> RobotConfig:
     actuator_ids = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, j) for j in JOINT_NAMES]
     torque_limits = np.array([model.actuator_ctrlrange[a, 1] for a in actuator_ids])
 
+    link_ids = [[bid(f"{leg}_{part}") for part in JOINTS_PER_LEG] for leg in LEGS]
+    link_masses = np.array([[model.body_mass[b] for b in row] for row in link_ids])
+    link_coms = np.array([[model.body_ipos[b] for b in row] for row in link_ids])
+
     nominal_q = np.tile(NOMINAL_LEG_Q, 4)
     # Nominal stance, trunk at the origin and level: composite inertia and foot positions.
     data.qpos[:] = 0.0
@@ -208,6 +216,8 @@ def get(name: str) -> RobotConfig:
         joint_lower=_readonly(joint_range[:, 0]),
         joint_upper=_readonly(joint_range[:, 1]),
         torque_limits=_readonly(torque_limits),
+        link_masses=_readonly(link_masses),
+        link_coms=_readonly(link_coms),
         gains=_GAINS[name],
         fall_height=_FALL_HEIGHT[name],
     )

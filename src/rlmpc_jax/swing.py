@@ -188,6 +188,21 @@ def swing_trajectory(p_start, p_end, swing_height, progress, swing_time):
 # --------------------------------------------------------------------------------------------
 
 
+def _solve_3x3(a, b):
+    """Batched 3×3 solve by the adjugate: (..., 3, 3), (..., 3) -> (..., 3).
+
+    Elementwise arithmetic only; XLA's CPU LAPACK call for tiny batched solves costs about 90 µs a
+    call, which the 1 kHz deployment loop cannot afford. `a` is symmetric positive definite here.
+    """
+    c0 = jnp.cross(a[..., 1, :], a[..., 2, :])
+    c1 = jnp.cross(a[..., 2, :], a[..., 0, :])
+    c2 = jnp.cross(a[..., 0, :], a[..., 1, :])
+    det = jnp.sum(a[..., 0, :] * c0, axis=-1)
+    adj_t = jnp.stack([c0, c1, c2], axis=-2)  # rows: cofactor vectors = adj(a)ᵀ
+    det = jnp.where(jnp.abs(det) > 1e-30, det, 1e-30)
+    return jnp.einsum("...ji,...j->...i", adj_t, b) / det[..., None]
+
+
 def swing_joint_targets(robot: RobotConfig, feet_des_trunk, feet_vel_trunk, q, dq_offset,
                         damping: float = 5e-3):
     """Joint PD targets of the swing legs: q_des = IK(p_des) + Δq, q̇_des from J(q) q̇ = v_des.
@@ -216,5 +231,5 @@ def swing_joint_targets(robot: RobotConfig, feet_des_trunk, feet_vel_trunk, q, d
     v = jnp.asarray(feet_vel_trunk, dtype)
     jtj = jnp.einsum("lki,lkj->lij", jac, jac) + (damping**2) * jnp.eye(3, dtype=dtype)
     jtv = jnp.einsum("lki,lk->li", jac, v)
-    qd_des = jnp.linalg.solve(jtj, jtv[..., None])[..., 0]
+    qd_des = _solve_3x3(jtj, jtv)
     return q_des, qd_des.reshape(12), reachable

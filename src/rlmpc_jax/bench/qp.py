@@ -1,11 +1,14 @@
 """Benchmark of the MPC's QP: build + solve throughput on the current device, ADMM accuracy
 against PIQP on the same QPs, and PIQP's own time per QP on one CPU core, all in one run.
 
-    python -m rlmpc_jax.bench.qp [robot=a1] [batches=1,16,256,1024,4096,16384] [repeats=20]
-        [iters=40] [accuracy_qps=200] [solvers=inverse,cholesky] [out=results/bench]
+    python -m rlmpc_jax.bench.qp [robot=a1] [batches=1,64,1024,4096,16384] [repeats=20]
+        [iters=40] [accuracy_qps=200] [solvers=inverse,cholesky] [cholesky_batches=1,4096]
+        [budget_s=420] [out=results/bench]
 
-Writes <out>/qp_<device>.json and .md. Times are medians over `repeats` calls of a jitted,
-vmapped build+solve on fresh inputs (device synchronised); compile time is reported apart.
+Writes <out>/qp_<device>.json and .md, rewritten after every stage so that a run stopped early
+keeps what it measured. Times are medians over `repeats` calls of a jitted, vmapped build+solve
+on rotating input sets (device synchronised); compile time is reported apart. Stages that would
+start after `budget_s` seconds are skipped and listed as such.
 """
 from __future__ import annotations
 
@@ -24,7 +27,8 @@ import numpy as np
 from rlmpc_jax import mpc, qp, robots
 from rlmpc_jax.bench import problems
 
-ALLOWED = {"robot", "batches", "repeats", "iters", "accuracy_qps", "solvers", "out", "input_sets"}
+ALLOWED = {"robot", "batches", "repeats", "iters", "accuracy_qps", "solvers", "out", "input_sets",
+           "cholesky_batches", "budget_s"}
 
 
 def parse(argv):
@@ -113,7 +117,8 @@ def piqp_time_one_core(qp64, repeats=1):
             "pinned_to_one_core": have_affinity, "qps_timed": len(times)}
 
 
-def throughput(robot, config, settings, batches, repeats, input_sets=3):
+def throughput(robot, config, settings, batches, repeats, input_sets=3, deadline=None,
+               on_row=None):
     def build_only(*a):
         return jax.vmap(lambda *x: _build(robot, config, *x).H[0, 0])(*a)
 
@@ -126,6 +131,10 @@ def throughput(robot, config, settings, batches, repeats, input_sets=3):
 
     rows = []
     for batch in batches:
+        if deadline is not None and time.perf_counter() > deadline:
+            rows.append({"batch": batch, "skipped": "time budget"})
+            print(f"  batch {batch:6d}: skipped (time budget)", flush=True)
+            continue
         sets = [[jnp.asarray(a, jnp.float32) for a in problems.sample(robot, config, batch, seed=s)]
                 for s in range(input_sets)]
         row = {"batch": batch}
@@ -146,6 +155,8 @@ def throughput(robot, config, settings, batches, repeats, input_sets=3):
         print(f"  batch {batch:6d}: build {row['build_ms']:8.3f} ms, build+solve "
               f"{row['build_solve_ms']:8.3f} ms, {row['qps_per_s']:12.0f} QP/s "
               f"(compile {row['build_solve_compile_s']:.1f} s)", flush=True)
+        if on_row is not None:
+            on_row(rows)
     return rows
 
 
@@ -155,62 +166,86 @@ def _build(robot, config, rpy, pos, omega, vel, vel_cmd, yaw_rate, height, feet,
     return mpc.build_qp(robot, config, state, command, feet, plan, d_alpha, d_accel)
 
 
-def main(argv):
-    args = parse(argv)
-    robot = robots.get(args.get("robot", "a1"))
-    config = mpc.MPCConfig()
-    dev = device_description()
-    on_gpu = dev["platform"] == "gpu"
-    default_batches = "1,16,256,1024,4096,16384" if on_gpu else "1,16,256,1024"
-    batches = [int(b) for b in args.get("batches", default_batches).split(",")]
-    repeats = int(args.get("repeats", 20))
-    iters = int(args.get("iters", qp.ADMMSettings().iters))
-    solvers = args.get("solvers", "inverse,cholesky").split(",")
-    out = pathlib.Path(args.get("out", "results/bench"))
-    out.mkdir(parents=True, exist_ok=True)
-    print(f"device: {dev['device_kind']} ({dev['platform']}), robot {robot.name}, ADMM iters {iters}")
-
-    settings = qp.ADMMSettings(iters=iters)
-    print("accuracy: float32 ADMM (cold) against float64 PIQP ...", flush=True)
-    acc = accuracy(robot, config, settings, int(args.get("accuracy_qps", 200)))
-    qp64 = acc.pop("piqp_qps")
-    print(f"  median rel err {acc['median_rel_err']:.2e}, p95 {acc['p95_rel_err']:.2e}, "
-          f"max violation {acc['max_violation_N']:.3f} N; warm start {acc['warm_start']}")
-    print("PIQP on one CPU core ...", flush=True)
-    piqp_t = piqp_time_one_core(qp64)
-    print(f"  median {piqp_t['median_ms']:.3f} ms per QP")
-
-    result = {"device": dev, "robot": robot.name, "n": config.num_variables,
-              "m": config.num_constraints, "repeats": repeats, "accuracy": acc,
-              "piqp_one_core": piqp_t, "throughput": {}}
-    for solver in solvers:
-        print(f"throughput, ADMM linear solver '{solver}':", flush=True)
-        s = dataclasses.replace(settings, linear_solver=solver)
-        result["throughput"][solver] = throughput(robot, config, s, batches, repeats,
-                                                  int(args.get("input_sets", 3)))
-
+def write_report(out, dev, robot, config, iters, repeats, result):
     tag = dev["device_kind"].replace(" ", "_").replace("/", "_")
     (out / f"qp_{tag}.json").write_text(json.dumps(result, indent=1))
     lines = [f"# MPC QP benchmark: {dev['device_kind']} ({dev['platform']}), robot {robot.name}",
              "",
              f"n = {config.num_variables} variables, m = {config.num_constraints} rows, ADMM "
              f"{iters} iterations, float32; median of {repeats} calls, compile time apart.",
-             "",
-             f"ADMM (cold) vs PIQP on {acc['qps']} QPs: median rel. error {acc['median_rel_err']:.2e}, "
-             f"p95 {acc['p95_rel_err']:.2e}, max constraint violation {acc['max_violation_N']:.3f} N.",
-             "Warm start (same robots 2 ms later), median rel. error cold -> warm: "
-             + ", ".join(f"{k} it {v['cold_median_rel_err']:.1e} -> {v['warm_median_rel_err']:.1e}"
-                         for k, v in acc["warm_start"].items()) + ".",
-             f"PIQP (dense, float64, one CPU core): median {piqp_t['median_ms']:.3f} ms per QP.",
-             "",
-             "| linear solver | batch | build (ms) | build+solve (ms) | QP/s | compile (s) |",
-             "|---|---|---|---|---|---|"]
+             ""]
+    acc = result.get("accuracy")
+    if acc:
+        lines += [
+            f"ADMM (cold) vs PIQP on {acc['qps']} QPs: median rel. error {acc['median_rel_err']:.2e}, "
+            f"p95 {acc['p95_rel_err']:.2e}, max constraint violation {acc['max_violation_N']:.3f} N.",
+            "Warm start (same robots 2 ms later), median rel. error cold -> warm: "
+            + ", ".join(f"{k} it {v['cold_median_rel_err']:.1e} -> {v['warm_median_rel_err']:.1e}"
+                        for k, v in acc["warm_start"].items()) + "."]
+    piqp_t = result.get("piqp_one_core")
+    if piqp_t:
+        lines.append(f"PIQP (dense, float64, one CPU core): median {piqp_t['median_ms']:.3f} ms per QP.")
+    lines += ["", "| linear solver | batch | build (ms) | build+solve (ms) | QP/s | compile (s) |",
+              "|---|---|---|---|---|---|"]
     for solver, rows in result["throughput"].items():
         for r in rows:
+            if "skipped" in r:
+                lines.append(f"| {solver} | {r['batch']} | skipped ({r['skipped']}) | | | |")
+                continue
             lines.append(f"| {solver} | {r['batch']} | {r['build_ms']:.3f} | {r['build_solve_ms']:.3f} | "
                          f"{r['qps_per_s']:.0f} | {r['build_solve_compile_s']:.1f} |")
     (out / f"qp_{tag}.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    return lines
+
+
+def main(argv):
+    start = time.perf_counter()
+    args = parse(argv)
+    robot = robots.get(args.get("robot", "a1"))
+    config = mpc.MPCConfig()
+    dev = device_description()
+    on_gpu = dev["platform"] == "gpu"
+    default_batches = "1,64,1024,4096,16384" if on_gpu else "1,16,256,1024"
+    batches = [int(b) for b in args.get("batches", default_batches).split(",")]
+    cholesky_batches = [int(b) for b in args.get("cholesky_batches", "1,4096" if on_gpu else "1,256").split(",")]
+    repeats = int(args.get("repeats", 20))
+    iters = int(args.get("iters", qp.ADMMSettings().iters))
+    solvers = args.get("solvers", "inverse,cholesky").split(",")
+    deadline = start + float(args.get("budget_s", 420))
+    out = pathlib.Path(args.get("out", "results/bench"))
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"device: {dev['device_kind']} ({dev['platform']}), robot {robot.name}, ADMM iters {iters}",
+          flush=True)
+    result = {"device": dev, "robot": robot.name, "n": config.num_variables,
+              "m": config.num_constraints, "repeats": repeats, "throughput": {}}
+
+    def report():
+        return write_report(out, dev, robot, config, iters, repeats, result)
+
+    settings = qp.ADMMSettings(iters=iters)
+    for solver in solvers:
+        print(f"throughput, ADMM linear solver '{solver}':", flush=True)
+        s = dataclasses.replace(settings, linear_solver=solver)
+        sizes = batches if solver == "inverse" else [b for b in batches if b in cholesky_batches]
+
+        def on_row(rows, solver=solver):
+            result["throughput"][solver] = rows
+            report()
+
+        throughput(robot, config, s, sizes, repeats, int(args.get("input_sets", 3)), deadline, on_row)
+
+    print("accuracy: float32 ADMM (cold) against float64 PIQP ...", flush=True)
+    acc = accuracy(robot, config, settings, int(args.get("accuracy_qps", 200)))
+    qp64 = acc.pop("piqp_qps")
+    result["accuracy"] = acc
+    report()
+    print(f"  median rel err {acc['median_rel_err']:.2e}, p95 {acc['p95_rel_err']:.2e}, "
+          f"max violation {acc['max_violation_N']:.3f} N; warm start {acc['warm_start']}", flush=True)
+    print("PIQP on one CPU core ...", flush=True)
+    result["piqp_one_core"] = piqp_time_one_core(qp64)
+    print(f"  median {result['piqp_one_core']['median_ms']:.3f} ms per QP", flush=True)
+    result["total_s"] = time.perf_counter() - start
+    print("\n".join(report()))
     return 0
 
 

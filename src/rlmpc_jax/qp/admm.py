@@ -37,7 +37,7 @@ class ADMMSettings:
       triangular solves per iteration); same iterates, different speed.
     """
 
-    iters: int = 40
+    iters: int = 50
     rho: float = 0.003
     rho_eq_scale: float = 1e3
     rho_min: float = 1e-6

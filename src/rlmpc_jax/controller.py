@@ -1,0 +1,280 @@
+"""The locomotion controller: MPC and policy hook at 33 Hz, leg control at 1 kHz.
+
+The same pure functions run vmapped inside MJX training and jitted in the CPU deployment loop;
+only the QP solver differs and is passed in (`admm_solver()` on the GPU, `piqp_solver()` on the
+CPU). Data flow, once per MPC step (SPEC §1):
+
+    estimate ─► gait plan (N × 4) ─► Raibert footholds ─► mpc.build_qp(…, Δα, Δa) ─► solver ─► forces
+    then `low_level` every sim step: stance τ = Jᵀ(−Rᵀ f) − k_d q̇,
+                                     swing  τ = PD(IK(Bézier) + Δq) ;   τ clipped to the limits
+
+The MPC ticks must coincide with gait segment boundaries (phase advanced by `low_level`, the MPC
+called every `ControllerConfig.substeps` sim steps from phase 0), so that planned contacts
+change only at MPC ticks.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rlmpc_jax import gait as gait_lib
+from rlmpc_jax import kinematics, mpc, qp, swing
+from rlmpc_jax.robots import RobotConfig
+
+ACTION_SIZE = 18  # Δα (3), Δa (3), Δq (12)
+
+
+@dataclasses.dataclass(frozen=True)
+class ControllerConfig:
+    """Controller parameters.
+
+    gait: name in gait.GAITS.  mpc: MPCConfig (its dt is the MPC period and the gait segment).
+    sim_dt: low-level period (s).  swing_height: apex of the swing above the higher end (m).
+    raibert_k: foothold velocity-feedback gain (s).  foothold_max_offset: clip (m).
+    swing_kp, swing_kd, stance_kd: joint gains; None = the robot's defaults.
+    yaw_reanchor: the yaw reference restarts from the measured yaw beyond this error (rad).
+    swing_gravity_compensation: add the leg links' gravity torques to the swing PD.
+    """
+
+    gait: str = "trot"
+    mpc: mpc.MPCConfig = mpc.MPCConfig()
+    sim_dt: float = 0.001
+    swing_height: float = 0.08
+    raibert_k: float = 0.03
+    foothold_max_offset: float = 0.3
+    swing_kp: float | None = None
+    swing_kd: float | None = None
+    stance_kd: float | None = None
+    yaw_reanchor: float = 0.3
+    swing_gravity_compensation: bool = True
+
+    def __post_init__(self):
+        gait_lib.get_gait(self.gait)  # raises with the valid names
+        ratio = self.mpc.dt / self.sim_dt
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+            raise ValueError(f"mpc.dt={self.mpc.dt} must be a whole multiple of sim_dt={self.sim_dt}")
+        if not 0.0 <= self.swing_height <= 0.3:
+            raise ValueError(f"swing_height={self.swing_height} m outside [0, 0.3]")
+
+    @property
+    def substeps(self) -> int:
+        return int(round(self.mpc.dt / self.sim_dt))
+
+    def gains(self, robot: RobotConfig) -> tuple[float, float, float]:
+        g = robot.gains
+        return (g.swing_kp if self.swing_kp is None else self.swing_kp,
+                g.swing_kd if self.swing_kd is None else self.swing_kd,
+                g.stance_kd if self.stance_kd is None else self.stance_kd)
+
+
+class Estimate(NamedTuple):
+    """What the controller knows of the robot (from ground truth or the Kalman filter).
+
+    pos (3,) trunk origin, world.  rot (3, 3) trunk-to-world rotation.  rpy (3,) roll, pitch, yaw.
+    vel (3,) trunk linear velocity, world.  omega (3,) angular velocity, world.
+    q, qd (12,) joint angles and rates.
+    """
+
+    pos: jnp.ndarray
+    rot: jnp.ndarray
+    rpy: jnp.ndarray
+    vel: jnp.ndarray
+    omega: jnp.ndarray
+    q: jnp.ndarray
+    qd: jnp.ndarray
+
+
+class Action(NamedTuple):
+    """The policy's residuals in physical units: d_alpha (3,) rad/s², d_accel (3,) m/s² (heading
+    frame), dq (12,) rad joint offsets of the swing legs."""
+
+    d_alpha: jnp.ndarray
+    d_accel: jnp.ndarray
+    dq: jnp.ndarray
+
+    @staticmethod
+    def zeros(dtype=jnp.float32) -> "Action":
+        return Action(jnp.zeros(3, dtype), jnp.zeros(3, dtype), jnp.zeros(12, dtype))
+
+
+class ControllerState(NamedTuple):
+    """phase () gait phase; stance_prev (4,) planned contact at the previous sim step;
+    swing_start (4, 3) lift-off points, world; footholds (4, 3) touchdown targets, world;
+    forces (4, 3) MPC ground reaction forces, world; contact_plan (N, 4) last plan;
+    warm_start: the QP solver's state; ref_xy (2,), ref_yaw () integrated reference;
+    action: the Action in force."""
+
+    phase: jnp.ndarray
+    stance_prev: jnp.ndarray
+    swing_start: jnp.ndarray
+    footholds: jnp.ndarray
+    forces: jnp.ndarray
+    contact_plan: jnp.ndarray
+    warm_start: qp.ADMMWarmStart
+    ref_xy: jnp.ndarray
+    ref_yaw: jnp.ndarray
+    action: Action
+
+
+QPSolver = Callable[[qp.DenseQP, qp.ADMMWarmStart], tuple[jnp.ndarray, qp.ADMMWarmStart]]
+
+
+def admm_solver(settings: qp.ADMMSettings | None = None) -> QPSolver:
+    """The batched GPU backend: warm-started fixed-iteration ADMM."""
+
+    def solve(problem: qp.DenseQP, warm: qp.ADMMWarmStart):
+        x, info = qp.solve_admm(problem, warm_start=warm, settings=settings)
+        return x, info.warm_start
+
+    return solve
+
+
+def piqp_solver() -> QPSolver:
+    """The CPU backend: PIQP (float64) called from inside jit through `jax.pure_callback`.
+
+    A solve PIQP cannot finish raises `PIQPError` in the caller.
+    """
+
+    def host_solve(H, g, C, l, u):
+        x = qp.solve_piqp(qp.DenseQP(H, g, C, l, u))
+        return x.astype(np.asarray(g).dtype)
+
+    def solve(problem: qp.DenseQP, warm: qp.ADMMWarmStart):
+        out = jax.ShapeDtypeStruct(problem.g.shape, problem.g.dtype)
+        x = jax.pure_callback(host_solve, out, *problem, vmap_method="sequential")
+        return x, qp.ADMMWarmStart(x, problem.C @ x, jnp.zeros_like(warm.y))
+
+    return solve
+
+
+def init_state(robot: RobotConfig, config: ControllerConfig, estimate: Estimate,
+               phase=0.0) -> ControllerState:
+    """Controller state for a robot standing at `estimate` (feet where they are)."""
+    dtype = estimate.pos.dtype
+    feet = feet_world(robot, estimate)
+    n, m = config.mpc.num_variables, config.mpc.num_constraints
+    weight_each = jnp.full((4,), robot.weight / 4.0, dtype)
+    forces = jnp.zeros((4, 3), dtype).at[:, 2].set(weight_each)
+    com = estimate.pos + estimate.rot @ jnp.asarray(robot.com_offset, dtype)
+    return ControllerState(
+        phase=jnp.asarray(phase, dtype),
+        stance_prev=jnp.ones(4, bool),
+        swing_start=feet,
+        footholds=feet,
+        forces=forces,
+        contact_plan=jnp.ones((config.mpc.horizon, 4), dtype),
+        warm_start=qp.ADMMWarmStart(jnp.zeros(n, dtype), jnp.zeros(m, dtype), jnp.zeros(m, dtype)),
+        ref_xy=com[:2],
+        ref_yaw=estimate.rpy[2],
+        action=Action.zeros(dtype),
+    )
+
+
+def feet_world(robot: RobotConfig, estimate: Estimate):
+    """(4, 3) foot centres in the world frame from the joint angles and the trunk pose."""
+    return estimate.pos + kinematics.foot_positions(robot, estimate.q) @ estimate.rot.T
+
+
+def command_world_velocity(command: mpc.Command, yaw):
+    """(3,) commanded velocity in the world frame."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    vx, vy = command.vel_heading[0], command.vel_heading[1]
+    return jnp.stack([c * vx - s * vy, s * vx + c * vy, jnp.zeros_like(vx)])
+
+
+def _wrap_angle(a):
+    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
+
+
+def mpc_update(robot: RobotConfig, config: ControllerConfig, state: ControllerState,
+               estimate: Estimate, command: mpc.Command, action: Action,
+               solver: QPSolver) -> ControllerState:
+    """One MPC step (call at gait-segment boundaries): footholds, QP, forces.
+
+    Args:
+      command: mpc.Command (heading-frame velocity, yaw rate, trunk height).
+      action: the policy's Action for this step (Action.zeros() for the baseline).
+      solver: admm_solver() or piqp_solver().
+    """
+    dtype = estimate.pos.dtype
+    gait = gait_lib.get_gait(config.gait)
+    cfg = config.mpc
+    yaw = estimate.rpy[2]
+    plan = gait_lib.contact_plan(gait, state.phase, cfg.horizon, cfg.dt).astype(dtype)
+    stance_now = plan[0] > 0.5
+    feet = feet_world(robot, estimate)
+    v_cmd_world = command_world_velocity(command, yaw)
+    com = estimate.pos + estimate.rot @ jnp.asarray(robot.com_offset, dtype)
+    footholds = swing.raibert_footholds(
+        robot, estimate.pos, yaw, estimate.vel, v_cmd_world, command.yaw_rate,
+        gait_lib.stance_time(gait, cfg.dt, dtype), gait_lib.swing_time_remaining(gait, state.phase, cfg.dt),
+        k=config.raibert_k, max_offset=config.foothold_max_offset)
+    # Lever arms: stance feet where they are, swinging feet at their touchdown targets.
+    lever_feet = jnp.where(stance_now[:, None], feet, footholds)
+
+    # Integrated reference, restarted from the measurement when it runs away.
+    ref_xy = state.ref_xy + v_cmd_world[:2] * cfg.dt
+    ref_xy = jnp.where(jnp.linalg.norm(ref_xy - com[:2]) > cfg.reanchor_distance, com[:2], ref_xy)
+    ref_yaw = yaw + _wrap_angle(state.ref_yaw + command.yaw_rate * cfg.dt - yaw)
+    ref_yaw = jnp.where(jnp.abs(ref_yaw - yaw) > config.yaw_reanchor, yaw, ref_yaw)
+
+    body = mpc.BodyState(estimate.rpy, com, estimate.omega, estimate.vel)
+    # The command's height is the trunk origin's; the MPC tracks the COM.
+    com_command = command._replace(height=command.height + robot.com_offset[2])
+    problem = mpc.build_qp(robot, cfg, body, com_command, lever_feet, plan, action.d_alpha,
+                           action.d_accel, ref_xy0=ref_xy, ref_yaw0=ref_yaw)
+    solution, warm = solver(problem, state.warm_start)
+    forces = mpc.first_forces(solution) * stance_now[:, None]
+    return state._replace(footholds=footholds, forces=forces, contact_plan=plan, warm_start=warm,
+                          ref_xy=ref_xy, ref_yaw=ref_yaw, action=action)
+
+
+def low_level(robot: RobotConfig, config: ControllerConfig, state: ControllerState,
+              estimate: Estimate):
+    """One sim step of leg control; advances the gait phase by sim_dt.
+
+    Returns:
+      torques: (12,) clipped to the robot's torque limits.
+      state: the updated ControllerState.
+    """
+    dtype = estimate.pos.dtype
+    gait = gait_lib.get_gait(config.gait)
+    kp, kd, stance_kd = config.gains(robot)
+    stance = gait_lib.in_stance(gait, state.phase)
+    feet = feet_world(robot, estimate)
+    lift_off = state.stance_prev & ~stance
+    swing_start = jnp.where(lift_off[:, None], feet, state.swing_start)
+
+    # Swing legs: Bézier from lift-off to foothold, IK, + Δq, joint PD.
+    progress = gait_lib.swing_progress(gait, state.phase)
+    swing_time = gait_lib.swing_time(gait, config.mpc.dt, dtype)
+    p_des, v_des = swing.swing_trajectory(swing_start, state.footholds, config.swing_height,
+                                          progress, swing_time)
+    p_des_trunk = swing.world_to_trunk(p_des, estimate.pos, estimate.rot)
+    v_des_trunk = swing.world_to_trunk_velocity(p_des, v_des, estimate.pos, estimate.vel,
+                                                estimate.omega, estimate.rot)
+    q_des, qd_des, _ = swing.swing_joint_targets(robot, p_des_trunk, v_des_trunk, estimate.q,
+                                                 state.action.dq)
+    tau_swing = kp * (q_des - estimate.q) + kd * (qd_des - estimate.qd)
+    if config.swing_gravity_compensation:
+        tau_swing = tau_swing + kinematics.leg_gravity_torques(robot, estimate.q, estimate.rot)
+
+    # Stance legs: the MPC force, pushed into the ground by the leg: τ = Jᵀ(−Rᵀ f) − k_d q̇, plus
+    # the legs' own gravity torques (A1's legs are 38 % of its mass: without them the feet push
+    # harder than the MPC asked and the robot stands high).
+    jac = kinematics.foot_jacobians(robot, estimate.q)  # (4, 3, 3) trunk frame
+    leg_force_trunk = -(state.forces @ estimate.rot)  # rows: Rᵀ f
+    gravity_torques = kinematics.leg_gravity_torques(robot, estimate.q, estimate.rot)
+    tau_stance = (jnp.einsum("lij,li->lj", jac, leg_force_trunk).reshape(12) + gravity_torques
+                  - stance_kd * estimate.qd)
+
+    stance_joints = jnp.repeat(stance, 3)
+    torques = jnp.where(stance_joints, tau_stance, tau_swing)
+    limits = jnp.asarray(robot.torque_limits, dtype)
+    torques = jnp.clip(torques, -limits, limits)
+    phase = gait_lib.advance(gait, gait_lib.GaitState(state.phase), config.sim_dt, config.mpc.dt).phase
+    return torques, state._replace(phase=phase, stance_prev=stance, swing_start=swing_start)

@@ -1,0 +1,174 @@
+"""State estimation for deployment: ground truth, or a Kalman filter (IMU + leg kinematics).
+
+The Kalman filter follows MIT Cheetah's linear position/velocity estimator: orientation and
+angular velocity come from the IMU; the filter state is
+
+    x = [p (3), v (3), p_foot_FR, p_foot_FL, p_foot_RR, p_foot_RL (12)]   (world frame)
+
+predicted with the IMU's acceleration (R a_imu + g) and corrected, every sim step, by the leg
+kinematics: each foot's position relative to the trunk (R fk(q)), the trunk velocity implied by
+a foot that does not slip, −R(ω × r + J q̇), and the foot's height above the ground. The last two
+are trusted only for feet in planned stance (contact-aware): a swinging foot's state follows its
+kinematics and its velocity and height measurements are ignored. Measurements are applied one
+row at a time (the noise is diagonal), which needs no matrix factorisation: XLA's CPU solver
+calls cost more than the whole filter at 1 kHz.
+
+All functions are pure and jittable; the state is a pytree.
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+
+from rlmpc_jax import kinematics
+from rlmpc_jax.controller import Estimate
+from rlmpc_jax.robots import RobotConfig
+
+ESTIMATORS = ("truth", "kalman")
+
+
+@dataclasses.dataclass(frozen=True)
+class KalmanConfig:
+    """Noise parameters (MIT Cheetah's defaults): process noise of the trunk position, velocity
+    and feet; measurement noise of foot positions relative to the trunk (m), of the velocity
+    implied by a stance foot (m/s), of foot heights (m); `swing_scale` multiplies the noise of
+    quantities of swinging feet."""
+
+    process_pos: float = 0.02
+    process_vel: float = 0.02
+    process_foot: float = 0.002
+    meas_foot_pos: float = 0.001
+    meas_foot_vel: float = 0.1
+    meas_foot_height: float = 0.001
+    swing_scale: float = 1e4
+    ground_height: float = 0.0
+
+
+class KalmanState(NamedTuple):
+    x: jnp.ndarray  # (18,)
+    P: jnp.ndarray  # (18, 18)
+
+
+class Sensors(NamedTuple):
+    """What a robot measures: quat (4,) IMU orientation (w, x, y, z); gyro (3,) body-frame angular
+    velocity; accel (3,) body-frame specific force; q, qd (12,) joint encoders."""
+
+    quat: jnp.ndarray
+    gyro: jnp.ndarray
+    accel: jnp.ndarray
+    q: jnp.ndarray
+    qd: jnp.ndarray
+
+
+def quat_to_rot(quat):
+    """(4,) unit quaternion (w, x, y, z) -> (3, 3) rotation matrix."""
+    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
+    return jnp.stack([
+        jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
+        jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
+        jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
+    ])
+
+
+def rot_to_rpy(rot):
+    """(3, 3) rotation -> (3,) roll, pitch, yaw (ZYX)."""
+    roll = jnp.arctan2(rot[2, 1], rot[2, 2])
+    pitch = -jnp.arcsin(jnp.clip(rot[2, 0], -1.0, 1.0))
+    yaw = jnp.arctan2(rot[1, 0], rot[0, 0])
+    return jnp.stack([roll, pitch, yaw])
+
+
+def truth(qpos, qvel) -> Estimate:
+    """Ground truth from MuJoCo's free-joint state.
+
+    Args:
+      qpos: (19,) [trunk pos (3), quat wxyz (4), q (12)].  qvel: (18,) [world linear velocity (3),
+        body-frame angular velocity (3), qd (12)].
+    """
+    rot = quat_to_rot(qpos[3:7] / jnp.linalg.norm(qpos[3:7]))
+    return Estimate(pos=qpos[:3], rot=rot, rpy=rot_to_rpy(rot), vel=qvel[:3],
+                    omega=rot @ qvel[3:6], q=qpos[7:19], qd=qvel[6:18])
+
+
+def kalman_init(robot: RobotConfig, pos, rot, q) -> KalmanState:
+    """Filter state for a robot at rest at trunk position `pos` with orientation `rot`."""
+    dtype = jnp.asarray(pos).dtype
+    feet = pos + kinematics.foot_positions(robot, q) @ rot.T
+    x = jnp.concatenate([pos, jnp.zeros(3, dtype), feet.reshape(12)])
+    P = jnp.eye(18, dtype=dtype) * 1e-4
+    return KalmanState(x, P)
+
+
+def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, sensors: Sensors,
+                stance, dt: float) -> tuple[KalmanState, Estimate]:
+    """Predict with the IMU and correct with the legs; returns the new state and the Estimate.
+
+    Args:
+      stance: (4,) bool planned contacts (the controller's).  dt: sim period (s).
+    """
+    dtype = state.x.dtype
+    rot = quat_to_rot(sensors.quat / jnp.linalg.norm(sensors.quat))
+    omega_world = rot @ sensors.gyro
+    accel_world = rot @ sensors.accel + jnp.array([0.0, 0.0, -9.81], dtype)
+
+    # Predict.
+    eye3 = jnp.eye(3, dtype=dtype)
+    F = jnp.eye(18, dtype=dtype).at[0:3, 3:6].set(dt * eye3)
+    x = F @ state.x
+    x = x.at[3:6].add(dt * accel_world)
+    x = x.at[0:3].add(0.5 * dt * dt * accel_world)
+    swing = ~jnp.asarray(stance, bool)
+    foot_process = jnp.repeat(jnp.where(swing, config.swing_scale, 1.0), 3) * config.process_foot
+    q_diag = jnp.concatenate([jnp.full(3, dt / 20.0 * config.process_pos, dtype),
+                              jnp.full(3, dt * 9.81 / 20.0 * config.process_vel, dtype),
+                              (dt * foot_process).astype(dtype)])
+    P = F @ state.P @ F.T + jnp.diag(q_diag)
+
+    # Measurements from the legs.
+    feet_trunk = kinematics.foot_positions(robot, sensors.q)  # (4, 3)
+    feet_rel_world = feet_trunk @ rot.T
+    foot_vel_trunk = kinematics.foot_velocities(robot, sensors.q, sensors.qd)
+    omega_body = sensors.gyro
+    # A foot that does not slip: 0 = v + R(ω_b × r_b + J q̇)  ->  v = −R(ω_b × r_b + J q̇).
+    vel_from_feet = -(jnp.cross(omega_body, feet_trunk) + foot_vel_trunk) @ rot.T  # (4, 3)
+
+    rows, values, noise = [], [], []
+    for leg in range(4):
+        for k in range(3):  # p_foot − p = R fk(q)
+            h = jnp.zeros(18, dtype).at[k].set(-1.0).at[6 + 3 * leg + k].set(1.0)
+            rows.append(h)
+            values.append(feet_rel_world[leg, k])
+            noise.append(jnp.asarray(config.meas_foot_pos, dtype))
+    for leg in range(4):
+        scale = jnp.where(swing[leg], config.swing_scale, 1.0)
+        for k in range(3):
+            rows.append(jnp.zeros(18, dtype).at[3 + k].set(1.0))
+            values.append(vel_from_feet[leg, k])
+            noise.append(scale * config.meas_foot_vel)
+    for leg in range(4):
+        scale = jnp.where(swing[leg], config.swing_scale, 1.0)
+        rows.append(jnp.zeros(18, dtype).at[6 + 3 * leg + 2].set(1.0))
+        values.append(jnp.asarray(config.ground_height + robot.foot_radius, dtype))
+        noise.append(scale * config.meas_foot_height)
+    H = jnp.stack(rows)
+    y = jnp.stack(values)
+    r = jnp.stack(noise).astype(dtype) ** 2
+
+    def update(i, carry):
+        x, P = carry
+        h = H[i]
+        Ph = P @ h
+        s = h @ Ph + r[i]
+        gain = Ph / s
+        x = x + gain * (y[i] - h @ x)
+        P = P - jnp.outer(gain, Ph)
+        return x, P
+
+    x, P = jax.lax.fori_loop(0, H.shape[0], update, (x, P))
+    P = 0.5 * (P + P.T)
+    estimate = Estimate(pos=x[0:3], rot=rot, rpy=rot_to_rpy(rot), vel=x[3:6], omega=omega_world,
+                        q=sensors.q, qd=sensors.qd)
+    return KalmanState(x, P), estimate
