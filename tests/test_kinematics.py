@@ -98,3 +98,32 @@ def test_batched_equals_unbatched():
     batched = jax.vmap(lambda x: kinematics.foot_jacobians(robot, x))(q)
     for i in range(8):
         np.testing.assert_allclose(batched[i], kinematics.foot_jacobians(robot, q[i]), atol=1e-6)
+
+
+@pytest.mark.parametrize("name", robots.ROBOT_NAMES)
+def test_link_coms_and_gravity_torques_match_mujoco(name):
+    robot = robots.get(name)
+    model = mujoco.MjModel.from_xml_path(robot.mjcf_path)
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(3)
+    body_ids = [[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, f"{leg}_{p}")
+                 for p in robots.JOINTS_PER_LEG] for leg in robots.LEGS]
+    with jax.enable_x64(True):
+        for q in random_q(robot, rng, 5):
+            quat = rng.normal(size=4)
+            quat /= np.linalg.norm(quat)
+            data.qpos[:] = 0.0
+            data.qpos[3:7] = quat
+            data.qpos[7:] = q
+            data.qvel[:] = 0.0
+            mujoco.mj_forward(model, data)
+            rot = data.xmat[1].reshape(3, 3)
+            coms = np.asarray(kinematics.link_com_positions(robot, jnp.asarray(q)))
+            for leg in range(4):
+                for part in range(3):
+                    np.testing.assert_allclose(rot @ coms[leg, part], data.xipos[body_ids[leg][part]],
+                                               atol=1e-9)
+            tau = np.asarray(kinematics.leg_gravity_torques(robot, jnp.asarray(q), jnp.asarray(rot),
+                                                            gravity=-model.opt.gravity[2]))
+            # At rest MuJoCo's bias force is the gravity term: qfrc_bias = ∂V/∂q.
+            np.testing.assert_allclose(tau, data.qfrc_bias[6:], atol=1e-9)

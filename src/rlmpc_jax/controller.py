@@ -133,14 +133,19 @@ def admm_solver(settings: qp.ADMMSettings | None = None) -> QPSolver:
     return solve
 
 
-def piqp_solver() -> QPSolver:
+def piqp_solver(timings: list | None = None) -> QPSolver:
     """The CPU backend: PIQP (float64) called from inside jit through `jax.pure_callback`.
 
-    A solve PIQP cannot finish raises `PIQPError` in the caller.
+    A solve PIQP cannot finish raises `PIQPError` in the caller. If `timings` is a list, the wall
+    time of each PIQP solve (s) is appended to it.
     """
+    import time
 
     def host_solve(H, g, C, l, u):
+        start = time.perf_counter()
         x = qp.solve_piqp(qp.DenseQP(H, g, C, l, u))
+        if timings is not None:
+            timings.append(time.perf_counter() - start)
         return x.astype(np.asarray(g).dtype)
 
     def solve(problem: qp.DenseQP, warm: qp.ADMMWarmStart):

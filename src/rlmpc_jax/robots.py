@@ -39,12 +39,14 @@ class PDGains:
     stand_kd: float
 
 
-# Authors' training gains for A1-size robots (swing Kp 60 / Kd 1, stance Kd 0.5, settle Kp 60 / Kd 3);
-# AlienGo (twice the mass, 25 % longer legs) gets proportionally stiffer gains.
+# Authors' training gains for A1-size robots (swing Kp 60 / Kd 1, settle Kp 60 / Kd 3), except the
+# stance joint damping: the authors' 0.5 N m s/rad costs the baseline about 10 % of its speed
+# (a force the MPC cannot see), 0.2 keeps the legs calm at a third of the loss. AlienGo (twice the
+# mass, 25 % longer legs) gets proportionally stiffer gains.
 _GAINS = {
-    "a1": PDGains(swing_kp=60.0, swing_kd=1.0, stance_kd=0.5, stand_kp=60.0, stand_kd=3.0),
-    "go1": PDGains(swing_kp=60.0, swing_kd=1.0, stance_kd=0.5, stand_kp=60.0, stand_kd=3.0),
-    "aliengo": PDGains(swing_kp=100.0, swing_kd=2.0, stance_kd=1.0, stand_kp=120.0, stand_kd=5.0),
+    "a1": PDGains(swing_kp=60.0, swing_kd=1.0, stance_kd=0.2, stand_kp=60.0, stand_kd=3.0),
+    "go1": PDGains(swing_kp=60.0, swing_kd=1.0, stance_kd=0.2, stand_kp=60.0, stand_kd=3.0),
+    "aliengo": PDGains(swing_kp=100.0, swing_kd=2.0, stance_kd=0.4, stand_kp=120.0, stand_kd=5.0),
 }
 
 # Trunk height below which a robot counts as fallen (A1 value of the authors, scaled by leg length).

@@ -1,0 +1,488 @@
+"""The CPU deployment loop: MuJoCo (C) at 1 kHz, the controller as a robot's computer runs it.
+
+    python -m rlmpc_jax.deploy robot=a1 gait=trot vx=1.0 duration=20 qp=piqp estimator=truth \
+        out=summary.json log=timeseries.npz
+
+Every sim step: sensors -> estimator -> leg control (jitted JAX, the same code MJX training
+vmaps). Every 30th step, first: observation -> policy (numpy) -> Δα, Δa, Δq, and the MPC with the
+chosen QP backend (PIQP, or the ADMM of training). The payload is welded to the trunk in the
+simulation only; the controller knows nothing of it.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pathlib
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.flatten_util import ravel_pytree
+
+from rlmpc_jax import controller as ctl
+from rlmpc_jax import estimator as est
+from rlmpc_jax import gait as gait_lib
+from rlmpc_jax import mpc, observation, qp, robots, scene
+
+QP_BACKENDS = ("piqp", "admm")
+
+
+@dataclasses.dataclass(frozen=True)
+class DeployArgs:
+    robot: str = "a1"
+    policy: str = "none"
+    gait: str = "trot"
+    vx: float = 0.0
+    vy: float = 0.0
+    yaw_rate: float = 0.0
+    ramp_s: float = 1.0
+    duration: float = 10.0
+    height: float | None = None
+    swing_height: float = 0.08
+    payload_kg: float = 0.0
+    payload_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    terrain: str = "flat"
+    step_height: float = 0.13
+    friction: float = 0.8
+    seed: int = 0
+    estimator: str = "truth"
+    qp: str = "piqp"
+    out: str | None = None
+    log: str | None = None
+    video: str | None = None
+    progress: bool = True
+
+
+def _float(name, lo, hi):
+    def parse(text):
+        try:
+            value = float(text)
+        except ValueError:
+            raise ValueError(f"{name}={text!r} is not a number; allowed: {lo} .. {hi}") from None
+        if not (lo <= value <= hi) or math.isnan(value):
+            raise ValueError(f"{name}={text} outside the allowed range {lo} .. {hi}")
+        return value
+    return parse
+
+
+def _choice(name, options):
+    def parse(text):
+        if text not in options:
+            raise ValueError(f"{name}={text!r} unknown; allowed: {', '.join(options)}")
+        return text
+    return parse
+
+
+def _vector3(name, bound):
+    def parse(text):
+        parts = text.split(",")
+        try:
+            values = tuple(float(p) for p in parts)
+        except ValueError:
+            values = ()
+        if len(values) != 3 or any(abs(v) > bound for v in values):
+            raise ValueError(f"{name}={text!r} must be x,y,z in metres, each within ±{bound}")
+        return values
+    return parse
+
+
+def _policy(text):
+    if text != "none" and not text.endswith(".npz"):
+        raise ValueError(f"policy={text!r}; allowed: none or a .npz file exported by rlmpc_jax.train")
+    return text
+
+
+def _path(suffix):
+    def parse(text):
+        if not text.endswith(suffix):
+            raise ValueError(f"expected a {suffix} file, got {text!r}")
+        return text
+    return parse
+
+
+PARSERS = {
+    "robot": _choice("robot", robots.ROBOT_NAMES),
+    "policy": _policy,
+    "gait": _choice("gait", gait_lib.GAIT_NAMES),
+    "vx": _float("vx", -4.0, 4.0),
+    "vy": _float("vy", -2.0, 2.0),
+    "yaw_rate": _float("yaw_rate", -10.0, 10.0),
+    "ramp_s": _float("ramp_s", 0.0, 120.0),
+    "duration": _float("duration", 0.03, 3600.0),
+    "height": _float("height", 0.15, 0.6),
+    "swing_height": _float("swing_height", 0.0, 0.3),
+    "payload_kg": _float("payload_kg", 0.0, 30.0),
+    "payload_offset": _vector3("payload_offset", 0.5),
+    "terrain": _choice("terrain", scene.TERRAIN_KINDS),
+    "step_height": _float("step_height", 0.0, 0.3),
+    "friction": _float("friction", 0.05, 3.0),
+    "seed": lambda t: int(_float("seed", 0, 2**31 - 1)(t)),
+    "estimator": _choice("estimator", est.ESTIMATORS),
+    "qp": _choice("qp", QP_BACKENDS),
+    "out": _path(".json"),
+    "log": _path(".npz"),
+    "video": _path(".mp4"),
+    "progress": lambda t: _choice("progress", ("true", "false"))(t) == "true",
+}
+
+
+def parse_args(argv) -> DeployArgs:
+    """key=value arguments -> DeployArgs; raises ValueError with a one-line message."""
+    values = {}
+    for item in argv:
+        if "=" not in item:
+            raise ValueError(f"argument {item!r} is not key=value; keys: {', '.join(PARSERS)}")
+        key, text = item.split("=", 1)
+        if key not in PARSERS:
+            raise ValueError(f"unknown argument {key!r}; allowed: {', '.join(PARSERS)}")
+        try:
+            values[key] = PARSERS[key](text)
+        except ValueError as err:
+            msg = str(err)
+            raise ValueError(msg if msg.startswith(key) else f"{key}: {msg}") from None
+    return DeployArgs(**values)
+
+
+class _Loop:
+    """The jitted pieces of one deployment, built once per robot/config."""
+
+    def __init__(self, robot, config: ctl.ControllerConfig, estimator: str, qp_backend: str,
+                 qpos0, qp_times: list):
+        self.robot, self.config, self.estimator = robot, config, estimator
+        if qp_backend == "piqp":
+            solver = ctl.piqp_solver(timings=qp_times)
+        else:
+            solver = ctl.admm_solver()
+        dtype = jnp.float32
+        truth0 = est.truth(jnp.asarray(qpos0, dtype), jnp.zeros(18, dtype))
+        ctrl0 = ctl.init_state(robot, config, truth0)
+        kal0 = est.kalman_init(robot, truth0.pos, truth0.rot, truth0.q)
+        self.packed0, unravel = ravel_pytree((ctrl0, kal0))
+        kcfg = est.KalmanConfig()
+        gait = gait_lib.get_gait(config.gait)
+
+        def estimate(kal, qpos, qvel, sensors, stance):
+            if estimator == "truth":
+                return kal, est.truth(qpos, qvel)
+            s = est.Sensors(sensors[0:4], sensors[4:7], sensors[7:10], sensors[10:22], sensors[22:34])
+            return est.kalman_step(robot, kcfg, kal, s, stance, config.sim_dt)
+
+        def step(packed, qpos, qvel, sensors, command, action, run_mpc: bool):
+            ctrl, kal = unravel(packed)
+            stance = gait_lib.in_stance(gait, ctrl.phase)
+            kal, estimate_now = estimate(kal, qpos, qvel, sensors, stance)
+            if run_mpc:
+                cmd = mpc.Command(command[0:2], command[2], command[3])
+                act = ctl.Action(action[0:3], action[3:6], action[6:18])
+                ctrl = ctl.mpc_update(robot, config, ctrl, estimate_now, cmd, act, solver)
+            tau, ctrl = ctl.low_level(robot, config, ctrl, estimate_now)
+            feet = ctl.feet_world(robot, estimate_now)
+            info = jnp.concatenate([estimate_now.pos, estimate_now.vel, ctrl.forces.reshape(12),
+                                    ctrl.contact_plan[0], feet.reshape(12)])
+            packed, _ = ravel_pytree((ctrl, kal))
+            return tau, packed, info
+
+        def observe(packed, qpos, qvel, sensors, command, contacts, last_action):
+            ctrl, kal = unravel(packed)
+            if estimator == "truth":
+                e = est.truth(qpos, qvel)
+            else:
+                rot = est.quat_to_rot(sensors[0:4] / jnp.linalg.norm(sensors[0:4]))
+                e = ctl.Estimate(kal.x[0:3], rot, est.rot_to_rpy(rot), kal.x[3:6], rot @ sensors[4:7],
+                                 sensors[10:22], sensors[22:34])
+            cmd = mpc.Command(command[0:2], command[2], command[3])
+            return observation.frame(robot, e, ctrl, cmd, contacts, last_action)
+
+        self.step_mpc = jax.jit(lambda *a: step(*a, run_mpc=True))
+        self.step_low = jax.jit(lambda *a: step(*a, run_mpc=False))
+        self.observe = jax.jit(observe)
+
+
+def _foot_contacts(model, data, foot_geoms):
+    """(4,) contact flags and (4, 3) world contact forces on the feet."""
+    touching = np.zeros(4)
+    forces = np.zeros((4, 3))
+    buf = np.zeros(6)
+    for i in range(data.ncon):
+        con = data.contact[i]
+        for leg, g in enumerate(foot_geoms):
+            if con.geom1 == g or con.geom2 == g:
+                import mujoco
+
+                mujoco.mj_contactForce(model, data, i, buf)
+                frame = con.frame.reshape(3, 3)
+                f_world = frame.T @ buf[:3]  # acting on geom2
+                forces[leg] += f_world if con.geom2 == g else -f_world
+                touching[leg] = 1.0
+    return touching, forces
+
+
+def _moving_average(x, n):
+    if len(x) < n or n <= 1:
+        return np.asarray(x)
+    kernel = np.ones(n) / n
+    return np.convolve(x, kernel, mode="valid")
+
+
+def run(args: DeployArgs):
+    """Run one deployment. Returns (summary dict, time series dict of numpy arrays)."""
+    import mujoco
+
+    robot = robots.get(args.robot)
+    policy = None
+    if args.policy != "none":
+        from rlmpc_jax import policy as policy_lib
+
+        policy = policy_lib.load_npz(args.policy)
+    config = ctl.ControllerConfig(gait=args.gait, swing_height=args.swing_height)
+    terrain = scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,
+                                  friction=args.friction, seed=args.seed)
+    payload = scene.Payload(args.payload_kg, args.payload_offset)
+    model = scene.build_model(robot, terrain, payload)
+    data = mujoco.MjData(model)
+    height = robot.nominal_height if args.height is None else args.height
+    data.qpos[:3] = [0.0, 0.0, robot.nominal_height]
+    data.qpos[3:7] = [1.0, 0.0, 0.0, 0.0]
+    data.qpos[7:] = robot.nominal_q
+    mujoco.mj_forward(model, data)
+    foot_geoms = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in robots.FOOT_GEOMS]
+    sensor_adr = {name: model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, name)]
+                  for name in ("trunk_quat", "trunk_gyro", "trunk_acc")}
+
+    qp_times: list[float] = []
+    loop = _Loop(robot, config, args.estimator, args.qp, data.qpos.astype(np.float32), qp_times)
+    packed = loop.packed0
+    rng = np.random.default_rng(args.seed)
+    noisy = args.estimator == "kalman"
+    noise_std = np.concatenate([np.full(4, 0.0), np.full(3, 0.01), np.full(3, 0.05),
+                                np.full(12, 1e-3), np.full(12, 0.02)])
+
+    dt = model.opt.timestep
+    steps = int(round(args.duration / dt))
+    substeps = config.substeps
+    action = np.zeros(ctl.ACTION_SIZE, np.float32)
+    last_normalised = np.zeros(ctl.ACTION_SIZE, np.float32)
+    history = None
+    renderer, frames = _video_setup(model, args.video)
+
+    # Compile before the clock starts (the results are thrown away).
+    warm_inputs = (packed, data.qpos.astype(np.float32), data.qvel.astype(np.float32),
+                   np.zeros(34, np.float32) + np.r_[1.0, np.zeros(33)].astype(np.float32),
+                   np.array([0, 0, 0, height], np.float32), action)
+    jax.block_until_ready(loop.step_mpc(*warm_inputs))
+    jax.block_until_ready(loop.step_low(*warm_inputs))
+    if policy is not None:
+        jax.block_until_ready(loop.observe(*warm_inputs[:5], np.zeros(4, np.float32), action))
+    qp_times.clear()
+
+    log_keys = ("time", "base_pos", "base_quat", "base_vel_world", "base_omega_body", "command",
+                "planned_contacts", "actual_contacts", "mpc_forces", "contact_forces", "torques",
+                "estimated_pos", "estimated_vel")
+    log = {k: [] for k in log_keys}
+    mpc_times, policy_times = [], []
+    fell, fall_time, fall_reason = False, None, ""
+    start_pos = data.qpos[:3].copy()
+    start_yaw = 0.0
+    wall_start = time.perf_counter()
+    report_every = max(1, int(round(1.0 / dt)))
+
+    for i in range(steps):
+        t = i * dt
+        ramp = 1.0 if args.ramp_s <= 0 else min(1.0, t / args.ramp_s)
+        command = np.array([args.vx * ramp, args.vy * ramp, args.yaw_rate * ramp, height], np.float32)
+        qpos = data.qpos.astype(np.float32)
+        qvel = data.qvel.astype(np.float32)
+        sensors = np.concatenate([data.sensordata[sensor_adr["trunk_quat"]:sensor_adr["trunk_quat"] + 4],
+                                  data.sensordata[sensor_adr["trunk_gyro"]:sensor_adr["trunk_gyro"] + 3],
+                                  data.sensordata[sensor_adr["trunk_acc"]:sensor_adr["trunk_acc"] + 3],
+                                  data.qpos[7:], data.qvel[6:]])
+        if noisy:
+            sensors = sensors + rng.normal(0.0, 1.0, sensors.shape) * noise_std
+        sensors = sensors.astype(np.float32)
+        touching, contact_forces = _foot_contacts(model, data, foot_geoms)
+
+        if i % substeps == 0:
+            if policy is not None:
+                t0 = time.perf_counter()
+                frame_now = np.asarray(loop.observe(packed, qpos, qvel, sensors, command,
+                                                    touching.astype(np.float32), last_normalised))
+                history = (np.tile(frame_now, (observation.HISTORY, 1)) if history is None
+                           else np.concatenate([frame_now[None], history[:-1]]))
+                last_normalised = policy(history.reshape(-1)).astype(np.float32)
+                phys = policy.to_physical(last_normalised)
+                action = np.concatenate([phys.d_alpha, phys.d_accel, phys.dq]).astype(np.float32)
+                policy_times.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            tau, packed, info = loop.step_mpc(packed, qpos, qvel, sensors, command, action)
+            tau = np.asarray(tau)
+            mpc_times.append(time.perf_counter() - t0)
+        else:
+            tau, packed, info = loop.step_low(packed, qpos, qvel, sensors, command, action)
+            tau = np.asarray(tau)
+        info = np.asarray(info)
+        data.ctrl[:] = tau
+        mujoco.mj_step(model, data)
+
+        log["time"].append(t)
+        log["base_pos"].append(data.qpos[:3].copy())
+        log["base_quat"].append(data.qpos[3:7].copy())
+        log["base_vel_world"].append(data.qvel[:3].copy())
+        log["base_omega_body"].append(data.qvel[3:6].copy())
+        log["command"].append(command.copy())
+        log["planned_contacts"].append(info[18:22])
+        log["actual_contacts"].append(touching)
+        log["mpc_forces"].append(info[6:18].reshape(4, 3))
+        log["contact_forces"].append(contact_forces)
+        log["torques"].append(tau.copy())
+        log["estimated_pos"].append(info[0:3])
+        log["estimated_vel"].append(info[3:6])
+        if renderer is not None and i % int(round(1.0 / (30 * dt))) == 0:
+            renderer.update_scene(data, camera=-1)
+            frames.append(renderer.render())
+
+        rot = data.xmat[1].reshape(3, 3)
+        roll, pitch = math.atan2(rot[2, 1], rot[2, 2]), -math.asin(max(-1.0, min(1.0, rot[2, 0])))
+        if data.qpos[2] < robot.fall_height or abs(roll) > 1.0 or abs(pitch) > 1.0:
+            fell, fall_time = True, t + dt
+            fall_reason = "trunk too low" if data.qpos[2] < robot.fall_height else "tipped over"
+            break
+        if not np.all(np.isfinite(data.qpos)):
+            fell, fall_time, fall_reason = True, t + dt, "simulation diverged (NaN state)"
+            break
+        if args.progress and (i + 1) % report_every == 0:
+            done = (i + 1) / steps
+            bar = "#" * int(30 * done)
+            elapsed = time.perf_counter() - wall_start
+            sys.stderr.write(f"\r[{bar:<30s}] {t + dt:6.1f}/{args.duration:.1f} s sim, "
+                             f"{(t + dt) / elapsed:5.2f}x real time")
+            sys.stderr.flush()
+    wall = time.perf_counter() - wall_start
+    if args.progress:
+        sys.stderr.write("\n")
+
+    series = {k: np.asarray(v, np.float32) for k, v in log.items()}
+    summary = summarize(args, robot, series, fell, fall_time, fall_reason, start_pos, start_yaw,
+                        wall, mpc_times, policy_times, qp_times)
+    _video_write(args.video, frames, summary)
+    if args.out:
+        pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        pathlib.Path(args.out).write_text(json.dumps(summary, indent=1))
+    if args.log:
+        pathlib.Path(args.log).parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(args.log, **series)
+    return summary, series
+
+
+def summarize(args, robot, s, fell, fall_time, fall_reason, start_pos, start_yaw, wall,
+              mpc_times, policy_times, qp_times):
+    t = s["time"]
+    sim_time = float(t[-1] + (t[1] - t[0] if len(t) > 1 else 0.001)) if len(t) else 0.0
+    quat = s["base_quat"].astype(np.float64)
+    w, x, y, z = quat.T
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1, 1))
+    vel = s["base_vel_world"].astype(np.float64)
+    c, sn = np.cos(yaw), np.sin(yaw)
+    vx_body = c * vel[:, 0] + sn * vel[:, 1]
+    vy_body = -sn * vel[:, 0] + c * vel[:, 1]
+    # Body-frame yaw rate ≈ world z angular velocity for a near-level trunk.
+    omega_body = s["base_omega_body"].astype(np.float64)
+    yaw_rate = omega_body[:, 2] * np.cos(roll) * np.cos(pitch)
+    window_start = min(args.ramp_s + 1.0, max(0.0, sim_time - 1.0))
+    window = t >= window_start
+    if not np.any(window):
+        window = np.ones_like(t, bool)
+    cmd = s["command"].astype(np.float64)
+    n_avg = 300  # 0.3 s moving average for peaks
+    vel_err = np.sqrt((vx_body - cmd[:, 0]) ** 2 + (vy_body - cmd[:, 1]) ** 2)
+    heading0 = np.array([math.cos(start_yaw), math.sin(start_yaw)])
+    distance = float((s["base_pos"][-1, :2] - start_pos[:2]) @ heading0) if len(t) else 0.0
+
+    def med_ms(v):
+        return 1e3 * float(np.median(v)) if len(v) else None
+
+    return {
+        "robot": robot.name,
+        "policy": args.policy,
+        "gait": args.gait,
+        "command": {"vx": args.vx, "vy": args.vy, "yaw_rate": args.yaw_rate, "ramp_s": args.ramp_s},
+        "terrain": args.terrain,
+        "payload_kg": args.payload_kg,
+        "payload_offset": list(args.payload_offset),
+        "estimator": args.estimator,
+        "qp": args.qp,
+        "duration_s": sim_time,
+        "fell": bool(fell),
+        "time_to_fall_s": fall_time,
+        "fall_reason": fall_reason,
+        "window_start_s": window_start,
+        "mean_vx_body": float(vx_body[window].mean()),
+        "mean_vy_body": float(vy_body[window].mean()),
+        "mean_yaw_rate": float(yaw_rate[window].mean()),
+        "peak_vx_body": float(_moving_average(vx_body, n_avg).max()),
+        "peak_yaw_rate": float(np.abs(_moving_average(yaw_rate, n_avg)).max()),
+        "distance_m": distance,
+        "vel_rmse": float(np.sqrt(np.mean(vel_err[window] ** 2))),
+        "yaw_rate_rmse": float(np.sqrt(np.mean((yaw_rate[window] - cmd[window, 2]) ** 2))),
+        "height_mean": float(s["base_pos"][window, 2].mean()),
+        "nominal_height": robot.nominal_height,
+        "roll_pitch_rms": float(np.sqrt(np.mean(roll[window] ** 2 + pitch[window] ** 2))),
+        "mpc_solve_ms_median": med_ms(qp_times) if qp_times else med_ms(mpc_times),
+        "mpc_step_ms_median": med_ms(mpc_times),
+        "policy_ms_median": med_ms(policy_times) if policy_times else 0.0,
+        "realtime_factor": sim_time / wall if wall > 0 else None,
+    }
+
+
+def _video_setup(model, path):
+    if not path:
+        return None, []
+    try:
+        import mujoco
+
+        renderer = mujoco.Renderer(model, 480, 640)
+    except Exception as err:  # no GL backend: say so, run without video
+        print(f"video={path}: no offscreen OpenGL backend ({type(err).__name__}: {err}); set "
+              f"MUJOCO_GL=egl or MUJOCO_GL=osmesa on a machine that has one. Running without video.",
+              file=sys.stderr)
+        return None, []
+    return renderer, []
+
+
+def _video_write(path, frames, summary):
+    if not path or not frames:
+        return
+    try:
+        import imageio.v2 as imageio
+    except ImportError:
+        fallback = str(pathlib.Path(path).with_suffix(".frames.npz"))
+        np.savez_compressed(fallback, frames=np.asarray(frames))
+        print(f"video={path}: imageio is not installed (pip install imageio[ffmpeg]); wrote the "
+              f"{len(frames)} frames to {fallback} instead", file=sys.stderr)
+        return
+    imageio.mimsave(path, frames, fps=30)
+    summary["video"] = path
+
+
+def main(argv) -> int:
+    try:
+        args = parse_args(argv)
+        summary, _ = run(args)
+    except ValueError as err:  # bad arguments or a bad policy file: one line, no trace
+        print(f"deploy: {err}", file=sys.stderr)
+        return 2
+    except qp.PIQPError as err:
+        print(f"deploy: the MPC's QP failed: {err}", file=sys.stderr)
+        return 3
+    keys = ("robot", "fell", "time_to_fall_s", "mean_vx_body", "mean_vy_body", "mean_yaw_rate",
+            "height_mean", "vel_rmse", "mpc_solve_ms_median", "realtime_factor")
+    print(json.dumps({k: summary[k] for k in keys}, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

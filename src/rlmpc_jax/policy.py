@@ -1,0 +1,118 @@
+"""Exported policies: a `.npz` file and a numpy-only loader for the CPU loop.
+
+File keys:
+  layer_<i>_kernel (in, out), layer_<i>_bias (out,)   the MLP of the policy mean, i = 0..L-1
+  activation      "tanh" (hidden layers); the output is squashed by tanh into [-1, 1]
+  obs_mean, obs_std (OBSERVATION_SIZE,)               observation normaliser
+  action_low, action_high (18,)                       physical bounds of Δα, Δa, Δq
+  obs_layout      observation.layout_description() of the code that trained it
+  task, robot, gait, config_hash, version             provenance (strings)
+"""
+from __future__ import annotations
+
+import dataclasses
+import pathlib
+
+import numpy as np
+
+from rlmpc_jax import __version__, observation
+from rlmpc_jax.controller import ACTION_SIZE, Action
+
+REQUIRED_KEYS = ("activation", "obs_mean", "obs_std", "action_low", "action_high", "obs_layout",
+                 "task", "robot", "gait", "config_hash", "version")
+OBS_CLIP = 50.0
+
+
+class PolicyFileError(ValueError):
+    """An exported policy file does not match what this code expects."""
+
+
+@dataclasses.dataclass(frozen=True)
+class NumpyPolicy:
+    """obs (OBSERVATION_SIZE,) -> normalised action (18,) in [-1, 1], numpy only."""
+
+    kernels: tuple
+    biases: tuple
+    obs_mean: np.ndarray
+    obs_std: np.ndarray
+    action_low: np.ndarray
+    action_high: np.ndarray
+    task: str
+    robot: str
+    gait: str
+
+    def __call__(self, obs) -> np.ndarray:
+        x = np.clip((np.asarray(obs, np.float64) - self.obs_mean) / self.obs_std, -OBS_CLIP, OBS_CLIP)
+        for i, (w, b) in enumerate(zip(self.kernels, self.biases)):
+            x = x @ w + b
+            if i < len(self.kernels) - 1:
+                x = np.tanh(x)
+        return np.tanh(x)
+
+    def to_physical(self, normalised) -> Action:
+        """[-1, 1]^18 -> Action in the task's bounds (linear map)."""
+        a = np.clip(np.asarray(normalised, np.float64), -1.0, 1.0)
+        phys = self.action_low + 0.5 * (a + 1.0) * (self.action_high - self.action_low)
+        return Action(phys[0:3].astype(np.float32), phys[3:6].astype(np.float32),
+                      phys[6:18].astype(np.float32))
+
+
+def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, task, robot, gait,
+             config_hash: str = "") -> None:
+    """Write a policy file (see module docstring)."""
+    arrays = {}
+    for i, (w, b) in enumerate(zip(kernels, biases)):
+        arrays[f"layer_{i}_kernel"] = np.asarray(w, np.float32)
+        arrays[f"layer_{i}_bias"] = np.asarray(b, np.float32)
+    np.savez(path, activation="tanh", obs_mean=np.asarray(obs_mean, np.float32),
+             obs_std=np.asarray(obs_std, np.float32),
+             action_low=np.asarray(action_low, np.float32),
+             action_high=np.asarray(action_high, np.float32),
+             obs_layout=observation.layout_description(), task=task, robot=robot, gait=gait,
+             config_hash=config_hash, version=__version__, **arrays)
+
+
+def load_npz(path) -> NumpyPolicy:
+    """Load and validate a policy file; a mismatch raises PolicyFileError naming it."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise PolicyFileError(f"policy file {str(path)!r} does not exist")
+    with np.load(path, allow_pickle=False) as data:
+        files = set(data.files)
+        missing = [k for k in REQUIRED_KEYS if k not in files]
+        if missing:
+            raise PolicyFileError(f"{path}: missing keys {missing}")
+        layout = str(data["obs_layout"])
+        if layout != observation.layout_description():
+            raise PolicyFileError(f"{path}: observation layout {layout!r} differs from this code's "
+                                  f"{observation.layout_description()!r}")
+        if str(data["activation"]) != "tanh":
+            raise PolicyFileError(f"{path}: activation {str(data['activation'])!r}; supported: tanh")
+        kernels, biases = [], []
+        i = 0
+        while f"layer_{i}_kernel" in files:
+            kernels.append(np.asarray(data[f"layer_{i}_kernel"], np.float64))
+            biases.append(np.asarray(data[f"layer_{i}_bias"], np.float64))
+            i += 1
+        if not kernels:
+            raise PolicyFileError(f"{path}: no layer_0_kernel")
+        expected_in = observation.OBSERVATION_SIZE
+        for j, (w, b) in enumerate(zip(kernels, biases)):
+            if w.ndim != 2 or w.shape[0] != expected_in or b.shape != (w.shape[1],):
+                raise PolicyFileError(f"{path}: layer_{j}_kernel has shape {w.shape} and bias "
+                                      f"{b.shape}; expected ({expected_in}, k) and (k,)")
+            expected_in = w.shape[1]
+        if expected_in != ACTION_SIZE:
+            raise PolicyFileError(f"{path}: last layer has {expected_in} outputs; expected {ACTION_SIZE}")
+        shapes = {"obs_mean": (observation.OBSERVATION_SIZE,), "obs_std": (observation.OBSERVATION_SIZE,),
+                  "action_low": (ACTION_SIZE,), "action_high": (ACTION_SIZE,)}
+        arrays = {}
+        for key, shape in shapes.items():
+            arrays[key] = np.asarray(data[key], np.float64)
+            if arrays[key].shape != shape:
+                raise PolicyFileError(f"{path}: {key} has shape {arrays[key].shape}; expected {shape}")
+        if np.any(arrays["obs_std"] <= 0):
+            raise PolicyFileError(f"{path}: obs_std must be positive")
+        return NumpyPolicy(tuple(kernels), tuple(biases), arrays["obs_mean"], arrays["obs_std"],
+                           arrays["action_low"], arrays["action_high"], str(data["task"]),
+                           str(data["robot"]), str(data["gait"]))
