@@ -1,0 +1,97 @@
+"""The locomotion controller in the CPU loop, against MuJoCo's own contact forces and motion."""
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+
+from rlmpc_jax import controller as ctl
+from rlmpc_jax import deploy, estimator, mpc, robots, scene
+
+
+def run(spec):
+    return deploy.run(deploy.parse_args(spec.split() + ["progress=false"]))
+
+
+@pytest.fixture(scope="module")
+def trot_piqp():
+    return run("robot=a1 gait=trot vx=0.5 ramp_s=0.5 duration=3.0 qp=piqp estimator=truth")
+
+
+def test_stance_forces_reach_the_ground():
+    """Standing: the ground reaction MuJoCo measures at each foot equals the MPC's force."""
+    summary, series = run("robot=go1 gait=stand duration=1.5")
+    assert not summary["fell"]
+    late = series["time"] > 1.0
+    measured = series["contact_forces"][late].mean(0)
+    planned = series["mpc_forces"][late].mean(0)
+    np.testing.assert_allclose(measured, planned, atol=2.0)  # N, every foot and axis
+    weight = robots.get("go1").weight
+    assert measured[:, 2].sum() == pytest.approx(weight, rel=0.02)
+
+
+def test_a1_trots_at_the_commanded_speed(trot_piqp):
+    summary, series = trot_piqp
+    assert not summary["fell"]
+    assert abs(summary["mean_vx_body"] - 0.5) < 0.1
+    assert abs(summary["height_mean"] - summary["nominal_height"]) < 0.03
+    # Diagonal pairs alternate: FR with RL, FL with RR.
+    planned = series["planned_contacts"]
+    np.testing.assert_array_equal(planned[:, 0], planned[:, 3])
+    np.testing.assert_array_equal(planned[:, 1], planned[:, 2])
+    assert np.all(planned[:, 0] != planned[:, 1])
+    # Swing feet lift clear of the ground: the feet leave it (contacts open) in swing phases.
+    actual = series["actual_contacts"][series["time"] > 1.0]
+    swing = planned[series["time"] > 1.0] < 0.5
+    assert actual[swing].mean() < 0.2
+    assert actual[~swing].mean() > 0.8
+
+
+def test_admm_backend_matches_piqp(trot_piqp):
+    piqp_summary, _ = trot_piqp
+    summary, _ = run("robot=a1 gait=trot vx=0.5 ramp_s=0.5 duration=3.0 qp=admm estimator=truth")
+    assert not summary["fell"]
+    assert abs(summary["mean_vx_body"] - piqp_summary["mean_vx_body"]) < 0.05
+
+
+def test_kalman_estimator_keeps_the_robot_up():
+    summary, series = run("robot=a1 gait=trot vx=0.5 ramp_s=0.5 duration=3.0 estimator=kalman")
+    assert not summary["fell"]
+    late = series["time"] > 1.0
+    vel_err = series["estimated_vel"][late] - series["base_vel_world"][late]
+    assert np.sqrt(np.mean(vel_err**2)) < 0.1  # m/s, against ground truth
+    pos_err = series["estimated_pos"][late] - series["base_pos"][late]
+    assert np.abs(pos_err[:, 2]).max() < 0.03
+
+
+def test_controller_vmaps_with_admm():
+    """The controller the MJX env will vmap: batched equals unbatched."""
+    robot = robots.get("a1")
+    config = ctl.ControllerConfig()
+    model = scene.build_model(robot)
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(0)
+    qpos = []
+    for _ in range(3):
+        data.qpos[:3] = [0, 0, robot.nominal_height + rng.uniform(-0.01, 0.01)]
+        data.qpos[3:7] = [1, 0, 0, 0]
+        data.qpos[7:] = robot.nominal_q + rng.uniform(-0.05, 0.05, 12)
+        qpos.append(data.qpos.astype(np.float32).copy())
+    qpos = jnp.asarray(np.stack(qpos))
+    qvel = jnp.zeros((3, 18), jnp.float32)
+    command = mpc.Command(jnp.array([0.5, 0.0]), jnp.array(0.0), jnp.array(robot.nominal_height))
+    solver = ctl.admm_solver()
+
+    def one(qpos, qvel):
+        e = estimator.truth(qpos, qvel)
+        state = ctl.init_state(robot, config, e)
+        state = ctl.mpc_update(robot, config, state, e, command, ctl.Action.zeros(), solver)
+        tau, state = ctl.low_level(robot, config, state, e)
+        return tau, state.forces
+
+    batched_tau, batched_forces = jax.jit(jax.vmap(one))(qpos, qvel)
+    for i in range(3):
+        tau, forces = jax.jit(one)(qpos[i], qvel[i])
+        np.testing.assert_allclose(batched_tau[i], tau, rtol=1e-4, atol=1e-3)
+        np.testing.assert_allclose(batched_forces[i], forces, rtol=1e-4, atol=1e-2)
+    assert float(batched_forces[:, :, 2].sum(-1).mean()) == pytest.approx(robot.weight, rel=0.2)

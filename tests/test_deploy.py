@@ -1,0 +1,98 @@
+"""The deployment CLI: arguments, summary, payload, policy hook."""
+import json
+
+import numpy as np
+import pytest
+
+from rlmpc_jax import controller as ctl
+from rlmpc_jax import deploy, observation, policy
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["robot=spot"], "robot='spot' unknown; allowed: a1, go1, aliengo"),
+    (["vx=fast"], "vx='fast' is not a number"),
+    (["vx=9"], "vx=9 outside the allowed range"),
+    (["payload_offset=1,2"], "payload_offset='1,2' must be x,y,z"),
+    (["estimator=magic"], "estimator='magic' unknown; allowed: truth, kalman"),
+    (["terrain=lava"], "terrain='lava' unknown"),
+    (["speed=1"], "unknown argument 'speed'"),
+    (["policy=weights.pt"], "policy='weights.pt'"),
+])
+def test_bad_arguments_give_one_line(argv, message, capsys):
+    assert deploy.main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err
+
+
+def test_summary_and_log_files(tmp_path):
+    out, log = tmp_path / "s.json", tmp_path / "t.npz"
+    code = deploy.main(["robot=aliengo", "gait=stand", "duration=0.6", "payload_kg=3",
+                        "payload_offset=0.1,0,0.05", f"out={out}", f"log={log}", "progress=false"])
+    assert code == 0
+    summary = json.loads(out.read_text())
+    for key in ("robot", "policy", "duration_s", "fell", "time_to_fall_s", "mean_vx_body",
+                "mean_vy_body", "mean_yaw_rate", "peak_vx_body", "peak_yaw_rate", "distance_m",
+                "vel_rmse", "height_mean", "roll_pitch_rms", "mpc_solve_ms_median",
+                "policy_ms_median", "realtime_factor"):
+        assert key in summary
+    assert not summary["fell"] and summary["duration_s"] == pytest.approx(0.6, abs=2e-3)
+    series = np.load(log)
+    n = len(series["time"])
+    assert series["base_pos"].shape == (n, 3) and series["torques"].shape == (n, 12)
+    assert series["planned_contacts"].shape == (n, 4) and series["contact_forces"].shape == (n, 4, 3)
+
+
+def random_policy(path, scale=0.0, bias=None):
+    rng = np.random.default_rng(0)
+    sizes = (observation.OBSERVATION_SIZE, 256, 32, 256, ctl.ACTION_SIZE)
+    kernels = [rng.normal(0, 0.05, (a, b)) for a, b in zip(sizes[:-1], sizes[1:])]
+    kernels[-1] *= scale
+    biases = [np.zeros(b) for b in sizes[1:]]
+    if bias is not None:
+        biases[-1] = bias
+    bounds = np.concatenate([[2, 10, 2], [4, 2, 3], np.full(12, 0.3)])
+    policy.save_npz(path, kernels, biases, np.zeros(observation.OBSERVATION_SIZE),
+                    np.ones(observation.OBSERVATION_SIZE), -bounds, bounds, "test", "a1", "trot")
+
+
+def test_policy_hook_applies_the_action(tmp_path):
+    """A constant policy asking for Δa_z = +1.5 m/s²: from the same state the MPC pushes m·1.5 N
+    less (first MPC step); in the steady state, which must carry the real weight, the robot
+    settles lower instead."""
+    path = tmp_path / "p.npz"
+    bias = np.zeros(ctl.ACTION_SIZE)
+    bias[5] = np.arctanh(1.5 / 3.0)  # Δa_z bound 3 -> +1.5 m/s²
+    random_policy(path, scale=0.0, bias=bias)
+    base, base_series = deploy.run(deploy.parse_args(["robot=a1", "gait=stand", "duration=1.0",
+                                                      "progress=false"]))
+    summary, series = deploy.run(deploy.parse_args(["robot=a1", "gait=stand", "duration=1.0",
+                                                    f"policy={path}", "progress=false"]))
+    assert summary["policy_ms_median"] > 0.0 and not summary["fell"]
+    drop = base_series["mpc_forces"][0, :, 2].sum() - series["mpc_forces"][0, :, 2].sum()
+    assert drop == pytest.approx(12.453 * 1.5, rel=0.02)
+    late = series["time"] > 0.5
+    assert series["base_pos"][late, 2].mean() < base_series["base_pos"][late, 2].mean() - 0.005
+
+
+def test_policy_file_round_trip_and_rejection(tmp_path):
+    path = tmp_path / "p.npz"
+    random_policy(path, scale=1.0)
+    loaded = policy.load_npz(path)
+    obs = np.random.default_rng(1).normal(size=observation.OBSERVATION_SIZE)
+    with np.load(path) as data:
+        x = obs
+        for i in range(4):
+            x = x @ data[f"layer_{i}_kernel"].astype(np.float64) + data[f"layer_{i}_bias"]
+            x = np.tanh(x)  # hidden tanh, output squashed by tanh
+    np.testing.assert_allclose(loaded(obs), x, atol=1e-6)
+    with np.load(path) as data:
+        contents = dict(data)
+    contents["obs_layout"] = "history=3;newest_first;frame=q:12"
+    np.savez(tmp_path / "bad_layout.npz", **contents)
+    with pytest.raises(policy.PolicyFileError, match="observation layout"):
+        policy.load_npz(tmp_path / "bad_layout.npz")
+    contents["obs_layout"] = observation.layout_description()
+    contents["action_low"] = np.zeros(14)
+    np.savez(tmp_path / "bad_shape.npz", **contents)
+    with pytest.raises(policy.PolicyFileError, match=r"action_low has shape \(14,\)"):
+        policy.load_npz(tmp_path / "bad_shape.npz")
