@@ -1,0 +1,31 @@
+"""Batched MJX environments of the paper's tasks.
+
+    env = envs.make("stairs", robot="a1", admm_iters=20)   # overrides: EnvConfig / TaskConfig fields
+"""
+from __future__ import annotations
+
+import dataclasses
+
+from rlmpc_jax.envs.quadruped_env import EnvConfig, QuadrupedEnv
+from rlmpc_jax.envs.tasks import TASK_NAMES, TASKS, RewardWeights, TaskConfig, get_task
+from rlmpc_jax.robots import ROBOT_NAMES
+
+
+def make(task: str, robot: str = "a1", **overrides) -> QuadrupedEnv:
+    """The environment of `task` on `robot`; keyword overrides go to TaskConfig or EnvConfig."""
+    config = get_task(task)
+    if robot not in ROBOT_NAMES:
+        raise ValueError(f"unknown robot {robot!r}; valid robots: {', '.join(ROBOT_NAMES)}")
+    task_fields = {f.name for f in dataclasses.fields(TaskConfig)}
+    env_fields = {f.name for f in dataclasses.fields(EnvConfig)}
+    unknown = set(overrides) - task_fields - env_fields
+    if unknown:
+        raise ValueError(f"unknown override(s) {sorted(unknown)}; allowed: "
+                         f"{', '.join(sorted(task_fields | env_fields))}")
+    config = dataclasses.replace(config, **{k: v for k, v in overrides.items() if k in task_fields})
+    env_config = EnvConfig(**{k: v for k, v in overrides.items() if k in env_fields})
+    return QuadrupedEnv(config, robot, env_config)
+
+
+__all__ = ["make", "QuadrupedEnv", "EnvConfig", "TaskConfig", "RewardWeights", "TASKS",
+           "TASK_NAMES", "get_task"]

@@ -1,0 +1,108 @@
+"""Training tasks of the paper (SPEC §5) as config dataclasses.
+
+One `TaskConfig` per task; `envs.make(task, robot, **overrides)` builds the environment. Bounds
+of the action are the paper's (Δα rad/s², Δa m/s², Δq rad), in the heading frame.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+COMMAND_MODES = ("uniform", "forward_ramp", "yaw_ramp", "run_steer", "constant")
+
+
+@dataclasses.dataclass(frozen=True)
+class RewardWeights:
+    """R = survival + velocity·(‖v_cmd − v‖ + |ω_cmd − ω|) + energy·Σ|τ q̇| dt
+         + height·(0.02 − |z − z_des|) + orientation·(0.1 − |roll| − |pitch|), per policy step."""
+
+    survival: float = 0.1
+    velocity: float = -0.5
+    energy: float = -0.002
+    height: float = 0.5
+    orientation: float = 0.05
+    termination: float = -20.0
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskConfig:
+    """A training set-up.
+
+    gait: controller gait.  episode_s: episode length (s).
+    alpha_bound, accel_bound (3,), dq_bound: action bounds.
+    command_mode: how commands are drawn (COMMAND_MODES):
+      uniform: vx, vy, yaw rate uniform in their ranges, redrawn every resample_s w.p. resample_prob;
+      forward_ramp: vx rises by ramp_rate m/s per s up to a per-episode maximum in vx_range;
+      yaw_ramp: yaw rate rises by ramp_rate rad/s per s up to a per-episode maximum (random sign);
+      run_steer: accelerate to vx_range[1], then steer at yaw_range[1];
+      constant: vx_range[1], vy_range[1], yaw_range[1].
+    disturbances: the authors' random external forces and moments on the trunk.
+    payload_max_kg: random payload (as a trunk force and moment) up to this mass.
+    terrain: "flat", "stairs" or "blocks"; block/step heights from terrain_height_range.
+    swing_height: controller swing apex (m).
+    sim_dt, solver_iterations, ls_iterations: MJX settings.
+    """
+
+    name: str
+    gait: str = "trot"
+    episode_s: float = 15.0
+    alpha_bound: tuple[float, float, float] = (4.0, 10.0, 2.0)
+    accel_bound: tuple[float, float, float] = (4.0, 2.0, 8.0)
+    dq_bound: float = 0.3
+    command_mode: str = "uniform"
+    vx_range: tuple[float, float] = (-1.0, 1.0)
+    vy_range: tuple[float, float] = (-0.5, 0.5)
+    yaw_range: tuple[float, float] = (-2.0, 2.0)
+    resample_s: float = 1.5
+    resample_prob: float = 0.2
+    ramp_rate: float = 0.67
+    disturbances: bool = False
+    payload_max_kg: float = 0.0
+    terrain: str = "flat"
+    terrain_height_range: tuple[float, float] = (0.08, 0.12)
+    swing_height: float = 0.08
+    reward: RewardWeights = RewardWeights()
+    sim_dt: float = 0.001
+    solver_iterations: int = 2
+    ls_iterations: int = 6
+
+    def __post_init__(self):
+        if self.command_mode not in COMMAND_MODES:
+            raise ValueError(f"command_mode={self.command_mode!r}; allowed: {', '.join(COMMAND_MODES)}")
+        if self.episode_s <= 0:
+            raise ValueError(f"episode_s={self.episode_s} must be > 0")
+
+
+TASKS = {
+    # Flying trot, forward-speed curriculum up to 3.5 m/s (authors: +0.1 m/s every 0.15 s).
+    "running": TaskConfig(
+        name="running", gait="flying_trot", episode_s=15.0, alpha_bound=(2.0, 10.0, 2.0),
+        accel_bound=(4.0, 2.0, 3.0), command_mode="forward_ramp", vx_range=(1.0, 3.5),
+        vy_range=(0.0, 0.0), yaw_range=(0.0, 0.0), ramp_rate=0.67,
+        reward=RewardWeights(survival=0.3, velocity=-0.6, energy=-0.002, height=0.5,
+                             orientation=0.1)),
+    # Yaw-rate commands up to ±7 rad/s, in place and while running.
+    "turning": TaskConfig(
+        name="turning", gait="flying_trot", episode_s=15.0, alpha_bound=(2.0, 10.0, 2.0),
+        accel_bound=(4.0, 2.0, 3.0), command_mode="yaw_ramp", vx_range=(0.0, 0.0),
+        vy_range=(0.0, 0.0), yaw_range=(2.0, 7.0), ramp_rate=2.0,
+        reward=RewardWeights(survival=0.3, velocity=-0.3, energy=-0.002, height=0.5,
+                             orientation=0.1)),
+    # Trot, random velocity commands, external forces and moments, payloads up to 10 kg.
+    "uncertainty": TaskConfig(
+        name="uncertainty", gait="trot", episode_s=15.0, alpha_bound=(4.0, 10.0, 2.0),
+        accel_bound=(4.0, 2.0, 8.0), command_mode="uniform", disturbances=True,
+        payload_max_kg=10.0),
+    # Blind stairs and discrete blocks, forward walking, swing height fixed at 8 cm.
+    "stairs": TaskConfig(
+        name="stairs", gait="trot", episode_s=20.0, alpha_bound=(4.0, 10.0, 2.0),
+        accel_bound=(2.0, 2.0, 2.0), command_mode="constant", vx_range=(0.3, 0.3),
+        vy_range=(0.0, 0.0), yaw_range=(0.0, 0.0), terrain="blocks",
+        terrain_height_range=(0.08, 0.12), swing_height=0.08),
+}
+TASK_NAMES = tuple(TASKS)
+
+
+def get_task(name: str) -> TaskConfig:
+    if name not in TASKS:
+        raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(TASK_NAMES)}")
+    return TASKS[name]
