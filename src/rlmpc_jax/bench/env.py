@@ -1,0 +1,144 @@
+"""Benchmark of the MJX environment: policy and physics steps per second, against the plain MJX
+step of the same model under joint PD (no MPC, no gait), in the same run.
+
+    python -m rlmpc_jax.bench.env [task=uncertainty] [robot=a1] [envs=1024,2048,4096,8192]
+        [steps=10] [repeats=5] [budget_s=400] [out=results/bench]
+
+Each timed call is one jitted `lax.scan` of `steps` env steps (each 30 physics substeps) over a
+vmapped batch; medians over `repeats` calls, compile time apart. Writes
+<out>/env_<device>.json and .md after every measurement.
+"""
+from __future__ import annotations
+
+import json
+import pathlib
+import sys
+import time
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rlmpc_jax import envs
+from rlmpc_jax.bench.qp import device_description
+
+ALLOWED = {"task", "robot", "envs", "steps", "repeats", "budget_s", "out"}
+
+
+def _time(fn, args, repeats):
+    t = time.perf_counter()
+    compiled = jax.jit(fn).lower(*args).compile()
+    compile_s = time.perf_counter() - t
+    out = compiled(*args)
+    jax.block_until_ready(out)
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        out = compiled(*args)
+        jax.block_until_ready(out)
+        times.append(time.perf_counter() - t)
+    return float(np.median(times)), compile_s
+
+
+def main(argv):
+    start = time.perf_counter()
+    args = {}
+    for a in argv:
+        k, _, v = a.partition("=")
+        if k not in ALLOWED or not v:
+            raise SystemExit(f"bad argument {a!r}; allowed keys: {sorted(ALLOWED)}")
+        args[k] = v
+    task = args.get("task", "uncertainty")
+    env = envs.make(task, robot=args.get("robot", "a1"))
+    sizes = [int(n) for n in args.get("envs", "1024,2048,4096,8192").split(",")]
+    steps = int(args.get("steps", 10))
+    repeats = int(args.get("repeats", 5))
+    deadline = start + float(args.get("budget_s", 400))
+    out = pathlib.Path(args.get("out", "results/bench"))
+    out.mkdir(parents=True, exist_ok=True)
+    dev = device_description()
+    substeps = env.controller.substeps
+    robot = env.robot
+    mjx = env._mjx
+    model = env.mjx_model
+    kp, kd = robot.gains.stand_kp, robot.gains.stand_kd
+    q_nominal = jnp.asarray(robot.nominal_q, jnp.float32)
+    limits = jnp.asarray(robot.torque_limits, jnp.float32)
+    result = {"device": dev, "task": task, "robot": robot.name, "substeps": substeps,
+              "sim_dt": env.task.sim_dt, "solver_iterations": env.task.solver_iterations,
+              "ls_iterations": env.task.ls_iterations, "admm_iters": env.env_config.admm_iters,
+              "steps_per_call": steps, "repeats": repeats, "rows": []}
+    print(f"device: {dev['device_kind']}; task {task}, {substeps} substeps of {env.task.sim_dt} s",
+          flush=True)
+
+    def env_rollout(states):
+        def body(s, _):
+            return jax.vmap(env.step)(s, jnp.zeros((s.obs.shape[0], env.action_size))), None
+        states, _ = jax.lax.scan(body, states, None, length=steps)
+        return states.reward
+
+    def plain_rollout(datas):
+        def physics(d, _):
+            tau = jnp.clip(kp * (q_nominal - d.qpos[7:19]) - kd * d.qvel[6:18], -limits, limits)
+            return mjx.step(model, d.replace(ctrl=tau)), None
+
+        def policy_step(d, _):
+            d, _ = jax.lax.scan(physics, d, None, length=substeps)
+            return d, None
+
+        def one(d):
+            d, _ = jax.lax.scan(policy_step, d, None, length=steps)
+            return d.qpos[2]
+        return jax.vmap(one)(datas)
+
+    lines = []
+    for n in sizes:
+        if time.perf_counter() > deadline:
+            result["rows"].append({"envs": n, "skipped": "time budget"})
+            print(f"  {n} envs: skipped (time budget)", flush=True)
+            continue
+        keys = jax.random.split(jax.random.PRNGKey(0), n)
+        states = jax.jit(jax.vmap(env.reset))(keys)
+        t_env, c_env = _time(env_rollout, (states,), repeats)
+        datas = states.pipeline_state
+        t_plain, c_plain = _time(plain_rollout, (datas,), repeats)
+        row = {"envs": n,
+               "env_policy_steps_per_s": n * steps / t_env,
+               "env_physics_steps_per_s": n * steps * substeps / t_env,
+               "env_compile_s": c_env,
+               "plain_policy_steps_per_s": n * steps / t_plain,
+               "plain_physics_steps_per_s": n * steps * substeps / t_plain,
+               "plain_compile_s": c_plain}
+        row["overhead_ratio"] = t_env / t_plain
+        result["rows"].append(row)
+        print(f"  {n:5d} envs: ours {row['env_policy_steps_per_s']:9.0f} policy steps/s "
+              f"({row['env_physics_steps_per_s'] / 1e6:.2f} M physics/s), plain MJX + PD "
+              f"{row['plain_policy_steps_per_s']:9.0f} ({row['plain_physics_steps_per_s'] / 1e6:.2f} M), "
+              f"ratio {row['overhead_ratio']:.2f}; compile {c_env:.0f} s / {c_plain:.0f} s", flush=True)
+        tag = dev["device_kind"].replace(" ", "_").replace("/", "_")
+        (out / f"env_{tag}.json").write_text(json.dumps(result, indent=1))
+        lines = [f"# MJX environment benchmark: {dev['device_kind']}, task {task}, robot {robot.name}",
+                 "",
+                 f"{substeps} substeps of {env.task.sim_dt} s per policy step; MJX solver iterations "
+                 f"{env.task.solver_iterations}, line search {env.task.ls_iterations}; ADMM "
+                 f"{env.env_config.admm_iters} iterations (warm-started); {steps} steps per call, "
+                 f"median of {repeats} calls, compile apart.",
+                 "",
+                 "| envs | ours: policy steps/s | ours: physics steps/s | plain MJX + PD: policy steps/s | "
+                 "plain: physics steps/s | time ratio ours/plain | compile ours / plain (s) |",
+                 "|---|---|---|---|---|---|---|"]
+        for r in result["rows"]:
+            if "skipped" in r:
+                lines.append(f"| {r['envs']} | skipped ({r['skipped']}) | | | | | |")
+                continue
+            lines.append(f"| {r['envs']} | {r['env_policy_steps_per_s']:.0f} | "
+                         f"{r['env_physics_steps_per_s'] / 1e6:.2f} M | {r['plain_policy_steps_per_s']:.0f} | "
+                         f"{r['plain_physics_steps_per_s'] / 1e6:.2f} M | {r['overhead_ratio']:.2f} | "
+                         f"{r['env_compile_s']:.0f} / {r['plain_compile_s']:.0f} |")
+        (out / f"env_{tag}.md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
