@@ -167,8 +167,9 @@ class QuadrupedEnv(Env):
                   + w.height * (0.02 - height_error) + w.orientation * (0.1 - tilt)
                   + w.termination * fallen)
         done = fallen | (info["step"] >= self._episode_steps)
-        metrics = {"vel_error": vel_error, "yaw_rate_error": yaw_error, "energy": energy,
-                   "survival": 1.0 - fallen.astype(jnp.float32), "vx": vel_xy[0]}
+        # Keep keys wrappers added at reset (Brax's episode wrapper adds "reward").
+        metrics = {**state.metrics, "vel_error": vel_error, "yaw_rate_error": yaw_error,
+                   "energy": energy, "survival": 1.0 - fallen.astype(jnp.float32), "vx": vel_xy[0]}
         obs = info["history"].reshape(-1)
         obs = jnp.where(jnp.all(jnp.isfinite(obs)), obs, jnp.zeros_like(obs))
         return state.replace(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32),

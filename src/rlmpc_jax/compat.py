@@ -1,0 +1,30 @@
+"""Compatibility with brax 0.14.2 on current jax, in one place.
+
+brax 0.14.2's PPO calls `jax.device_put_replicated`, which jax removed in 0.10 (brax issue 671).
+`install()` provides it again: the value is stacked along a new leading axis, one slice per
+device, and placed with a `NamedSharding` over those devices, which is what `jax.pmap` expects of
+replicated inputs. Nothing else of jax is changed.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+
+def _device_put_replicated(x, devices):
+    devices = list(devices)
+    mesh = jax.sharding.Mesh(np.array(devices), ("replica",))
+    sharding = jax.sharding.NamedSharding(mesh, jax.sharding.PartitionSpec("replica"))
+
+    def replicate(leaf):
+        stacked = jnp.stack([jnp.asarray(leaf)] * len(devices))
+        return jax.device_put(stacked, sharding)
+
+    return jax.tree_util.tree_map(replicate, x)
+
+
+def install() -> None:
+    """Add the missing jax functions brax uses (idempotent; no-op where jax still has them)."""
+    if not hasattr(jax, "device_put_replicated"):
+        jax.device_put_replicated = _device_put_replicated

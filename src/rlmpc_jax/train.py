@@ -1,0 +1,342 @@
+"""Train the residual policy with Brax PPO on the MJX environment.
+
+    python -m rlmpc_jax.train task=stairs robot=a1 num_envs=2048 total_steps=20000000 seed=0 \
+        out=runs/stairs ppo.learning_rate=3e-4 env.sim_dt=0.002
+    python -m rlmpc_jax.train preset=smoke                 # a few iterations on the CPU
+    python -m rlmpc_jax.train resume=runs/stairs           # continue from the last checkpoint
+
+Configuration (OmegaConf): the structured defaults below, then experiments/train/<task>.yaml,
+then experiments/train/presets/<preset>.yaml, then the command line (dot-list overrides). Unknown
+keys and values of the wrong type are rejected with a message naming them. `env.*` overrides go
+to the task's TaskConfig / EnvConfig (see rlmpc_jax.envs). The resolved config is saved as
+<out>/config.yaml.
+
+A run directory holds: config.yaml, progress.csv, tb/ (TensorBoard), checkpoints/<step>/ (orbax,
+one per evaluation: observation normaliser, policy and value parameters), policy.npz (the latest
+exported policy, refreshed at every evaluation) and state.json (steps done, wall-clock).
+
+Resuming restores the normaliser, policy and value parameters of the last checkpoint and trains
+for the remaining steps. Brax's PPO does not checkpoint the optimiser moments or the environment
+states, so those restart (documented limitation; the learning curve shows a short dip).
+"""
+from __future__ import annotations
+
+import csv
+import dataclasses
+import functools
+import hashlib
+import json
+import pathlib
+import sys
+import time
+from typing import Any, Dict, List
+
+import numpy as np
+
+from rlmpc_jax import ASSETS_DIR
+
+CONFIG_DIR = ASSETS_DIR.parent / "experiments" / "train"
+
+
+@dataclasses.dataclass
+class PPOConfig:
+    """Brax PPO hyper-parameters (authors: lr 1e-4, clip 0.2, λ 0.95, γ 0.99)."""
+
+    learning_rate: float = 1e-4
+    entropy_cost: float = 1e-3
+    discounting: float = 0.99
+    gae_lambda: float = 0.95
+    clipping_epsilon: float = 0.2
+    unroll_length: int = 20
+    batch_size: int = 256
+    num_minibatches: int = 8
+    num_updates_per_batch: int = 4
+    reward_scaling: float = 1.0
+    max_grad_norm: float = 1.0
+    init_noise_std: float = 0.5
+    policy_hidden: List[int] = dataclasses.field(default_factory=lambda: [256, 32, 256])
+    value_hidden: List[int] = dataclasses.field(default_factory=lambda: [256, 256, 256])
+    num_evals: int = 10
+    num_eval_envs: int = 128
+    normalize_observations: bool = True
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    task: str = "uncertainty"
+    robot: str = "a1"
+    num_envs: int = 2048
+    total_steps: int = 20_000_000
+    seed: int = 0
+    out: str = "runs/default"
+    preset: str = ""
+    resume: str = ""
+    compilation_cache: str = ""
+    ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
+    env: Dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+class ConfigError(ValueError):
+    """A bad key or value in the training configuration."""
+
+
+def _yaml(path: pathlib.Path):
+    from omegaconf import OmegaConf
+
+    return OmegaConf.load(path) if path.is_file() else OmegaConf.create({})
+
+
+def load_config(argv: list[str]):
+    """Resolve defaults, task file, preset file and command line into a TrainConfig (DictConfig)."""
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    for item in argv:
+        if "=" not in item:
+            raise ConfigError(f"argument {item!r} is not key=value (e.g. task=stairs ppo.learning_rate=3e-4)")
+    try:
+        cli = OmegaConf.from_dotlist(argv)
+        schema = OmegaConf.structured(TrainConfig)
+        resume = cli.get("resume", "")
+        if resume:
+            saved = pathlib.Path(resume) / "config.yaml"
+            if not saved.is_file():
+                raise ConfigError(f"resume={resume!r}: no config.yaml there (not a run directory)")
+            cfg = OmegaConf.merge(schema, OmegaConf.load(saved), cli)
+            cfg.out = str(pathlib.Path(resume))
+            cfg.resume = str(pathlib.Path(resume))
+            return cfg
+        task = cli.get("task", schema.task)
+        preset = cli.get("preset", "")
+        layers = [schema, _yaml(CONFIG_DIR / f"{task}.yaml")]
+        if preset:
+            preset_file = CONFIG_DIR / "presets" / f"{preset}.yaml"
+            if not preset_file.is_file():
+                names = sorted(p.stem for p in (CONFIG_DIR / "presets").glob("*.yaml"))
+                raise ConfigError(f"preset={preset!r} unknown; allowed: {', '.join(names)}")
+            layers.append(_yaml(preset_file))
+        layers.append(cli)
+        return OmegaConf.merge(*layers)
+    except OmegaConfBaseException as err:
+        key = getattr(err, "full_key", None)
+        first = str(err).splitlines()[0]
+        raise ConfigError(f"config key {key!r}: {first}" if key else first) from None
+
+
+def validate(cfg, device_count: int) -> None:
+    from rlmpc_jax import envs, robots
+
+    if cfg.task not in envs.TASK_NAMES:
+        raise ConfigError(f"task={cfg.task!r} unknown; allowed: {', '.join(envs.TASK_NAMES)}")
+    if cfg.robot not in robots.ROBOT_NAMES:
+        raise ConfigError(f"robot={cfg.robot!r} unknown; allowed: {', '.join(robots.ROBOT_NAMES)}")
+    if cfg.num_envs < 1 or cfg.num_envs % device_count:
+        raise ConfigError(f"num_envs={cfg.num_envs} must be a positive multiple of the device count "
+                          f"({device_count})")
+    p = cfg.ppo
+    if (p.batch_size * p.num_minibatches) % cfg.num_envs:
+        raise ConfigError(f"ppo.batch_size × ppo.num_minibatches = {p.batch_size * p.num_minibatches} "
+                          f"must be a multiple of num_envs={cfg.num_envs} (Brax PPO)")
+    if cfg.total_steps <= 0:
+        raise ConfigError(f"total_steps={cfg.total_steps} must be > 0")
+    if p.num_evals < 2:
+        raise ConfigError(f"ppo.num_evals={p.num_evals} must be >= 2 (checkpoints are written at evaluations)")
+
+
+def config_hash(cfg) -> str:
+    from omegaconf import OmegaConf
+
+    container = OmegaConf.to_container(cfg, resolve=True)
+    for key in ("out", "resume", "preset", "compilation_cache"):
+        container.pop(key, None)
+    return hashlib.sha256(json.dumps(container, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def make_env(cfg):
+    from rlmpc_jax import envs
+
+    try:
+        return envs.make(cfg.task, robot=cfg.robot, **dict(cfg.env))
+    except TypeError as err:
+        raise ConfigError(f"env overrides {dict(cfg.env)}: {err}") from None
+
+
+def network_factory(cfg):
+    import jax
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    return functools.partial(
+        ppo_networks.make_ppo_networks,
+        policy_hidden_layer_sizes=tuple(cfg.ppo.policy_hidden),
+        value_hidden_layer_sizes=tuple(cfg.ppo.value_hidden),
+        activation=jax.nn.tanh,
+        init_noise_std=cfg.ppo.init_noise_std)
+
+
+def export_policy(path, params, env, cfg) -> None:
+    """Write the policy mean network and normaliser of Brax PPO params to a .npz (policy.py)."""
+    from rlmpc_jax import policy as policy_lib
+
+    normalizer, policy_params = params[0], params[1]
+    layers = policy_params["params"]
+    names = sorted(layers, key=lambda k: int(k.split("_")[-1]))
+    kernels = [np.asarray(layers[n]["kernel"]) for n in names]
+    biases = [np.asarray(layers[n]["bias"]) for n in names]
+    action_size = env.action_size
+    # The last layer outputs (loc, scale) of the tanh-normal; the deterministic action is tanh(loc).
+    kernels[-1] = kernels[-1][:, :action_size]
+    biases[-1] = biases[-1][:action_size]
+    if cfg.ppo.normalize_observations:
+        mean, std = np.asarray(normalizer.mean), np.asarray(normalizer.std)
+    else:
+        mean, std = np.zeros(env.observation_size), np.ones(env.observation_size)
+    bounds = env.action_bounds
+    policy_lib.save_npz(path, kernels, biases, mean, std, -bounds, bounds, cfg.task, cfg.robot,
+                        env.task.gait, config_hash(cfg))
+
+
+def latest_checkpoint(run_dir: pathlib.Path):
+    ckpts = sorted((p for p in (run_dir / "checkpoints").glob("*") if p.name.isdigit()),
+                   key=lambda p: int(p.name))
+    return ckpts[-1] if ckpts else None
+
+
+def _fmt_time(seconds: float) -> str:
+    seconds = max(0, int(seconds))
+    h, rem = divmod(seconds, 3600)
+    m, s = divmod(rem, 60)
+    return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
+
+
+def train(cfg) -> dict:
+    """Run (or resume) a training; returns the final state.json contents."""
+    import jax
+    from omegaconf import OmegaConf
+
+    from rlmpc_jax import compat
+
+    compat.install()
+    if cfg.compilation_cache:
+        jax.config.update("jax_compilation_cache_dir", cfg.compilation_cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+    from brax.training.agents.ppo import train as ppo_train
+
+    validate(cfg, device_count=1)  # one device; data-parallel training is a separate issue
+    out = pathlib.Path(cfg.out)
+    out.mkdir(parents=True, exist_ok=True)
+    state_file = out / "state.json"
+    done_steps, wall_before = 0, 0.0
+    restore = None
+    if cfg.resume:
+        state = json.loads(state_file.read_text()) if state_file.is_file() else {}
+        done_steps = int(state.get("steps", 0))
+        wall_before = float(state.get("wall_s", 0.0))
+        restore = latest_checkpoint(out)
+        if restore is None:
+            raise ConfigError(f"resume={cfg.resume!r}: no checkpoint under {out / 'checkpoints'}")
+        done_steps = max(done_steps, int(restore.name))
+    else:
+        (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+    remaining = int(cfg.total_steps) - done_steps
+    if remaining <= 0:
+        print(f"[train] {out}: {done_steps} of {cfg.total_steps} steps already done; nothing to do")
+        return json.loads(state_file.read_text())
+
+    env = make_env(cfg)
+    eval_env = make_env(cfg)
+    episode_length = int(round(env.task.episode_s / env.controller.mpc.dt))
+    csv_path = out / "progress.csv"
+    new_csv = not csv_path.is_file()
+    csv_file = csv_path.open("a", newline="")
+    writer = csv.writer(csv_file)
+    if new_csv:
+        writer.writerow(["step", "wall_s", "steps_per_s", "eval_reward", "eval_reward_std",
+                         "eval_vel_error", "eval_survival"])
+    try:
+        from tensorboardX import SummaryWriter
+
+        tb = SummaryWriter(str(out / "tb"))
+    except ImportError:  # TensorBoard logging is optional
+        tb = None
+
+    start = time.perf_counter()
+    last = {"step": 0, "time": start}
+    offset = 0 if restore is None else done_steps
+    print(f"[train] task {cfg.task}, robot {cfg.robot}, {cfg.num_envs} envs, "
+          f"{remaining} steps to go (of {cfg.total_steps}), out {out}", flush=True)
+
+    def progress(step, metrics):
+        now = time.perf_counter()
+        global_step = offset + int(step)
+        rate = (step - last["step"]) / max(now - last["time"], 1e-9) if step else 0.0
+        overall = step / max(now - start, 1e-9)
+        eta = (cfg.total_steps - global_step) / overall if step and overall > 0 else float("nan")
+        reward = float(metrics.get("eval/episode_reward", np.nan))
+        reward_std = float(metrics.get("eval/episode_reward_std", np.nan))
+        vel_error = float(metrics.get("eval/episode_vel_error", np.nan)) / episode_length
+        survival = float(metrics.get("eval/episode_survival", np.nan)) / episode_length
+        wall = wall_before + now - start
+        print(f"[train] step {global_step:>11,d}/{cfg.total_steps:,d} "
+              f"({100.0 * global_step / cfg.total_steps:5.1f}%)  steps/s {rate:9.0f}  "
+              f"eval reward {reward:8.2f} ± {reward_std:6.2f}  vel err {vel_error:.3f} m/s  "
+              f"survival {survival:.2f}  ETA {_fmt_time(eta) if np.isfinite(eta) else '-'}",
+              flush=True)
+        writer.writerow([global_step, f"{wall:.1f}", f"{rate:.1f}", reward, reward_std,
+                         vel_error, survival])
+        csv_file.flush()
+        if tb is not None:
+            for name, value in (("eval/episode_reward", reward), ("eval/vel_error", vel_error),
+                                ("eval/survival", survival), ("train/steps_per_s", rate)):
+                tb.add_scalar(name, value, global_step)
+            tb.flush()
+        state_file.write_text(json.dumps({"steps": global_step, "wall_s": wall,
+                                          "total_steps": int(cfg.total_steps),
+                                          "device": jax.devices()[0].device_kind}))
+        last.update(step=step, time=now)
+
+    from brax.training import checkpoint as brax_checkpoint
+
+    ckpt_config = brax_checkpoint.network_config(
+        observation_size=env.observation_size, action_size=env.action_size,
+        normalize_observations=cfg.ppo.normalize_observations, network_factory=network_factory(cfg))
+
+    def on_params(step, make_policy, params):
+        # Checkpoint under the run's global step (Brax's own saving counts from 0 after a resume).
+        brax_checkpoint.save(str((out / "checkpoints").resolve()), offset + int(step), params,
+                             ckpt_config)
+        export_policy(out / "policy.npz", params, env, cfg)
+
+    p = cfg.ppo
+    _, params, _ = ppo_train.train(
+        environment=env, eval_env=eval_env, num_timesteps=remaining, num_envs=cfg.num_envs,
+        episode_length=episode_length, learning_rate=p.learning_rate, entropy_cost=p.entropy_cost,
+        discounting=p.discounting, gae_lambda=p.gae_lambda, clipping_epsilon=p.clipping_epsilon,
+        unroll_length=p.unroll_length, batch_size=p.batch_size, num_minibatches=p.num_minibatches,
+        num_updates_per_batch=p.num_updates_per_batch, reward_scaling=p.reward_scaling,
+        max_grad_norm=p.max_grad_norm, normalize_observations=p.normalize_observations,
+        num_evals=p.num_evals, num_eval_envs=p.num_eval_envs, seed=int(cfg.seed) + offset,
+        network_factory=network_factory(cfg), progress_fn=progress, policy_params_fn=on_params,
+        max_devices_per_host=1,
+        restore_checkpoint_path=str(restore.resolve()) if restore is not None else None)
+    export_policy(out / "policy.npz", params, env, cfg)
+    csv_file.close()
+    if tb is not None:
+        tb.close()
+    return json.loads(state_file.read_text())
+
+
+def main(argv) -> int:
+    try:
+        cfg = load_config(argv)
+        train(cfg)
+    except ConfigError as err:
+        print(f"train: {err}", file=sys.stderr)
+        return 2
+    except ValueError as err:  # e.g. an env override the task does not have
+        print(f"train: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))

@@ -1,0 +1,74 @@
+"""The main job on the CPU: the smoke preset trains, checkpoints, resumes, exports, deploys."""
+import json
+import shutil
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rlmpc_jax import deploy, observation, policy, train
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "smoke"
+    cache = tmp_path_factory.mktemp("jaxcache")
+    assert train.main(["preset=smoke", f"out={out}", f"compilation_cache={cache}"]) == 0
+    first_policy = out.parent / "first_policy.npz"
+    shutil.copy(out / "policy.npz", first_policy)
+    assert train.main([f"resume={out}", "total_steps=800"]) == 0
+    return out, first_policy
+
+
+def test_run_directory(smoke_run):
+    out, _ = smoke_run
+    for name in ("config.yaml", "progress.csv", "state.json", "policy.npz"):
+        assert (out / name).is_file(), name
+    state = json.loads((out / "state.json").read_text())
+    assert state["steps"] == 800
+    rows = (out / "progress.csv").read_text().strip().splitlines()
+    steps = [int(r.split(",")[0]) for r in rows[1:]]
+    assert steps[0] == 0 and steps[-1] == 800 and 400 in steps
+    # One checkpoint per evaluation, named by the global step (the resume continues at 400).
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
+        "000000000000", "000000000400", "000000000800"]
+    assert any((out / "tb").iterdir())
+
+
+def test_checkpoint_export_and_numpy_inference_match_jax(smoke_run):
+    """The checkpoint the resume started from is the first run's policy; the numpy loader gives
+    Brax's deterministic JAX inference to 1e-5."""
+    from brax.training import checkpoint as brax_checkpoint
+    from brax.training.agents.ppo import networks as ppo_networks
+    from brax.training.acme import running_statistics
+
+    out, first_policy = smoke_run
+    cfg = train.load_config([f"resume={out}"])
+    params = brax_checkpoint.load(str(out / "checkpoints" / "000000000400"))
+    networks = train.network_factory(cfg)(
+        observation.OBSERVATION_SIZE, 18,
+        preprocess_observations_fn=running_statistics.normalize)
+    jax_policy = ppo_networks.make_inference_fn(networks)(tuple(params[:2]), deterministic=True)
+    numpy_policy = policy.load_npz(first_policy)
+    obs = np.random.default_rng(0).normal(size=(16, observation.OBSERVATION_SIZE)).astype(np.float32)
+    jax_actions, _ = jax_policy(jnp.asarray(obs), jax.random.PRNGKey(0))
+    np.testing.assert_allclose(numpy_policy(obs), np.asarray(jax_actions), atol=1e-5)
+    assert numpy_policy.task == "uncertainty" and numpy_policy.robot == "a1"
+
+
+def test_exported_policy_runs_in_the_deployment_loop(smoke_run):
+    out, _ = smoke_run
+    summary, _ = deploy.run(deploy.parse_args(
+        ["robot=a1", f"policy={out / 'policy.npz'}", "vx=0.3", "duration=2", "progress=false"]))
+    assert summary["policy_ms_median"] > 0.0
+    assert summary["duration_s"] > 0.5
+
+
+def test_bad_config_is_rejected(capsys):
+    assert train.main(["ppo.learnin_rate=1e-3"]) == 2
+    assert "ppo.learnin_rate" in capsys.readouterr().err
+    assert train.main(["num_envs=6"]) == 2
+    assert "multiple of num_envs=6" in capsys.readouterr().err
+    assert train.main(["env.speed=3"]) == 2
+    assert "speed" in capsys.readouterr().err
