@@ -68,3 +68,70 @@ def test_fall_terminates_with_penalty(trot_env):
     out = step(state.replace(pipeline_state=tipped), jnp.zeros(env.action_size))
     assert float(out.done) == 1.0
     assert float(out.reward) < -10.0
+
+
+def _run(step, state, n, action_size):
+    def body(s, _):
+        s = step(s, jnp.zeros(action_size))
+        return s, (s.pipeline_state.qvel[:3], s.info["ctrl"].forces[:, 2].sum(), s.done)
+    return jax.lax.scan(body, state, None, length=n)
+
+
+def test_payload_and_disturbance_change_the_dynamics(trot_env):
+    """A 10 kg payload makes the MPC push about 98 N harder; a 20 N side push moves the robot
+    sideways; neither is seen by the controller directly."""
+    env, reset, step = trot_env
+    state = reset(jax.random.PRNGKey(2))
+    loaded = state.replace(info={**state.info, "payload_force": jnp.array([0.0, 0.0, -98.1]),
+                                 "payload_offset": jnp.zeros(3)})
+    pushed = state.replace(info={**state.info,
+                                 "disturbance": jnp.array([0.0, 20.0, 0.0, 0.0, 0.0, 0.0])})
+    n = 80
+    _, (vel_free, fz_free, done_free) = _run(step, state, n, env.action_size)
+    _, (vel_load, fz_load, done_load) = _run(step, loaded, n, env.action_size)
+    _, (vel_push, _, done_push) = _run(step, pushed, n, env.action_size)
+    assert not (np.asarray(done_free).any() or np.asarray(done_load).any() or np.asarray(done_push).any())
+    settled = slice(n - 30, n)  # the last 0.9 s, after the robot has sagged and recovered
+    extra = float(np.mean(np.asarray(fz_load)[settled]) - np.mean(np.asarray(fz_free)[settled]))
+    assert extra == pytest.approx(98.1, rel=0.2)
+    # The push is held: the robot drifts left (+y) against the MPC's position hold.
+    drift = float(np.mean(np.asarray(vel_push)[:, 1]) - np.mean(np.asarray(vel_free)[:, 1]))
+    assert drift > 0.02
+
+
+def test_auto_reset_under_jit_vmap(trot_env):
+    """The training wrappers: vmapped, jitted, an episode ends and the whole env state restarts
+    (controller state and episode counter included, not only the MJX data)."""
+    env, _, _ = trot_env
+    wrapped = envs.wrap_for_training(env, episode_length=4, action_repeat=1)
+    reset = jax.jit(wrapped.reset)
+    step = jax.jit(wrapped.step)
+    state = reset(jax.random.split(jax.random.PRNGKey(0), 2))
+    steps = []
+    for _ in range(6):
+        state = step(state, jnp.zeros((2, env.action_size)))
+        steps.append(np.asarray(state.info["step"]))
+        assert np.all(np.isfinite(np.asarray(state.obs)))
+    steps = np.stack(steps)
+    # The episode counter runs 1, 2, 3, 4 = the episode length: truncated, reset to 0, then 1, 2.
+    assert steps[:, 0].tolist() == [1, 2, 3, 0, 1, 2]
+    assert np.asarray(state.info["truncation"]).shape == (2,)
+    phase = np.asarray(state.info["ctrl"].phase)
+    assert np.allclose(phase, 2 * 0.03 / 0.3, atol=1e-4)  # the gait phase restarted too
+
+
+def test_terrain_boxes_collide_with_feet_in_mjx():
+    from mujoco import mjx
+
+    env = envs.make("stairs")
+    model = env.mj_model
+    box = model.geom("terrain_0").id
+    top = model.geom_pos[box, 2] + model.geom_size[box, 2]
+    qpos = np.array(model.qpos0, np.float32)
+    qpos[:2] = model.geom_pos[box, :2] - env.robot.nominal_feet[0, :2]  # FR foot over the block
+    qpos[7:] = env.robot.nominal_q
+    qpos[2] = top + env.robot.nominal_height - 0.01  # feet 1 cm below the block's top
+    data = mjx.forward(env.mjx_model, mjx.make_data(env.mjx_model).replace(qpos=jnp.asarray(qpos)))
+    contacts = np.asarray(env._foot_contacts(data))
+    assert contacts[0] == 1.0  # the FR foot is in the block
+    assert contacts[1:].sum() <= 1.0 + 1e-6  # the others hang in the air (or over another block)

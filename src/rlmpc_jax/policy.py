@@ -20,7 +20,6 @@ from rlmpc_jax.controller import ACTION_SIZE, Action
 
 REQUIRED_KEYS = ("activation", "obs_mean", "obs_std", "action_low", "action_high", "obs_layout",
                  "task", "robot", "gait", "config_hash", "version")
-OBS_CLIP = 50.0
 
 
 class PolicyFileError(ValueError):
@@ -42,7 +41,8 @@ class NumpyPolicy:
     gait: str
 
     def __call__(self, obs) -> np.ndarray:
-        x = np.clip((np.asarray(obs, np.float64) - self.obs_mean) / self.obs_std, -OBS_CLIP, OBS_CLIP)
+        # Brax's running_statistics.normalize, unclipped (PPO trains with it so).
+        x = (np.asarray(obs, np.float64) - self.obs_mean) / self.obs_std
         for i, (w, b) in enumerate(zip(self.kernels, self.biases)):
             x = x @ w + b
             if i < len(self.kernels) - 1:

@@ -195,6 +195,12 @@ def export_policy(path, params, env, cfg) -> None:
                         env.task.gait, config_hash(cfg))
 
 
+def envs_wrap_for_training():
+    from rlmpc_jax.envs import wrap_for_training
+
+    return wrap_for_training
+
+
 def latest_checkpoint(run_dir: pathlib.Path):
     ckpts = sorted((p for p in (run_dir / "checkpoints").glob("*") if p.name.isdigit()),
                    key=lambda p: int(p.name))
@@ -316,7 +322,7 @@ def train(cfg) -> dict:
         max_grad_norm=p.max_grad_norm, normalize_observations=p.normalize_observations,
         num_evals=p.num_evals, num_eval_envs=p.num_eval_envs, seed=int(cfg.seed) + offset,
         network_factory=network_factory(cfg), progress_fn=progress, policy_params_fn=on_params,
-        max_devices_per_host=1,
+        max_devices_per_host=1, wrap_env_fn=envs_wrap_for_training(),
         restore_checkpoint_path=str(restore.resolve()) if restore is not None else None)
     export_policy(out / "policy.npz", params, env, cfg)
     csv_file.close()

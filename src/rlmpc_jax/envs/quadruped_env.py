@@ -22,6 +22,11 @@ from rlmpc_jax import estimator, mpc, observation, qp, robots, scene
 from rlmpc_jax.envs.tasks import TaskConfig
 
 
+# The keys of State.info that belong to one episode (reset by envs.wrappers.AutoResetWrapper).
+EPISODE_INFO_KEYS = ("ctrl", "command", "command_target", "disturbance", "payload_force",
+                     "payload_offset", "last_action", "history", "step")
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """Environment parameters beyond the task: admm_iters (warm-started, per MPC step),

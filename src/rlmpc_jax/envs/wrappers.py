@@ -1,0 +1,57 @@
+"""Training wrappers: Brax's episode and vmap wrappers with an auto-reset that resets everything.
+
+Brax's `AutoResetWrapper` restores only `pipeline_state` and `obs` of a finished episode (to the
+episode's first state). Our environment keeps the controller state, command, payload, disturbance
+and observation history in `State.info`; left alone they would leak from one episode into the
+next. `AutoResetWrapper` here resets a finished environment with a *fresh* `reset` (new command,
+payload, reset noise) and replaces the pipeline state, the observation and the environment's own
+info keys; Brax's bookkeeping keys (steps, truncation, episode metrics) are left to Brax.
+
+Pass `wrap_for_training` to `brax.training.agents.ppo.train(..., wrap_env_fn=...)`.
+"""
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import Wrapper
+from brax.envs.wrappers import training as brax_training
+
+from rlmpc_jax.envs.quadruped_env import EPISODE_INFO_KEYS
+
+
+class AutoResetWrapper(Wrapper):
+    """Resets done environments (batched states) with fresh randomisation."""
+
+    def reset(self, rng: jax.Array):
+        return self.env.reset(rng)
+
+    def step(self, state, action):
+        if "steps" in state.info:
+            steps = jnp.where(state.done, jnp.zeros_like(state.info["steps"]), state.info["steps"])
+            state.info.update(steps=steps)
+        state = state.replace(done=jnp.zeros_like(state.done))
+        state = self.env.step(state, action)
+        keys = jax.vmap(lambda k: jax.random.split(k)[1])(state.info["rng"])
+        fresh = self.env.reset(keys)
+
+        def where_done(new, old):
+            done = state.done.reshape(state.done.shape + (1,) * (old.ndim - state.done.ndim))
+            return jnp.where(done > 0, new, old)
+
+        info = dict(state.info)
+        for key in EPISODE_INFO_KEYS:
+            info[key] = jax.tree_util.tree_map(where_done, fresh.info[key], state.info[key])
+        pipeline_state = jax.tree_util.tree_map(where_done, fresh.pipeline_state, state.pipeline_state)
+        obs = where_done(fresh.obs, state.obs)
+        return state.replace(pipeline_state=pipeline_state, obs=obs, info=info)
+
+
+def wrap_for_training(env, episode_length: int = 1000, action_repeat: int = 1,
+                      randomization_fn=None):
+    """EpisodeWrapper -> VmapWrapper (or domain randomisation) -> our AutoResetWrapper."""
+    env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
+    if randomization_fn is None:
+        env = brax_training.VmapWrapper(env)
+    else:
+        env = brax_training.DomainRandomizationVmapWrapper(env, randomization_fn)
+    return AutoResetWrapper(env)
