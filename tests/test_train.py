@@ -72,3 +72,28 @@ def test_bad_config_is_rejected(capsys):
     assert "multiple of num_envs=6" in capsys.readouterr().err
     assert train.main(["env.speed=3"]) == 2
     assert "speed" in capsys.readouterr().err
+
+
+def test_two_device_data_parallel_training(smoke_run, tmp_path):
+    """devices=2 on two forced host devices: Brax's multi-device PPO over our env. Same initial
+    policy (step-0 evaluation identical to the one-device run), same shapes, finite results."""
+    import os
+    import subprocess
+    import sys
+
+    out_one, _ = smoke_run
+    out_two = tmp_path / "two"
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-m", "rlmpc_jax.train", "preset=smoke", "devices=2",
+                           f"out={out_two}"], env=env, capture_output=True, text=True, timeout=1500)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    rows_one = (out_one / "progress.csv").read_text().splitlines()[1:]
+    rows_two = (out_two / "progress.csv").read_text().splitlines()[1:]
+    first_one = [float(v) for v in rows_one[0].split(",")[3:]]
+    first_two = [float(v) for v in rows_two[0].split(",")[3:]]
+    np.testing.assert_allclose(first_two, first_one, rtol=1e-4, atol=1e-4)
+    last_two = [float(v) for v in rows_two[-1].split(",")[3:]]
+    assert np.all(np.isfinite(last_two)) and int(rows_two[-1].split(",")[0]) == 400
+    one, two = policy.load_npz(out_one / "policy.npz"), policy.load_npz(out_two / "policy.npz")
+    assert [k.shape for k in one.kernels] == [k.shape for k in two.kernels]
+    assert train.main(["preset=smoke", "devices=3"]) == 2  # this process has one device

@@ -4,6 +4,9 @@
         out=runs/stairs ppo.learning_rate=3e-4 env.sim_dt=0.002
     python -m rlmpc_jax.train preset=smoke                 # a few iterations on the CPU
     python -m rlmpc_jax.train resume=runs/stairs           # continue from the last checkpoint
+    python -m rlmpc_jax.train task=running devices=all     # data-parallel over the local GPUs
+    # several hosts: one process per host, the same command with
+    #   coordinator=<host0:port> num_processes=<N> process_id=<0..N-1>
 
 Configuration (OmegaConf): the structured defaults below, then experiments/train/<task>.yaml,
 then experiments/train/presets/<preset>.yaml, then the command line (dot-list overrides). Unknown
@@ -72,6 +75,10 @@ class TrainConfig:
     preset: str = ""
     resume: str = ""
     compilation_cache: str = ""
+    devices: str = "1"
+    coordinator: str = ""
+    num_processes: int = 1
+    process_id: int = 0
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     env: Dict[str, Any] = dataclasses.field(default_factory=dict)
 
@@ -123,6 +130,34 @@ def load_config(argv: list[str]):
         raise ConfigError(f"config key {key!r}: {first}" if key else first) from None
 
 
+def resolve_devices(cfg) -> int:
+    """Local devices to train on: devices=all or a number (at most the local device count)."""
+    import jax
+
+    available = jax.local_device_count()
+    if str(cfg.devices) == "all":
+        return available
+    try:
+        count = int(cfg.devices)
+    except ValueError:
+        raise ConfigError(f"devices={cfg.devices!r}; allowed: all or 1..{available}") from None
+    if not 1 <= count <= available:
+        raise ConfigError(f"devices={count} outside 1..{available} (local {jax.devices()[0].platform} devices)")
+    return count
+
+
+def init_distributed(cfg) -> None:
+    """Multi-host training: one process per host, all started with the same coordinator."""
+    if cfg.num_processes <= 1:
+        return
+    import jax
+
+    if not cfg.coordinator:
+        raise ConfigError("num_processes > 1 needs coordinator=<host:port> of process 0")
+    jax.distributed.initialize(coordinator_address=cfg.coordinator,
+                               num_processes=int(cfg.num_processes), process_id=int(cfg.process_id))
+
+
 def validate(cfg, device_count: int) -> None:
     from rlmpc_jax import envs, robots
 
@@ -133,6 +168,9 @@ def validate(cfg, device_count: int) -> None:
     if cfg.num_envs < 1 or cfg.num_envs % device_count:
         raise ConfigError(f"num_envs={cfg.num_envs} must be a positive multiple of the device count "
                           f"({device_count})")
+    if (cfg.ppo.batch_size % device_count) or (cfg.ppo.num_eval_envs % device_count):
+        raise ConfigError(f"ppo.batch_size={cfg.ppo.batch_size} and ppo.num_eval_envs="
+                          f"{cfg.ppo.num_eval_envs} must be multiples of the device count ({device_count})")
     p = cfg.ppo
     if (p.batch_size * p.num_minibatches) % cfg.num_envs:
         raise ConfigError(f"ppo.batch_size × ppo.num_minibatches = {p.batch_size * p.num_minibatches} "
@@ -147,7 +185,8 @@ def config_hash(cfg) -> str:
     from omegaconf import OmegaConf
 
     container = OmegaConf.to_container(cfg, resolve=True)
-    for key in ("out", "resume", "preset", "compilation_cache"):
+    for key in ("out", "resume", "preset", "compilation_cache", "devices", "coordinator",
+                "num_processes", "process_id"):
         container.pop(key, None)
     return hashlib.sha256(json.dumps(container, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -227,7 +266,9 @@ def train(cfg) -> dict:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
     from brax.training.agents.ppo import train as ppo_train
 
-    validate(cfg, device_count=1)  # one device; data-parallel training is a separate issue
+    init_distributed(cfg)
+    device_count = resolve_devices(cfg)
+    validate(cfg, device_count * max(int(cfg.num_processes), 1))
     out = pathlib.Path(cfg.out)
     out.mkdir(parents=True, exist_ok=True)
     state_file = out / "state.json"
@@ -322,7 +363,7 @@ def train(cfg) -> dict:
         max_grad_norm=p.max_grad_norm, normalize_observations=p.normalize_observations,
         num_evals=p.num_evals, num_eval_envs=p.num_eval_envs, seed=int(cfg.seed) + offset,
         network_factory=network_factory(cfg), progress_fn=progress, policy_params_fn=on_params,
-        max_devices_per_host=1, wrap_env_fn=envs_wrap_for_training(),
+        max_devices_per_host=device_count, wrap_env_fn=envs_wrap_for_training(),
         restore_checkpoint_path=str(restore.resolve()) if restore is not None else None)
     export_policy(out / "policy.npz", params, env, cfg)
     csv_file.close()
