@@ -132,8 +132,18 @@ def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, se
     feet_rel_world = feet_trunk @ rot.T
     foot_vel_trunk = kinematics.foot_velocities(robot, sensors.q, sensors.qd)
     omega_body = sensors.gyro
-    # A foot that does not slip: 0 = v + R(ω_b × r_b + J q̇)  ->  v = −R(ω_b × r_b + J q̇).
-    vel_from_feet = -(jnp.cross(omega_body, feet_trunk) + foot_vel_trunk) @ rot.T  # (4, 3)
+    # A stance foot rolls without slipping: its contact point is still, so the sphere's centre
+    # moves at ω_calf × (r ẑ). With the kinematic centre velocity v + R(ω_b × r_b + J q̇):
+    #   v = ω_calf × (r ẑ) − R(ω_b × r_b + J q̇).
+    # (Leaving out the rolling term biases v by about ω_leg · r: 5-10 % at a trot.)
+    q_legs, qd_legs = sensors.q.reshape(4, 3), sensors.qd.reshape(4, 3)
+    c0, s0 = jnp.cos(q_legs[:, 0]), jnp.sin(q_legs[:, 0])
+    pitch_axis = jnp.stack([jnp.zeros_like(c0), c0, s0], axis=-1)  # Rx(q_hip) ŷ, trunk frame
+    omega_calf_trunk = (omega_body[None, :] + qd_legs[:, 0:1] * jnp.array([1.0, 0.0, 0.0], dtype)
+                        + (qd_legs[:, 1:2] + qd_legs[:, 2:3]) * pitch_axis)
+    omega_calf_world = omega_calf_trunk @ rot.T
+    rolling = jnp.cross(omega_calf_world, jnp.array([0.0, 0.0, robot.foot_radius], dtype))
+    vel_from_feet = rolling - (jnp.cross(omega_body, feet_trunk) + foot_vel_trunk) @ rot.T  # (4, 3)
 
     rows, values, noise = [], [], []
     for leg in range(4):
