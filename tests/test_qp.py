@@ -20,11 +20,7 @@ def mpc_qps(request):
     """Batched float64 / float32 MPC QPs of one robot and their PIQP solutions."""
     robot = robots.get(request.param)
     samples = problems.sample(robot, CONFIG, PER_ROBOT, seed=7)
-    build = problems.build_batch_fn(robot, CONFIG)
-    with jax.enable_x64(True):
-        qp64 = build(*[jnp.asarray(a, jnp.float64) for a in samples])
-        qp64 = qp.DenseQP(*[np.asarray(a) for a in qp64])
-    qp32 = build(*[jnp.asarray(a, jnp.float32) for a in samples])
+    qp64, qp32 = problems.build_float64_and_float32(problems.build_batch_fn(robot, CONFIG), samples)
     reference = qp.solve_piqp_batch(qp64)
     return robot, samples, qp64, qp32, reference
 
@@ -66,10 +62,8 @@ def test_warm_start_on_a_slowly_changing_problem():
     )
     build = problems.build_batch_fn(robot, CONFIG)
     first = build(*[jnp.asarray(a, jnp.float32) for a in samples])
-    second = build(*[jnp.asarray(a, jnp.float32) for a in drift])
-    with jax.enable_x64(True):
-        ref = qp.solve_piqp_batch(qp.DenseQP(*[np.asarray(a, np.float64) for a in
-                                               build(*[jnp.asarray(a, jnp.float64) for a in drift])]))
+    second64, second = problems.build_float64_and_float32(build, drift)
+    ref = qp.solve_piqp_batch(second64)
     solve = jax.jit(qp.solve_admm, static_argnames="iters")
     _, info = solve(first)
     errors = {}

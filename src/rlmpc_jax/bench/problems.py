@@ -101,3 +101,18 @@ def build_batch_fn(robot, config):
         return mpc.build_qp(robot, config, state, command, feet, plan, d_alpha, d_accel)
 
     return jax.jit(jax.vmap(one))
+
+
+def build_float64_and_float32(build, samples: MPCSample):
+    """The same problems built twice: float64 (numpy arrays, for PIQP) and float32 (JAX arrays, as
+    the GPU builds them). `build` is a `build_batch_fn`. Returns (qp64, qp32)."""
+    import jax
+    import jax.numpy as jnp
+
+    from rlmpc_jax.qp import DenseQP
+
+    with jax.enable_x64(True):
+        qp64 = build(*[jnp.asarray(a, jnp.float64) for a in samples])
+        qp64 = DenseQP(*[np.asarray(a) for a in qp64])
+    qp32 = build(*[jnp.asarray(a, jnp.float32) for a in samples])
+    return qp64, qp32

@@ -54,10 +54,7 @@ def accuracy(robot, config, settings, count, seed=0):
     """ADMM (float32, on the device) against PIQP (float64, CPU) on the same QPs."""
     samples = problems.sample(robot, config, count, seed=seed)
     build = problems.build_batch_fn(robot, config)
-    with jax.enable_x64(True):
-        qp64 = build(*[jnp.asarray(a, jnp.float64) for a in samples])
-        qp64 = qp.DenseQP(*[np.asarray(a) for a in qp64])
-    qp32 = build(*[jnp.asarray(a, jnp.float32) for a in samples])
+    qp64, qp32 = problems.build_float64_and_float32(build, samples)
     reference = qp.solve_piqp_batch(qp64)
     x, info = jax.jit(lambda q: qp.solve_admm(q, settings=settings))(qp32)
     x = np.asarray(x, np.float64)
@@ -66,11 +63,8 @@ def accuracy(robot, config, settings, count, seed=0):
     # Warm start: the same robots 2 ms later (slowly changing problems).
     drift = samples._replace(pos=samples.pos + samples.vel * 0.002, vel=samples.vel + 0.02,
                              omega=samples.omega + 0.02)
-    with jax.enable_x64(True):
-        qp64b = build(*[jnp.asarray(a, jnp.float64) for a in drift])
-        qp64b = qp.DenseQP(*[np.asarray(a) for a in qp64b])
+    qp64b, qp32b = problems.build_float64_and_float32(build, drift)
     ref_b = qp.solve_piqp_batch(qp64b)
-    qp32b = build(*[jnp.asarray(a, jnp.float32) for a in drift])
     warm = {}
     for iters in sorted({10, 20, settings.iters}):
         s = dataclasses.replace(settings, iters=iters)

@@ -247,13 +247,15 @@ class QuadrupedEnv(Env):
         if not self.task.disturbances:
             return current
         period = max(1, int(round(0.3 / self.controller.mpc.dt)))
-        ks = jax.random.split(rng, 6)
+        ks = jax.random.split(rng, 8)
         fz = jnp.where(jax.random.bernoulli(ks[0], 0.3), 0.0, -80.0 * jax.random.uniform(ks[1]))
         fxy = jax.random.uniform(ks[2], (2,), minval=-20.0, maxval=20.0)
-        tx = fz * jax.random.uniform(ks[3], minval=-0.1, maxval=0.1) + jax.random.uniform(ks[4], minval=-2, maxval=2)
-        ty = fz * jax.random.uniform(ks[5], minval=-0.1, maxval=0.1) + jax.random.uniform(ks[4], minval=-3, maxval=3)
+        tx = (fz * jax.random.uniform(ks[3], minval=-0.1, maxval=0.1)
+              + jax.random.uniform(ks[4], minval=-2.0, maxval=2.0))
+        ty = (fz * jax.random.uniform(ks[5], minval=-0.1, maxval=0.1)
+              + jax.random.uniform(ks[6], minval=-3.0, maxval=3.0))
         fresh = jnp.array([fxy[0], fxy[1], fz, tx, ty, 0.0], jnp.float32)
-        redraw = ((info["step"] + 1) % period == 0) & jax.random.bernoulli(ks[0], 0.5)
+        redraw = ((info["step"] + 1) % period == 0) & jax.random.bernoulli(ks[7], 0.5)
         return jnp.where(redraw, fresh, current)
 
     def _payload(self, rng):
