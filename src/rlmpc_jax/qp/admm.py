@@ -37,8 +37,8 @@ class ADMMSettings:
       triangular solves per iteration); same iterates, different speed.
     """
 
-    iters: int = 50
-    rho: float = 0.003
+    iters: int = 60
+    rho: float = 0.004
     rho_eq_scale: float = 1e3
     rho_min: float = 1e-6
     sigma: float = 1e-6
