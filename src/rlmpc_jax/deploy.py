@@ -203,6 +203,8 @@ class _Loop:
 
 def _foot_contacts(model, data, foot_geoms):
     """(4,) contact flags and (4, 3) world contact forces on the feet."""
+    import mujoco
+
     touching = np.zeros(4)
     forces = np.zeros((4, 3))
     buf = np.zeros(6)
@@ -210,8 +212,6 @@ def _foot_contacts(model, data, foot_geoms):
         con = data.contact[i]
         for leg, g in enumerate(foot_geoms):
             if con.geom1 == g or con.geom2 == g:
-                import mujoco
-
                 mujoco.mj_contactForce(model, data, i, buf)
                 frame = con.frame.reshape(3, 3)
                 f_world = frame.T @ buf[:3]  # acting on geom2
