@@ -251,6 +251,9 @@ def low_level(robot: RobotConfig, config: ControllerConfig, state: ControllerSta
     kp, kd, stance_kd = config.gains(robot)
     stance = gait_lib.in_stance(gait, state.phase)
     feet = feet_world(robot, estimate)
+    jac = kinematics.foot_jacobians(robot, estimate.q)  # (4, 3, 3) trunk frame
+    # The leg links' own gravity torques (A1's legs are 38 % of its mass).
+    gravity_torques = kinematics.leg_gravity_torques(robot, estimate.q, estimate.rot)
     lift_off = state.stance_prev & ~stance
     swing_start = jnp.where(lift_off[:, None], feet, state.swing_start)
 
@@ -263,17 +266,15 @@ def low_level(robot: RobotConfig, config: ControllerConfig, state: ControllerSta
     v_des_trunk = swing.world_to_trunk_velocity(p_des, v_des, estimate.pos, estimate.vel,
                                                 estimate.omega, estimate.rot)
     q_des, qd_des, _ = swing.swing_joint_targets(robot, p_des_trunk, v_des_trunk, estimate.q,
-                                                 state.action.dq)
+                                                 state.action.dq, jacobians=jac)
     tau_swing = kp * (q_des - estimate.q) + kd * (qd_des - estimate.qd)
     if config.swing_gravity_compensation:
-        tau_swing = tau_swing + kinematics.leg_gravity_torques(robot, estimate.q, estimate.rot)
+        tau_swing = tau_swing + gravity_torques
 
     # Stance legs: the MPC force, pushed into the ground by the leg: τ = Jᵀ(−Rᵀ f) − k_d q̇, plus
-    # the legs' own gravity torques (A1's legs are 38 % of its mass: without them the feet push
-    # harder than the MPC asked and the robot stands high).
-    jac = kinematics.foot_jacobians(robot, estimate.q)  # (4, 3, 3) trunk frame
+    # the gravity torques (without them the feet push harder than the MPC asked and the robot
+    # stands high).
     leg_force_trunk = -(state.forces @ estimate.rot)  # rows: Rᵀ f
-    gravity_torques = kinematics.leg_gravity_torques(robot, estimate.q, estimate.rot)
     tau_stance = (jnp.einsum("lij,li->lj", jac, leg_force_trunk).reshape(12) + gravity_torques
                   - stance_kd * estimate.qd)
 

@@ -204,7 +204,7 @@ def _solve_3x3(a, b):
 
 
 def swing_joint_targets(robot: RobotConfig, feet_des_trunk, feet_vel_trunk, q, dq_offset,
-                        damping: float = 5e-3):
+                        damping: float = 5e-3, jacobians=None):
     """Joint PD targets of the swing legs: q_des = IK(p_des) + Δq, q̇_des from J(q) q̇ = v_des.
 
     The velocity uses each leg's Jacobian at the measured q, inverted by damped least squares,
@@ -218,6 +218,7 @@ def swing_joint_targets(robot: RobotConfig, feet_des_trunk, feet_vel_trunk, q, d
       feet_des_trunk: (4, 3) desired foot centres, trunk frame.  feet_vel_trunk: (4, 3) desired
         foot velocities relative to the trunk, trunk frame.  q: (12,) measured joint angles.
       dq_offset: (12,) joint offsets Δq (rad).
+      jacobians: (4, 3, 3) `kinematics.foot_jacobians(robot, q)` when the caller has them already.
     Returns:
       q_des: (12,) joint angle targets.  qd_des: (12,) joint rate targets.  reachable: (4,) bool,
       False where IK clipped the target.
@@ -227,7 +228,7 @@ def swing_joint_targets(robot: RobotConfig, feet_des_trunk, feet_vel_trunk, q, d
     q = jnp.asarray(q, dtype)
     q_ik, reachable = kinematics.leg_ik(robot, feet_des_trunk)
     q_des = q_ik + jnp.asarray(dq_offset, dtype)
-    jac = kinematics.foot_jacobians(robot, q)  # (4, 3, 3)
+    jac = kinematics.foot_jacobians(robot, q) if jacobians is None else jacobians  # (4, 3, 3)
     v = jnp.asarray(feet_vel_trunk, dtype)
     jtj = jnp.einsum("lki,lkj->lij", jac, jac) + (damping**2) * jnp.eye(3, dtype=dtype)
     jtv = jnp.einsum("lki,lk->li", jac, v)

@@ -158,7 +158,7 @@ class QuadrupedEnv(Env):
         est = estimator.truth(data.qpos, data.qvel)
         info.update(ctrl=ctrl, command=command, command_target=target, disturbance=disturbance,
                     last_action=normalised, rng=rng, step=info["step"] + 1)
-        frame = self._frame(data, ctrl, command, normalised)
+        frame = self._frame(data, ctrl, command, normalised, est)
         info["history"] = observation.push(info["history"], frame)
 
         w = task.reward
@@ -181,8 +181,8 @@ class QuadrupedEnv(Env):
                              done=done.astype(jnp.float32), metrics=metrics, info=info)
 
     # --- pieces ----------------------------------------------------------------------------------
-    def _frame(self, data, ctrl, command, last_action):
-        est = estimator.truth(data.qpos, data.qvel)
+    def _frame(self, data, ctrl, command, last_action, est=None):
+        est = estimator.truth(data.qpos, data.qvel) if est is None else est
         return observation.frame(self.robot, est, ctrl, self._command_struct(command),
                                  self._foot_contacts(data), last_action)
 
