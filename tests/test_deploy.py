@@ -96,3 +96,14 @@ def test_policy_file_round_trip_and_rejection(tmp_path):
     np.savez(tmp_path / "bad_shape.npz", **contents)
     with pytest.raises(policy.PolicyFileError, match=r"action_low has shape \(14,\)"):
         policy.load_npz(tmp_path / "bad_shape.npz")
+    contents["action_low"] = -np.ones(18)
+    contents["output"] = "relu"
+    np.savez(tmp_path / "bad_output.npz", **contents)
+    with pytest.raises(policy.PolicyFileError, match="output 'relu'"):
+        policy.load_npz(tmp_path / "bad_output.npz")
+    # A "clip" policy (Gaussian mean) is the last layer's output clipped to [-1, 1].
+    contents["output"] = "clip"
+    np.savez(tmp_path / "clip.npz", **contents)
+    clip_policy = policy.load_npz(tmp_path / "clip.npz")
+    pre = np.arctanh(np.clip(x, -1 + 1e-12, 1 - 1e-12))
+    np.testing.assert_allclose(clip_policy(obs), np.clip(pre, -1, 1), atol=1e-5)

@@ -54,8 +54,29 @@ def test_checkpoint_export_and_numpy_inference_match_jax(smoke_run):
     numpy_policy = policy.load_npz(first_policy)
     obs = np.random.default_rng(0).normal(size=(16, observation.OBSERVATION_SIZE)).astype(np.float32)
     jax_actions, _ = jax_policy(jnp.asarray(obs), jax.random.PRNGKey(0))
-    np.testing.assert_allclose(numpy_policy(obs), np.asarray(jax_actions), atol=1e-5)
+    # The env clips the Gaussian mean to [-1, 1]; the exported policy applies the same clip.
+    np.testing.assert_allclose(numpy_policy(obs), np.clip(np.asarray(jax_actions), -1, 1), atol=1e-5)
     assert numpy_policy.task == "uncertainty" and numpy_policy.robot == "a1"
+    assert numpy_policy.output == "clip"
+
+
+def test_untrained_policy_is_the_zero_action(smoke_run):
+    """The residual policy starts as the plain MPC: the step-0 checkpoint's mean action is ~0."""
+    from brax.training import checkpoint as brax_checkpoint
+    from brax.training.agents.ppo import networks as ppo_networks
+    from brax.training.acme import running_statistics
+
+    out, _ = smoke_run
+    cfg = train.load_config([f"resume={out}"])
+    params = brax_checkpoint.load(str(out / "checkpoints" / "000000000000"))
+    networks = train.network_factory(cfg)(
+        observation.OBSERVATION_SIZE, 18, preprocess_observations_fn=running_statistics.normalize)
+    jax_policy = ppo_networks.make_inference_fn(networks)(tuple(params[:2]), deterministic=True)
+    obs = np.random.default_rng(1).normal(size=(64, observation.OBSERVATION_SIZE)).astype(np.float32)
+    actions, _ = jax_policy(jnp.asarray(obs), jax.random.PRNGKey(0))
+    assert float(np.abs(np.asarray(actions)).max()) < 0.1
+    std = np.asarray(params[1]["params"]["std_param"]["value"])
+    np.testing.assert_allclose(std, cfg.ppo.init_noise_std, rtol=1e-6)
 
 
 def test_exported_policy_runs_in_the_deployment_loop(smoke_run):

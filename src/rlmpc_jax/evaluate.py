@@ -45,7 +45,7 @@ def jax_policy_fn(policy):
             x = x @ w + b
             if i < len(kernels) - 1:
                 x = jnp.tanh(x)
-        return jnp.tanh(x)
+        return jnp.tanh(x) if policy.output == "tanh" else jnp.clip(x, -1.0, 1.0)
     return apply
 
 

@@ -2,7 +2,8 @@
 
 File keys:
   layer_<i>_kernel (in, out), layer_<i>_bias (out,)   the MLP of the policy mean, i = 0..L-1
-  activation      "tanh" (hidden layers); the output is squashed by tanh into [-1, 1]
+  activation      "tanh" (hidden layers)
+  output          "clip" (the mean, clipped to [-1, 1]) or "tanh" (squashed); absent means "tanh"
   obs_mean, obs_std (OBSERVATION_SIZE,)               observation normaliser
   action_low, action_high (18,)                       physical bounds of Δα, Δa, Δq
   obs_layout      observation.layout_description() of the code that trained it
@@ -22,6 +23,9 @@ REQUIRED_KEYS = ("activation", "obs_mean", "obs_std", "action_low", "action_high
                  "task", "robot", "gait", "config_hash", "version")
 
 
+OUTPUTS = ("tanh", "clip")
+
+
 class PolicyFileError(ValueError):
     """An exported policy file does not match what this code expects."""
 
@@ -39,6 +43,7 @@ class NumpyPolicy:
     task: str
     robot: str
     gait: str
+    output: str = "tanh"
 
     def __call__(self, obs) -> np.ndarray:
         # Brax's running_statistics.normalize, unclipped (PPO trains with it so).
@@ -47,7 +52,7 @@ class NumpyPolicy:
             x = x @ w + b
             if i < len(self.kernels) - 1:
                 x = np.tanh(x)
-        return np.tanh(x)
+        return np.tanh(x) if self.output == "tanh" else np.clip(x, -1.0, 1.0)
 
     def to_physical(self, normalised) -> Action:
         """[-1, 1]^18 -> Action in the task's bounds (linear map)."""
@@ -58,8 +63,10 @@ class NumpyPolicy:
 
 
 def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, task, robot, gait,
-             config_hash: str = "") -> None:
+             config_hash: str = "", output: str = "tanh") -> None:
     """Write a policy file (see module docstring)."""
+    if output not in OUTPUTS:
+        raise PolicyFileError(f"output={output!r}; allowed: {', '.join(OUTPUTS)}")
     arrays = {}
     for i, (w, b) in enumerate(zip(kernels, biases)):
         arrays[f"layer_{i}_kernel"] = np.asarray(w, np.float32)
@@ -69,7 +76,7 @@ def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, 
              action_low=np.asarray(action_low, np.float32),
              action_high=np.asarray(action_high, np.float32),
              obs_layout=observation.layout_description(), task=task, robot=robot, gait=gait,
-             config_hash=config_hash, version=__version__, **arrays)
+             config_hash=config_hash, version=__version__, output=output, **arrays)
 
 
 def load_npz(path) -> NumpyPolicy:
@@ -88,6 +95,9 @@ def load_npz(path) -> NumpyPolicy:
                                   f"{observation.layout_description()!r}")
         if str(data["activation"]) != "tanh":
             raise PolicyFileError(f"{path}: activation {str(data['activation'])!r}; supported: tanh")
+        output = str(data["output"]) if "output" in files else "tanh"
+        if output not in OUTPUTS:
+            raise PolicyFileError(f"{path}: output {output!r}; supported: {', '.join(OUTPUTS)}")
         kernels, biases = [], []
         i = 0
         while f"layer_{i}_kernel" in files:
@@ -115,4 +125,4 @@ def load_npz(path) -> NumpyPolicy:
             raise PolicyFileError(f"{path}: obs_std must be positive")
         return NumpyPolicy(tuple(kernels), tuple(biases), arrays["obs_mean"], arrays["obs_std"],
                            arrays["action_low"], arrays["action_high"], str(data["task"]),
-                           str(data["robot"]), str(data["gait"]))
+                           str(data["robot"]), str(data["gait"]), output)

@@ -56,7 +56,13 @@ class PPOConfig:
     num_updates_per_batch: int = 4
     reward_scaling: float = 1.0
     max_grad_norm: float = 1.0
-    init_noise_std: float = 0.5
+    # distribution "normal": Gaussian around an unsquashed mean (clipped to [-1, 1] by the env),
+    # state-independent std starting at init_noise_std, and the mean layer initialised at
+    # policy_init_scale × LeCun so that the untrained policy is the zero action (the plain MPC).
+    # "tanh_normal": Brax's default squashed Gaussian (std from the network; init_noise_std unused).
+    distribution: str = "normal"
+    init_noise_std: float = 0.3
+    policy_init_scale: float = 0.01
     policy_hidden: List[int] = dataclasses.field(default_factory=lambda: [256, 32, 256])
     value_hidden: List[int] = dataclasses.field(default_factory=lambda: [256, 256, 256])
     num_evals: int = 10
@@ -81,6 +87,9 @@ class TrainConfig:
     process_id: int = 0
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     env: Dict[str, Any] = dataclasses.field(default_factory=dict)
+
+
+DISTRIBUTIONS = ("normal", "tanh_normal")
 
 
 class ConfigError(ValueError):
@@ -177,6 +186,11 @@ def validate(cfg, device_count: int) -> None:
                           f"must be a multiple of num_envs={cfg.num_envs} (Brax PPO)")
     if cfg.total_steps <= 0:
         raise ConfigError(f"total_steps={cfg.total_steps} must be > 0")
+    if p.distribution not in DISTRIBUTIONS:
+        raise ConfigError(f"ppo.distribution={p.distribution!r}; allowed: {', '.join(DISTRIBUTIONS)}")
+    if p.init_noise_std <= 0 or p.policy_init_scale < 0:
+        raise ConfigError(f"ppo.init_noise_std={p.init_noise_std} must be > 0 and ppo.policy_init_scale="
+                          f"{p.policy_init_scale} >= 0")
     if p.num_evals < 2:
         raise ConfigError(f"ppo.num_evals={p.num_evals} must be >= 2 (checkpoints are written at evaluations)")
 
@@ -204,12 +218,16 @@ def network_factory(cfg):
     import jax
     from brax.training.agents.ppo import networks as ppo_networks
 
-    return functools.partial(
-        ppo_networks.make_ppo_networks,
-        policy_hidden_layer_sizes=tuple(cfg.ppo.policy_hidden),
-        value_hidden_layer_sizes=tuple(cfg.ppo.value_hidden),
-        activation=jax.nn.tanh,
-        init_noise_std=cfg.ppo.init_noise_std)
+    p = cfg.ppo
+    kwargs = dict(policy_hidden_layer_sizes=tuple(p.policy_hidden),
+                  value_hidden_layer_sizes=tuple(p.value_hidden), activation=jax.nn.tanh,
+                  distribution_type=p.distribution)
+    if p.distribution == "normal":
+        kwargs.update(noise_std_type="scalar", init_noise_std=float(p.init_noise_std),
+                      mean_kernel_init_fn=jax.nn.initializers.variance_scaling,
+                      mean_kernel_init_kwargs=dict(scale=float(p.policy_init_scale) ** 2,
+                                                   mode="fan_in", distribution="uniform"))
+    return functools.partial(ppo_networks.make_ppo_networks, **kwargs)
 
 
 def export_policy(path, params, env, cfg) -> None:
@@ -218,11 +236,21 @@ def export_policy(path, params, env, cfg) -> None:
 
     normalizer, policy_params = params[0], params[1]
     layers = policy_params["params"]
-    names = sorted(layers, key=lambda k: int(k.split("_")[-1]))
-    kernels = [np.asarray(layers[n]["kernel"]) for n in names]
-    biases = [np.asarray(layers[n]["bias"]) for n in names]
     action_size = env.action_size
-    # The last layer outputs (loc, scale) of the tanh-normal; the deterministic action is tanh(loc).
+    if "MLP_0" in layers:
+        # "normal": tanh hidden layers (MLP_0, the last one activated too), then the mean layer
+        # Dense_0; the deterministic action is the mean, clipped to [-1, 1] by the environment.
+        hidden = layers["MLP_0"]
+        names = sorted(hidden, key=lambda k: int(k.split("_")[-1]))
+        dense = [hidden[n] for n in names] + [layers["Dense_0"]]
+        output = "clip"
+    else:
+        # "tanh_normal": the last layer outputs (loc, scale); the deterministic action is tanh(loc).
+        names = sorted(layers, key=lambda k: int(k.split("_")[-1]))
+        dense = [layers[n] for n in names]
+        output = "tanh"
+    kernels = [np.asarray(d["kernel"]) for d in dense]
+    biases = [np.asarray(d["bias"]) for d in dense]
     kernels[-1] = kernels[-1][:, :action_size]
     biases[-1] = biases[-1][:action_size]
     if cfg.ppo.normalize_observations:
@@ -231,7 +259,7 @@ def export_policy(path, params, env, cfg) -> None:
         mean, std = np.zeros(env.observation_size), np.ones(env.observation_size)
     bounds = env.action_bounds
     policy_lib.save_npz(path, kernels, biases, mean, std, -bounds, bounds, cfg.task, cfg.robot,
-                        env.task.gait, config_hash(cfg))
+                        env.task.gait, config_hash(cfg), output=output)
 
 
 def envs_wrap_for_training():

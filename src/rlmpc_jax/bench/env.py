@@ -2,11 +2,16 @@
 step of the same model under joint PD (no MPC, no gait), in the same run.
 
     python -m rlmpc_jax.bench.env [task=uncertainty] [robot=a1] [envs=1024,2048,4096,8192]
-        [steps=10] [repeats=5] [budget_s=400] [out=results/bench]
+        [steps=10] [repeats=5] [budget_s=400] [out=results/bench] [breakdown=4096]
 
 Each timed call is one jitted `lax.scan` of `steps` env steps (each 30 physics substeps) over a
 vmapped batch; medians over `repeats` calls, compile time apart. Writes
 <out>/env_<device>.json and .md after every measurement.
+
+breakdown=N (0 = off) first times the pieces of one env step at N envs, each alone and jitted:
+the MPC update (build + warm-started ADMM), `substeps` calls of the leg control without physics,
+`substeps` MJX steps under joint PD, and the fresh reset that the training auto-reset runs every
+step. Their sum against the whole env step says what bounds it.
 """
 from __future__ import annotations
 
@@ -22,7 +27,7 @@ import numpy as np
 from rlmpc_jax import envs
 from rlmpc_jax.bench.qp import device_description
 
-ALLOWED = {"task", "robot", "envs", "steps", "repeats", "budget_s", "out"}
+ALLOWED = {"task", "robot", "envs", "steps", "repeats", "budget_s", "out", "breakdown"}
 
 
 def _time(fn, args, repeats):
@@ -91,6 +96,62 @@ def main(argv):
             return d.qpos[2]
         return jax.vmap(one)(datas)
 
+    from rlmpc_jax import controller as ctl
+    from rlmpc_jax import estimator
+    from rlmpc_jax.controller import Action
+
+    def mpc_only(states):
+        def one(s):
+            est = estimator.truth(s.pipeline_state.qpos, s.pipeline_state.qvel)
+            act = Action(jnp.zeros(3), jnp.zeros(3), jnp.zeros(12))
+            ctrl = ctl.mpc_update(robot, env.controller, s.info["ctrl"], est,
+                                  env._command_struct(s.info["command"]), act, env._solver)
+            return ctrl.forces
+        return jax.vmap(one)(states)
+
+    def leg_control_only(states):
+        def one(s):
+            est = estimator.truth(s.pipeline_state.qpos, s.pipeline_state.qvel)
+
+            def body(c, _):
+                tau, c = ctl.low_level(robot, env.controller, c, est)
+                return c, tau
+            _, taus = jax.lax.scan(body, s.info["ctrl"], None, length=substeps)
+            return taus.sum(0)
+        return jax.vmap(one)(states)
+
+    def physics_only(states):
+        def one(d):
+            def physics(d, _):
+                tau = jnp.clip(kp * (q_nominal - d.qpos[7:19]) - kd * d.qvel[6:18], -limits, limits)
+                return mjx.step(model, d.replace(ctrl=tau)), None
+            d, _ = jax.lax.scan(physics, d, None, length=substeps)
+            return d.qpos[2]
+        return jax.vmap(one)(states.pipeline_state)
+
+    def reset_only(keys):
+        return jax.vmap(env.reset)(keys).obs
+
+    def one_env_step(states):
+        return jax.vmap(env.step)(states, jnp.zeros((states.obs.shape[0], env.action_size))).reward
+
+    n_break = int(args.get("breakdown", 0))
+    if n_break:
+        keys = jax.random.split(jax.random.PRNGKey(0), n_break)
+        states = jax.jit(jax.vmap(env.reset))(keys)
+        parts = {}
+        for name, fn, arg in (("env_step", one_env_step, states), ("mpc_update", mpc_only, states),
+                              ("leg_control_x_substeps", leg_control_only, states),
+                              ("mjx_step_x_substeps", physics_only, states),
+                              ("reset", reset_only, keys)):
+            t, c = _time(fn, (arg,), repeats)
+            parts[name] = {"ms": 1e3 * t, "compile_s": c}
+            print(f"  breakdown at {n_break} envs: {name:24s} {1e3 * t:8.2f} ms  (compile {c:.0f} s)",
+                  flush=True)
+        result["breakdown"] = {"envs": n_break, "parts": parts}
+        tag = dev["device_kind"].replace(" ", "_").replace("/", "_")
+        (out / f"env_{tag}.json").write_text(json.dumps(result, indent=1))
+
     lines = []
     for n in sizes:
         if time.perf_counter() > deadline:
@@ -135,6 +196,11 @@ def main(argv):
                          f"{r['env_physics_steps_per_s'] / 1e6:.2f} M | {r['plain_policy_steps_per_s']:.0f} | "
                          f"{r['plain_physics_steps_per_s'] / 1e6:.2f} M | {r['overhead_ratio']:.2f} | "
                          f"{r['env_compile_s']:.0f} / {r['plain_compile_s']:.0f} |")
+        if "breakdown" in result:
+            b = result["breakdown"]
+            lines += ["", f"Pieces of one env step at {b['envs']} envs, each jitted alone (ms per call):", "",
+                      "| piece | ms | compile (s) |", "|---|---|---|"]
+            lines += [f"| {k} | {v['ms']:.2f} | {v['compile_s']:.0f} |" for k, v in b["parts"].items()]
         (out / f"env_{tag}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

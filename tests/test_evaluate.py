@@ -1,0 +1,48 @@
+"""MJX evaluation of a policy against the zero-action baseline."""
+import numpy as np
+import pytest
+
+from rlmpc_jax import controller as ctl
+from rlmpc_jax import evaluate, observation, policy
+
+
+def constant_policy(path, action):
+    """A policy whose output is `action` (normalised, 'clip' output) for every observation."""
+    sizes = (observation.OBSERVATION_SIZE, 8, ctl.ACTION_SIZE)
+    kernels = [np.zeros((a, b)) for a, b in zip(sizes[:-1], sizes[1:])]
+    biases = [np.zeros(8), np.asarray(action, float)]
+    bounds = np.ones(ctl.ACTION_SIZE)
+    policy.save_npz(path, kernels, biases, np.zeros(observation.OBSERVATION_SIZE),
+                    np.ones(observation.OBSERVATION_SIZE), -bounds, bounds, "running", "a1",
+                    "flying_trot", output="clip")
+
+
+def test_zero_policy_equals_baseline_and_actions_matter(tmp_path):
+    zero = tmp_path / "zero.npz"
+    constant_policy(zero, np.zeros(ctl.ACTION_SIZE))
+    result = evaluate.evaluate(str(zero), task="running", num_envs=3, episode_s=0.45, chunk=5)
+    for key, value in result["baseline"].items():
+        np.testing.assert_allclose(result["policy_metrics"][key], value, rtol=1e-5, atol=1e-6,
+                                   err_msg=key)
+    # Δa_z at its bound: the MPC takes m·Δa_z off the vertical force, the trunk sinks and the
+    # height term of the reward drops.
+    push = np.zeros(ctl.ACTION_SIZE)
+    push[5] = 1.0
+    pushed = tmp_path / "push.npz"
+    constant_policy(pushed, push)
+    result = evaluate.evaluate(str(pushed), task="running", num_envs=3, episode_s=0.45, chunk=5)
+    assert result["policy_metrics"]["episode_reward"] < result["baseline"]["episode_reward"] - 0.05
+    assert "episode_reward" in evaluate.format_table(result)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["task=running"], "policy=<file.npz|none> is required"),
+    (["policy=none"], "task is required"),
+    (["policy=none", "task=jumping"], "unknown task 'jumping'"),
+    (["policy=none", "task=running", "envs=0"], "envs=0"),
+    (["policy=/nonexistent.npz"], "does not exist"),
+    (["policy=none", "speed=3"], "bad argument 'speed=3'"),
+])
+def test_bad_arguments_give_one_line(argv, message, capsys):
+    assert evaluate.main(argv) == 2
+    assert message in capsys.readouterr().err
