@@ -39,6 +39,7 @@ class DeployArgs:
     vy: float = 0.0
     yaw_rate: float = 0.0
     ramp_s: float = 1.0
+    yaw_start_s: float = 0.0
     duration: float = 10.0
     height: float | None = None
     swing_height: float = 0.08
@@ -111,6 +112,7 @@ PARSERS = {
     "vy": _float("vy", -2.0, 2.0),
     "yaw_rate": _float("yaw_rate", -10.0, 10.0),
     "ramp_s": _float("ramp_s", 0.0, 120.0),
+    "yaw_start_s": _float("yaw_start_s", 0.0, 3600.0),
     "duration": _float("duration", 0.03, 3600.0),
     "height": _float("height", 0.15, 0.6),
     "swing_height": _float("swing_height", 0.0, 0.3),
@@ -280,7 +282,7 @@ def run(args: DeployArgs):
 
     log_keys = ("time", "base_pos", "base_quat", "base_vel_world", "base_omega_body", "command",
                 "planned_contacts", "actual_contacts", "mpc_forces", "contact_forces", "torques",
-                "estimated_pos", "estimated_vel")
+                "estimated_pos", "estimated_vel", "foot_pos")
     log = {k: [] for k in log_keys}
     mpc_times, policy_times = [], []
     fell, fall_time, fall_reason = False, None, ""
@@ -292,7 +294,12 @@ def run(args: DeployArgs):
     for i in range(steps):
         t = i * dt
         ramp = 1.0 if args.ramp_s <= 0 else min(1.0, t / args.ramp_s)
-        command = np.array([args.vx * ramp, args.vy * ramp, args.yaw_rate * ramp, height], np.float32)
+        if args.yaw_start_s > 0:  # steer later: the yaw rate ramps in over 0.5 s from yaw_start_s
+            yaw_ramp = min(1.0, max(0.0, (t - args.yaw_start_s) / 0.5))
+        else:
+            yaw_ramp = ramp
+        command = np.array([args.vx * ramp, args.vy * ramp, args.yaw_rate * yaw_ramp, height],
+                           np.float32)
         qpos = data.qpos.astype(np.float32)
         qvel = data.qvel.astype(np.float32)
         sensors = np.concatenate([data.sensordata[sensor_adr["trunk_quat"]:sensor_adr["trunk_quat"] + 4],
@@ -339,6 +346,7 @@ def run(args: DeployArgs):
         log["torques"].append(tau.copy())
         log["estimated_pos"].append(info[0:3])
         log["estimated_vel"].append(info[3:6])
+        log["foot_pos"].append(info[22:34].reshape(4, 3))
         if renderer is not None and i % int(round(1.0 / (30 * dt))) == 0:
             renderer.update_scene(data, camera=-1)
             frames.append(renderer.render())
@@ -409,7 +417,8 @@ def summarize(args, robot, s, fell, fall_time, fall_reason, start_pos, start_yaw
         "robot": robot.name,
         "policy": args.policy,
         "gait": args.gait,
-        "command": {"vx": args.vx, "vy": args.vy, "yaw_rate": args.yaw_rate, "ramp_s": args.ramp_s},
+        "command": {"vx": args.vx, "vy": args.vy, "yaw_rate": args.yaw_rate, "ramp_s": args.ramp_s,
+                    "yaw_start_s": args.yaw_start_s},
         "terrain": args.terrain,
         "payload_kg": args.payload_kg,
         "payload_offset": list(args.payload_offset),
