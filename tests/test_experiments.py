@@ -1,0 +1,82 @@
+"""The experiments CLI: scenario metrics, the paper table, and a real (quick) scenario run."""
+import json
+
+import numpy as np
+import pytest
+
+from rlmpc_jax import controller as ctl
+from rlmpc_jax import experiments, observation, policy
+from rlmpc_jax.experiments import scenarios, table
+
+
+def test_trap_events_counts_swings_spent_on_the_ground():
+    steps = 400
+    planned = np.ones((steps, 4))
+    actual = np.ones((steps, 4))
+    planned[100:200, 0] = 0.0  # a swing of leg 0 that stays on the ground: trapped
+    planned[100:200, 1] = 0.0  # a swing of leg 1 that lifts off: fine
+    actual[100:200, 1] = 0.0
+    planned[300:310, 2] = 0.0  # too short to count
+    series = {"planned_contacts": planned, "actual_contacts": actual}
+    assert scenarios.trap_events(series) == 1
+
+
+def test_attitude_and_body_velocity_from_the_log():
+    yaw, pitch = 0.7, 0.1
+    # quaternion of R = Rz(yaw) Ry(pitch)
+    qz = np.array([np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)])
+    qy = np.array([np.cos(pitch / 2), 0, np.sin(pitch / 2), 0])
+    w1, x1, y1, z1 = qz
+    w2, x2, y2, z2 = qy
+    quat = np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+    series = {"base_quat": quat[None], "base_vel_world": np.array([[np.cos(yaw), np.sin(yaw), 0.0]]),
+              "base_omega_body": np.array([[0.0, 0.0, 2.0]])}
+    roll, p, y = scenarios.attitude(series)
+    np.testing.assert_allclose([roll[0], p[0], y[0]], [0.0, pitch, yaw], atol=1e-9)
+    vx, vy, _ = scenarios.body_velocity(series)
+    np.testing.assert_allclose([vx[0], vy[0]], [1.0, 0.0], atol=1e-9)
+
+
+@pytest.mark.parametrize("argv, message", [
+    ([], "name the experiment"),
+    (["jumping"], "unknown experiment 'jumping'"),
+    (["running", "seeds=0"], "seeds='0'"),
+    (["running", "quick=yes"], "quick='yes'"),
+    (["running", "speed=2"], "unknown option 'speed'"),
+])
+def test_bad_arguments_give_one_line(argv, message, capsys):
+    assert experiments.main(argv) == 2
+    assert message in capsys.readouterr().err
+
+
+def zero_policy(path):
+    sizes = (observation.OBSERVATION_SIZE, 8, ctl.ACTION_SIZE)
+    kernels = [np.zeros((a, b)) for a, b in zip(sizes[:-1], sizes[1:])]
+    biases = [np.zeros(8), np.zeros(ctl.ACTION_SIZE)]
+    bounds = np.ones(ctl.ACTION_SIZE)
+    policy.save_npz(path, kernels, biases, np.zeros(observation.OBSERVATION_SIZE),
+                    np.ones(observation.OBSERVATION_SIZE), -bounds, bounds, "running", "a1",
+                    "flying_trot", output="clip")
+
+
+def test_quick_running_scenario_end_to_end(tmp_path):
+    """Missing policy -> the RL row says so; a zero-action policy reproduces the baseline."""
+    out = tmp_path / "results"
+    experiments.run(["running"], out, {"policies_dir": tmp_path / "none", "quick": True})
+    result = json.loads((out / "running.json").read_text())
+    rl = [r for r in result["rows"] if r["controller"] == "rl"]
+    assert rl and "no policy file" in rl[0]["status"]
+    text = (out / "paper_table.md").read_text()
+    assert "run, command ramp to 3.5 m/s" in text and "not run: no policy file" in text
+    assert (out / "timeseries" / "running" / "vx3.5_a1_baseline_seed0.csv").is_file()
+
+    policies = tmp_path / "policies"
+    policies.mkdir()
+    zero_policy(policies / "a1_running.npz")
+    experiments.run(["running"], out, {"policies_dir": policies, "quick": True})
+    rows = {r["controller"]: r for r in json.loads((out / "running.json").read_text())["rows"]}
+    assert rows["rl"]["status"] == "ok"
+    for key in ("peak_vx_body", "mean_vx_body", "height_mean"):
+        assert rows["rl"][key] == pytest.approx(rows["baseline"][key], abs=1e-4), key
+    assert "peak" in table.describe("running", list(rows.values()), "rl")
