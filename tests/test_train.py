@@ -121,3 +121,21 @@ def test_two_device_data_parallel_training(smoke_run, tmp_path):
     one, two = policy.load_npz(out_one / "policy.npz"), policy.load_npz(out_two / "policy.npz")
     assert [k.shape for k in one.kernels] == [k.shape for k in two.kernels]
     assert train.main(["preset=smoke", "devices=3"]) == 2  # this process has one device
+
+
+def test_resume_keeps_the_epoch_length():
+    """Brax's epoch length (training steps per evaluation) after a resume equals the first run's,
+    so the same training epoch is compiled; the remaining steps round up to whole epochs."""
+    cfg = train.load_config(["total_steps=50000000", "ppo.num_evals=100"])
+    per_training_step = cfg.ppo.batch_size * cfg.ppo.unroll_length * cfg.ppo.num_minibatches
+
+    def brax_epoch(num_timesteps, num_evals):  # brax/training/agents/ppo/train.py
+        return int(np.ceil(num_timesteps / (max(num_evals - 1, 1) * per_training_step)))
+
+    first = brax_epoch(*train.epoch_schedule(cfg, 0))
+    assert train.epoch_schedule(cfg, 0) == (50_000_000, 100)
+    assert train.epoch_steps(cfg) == first * per_training_step
+    for done in (532_480, 1_064_960, 7_000_000, 49_999_999):
+        timesteps, evals = train.epoch_schedule(cfg, done, train.epoch_steps(cfg))
+        assert brax_epoch(timesteps, evals) == first
+        assert timesteps >= 50_000_000 - done > timesteps - first * per_training_step

@@ -274,6 +274,30 @@ def latest_checkpoint(run_dir: pathlib.Path):
     return ckpts[-1] if ckpts else None
 
 
+def epoch_steps(cfg) -> int:
+    """Env steps between two evaluations of a fresh run (Brax PPO's epoch)."""
+    p = cfg.ppo
+    per_training_step = int(p.batch_size) * int(p.unroll_length) * int(p.num_minibatches)
+    evals_after_init = max(int(p.num_evals) - 1, 1)
+    return int(np.ceil(int(cfg.total_steps) / (evals_after_init * per_training_step))) * per_training_step
+
+
+def epoch_schedule(cfg, done_steps: int, first_epoch_steps: int | None = None) -> tuple[int, int]:
+    """(num_timesteps, num_evals) to pass Brax PPO for the steps still to do.
+
+    A fresh run uses total_steps and ppo.num_evals. A resumed run keeps the first run's epoch
+    (`first_epoch_steps`, saved in state.json), so that Brax compiles the same training epoch (a
+    persistent compilation cache can then serve it) and checkpoints stay on the first run's grid;
+    the remaining steps are rounded up to whole epochs.
+    """
+    if done_steps <= 0:
+        return int(cfg.total_steps), int(cfg.ppo.num_evals)
+    per_epoch = int(first_epoch_steps or epoch_steps(cfg))
+    remaining = int(cfg.total_steps) - int(done_steps)
+    epochs = int(np.ceil(remaining / per_epoch))
+    return epochs * per_epoch, epochs + 1
+
+
 def _fmt_time(seconds: float) -> str:
     seconds = max(0, int(seconds))
     h, rem = divmod(seconds, 3600)
@@ -302,10 +326,12 @@ def train(cfg) -> dict:
     state_file = out / "state.json"
     done_steps, wall_before = 0, 0.0
     restore = None
+    first_epoch_steps = epoch_steps(cfg)
     if cfg.resume:
         state = json.loads(state_file.read_text()) if state_file.is_file() else {}
         done_steps = int(state.get("steps", 0))
         wall_before = float(state.get("wall_s", 0.0))
+        first_epoch_steps = int(state.get("epoch_steps", first_epoch_steps))
         restore = latest_checkpoint(out)
         if restore is None:
             raise ConfigError(f"resume={cfg.resume!r}: no checkpoint under {out / 'checkpoints'}")
@@ -366,6 +392,7 @@ def train(cfg) -> dict:
             tb.flush()
         state_file.write_text(json.dumps({"steps": global_step, "wall_s": wall,
                                           "total_steps": int(cfg.total_steps),
+                                          "epoch_steps": first_epoch_steps,
                                           "device": jax.devices()[0].device_kind}))
         last.update(step=step, time=now)
 
@@ -382,14 +409,16 @@ def train(cfg) -> dict:
         export_policy(out / "policy.npz", params, env, cfg)
 
     p = cfg.ppo
+    num_timesteps, num_evals = epoch_schedule(cfg, done_steps if restore is not None else 0,
+                                              first_epoch_steps)
     _, params, _ = ppo_train.train(
-        environment=env, eval_env=eval_env, num_timesteps=remaining, num_envs=cfg.num_envs,
+        environment=env, eval_env=eval_env, num_timesteps=num_timesteps, num_envs=cfg.num_envs,
         episode_length=episode_length, learning_rate=p.learning_rate, entropy_cost=p.entropy_cost,
         discounting=p.discounting, gae_lambda=p.gae_lambda, clipping_epsilon=p.clipping_epsilon,
         unroll_length=p.unroll_length, batch_size=p.batch_size, num_minibatches=p.num_minibatches,
         num_updates_per_batch=p.num_updates_per_batch, reward_scaling=p.reward_scaling,
         max_grad_norm=p.max_grad_norm, normalize_observations=p.normalize_observations,
-        num_evals=p.num_evals, num_eval_envs=p.num_eval_envs, seed=int(cfg.seed) + offset,
+        num_evals=num_evals, num_eval_envs=p.num_eval_envs, seed=int(cfg.seed) + offset,
         network_factory=network_factory(cfg), progress_fn=progress, policy_params_fn=on_params,
         max_devices_per_host=device_count, wrap_env_fn=envs_wrap_for_training(),
         restore_checkpoint_path=str(restore.resolve()) if restore is not None else None)

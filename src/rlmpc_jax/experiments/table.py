@@ -22,7 +22,7 @@ TITLES = {
     "offset_load": "offset load 10 cm ahead of the COM: Go1 5 kg, A1 10 kg",
     "stairs": "blind stairs 13 cm, swing height 8 cm; random blocks (A1)",
     "transfer": "A1 policies zero-shot on Go1 / AlienGo",
-    "compute": "compute per call, one CPU core of this machine",
+    "compute": "compute per call on the CPU that ran the experiments (2-core development machine for the committed table)",
 }
 
 
