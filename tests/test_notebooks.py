@@ -1,5 +1,4 @@
 """The notebooks run on the small committed results set (results/quick) and write their figures."""
-import os
 import pathlib
 
 import pytest
@@ -16,15 +15,11 @@ def test_every_notebook_is_checked():
 
 
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
-def test_notebook_executes_and_writes_figures(path, tmp_path, monkeypatch):
-    nbformat = pytest.importorskip("nbformat")
-    nbclient = pytest.importorskip("nbclient")
-    monkeypatch.setenv("RLMPC_RESULTS", str(ROOT / "results" / "quick"))
-    monkeypatch.setenv("RLMPC_FIGURES", str(tmp_path))
-    monkeypatch.setenv("MPLBACKEND", "Agg")
-    notebook = nbformat.read(path, as_version=4)
-    nbclient.NotebookClient(notebook, timeout=300, kernel_name="python3",
-                            resources={"metadata": {"path": str(path.parent)}}).execute()
+def test_notebook_executes_and_writes_figures(path, tmp_path):
+    pytest.importorskip("nbclient")
+    from rlmpc_jax.experiments import notebooks
+
+    notebooks.execute(ROOT / "results" / "quick", tmp_path, names=[path.stem])
     for name in FIGURES[path.stem]:
         figure = tmp_path / f"{name}.png"
         assert figure.is_file() and figure.stat().st_size > 10_000, name

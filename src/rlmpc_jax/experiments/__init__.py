@@ -1,12 +1,12 @@
 """Reproduce the paper's experiments in the CPU deployment loop.
 
-    python -m rlmpc_jax.experiments <name|all> [out=results] [quick=false] [seeds=1]
-        [policies=policies] [estimator=truth|kalman] [bars=true]
+    python -m rlmpc_jax.experiments <name|all> [out=results/paper] [table=<out>/paper_table.md]
+        [quick=false] [seeds=1] [policies=policies] [estimator=truth|kalman] [bars=true]
 
 names: turning, running, run_steer, payload, offset_load, stairs, transfer, compute.
 Writes <out>/<name>.json (rows of metrics, baseline and RL-augmented side by side),
 <out>/timeseries/<name>/<case>_<robot>_<controller>_seed<k>.csv (50 Hz), and regenerates
-<out>/paper_table.md from every scenario JSON found in <out>. `quick=true` shortens every run
+the paper table (`table=`, default <out>/paper_table.md) from every scenario JSON found in <out>. `quick=true` shortens every run
 (the small results set the notebooks are tested on); the committed full results use the defaults.
 """
 from __future__ import annotations
@@ -20,7 +20,7 @@ import time
 from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context
 from rlmpc_jax.experiments.table import paper_table
 
-ALLOWED = ("out", "quick", "seeds", "policies", "estimator", "bars")
+ALLOWED = ("out", "table", "quick", "seeds", "policies", "estimator", "bars")
 
 
 class ExperimentError(ValueError):
@@ -71,7 +71,7 @@ def write_series(directory: pathlib.Path, series: dict) -> None:
                 writer.writerow([f"{v:.5g}" for v in row])
 
 
-def run(names, out: pathlib.Path, ctx_kwargs: dict) -> dict:
+def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | None = None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     start = time.perf_counter()
     count = {"runs": 0}
@@ -95,7 +95,9 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict) -> dict:
         results[name] = result
         print(f"      {len(rows)} rows, {len(series)} time series, {result['wall_s']:.0f} s", flush=True)
     table = paper_table(out)
-    (out / "paper_table.md").write_text(table)
+    table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
+    table_path.parent.mkdir(parents=True, exist_ok=True)
+    table_path.write_text(table)
     print(table)
     return results
 
@@ -106,9 +108,9 @@ def main(argv) -> int:
     except ExperimentError as err:
         print(f"experiments: {err}", file=sys.stderr)
         return 2
-    out = pathlib.Path(options.get("out", "results"))
+    out = pathlib.Path(options.get("out", "results/paper"))
     ctx_kwargs = {"policies_dir": pathlib.Path(options.get("policies", "policies")),
                   "quick": options.get("quick", "false") == "true", "seeds": seeds,
                   "estimator": estimator, "bars": options.get("bars", "false") == "true"}
-    run(names, out, ctx_kwargs)
+    run(names, out, ctx_kwargs, options.get("table"))
     return 0
