@@ -75,7 +75,7 @@ def test_untrained_policy_is_the_zero_action(smoke_run):
     obs = np.random.default_rng(1).normal(size=(64, observation.OBSERVATION_SIZE)).astype(np.float32)
     actions, _ = jax_policy(jnp.asarray(obs), jax.random.PRNGKey(0))
     assert float(np.abs(np.asarray(actions)).max()) < 0.1
-    std = np.asarray(params[1]["params"]["std_param"]["value"])
+    std = np.exp(np.asarray(params[1]["params"]["std_logparam"]["log_value"]))
     np.testing.assert_allclose(std, cfg.ppo.init_noise_std, rtol=1e-6)
 
 
@@ -94,6 +94,10 @@ def test_bad_config_is_rejected(capsys):
     assert "multiple of num_envs=6" in capsys.readouterr().err
     assert train.main(["env.speed=3"]) == 2
     assert "speed" in capsys.readouterr().err
+    assert train.main(["ppo.distribution=beta"]) == 2
+    assert "ppo.distribution='beta'; allowed: normal, tanh_normal" in capsys.readouterr().err
+    assert train.main(["ppo.policy_init_scale=0"]) == 2
+    assert "must be > 0" in capsys.readouterr().err
 
 
 @pytest.mark.skipif(not os.environ.get("RLMPC_MULTIDEVICE_TEST"),

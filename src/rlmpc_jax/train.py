@@ -57,7 +57,7 @@ class PPOConfig:
     reward_scaling: float = 1.0
     max_grad_norm: float = 1.0
     # distribution "normal": Gaussian around an unsquashed mean (clipped to [-1, 1] by the env),
-    # state-independent std starting at init_noise_std, and the mean layer initialised at
+    # state-independent std (learned in log space) starting at init_noise_std, and the mean layer initialised at
     # policy_init_scale × LeCun so that the untrained policy is the zero action (the plain MPC).
     # "tanh_normal": Brax's default squashed Gaussian (std from the network; init_noise_std unused).
     distribution: str = "normal"
@@ -188,9 +188,9 @@ def validate(cfg, device_count: int) -> None:
         raise ConfigError(f"total_steps={cfg.total_steps} must be > 0")
     if p.distribution not in DISTRIBUTIONS:
         raise ConfigError(f"ppo.distribution={p.distribution!r}; allowed: {', '.join(DISTRIBUTIONS)}")
-    if p.init_noise_std <= 0 or p.policy_init_scale < 0:
-        raise ConfigError(f"ppo.init_noise_std={p.init_noise_std} must be > 0 and ppo.policy_init_scale="
-                          f"{p.policy_init_scale} >= 0")
+    if p.init_noise_std <= 0 or p.policy_init_scale <= 0:
+        raise ConfigError(f"ppo.init_noise_std={p.init_noise_std} and ppo.policy_init_scale="
+                          f"{p.policy_init_scale} must be > 0")
     if p.num_evals < 2:
         raise ConfigError(f"ppo.num_evals={p.num_evals} must be >= 2 (checkpoints are written at evaluations)")
 
@@ -223,7 +223,8 @@ def network_factory(cfg):
                   value_hidden_layer_sizes=tuple(p.value_hidden), activation=jax.nn.tanh,
                   distribution_type=p.distribution)
     if p.distribution == "normal":
-        kwargs.update(noise_std_type="scalar", init_noise_std=float(p.init_noise_std),
+        # "log": the std is exp(learned log-std), so it stays positive however PPO moves it.
+        kwargs.update(noise_std_type="log", init_noise_std=float(p.init_noise_std),
                       mean_kernel_init_fn=jax.nn.initializers.variance_scaling,
                       mean_kernel_init_kwargs=dict(scale=float(p.policy_init_scale) ** 2,
                                                    mode="fan_in", distribution="uniform"))
