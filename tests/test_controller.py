@@ -62,6 +62,11 @@ def test_kalman_estimator_keeps_the_robot_up():
     assert np.sqrt(np.mean(vel_err**2)) < 0.1  # m/s, against ground truth
     pos_err = series["estimated_pos"][late] - series["base_pos"][late]
     assert np.abs(pos_err[:, 2]).max() < 0.03
+    # The filter's position and velocity agree: the stance feet's centres roll forward in the
+    # prediction (held still, the position advanced 3 % slower than the velocity said at 0.5 m/s).
+    t = series["time"][late]
+    pos_rate = (series["estimated_pos"][late][-1, 0] - series["estimated_pos"][late][0, 0]) / (t[-1] - t[0])
+    assert abs(pos_rate - series["estimated_vel"][late][:, 0].mean()) < 0.006  # 0.016 without
 
 
 def test_controller_vmaps_with_admm():

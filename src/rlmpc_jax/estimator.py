@@ -5,7 +5,8 @@ angular velocity come from the IMU; the filter state is
 
     x = [p (3), v (3), p_foot_FR, p_foot_FL, p_foot_RR, p_foot_RL (12)]   (world frame)
 
-predicted with the IMU's acceleration (R a_imu + g) and corrected, every sim step, by the leg
+predicted with the IMU's acceleration (R a_imu + g), the stance feet's sphere centres moved by
+their rolling velocity ω_calf × (r ẑ), and corrected, every sim step, by the leg
 kinematics: each foot's position relative to the trunk (R fk(q)), the trunk velocity implied by
 a foot that does not slip, −R(ω × r + J q̇), and the foot's height above the ground. The last two
 are trusted only for feet in planned stance (contact-aware): a swinging foot's state follows its
@@ -103,24 +104,40 @@ def kalman_init(robot: RobotConfig, pos, rot, q) -> KalmanState:
 
 
 def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, sensors: Sensors,
-                stance, dt: float) -> tuple[KalmanState, Estimate]:
+                stance, dt: float, roll_feet: bool = True) -> tuple[KalmanState, Estimate]:
     """Predict with the IMU and correct with the legs; returns the new state and the Estimate.
 
     Args:
       stance: (4,) bool planned contacts (the controller's).  dt: sim period (s).
+      roll_feet: move stance foot centres by their rolling velocity in the prediction (without
+        it the position estimate lags the velocity estimate by the feet's rolling, ~3-6 %).
     """
     dtype = state.x.dtype
     rot = quat_to_rot(sensors.quat / jnp.linalg.norm(sensors.quat))
     omega_world = rot @ sensors.gyro
     accel_world = rot @ sensors.accel + jnp.array([0.0, 0.0, -9.81], dtype)
 
-    # Predict.
+    # A stance foot rolls without slipping: its contact point is still, so the sphere's centre
+    # (what the kinematics and the filter's foot states describe) moves at ω_calf × (r ẑ).
+    q_legs, qd_legs = sensors.q.reshape(4, 3), sensors.qd.reshape(4, 3)
+    omega_body = sensors.gyro
+    c0, s0 = jnp.cos(q_legs[:, 0]), jnp.sin(q_legs[:, 0])
+    pitch_axis = jnp.stack([jnp.zeros_like(c0), c0, s0], axis=-1)  # Rx(q_hip) ŷ, trunk frame
+    omega_calf_trunk = (omega_body[None, :] + qd_legs[:, 0:1] * jnp.array([1.0, 0.0, 0.0], dtype)
+                        + (qd_legs[:, 1:2] + qd_legs[:, 2:3]) * pitch_axis)
+    omega_calf_world = omega_calf_trunk @ rot.T
+    rolling = jnp.cross(omega_calf_world, jnp.array([0.0, 0.0, robot.foot_radius], dtype))  # (4, 3)
+
+    # Predict: trunk with the IMU; stance feet centres roll (swing feet follow the kinematics
+    # through their large process noise).
     eye3 = jnp.eye(3, dtype=dtype)
     F = jnp.eye(18, dtype=dtype).at[0:3, 3:6].set(dt * eye3)
     x = F @ state.x
     x = x.at[3:6].add(dt * accel_world)
     x = x.at[0:3].add(0.5 * dt * dt * accel_world)
     swing = ~jnp.asarray(stance, bool)
+    if roll_feet:
+        x = x.at[6:18].add(dt * jnp.where(swing[:, None], 0.0, rolling).reshape(12))
     foot_process = jnp.repeat(jnp.where(swing, config.swing_scale, 1.0), 3) * config.process_foot
     q_diag = jnp.concatenate([jnp.full(3, dt / 20.0 * config.process_pos, dtype),
                               jnp.full(3, dt * 9.81 / 20.0 * config.process_vel, dtype),
@@ -131,18 +148,9 @@ def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, se
     feet_trunk = kinematics.foot_positions(robot, sensors.q)  # (4, 3)
     feet_rel_world = feet_trunk @ rot.T
     foot_vel_trunk = kinematics.foot_velocities(robot, sensors.q, sensors.qd)
-    omega_body = sensors.gyro
-    # A stance foot rolls without slipping: its contact point is still, so the sphere's centre
-    # moves at ω_calf × (r ẑ). With the kinematic centre velocity v + R(ω_b × r_b + J q̇):
+    # With the kinematic centre velocity v + R(ω_b × r_b + J q̇) of a rolling stance foot:
     #   v = ω_calf × (r ẑ) − R(ω_b × r_b + J q̇).
     # (Leaving out the rolling term biases v by about ω_leg · r: 5-10 % at a trot.)
-    q_legs, qd_legs = sensors.q.reshape(4, 3), sensors.qd.reshape(4, 3)
-    c0, s0 = jnp.cos(q_legs[:, 0]), jnp.sin(q_legs[:, 0])
-    pitch_axis = jnp.stack([jnp.zeros_like(c0), c0, s0], axis=-1)  # Rx(q_hip) ŷ, trunk frame
-    omega_calf_trunk = (omega_body[None, :] + qd_legs[:, 0:1] * jnp.array([1.0, 0.0, 0.0], dtype)
-                        + (qd_legs[:, 1:2] + qd_legs[:, 2:3]) * pitch_axis)
-    omega_calf_world = omega_calf_trunk @ rot.T
-    rolling = jnp.cross(omega_calf_world, jnp.array([0.0, 0.0, robot.foot_radius], dtype))
     vel_from_feet = rolling - (jnp.cross(omega_body, feet_trunk) + foot_vel_trunk) @ rot.T  # (4, 3)
 
     rows, values, noise = [], [], []
