@@ -22,3 +22,23 @@ def pytest_collection_modifyitems(config, items):
     for item in items:
         if "gpu" in item.keywords:
             item.add_marker(skip)
+
+
+@pytest.fixture
+def constant_policy():
+    """write(path, action): a policy file whose output is `action` (normalised, 'clip' output, unit
+    bounds) for every observation, trained-for task running on A1 (flying trot)."""
+    import numpy as np
+
+    from rlmpc_jax import controller as ctl
+    from rlmpc_jax import observation, policy
+
+    def write(path, action):
+        sizes = (observation.OBSERVATION_SIZE, 8, ctl.ACTION_SIZE)
+        kernels = [np.zeros((a, b)) for a, b in zip(sizes[:-1], sizes[1:])]
+        biases = [np.zeros(8), np.asarray(action, float)]
+        bounds = np.ones(ctl.ACTION_SIZE)
+        policy.save_npz(path, kernels, biases, np.zeros(observation.OBSERVATION_SIZE),
+                        np.ones(observation.OBSERVATION_SIZE), -bounds, bounds, "running", "a1",
+                        "flying_trot", output="clip")
+    return write

@@ -3,21 +3,10 @@ import numpy as np
 import pytest
 
 from rlmpc_jax import controller as ctl
-from rlmpc_jax import evaluate, observation, policy
+from rlmpc_jax import evaluate
 
 
-def constant_policy(path, action):
-    """A policy whose output is `action` (normalised, 'clip' output) for every observation."""
-    sizes = (observation.OBSERVATION_SIZE, 8, ctl.ACTION_SIZE)
-    kernels = [np.zeros((a, b)) for a, b in zip(sizes[:-1], sizes[1:])]
-    biases = [np.zeros(8), np.asarray(action, float)]
-    bounds = np.ones(ctl.ACTION_SIZE)
-    policy.save_npz(path, kernels, biases, np.zeros(observation.OBSERVATION_SIZE),
-                    np.ones(observation.OBSERVATION_SIZE), -bounds, bounds, "running", "a1",
-                    "flying_trot", output="clip")
-
-
-def test_zero_policy_equals_baseline_and_actions_matter(tmp_path):
+def test_zero_policy_equals_baseline_and_actions_matter(tmp_path, constant_policy):
     zero = tmp_path / "zero.npz"
     constant_policy(zero, np.zeros(ctl.ACTION_SIZE))
     result = evaluate.evaluate(str(zero), task="running", num_envs=3, episode_s=0.45, chunk=5)

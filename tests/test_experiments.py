@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from rlmpc_jax import controller as ctl
-from rlmpc_jax import experiments, observation, policy
+from rlmpc_jax import deploy, experiments
 from rlmpc_jax.experiments import scenarios, table
 
 
@@ -32,9 +32,9 @@ def test_attitude_and_body_velocity_from_the_log():
                      w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
     series = {"base_quat": quat[None], "base_vel_world": np.array([[np.cos(yaw), np.sin(yaw), 0.0]]),
               "base_omega_body": np.array([[0.0, 0.0, 2.0]])}
-    roll, p, y = scenarios.attitude(series)
+    roll, p, y = deploy.trunk_attitude(series)
     np.testing.assert_allclose([roll[0], p[0], y[0]], [0.0, pitch, yaw], atol=1e-9)
-    vx, vy, _ = scenarios.body_velocity(series)
+    vx, vy, _ = deploy.heading_velocity(series)
     np.testing.assert_allclose([vx[0], vy[0]], [1.0, 0.0], atol=1e-9)
 
 
@@ -50,17 +50,7 @@ def test_bad_arguments_give_one_line(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
-def zero_policy(path):
-    sizes = (observation.OBSERVATION_SIZE, 8, ctl.ACTION_SIZE)
-    kernels = [np.zeros((a, b)) for a, b in zip(sizes[:-1], sizes[1:])]
-    biases = [np.zeros(8), np.zeros(ctl.ACTION_SIZE)]
-    bounds = np.ones(ctl.ACTION_SIZE)
-    policy.save_npz(path, kernels, biases, np.zeros(observation.OBSERVATION_SIZE),
-                    np.ones(observation.OBSERVATION_SIZE), -bounds, bounds, "running", "a1",
-                    "flying_trot", output="clip")
-
-
-def test_quick_running_scenario_end_to_end(tmp_path):
+def test_quick_running_scenario_end_to_end(tmp_path, constant_policy):
     """Missing policy -> the RL row says so; a zero-action policy reproduces the baseline."""
     out = tmp_path / "results"
     experiments.run(["running"], out, {"policies_dir": tmp_path / "none", "quick": True})
@@ -73,7 +63,7 @@ def test_quick_running_scenario_end_to_end(tmp_path):
 
     policies = tmp_path / "policies"
     policies.mkdir()
-    zero_policy(policies / "a1_running.npz")
+    constant_policy(policies / "a1_running.npz", np.zeros(ctl.ACTION_SIZE))
     experiments.run(["running"], out, {"policies_dir": policies, "quick": True})
     rows = {r["controller"]: r for r in json.loads((out / "running.json").read_text())["rows"]}
     assert rows["rl"]["status"] == "ok"

@@ -222,11 +222,36 @@ def _foot_contacts(model, data, foot_geoms):
     return touching, forces
 
 
-def _moving_average(x, n):
+def moving_average(x, n: int = 300):
+    """(T - n + 1,) running mean over n samples (0.3 s at 1 kHz); x itself if shorter than n."""
     if len(x) < n or n <= 1:
         return np.asarray(x)
     kernel = np.ones(n) / n
     return np.convolve(x, kernel, mode="valid")
+
+
+def trunk_attitude(series):
+    """(T,) roll, pitch, yaw (ZYX) of the trunk from a log's `base_quat` (w, x, y, z)."""
+    w, x, y, z = series["base_quat"].astype(np.float64).T
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1, 1))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def heading_velocity(series, attitude=None):
+    """(T,) forward and lateral trunk velocity in the heading (yaw) frame and (T,) yaw rate.
+
+    attitude: `trunk_attitude(series)` when the caller has it already.
+    """
+    roll, pitch, yaw = trunk_attitude(series) if attitude is None else attitude
+    vel = series["base_vel_world"].astype(np.float64)
+    c, sn = np.cos(yaw), np.sin(yaw)
+    vx = c * vel[:, 0] + sn * vel[:, 1]
+    vy = -sn * vel[:, 0] + c * vel[:, 1]
+    # Body-frame yaw rate ≈ world z angular velocity for a near-level trunk.
+    yaw_rate = series["base_omega_body"][:, 2].astype(np.float64) * np.cos(roll) * np.cos(pitch)
+    return vx, vy, yaw_rate
 
 
 def run(args: DeployArgs):
@@ -388,18 +413,9 @@ def summarize(args, robot, s, fell, fall_time, fall_reason, start_pos, start_yaw
               mpc_times, policy_times, qp_times):
     t = s["time"]
     sim_time = float(t[-1] + (t[1] - t[0] if len(t) > 1 else 0.001)) if len(t) else 0.0
-    quat = s["base_quat"].astype(np.float64)
-    w, x, y, z = quat.T
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1, 1))
-    vel = s["base_vel_world"].astype(np.float64)
-    c, sn = np.cos(yaw), np.sin(yaw)
-    vx_body = c * vel[:, 0] + sn * vel[:, 1]
-    vy_body = -sn * vel[:, 0] + c * vel[:, 1]
-    # Body-frame yaw rate ≈ world z angular velocity for a near-level trunk.
-    omega_body = s["base_omega_body"].astype(np.float64)
-    yaw_rate = omega_body[:, 2] * np.cos(roll) * np.cos(pitch)
+    attitude = trunk_attitude(s)
+    roll, pitch, _ = attitude
+    vx_body, vy_body, yaw_rate = heading_velocity(s, attitude)
     window_start = min(args.ramp_s + 1.0, max(0.0, sim_time - 1.0))
     window = t >= window_start
     if not np.any(window):
@@ -432,8 +448,8 @@ def summarize(args, robot, s, fell, fall_time, fall_reason, start_pos, start_yaw
         "mean_vx_body": float(vx_body[window].mean()),
         "mean_vy_body": float(vy_body[window].mean()),
         "mean_yaw_rate": float(yaw_rate[window].mean()),
-        "peak_vx_body": float(_moving_average(vx_body, n_avg).max()),
-        "peak_yaw_rate": float(np.abs(_moving_average(yaw_rate, n_avg)).max()),
+        "peak_vx_body": float(moving_average(vx_body, n_avg).max()),
+        "peak_yaw_rate": float(np.abs(moving_average(yaw_rate, n_avg)).max()),
         "distance_m": distance,
         "vel_rmse": float(np.sqrt(np.mean(vel_err[window] ** 2))),
         "yaw_rate_rmse": float(np.sqrt(np.mean((yaw_rate[window] - cmd[window, 2]) ** 2))),

@@ -104,13 +104,11 @@ def kalman_init(robot: RobotConfig, pos, rot, q) -> KalmanState:
 
 
 def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, sensors: Sensors,
-                stance, dt: float, roll_feet: bool = True) -> tuple[KalmanState, Estimate]:
+                stance, dt: float) -> tuple[KalmanState, Estimate]:
     """Predict with the IMU and correct with the legs; returns the new state and the Estimate.
 
     Args:
       stance: (4,) bool planned contacts (the controller's).  dt: sim period (s).
-      roll_feet: move stance foot centres by their rolling velocity in the prediction (without
-        it the position estimate lags the velocity estimate by the feet's rolling, ~3-6 %).
     """
     dtype = state.x.dtype
     rot = quat_to_rot(sensors.quat / jnp.linalg.norm(sensors.quat))
@@ -136,8 +134,8 @@ def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, se
     x = x.at[3:6].add(dt * accel_world)
     x = x.at[0:3].add(0.5 * dt * dt * accel_world)
     swing = ~jnp.asarray(stance, bool)
-    if roll_feet:
-        x = x.at[6:18].add(dt * jnp.where(swing[:, None], 0.0, rolling).reshape(12))
+    # (Without this the position estimate lags the velocity estimate by the rolling, 3-6 %.)
+    x = x.at[6:18].add(dt * jnp.where(swing[:, None], 0.0, rolling).reshape(12))
     foot_process = jnp.repeat(jnp.where(swing, config.swing_scale, 1.0), 3) * config.process_foot
     q_diag = jnp.concatenate([jnp.full(3, dt / 20.0 * config.process_pos, dtype),
                               jnp.full(3, dt * 9.81 / 20.0 * config.process_vel, dtype),

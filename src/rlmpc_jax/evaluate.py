@@ -30,25 +30,6 @@ class EvalError(ValueError):
     """A bad evaluation argument."""
 
 
-def jax_policy_fn(policy):
-    """A jittable obs (..., OBSERVATION_SIZE) -> normalised action (..., 18) from a NumpyPolicy."""
-    import jax.numpy as jnp
-
-    kernels = [jnp.asarray(w, jnp.float32) for w in policy.kernels]
-    biases = [jnp.asarray(b, jnp.float32) for b in policy.biases]
-    mean = jnp.asarray(policy.obs_mean, jnp.float32)
-    std = jnp.asarray(policy.obs_std, jnp.float32)
-
-    def apply(obs):
-        x = (obs - mean) / std
-        for i, (w, b) in enumerate(zip(kernels, biases)):
-            x = x @ w + b
-            if i < len(kernels) - 1:
-                x = jnp.tanh(x)
-        return jnp.tanh(x) if policy.output == "tanh" else jnp.clip(x, -1.0, 1.0)
-    return apply
-
-
 def rollout_metrics(env, act_fn, num_envs: int, seed: int, chunk: int = 25, label: str = ""):
     """Roll `num_envs` environments for one episode; returns per-env metric arrays (numpy).
 
@@ -154,8 +135,10 @@ def evaluate(policy_path: str, task: str = "", robot: str = "", num_envs: int = 
     t = time.perf_counter()
     result["baseline"] = summarise(rollout_metrics(env, None, num_envs, seed, chunk, "baseline"))
     if policy is not None:
-        act = jax_policy_fn(policy)
-        result["policy_metrics"] = summarise(rollout_metrics(env, act, num_envs, seed, chunk, "policy"))
+        import jax.numpy as jnp
+
+        result["policy_metrics"] = summarise(rollout_metrics(
+            env, lambda obs: policy.forward(obs, jnp), num_envs, seed, chunk, "policy"))
     result["wall_s"] = time.perf_counter() - t
     return result
 

@@ -46,13 +46,18 @@ class NumpyPolicy:
     output: str = "tanh"
 
     def __call__(self, obs) -> np.ndarray:
+        return self.forward(np.asarray(obs, np.float64))
+
+    def forward(self, obs, xp=np):
+        """obs (..., OBSERVATION_SIZE) -> normalised action (..., 18); xp is numpy or jax.numpy
+        (with jax.numpy the function is jittable and batched; weights become float32 constants)."""
         # Brax's running_statistics.normalize, unclipped (PPO trains with it so).
-        x = (np.asarray(obs, np.float64) - self.obs_mean) / self.obs_std
+        x = (obs - self.obs_mean) / self.obs_std
         for i, (w, b) in enumerate(zip(self.kernels, self.biases)):
             x = x @ w + b
             if i < len(self.kernels) - 1:
-                x = np.tanh(x)
-        return np.tanh(x) if self.output == "tanh" else np.clip(x, -1.0, 1.0)
+                x = xp.tanh(x)
+        return xp.tanh(x) if self.output == "tanh" else xp.clip(x, -1.0, 1.0)
 
     def to_physical(self, normalised) -> Action:
         """[-1, 1]^18 -> Action in the task's bounds (linear map)."""

@@ -263,12 +263,6 @@ def export_policy(path, params, env, cfg) -> None:
                         env.task.gait, config_hash(cfg), output=output)
 
 
-def envs_wrap_for_training():
-    from rlmpc_jax.envs import wrap_for_training
-
-    return wrap_for_training
-
-
 def latest_checkpoint(run_dir: pathlib.Path):
     ckpts = sorted((p for p in (run_dir / "checkpoints").glob("*") if p.name.isdigit()),
                    key=lambda p: int(p.name))
@@ -312,6 +306,7 @@ def train(cfg) -> dict:
     from omegaconf import OmegaConf
 
     from rlmpc_jax import compat
+    from rlmpc_jax.envs import wrap_for_training
 
     compat.install()
     if cfg.compilation_cache:
@@ -421,7 +416,7 @@ def train(cfg) -> dict:
         max_grad_norm=p.max_grad_norm, normalize_observations=p.normalize_observations,
         num_evals=num_evals, num_eval_envs=p.num_eval_envs, seed=int(cfg.seed) + offset,
         network_factory=network_factory(cfg), progress_fn=progress, policy_params_fn=on_params,
-        max_devices_per_host=device_count, wrap_env_fn=envs_wrap_for_training(),
+        max_devices_per_host=device_count, wrap_env_fn=wrap_for_training,
         restore_checkpoint_path=str(restore.resolve()) if restore is not None else None)
     export_policy(out / "policy.npz", params, env, cfg)
     csv_file.close()

@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rlmpc_jax import envs
-from rlmpc_jax.bench.qp import device_description
+from rlmpc_jax.bench.qp import device_description, device_tag
 
 ALLOWED = {"task", "robot", "envs", "steps", "repeats", "budget_s", "out", "breakdown"}
 
@@ -62,6 +62,7 @@ def main(argv):
     out = pathlib.Path(args.get("out", "results/bench"))
     out.mkdir(parents=True, exist_ok=True)
     dev = device_description()
+    tag = device_tag(dev)
     substeps = env.controller.substeps
     robot = env.robot
     mjx = env._mjx
@@ -82,17 +83,16 @@ def main(argv):
         states, _ = jax.lax.scan(body, states, None, length=steps)
         return states.reward
 
-    def plain_rollout(datas):
+    def pd_substeps(d):
+        """`substeps` plain MJX steps of one robot under joint PD to the nominal stance."""
         def physics(d, _):
             tau = jnp.clip(kp * (q_nominal - d.qpos[7:19]) - kd * d.qvel[6:18], -limits, limits)
             return mjx.step(model, d.replace(ctrl=tau)), None
+        return jax.lax.scan(physics, d, None, length=substeps)[0]
 
-        def policy_step(d, _):
-            d, _ = jax.lax.scan(physics, d, None, length=substeps)
-            return d, None
-
+    def plain_rollout(datas):
         def one(d):
-            d, _ = jax.lax.scan(policy_step, d, None, length=steps)
+            d, _ = jax.lax.scan(lambda d, _: (pd_substeps(d), None), d, None, length=steps)
             return d.qpos[2]
         return jax.vmap(one)(datas)
 
@@ -121,13 +121,7 @@ def main(argv):
         return jax.vmap(one)(states)
 
     def physics_only(states):
-        def one(d):
-            def physics(d, _):
-                tau = jnp.clip(kp * (q_nominal - d.qpos[7:19]) - kd * d.qvel[6:18], -limits, limits)
-                return mjx.step(model, d.replace(ctrl=tau)), None
-            d, _ = jax.lax.scan(physics, d, None, length=substeps)
-            return d.qpos[2]
-        return jax.vmap(one)(states.pipeline_state)
+        return jax.vmap(lambda d: pd_substeps(d).qpos[2])(states.pipeline_state)
 
     def reset_only(keys):
         return jax.vmap(env.reset)(keys).obs
@@ -149,7 +143,6 @@ def main(argv):
             print(f"  breakdown at {n_break} envs: {name:24s} {1e3 * t:8.2f} ms  (compile {c:.0f} s)",
                   flush=True)
         result["breakdown"] = {"envs": n_break, "parts": parts}
-        tag = dev["device_kind"].replace(" ", "_").replace("/", "_")
         (out / f"env_{tag}.json").write_text(json.dumps(result, indent=1))
 
     lines = []
@@ -176,7 +169,6 @@ def main(argv):
               f"({row['env_physics_steps_per_s'] / 1e6:.2f} M physics/s), plain MJX + PD "
               f"{row['plain_policy_steps_per_s']:9.0f} ({row['plain_physics_steps_per_s'] / 1e6:.2f} M), "
               f"ratio {row['overhead_ratio']:.2f}; compile {c_env:.0f} s / {c_plain:.0f} s", flush=True)
-        tag = dev["device_kind"].replace(" ", "_").replace("/", "_")
         (out / f"env_{tag}.json").write_text(json.dumps(result, indent=1))
         lines = [f"# MJX environment benchmark: {dev['device_kind']}, task {task}, robot {robot.name}",
                  "",

@@ -50,6 +50,11 @@ def device_description():
             "cpu_count": os.cpu_count(), "jax": jax.__version__}
 
 
+def device_tag(dev) -> str:
+    """The device kind of `device_description()` as a file-name part (NVIDIA_H100_80GB_HBM3)."""
+    return dev["device_kind"].replace(" ", "_").replace("/", "_")
+
+
 def accuracy(robot, config, settings, count, seed=0):
     """ADMM (float32, on the device) against PIQP (float64, CPU) on the same QPs."""
     samples = problems.sample(robot, config, count, seed=seed)
@@ -161,7 +166,7 @@ def _build(robot, config, rpy, pos, omega, vel, vel_cmd, yaw_rate, height, feet,
 
 
 def write_report(out, dev, robot, config, iters, repeats, result):
-    tag = dev["device_kind"].replace(" ", "_").replace("/", "_")
+    tag = device_tag(dev)
     (out / f"qp_{tag}.json").write_text(json.dumps(result, indent=1))
     lines = [f"# MPC QP benchmark: {dev['device_kind']} ({dev['platform']}), robot {robot.name}",
              "",

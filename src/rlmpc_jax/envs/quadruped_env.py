@@ -116,7 +116,7 @@ class QuadrupedEnv(Env):
             "step": jnp.zeros((), jnp.int32),
             "rng": rng,
         }
-        frame = self._frame(data, ctrl, command, info["last_action"])
+        frame = self._frame(data, ctrl, command, info["last_action"], est)
         info["history"] = observation.initial_history(frame)
         metrics = {"vel_error": jnp.zeros(()), "yaw_rate_error": jnp.zeros(()),
                    "energy": jnp.zeros(()), "survival": jnp.ones(()), "vx": jnp.zeros(())}
@@ -181,8 +181,7 @@ class QuadrupedEnv(Env):
                              done=done.astype(jnp.float32), metrics=metrics, info=info)
 
     # --- pieces ----------------------------------------------------------------------------------
-    def _frame(self, data, ctrl, command, last_action, est=None):
-        est = estimator.truth(data.qpos, data.qvel) if est is None else est
+    def _frame(self, data, ctrl, command, last_action, est):
         return observation.frame(self.robot, est, ctrl, self._command_struct(command),
                                  self._foot_contacts(data), last_action)
 

@@ -17,11 +17,13 @@ Metric definitions (all from the deployment loop's own log, SI units):
 from __future__ import annotations
 
 import dataclasses
-import math
 import pathlib
 from typing import Callable
 
 import numpy as np
+
+from rlmpc_jax import deploy
+from rlmpc_jax.deploy import heading_velocity, moving_average, trunk_attitude
 
 # Which A1 policy each scenario's RL-augmented controller uses (policies/a1_<task>.npz).
 POLICY_TASK = {"turning": "turning", "running": "running", "run_steer": "turning",
@@ -62,37 +64,10 @@ def controllers(ctx: Context, task: str | None):
 
 def run_deploy(ctx: Context, argv: list[str]):
     """One deployment (rlmpc_jax.deploy): (summary, series)."""
-    from rlmpc_jax import deploy
-
     return deploy.run(deploy.parse_args(argv + [f"progress={'true' if ctx.bars else 'false'}"]))
 
 
-# --- time-series helpers ------------------------------------------------------------------------
-def attitude(series):
-    """(T,) roll, pitch, yaw of the trunk from the logged quaternions."""
-    w, x, y, z = series["base_quat"].astype(np.float64).T
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1, 1))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
-
-
-def body_velocity(series):
-    """(T,) forward and lateral velocity in the heading frame, (T,) yaw rate."""
-    roll, pitch, yaw = attitude(series)
-    vel = series["base_vel_world"].astype(np.float64)
-    vx = np.cos(yaw) * vel[:, 0] + np.sin(yaw) * vel[:, 1]
-    vy = -np.sin(yaw) * vel[:, 0] + np.cos(yaw) * vel[:, 1]
-    yaw_rate = series["base_omega_body"][:, 2].astype(np.float64) * np.cos(roll) * np.cos(pitch)
-    return vx, vy, yaw_rate
-
-
-def moving_average(x, n=300):
-    if len(x) < n:
-        return np.asarray(x)
-    return np.convolve(x, np.ones(n) / n, mode="valid")
-
-
+# --- time-series helpers (attitude, heading velocity and moving average come from deploy) ---
 def trap_events(series) -> int:
     """Planned swings during which the foot stayed in contact for more than half the swing."""
     planned = series["planned_contacts"] > 0.5
@@ -109,8 +84,9 @@ def trap_events(series) -> int:
 
 def timeseries_table(series, every: int = 20) -> dict:
     """Down-sampled (1 kHz -> 50 Hz) columns for the CSV files the notebooks plot."""
-    roll, pitch, yaw = attitude(series)
-    vx, vy, yaw_rate = body_velocity(series)
+    attitude = trunk_attitude(series)
+    roll, pitch, yaw = attitude
+    vx, vy, yaw_rate = heading_velocity(series, attitude)
     cols = {"t": series["time"], "x": series["base_pos"][:, 0], "y": series["base_pos"][:, 1],
             "z": series["base_pos"][:, 2], "roll": roll, "pitch": pitch, "yaw": yaw,
             "vx_body": vx, "vy_body": vy, "yaw_rate": yaw_rate,
@@ -179,7 +155,7 @@ def run_steer(ctx: Context):
     steer_at = ctx.duration(5.0, 2.5)
 
     def steer_metrics(summary, series):
-        vx, _, yaw_rate = body_velocity(series)
+        vx, _, yaw_rate = heading_velocity(series)
         t = series["time"]
         window = t >= steer_at + 1.0
         if not window.any():
@@ -236,7 +212,7 @@ def offset_load(ctx: Context):
     rows, series = [], {}
 
     def attitude_metrics(summary, s):
-        roll, pitch, _ = attitude(s)
+        roll, pitch, _ = trunk_attitude(s)
         after = s["time"] >= 1.0
         after = after if after.any() else np.ones_like(after)
         return {"pitch_mean_deg": float(np.degrees(pitch[after].mean())),
@@ -337,9 +313,3 @@ def compute(ctx: Context):
 SCENARIOS = {"turning": turning, "running": running, "run_steer": run_steer, "payload": payload,
              "offset_load": offset_load, "stairs": stairs, "transfer": transfer, "compute": compute}
 SCENARIO_NAMES = tuple(SCENARIOS)
-
-
-def mean_over_seeds(rows, key):
-    values = [r[key] for r in rows if r.get("status") == "ok" and key in r and r[key] is not None]
-    values = [float(v) for v in values if not (isinstance(v, float) and math.isnan(v))]
-    return float(np.mean(values)) if values else None
