@@ -35,6 +35,36 @@ def test_run_directory(smoke_run):
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == [
         "000000000000", "000000000400", "000000000800"]
     assert any((out / "tb").iterdir())
+    assert rows[0].split(",") == train.PROGRESS_COLUMNS
+    # Brax's own steps/s of each training epoch is logged beside the evaluation's seconds.
+    last = dict(zip(train.PROGRESS_COLUMNS, rows[-1].split(",")))
+    assert float(last["train_steps_per_s"]) > 0 and float(last["eval_s"]) > 0
+    assert policy.load_npz(out / "policy.npz").train_steps == 800
+
+
+def test_older_progress_csv_gets_the_new_columns(tmp_path):
+    path = tmp_path / "progress.csv"
+    path.write_text("step,wall_s,steps_per_s,eval_reward,eval_reward_std,eval_vel_error,eval_survival\n"
+                    "0,10.0,0.0,-5.0,1.0,0.2,0.9\n")
+    with train._open_progress_csv(path) as f:
+        f.write("400,20.0,3.0,-4.0,1.0,0.1,1.0,5.0,2.0\n")
+    rows = [r.split(",") for r in path.read_text().splitlines()]
+    assert rows[0] == train.PROGRESS_COLUMNS
+    assert rows[1] == ["0", "10.0", "0.0", "-5.0", "1.0", "0.2", "0.9", "", ""]
+    assert rows[2][0] == "400"
+
+
+def test_training_without_evaluations(tmp_path):
+    """ppo.run_evals=false: no evaluation rollouts, but checkpoints, exports and progress rows
+    (with the training epoch's steps/s) at every epoch."""
+    out = tmp_path / "noeval"
+    assert train.main(["preset=smoke", f"out={out}", "ppo.run_evals=false"]) == 0
+    rows = [dict(zip(train.PROGRESS_COLUMNS, r.split(",")))
+            for r in (out / "progress.csv").read_text().strip().splitlines()[1:]]
+    assert [r["step"] for r in rows] == ["400"]
+    assert rows[0]["eval_reward"] == "nan" and float(rows[0]["train_steps_per_s"]) > 0
+    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["000000000000", "000000000400"]
+    assert policy.load_npz(out / "policy.npz").train_steps == 400
 
 
 def test_checkpoint_export_and_numpy_inference_match_jax(smoke_run):
@@ -58,6 +88,7 @@ def test_checkpoint_export_and_numpy_inference_match_jax(smoke_run):
     np.testing.assert_allclose(numpy_policy(obs), np.clip(np.asarray(jax_actions), -1, 1), atol=1e-5)
     assert numpy_policy.task == "uncertainty" and numpy_policy.robot == "a1"
     assert numpy_policy.output == "clip"
+    assert numpy_policy.train_steps == 400
 
 
 def test_untrained_policy_is_the_zero_action(smoke_run):

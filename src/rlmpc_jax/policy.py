@@ -8,6 +8,7 @@ File keys:
   action_low, action_high (18,)                       physical bounds of Δα, Δa, Δq
   obs_layout      observation.layout_description() of the code that trained it
   task, robot, gait, config_hash, version             provenance (strings)
+  train_steps     env steps the policy was trained for (int; -1 or absent: unknown)
 """
 from __future__ import annotations
 
@@ -44,6 +45,7 @@ class NumpyPolicy:
     robot: str
     gait: str
     output: str = "tanh"
+    train_steps: int = -1
 
     def __call__(self, obs) -> np.ndarray:
         return self.forward(np.asarray(obs, np.float64))
@@ -68,8 +70,8 @@ class NumpyPolicy:
 
 
 def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, task, robot, gait,
-             config_hash: str = "", output: str = "tanh") -> None:
-    """Write a policy file (see module docstring)."""
+             config_hash: str = "", output: str = "tanh", train_steps: int = -1) -> None:
+    """Write a policy file (see module docstring); train_steps: env steps trained (-1: unknown)."""
     if output not in OUTPUTS:
         raise PolicyFileError(f"output={output!r}; allowed: {', '.join(OUTPUTS)}")
     arrays = {}
@@ -81,7 +83,8 @@ def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, 
              action_low=np.asarray(action_low, np.float32),
              action_high=np.asarray(action_high, np.float32),
              obs_layout=observation.layout_description(), task=task, robot=robot, gait=gait,
-             config_hash=config_hash, version=__version__, output=output, **arrays)
+             config_hash=config_hash, version=__version__, output=output,
+             train_steps=np.int64(train_steps), **arrays)
 
 
 def load_npz(path) -> NumpyPolicy:
@@ -130,4 +133,5 @@ def load_npz(path) -> NumpyPolicy:
             raise PolicyFileError(f"{path}: obs_std must be positive")
         return NumpyPolicy(tuple(kernels), tuple(biases), arrays["obs_mean"], arrays["obs_std"],
                            arrays["action_low"], arrays["action_high"], str(data["task"]),
-                           str(data["robot"]), str(data["gait"]), output)
+                           str(data["robot"]), str(data["gait"]), output,
+                           int(data["train_steps"]) if "train_steps" in files else -1)

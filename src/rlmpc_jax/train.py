@@ -67,6 +67,10 @@ class PPOConfig:
     value_hidden: List[int] = dataclasses.field(default_factory=lambda: [256, 256, 256])
     num_evals: int = 10
     num_eval_envs: int = 128
+    # False: no evaluation rollouts during training (checkpoints and exports still at every epoch;
+    # evaluate the exports with `python -m rlmpc_jax.evaluate`). An evaluation is one episode of
+    # sequential policy steps, latency-bound on a GPU whatever num_eval_envs is.
+    run_evals: bool = True
     normalize_observations: bool = True
 
 
@@ -231,7 +235,7 @@ def network_factory(cfg):
     return functools.partial(ppo_networks.make_ppo_networks, **kwargs)
 
 
-def export_policy(path, params, env, cfg) -> None:
+def export_policy(path, params, env, cfg, train_steps: int = -1) -> None:
     """Write the policy mean network and normaliser of Brax PPO params to a .npz (policy.py)."""
     from rlmpc_jax import policy as policy_lib
 
@@ -260,7 +264,8 @@ def export_policy(path, params, env, cfg) -> None:
         mean, std = np.zeros(env.observation_size), np.ones(env.observation_size)
     bounds = env.action_bounds
     policy_lib.save_npz(path, kernels, biases, mean, std, -bounds, bounds, cfg.task, cfg.robot,
-                        env.task.gait, config_hash(cfg), output=output)
+                        env.task.gait, config_hash(cfg), output=output,
+                        train_steps=train_steps)
 
 
 def latest_checkpoint(run_dir: pathlib.Path):
@@ -291,6 +296,30 @@ def epoch_schedule(cfg, done_steps: int, first_epoch_steps: int | None = None) -
     remaining = int(cfg.total_steps) - int(done_steps)
     epochs = int(np.ceil(remaining / per_epoch))
     return epochs * per_epoch, epochs + 1
+
+
+PROGRESS_COLUMNS = ["step", "wall_s", "steps_per_s", "eval_reward", "eval_reward_std",
+                    "eval_vel_error", "eval_survival", "train_steps_per_s", "eval_s"]
+
+
+def _open_progress_csv(path: pathlib.Path):
+    """progress.csv for appending; a file from an older version (fewer columns) is rewritten with
+    today's header, its rows padded with empty fields."""
+    if path.is_file():
+        with path.open(newline="") as f:
+            rows = list(csv.reader(f))
+        if rows and rows[0] != PROGRESS_COLUMNS:
+            old = rows[0]
+            with path.open("w", newline="") as f:
+                writer = csv.writer(f)
+                writer.writerow(PROGRESS_COLUMNS)
+                for row in rows[1:]:
+                    by_name = dict(zip(old, row))
+                    writer.writerow([by_name.get(c, "") for c in PROGRESS_COLUMNS])
+        return path.open("a", newline="")
+    f = path.open("w", newline="")
+    csv.writer(f).writerow(PROGRESS_COLUMNS)
+    return f
 
 
 def _fmt_time(seconds: float) -> str:
@@ -343,12 +372,8 @@ def train(cfg) -> dict:
     eval_env = make_env(cfg)
     episode_length = int(round(env.task.episode_s / env.controller.mpc.dt))
     csv_path = out / "progress.csv"
-    new_csv = not csv_path.is_file()
-    csv_file = csv_path.open("a", newline="")
+    csv_file = _open_progress_csv(csv_path)
     writer = csv.writer(csv_file)
-    if new_csv:
-        writer.writerow(["step", "wall_s", "steps_per_s", "eval_reward", "eval_reward_std",
-                         "eval_vel_error", "eval_survival"])
     try:
         from tensorboardX import SummaryWriter
 
@@ -372,25 +397,35 @@ def train(cfg) -> dict:
         reward_std = float(metrics.get("eval/episode_reward_std", np.nan))
         vel_error = float(metrics.get("eval/episode_vel_error", np.nan)) / episode_length
         survival = float(metrics.get("eval/episode_survival", np.nan)) / episode_length
+        # Where the time goes: Brax's steps/s of the training epoch alone, and the evaluation's s.
+        train_sps = float(metrics.get("training/sps", np.nan))
+        eval_s = float(metrics.get("eval/epoch_eval_time", np.nan))
         wall = wall_before + now - start
+        evaluation = (f"eval reward {reward:8.2f} ± {reward_std:6.2f}  vel err {vel_error:.3f} m/s  "
+                      f"survival {survival:.2f} ({eval_s:.0f} s)" if np.isfinite(reward)
+                      else "no evaluation")
         print(f"[train] step {global_step:>11,d}/{cfg.total_steps:,d} "
-              f"({100.0 * global_step / cfg.total_steps:5.1f}%)  steps/s {rate:9.0f}  "
-              f"eval reward {reward:8.2f} ± {reward_std:6.2f}  vel err {vel_error:.3f} m/s  "
-              f"survival {survival:.2f}  ETA {_fmt_time(eta) if np.isfinite(eta) else '-'}",
-              flush=True)
+              f"({100.0 * global_step / cfg.total_steps:5.1f}%)  steps/s {rate:9.0f} "
+              f"(training alone {train_sps:7.0f})  {evaluation}  "
+              f"ETA {_fmt_time(eta) if np.isfinite(eta) else '-'}", flush=True)
         writer.writerow([global_step, f"{wall:.1f}", f"{rate:.1f}", reward, reward_std,
-                         vel_error, survival])
+                         vel_error, survival, f"{train_sps:.1f}", f"{eval_s:.2f}"])
         csv_file.flush()
         if tb is not None:
             for name, value in (("eval/episode_reward", reward), ("eval/vel_error", vel_error),
-                                ("eval/survival", survival), ("train/steps_per_s", rate)):
-                tb.add_scalar(name, value, global_step)
+                                ("eval/survival", survival), ("train/steps_per_s", rate),
+                                ("train/epoch_steps_per_s", train_sps), ("eval/seconds", eval_s)):
+                if np.isfinite(value):
+                    tb.add_scalar(name, value, global_step)
             tb.flush()
+        write_state(global_step, wall)
+        last.update(step=step, time=now)
+
+    def write_state(global_step, wall):
         state_file.write_text(json.dumps({"steps": global_step, "wall_s": wall,
                                           "total_steps": int(cfg.total_steps),
                                           "epoch_steps": first_epoch_steps,
                                           "device": jax.devices()[0].device_kind}))
-        last.update(step=step, time=now)
 
     from brax.training import checkpoint as brax_checkpoint
 
@@ -400,9 +435,13 @@ def train(cfg) -> dict:
 
     def on_params(step, make_policy, params):
         # Checkpoint under the run's global step (Brax's own saving counts from 0 after a resume).
-        brax_checkpoint.save(str((out / "checkpoints").resolve()), offset + int(step), params,
-                             ckpt_config)
-        export_policy(out / "policy.npz", params, env, cfg)
+        global_step = offset + int(step)
+        brax_checkpoint.save(str((out / "checkpoints").resolve()), global_step, params, ckpt_config)
+        export_policy(out / "policy.npz", params, env, cfg, train_steps=global_step)
+        # Brax evaluates after this call: a run stopped during that evaluation resumes from here
+        # with its wall-clock counted.
+        if step:
+            write_state(global_step, wall_before + time.perf_counter() - start)
 
     p = cfg.ppo
     num_timesteps, num_evals = epoch_schedule(cfg, done_steps if restore is not None else 0,
@@ -414,11 +453,13 @@ def train(cfg) -> dict:
         unroll_length=p.unroll_length, batch_size=p.batch_size, num_minibatches=p.num_minibatches,
         num_updates_per_batch=p.num_updates_per_batch, reward_scaling=p.reward_scaling,
         max_grad_norm=p.max_grad_norm, normalize_observations=p.normalize_observations,
-        num_evals=num_evals, num_eval_envs=p.num_eval_envs, seed=int(cfg.seed) + offset,
+        num_evals=num_evals, num_eval_envs=p.num_eval_envs, run_evals=bool(p.run_evals),
+        seed=int(cfg.seed) + offset,
         network_factory=network_factory(cfg), progress_fn=progress, policy_params_fn=on_params,
         max_devices_per_host=device_count, wrap_env_fn=wrap_for_training,
         restore_checkpoint_path=str(restore.resolve()) if restore is not None else None)
-    export_policy(out / "policy.npz", params, env, cfg)
+    export_policy(out / "policy.npz", params, env, cfg,
+                  train_steps=int(json.loads(state_file.read_text())["steps"]))
     csv_file.close()
     if tb is not None:
         tb.close()
