@@ -31,7 +31,15 @@ def test_zero_policy_equals_baseline_and_actions_matter(tmp_path, constant_polic
     (["policy=none", "task=running", "envs=0"], "envs=0"),
     (["policy=/nonexistent.npz"], "does not exist"),
     (["policy=none", "speed=3"], "bad argument 'speed=3'"),
+    (["policy=none", "task=running", "env.gravity=0"], "unknown override(s) ['gravity']"),
 ])
 def test_bad_arguments_give_one_line(argv, message, capsys):
     assert evaluate.main(argv) == 2
     assert message in capsys.readouterr().err
+
+
+def test_env_override_values():
+    assert evaluate.parse_env_value("false") is False and evaluate.parse_env_value("True") is True
+    assert evaluate.parse_env_value("0") == 0 and evaluate.parse_env_value("2.5") == 2.5
+    assert evaluate.parse_env_value("[0.1, 0.2]") == (0.1, 0.2)
+    assert evaluate.parse_env_value("stairs") == "stairs"

@@ -3,6 +3,10 @@
     python -m rlmpc_jax.evaluate policy=policies/a1_running.npz [task=<from file>] [robot=<from file>]
         [envs=256] [episode_s=<task's>] [seed=0] [out=results/eval/a1_running.json]
     python -m rlmpc_jax.evaluate policy=none task=stairs          # the baseline alone
+    python -m rlmpc_jax.evaluate policy=none task=uncertainty env.disturbances=false env.payload_max_kg=0
+
+`env.<field>=<value>` overrides a field of the task's TaskConfig / EnvConfig (rlmpc_jax/envs/),
+as `env.*` does in training; values are Python literals (true/false accepted).
 
 Both controllers run the same environments (same reset keys, commands, disturbances, payloads and
 terrain): the policy's action versus the zero action (plain MPC). Per environment the rollout
@@ -109,9 +113,26 @@ def summarise(per_env: dict) -> dict:
     return out
 
 
+def parse_env_value(text: str):
+    """'false' -> False, '0.5' -> 0.5, '(0.1, 0.2)' -> (0.1, 0.2), 'stairs' -> 'stairs'."""
+    import ast
+
+    lowered = text.strip().lower()
+    if lowered in ("true", "false"):
+        return lowered == "true"
+    try:
+        value = ast.literal_eval(text)
+    except (ValueError, SyntaxError):
+        return text
+    return tuple(value) if isinstance(value, list) else value
+
+
 def evaluate(policy_path: str, task: str = "", robot: str = "", num_envs: int = 256,
-             episode_s: float = 0.0, seed: int = 0, chunk: int = 25) -> dict:
-    """Policy (if any) and zero-action baseline on the same environments; a dict of summaries."""
+             episode_s: float = 0.0, seed: int = 0, chunk: int = 25,
+             env_overrides: dict | None = None) -> dict:
+    """Policy (if any) and zero-action baseline on the same environments; a dict of summaries.
+
+    env_overrides: TaskConfig / EnvConfig fields to change (an unknown one raises ValueError)."""
     from rlmpc_jax import envs, policy as policy_lib
 
     policy = None
@@ -123,12 +144,15 @@ def evaluate(policy_path: str, task: str = "", robot: str = "", num_envs: int = 
         raise EvalError(f"task is required with policy=none; allowed: {', '.join(envs.TASK_NAMES)}")
     if num_envs < 1:
         raise EvalError(f"envs={num_envs} must be >= 1")
-    overrides = {"episode_s": float(episode_s)} if episode_s else {}
+    overrides = dict(env_overrides or {})
+    if episode_s:
+        overrides["episode_s"] = float(episode_s)
     env = envs.make(task, robot=robot or "a1", **overrides)
     if policy is not None and policy.gait != env.task.gait:
         print(f"note: policy trained with gait {policy.gait}, task {task} uses {env.task.gait}")
     result = {"task": task, "robot": env.robot.name, "envs": num_envs, "seed": seed,
-              "episode_s": env.task.episode_s, "policy": policy_path or "none"}
+              "episode_s": env.task.episode_s, "policy": policy_path or "none",
+              "env_overrides": dict(env_overrides or {})}
     import jax
 
     result["device"] = jax.devices()[0].device_kind
@@ -158,18 +182,21 @@ def format_table(result: dict) -> str:
 
 
 def main(argv) -> int:
-    args = {}
+    args, env_overrides = {}, {}
     try:
         for a in argv:
             k, _, v = a.partition("=")
+            if k.startswith("env.") and len(k) > 4 and v:
+                env_overrides[k[4:]] = parse_env_value(v)
+                continue
             if k not in ALLOWED or not v:
-                raise EvalError(f"bad argument {a!r}; allowed keys: {', '.join(ALLOWED)}")
+                raise EvalError(f"bad argument {a!r}; allowed keys: {', '.join(ALLOWED)}, env.<field>")
             args[k] = v
         if "policy" not in args:
             raise EvalError("policy=<file.npz|none> is required")
         result = evaluate(args["policy"], args.get("task", ""), args.get("robot", ""),
                           int(args.get("envs", 256)), float(args.get("episode_s", 0.0)),
-                          int(args.get("seed", 0)), int(args.get("chunk", 25)))
+                          int(args.get("seed", 0)), int(args.get("chunk", 25)), env_overrides)
     except ValueError as err:  # EvalError, PolicyFileError, unknown task/robot
         print(f"evaluate: {err}", file=sys.stderr)
         return 2
