@@ -10,7 +10,6 @@ and, for the ADMM runs, mean velocity within 0.05 m/s of the PIQP run.
 """
 from __future__ import annotations
 
-import json
 import pathlib
 import sys
 

@@ -92,7 +92,6 @@ def build(name: str, facts: dict) -> str:
     trunk = robot["trunk"]
     box = robot["trunk"]["collision"]["urdf_box_full_size_LxWxH"]
     half_box = [0.5 * b for b in box]
-    hip_x, hip_y = float(kin["hip_joint_x"]), float(kin["hip_joint_y"])
     q1, q2 = NOMINAL_LEG_Q[1], NOMINAL_LEG_Q[2]
     nominal_z = thigh_len * math.cos(q1) + calf_len * math.cos(q1 + q2) + foot_radius
 
