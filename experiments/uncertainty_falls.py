@@ -1,14 +1,17 @@
 """Where the baseline MPC falls in the MJX `uncertainty` task without its disturbances and payload.
 
-    python experiments/uncertainty_falls.py [env.<field>=<value> ...]   # e.g. admm_iters=60
+    python experiments/uncertainty_falls.py [env.<field>=<value> ...] [profiles=<dir>]
+        # e.g. admm_iters=60; profiles=DIR writes each fallen env's commands as DIR/env<i>.csv
 
 Rolls 32 environments of the task (random trot commands only: env.disturbances=false,
 env.payload_max_kg=0, plus the given overrides) for one 15 s episode with the zero action, and
 prints the survival and, for each fall, its time and the command (vx, vy, yaw rate) then.
+The profiles replay in the CPU loop: `python -m rlmpc_jax.deploy commands=DIR/env3.csv duration=15`.
 Output of the committed runs: results/eval/uncertainty_falls.txt.
 """
 from __future__ import annotations
 
+import pathlib
 import sys
 import time
 
@@ -22,9 +25,13 @@ def main(argv) -> int:
     from rlmpc_jax import envs
     from rlmpc_jax.evaluate import parse_env_value
 
-    overrides = {}
+    overrides, profiles = {}, None
     for item in argv:
         key, _, value = item.partition("=")
+        if key == "profiles":
+            profiles = pathlib.Path(value)
+            profiles.mkdir(parents=True, exist_ok=True)
+            continue
         overrides[key.removeprefix("env.")] = parse_env_value(value)
     num_envs, chunk = 32, 25
     env = envs.make("uncertainty", **{"disturbances": False, "payload_max_kg": 0.0, **overrides})
@@ -54,6 +61,10 @@ def main(argv) -> int:
         peak = np.abs(commands[: t + 1, e]).max(axis=0)
         print(f"  env {e:2d} fell at {t * dt:5.2f} s; command then (vx, vy, yaw) "
               f"{np.round(commands[t, e], 2)}; largest |command| before: {np.round(peak, 2)}")
+        if profiles is not None:  # the whole episode's commands (step k holds from k·dt)
+            rows = np.column_stack([np.arange(len(commands)) * dt, commands[:, e]])
+            np.savetxt(profiles / f"env{e}.csv", rows, delimiter=",", fmt="%.6g",
+                       header="t,vx,vy,yaw_rate", comments="")
     return 0
 
 

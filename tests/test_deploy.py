@@ -107,3 +107,31 @@ def test_policy_file_round_trip_and_rejection(tmp_path):
     clip_policy = policy.load_npz(tmp_path / "clip.npz")
     pre = np.arctanh(np.clip(x, -1 + 1e-12, 1 - 1e-12))
     np.testing.assert_allclose(clip_policy(obs), np.clip(pre, -1, 1), atol=1e-5)
+
+
+def test_command_profile_is_held_row_by_row(tmp_path):
+    profile = tmp_path / "profile.csv"
+    profile.write_text("t,vx,vy,yaw_rate\n0,0,0,0\n0.1,0.2,0,0.5\n0.25,0,0.1,-0.3\n")
+    log = tmp_path / "t.npz"
+    assert deploy.main(["robot=aliengo", "gait=stand", "duration=0.4", f"commands={profile}",
+                        f"log={log}", "progress=false"]) == 0
+    series = np.load(log)
+    expected = np.select([series["time"] < 0.1 - 1e-9, series["time"] < 0.25 - 1e-9],
+                         [0.0, 0.2], 0.0)
+    np.testing.assert_allclose(series["command"][:, 0], expected, atol=1e-6)
+    assert series["command"][-1, 2] == pytest.approx(-0.3)
+
+
+@pytest.mark.parametrize("text, message", [
+    ("t,vx,vy\n0,0,0\n", "header 't,vx,vy'; expected 't,vx,vy,yaw_rate'"),
+    ("t,vx,vy,yaw_rate\n0,0,0,0\n0,1,0,0\n", "t must start at 0 and increase"),
+    ("t,vx,vy,yaw_rate\n0.5,0,0,0\n", "t must start at 0 and increase"),
+    ("t,vx,vy,yaw_rate\n0,9,0,0\n", "vx=9.0 outside the allowed range"),
+    ("t,vx,vy,yaw_rate\n0,nan,0,0\n", "4 finite numbers"),
+])
+def test_bad_command_profile_gives_one_line(tmp_path, capsys, text, message):
+    profile = tmp_path / "bad.csv"
+    profile.write_text(text)
+    assert deploy.main([f"commands={profile}", "duration=0.1", "progress=false"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and "\n" not in err

@@ -2,6 +2,8 @@
 
     python -m rlmpc_jax.deploy robot=a1 gait=trot vx=1.0 duration=20 qp=piqp estimator=truth \
         out=summary.json log=timeseries.npz
+    python -m rlmpc_jax.deploy robot=a1 commands=profile.csv duration=15   # a command profile:
+        # CSV t,vx,vy,yaw_rate (held until the next row), instead of vx/vy/yaw_rate and their ramp
 
 Every sim step: sensors -> estimator -> leg control (jitted JAX, the same code MJX training
 vmaps). Every 30th step, first: observation -> policy (numpy) -> Δα, Δa, Δq, and the MPC with the
@@ -40,6 +42,7 @@ class DeployArgs:
     yaw_rate: float = 0.0
     ramp_s: float = 1.0
     yaw_start_s: float = 0.0
+    commands: str | None = None
     duration: float = 10.0
     height: float | None = None
     swing_height: float = 0.08
@@ -113,6 +116,7 @@ PARSERS = {
     "yaw_rate": _float("yaw_rate", -10.0, 10.0),
     "ramp_s": _float("ramp_s", 0.0, 120.0),
     "yaw_start_s": _float("yaw_start_s", 0.0, 3600.0),
+    "commands": _path(".csv"),
     "duration": _float("duration", 0.03, 3600.0),
     "height": _float("height", 0.15, 0.6),
     "swing_height": _float("swing_height", 0.0, 0.3),
@@ -129,6 +133,42 @@ PARSERS = {
     "video": _path(".mp4"),
     "progress": lambda t: _choice("progress", ("true", "false"))(t) == "true",
 }
+
+
+COMMAND_COLUMNS = ("t", "vx", "vy", "yaw_rate")
+
+
+def load_command_profile(path) -> tuple[np.ndarray, np.ndarray]:
+    """A command profile CSV (header t,vx,vy,yaw_rate; t in s, increasing, from 0) ->
+    (times (n,), commands (n, 3)). Each row's command holds until the next row's t (as the MJX
+    environment holds its command for a policy step). Bad files raise ValueError naming the fault."""
+    path = pathlib.Path(path)
+    if not path.is_file():
+        raise ValueError(f"commands={str(path)!r} does not exist")
+    with path.open() as f:
+        header = [h.strip() for h in f.readline().split(",")]
+    if tuple(header) != COMMAND_COLUMNS:
+        raise ValueError(f"commands={str(path)!r}: header {','.join(header)!r}; expected "
+                         f"{','.join(COMMAND_COLUMNS)!r}")
+    try:
+        rows = np.atleast_2d(np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.float64))
+    except ValueError as err:
+        raise ValueError(f"commands={str(path)!r}: {err}") from None
+    if rows.shape[0] == 0 or rows.shape[1] != 4 or not np.all(np.isfinite(rows)):
+        raise ValueError(f"commands={str(path)!r}: need at least one row of 4 finite numbers")
+    times, commands = rows[:, 0], rows[:, 1:]
+    if times[0] != 0.0 or np.any(np.diff(times) <= 0):
+        raise ValueError(f"commands={str(path)!r}: t must start at 0 and increase")
+    for j, key in enumerate(("vx", "vy", "yaw_rate")):
+        for value in commands[:, j]:  # the same ranges as the constant commands
+            PARSERS[key](repr(float(value)))
+    return times, commands
+
+
+def command_at(profile, t: float) -> np.ndarray:
+    """(vx, vy, yaw_rate) of a command profile at time t (zero-order hold)."""
+    times, commands = profile
+    return commands[max(0, int(np.searchsorted(times, t, side="right")) - 1)]
 
 
 def parse_args(argv) -> DeployArgs:
@@ -259,6 +299,7 @@ def run(args: DeployArgs):
     import mujoco
 
     robot = robots.get(args.robot)
+    profile = load_command_profile(args.commands) if args.commands else None
     policy = None
     if args.policy != "none":
         from rlmpc_jax import policy as policy_lib
@@ -323,8 +364,11 @@ def run(args: DeployArgs):
             yaw_ramp = min(1.0, max(0.0, (t - args.yaw_start_s) / 0.5))
         else:
             yaw_ramp = ramp
-        command = np.array([args.vx * ramp, args.vy * ramp, args.yaw_rate * yaw_ramp, height],
-                           np.float32)
+        if profile is not None:
+            command = np.array([*command_at(profile, t), height], np.float32)
+        else:
+            command = np.array([args.vx * ramp, args.vy * ramp, args.yaw_rate * yaw_ramp, height],
+                               np.float32)
         qpos = data.qpos.astype(np.float32)
         qvel = data.qvel.astype(np.float32)
         sensors = np.concatenate([data.sensordata[sensor_adr["trunk_quat"]:sensor_adr["trunk_quat"] + 4],
@@ -433,8 +477,9 @@ def summarize(args, robot, s, fell, fall_time, fall_reason, start_pos, start_yaw
         "robot": robot.name,
         "policy": args.policy,
         "gait": args.gait,
-        "command": {"vx": args.vx, "vy": args.vy, "yaw_rate": args.yaw_rate, "ramp_s": args.ramp_s,
-                    "yaw_start_s": args.yaw_start_s},
+        "command": ({"profile": args.commands} if args.commands else
+                    {"vx": args.vx, "vy": args.vy, "yaw_rate": args.yaw_rate,
+                     "ramp_s": args.ramp_s, "yaw_start_s": args.yaw_start_s}),
         "terrain": args.terrain,
         "payload_kg": args.payload_kg,
         "payload_offset": list(args.payload_offset),
