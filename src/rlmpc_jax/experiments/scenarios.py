@@ -26,7 +26,10 @@ from rlmpc_jax import deploy
 from rlmpc_jax.deploy import heading_velocity, moving_average, trunk_attitude
 
 # Which A1 policy each scenario's RL-augmented controller uses (policies/a1_<task>.npz).
-POLICY_TASK = {"turning": "turning", "running": "running", "run_steer": "turning",
+# run_steer takes the running policy: the scenario runs at 2.5 m/s and steers mildly (0.5 rad/s);
+# the running task trains at such speeds, the turning task in place (the paper has one policy for
+# both). Measured with the 2.13 M-step policies: 2.23 m/s while steering (turning policy 2.09).
+POLICY_TASK = {"turning": "turning", "running": "running", "run_steer": "running",
                "payload": "uncertainty", "offset_load": "uncertainty", "stairs": "stairs",
                "transfer": None, "compute": None}
 
@@ -167,7 +170,7 @@ def run_steer(ctx: Context):
 
     args = ["gait=flying_trot", "vx=2.5", f"ramp_s={ctx.duration(3.7, 2.0)}", "yaw_rate=0.5",
             f"yaw_start_s={steer_at}", f"duration={ctx.duration(12.0, 4.5)}"]
-    return _runs(ctx, "turning", "a1", args, "run2.5_steer0.5", steer_metrics)
+    return _runs(ctx, POLICY_TASK["run_steer"], "a1", args, "run2.5_steer0.5", steer_metrics)
 
 
 def _survives(ctx, robot, policy, mass, duration, offset=(0.0, 0.0, 0.0)):
