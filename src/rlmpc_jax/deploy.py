@@ -357,18 +357,19 @@ def run(args: DeployArgs):
     wall_start = time.perf_counter()
     report_every = max(1, int(round(1.0 / dt)))
 
+    def ramped_command(t):
+        """(vx, vy, yaw_rate) of the constant command, ramped in over ramp_s (the yaw rate over
+        0.5 s from yaw_start_s when that is set: steer later)."""
+        ramp = 1.0 if args.ramp_s <= 0 else min(1.0, t / args.ramp_s)
+        yaw_ramp = (min(1.0, max(0.0, (t - args.yaw_start_s) / 0.5)) if args.yaw_start_s > 0
+                    else ramp)
+        return args.vx * ramp, args.vy * ramp, args.yaw_rate * yaw_ramp
+
+    command_xy_yaw = ramped_command if profile is None else (lambda t: command_at(profile, t))
+
     for i in range(steps):
         t = i * dt
-        ramp = 1.0 if args.ramp_s <= 0 else min(1.0, t / args.ramp_s)
-        if args.yaw_start_s > 0:  # steer later: the yaw rate ramps in over 0.5 s from yaw_start_s
-            yaw_ramp = min(1.0, max(0.0, (t - args.yaw_start_s) / 0.5))
-        else:
-            yaw_ramp = ramp
-        if profile is not None:
-            command = np.array([*command_at(profile, t), height], np.float32)
-        else:
-            command = np.array([args.vx * ramp, args.vy * ramp, args.yaw_rate * yaw_ramp, height],
-                               np.float32)
+        command = np.array([*command_xy_yaw(t), height], np.float32)
         qpos = data.qpos.astype(np.float32)
         qvel = data.qvel.astype(np.float32)
         sensors = np.concatenate([data.sensordata[sensor_adr["trunk_quat"]:sensor_adr["trunk_quat"] + 4],

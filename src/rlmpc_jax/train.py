@@ -196,7 +196,7 @@ def validate(cfg, device_count: int) -> None:
         raise ConfigError(f"ppo.init_noise_std={p.init_noise_std} and ppo.policy_init_scale="
                           f"{p.policy_init_scale} must be > 0")
     if p.num_evals < 2:
-        raise ConfigError(f"ppo.num_evals={p.num_evals} must be >= 2 (checkpoints are written at evaluations)")
+        raise ConfigError(f"ppo.num_evals={p.num_evals} must be >= 2 (it sets the epochs; checkpoints are written at every epoch)")
 
 
 def config_hash(cfg) -> str:
@@ -446,7 +446,7 @@ def train(cfg) -> dict:
     p = cfg.ppo
     num_timesteps, num_evals = epoch_schedule(cfg, done_steps if restore is not None else 0,
                                               first_epoch_steps)
-    _, params, _ = ppo_train.train(
+    ppo_train.train(
         environment=env, eval_env=eval_env, num_timesteps=num_timesteps, num_envs=cfg.num_envs,
         episode_length=episode_length, learning_rate=p.learning_rate, entropy_cost=p.entropy_cost,
         discounting=p.discounting, gae_lambda=p.gae_lambda, clipping_epsilon=p.clipping_epsilon,
@@ -458,8 +458,8 @@ def train(cfg) -> dict:
         network_factory=network_factory(cfg), progress_fn=progress, policy_params_fn=on_params,
         max_devices_per_host=device_count, wrap_env_fn=wrap_for_training,
         restore_checkpoint_path=str(restore.resolve()) if restore is not None else None)
-    export_policy(out / "policy.npz", params, env, cfg,
-                  train_steps=int(json.loads(state_file.read_text())["steps"]))
+    # No export here: Brax hands every epoch's params, the last one's included, to on_params, so
+    # policy.npz and the latest checkpoint already hold the params it returns.
     csv_file.close()
     if tb is not None:
         tb.close()

@@ -141,7 +141,7 @@ def turning(ctx: Context):
     for sign in (+1, -1):
         args = ["gait=flying_trot", f"yaw_rate={7.0 * sign}", "ramp_s=3.5",
                 f"duration={ctx.duration(10.0, 5.0)}"]
-        r, s = _runs(ctx, "turning", "a1", args, f"yaw{'+' if sign > 0 else '-'}7")
+        r, s = _runs(ctx, POLICY_TASK["turning"], "a1", args, f"yaw{'+' if sign > 0 else '-'}7")
         rows += r
         series.update(s)
     return rows, series
@@ -150,7 +150,7 @@ def turning(ctx: Context):
 def running(ctx: Context):
     """Forward command ramped to 3.5 m/s at 0.67 m/s² (Fig. 4), flying trot."""
     args = ["gait=flying_trot", "vx=3.5", "ramp_s=5.2", f"duration={ctx.duration(10.0, 4.0)}"]
-    return _runs(ctx, "running", "a1", args, "vx3.5")
+    return _runs(ctx, POLICY_TASK["running"], "a1", args, "vx3.5")
 
 
 def run_steer(ctx: Context):
@@ -188,7 +188,7 @@ def payload(ctx: Context):
     iterations = 3 if ctx.quick else 6
     rows = []
     for robot in ("a1", "go1", "aliengo"):
-        for label, pol, note in controllers(ctx, "uncertainty"):
+        for label, pol, note in controllers(ctx, POLICY_TASK["payload"]):
             row = {"robot": robot, "controller": label, "seed": 0, "case": "max_payload"}
             if pol is None:
                 row["status"] = note
@@ -224,7 +224,8 @@ def offset_load(ctx: Context):
     for robot, mass in (("go1", 5.0), ("a1", 10.0)):
         args = ["gait=trot", "vx=0.3", f"duration={ctx.duration(10.0, 3.0)}",
                 f"payload_kg={mass}", "payload_offset=0.1,0,0.05"]
-        r, s = _runs(ctx, "uncertainty", robot, args, f"{mass:g}kg_front", attitude_metrics)
+        r, s = _runs(ctx, POLICY_TASK["offset_load"], robot, args, f"{mass:g}kg_front",
+                     attitude_metrics)
         rows += r
         series.update(s)
     return rows, series
@@ -246,9 +247,9 @@ def stairs(ctx: Context):
     top_x = terrain.start_x + terrain.num_steps * terrain.step_length
     duration = ctx.duration(20.0, 6.0)
     common = ["gait=trot", "vx=0.3", "swing_height=0.08", f"duration={duration}"]
-    rows, series = _runs(ctx, "stairs", "a1", common + ["terrain=stairs", "step_height=0.13"],
+    rows, series = _runs(ctx, POLICY_TASK["stairs"], "a1", common + ["terrain=stairs", "step_height=0.13"],
                          "stairs13cm", _stairs_metrics(top_x))
-    r, s = _runs(ctx, "stairs", "a1", common + ["terrain=blocks"], "blocks",
+    r, s = _runs(ctx, POLICY_TASK["stairs"], "a1", common + ["terrain=blocks"], "blocks",
                  _stairs_metrics(terrain.start_x + 3.0), seeds=max(ctx.seeds, 1 if ctx.quick else 3))
     return rows + r, {**series, **s}
 
