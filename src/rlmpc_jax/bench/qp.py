@@ -2,13 +2,16 @@
 against PIQP on the same QPs, and PIQP's own time per QP on one CPU core, all in one run.
 
     python -m rlmpc_jax.bench.qp [robot=a1] [batches=1,64,1024,4096,16384] [repeats=20]
-        [iters=40] [accuracy_qps=200] [solvers=inverse,cholesky] [cholesky_batches=1,4096]
+        [iters=40] [accuracy_qps=200] [solvers=inverse,cholesky(,pallas on GPU)]
+        [cholesky_batches=1,4096]
         [budget_s=420] [out=results/bench]
 
 Writes <out>/qp_<device>.json and .md, rewritten after every stage so that a run stopped early
 keeps what it measured. Times are medians over `repeats` calls of a jitted, vmapped build+solve
 on rotating input sets (device synchronised); compile time is reported apart. Stages that would
-start after `budget_s` seconds are skipped and listed as such.
+start after `budget_s` seconds are skipped and listed as such. Solver "pallas" is the ADMM with
+its iterations in one Pallas/Triton kernel (`qp.admm_pallas`, GPU only); its rows also report the
+largest deviation of its forces from the XLA ADMM's on the same QPs.
 """
 from __future__ import annotations
 
@@ -26,6 +29,7 @@ import numpy as np
 
 from rlmpc_jax import mpc, qp, robots
 from rlmpc_jax.bench import problems
+from rlmpc_jax.qp.admm_pallas import solve_admm_pallas
 
 ALLOWED = {"robot", "batches", "repeats", "iters", "accuracy_qps", "solvers", "out", "input_sets",
            "cholesky_batches", "budget_s"}
@@ -117,11 +121,18 @@ def piqp_time_one_core(qp64, repeats=1):
 
 
 def throughput(robot, config, settings, batches, repeats, input_sets=3, deadline=None,
-               on_row=None):
+               on_row=None, pallas=False):
+    """Build+solve timings per batch size; pallas=True solves with `admm_pallas` (GPU only), and
+    each row then also carries the kernel's largest deviation from `solve_admm` on its batch."""
     def build_only(*a):
         return jax.vmap(lambda *x: _build(robot, config, *x).H[0, 0])(*a)
 
     def build_and_solve(*a):
+        if pallas:  # the batch built under vmap, its iterations in one kernel launch
+            problems_batch = jax.vmap(lambda *x: _build(robot, config, *x))(*a)
+            sol, _ = solve_admm_pallas(problems_batch, config.mu, settings=settings)
+            return jax.vmap(mpc.first_forces)(sol)
+
         def one(*x):
             problem = _build(robot, config, *x)
             sol, info = qp.solve_admm(problem, settings=settings)
@@ -150,6 +161,13 @@ def throughput(robot, config, settings, batches, repeats, input_sets=3, deadline
                 times.append(time.perf_counter() - t)
             row[f"{name}_ms"] = 1e3 * float(np.median(times))
         row["qps_per_s"] = batch / (row["build_solve_ms"] / 1e3)
+        if pallas:
+            reference = jax.jit(lambda *x: jax.vmap(lambda *y: mpc.first_forces(qp.solve_admm(
+                _build(robot, config, *y), settings=settings)[0]))(*x))(*sets[0])
+            kernel = compiled(*sets[0])
+            scale = jnp.maximum(jnp.max(jnp.abs(reference), axis=-1), 1.0)
+            row["max_rel_dev_from_xla"] = float(jnp.max(jnp.max(jnp.abs(kernel - reference), -1)
+                                                        / scale))
         rows.append(row)
         print(f"  batch {batch:6d}: build {row['build_ms']:8.3f} ms, build+solve "
               f"{row['build_solve_ms']:8.3f} ms, {row['qps_per_s']:12.0f} QP/s "
@@ -191,8 +209,11 @@ def write_report(out, dev, robot, config, iters, repeats, result):
             if "skipped" in r:
                 lines.append(f"| {solver} | {r['batch']} | skipped ({r['skipped']}) | | | |")
                 continue
-            lines.append(f"| {solver} | {r['batch']} | {r['build_ms']:.3f} | {r['build_solve_ms']:.3f} | "
-                         f"{r['qps_per_s']:.0f} | {r['build_solve_compile_s']:.1f} |")
+            dev_note = (f" (max rel. deviation from XLA ADMM {r['max_rel_dev_from_xla']:.1e})"
+                        if "max_rel_dev_from_xla" in r else "")
+            lines.append(f"| {solver}{dev_note} | {r['batch']} | {r['build_ms']:.3f} | "
+                         f"{r['build_solve_ms']:.3f} | {r['qps_per_s']:.0f} | "
+                         f"{r['build_solve_compile_s']:.1f} |")
     (out / f"qp_{tag}.md").write_text("\n".join(lines) + "\n")
     return lines
 
@@ -209,7 +230,12 @@ def main(argv):
     cholesky_batches = [int(b) for b in args.get("cholesky_batches", "1,4096" if on_gpu else "1,256").split(",")]
     repeats = int(args.get("repeats", 20))
     iters = int(args.get("iters", qp.ADMMSettings().iters))
-    solvers = args.get("solvers", "inverse,cholesky").split(",")
+    solvers = args.get("solvers", "inverse,cholesky,pallas" if on_gpu else "inverse,cholesky").split(",")
+    for solver in solvers:
+        if solver not in ("inverse", "cholesky", "pallas"):
+            raise SystemExit(f"unknown solver {solver!r}; allowed: inverse, cholesky, pallas")
+        if solver == "pallas" and not on_gpu:
+            raise SystemExit("solver 'pallas' needs a GPU (the kernel lowers through Triton)")
     deadline = start + float(args.get("budget_s", 420))
     out = pathlib.Path(args.get("out", "results/bench"))
     out.mkdir(parents=True, exist_ok=True)
@@ -224,14 +250,15 @@ def main(argv):
     settings = qp.ADMMSettings(iters=iters)
     for solver in solvers:
         print(f"throughput, ADMM linear solver '{solver}':", flush=True)
-        s = dataclasses.replace(settings, linear_solver=solver)
-        sizes = batches if solver == "inverse" else [b for b in batches if b in cholesky_batches]
+        s = dataclasses.replace(settings, linear_solver="cholesky" if solver == "cholesky" else "inverse")
+        sizes = batches if solver != "cholesky" else [b for b in batches if b in cholesky_batches]
 
         def on_row(rows, solver=solver):
             result["throughput"][solver] = rows
             report()
 
-        throughput(robot, config, s, sizes, repeats, int(args.get("input_sets", 3)), deadline, on_row)
+        throughput(robot, config, s, sizes, repeats, int(args.get("input_sets", 3)), deadline, on_row,
+                   pallas=solver == "pallas")
 
     print("accuracy: float32 ADMM (cold) against float64 PIQP ...", flush=True)
     acc = accuracy(robot, config, settings, int(args.get("accuracy_qps", 200)))

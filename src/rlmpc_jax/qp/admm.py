@@ -110,7 +110,12 @@ def _equilibrate(H, g, C, iters: int):
     return D, E, c, H, g
 
 
-def _solve_one(qp: DenseQP, warm_start: ADMMWarmStart | None, s: ADMMSettings):
+def scaled_problem(qp: DenseQP, s: ADMMSettings):
+    """The equilibrated problem ADMM iterates on, shared by every ADMM back end.
+
+    Returns D (n,), E (m,), c (): variable, row and cost scaling; H̄ (n, n), ḡ (n,); l̄, ū (m,);
+    ρ (m,) per row (stiff for equalities, soft for free rows); K = H̄ + σI + C̄ᵀdiag(ρ)C̄ (n, n).
+    """
     H, g, C, l, u = qp
     dtype = H.dtype
     n, m = g.shape[0], l.shape[0]
@@ -123,6 +128,33 @@ def _solve_one(qp: DenseQP, warm_start: ADMMWarmStart | None, s: ADMMSettings):
         D, E, c = jnp.ones(n, dtype), jnp.ones(m, dtype), jnp.ones((), dtype)
         Hs, gs = H, g
     ls, us = E * l, E * u  # ±inf stays ±inf (E > 0)
+    is_eq = jnp.isfinite(l) & jnp.isfinite(u) & (l == u)
+    is_free = ~jnp.isfinite(l) & ~jnp.isfinite(u)
+    rho = jnp.where(is_eq, s.rho * s.rho_eq_scale, jnp.where(is_free, s.rho_min, s.rho)).astype(dtype)
+    # K = H̄ + σI + C̄ᵀ diag(ρ) C̄, formed and factorised once per solve.
+    weighted = (rho * E * E)[:, None] * C
+    K = Hs + s.sigma * jnp.eye(n, dtype=dtype) + D[:, None] * (C.T @ weighted) * D[None, :]
+    return D, E, c, Hs, gs, ls, us, rho, K
+
+
+def scaled_start(warm_start: ADMMWarmStart | None, D, E, c, ls, us):
+    """The scaled (x, z, y) to start the iterations from: zeros, or a warm start's, z clipped."""
+    n, m = D.shape[0], E.shape[0]
+    dtype = D.dtype
+    if warm_start is None:
+        return jnp.zeros(n, dtype), jnp.zeros(m, dtype), jnp.zeros(m, dtype)
+    x0 = warm_start.x.astype(dtype) / D
+    z0 = E * warm_start.z.astype(dtype)
+    y0 = c * warm_start.y.astype(dtype) / E
+    # The bounds may have moved since the warm start: start from a feasible z.
+    return x0, jnp.clip(z0, ls, us), y0
+
+
+def _solve_one(qp: DenseQP, warm_start: ADMMWarmStart | None, s: ADMMSettings):
+    H, g, C, l, u = qp
+    dtype = H.dtype
+    n = g.shape[0]
+    D, E, c, Hs, gs, ls, us, rho, K = scaled_problem(qp, s)
 
     def scaled_C(v):  # C̄ v = E ⊙ C (D ⊙ v)
         return E * (C @ (D * v))
@@ -130,13 +162,6 @@ def _solve_one(qp: DenseQP, warm_start: ADMMWarmStart | None, s: ADMMSettings):
     def scaled_C_T(w):  # C̄ᵀ w = D ⊙ Cᵀ (E ⊙ w)
         return D * (C.T @ (E * w))
 
-    is_eq = jnp.isfinite(l) & jnp.isfinite(u) & (l == u)
-    is_free = ~jnp.isfinite(l) & ~jnp.isfinite(u)
-    rho = jnp.where(is_eq, s.rho * s.rho_eq_scale, jnp.where(is_free, s.rho_min, s.rho)).astype(dtype)
-
-    # K = H̄ + σI + C̄ᵀ diag(ρ) C̄, formed and factorised once per solve.
-    weighted = (rho * E * E)[:, None] * C
-    K = Hs + s.sigma * jnp.eye(n, dtype=dtype) + D[:, None] * (C.T @ weighted) * D[None, :]
     chol = jnp.linalg.cholesky(K)
     if s.linear_solver == "inverse":
         K_inv = cho_solve((chol, True), jnp.eye(n, dtype=dtype))
@@ -148,15 +173,7 @@ def _solve_one(qp: DenseQP, warm_start: ADMMWarmStart | None, s: ADMMSettings):
         def solve_linear(x, z, y):  # two triangular solves a robot
             return cho_solve((chol, True), s.sigma * x - gs + scaled_C_T(rho * z - y))
 
-    if warm_start is None:
-        x0, z0, y0 = jnp.zeros(n, dtype), jnp.zeros(m, dtype), jnp.zeros(m, dtype)
-    else:
-        x0 = warm_start.x.astype(dtype) / D
-        z0 = E * warm_start.z.astype(dtype)
-        y0 = c * warm_start.y.astype(dtype) / E
-        # The bounds may have moved since the warm start: start from a feasible z.
-        z0 = jnp.clip(z0, ls, us)
-
+    x0, z0, y0 = scaled_start(warm_start, D, E, c, ls, us)
     alpha = s.alpha
 
     def body(_, carry):

@@ -5,7 +5,7 @@ is the friction pyramid C = kron(I_F, block) of `mpc.friction_constraints` (F = 
 variables foot-major: foot k's force is x[3k:3k+3]; rows foot-major: foot k's five pyramid rows
 are 5k..5k+4). Everything before and after the iterations — Ruiz equilibration, the ρ vector,
 K = H̄ + σI + C̄ᵀdiag(ρ)C̄, its Cholesky factor and K⁻¹, warm-start scaling, the final unscaling
-and residuals — is the plain JAX of `admm.py` (same helpers, same formulas). Only the
+and residuals — is the plain JAX of `admm.py` (`scaled_problem`, `scaled_start`). Only the
 `settings.iters` ADMM iterations run inside a single `pl.pallas_call` with grid=(B,): one program
 per robot, which loads that robot's K⁻¹ once and keeps it on chip for all iterations, where the
 XLA path re-reads it from HBM every iteration.
@@ -22,11 +22,19 @@ C is checked against the friction matrix when it is concrete (a plain array, out
 under a trace the caller guarantees it (a C of the right shape but other entries gives wrong
 answers silently). The solver never reads qp.C beyond that check: it uses the rebuilt constant.
 
-Register budget per program (float32, P = 64): the nine K blocks are 9·64² = 36 864 values,
-72 registers per thread at num_warps=16 (512 threads; the per-SM file of 65 536 registers caps a
-512-thread program at 128 registers a thread), 144 at num_warps=8. `reload_k=True` reads the K
-blocks from memory (L1/L2 after the first iteration) every iteration instead, if the register
-version spills.
+Register budget per program (float32, horizon 10: F = 40, P = 64). The nine K blocks are
+9·64² = 36 864 values (2.56× the 14 400 of K⁻¹, from padding 40 to 64), 72 registers a thread at
+num_warps=16 (512 threads; the SM's 65 536 registers cap a 512-thread program at 128 a thread, so
+one robot per SM at a time). Triton lays the (64, 64) blocks out as sizePerThread [1, 4],
+threadsPerWarp [2, 16], warpsPerCTA [16, 1]: each (64,) vector lives in a slice layout
+replicated over 16 lanes, 2 registers a thread, and the 13 iterate vectors plus 26 constant
+vectors take ~78 more: ~150 wanted, 128 allowed. Compiled offline (Triton 3.9 and ptxas 13.0 for
+sm_90a, not the Triton inside XLA, whose heuristics may differ), per thread and iteration:
+  num_warps=16 (default): 128 registers, 200 B spilled, ~465 instructions (~72 of them the K
+    products; the replicated vector work dominates), ~50 local (L1) loads, 6 barriers;
+  num_warps=8: 255 registers, 348 B spilled; num_warps=32: 64 registers, 156 B spilled;
+  symmetric=True (six blocks): 164 B spilled at 16 warps, but ~600 instructions, 22 barriers;
+  reload_k=True (K re-read from L1/L2 each iteration): 312 B spilled, its hoisted addresses.
 """
 from __future__ import annotations
 
@@ -37,9 +45,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.experimental import pallas as pl
+from jax.experimental.pallas import triton as plgpu
 from jax.scipy.linalg import cho_solve
 
-from rlmpc_jax.qp.admm import ADMMInfo, ADMMSettings, ADMMWarmStart, _equilibrate
+from rlmpc_jax.qp.admm import ADMMInfo, ADMMSettings, ADMMWarmStart, scaled_problem, scaled_start
 from rlmpc_jax.qp.dense import DenseQP
 
 COMPONENTS = 3  # force components per foot (fx, fy, fz)
@@ -73,8 +82,9 @@ def _check_friction_C(C, feet: int, mu: float):
     tol = 1e-6 * (1.0 + abs(mu))
     if not err <= tol:  # also catches NaN
         raise ValueError(
-            "solve_admm_pallas: C is not the friction-pyramid matrix kron(I_{feet}, block(mu)) of "
-            f"mpc.friction_constraints with feet={feet}, mu={mu} (max |C - C_friction| = {err:.3g}); "
+            f"solve_admm_pallas: C is not the friction-pyramid matrix kron(I_{feet}, block(mu)) of "
+            f"mpc.friction_constraints with feet={feet}, mu={mu} "
+            f"(max |C - C_friction| = {err:.3g}); "
             "this kernel applies C per foot without reading it. Use qp.solve_admm for other "
             "constraint matrices, or pass the mu the QP was built with.")
 
@@ -84,31 +94,12 @@ def _next_pow2(k: int) -> int:
 
 
 def _prepare_one(H, g, l, u, C, warm, s: ADMMSettings):
-    """The scaled problem, ρ, K⁻¹ and the scaled start of one QP, as admm._solve_one forms them."""
-    dtype = H.dtype
-    n, m = g.shape[0], l.shape[0]
-    if s.scaling_iters > 0:
-        D, E, c, Hs, gs = _equilibrate(H, g, C, s.scaling_iters)
-    else:
-        D, E, c = jnp.ones(n, dtype), jnp.ones(m, dtype), jnp.ones((), dtype)
-        Hs, gs = H, g
-    ls, us = E * l, E * u
-    is_eq = jnp.isfinite(l) & jnp.isfinite(u) & (l == u)
-    is_free = ~jnp.isfinite(l) & ~jnp.isfinite(u)
-    rho = jnp.where(is_eq, s.rho * s.rho_eq_scale, jnp.where(is_free, s.rho_min, s.rho)).astype(dtype)
-    weighted = (rho * E * E)[:, None] * C
-    K = Hs + s.sigma * jnp.eye(n, dtype=dtype) + D[:, None] * (C.T @ weighted) * D[None, :]
+    """The scaled problem, ρ, K⁻¹, K⁻¹ḡ and the scaled start of one QP, as solve_admm forms them."""
+    D, E, c, _, gs, ls, us, rho, K = scaled_problem(DenseQP(H, g, C, l, u), s)
     chol = jnp.linalg.cholesky(K)
-    K_inv = cho_solve((chol, True), jnp.eye(n, dtype=dtype))
-    K_inv_g = K_inv @ gs
-    if warm is None:
-        x0, z0, y0 = jnp.zeros(n, dtype), jnp.zeros(m, dtype), jnp.zeros(m, dtype)
-    else:
-        x0 = warm.x.astype(dtype) / D
-        z0 = E * warm.z.astype(dtype)
-        y0 = c * warm.y.astype(dtype) / E
-        z0 = jnp.clip(z0, ls, us)
-    return D, E, c, ls, us, rho, K_inv, K_inv_g, x0, z0, y0
+    K_inv = cho_solve((chol, True), jnp.eye(g.shape[0], dtype=H.dtype))
+    x0, z0, y0 = scaled_start(warm, D, E, c, ls, us)
+    return D, E, c, ls, us, rho, K_inv, K_inv @ gs, x0, z0, y0
 
 
 def _to_lanes(v, per_foot: int, P: int, pad: float = 0.0):
@@ -136,7 +127,8 @@ def _block_matvec(K, a, symmetric: bool):
     the lower K_dc = K_cdᵀ then entering as column sums.
     """
     if not symmetric:
-        return [jnp.sum(sum(K[3 * c + d] * a[d][None, :] for d in range(COMPONENTS)), axis=1)
+        return [jnp.sum(K[3 * c] * a[0][None, :] + K[3 * c + 1] * a[1][None, :]
+                        + K[3 * c + 2] * a[2][None, :], axis=1)
                 for c in range(COMPONENTS)]
     rows = [None] * COMPONENTS   # Σ_{d ≥ c} K_cd a_d: row sums
     cols = [None] * COMPONENTS   # Σ_{d < c} K_dcᵀ a_d: column sums
@@ -146,12 +138,13 @@ def _block_matvec(K, a, symmetric: bool):
         if d != c:
             term = block * a[c][:, None]
             cols[d] = term if cols[d] is None else cols[d] + term
-    return [jnp.sum(rows[c], axis=1) + (0.0 if cols[c] is None else jnp.sum(cols[c], axis=0))
+    return [jnp.sum(rows[c], axis=1) if cols[c] is None
+            else jnp.sum(rows[c], axis=1) + jnp.sum(cols[c], axis=0)
             for c in range(COMPONENTS)]
 
 
 def _make_kernel(mu: float, sigma: float, alpha: float, iters: int, reload_k: bool,
-                 reload_vectors: bool, symmetric: bool):
+                 symmetric: bool):
 
     def kernel(k_ref, kg_ref, d_ref, row_ref, x_ref, z_ref, y_ref, x_out, z_out, y_out):
         P = k_ref.shape[-1]
@@ -162,22 +155,16 @@ def _make_kernel(mu: float, sigma: float, alpha: float, iters: int, reload_k: bo
             rows = slice(None) if off is None else pl.ds(off, P)
             return [k_ref[b, rows, :] for b in range(k_ref.shape[0])]
 
-        def load_vectors(off):
-            lanes = slice(None) if off is None else pl.ds(off, P)
-            kg = [kg_ref[c, lanes] for c in range(COMPONENTS)]
-            D = [d_ref[c, lanes] for c in range(COMPONENTS)]
-            E, rho, lo, hi = ([row_ref[q, r, lanes] for r in range(ROWS)] for q in range(4))
-            return kg, D, E, rho, lo, hi
-
         K_held = None if reload_k else load_k(None)  # (P, P) blocks, loaded once: on chip
-        vectors_held = None if reload_vectors else load_vectors(None)
+        kg = [kg_ref[c] for c in range(COMPONENTS)]
+        D = [d_ref[c] for c in range(COMPONENTS)]
+        E, rho, lo, hi = ([row_ref[q, r] for r in range(ROWS)] for q in range(4))
 
         def body(i, carry):
             x, z, y = carry
-            off = jnp.minimum(i, 0)
-            K = load_k(off) if reload_k else K_held
-            kg, D, E, rho, lo, hi = load_vectors(off) if reload_vectors else vectors_held
-            # a = σx + C̄ᵀ(ρz − y), C̄ᵀw = D ⊙ Cᵀ(E ⊙ w); Cᵀ per foot: (w0+w1, w2+w3, μ(w1−w0+w3−w2)+w4).
+            K = load_k(jnp.minimum(i, 0)) if reload_k else K_held
+            # a = σx + C̄ᵀ(ρz − y), C̄ᵀw = D ⊙ Cᵀ(E ⊙ w);
+            # Cᵀ per foot: (w0 + w1, w2 + w3, μ(w1 − w0 + w3 − w2) + w4).
             w = [E[r] * (rho[r] * z[r] - y[r]) for r in range(ROWS)]
             ct_w = (w[0] + w[1], w[2] + w[3], mu * ((w[1] - w[0]) + (w[3] - w[2])) + w[4])
             a = [sigma * x[c] + D[c] * ct_w[c] for c in range(COMPONENTS)]
@@ -211,12 +198,11 @@ def _make_kernel(mu: float, sigma: float, alpha: float, iters: int, reload_k: bo
 
 
 @functools.partial(jax.jit, static_argnames=("mu", "s", "interpret", "num_warps", "num_stages",
-                                             "reload_k", "reload_vectors", "symmetric"))
+                                             "reload_k", "symmetric"))
 def _solve_batch(H, g, l, u, warm, *, mu, s, interpret, num_warps, num_stages, reload_k,
-                 reload_vectors, symmetric):
+                 symmetric):
     dtype = H.dtype
     B, n = g.shape
-    m = l.shape[1]
     feet = n // COMPONENTS
     P = _next_pow2(feet)
     C = friction_matrix(feet, mu, dtype)  # the constant, shared by the batch
@@ -241,11 +227,10 @@ def _solve_batch(H, g, l, u, warm, *, mu, s, interpret, num_warps, num_stages, r
         return pl.BlockSpec((None, *shape), lambda b: (b,) + (0,) * len(shape))
 
     vec3, vec5 = spec(COMPONENTS, P), spec(ROWS, P)
-    from jax.experimental.pallas import triton as plgpu
     compiler_params = plgpu.CompilerParams(num_warps=num_warps, num_stages=num_stages)
     xs, zs, ys = pl.pallas_call(
         _make_kernel(float(mu), float(s.sigma), float(s.alpha), int(s.iters), reload_k,
-                     reload_vectors, symmetric),
+                     symmetric),
         out_shape=(jax.ShapeDtypeStruct((B, COMPONENTS, P), dtype),
                    jax.ShapeDtypeStruct((B, ROWS, P), dtype),
                    jax.ShapeDtypeStruct((B, ROWS, P), dtype)),
@@ -270,7 +255,7 @@ def solve_admm_pallas(qp: DenseQP, mu: float, settings: ADMMSettings | None = No
                       warm_start: ADMMWarmStart | None = None, interpret: bool = False, *,
                       iters: int | None = None, num_warps: int = DEFAULT_NUM_WARPS,
                       num_stages: int = 1, reload_k: bool = False,
-                      reload_vectors: bool = False, symmetric: bool = True):
+                      symmetric: bool = False):
     """`solve_admm` for friction-pyramid QPs, the iterations in one Pallas kernel.
 
     Args:
@@ -285,9 +270,8 @@ def solve_admm_pallas(qp: DenseQP, mu: float, settings: ADMMSettings | None = No
       num_warps, num_stages: Triton compiler parameters of the kernel (GPU only).
       reload_k: re-read K⁻¹ from memory (L1 / L2) every iteration instead of holding it in
         registers.
-      reload_vectors: re-read the per-row and per-variable constants (D, E, ρ, l, u, K⁻¹ḡ, 6.6 KB a
-        robot) every iteration instead of holding them in registers, which leaves the registers
-        to K⁻¹.
+      symmetric: hold only the six upper 3×3 blocks of K⁻¹ (the lower ones enter as column sums):
+        a third fewer registers for K⁻¹, more reductions and barriers an iteration.
     Returns:
       x (B, n) and ADMMInfo, exactly as `solve_admm` (same iterates up to float rounding).
     """
@@ -304,15 +288,18 @@ def solve_admm_pallas(qp: DenseQP, mu: float, settings: ADMMSettings | None = No
         raise ValueError(f"DenseQP.H must be (n, n) or (B, n, n), got shape {qp.H.shape}")
     B, n = g.shape
     m = l.shape[1]
-    if (H.shape != (B, n, n) or u.shape != (B, m) or n % COMPONENTS or m != ROWS * (n // COMPONENTS)):
-        raise ValueError(f"solve_admm_pallas: inconsistent QP shapes H {qp.H.shape}, g {qp.g.shape}, "
-                         f"l {qp.l.shape}, u {qp.u.shape}: expected n = 3·feet variables and "
-                         f"m = 5·feet friction rows")
+    if (H.shape != (B, n, n) or u.shape != (B, m) or n % COMPONENTS
+            or m != ROWS * (n // COMPONENTS)):
+        raise ValueError(f"solve_admm_pallas: inconsistent QP shapes H {qp.H.shape}, "
+                         f"g {qp.g.shape}, l {qp.l.shape}, u {qp.u.shape}: expected "
+                         f"n = 3·feet variables and m = 5·feet friction rows")
     _check_friction_C(C, n // COMPONENTS, float(mu))
+    if not interpret and jax.default_backend() != "gpu":
+        raise ValueError(f"solve_admm_pallas: the kernel lowers through Triton for GPUs only "
+                         f"(default backend {jax.default_backend()!r}); pass interpret=True")
     x, info = _solve_batch(H, g, l, u, warm_start, mu=float(mu), s=s, interpret=bool(interpret),
                            num_warps=int(num_warps), num_stages=int(num_stages),
-                           reload_k=bool(reload_k), reload_vectors=bool(reload_vectors),
-                           symmetric=bool(symmetric))
+                           reload_k=bool(reload_k), symmetric=bool(symmetric))
     if unbatched:
         x, info = jax.tree_util.tree_map(lambda a: a[0], (x, info))
     return x, info
