@@ -50,7 +50,7 @@ def test_older_progress_csv_gets_the_new_columns(tmp_path):
         f.write("400,20.0,3.0,-4.0,1.0,0.1,1.0,5.0,2.0\n")
     rows = [r.split(",") for r in path.read_text().splitlines()]
     assert rows[0] == train.PROGRESS_COLUMNS
-    assert rows[1] == ["0", "10.0", "0.0", "-5.0", "1.0", "0.2", "0.9", "", ""]
+    assert rows[1] == ["0", "10.0", "0.0", "-5.0", "1.0", "0.2", "0.9", "", "", "", "", ""]
     assert rows[2][0] == "400"
 
 
@@ -63,6 +63,10 @@ def test_training_without_evaluations(tmp_path):
             for r in (out / "progress.csv").read_text().strip().splitlines()[1:]]
     assert [r["step"] for r in rows] == ["400"]
     assert rows[0]["eval_reward"] == "nan" and float(rows[0]["train_steps_per_s"]) > 0
+    # The training curve then comes from the training rollouts' finished episodes (0.6 s each).
+    assert np.isfinite(float(rows[0]["train_reward"]))
+    assert 0.0 < float(rows[0]["train_episode_s"]) <= 0.6 + 1e-6
+    assert 0.0 <= float(rows[0]["train_vel_error"]) < 5.0
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["000000000000", "000000000400"]
     assert policy.load_npz(out / "policy.npz").train_steps == 400
 

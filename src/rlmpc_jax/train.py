@@ -71,6 +71,10 @@ class PPOConfig:
     # evaluate the exports with `python -m rlmpc_jax.evaluate`). An evaluation is one episode of
     # sequential policy steps, latency-bound on a GPU whatever num_eval_envs is.
     run_evals: bool = True
+    # Brax's metrics of the episodes that finished in the training rollouts (mean of the last 100):
+    # train_reward, train_vel_error, train_episode_s in progress.csv, printed beside the evaluation.
+    # The training curve when run_evals is false.
+    log_training_metrics: bool = True
     normalize_observations: bool = True
 
 
@@ -299,7 +303,8 @@ def epoch_schedule(cfg, done_steps: int, first_epoch_steps: int | None = None) -
 
 
 PROGRESS_COLUMNS = ["step", "wall_s", "steps_per_s", "eval_reward", "eval_reward_std",
-                    "eval_vel_error", "eval_survival", "train_steps_per_s", "eval_s"]
+                    "eval_vel_error", "eval_survival", "train_steps_per_s", "eval_s",
+                    "train_reward", "train_vel_error", "train_episode_s"]
 
 
 def _open_progress_csv(path: pathlib.Path):
@@ -387,7 +392,19 @@ def train(cfg) -> dict:
     print(f"[train] task {cfg.task}, robot {cfg.robot}, {cfg.num_envs} envs, "
           f"{remaining} steps to go (of {cfg.total_steps}), out {out}", flush=True)
 
+    # Training-episode metrics arrive between epochs (Brax's episode logger, every training step);
+    # the latest are written with the next epoch's row.
+    training_episodes = {"reward": np.nan, "vel_error": np.nan, "episode_s": np.nan}
+
     def progress(step, metrics):
+        if any(k.startswith("episode/") for k in metrics):
+            if "episode/sum_reward" in metrics:  # absent until a training episode has finished
+                length = max(float(metrics["episode/length"]), 1e-9)
+                training_episodes.update(
+                    reward=float(metrics["episode/sum_reward"]),
+                    vel_error=float(metrics.get("episode/vel_error", np.nan)) / length,
+                    episode_s=length * env.controller.mpc.dt)
+            return
         now = time.perf_counter()
         global_step = offset + int(step)
         rate = (step - last["step"]) / max(now - last["time"], 1e-9) if step else 0.0
@@ -404,17 +421,25 @@ def train(cfg) -> dict:
         evaluation = (f"eval reward {reward:8.2f} ± {reward_std:6.2f}  vel err {vel_error:.3f} m/s  "
                       f"survival {survival:.2f} ({eval_s:.0f} s)" if np.isfinite(reward)
                       else "no evaluation")
+        tr = training_episodes
+        if np.isfinite(tr["reward"]):
+            evaluation += (f"  | training episodes: reward {tr['reward']:8.2f}  vel err "
+                           f"{tr['vel_error']:.3f} m/s  length {tr['episode_s']:.1f} s")
         print(f"[train] step {global_step:>11,d}/{cfg.total_steps:,d} "
               f"({100.0 * global_step / cfg.total_steps:5.1f}%)  steps/s {rate:9.0f} "
               f"(training alone {train_sps:7.0f})  {evaluation}  "
               f"ETA {_fmt_time(eta) if np.isfinite(eta) else '-'}", flush=True)
         writer.writerow([global_step, f"{wall:.1f}", f"{rate:.1f}", reward, reward_std,
-                         vel_error, survival, f"{train_sps:.1f}", f"{eval_s:.2f}"])
+                         vel_error, survival, f"{train_sps:.1f}", f"{eval_s:.2f}",
+                         tr["reward"], tr["vel_error"], tr["episode_s"]])
         csv_file.flush()
         if tb is not None:
             for name, value in (("eval/episode_reward", reward), ("eval/vel_error", vel_error),
                                 ("eval/survival", survival), ("train/steps_per_s", rate),
-                                ("train/epoch_steps_per_s", train_sps), ("eval/seconds", eval_s)):
+                                ("train/epoch_steps_per_s", train_sps), ("eval/seconds", eval_s),
+                                ("train/episode_reward", tr["reward"]),
+                                ("train/vel_error", tr["vel_error"]),
+                                ("train/episode_s", tr["episode_s"])):
                 if np.isfinite(value):
                     tb.add_scalar(name, value, global_step)
             tb.flush()
@@ -454,6 +479,7 @@ def train(cfg) -> dict:
         num_updates_per_batch=p.num_updates_per_batch, reward_scaling=p.reward_scaling,
         max_grad_norm=p.max_grad_norm, normalize_observations=p.normalize_observations,
         num_evals=num_evals, num_eval_envs=p.num_eval_envs, run_evals=bool(p.run_evals),
+        log_training_metrics=bool(p.log_training_metrics),
         seed=int(cfg.seed) + offset,
         network_factory=network_factory(cfg), progress_fn=progress, policy_params_fn=on_params,
         max_devices_per_host=device_count, wrap_env_fn=wrap_for_training,
