@@ -1,10 +1,10 @@
 task: stairs
 robot: a1
-num_envs: 2048
+num_envs: 8192
 total_steps: 20000000
 seed: 0
 out: /tmp/runs/stairs
-preset: ''
+preset: gpu
 resume: ''
 compilation_cache: /tmp/jaxcache
 devices: '1'
@@ -19,7 +19,7 @@ ppo:
   clipping_epsilon: 0.2
   unroll_length: 20
   batch_size: 256
-  num_minibatches: 8
+  num_minibatches: 32
   num_updates_per_batch: 4
   reward_scaling: 1.0
   max_grad_norm: 1.0
@@ -34,7 +34,8 @@ ppo:
   - 256
   - 256
   - 256
-  num_evals: 20
+  num_evals: 40
   num_eval_envs: 128
+  run_evals: false
   normalize_observations: true
 env: {}
