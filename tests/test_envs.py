@@ -123,7 +123,7 @@ def test_auto_reset_under_jit_vmap(trot_env):
 def test_terrain_boxes_collide_with_feet_in_mjx():
     from mujoco import mjx
 
-    env = envs.make("stairs")
+    env = envs.make("stairs", terrain="blocks")
     model = env.mj_model
     box = model.geom("terrain_0").id
     top = model.geom_pos[box, 2] + model.geom_size[box, 2]
@@ -135,3 +135,67 @@ def test_terrain_boxes_collide_with_feet_in_mjx():
     contacts = np.asarray(env._foot_contacts(data))
     assert contacts[0] == 1.0  # the FR foot is in the block
     assert contacts[1:].sum() <= 1.0 + 1e-6  # the others hang in the air (or over another block)
+
+
+def test_terrain_randomization_gives_each_env_its_step_height():
+    """Per-env stairs heights (Brax domain randomisation): each env's boxes are those the scene
+    builder makes for its drawn step height, and MJX collides the feet with the lowered boxes."""
+    from mujoco import mjx
+
+    from rlmpc_jax import scene
+
+    lo, hi = 0.04, 0.13
+    env = envs.make("stairs", terrain_height_range=(lo, hi))
+    assert envs.make("stairs", terrain_height_range=(hi, hi)).terrain_randomization() is None
+    model = env.mj_model
+    boxes = [g for g in range(model.ngeom) if model.geom(g).name.startswith("terrain_")]
+    sys_v, in_axes = env.terrain_randomization()(env.sys, jax.random.split(jax.random.PRNGKey(3), 3))
+    scales = np.asarray(sys_v.geom_size[:, boxes[0], 2]) / model.geom_size[boxes[0], 2]
+    assert np.all((scales >= lo / hi - 1e-6) & (scales <= 1.0 + 1e-6)) and np.ptp(scales) > 0.01
+    for k, s in enumerate(scales):
+        truth = scene.build_model(env.robot, scene.TerrainConfig(kind="stairs", step_height=s * hi,
+                                                                 num_steps=4))
+        t_boxes = [g for g in range(truth.ngeom) if truth.geom(g).name.startswith("terrain_")]
+        np.testing.assert_allclose(np.asarray(sys_v.geom_size[k, boxes]), truth.geom_size[t_boxes],
+                                   atol=1e-6)
+        np.testing.assert_allclose(np.asarray(sys_v.geom_pos[k, boxes]), truth.geom_pos[t_boxes],
+                                   atol=1e-6)
+    # The FR foot 1 cm above the first tread of env 0's lowered flight: no contact there, contact
+    # with the full-height step of the built model.
+    box, next_box = boxes[0], boxes[1]
+    low_top = 2.0 * float(sys_v.geom_size[0, box, 2])
+    assert hi - low_top > 0.02
+    front_edges = model.geom_pos[[box, next_box], 0] - model.geom_size[[box, next_box], 0]
+    tread_centre = np.array([front_edges.mean(), 0.0])
+    qpos = np.array(model.qpos0, np.float32)
+    qpos[:2] = tread_centre - env.robot.nominal_feet[0, :2]
+    qpos[7:] = env.robot.nominal_q
+    qpos[2] = low_top + env.robot.nominal_height + 0.01
+
+    def fr_contact(m):
+        data = mjx.forward(m, mjx.make_data(env.mjx_model).replace(qpos=jnp.asarray(qpos)))
+        return env._foot_contacts(data)[0]
+
+    per_env = jax.jit(jax.vmap(fr_contact, in_axes=(in_axes,)))(sys_v)
+    assert float(per_env[0]) == 0.0
+    assert float(jax.jit(fr_contact)(env.sys)) == 1.0
+
+
+def test_training_wrappers_with_per_env_terrain():
+    """wrap_for_training with the terrain randomisation (what PPO gets for stairs): Brax's episode
+    bookkeeping is kept (its DomainRandomizationVmapWrapper loses it), each env runs its own model
+    and the env's own model is left as it was."""
+    env = envs.make("stairs", terrain_height_range=(0.02, 0.13))
+    rng = jax.random.split(jax.random.PRNGKey(1), 2)
+    wrapped = envs.wrap_for_training(env, episode_length=3, action_repeat=1,
+                                     randomization_fn=lambda sys: env.terrain_randomization()(sys, rng))
+    state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
+    step = jax.jit(wrapped.step)
+    for _ in range(4):
+        state = step(state, jnp.zeros((2, env.action_size)))
+        assert np.all(np.isfinite(np.asarray(state.obs)))
+    assert np.asarray(state.info["steps"]).tolist() == [1, 1]  # truncated at 3, restarted
+    assert "episode_metrics" in state.info and np.asarray(state.info["truncation"]).shape == (2,)
+    heights = np.asarray(wrapped._sys_v.geom_size[:, env.mj_model.geom("terrain_0").id, 2])
+    assert abs(heights[0] - heights[1]) > 1e-3
+    assert env.sys is env.mjx_model and env.sys.geom_size.ndim == 2

@@ -483,6 +483,8 @@ def train(cfg) -> dict:
         seed=int(cfg.seed) + offset,
         network_factory=network_factory(cfg), progress_fn=progress, policy_params_fn=on_params,
         max_devices_per_host=device_count, wrap_env_fn=wrap_for_training,
+        # Per-env terrain heights (stairs, blocks) across task.terrain_height_range; None on flat.
+        randomization_fn=env.terrain_randomization(),
         restore_checkpoint_path=str(restore.resolve()) if restore is not None else None)
     # No export here: Brax hands every epoch's params, the last one's included, to on_params, so
     # policy.npz and the latest checkpoint already hold the params it returns.

@@ -77,6 +77,43 @@ class QuadrupedEnv(Env):
         return scene.TerrainConfig(kind="blocks", num_blocks=env.num_terrain_boxes,
                                    block_heights=(hi, hi, hi))
 
+    # --- Terrain randomisation ----------------------------------------------------------------
+    @property
+    def sys(self):
+        """The MJX model the env steps; Brax's domain-randomisation wrapper swaps in each env's."""
+        return self.mjx_model
+
+    @sys.setter
+    def sys(self, model):
+        self.mjx_model = model
+
+    def terrain_randomization(self):
+        """Brax `randomization_fn(sys, rng (B, 2)) -> (sys batched over B envs, in_axes)` that
+        gives each env its own step (stairs) or block (blocks) height, uniform in
+        task.terrain_height_range: the terrain boxes' heights and centres are scaled from the
+        built scene's, which has the range's top height. None for flat ground or a single height.
+
+        Scaling only lowers boxes, so MJX's bounding volumes from the built model stay valid.
+        """
+        lo, hi = self.task.terrain_height_range
+        if self.task.terrain == "flat" or not lo < hi:
+            return None
+        model = self.mj_model
+        box_ids = np.array([g for g in range(model.ngeom)
+                            if model.geom(g).name.startswith("terrain_")])
+
+        def randomize(sys, rng):
+            scale = jax.vmap(lambda k: jax.random.uniform(k, (), minval=lo / hi, maxval=1.0))(rng)
+            size = jnp.broadcast_to(sys.geom_size, (scale.shape[0],) + sys.geom_size.shape)
+            pos = jnp.broadcast_to(sys.geom_pos, (scale.shape[0],) + sys.geom_pos.shape)
+            size = size.at[:, box_ids, 2].multiply(scale[:, None])
+            pos = pos.at[:, box_ids, 2].multiply(scale[:, None])
+            batched = sys.tree_replace({"geom_size": size, "geom_pos": pos})
+            in_axes = jax.tree_util.tree_map(lambda _: None, sys)
+            return batched, in_axes.tree_replace({"geom_size": 0, "geom_pos": 0})
+
+        return randomize
+
     # --- Brax Env interface -------------------------------------------------------------------
     @property
     def observation_size(self) -> int:

@@ -37,8 +37,9 @@ class TaskConfig:
       constant: vx_range[1], vy_range[1], yaw_range[1].
     disturbances: the authors' random external forces and moments on the trunk.
     payload_max_kg: random payload (as a trunk force and moment) up to this mass.
-    terrain: "flat", "stairs" or "blocks"; the step height (stairs) or the block height (blocks)
-      is terrain_height_range[1].
+    terrain: "flat", "stairs" or "blocks"; the scene is built with step (stairs) or block
+      (blocks) height terrain_height_range[1]; training draws each env's height uniformly in the
+      range (the boxes scaled down, see QuadrupedEnv.terrain_randomization).
     swing_height: controller swing apex (m).
     sim_dt, solver_iterations, ls_iterations: MJX settings.
     """
@@ -97,13 +98,17 @@ TASKS = {
     # steps up and down) rather than the authors' random blocks: with the MJX box budget (24 boxes
     # spread over ±2.5 m) the blocks barely cross the robot's path, and the baseline walked them
     # (32 envs, 20 s: survival 1.00, velocity error 0.05 m/s, 5.6 m made), while on the 13 cm
-    # flight it stops at the first riser (0.87 m made, velocity error 0.24 m/s).
+    # flight it stops at the first riser (0.87 m made, velocity error 0.24 m/s), and at 6 cm and
+    # 3 cm risers too (0.94 m, 1.28 m). In training each env gets its own riser height, uniform
+    # in terrain_height_range (`QuadrupedEnv.terrain_randomization`), so that low flights give the
+    # policy climbs to learn from; evaluation (`rlmpc_jax.evaluate`) uses the top, 13 cm.
+    # The committed policies/a1_stairs.npz was trained on the 13 cm flight alone.
     # `env.terrain=blocks` trains on the blocks instead.
     "stairs": TaskConfig(
         name="stairs", gait="trot", episode_s=20.0, alpha_bound=(4.0, 10.0, 2.0),
         accel_bound=(2.0, 2.0, 2.0), command_mode="constant", vx_range=(0.3, 0.3),
         vy_range=(0.0, 0.0), yaw_range=(0.0, 0.0), terrain="stairs",
-        terrain_height_range=(0.08, 0.13), swing_height=0.08),
+        terrain_height_range=(0.02, 0.13), swing_height=0.08),
 }
 TASK_NAMES = tuple(TASKS)
 

@@ -46,12 +46,44 @@ class AutoResetWrapper(Wrapper):
         return state.replace(pipeline_state=pipeline_state, obs=obs, info=info)
 
 
+class TerrainRandomizationVmapWrapper(Wrapper):
+    """Vmaps the env over a batch of MJX models (one per env) from `randomization_fn(sys)`.
+
+    Brax 0.14's `DomainRandomizationVmapWrapper` swaps the model and then steps the *unwrapped*
+    env, skipping the EpisodeWrapper beneath it (no `steps`, `truncation` or episode metrics: the
+    evaluator fails with KeyError 'steps'). This one swaps the innermost env's model, steps the
+    env it wraps, and puts the original model back after tracing (no tracer left behind).
+    """
+
+    def __init__(self, env, randomization_fn):
+        super().__init__(env)
+        self._sys_v, self._in_axes = randomization_fn(self.env.unwrapped.sys)
+
+    def _with_sys(self, sys, fn, *args):
+        base = self.env.unwrapped
+        original = base.sys
+        base.sys = sys
+        try:
+            return fn(*args)
+        finally:
+            base.sys = original
+
+    def reset(self, rng: jax.Array):
+        return jax.vmap(lambda sys, k: self._with_sys(sys, self.env.reset, k),
+                        in_axes=(self._in_axes, 0))(self._sys_v, rng)
+
+    def step(self, state, action):
+        return jax.vmap(lambda sys, s, a: self._with_sys(sys, self.env.step, s, a),
+                        in_axes=(self._in_axes, 0, 0))(self._sys_v, state, action)
+
+
 def wrap_for_training(env, episode_length: int = 1000, action_repeat: int = 1,
                       randomization_fn=None):
-    """EpisodeWrapper -> VmapWrapper (or domain randomisation) -> our AutoResetWrapper."""
+    """EpisodeWrapper -> VmapWrapper (or per-env models: TerrainRandomizationVmapWrapper) -> our
+    AutoResetWrapper."""
     env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
     if randomization_fn is None:
         env = brax_training.VmapWrapper(env)
     else:
-        env = brax_training.DomainRandomizationVmapWrapper(env, randomization_fn)
+        env = TerrainRandomizationVmapWrapper(env, randomization_fn)
     return AutoResetWrapper(env)
