@@ -257,8 +257,18 @@ def main(argv):
             result["throughput"][solver] = rows
             report()
 
-        throughput(robot, config, s, sizes, repeats, int(args.get("input_sets", 3)), deadline, on_row,
-                   pallas=solver == "pallas")
+        try:
+            throughput(robot, config, s, sizes, repeats, int(args.get("input_sets", 3)), deadline,
+                       on_row, pallas=solver == "pallas")
+        except Exception as err:  # noqa: BLE001 -- a kernel that fails to lower must not cost the rest
+            if solver != "pallas":
+                raise
+            reason = f"failed: {type(err).__name__}: {str(err).splitlines()[0][:300]}"
+            print(f"  pallas {reason}", flush=True)
+            done = result["throughput"].get(solver, [])
+            result["throughput"][solver] = done + [
+                {"batch": b, "skipped": reason} for b in sizes[len(done):]]
+            report()
 
     print("accuracy: float32 ADMM (cold) against float64 PIQP ...", flush=True)
     acc = accuracy(robot, config, settings, int(args.get("accuracy_qps", 200)))
