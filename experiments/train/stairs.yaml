@@ -1,4 +1,4 @@
-# Blind stairs (paper Fig. 7): trot at 0.3 m/s up a 13 cm flight, swing height fixed at 8 cm.
+# Blind stairs (paper Fig. 7): trot at 0.3 m/s up a flight, risers 2-13 cm across the envs, swing height fixed at 8 cm.
 task: stairs
 num_envs: 2048
 total_steps: 20000000

@@ -73,7 +73,8 @@ class PPOConfig:
     run_evals: bool = True
     # Brax's metrics of the episodes that finished in the training rollouts (mean of the last 100):
     # train_reward, train_vel_error, train_episode_s in progress.csv, printed beside the evaluation.
-    # The training curve when run_evals is false.
+    # The training curve when run_evals is false. train_vel_error is per step lived (episodes end
+    # at falls), eval_vel_error per step of the full episode length (a fall counts as zero error).
     log_training_metrics: bool = True
     normalize_observations: bool = True
 

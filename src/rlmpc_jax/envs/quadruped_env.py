@@ -89,11 +89,15 @@ class QuadrupedEnv(Env):
 
     def terrain_randomization(self):
         """Brax `randomization_fn(sys, rng (B, 2)) -> (sys batched over B envs, in_axes)` that
-        gives each env its own step (stairs) or block (blocks) height, uniform in
-        task.terrain_height_range: the terrain boxes' heights and centres are scaled from the
-        built scene's, which has the range's top height. None for flat ground or a single height.
+        gives each env its own terrain scale: env k's boxes (heights and centres) are the built
+        scene's, made at the range's top, scaled by lo/hi + (1 − lo/hi)·(k + ½)/B, so that the
+        step height (stairs) covers task.terrain_height_range evenly; blocks, drawn in
+        [0.07, hi] each, are scaled alike. None for flat ground or a single height.
 
-        Scaling only lowers boxes, so MJX's bounding volumes from the built model stay valid.
+        The scales depend on B only, not on `rng`: the batched model is a constant of the
+        compiled training step, and one that changed with the seed (which a resume advances)
+        would miss the compilation cache on every resume. Scaling only lowers boxes, so MJX's
+        bounding volumes from the built model stay valid.
         """
         lo, hi = self.task.terrain_height_range
         if self.task.terrain == "flat" or not lo < hi:
@@ -103,7 +107,8 @@ class QuadrupedEnv(Env):
                             if model.geom(g).name.startswith("terrain_")])
 
         def randomize(sys, rng):
-            scale = jax.vmap(lambda k: jax.random.uniform(k, (), minval=lo / hi, maxval=1.0))(rng)
+            batch = rng.shape[0]
+            scale = lo / hi + (1.0 - lo / hi) * (jnp.arange(batch, dtype=jnp.float32) + 0.5) / batch
             size = jnp.broadcast_to(sys.geom_size, (scale.shape[0],) + sys.geom_size.shape)
             pos = jnp.broadcast_to(sys.geom_pos, (scale.shape[0],) + sys.geom_pos.shape)
             size = size.at[:, box_ids, 2].multiply(scale[:, None])

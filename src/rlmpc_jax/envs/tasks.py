@@ -38,8 +38,8 @@ class TaskConfig:
     disturbances: the authors' random external forces and moments on the trunk.
     payload_max_kg: random payload (as a trunk force and moment) up to this mass.
     terrain: "flat", "stairs" or "blocks"; the scene is built with step (stairs) or block
-      (blocks) height terrain_height_range[1]; training draws each env's height uniformly in the
-      range (the boxes scaled down, see QuadrupedEnv.terrain_randomization).
+      (blocks) height terrain_height_range[1]; in training each env's boxes are scaled down so
+      that the heights spread over the range (QuadrupedEnv.terrain_randomization).
     swing_height: controller swing apex (m).
     sim_dt, solver_iterations, ls_iterations: MJX settings.
     """
@@ -99,9 +99,10 @@ TASKS = {
     # spread over ±2.5 m) the blocks barely cross the robot's path, and the baseline walked them
     # (32 envs, 20 s: survival 1.00, velocity error 0.05 m/s, 5.6 m made), while on the 13 cm
     # flight it stops at the first riser (0.87 m made, velocity error 0.24 m/s), and at 6 cm and
-    # 3 cm risers too (0.94 m, 1.28 m). In training each env gets its own riser height, uniform
-    # in terrain_height_range (`QuadrupedEnv.terrain_randomization`), so that low flights give the
-    # policy climbs to learn from; evaluation (`rlmpc_jax.evaluate`) uses the top, 13 cm.
+    # 3 cm risers too (0.94 m, 1.28 m). In training each env gets its own riser height, spread
+    # evenly over terrain_height_range (`QuadrupedEnv.terrain_randomization`), so that low flights
+    # give the policy climbs to learn from; `rlmpc_jax.evaluate` uses the top, 13 cm (Brax's
+    # evaluations during training, with run_evals, see the spread heights).
     # The committed policies/a1_stairs.npz was trained on the 13 cm flight alone.
     # `env.terrain=blocks` trains on the blocks instead.
     "stairs": TaskConfig(
