@@ -148,14 +148,14 @@ def test_terrain_randomization_gives_each_env_its_step_height():
     env = envs.make("stairs", terrain_height_range=(lo, hi))
     assert envs.make("stairs", terrain_height_range=(hi, hi)).terrain_randomization() is None
     model = env.mj_model
-    boxes = [g for g in range(model.ngeom) if model.geom(g).name.startswith("terrain_")]
+    boxes = scene.terrain_geom_ids(model)
     sys_v, in_axes = env.terrain_randomization()(env.sys, jax.random.split(jax.random.PRNGKey(3), 3))
     scales = np.asarray(sys_v.geom_size[:, boxes[0], 2]) / model.geom_size[boxes[0], 2]
     assert np.all((scales >= lo / hi - 1e-6) & (scales <= 1.0 + 1e-6)) and np.ptp(scales) > 0.01
     for k, s in enumerate(scales):
         truth = scene.build_model(env.robot, scene.TerrainConfig(kind="stairs", step_height=s * hi,
                                                                  num_steps=4))
-        t_boxes = [g for g in range(truth.ngeom) if truth.geom(g).name.startswith("terrain_")]
+        t_boxes = scene.terrain_geom_ids(truth)
         np.testing.assert_allclose(np.asarray(sys_v.geom_size[k, boxes]), truth.geom_size[t_boxes],
                                    atol=1e-6)
         np.testing.assert_allclose(np.asarray(sys_v.geom_pos[k, boxes]), truth.geom_pos[t_boxes],

@@ -215,6 +215,12 @@ def reference_trajectory(config: MPCConfig, state: BodyState, command: Command,
                       vx, vy, zeros, jnp.ones_like(k)], axis=-1)
 
 
+def friction_block(mu: float) -> np.ndarray:
+    """(5, 3) pyramid rows of one foot on its (f_x, f_y, f_z): f_x ∓ μf_z, f_y ∓ μf_z, f_z."""
+    return np.array([[1.0, 0.0, -mu], [1.0, 0.0, mu], [0.0, 1.0, -mu], [0.0, 1.0, mu],
+                     [0.0, 0.0, 1.0]])
+
+
 def friction_constraints(config: MPCConfig, robot: RobotConfig, contact_plan, dtype=jnp.float32):
     """Constraint rows of the friction pyramid and f_z bounds.
 
@@ -225,11 +231,8 @@ def friction_constraints(config: MPCConfig, robot: RobotConfig, contact_plan, dt
       f_x + μf_z ≥ 0, f_y − μf_z ≤ 0, f_y + μf_z ≥ 0, 0 ≤ f_z ≤ f_max·contact; for a swing foot all
       five rows are equalities (l = u = 0).
     """
-    mu = config.mu
-    block = np.array([[1.0, 0.0, -mu], [1.0, 0.0, mu], [0.0, 1.0, -mu], [0.0, 1.0, mu],
-                      [0.0, 0.0, 1.0]])
     feet = NUM_LEGS * config.horizon
-    C = jnp.asarray(np.kron(np.eye(feet), block), dtype)
+    C = jnp.asarray(np.kron(np.eye(feet), friction_block(config.mu)), dtype)
     inf = jnp.inf
     f_max = config.f_max_scale * robot.mass * GRAVITY
     contact = jnp.asarray(contact_plan, dtype).reshape(feet) > 0.5  # (N*4,) step-major

@@ -95,6 +95,11 @@ def terrain_boxes(terrain: TerrainConfig) -> list[tuple[np.ndarray, np.ndarray]]
     return boxes
 
 
+def terrain_geom_ids(model) -> list[int]:
+    """Geom ids of a compiled scene's terrain boxes (named terrain_<i> by `build_spec`)."""
+    return [g for g in range(model.ngeom) if model.geom(g).name.startswith("terrain_")]
+
+
 def build_spec(robot: RobotConfig, terrain: TerrainConfig | None = None,
                payload: Payload | None = None):
     """A `mujoco.MjSpec` of the robot on the given terrain, with an optional payload."""

@@ -127,17 +127,19 @@ def throughput(robot, config, settings, batches, repeats, input_sets=3, deadline
     def build_only(*a):
         return jax.vmap(lambda *x: _build(robot, config, *x).H[0, 0])(*a)
 
-    def build_and_solve(*a):
-        if pallas:  # the batch built under vmap, its iterations in one kernel launch
-            problems_batch = jax.vmap(lambda *x: _build(robot, config, *x))(*a)
-            sol, _ = solve_admm_pallas(problems_batch, config.mu, settings=settings)
-            return jax.vmap(mpc.first_forces)(sol)
-
+    def build_and_solve_xla(*a):
         def one(*x):
             problem = _build(robot, config, *x)
             sol, info = qp.solve_admm(problem, settings=settings)
             return mpc.first_forces(sol)
         return jax.vmap(one)(*a)
+
+    def build_and_solve_pallas(*a):  # the batch built under vmap, its iterations in one kernel
+        problems_batch = jax.vmap(lambda *x: _build(robot, config, *x))(*a)
+        sol, _ = solve_admm_pallas(problems_batch, config.mu, settings=settings)
+        return jax.vmap(mpc.first_forces)(sol)
+
+    build_and_solve = build_and_solve_pallas if pallas else build_and_solve_xla
 
     rows = []
     for batch in batches:
@@ -162,8 +164,7 @@ def throughput(robot, config, settings, batches, repeats, input_sets=3, deadline
             row[f"{name}_ms"] = 1e3 * float(np.median(times))
         row["qps_per_s"] = batch / (row["build_solve_ms"] / 1e3)
         if pallas:
-            reference = jax.jit(lambda *x: jax.vmap(lambda *y: mpc.first_forces(qp.solve_admm(
-                _build(robot, config, *y), settings=settings)[0]))(*x))(*sets[0])
+            reference = jax.jit(build_and_solve_xla)(*sets[0])
             kernel = compiled(*sets[0])
             scale = jnp.maximum(jnp.max(jnp.abs(reference), axis=-1), 1.0)
             row["max_rel_dev_from_xla"] = float(jnp.max(jnp.max(jnp.abs(kernel - reference), -1)

@@ -102,9 +102,7 @@ class QuadrupedEnv(Env):
         lo, hi = self.task.terrain_height_range
         if self.task.terrain == "flat" or not lo < hi:
             return None
-        model = self.mj_model
-        box_ids = np.array([g for g in range(model.ngeom)
-                            if model.geom(g).name.startswith("terrain_")])
+        box_ids = np.array(scene.terrain_geom_ids(self.mj_model))
 
         def randomize(sys, rng):
             batch = rng.shape[0]

@@ -49,17 +49,12 @@ from jax.experimental.pallas import triton as plgpu
 from jax.scipy.linalg import cho_solve
 
 from rlmpc_jax.qp.admm import ADMMInfo, ADMMSettings, ADMMWarmStart, scaled_problem, scaled_start
+from rlmpc_jax.mpc import friction_block
 from rlmpc_jax.qp.dense import DenseQP
 
 COMPONENTS = 3  # force components per foot (fx, fy, fz)
 ROWS = 5        # pyramid rows per foot
 DEFAULT_NUM_WARPS = 16
-
-
-def friction_block(mu: float) -> np.ndarray:
-    """The (5, 3) pyramid rows of one foot, as in `mpc.friction_constraints`."""
-    return np.array([[1.0, 0.0, -mu], [1.0, 0.0, mu], [0.0, 1.0, -mu], [0.0, 1.0, mu],
-                     [0.0, 0.0, 1.0]])
 
 
 def friction_matrix(feet: int, mu: float, dtype=jnp.float32):
