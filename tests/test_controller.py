@@ -100,3 +100,50 @@ def test_controller_vmaps_with_admm():
         np.testing.assert_allclose(batched_tau[i], tau, rtol=1e-4, atol=1e-3)
         np.testing.assert_allclose(batched_forces[i], forces, rtol=1e-4, atol=1e-2)
     assert float(batched_forces[:, :, 2].sum(-1).mean()) == pytest.approx(robot.weight, rel=0.2)
+
+
+def _standing_estimate(robot, lift):
+    """The robot at its nominal stance, raised by `lift` (m): trunk and feet alike."""
+    return ctl.Estimate(pos=jnp.array([0.0, 0.0, robot.nominal_height + lift], jnp.float32),
+                        rot=jnp.eye(3, dtype=jnp.float32), rpy=jnp.zeros(3, jnp.float32),
+                        vel=jnp.zeros(3, jnp.float32), omega=jnp.zeros(3, jnp.float32),
+                        q=jnp.asarray(robot.nominal_q, jnp.float32), qd=jnp.zeros(12, jnp.float32))
+
+
+def test_stance_ground_height_from_the_stance_feet():
+    robot = robots.get("a1")
+    feet = jnp.array([[0.2, 0.1, 0.15], [0.2, -0.1, 0.17], [-0.2, 0.1, 0.02], [-0.2, -0.1, 0.04]])
+    in_stance = jnp.array([True, False, True, False])
+    ground = ctl.stance_ground_height(robot, feet, in_stance, jnp.asarray(-1.0))
+    assert float(ground) == pytest.approx((0.15 + 0.02) / 2 - robot.foot_radius, abs=1e-6)
+    # In flight (no foot in stance) the previous estimate is held.
+    held = ctl.stance_ground_height(robot, feet, jnp.zeros(4, bool), jnp.asarray(0.3))
+    assert float(held) == pytest.approx(0.3)
+
+
+@pytest.mark.parametrize("follow", [False, True])
+def test_standing_on_a_raised_floor(follow):
+    """The robot stands in its nominal pose on ground 0.2 m above the world floor. Following the
+    ground from its stance feet, the MPC holds its weight with the footholds on that ground;
+    referred to the world floor, it sees itself 0.2 m too high and lets itself drop."""
+    robot = robots.get("a1")
+    lift = 0.2
+    config = ctl.ControllerConfig(gait="stand", ground_from_stance_feet=follow)
+    estimate = _standing_estimate(robot, lift)
+    command = mpc.Command(jnp.zeros(2), jnp.asarray(0.0), jnp.asarray(robot.nominal_height))
+    state = ctl.init_state(robot, config, estimate)
+    state = ctl.mpc_update(robot, config, state, estimate, command, ctl.Action.zeros(),
+                           ctl.piqp_solver())
+    feet_z = ctl.feet_world(robot, estimate)[:, 2]
+    total_fz = float(state.forces[:, 2].sum())
+    if follow:
+        assert float(state.ground_height) == pytest.approx(float(feet_z.mean()) - robot.foot_radius,
+                                                           abs=1e-5)
+        np.testing.assert_allclose(state.footholds[:, 2], state.ground_height + robot.foot_radius,
+                                   atol=1e-5)
+        # The nominal pose stands at about the nominal height above its feet.
+        assert total_fz == pytest.approx(robot.weight, rel=0.1)
+    else:
+        assert float(state.ground_height) == 0.0
+        np.testing.assert_allclose(state.footholds[:, 2], robot.foot_radius, atol=1e-6)
+        assert total_fz < 0.5 * robot.weight

@@ -38,6 +38,10 @@ class ControllerConfig:
     swing_kp, swing_kd, stance_kd: joint gains; None = the robot's defaults.
     yaw_reanchor: the yaw reference restarts from the measured yaw beyond this error (rad).
     swing_gravity_compensation: add the leg links' gravity torques to the swing PD.
+    ground_from_stance_feet: blind terrain following. The ground height under the robot is
+      estimated at each MPC step from the feet that were in stance (their mean height less the
+      foot radius, held through flight phases), and the trunk height reference and the
+      footholds' z follow it. False: both refer to the world floor, z = 0 (flat ground).
     """
 
     gait: str = "trot"
@@ -51,6 +55,7 @@ class ControllerConfig:
     stance_kd: float | None = None
     yaw_reanchor: float = 0.3
     swing_gravity_compensation: bool = True
+    ground_from_stance_feet: bool = False
 
     def __post_init__(self):
         gait_lib.get_gait(self.gait)  # raises with the valid names
@@ -106,7 +111,8 @@ class ControllerState(NamedTuple):
     swing_start (4, 3) lift-off points, world; footholds (4, 3) touchdown targets, world;
     forces (4, 3) MPC ground reaction forces, world; contact_plan (N, 4) last plan;
     warm_start: the QP solver's state; ref_xy (2,), ref_yaw () integrated reference;
-    action: the Action in force."""
+    action: the Action in force; ground_height () estimated ground height under the robot (m,
+    world; stays 0 unless ControllerConfig.ground_from_stance_feet)."""
 
     phase: jnp.ndarray
     stance_prev: jnp.ndarray
@@ -118,6 +124,7 @@ class ControllerState(NamedTuple):
     ref_xy: jnp.ndarray
     ref_yaw: jnp.ndarray
     action: Action
+    ground_height: jnp.ndarray
 
 
 QPSolver = Callable[[qp.DenseQP, qp.ADMMWarmStart], tuple[jnp.ndarray, qp.ADMMWarmStart]]
@@ -176,7 +183,19 @@ def init_state(robot: RobotConfig, config: ControllerConfig, estimate: Estimate,
         ref_xy=com[:2],
         ref_yaw=estimate.rpy[2],
         action=Action.zeros(dtype),
+        ground_height=(stance_ground_height(robot, feet, jnp.ones(4, bool), jnp.zeros((), dtype))
+                       if config.ground_from_stance_feet else jnp.zeros((), dtype)),
     )
+
+
+def stance_ground_height(robot: RobotConfig, feet, in_stance, previous):
+    """() ground height under the robot from its stance feet: the mean height of the (4, 3) foot
+    centres `feet` where `in_stance` (4,) bool, less the foot radius; `previous` when no foot is
+    in stance (flight). Blind: only the legs' own kinematics are used."""
+    weights = in_stance.astype(feet.dtype)
+    count = weights.sum()
+    mean_z = (weights * feet[:, 2]).sum() / jnp.maximum(count, 1.0)
+    return jnp.where(count > 0, mean_z - robot.foot_radius, previous)
 
 
 def feet_world(robot: RobotConfig, estimate: Estimate):
@@ -214,10 +233,14 @@ def mpc_update(robot: RobotConfig, config: ControllerConfig, state: ControllerSt
     feet = feet_world(robot, estimate)
     v_cmd_world = command_world_velocity(command, yaw)
     com = estimate.pos + estimate.rot @ jnp.asarray(robot.com_offset, dtype)
+    # Feet in stance over the segment just ended (planned contact at the last sim step) are the
+    # ones known to stand on the ground.
+    ground = (stance_ground_height(robot, feet, state.stance_prev, state.ground_height)
+              if config.ground_from_stance_feet else state.ground_height)
     footholds = swing.raibert_footholds(
         robot, estimate.pos, yaw, estimate.vel, v_cmd_world, command.yaw_rate,
         gait_lib.stance_time(gait, cfg.dt, dtype), gait_lib.swing_time_remaining(gait, state.phase, cfg.dt),
-        k=config.raibert_k, max_offset=config.foothold_max_offset)
+        k=config.raibert_k, max_offset=config.foothold_max_offset, ground_height=ground)
     # Lever arms: stance feet where they are, swinging feet at their touchdown targets.
     lever_feet = jnp.where(stance_now[:, None], feet, footholds)
 
@@ -228,14 +251,14 @@ def mpc_update(robot: RobotConfig, config: ControllerConfig, state: ControllerSt
     ref_yaw = jnp.where(jnp.abs(ref_yaw - yaw) > config.yaw_reanchor, yaw, ref_yaw)
 
     body = mpc.BodyState(estimate.rpy, com, estimate.omega, estimate.vel)
-    # The command's height is the trunk origin's; the MPC tracks the COM.
-    com_command = command._replace(height=command.height + robot.com_offset[2])
+    # The command's height is the trunk origin's above the ground; the MPC tracks the COM.
+    com_command = command._replace(height=command.height + robot.com_offset[2] + ground)
     problem = mpc.build_qp(robot, cfg, body, com_command, lever_feet, plan, action.d_alpha,
                            action.d_accel, ref_xy0=ref_xy, ref_yaw0=ref_yaw)
     solution, warm = solver(problem, state.warm_start)
     forces = mpc.first_forces(solution) * stance_now[:, None]
     return state._replace(footholds=footholds, forces=forces, contact_plan=plan, warm_start=warm,
-                          ref_xy=ref_xy, ref_yaw=ref_yaw, action=action)
+                          ref_xy=ref_xy, ref_yaw=ref_yaw, action=action, ground_height=ground)
 
 
 def low_level(robot: RobotConfig, config: ControllerConfig, state: ControllerState,

@@ -46,6 +46,7 @@ class DeployArgs:
     duration: float = 10.0
     height: float | None = None
     swing_height: float = 0.08
+    ground_from_stance_feet: bool = False
     payload_kg: float = 0.0
     payload_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
     terrain: str = "flat"
@@ -120,6 +121,7 @@ PARSERS = {
     "duration": _float("duration", 0.03, 3600.0),
     "height": _float("height", 0.15, 0.6),
     "swing_height": _float("swing_height", 0.0, 0.3),
+    "ground_from_stance_feet": lambda t: _choice("ground_from_stance_feet", ("true", "false"))(t) == "true",
     "payload_kg": _float("payload_kg", 0.0, 30.0),
     "payload_offset": _vector3("payload_offset", 0.5),
     "terrain": _choice("terrain", scene.TERRAIN_KINDS),
@@ -305,7 +307,8 @@ def run(args: DeployArgs):
         from rlmpc_jax import policy as policy_lib
 
         policy = policy_lib.load_npz(args.policy)
-    config = ctl.ControllerConfig(gait=args.gait, swing_height=args.swing_height)
+    config = ctl.ControllerConfig(gait=args.gait, swing_height=args.swing_height,
+                                  ground_from_stance_feet=args.ground_from_stance_feet)
     terrain = scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,
                                   friction=args.friction, seed=args.seed)
     payload = scene.Payload(args.payload_kg, args.payload_offset)

@@ -48,7 +48,8 @@ class QuadrupedEnv(Env):
         self.env_config = env
         self.robot = robots.get(robot)
         self.controller = controller or ctl.ControllerConfig(
-            gait=task.gait, swing_height=task.swing_height, sim_dt=task.sim_dt)
+            gait=task.gait, swing_height=task.swing_height, sim_dt=task.sim_dt,
+            ground_from_stance_feet=task.ground_from_stance_feet)
         terrain = self._terrain(task, env)
         model = scene.build_model(self.robot, terrain)
         model.opt.timestep = task.sim_dt
@@ -204,7 +205,9 @@ class QuadrupedEnv(Env):
         w = task.reward
         vel_error = jnp.linalg.norm(command[0:2] - vel_xy)
         yaw_error = jnp.abs(command[2] - yaw_rate)
-        height_error = jnp.abs(est.pos[2] - robot.nominal_height)
+        # Height above the controller's ground estimate (the world floor unless the task follows
+        # the terrain: ControllerConfig.ground_from_stance_feet).
+        height_error = jnp.abs(est.pos[2] - ctrl.ground_height - robot.nominal_height)
         tilt = jnp.abs(est.rpy[0]) + jnp.abs(est.rpy[1])
         fallen = (est.pos[2] < robot.fall_height) | (jnp.abs(est.rpy[0]) > 1.0) | (jnp.abs(est.rpy[1]) > 1.0)
         fallen = fallen | ~jnp.all(jnp.isfinite(data.qpos))

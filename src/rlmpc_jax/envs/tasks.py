@@ -41,6 +41,9 @@ class TaskConfig:
       (blocks) height terrain_height_range[1]; in training each env's boxes are scaled down so
       that the heights spread over the range (QuadrupedEnv.terrain_randomization).
     swing_height: controller swing apex (m).
+    ground_from_stance_feet: the controller's blind terrain following
+      (ControllerConfig.ground_from_stance_feet); the height reward then measures the trunk
+      height above that estimate.
     sim_dt, solver_iterations, ls_iterations: MJX settings.
     """
 
@@ -62,6 +65,7 @@ class TaskConfig:
     terrain: str = "flat"
     terrain_height_range: tuple[float, float] = (0.08, 0.12)
     swing_height: float = 0.08
+    ground_from_stance_feet: bool = False
     reward: RewardWeights = RewardWeights()
     sim_dt: float = 0.001
     solver_iterations: int = 2
