@@ -42,7 +42,7 @@ def test_summary_and_log_files(tmp_path):
     assert series["planned_contacts"].shape == (n, 4) and series["contact_forces"].shape == (n, 4, 3)
 
 
-def random_policy(path, scale=0.0, bias=None):
+def random_policy(path, scale=0.0, bias=None, ground_from_stance_feet=False):
     rng = np.random.default_rng(0)
     sizes = (observation.OBSERVATION_SIZE, 256, 32, 256, ctl.ACTION_SIZE)
     kernels = [rng.normal(0, 0.05, (a, b)) for a, b in zip(sizes[:-1], sizes[1:])]
@@ -52,7 +52,8 @@ def random_policy(path, scale=0.0, bias=None):
         biases[-1] = bias
     bounds = np.concatenate([[2, 10, 2], [4, 2, 3], np.full(12, 0.3)])
     policy.save_npz(path, kernels, biases, np.zeros(observation.OBSERVATION_SIZE),
-                    np.ones(observation.OBSERVATION_SIZE), -bounds, bounds, "test", "a1", "trot")
+                    np.ones(observation.OBSERVATION_SIZE), -bounds, bounds, "test", "a1", "trot",
+                    ground_from_stance_feet=ground_from_stance_feet)
 
 
 def test_policy_hook_applies_the_action(tmp_path):
@@ -107,6 +108,21 @@ def test_policy_file_round_trip_and_rejection(tmp_path):
     clip_policy = policy.load_npz(tmp_path / "clip.npz")
     pre = np.arctanh(np.clip(x, -1 + 1e-12, 1 - 1e-12))
     np.testing.assert_allclose(clip_policy(obs), np.clip(pre, -1, 1), atol=1e-5)
+
+
+def test_policy_carries_its_controller_ground_mode(tmp_path):
+    """A policy trained with the terrain-following controller runs with it in the CPU loop; a
+    file without the key (older exports) means the world floor."""
+    path = tmp_path / "ground.npz"
+    random_policy(path, ground_from_stance_feet=True)
+    assert policy.load_npz(path).ground_from_stance_feet is True
+    with np.load(path) as data:
+        contents = {k: v for k, v in data.items() if k != "ground_from_stance_feet"}
+    np.savez(tmp_path / "old.npz", **contents)
+    assert policy.load_npz(tmp_path / "old.npz").ground_from_stance_feet is False
+    summary, _ = deploy.run(deploy.parse_args(["robot=a1", "gait=stand", "duration=0.1",
+                                               f"policy={path}", "progress=false"]))
+    assert summary["ground_from_stance_feet"] is True
 
 
 def test_command_profile_is_held_row_by_row(tmp_path):

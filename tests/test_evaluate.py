@@ -38,6 +38,13 @@ def test_bad_arguments_give_one_line(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
+def test_policy_controller_ground_mode_cannot_be_overridden(tmp_path, constant_policy, capsys):
+    zero = tmp_path / "zero.npz"
+    constant_policy(zero, np.zeros(ctl.ACTION_SIZE))  # trained with the world-floor controller
+    assert evaluate.main([f"policy={zero}", "env.ground_from_stance_feet=true"]) == 2
+    assert "was trained with False; allowed: False" in capsys.readouterr().err
+
+
 def test_env_override_values():
     assert evaluate.parse_env_value("false") is False and evaluate.parse_env_value("True") is True
     assert evaluate.parse_env_value("0") == 0 and evaluate.parse_env_value("2.5") == 2.5

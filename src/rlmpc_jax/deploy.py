@@ -307,6 +307,9 @@ def run(args: DeployArgs):
         from rlmpc_jax import policy as policy_lib
 
         policy = policy_lib.load_npz(args.policy)
+    if policy is not None and policy.ground_from_stance_feet:
+        # A policy runs with the controller it was trained with.
+        args = dataclasses.replace(args, ground_from_stance_feet=True)
     config = ctl.ControllerConfig(gait=args.gait, swing_height=args.swing_height,
                                   ground_from_stance_feet=args.ground_from_stance_feet)
     terrain = scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,
@@ -485,6 +488,7 @@ def summarize(args, robot, s, fell, fall_time, fall_reason, start_pos, start_yaw
                     {"vx": args.vx, "vy": args.vy, "yaw_rate": args.yaw_rate,
                      "ramp_s": args.ramp_s, "yaw_start_s": args.yaw_start_s}),
         "terrain": args.terrain,
+        "ground_from_stance_feet": args.ground_from_stance_feet,
         "payload_kg": args.payload_kg,
         "payload_offset": list(args.payload_offset),
         "estimator": args.estimator,

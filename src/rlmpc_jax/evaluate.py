@@ -145,6 +145,12 @@ def evaluate(policy_path: str, task: str = "", robot: str = "", num_envs: int = 
     if num_envs < 1:
         raise EvalError(f"envs={num_envs} must be >= 1")
     overrides = dict(env_overrides or {})
+    if policy is not None:
+        # The controller the policy was trained with (baseline and policy share it).
+        trained = policy.ground_from_stance_feet
+        if overrides.setdefault("ground_from_stance_feet", trained) != trained:
+            raise EvalError(f"env.ground_from_stance_feet={overrides['ground_from_stance_feet']}, "
+                            f"but {policy_path} was trained with {trained}; allowed: {trained}")
     if episode_s:
         overrides["episode_s"] = float(episode_s)
     env = envs.make(task, robot=robot or "a1", **overrides)

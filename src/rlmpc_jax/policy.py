@@ -9,6 +9,9 @@ File keys:
   obs_layout      observation.layout_description() of the code that trained it
   task, robot, gait, config_hash, version             provenance (strings)
   train_steps     env steps the policy was trained for (int; -1 or absent: unknown)
+  ground_from_stance_feet   the controller it was trained with followed the ground from its
+                  stance feet (ControllerConfig.ground_from_stance_feet; absent: False); the
+                  evaluation and the CPU loop run the policy with the same controller
 """
 from __future__ import annotations
 
@@ -46,6 +49,7 @@ class NumpyPolicy:
     gait: str
     output: str = "tanh"
     train_steps: int = -1
+    ground_from_stance_feet: bool = False
 
     def __call__(self, obs) -> np.ndarray:
         return self.forward(np.asarray(obs, np.float64))
@@ -70,8 +74,10 @@ class NumpyPolicy:
 
 
 def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, task, robot, gait,
-             config_hash: str = "", output: str = "tanh", train_steps: int = -1) -> None:
-    """Write a policy file (see module docstring); train_steps: env steps trained (-1: unknown)."""
+             config_hash: str = "", output: str = "tanh", train_steps: int = -1,
+             ground_from_stance_feet: bool = False) -> None:
+    """Write a policy file (see module docstring); train_steps: env steps trained (-1: unknown);
+    ground_from_stance_feet: the training controller's ground mode."""
     if output not in OUTPUTS:
         raise PolicyFileError(f"output={output!r}; allowed: {', '.join(OUTPUTS)}")
     arrays = {}
@@ -84,7 +90,8 @@ def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, 
              action_high=np.asarray(action_high, np.float32),
              obs_layout=observation.layout_description(), task=task, robot=robot, gait=gait,
              config_hash=config_hash, version=__version__, output=output,
-             train_steps=np.int64(train_steps), **arrays)
+             train_steps=np.int64(train_steps),
+             ground_from_stance_feet=np.bool_(ground_from_stance_feet), **arrays)
 
 
 def load_npz(path) -> NumpyPolicy:
@@ -134,4 +141,6 @@ def load_npz(path) -> NumpyPolicy:
         return NumpyPolicy(tuple(kernels), tuple(biases), arrays["obs_mean"], arrays["obs_std"],
                            arrays["action_low"], arrays["action_high"], str(data["task"]),
                            str(data["robot"]), str(data["gait"]), output,
-                           int(data["train_steps"]) if "train_steps" in files else -1)
+                           int(data["train_steps"]) if "train_steps" in files else -1,
+                           bool(data["ground_from_stance_feet"])
+                           if "ground_from_stance_feet" in files else False)

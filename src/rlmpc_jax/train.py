@@ -270,7 +270,8 @@ def export_policy(path, params, env, cfg, train_steps: int = -1) -> None:
     bounds = env.action_bounds
     policy_lib.save_npz(path, kernels, biases, mean, std, -bounds, bounds, cfg.task, cfg.robot,
                         env.task.gait, config_hash(cfg), output=output,
-                        train_steps=train_steps)
+                        train_steps=train_steps,
+                        ground_from_stance_feet=env.controller.ground_from_stance_feet)
 
 
 def latest_checkpoint(run_dir: pathlib.Path):
