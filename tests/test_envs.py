@@ -199,3 +199,9 @@ def test_training_wrappers_with_per_env_terrain():
     heights = np.asarray(wrapped._sys_v.geom_size[:, env.mj_model.geom("terrain_0").id, 2])
     assert abs(heights[0] - heights[1]) > 1e-3
     assert env.sys is env.mjx_model and env.sys.geom_size.ndim == 2
+
+
+def test_stairs_task_follows_the_ground_from_the_stance_feet():
+    """Only the stairs task's controller refers heights to the stance feet, not the world floor."""
+    assert envs.make("stairs").controller.ground_from_stance_feet
+    assert not envs.make("running").controller.ground_from_stance_feet

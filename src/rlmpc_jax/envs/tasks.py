@@ -107,13 +107,20 @@ TASKS = {
     # evenly over terrain_height_range (`QuadrupedEnv.terrain_randomization`), so that low flights
     # give the policy climbs to learn from; `rlmpc_jax.evaluate` uses the top, 13 cm (Brax's
     # evaluations during training, with run_evals, see the spread heights).
-    # The committed policies/a1_stairs.npz was trained on the 13 cm flight alone.
+    # The controller follows the ground from its stance feet (blind, `ground_from_stance_feet`):
+    # referred to the world floor, the touchdown targets and the trunk height stay at the floor
+    # and no action within the bounds got the A1 past the first tread (constant Δq, Δa, Δα and
+    # swing heights up to 20 cm tried, MJX, 20 s), while with the stance-feet ground a constant
+    # Δq_thigh = +0.3 rad took the front feet to the third tread and the rear to the second
+    # before a fall at 12.5 s; the zero-action MPC stops at the riser either way (0.86 m).
+    # The committed policies/a1_stairs.npz was trained on the 13 cm flight alone, with the
+    # world-floor controller (its file says so, and evaluate/deploy run it so).
     # `env.terrain=blocks` trains on the blocks instead.
     "stairs": TaskConfig(
         name="stairs", gait="trot", episode_s=20.0, alpha_bound=(4.0, 10.0, 2.0),
         accel_bound=(2.0, 2.0, 2.0), command_mode="constant", vx_range=(0.3, 0.3),
         vy_range=(0.0, 0.0), yaw_range=(0.0, 0.0), terrain="stairs",
-        terrain_height_range=(0.02, 0.13), swing_height=0.08),
+        terrain_height_range=(0.02, 0.13), swing_height=0.08, ground_from_stance_feet=True),
 }
 TASK_NAMES = tuple(TASKS)
 

@@ -65,6 +65,18 @@ def controllers(ctx: Context, task: str | None):
     return out
 
 
+def shared_controller_args(ctx: Context, task: str | None) -> list[str]:
+    """Deploy arguments for both controllers of a scenario: the baseline runs the controller the
+    RL policy was trained with (its ground mode), so that the two differ by the policy alone."""
+    path = ctx.policy_path(task)
+    if path is not None and path.is_file():
+        from rlmpc_jax import policy as policy_lib
+
+        if policy_lib.load_npz(path).ground_from_stance_feet:
+            return ["ground_from_stance_feet=true"]
+    return []
+
+
 def run_deploy(ctx: Context, argv: list[str]):
     """One deployment (rlmpc_jax.deploy): (summary, series)."""
     return deploy.run(deploy.parse_args(argv + [f"progress={'true' if ctx.bars else 'false'}"]))
@@ -116,6 +128,7 @@ def base_metrics(summary, series) -> dict:
 def _runs(ctx, task, robot, common, tag, extra_metrics=None, seeds=None):
     """Run baseline and RL-augmented controllers on `common` deploy args; rows + series."""
     rows, series_out = [], {}
+    common = common + shared_controller_args(ctx, task)
     for label, pol, note in controllers(ctx, task):
         for seed in range(seeds if seeds is not None else 1):
             row = {"robot": robot, "controller": label, "seed": seed, "case": tag}
@@ -173,11 +186,11 @@ def run_steer(ctx: Context):
     return _runs(ctx, POLICY_TASK["run_steer"], "a1", args, "run2.5_steer0.5", steer_metrics)
 
 
-def _survives(ctx, robot, policy, mass, duration, offset=(0.0, 0.0, 0.0)):
+def _survives(ctx, robot, policy, mass, duration, offset=(0.0, 0.0, 0.0), extra=()):
     summary, _ = run_deploy(ctx, [f"robot={robot}", f"policy={policy}", "gait=trot", "vx=0.3",
                              f"duration={duration}", f"payload_kg={mass:.3f}",
                              "payload_offset=" + ",".join(f"{v}" for v in offset),
-                             f"estimator={ctx.estimator}"])
+                             f"estimator={ctx.estimator}", *extra])
     return not summary["fell"], summary
 
 
@@ -187,6 +200,7 @@ def payload(ctx: Context):
     duration = ctx.duration(20.0, 3.0)
     iterations = 3 if ctx.quick else 6
     rows = []
+    shared = shared_controller_args(ctx, POLICY_TASK["payload"])
     for robot in ("a1", "go1", "aliengo"):
         for label, pol, note in controllers(ctx, POLICY_TASK["payload"]):
             row = {"robot": robot, "controller": label, "seed": 0, "case": "max_payload"}
@@ -195,14 +209,14 @@ def payload(ctx: Context):
                 rows.append(row)
                 continue
             lo, hi = 0.0, 30.0
-            ok, _ = _survives(ctx, robot, pol, hi, duration)
+            ok, _ = _survives(ctx, robot, pol, hi, duration, extra=shared)
             if ok:
                 lo = hi
             else:
                 for it in range(iterations):
                     mid = 0.5 * (lo + hi)
                     ctx.progress(f"payload {robot} {label} {mid:.1f} kg ({it + 1}/{iterations})")
-                    ok, _ = _survives(ctx, robot, pol, mid, duration)
+                    ok, _ = _survives(ctx, robot, pol, mid, duration, extra=shared)
                     lo, hi = (mid, hi) if ok else (lo, mid)
             row.update({"max_payload_kg": lo, "first_failing_kg": hi if lo < 30.0 else None,
                         "bisection_steps": iterations, "duration_s": duration, "status": "ok"})
