@@ -93,11 +93,16 @@ TASKS = {
         vy_range=(0.0, 0.0), yaw_range=(2.0, 7.0), ramp_rate=2.0,
         reward=RewardWeights(survival=0.3, velocity=-0.3, energy=-0.002, height=0.5,
                              orientation=0.1)),
-    # Trot, random velocity commands, external forces and moments, payloads up to 10 kg.
+    # Trot, random velocity commands, the authors' random external forces and moments. No payload
+    # on top: the paper trains with the random forces and moments alone (its load model is the
+    # disturbance's vertical force, 0 or −80·U(0, 1) N, up to 8 kg's weight), and the 10 kg load
+    # is a test (`experiments payload`, `offset_load`). With a payload of up to 10 kg as well
+    # (the task until now: up to 178 N pressing down on a 122 N robot) the zero-action MPC
+    # survived 6 % of the 15 s episodes, 38 % without the payload (MJX, 32 envs).
     "uncertainty": TaskConfig(
         name="uncertainty", gait="trot", episode_s=15.0, alpha_bound=(4.0, 10.0, 2.0),
         accel_bound=(4.0, 2.0, 8.0), command_mode="uniform", disturbances=True,
-        payload_max_kg=10.0),
+        payload_max_kg=0.0),
     # Blind stairs, forward walking, swing height fixed at 8 cm. Trained on a 13 cm flight (four
     # steps up and down) rather than the authors' random blocks: with the MJX box budget (24 boxes
     # spread over ±2.5 m) the blocks barely cross the robot's path, and the baseline walked them
