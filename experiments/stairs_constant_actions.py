@@ -1,14 +1,14 @@
 """Can the policy's action space climb the 13 cm stairs at all? Constant hand-made actions in MJX.
 
-    python experiments/stairs_constant_actions.py [seconds=20] [out=results/eval/stairs_constant_actions.txt]
+    python experiments/stairs_constant_actions.py [seconds=20] [draws=4] [out=results/eval/stairs_constant_actions.txt]
 
-Runs the `stairs` task (A1, 13 cm flight, swing height 8 cm, 0.3 m/s) for one episode, each of
-8 envs holding one constant action (normalised, so ±1 is the task's bound: Δq ±0.3 rad,
+Runs the `stairs` task (A1, 13 cm flight, swing height 8 cm, 0.3 m/s) for one episode, `draws`
+envs (reset draws, the same for every action) for each constant action (normalised, so ±1 is the task's bound: Δq ±0.3 rad,
 Δa ±2 m/s², Δα_pitch ±10 rad/s²; Δq goes to the swing legs only), once with the controller
 referred to the world floor and once following the ground from its stance feet
-(`ground_from_stance_feet`). Per env: distance made (trunk x at the end or the fall), survival,
-the furthest trunk x, and the highest tread a front / rear foot stood on (0 = floor, 4 =
-landing). A foot more than 5 cm deep inside a step is flagged: MJX then pushes it out through the
+(`ground_from_stance_feet`). Per action, over its envs: mean distance made (trunk x at the end
+or the fall), the furthest trunk x, survivals, and the highest tread a front / rear foot stood
+on (0 = floor, 4 = landing). A foot more than 5 cm deep inside a step is flagged: MJX then pushes it out through the
 box's bottom and the robot walks inside the stairs (counted up to that moment).
 Output of the committed run: results/eval/stairs_constant_actions.txt.
 """
@@ -24,11 +24,8 @@ import numpy as np
 VARIANTS = (("zero action", {}),
             ("dq thigh +0.3", {"thigh": 1.0}),
             ("dq thigh +0.3, calf -0.3", {"thigh": 1.0, "calf": -1.0}),
-            ("dq thigh -0.3, calf -0.3", {"thigh": -1.0, "calf": -1.0}),
             ("dq calf -0.3", {"calf": -1.0}),
-            ("da_z +2", {"accel_z": 1.0}),
-            ("da_x +2", {"accel_x": 1.0}),
-            ("dalpha_pitch -10 (nose up)", {"alpha_pitch": -1.0}))
+            ("da_z +2", {"accel_z": 1.0}))
 
 
 def constant_action(spec: dict) -> np.ndarray:
@@ -60,7 +57,7 @@ def tread_heights(terrain):
     return ground, edges
 
 
-def run(ground_from_stance_feet: bool, seconds: float):
+def run(ground_from_stance_feet: bool, seconds: float, draws: int):
     import jax
     import jax.numpy as jnp
 
@@ -68,10 +65,13 @@ def run(ground_from_stance_feet: bool, seconds: float):
 
     env = envs.make("stairs", episode_s=seconds, terrain_height_range=(0.13, 0.13),
                     ground_from_stance_feet=ground_from_stance_feet)
-    n, chunk = len(VARIANTS), 25
-    actions = jnp.asarray(np.stack([constant_action(spec) for _, spec in VARIANTS]))
+    n, chunk = len(VARIANTS) * draws, 25
+    actions = jnp.asarray(np.repeat(np.stack([constant_action(spec) for _, spec in VARIANTS]),
+                                    draws, axis=0))  # env i runs variant i // draws
     foot_ids = jnp.asarray(env._foot_ids)
-    state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), n))
+    # The same reset draws for every action (and for both controllers): env i has draw i % draws.
+    keys = jnp.tile(jax.random.split(jax.random.PRNGKey(0), draws), (len(VARIANTS), 1))
+    state = jax.jit(jax.vmap(env.reset))(keys)
     x0 = np.asarray(state.pipeline_state.qpos[:, 0])
     step = jax.vmap(env.step)
 
@@ -106,13 +106,13 @@ def summarise(env, x0, x, feet, alive):
     standing = np.abs(depth) < 0.015  # foot centre on the surface under it
     tread = np.rint(ground(feet[..., 0]) / terrain.step_height).astype(int)
     rows = []
-    for i, (label, _) in enumerate(VARIANTS):
+    for i in range(x.shape[1]):
         end = int(np.argmin(alive[:, i])) if not alive[:, i].all() else len(x)
         tunnel = np.flatnonzero(inside[:end, i].any(-1))
         end_ok = int(tunnel[0]) if len(tunnel) else end
         last = max(end_ok - 1, 0)
         on = np.where(standing[:end_ok, i], tread[:end_ok, i], 0)
-        rows.append({"label": label, "distance": float(x[last, i] - x0[i]),
+        rows.append({"distance": float(x[last, i] - x0[i]),
                      "survived": bool(alive[:, i].all()),
                      "fell_s": None if alive[:, i].all() else end * env.controller.mpc.dt,
                      "x_max": float(x[:end_ok, i].max()),
@@ -123,24 +123,33 @@ def summarise(env, x0, x, feet, alive):
 
 def main(argv) -> int:
     args = dict(a.split("=", 1) for a in argv)
-    unknown = set(args) - {"seconds", "out"}
+    unknown = set(args) - {"seconds", "draws", "out"}
     if unknown:
-        print(f"unknown argument(s) {sorted(unknown)}; allowed: seconds, out", file=sys.stderr)
+        print(f"unknown argument(s) {sorted(unknown)}; allowed: seconds, draws, out", file=sys.stderr)
         return 2
     seconds = float(args.get("seconds", 20.0))
-    lines = [f"stairs 13 cm, A1, 0.3 m/s, swing height 8 cm, {seconds:g} s, one env per constant "
-             "action (MJX, CPU); distance = trunk x at the end or fall; tread: highest a front / "
-             "rear foot stood on (4 = landing)"]
+    draws = int(args.get("draws", 4))
+    lines = [f"stairs 13 cm, A1, 0.3 m/s, swing height 8 cm, {seconds:g} s, {draws} envs (reset "
+             "draws) per constant action (MJX, CPU); distance = trunk x at the end or fall, mean "
+             "over the envs; x max: furthest over them; tread: highest a front / rear foot stood "
+             "on (4 = landing); per env, in reset-draw order: tread F/R, survived or fall time"]
     for follow in (False, True):
-        rows = summarise(*run(follow, seconds))
+        rows = summarise(*run(follow, seconds, draws))
         lines.append(f"\nground_from_stance_feet={follow}")
-        lines.append(f"  {'action':30s} {'distance':>8s} {'x max':>6s}  tread F/R  outcome")
-        for r in rows:
-            outcome = "survived" if r["survived"] else f"fell at {r['fell_s']:.1f} s"
-            if r["inside_step_s"] is not None:
-                outcome += f"; a foot inside a step at {r['inside_step_s']:.1f} s (counted until then)"
-            lines.append(f"  {r['label']:30s} {r['distance']:8.3f} {r['x_max']:6.3f}  "
-                         f"{r['front_tread']:4d} / {r['rear_tread']}  {outcome}")
+        lines.append(f"  {'action':26s} {'distance':>8s} {'x max':>6s}  tread F/R  survived  per env")
+        for v, (label, _) in enumerate(VARIANTS):
+            group = rows[v * draws:(v + 1) * draws]
+            per_env = []
+            for r in group:
+                outcome = "ok" if r["survived"] else f"fell {r['fell_s']:.1f} s"
+                if r["inside_step_s"] is not None:
+                    outcome += f", foot inside a step at {r['inside_step_s']:.1f} s"
+                per_env.append(f"{r['front_tread']}/{r['rear_tread']} {outcome}")
+            lines.append(f"  {label:26s} {np.mean([r['distance'] for r in group]):8.3f} "
+                         f"{max(r['x_max'] for r in group):6.3f}  "
+                         f"{max(r['front_tread'] for r in group):4d} / "
+                         f"{max(r['rear_tread'] for r in group)}  "
+                         f"{sum(r['survived'] for r in group):4d}/{draws}    " + "; ".join(per_env))
     text = "\n".join(lines)
     print(text)
     out = args.get("out")

@@ -114,10 +114,11 @@ TASKS = {
     # evaluations during training, with run_evals, see the spread heights).
     # The controller follows the ground from its stance feet (blind, `ground_from_stance_feet`):
     # referred to the world floor, the touchdown targets and the trunk height stay at the floor
-    # and no action within the bounds got the A1 past the first tread (constant Δq, Δa, Δα and
-    # swing heights up to 20 cm tried, MJX, 20 s), while with the stance-feet ground a constant
-    # Δq_thigh = +0.3 rad took the front feet to the third tread and the rear to the second
-    # before a fall at 12.5 s; the zero-action MPC stops at the riser either way (0.86 m).
+    # (experiments/stairs_constant_actions.py, 4 reset draws an action, MJX, 20 s): a constant
+    # Δq_thigh = +0.3 rad made 1.03 m on average, the front feet reaching the second tread and
+    # the rear feet never leaving the floor, with a foot sunk inside a step in 3 of 4 envs; with
+    # the stance-feet ground the same action made 1.43 m, front feet to the third tread and rear
+    # to the second, none sunk. The zero-action MPC stops at the riser either way (0.86 m).
     # The committed policies/a1_stairs.npz was trained on the 13 cm flight alone, with the
     # world-floor controller (its file says so, and evaluate/deploy run it so).
     # `env.terrain=blocks` trains on the blocks instead.
