@@ -13,9 +13,18 @@ COMMAND_MODES = ("uniform", "forward_ramp", "yaw_ramp", "run_steer", "constant")
 @dataclasses.dataclass(frozen=True)
 class RewardWeights:
     """R = survival + velocity·(‖v_cmd − v‖ + |ω_cmd − ω|) + energy·Σ|τ q̇| dt
-         + height·(0.02 − |z − z_des|) + orientation·(0.1 − |roll| − |pitch|), per policy step."""
+         + height·(0.02 − |z − z_des|) + orientation·(0.1 − |roll| − |pitch|), per policy step,
+    and `termination` once at a fall.
 
-    survival: float = 0.1
+    The survival weight must keep a step alive worth more than nothing at the errors the MPC
+    makes, or falling early pays: with survival 0.1 (the default until now) the zero-action MPC
+    earned about −0.2 a step on the uncertainty task (velocity + yaw-rate errors ≈ 0.59 m/s +
+    rad/s), so a 15 s episode summed to about −100 against −20 for falling at once, and PPO
+    learned to fall: the 2.13 M-step uncertainty policy scored −46.7 against the baseline's −75.0
+    while surviving 6 % of the episodes against 38 % (MJX, 32 envs, no payload). At 0.5 a step
+    alive is worth about +0.2 at those errors."""
+
+    survival: float = 0.5
     velocity: float = -0.5
     energy: float = -0.002
     height: float = 0.5
