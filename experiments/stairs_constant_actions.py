@@ -105,6 +105,7 @@ def summarise(env, x0, x, feet, alive):
     inside = (depth > 0.05) & ~near_edge
     standing = np.abs(depth) < 0.015  # foot centre on the surface under it
     tread = np.rint(ground(feet[..., 0]) / terrain.step_height).astype(int)
+    dt = env.controller.mpc.dt  # record k is the state after step k + 1, at (k + 1)·dt
     rows = []
     for i in range(x.shape[1]):
         end = int(np.argmin(alive[:, i])) if not alive[:, i].all() else len(x)
@@ -114,10 +115,10 @@ def summarise(env, x0, x, feet, alive):
         on = np.where(standing[:end_ok, i], tread[:end_ok, i], 0)
         rows.append({"distance": float(x[last, i] - x0[i]),
                      "survived": bool(alive[:, i].all()),
-                     "fell_s": None if alive[:, i].all() else end * env.controller.mpc.dt,
-                     "x_max": float(x[:end_ok, i].max()),
+                     "fell_s": None if alive[:, i].all() else (end + 1) * dt,
+                     "x_max": float(x[:max(end_ok, 1), i].max()),
                      "front_tread": int(on[:, :2].max(initial=0)), "rear_tread": int(on[:, 2:].max(initial=0)),
-                     "inside_step_s": float(tunnel[0] * env.controller.mpc.dt) if len(tunnel) else None})
+                     "inside_step_s": float((tunnel[0] + 1) * dt) if len(tunnel) else None})
     return rows
 
 

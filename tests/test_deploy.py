@@ -123,6 +123,9 @@ def test_policy_carries_its_controller_ground_mode(tmp_path):
     summary, _ = deploy.run(deploy.parse_args(["robot=a1", "gait=stand", "duration=0.1",
                                                f"policy={path}", "progress=false"]))
     assert summary["ground_from_stance_feet"] is True
+    # A world-floor policy cannot be run on the terrain-following controller.
+    assert deploy.main(["robot=a1", "duration=0.1", f"policy={tmp_path / 'old.npz'}",
+                        "ground_from_stance_feet=true", "progress=false"]) == 2
 
 
 def test_command_profile_is_held_row_by_row(tmp_path):

@@ -208,7 +208,7 @@ def test_stairs_task_follows_the_ground_from_the_stance_feet():
 
 
 @pytest.mark.parametrize("task", ["uncertainty", "stairs"])
-def test_a_step_alive_is_worth_more_than_falling(task):
+def test_survival_weight_outweighs_the_baseline_tracking_penalty(task):
     """At the zero-action MPC's velocity + yaw-rate errors (0.59 on uncertainty, 0.56 on stairs,
     MJX evaluations) a step alive must pay, or PPO learns to fall early (it did, at survival 0.1)."""
     w = envs.get_task(task).reward

@@ -43,6 +43,15 @@ def test_policy_controller_ground_mode_cannot_be_overridden(tmp_path, constant_p
     constant_policy(zero, np.zeros(ctl.ACTION_SIZE))  # trained with the world-floor controller
     assert evaluate.main([f"policy={zero}", "env.ground_from_stance_feet=true"]) == 2
     assert "was trained with False; allowed: False" in capsys.readouterr().err
+    # A policy trained with it is evaluated with it (running's own default is the world floor).
+    flagged = tmp_path / "flagged.npz"
+    constant_policy(flagged, np.zeros(ctl.ACTION_SIZE))
+    with np.load(flagged) as data:
+        contents = {**data, "ground_from_stance_feet": np.bool_(True)}
+    np.savez(flagged, **contents)
+    result = evaluate.evaluate(str(flagged), num_envs=1, episode_s=0.06, chunk=1)
+    assert result["ground_from_stance_feet"] is True
+    assert result["reward_weights"]["survival"] == pytest.approx(0.3)
 
 
 def test_env_override_values():

@@ -187,3 +187,18 @@ def test_gpu_preset_is_a_valid_configuration(task):
     train.validate(cfg, 1)
     assert cfg.num_envs == 8192 and not cfg.ppo.run_evals
     assert train.epoch_steps(cfg) % (cfg.ppo.batch_size * cfg.ppo.unroll_length * cfg.ppo.num_minibatches) == 0
+
+
+def test_resume_refuses_changed_task_settings(smoke_run, tmp_path, capsys):
+    """A run resumed under code whose task defaults changed (here: the saved survival weight
+    differs) stops with a message naming the field, before training."""
+    import shutil
+
+    out, _ = smoke_run
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    settings = json.loads((run / "env.json").read_text())
+    settings["task"]["reward"]["survival"] = 0.1
+    (run / "env.json").write_text(json.dumps(settings))
+    assert train.main([f"resume={run}", "total_steps=1200"]) == 2
+    assert "task.reward" in capsys.readouterr().err

@@ -1,4 +1,5 @@
-# Walking under load and disturbances (paper §V-B): trot, random commands, external forces, payloads.
+# Walking under disturbances (paper §V-B): trot, random commands, the authors' random external forces
+# and moments (their vertical force is the load model; payloads are tested, not trained).
 task: uncertainty
 num_envs: 2048
 total_steps: 20000000

@@ -307,9 +307,12 @@ def run(args: DeployArgs):
         from rlmpc_jax import policy as policy_lib
 
         policy = policy_lib.load_npz(args.policy)
-    if policy is not None and policy.ground_from_stance_feet:
+    if policy is not None:
         # A policy runs with the controller it was trained with.
-        args = dataclasses.replace(args, ground_from_stance_feet=True)
+        if args.ground_from_stance_feet and not policy.ground_from_stance_feet:
+            raise ValueError(f"ground_from_stance_feet=true, but {args.policy} was trained with the "
+                             "world-floor controller; allowed: false")
+        args = dataclasses.replace(args, ground_from_stance_feet=policy.ground_from_stance_feet)
     config = ctl.ControllerConfig(gait=args.gait, swing_height=args.swing_height,
                                   ground_from_stance_feet=args.ground_from_stance_feet)
     terrain = scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,

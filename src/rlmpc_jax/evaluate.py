@@ -20,6 +20,7 @@ stops counting at the first fall (no auto-reset). Reported, as mean over environ
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 import sys
@@ -158,7 +159,9 @@ def evaluate(policy_path: str, task: str = "", robot: str = "", num_envs: int = 
         print(f"note: policy trained with gait {policy.gait}, task {task} uses {env.task.gait}")
     result = {"task": task, "robot": env.robot.name, "envs": num_envs, "seed": seed,
               "episode_s": env.task.episode_s, "policy": policy_path or "none",
-              "env_overrides": dict(env_overrides or {})}
+              "env_overrides": dict(env_overrides or {}),
+              "ground_from_stance_feet": env.controller.ground_from_stance_feet,
+              "reward_weights": dataclasses.asdict(env.task.reward)}
     import jax
 
     result["device"] = jax.devices()[0].device_kind

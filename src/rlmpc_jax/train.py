@@ -214,6 +214,35 @@ def config_hash(cfg) -> str:
     return hashlib.sha256(json.dumps(container, sort_keys=True).encode()).hexdigest()[:16]
 
 
+def env_settings(env) -> dict:
+    """The resolved task and controller of an env (defaults included), as JSON-ready data."""
+    return json.loads(json.dumps({"task": dataclasses.asdict(env.task),
+                                  "env": dataclasses.asdict(env.env_config),
+                                  "controller": dataclasses.asdict(env.controller)}))
+
+
+def check_env_settings(out: pathlib.Path, env, resuming: bool) -> None:
+    """A fresh run writes env.json (the resolved task, env and controller settings); a resumed run
+    must find the same, or the code's defaults changed under it: a ConfigError names the fields."""
+    path = out / "env.json"
+    now = env_settings(env)
+    if not resuming:
+        path.write_text(json.dumps(now, indent=1) + "\n")
+        return
+    if not path.is_file():
+        print(f"[train] note: {out} has no env.json (a run from before it was written); the task, "
+              "env and controller settings cannot be checked against the run's start", flush=True)
+        return
+    saved = json.loads(path.read_text())
+    changed = [f"{group}.{key}: {saved.get(group, {}).get(key)!r} -> {value!r}"
+               for group, fields in now.items() for key, value in fields.items()
+               if saved.get(group, {}).get(key) != value]
+    if changed:
+        raise ConfigError(f"resume={str(out)!r}: the run started with other settings than this code "
+                          f"resolves now ({'; '.join(changed)}); start a fresh run, or pass the "
+                          "saved values as env.* overrides")
+
+
 def make_env(cfg):
     from rlmpc_jax import envs
 
@@ -376,6 +405,7 @@ def train(cfg) -> dict:
         return json.loads(state_file.read_text())
 
     env = make_env(cfg)
+    check_env_settings(out, env, resuming=bool(cfg.resume))
     eval_env = make_env(cfg)
     episode_length = int(round(env.task.episode_s / env.controller.mpc.dt))
     csv_path = out / "progress.csv"

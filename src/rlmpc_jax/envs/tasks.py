@@ -127,7 +127,9 @@ TASKS = {
     # Δq_thigh = +0.3 rad made 1.03 m on average, the front feet reaching the second tread and
     # the rear feet never leaving the floor, with a foot sunk inside a step in 3 of 4 envs; with
     # the stance-feet ground the same action made 1.43 m, front feet to the third tread and rear
-    # to the second, none sunk. The zero-action MPC stops at the riser either way (0.86 m).
+    # to the second in the best of its envs (2/1, 2/0, 2/1 in the others), none sunk, though
+    # the Δq actions fell more often with it (2 of 12 envs survived against 4 of 12). The
+    # zero-action MPC stops at the riser either way (0.86 m).
     # The committed policies/a1_stairs.npz was trained on the 13 cm flight alone, with the
     # world-floor controller (its file says so, and evaluate/deploy run it so).
     # `env.terrain=blocks` trains on the blocks instead.

@@ -67,14 +67,20 @@ def controllers(ctx: Context, task: str | None):
 
 def shared_controller_args(ctx: Context, task: str | None) -> list[str]:
     """Deploy arguments for both controllers of a scenario: the baseline runs the controller the
-    RL policy was trained with (its ground mode), so that the two differ by the policy alone."""
+    RL policy was trained with (its ground mode), so that the two differ by the policy alone;
+    without a policy file, the controller of the policy's task."""
+    if task is None:
+        return []
     path = ctx.policy_path(task)
     if path is not None and path.is_file():
         from rlmpc_jax import policy as policy_lib
 
-        if policy_lib.load_npz(path).ground_from_stance_feet:
-            return ["ground_from_stance_feet=true"]
-    return []
+        follow = policy_lib.load_npz(path).ground_from_stance_feet
+    else:
+        from rlmpc_jax import envs
+
+        follow = envs.get_task(task).ground_from_stance_feet
+    return ["ground_from_stance_feet=true"] if follow else []
 
 
 def run_deploy(ctx: Context, argv: list[str]):
