@@ -65,7 +65,7 @@ def run(ground_from_stance_feet: bool, seconds: float, draws: int):
 
     env = envs.make("stairs", episode_s=seconds, terrain_height_range=(0.13, 0.13),
                     ground_from_stance_feet=ground_from_stance_feet)
-    n, chunk = len(VARIANTS) * draws, 25
+    chunk = 25
     actions = jnp.asarray(np.repeat(np.stack([constant_action(spec) for _, spec in VARIANTS]),
                                     draws, axis=0))  # env i runs variant i // draws
     foot_ids = jnp.asarray(env._foot_ids)
