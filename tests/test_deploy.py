@@ -38,6 +38,7 @@ def test_summary_and_log_files(tmp_path):
     assert not summary["fell"] and summary["duration_s"] == pytest.approx(0.6, abs=2e-3)
     series = np.load(log)
     n = len(series["time"])
+    assert np.all(series["ground_height"] == 0.0)  # the world floor, unless ground_from_stance_feet
     assert series["base_pos"].shape == (n, 3) and series["torques"].shape == (n, 12)
     assert series["planned_contacts"].shape == (n, 4) and series["contact_forces"].shape == (n, 4, 3)
 
@@ -120,9 +121,11 @@ def test_policy_carries_its_controller_ground_mode(tmp_path):
         contents = {k: v for k, v in data.items() if k != "ground_from_stance_feet"}
     np.savez(tmp_path / "old.npz", **contents)
     assert policy.load_npz(tmp_path / "old.npz").ground_from_stance_feet is False
-    summary, _ = deploy.run(deploy.parse_args(["robot=a1", "gait=stand", "duration=0.1",
-                                               f"policy={path}", "progress=false"]))
+    summary, series = deploy.run(deploy.parse_args(["robot=a1", "gait=stand", "duration=0.1",
+                                                    f"policy={path}", "progress=false"]))
     assert summary["ground_from_stance_feet"] is True
+    # Standing on the floor, the stance feet put the ground at the floor (foot centres at r).
+    assert np.abs(series["ground_height"]).max() < 0.01
     # A world-floor policy cannot be run on the terrain-following controller.
     assert deploy.main(["robot=a1", "duration=0.1", f"policy={tmp_path / 'old.npz'}",
                         "ground_from_stance_feet=true", "progress=false"]) == 2

@@ -225,7 +225,7 @@ class _Loop:
             tau, ctrl = ctl.low_level(robot, config, ctrl, estimate_now)
             feet = ctl.feet_world(robot, estimate_now)
             info = jnp.concatenate([estimate_now.pos, estimate_now.vel, ctrl.forces.reshape(12),
-                                    ctrl.contact_plan[0], feet.reshape(12)])
+                                    ctrl.contact_plan[0], feet.reshape(12), ctrl.ground_height[None]])
             packed, _ = ravel_pytree((ctrl, kal))
             return tau, packed, info
 
@@ -357,7 +357,7 @@ def run(args: DeployArgs):
 
     log_keys = ("time", "base_pos", "base_quat", "base_vel_world", "base_omega_body", "command",
                 "planned_contacts", "actual_contacts", "mpc_forces", "contact_forces", "torques",
-                "estimated_pos", "estimated_vel", "foot_pos")
+                "estimated_pos", "estimated_vel", "foot_pos", "ground_height")
     log = {k: [] for k in log_keys}
     mpc_times, policy_times = [], []
     fell, fall_time, fall_reason = False, None, ""
@@ -426,15 +426,19 @@ def run(args: DeployArgs):
         log["estimated_pos"].append(info[0:3])
         log["estimated_vel"].append(info[3:6])
         log["foot_pos"].append(info[22:34].reshape(4, 3))
+        log["ground_height"].append(info[34])
         if renderer is not None and i % int(round(1.0 / (30 * dt))) == 0:
             renderer.update_scene(data, camera=-1)
             frames.append(renderer.render())
 
         rot = data.xmat[1].reshape(3, 3)
         roll, pitch = math.atan2(rot[2, 1], rot[2, 2]), -math.asin(max(-1.0, min(1.0, rot[2, 0])))
-        if data.qpos[2] < robot.fall_height or abs(roll) > 1.0 or abs(pitch) > 1.0:
+        # Trunk height above the controller's ground (the world floor unless it follows the
+        # ground from its stance feet), as in the MJX env.
+        too_low = data.qpos[2] - info[34] < robot.fall_height
+        if too_low or abs(roll) > 1.0 or abs(pitch) > 1.0:
             fell, fall_time = True, t + dt
-            fall_reason = "trunk too low" if data.qpos[2] < robot.fall_height else "tipped over"
+            fall_reason = "trunk too low" if too_low else "tipped over"
             break
         if not np.all(np.isfinite(data.qpos)):
             fell, fall_time, fall_reason = True, t + dt, "simulation diverged (NaN state)"

@@ -207,9 +207,10 @@ class QuadrupedEnv(Env):
         yaw_error = jnp.abs(command[2] - yaw_rate)
         # Height above the controller's ground estimate (the world floor unless the task follows
         # the terrain: ControllerConfig.ground_from_stance_feet).
-        height_error = jnp.abs(est.pos[2] - ctrl.ground_height - robot.nominal_height)
+        height = est.pos[2] - ctrl.ground_height
+        height_error = jnp.abs(height - robot.nominal_height)
         tilt = jnp.abs(est.rpy[0]) + jnp.abs(est.rpy[1])
-        fallen = (est.pos[2] < robot.fall_height) | (jnp.abs(est.rpy[0]) > 1.0) | (jnp.abs(est.rpy[1]) > 1.0)
+        fallen = (height < robot.fall_height) | (jnp.abs(est.rpy[0]) > 1.0) | (jnp.abs(est.rpy[1]) > 1.0)
         fallen = fallen | ~jnp.all(jnp.isfinite(data.qpos))
         reward = (w.survival + w.velocity * (vel_error + yaw_error) + w.energy * energy
                   + w.height * (0.02 - height_error) + w.orientation * (0.1 - tilt)
