@@ -81,6 +81,10 @@ def _choice(name, options):
     return parse
 
 
+def _bool(name):
+    return lambda text: _choice(name, ("true", "false"))(text) == "true"
+
+
 def _vector3(name, bound):
     def parse(text):
         parts = text.split(",")
@@ -121,7 +125,7 @@ PARSERS = {
     "duration": _float("duration", 0.03, 3600.0),
     "height": _float("height", 0.15, 0.6),
     "swing_height": _float("swing_height", 0.0, 0.3),
-    "ground_from_stance_feet": lambda t: _choice("ground_from_stance_feet", ("true", "false"))(t) == "true",
+    "ground_from_stance_feet": _bool("ground_from_stance_feet"),
     "payload_kg": _float("payload_kg", 0.0, 30.0),
     "payload_offset": _vector3("payload_offset", 0.5),
     "terrain": _choice("terrain", scene.TERRAIN_KINDS),
@@ -133,7 +137,7 @@ PARSERS = {
     "out": _path(".json"),
     "log": _path(".npz"),
     "video": _path(".mp4"),
-    "progress": lambda t: _choice("progress", ("true", "false"))(t) == "true",
+    "progress": _bool("progress"),
 }
 
 

@@ -221,6 +221,11 @@ def friction_block(mu: float) -> np.ndarray:
                      [0.0, 0.0, 1.0]])
 
 
+def friction_matrix(feet: int, mu: float, dtype=jnp.float32):
+    """(5·feet, 3·feet) pyramid rows of `feet` feet: kron(I_feet, friction_block(mu))."""
+    return jnp.asarray(np.kron(np.eye(feet), friction_block(mu)), dtype)
+
+
 def friction_constraints(config: MPCConfig, robot: RobotConfig, contact_plan, dtype=jnp.float32):
     """Constraint rows of the friction pyramid and f_z bounds.
 
@@ -232,7 +237,7 @@ def friction_constraints(config: MPCConfig, robot: RobotConfig, contact_plan, dt
       five rows are equalities (l = u = 0).
     """
     feet = NUM_LEGS * config.horizon
-    C = jnp.asarray(np.kron(np.eye(feet), friction_block(config.mu)), dtype)
+    C = friction_matrix(feet, config.mu, dtype)
     inf = jnp.inf
     f_max = config.f_max_scale * robot.mass * GRAVITY
     contact = jnp.asarray(contact_plan, dtype).reshape(feet) > 0.5  # (N*4,) step-major

@@ -108,8 +108,8 @@ class QuadrupedEnv(Env):
         def randomize(sys, rng):
             batch = rng.shape[0]
             scale = lo / hi + (1.0 - lo / hi) * (jnp.arange(batch, dtype=jnp.float32) + 0.5) / batch
-            size = jnp.broadcast_to(sys.geom_size, (scale.shape[0],) + sys.geom_size.shape)
-            pos = jnp.broadcast_to(sys.geom_pos, (scale.shape[0],) + sys.geom_pos.shape)
+            size = jnp.broadcast_to(sys.geom_size, (batch,) + sys.geom_size.shape)
+            pos = jnp.broadcast_to(sys.geom_pos, (batch,) + sys.geom_pos.shape)
             size = size.at[:, box_ids, 2].multiply(scale[:, None])
             pos = pos.at[:, box_ids, 2].multiply(scale[:, None])
             batched = sys.tree_replace({"geom_size": size, "geom_pos": pos})

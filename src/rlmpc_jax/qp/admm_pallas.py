@@ -43,23 +43,17 @@ import functools
 
 import jax
 import jax.numpy as jnp
-import numpy as np
 from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as plgpu
 from jax.scipy.linalg import cho_solve
 
 from rlmpc_jax.qp.admm import ADMMInfo, ADMMSettings, ADMMWarmStart, scaled_problem, scaled_start
-from rlmpc_jax.mpc import friction_block
+from rlmpc_jax.mpc import friction_matrix
 from rlmpc_jax.qp.dense import DenseQP
 
 COMPONENTS = 3  # force components per foot (fx, fy, fz)
 ROWS = 5        # pyramid rows per foot
 DEFAULT_NUM_WARPS = 16
-
-
-def friction_matrix(feet: int, mu: float, dtype=jnp.float32):
-    """C = kron(I_feet, friction_block(mu)), (5·feet, 3·feet), built as mpc.friction_constraints."""
-    return jnp.asarray(np.kron(np.eye(feet), friction_block(mu)), dtype)
 
 
 def _check_friction_C(C, feet: int, mu: float):
