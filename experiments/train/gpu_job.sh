@@ -7,8 +7,8 @@
 # fresh: start runs under /tmp/runs/<task>; resume: unpack .runs/runs.tgz there first and continue
 # (a task without a run there starts fresh). The tasks run in turn, each given an equal share of
 # what is left of BUDGET_S, and are stopped at the end of their share (checkpoints are written at
-# every epoch, so at most one epoch is lost). Afterwards only the latest checkpoint of each run is
-# kept and everything is packed into OUT_DIR/runs.tgz (resume input for the next command), with the
+# every epoch, so at most one epoch is lost). The runs, with the latest checkpoint of each, are packed
+# into OUT_DIR/runs.tgz (resume input for the next command) every minute and at the end, with the
 # compilation cache in OUT_DIR/jaxcache.tgz when it is small enough to carry back.
 #
 # Why in turn and not side by side: four trainings sharing one H100 (time-sliced between
@@ -26,6 +26,29 @@ mkdir -p /tmp/runs/logs
 if [ "$mode" = resume ]; then tar xzf .runs/runs.tgz -C /tmp; fi
 # A cold machine has an empty compilation cache: bring back the one the previous command packed.
 if [ ! -d /tmp/jaxcache ] && [ -f .runs/jaxcache.tgz ]; then tar xzf .runs/jaxcache.tgz -C /tmp; fi
+# pack: the runs, each with only its latest finished checkpoint (orbax renames a checkpoint to its
+# step number once written), into OUT_DIR/runs.tgz, replaced atomically. Run at the end and every
+# PACK_EVERY_S seconds meanwhile, so that a command stopped at its time limit still hands back
+# the last checkpoint (a machine taken back mid-command hands back nothing either way).
+pack() {
+  local stage=/tmp/pack_stage
+  rm -rf "$stage"; mkdir -p "$stage"
+  cp -a /tmp/runs "$stage/runs" 2>/dev/null || return 0  # a copy: files rewritten in place too
+  for ck in "$stage"/runs/*/checkpoints; do
+    [ -d "$ck" ] || continue
+    latest=$(ls "$ck" | grep -E '^[0-9]+$' | sort -n | tail -1)
+    for d in "$ck"/*; do [ "$(basename "$d")" = "$latest" ] || rm -rf "$d"; done
+  done
+  tar czf "$out/runs.tgz.part" -C "$stage" runs && mv "$out/runs.tgz.part" "$out/runs.tgz"
+  rm -rf "$stage"
+}
+rm -f /tmp/pack_stop
+( waited=0
+  while [ ! -f /tmp/pack_stop ]; do
+    sleep 5; waited=$((waited + 5))
+    if [ "$waited" -ge "${PACK_EVERY_S:-60}" ]; then pack; waited=0; fi
+  done ) &
+packer=$!
 deadline=$(( $(date +%s) + budget ))
 left=${#tasks[@]}
 for t in "${tasks[@]}"; do
@@ -40,13 +63,8 @@ for t in "${tasks[@]}"; do
       "${extra[@]}" >> /tmp/runs/logs/$t.log 2>&1
   grep -E '^\[train\]|Error|error' /tmp/runs/logs/$t.log | tail -6
 done
-for t in "${tasks[@]}"; do
-  ck=/tmp/runs/$t/checkpoints
-  [ -d "$ck" ] || continue
-  latest=$(ls "$ck" | grep -E '^[0-9]+$' | sort -n | tail -1)
-  for d in "$ck"/*; do [ "$(basename "$d")" = "$latest" ] || rm -rf "$d"; done
-done
-tar czf "$out/runs.tgz" -C /tmp runs
+touch /tmp/pack_stop; wait "$packer"  # no periodic pack may land after the final one
+pack
 # The compiled executables too, when small enough to travel back (16 MiB a file) and on again.
 if [ -d /tmp/jaxcache ] && [ "$(du -sm /tmp/jaxcache | cut -f1)" -le 15 ]; then
   tar czf "$out/jaxcache.tgz" -C /tmp jaxcache
