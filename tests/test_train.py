@@ -180,12 +180,13 @@ def test_resume_keeps_the_epoch_length():
         assert timesteps >= 50_000_000 - done > timesteps - first * per_training_step
 
 
+@pytest.mark.parametrize("preset,num_envs", [("gpu", 8192), ("cpu", 128)])
 @pytest.mark.parametrize("task", ["running", "turning", "uncertainty", "stairs"])
-def test_gpu_preset_is_a_valid_configuration(task):
-    """The preset the GPU job trains with passes PPO's batch checks for every task."""
-    cfg = train.load_config(["preset=gpu", f"task={task}"])
+def test_training_presets_are_valid_configurations(task, preset, num_envs):
+    """The GPU job's preset and the CPU one pass PPO's batch checks for every task."""
+    cfg = train.load_config([f"preset={preset}", f"task={task}"])
     train.validate(cfg, 1)
-    assert cfg.num_envs == 8192 and not cfg.ppo.run_evals
+    assert cfg.num_envs == num_envs and not cfg.ppo.run_evals
     assert train.epoch_steps(cfg) % (cfg.ppo.batch_size * cfg.ppo.unroll_length * cfg.ppo.num_minibatches) == 0
 
 

@@ -1,0 +1,15 @@
+# A real (if short) training on a CPU, for a laptop or a machine without a GPU: 128 envs (the
+# 2-core development machine runs the uncertainty env at about 470 policy steps/s with 32 or
+# 128 envs, `python -m rlmpc_jax.bench.env envs=32,128`, so more envs buy no speed there),
+# 256 trajectories of 20 steps per PPO update (5120 env steps), no evaluation rollouts during
+# training (one episode of sequential steps costs as much as ~25 updates there); a checkpoint
+# and policy.npz every 200 k steps. About 2.5 M steps in 1.5 hours on 2 cores.
+num_envs: 128
+total_steps: 3000000
+ppo:
+  learning_rate: 3.0e-4
+  batch_size: 64
+  num_minibatches: 4
+  num_updates_per_batch: 4
+  num_evals: 15
+  run_evals: false
