@@ -50,6 +50,20 @@ def test_bad_arguments_give_one_line(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
+def test_seeds_option_runs_every_seed(tmp_path):
+    """seeds=2 runs each controller twice (the Kalman filter's sensor noise differs by seed), and
+    the table tells the seeds apart."""
+    out = tmp_path / "results"
+    experiments.run(["running"], out, {"policies_dir": tmp_path / "none", "quick": True, "seeds": 2,
+                                       "estimator": "kalman"})
+    rows = [r for r in json.loads((out / "running.json").read_text())["rows"] if r["controller"] == "baseline"]
+    assert [r["seed"] for r in rows] == [0, 1]
+    assert rows[0]["mean_vx_body"] != rows[1]["mean_vx_body"]
+    assert (out / "timeseries" / "running" / "vx3.5_a1_baseline_seed1.csv").is_file()
+    text = table.describe("running", rows, "baseline")
+    assert text.startswith("seed 0: peak") and "; seed 1: peak" in text
+
+
 def test_quick_running_scenario_end_to_end(tmp_path, constant_policy):
     """Missing policy -> the RL row says so; a zero-action policy reproduces the baseline."""
     out = tmp_path / "results"

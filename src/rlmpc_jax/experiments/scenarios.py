@@ -132,11 +132,12 @@ def base_metrics(summary, series) -> dict:
 
 # --- scenarios ----------------------------------------------------------------------------------
 def _runs(ctx, task, robot, common, tag, extra_metrics=None, seeds=None):
-    """Run baseline and RL-augmented controllers on `common` deploy args; rows + series."""
+    """Run baseline and RL-augmented controllers on `common` deploy args, for `seeds` seeds
+    (default: the command's `seeds=`); rows + series."""
     rows, series_out = [], {}
     common = common + shared_controller_args(ctx, task)
     for label, pol, note in controllers(ctx, task):
-        for seed in range(seeds if seeds is not None else 1):
+        for seed in range(seeds if seeds is not None else ctx.seeds):
             row = {"robot": robot, "controller": label, "seed": seed, "case": tag}
             if pol is None:
                 row["status"] = note
