@@ -47,27 +47,29 @@ def describe(name: str, rows: list, controller: str) -> str:
     ok = _ok(rows, controller)
     if not ok:
         return _missing(rows, controller)
-    several_seeds = any(r.get("seed", 0) for r in ok)
+    several_seeds = any(r["seed"] for r in ok)
 
-    def seed(r):  # "" with one seed a case, " seed k" with several
-        return f" seed {r.get('seed', 0)}" if several_seeds else ""
+    def label(r, *names):
+        """'<names> [seed k]: ' (the seed only when several were run), '' when there is nothing to say."""
+        parts = [*names, f"seed {r['seed']}"] if several_seeds else list(names)
+        return " ".join(parts) + ": " if parts else ""
 
     if name == "turning":
         peak = max(r["peak_yaw_rate"] for r in ok)
-        means = ", ".join(f"{r['case']}{seed(r)}: mean {r['mean_yaw_rate']:+.1f}" + ("" if r["survived"] else
+        means = ", ".join(f"{label(r, r['case'])}mean {r['mean_yaw_rate']:+.1f}" + ("" if r["survived"] else
                           f" (fell {r['time_to_fall_s']:.1f} s)") for r in ok)
         return f"peak {peak:.1f} rad/s; {means}"
     if name == "running":
-        return "; ".join(f"{seed(r).strip() + ': ' if several_seeds else ''}peak {r['peak_vx_body']:.2f} m/s, "
+        return "; ".join(f"{label(r)}peak {r['peak_vx_body']:.2f} m/s, "
                          + ("survived" if r["survived"] else f"fell at {r['time_to_fall_s']:.1f} s") for r in ok)
     if name == "run_steer":
-        return "; ".join(f"{seed(r).strip() + ': ' if several_seeds else ''}while steering: mean {_fmt(r['steer_vx_mean'])} m/s, min {_fmt(r['steer_vx_min'])} "
+        return "; ".join(f"{label(r)}while steering: mean {_fmt(r['steer_vx_mean'])} m/s, min {_fmt(r['steer_vx_min'])} "
                          f"m/s, yaw {_fmt(r['steer_yaw_rate_mean'])} rad/s" +
                          ("" if r["survived"] else f" (fell at {r['time_to_fall_s']:.1f} s)") for r in ok)
     if name == "payload":
         return ", ".join(f"{r['robot']} {r['max_payload_kg']:.1f} kg" for r in ok)
     if name == "offset_load":
-        return "; ".join(f"{r['robot']} {r['case']}{seed(r)}: pitch {r['pitch_mean_deg']:+.1f}°, roll "
+        return "; ".join(f"{label(r, r['robot'], r['case'])}pitch {r['pitch_mean_deg']:+.1f}°, roll "
                          f"{r['roll_mean_deg']:+.1f}°" + ("" if r["survived"] else
                          f", fell at {r['time_to_fall_s']:.1f} s") for r in ok)
     if name == "stairs":
