@@ -153,8 +153,7 @@ def test_terrain_randomization_gives_each_env_its_step_height():
     scales = np.asarray(sys_v.geom_size[:, boxes[0], 2]) / model.geom_size[boxes[0], 2]
     assert np.all((scales >= lo / hi - 1e-6) & (scales <= 1.0 + 1e-6)) and np.ptp(scales) > 0.01
     for k, s in enumerate(scales):
-        truth = scene.build_model(env.robot, scene.TerrainConfig(kind="stairs", step_height=s * hi,
-                                                                 num_steps=4))
+        truth = scene.build_model(env.robot, scene.TerrainConfig(kind="stairs", step_height=s * hi))
         t_boxes = scene.terrain_geom_ids(truth)
         np.testing.assert_allclose(np.asarray(sys_v.geom_size[k, boxes]), truth.geom_size[t_boxes],
                                    atol=1e-6)

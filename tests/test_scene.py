@@ -54,7 +54,7 @@ def test_stairs_blocks_and_payload():
     stairs = scene.build_model(robot, scene.TerrainConfig(kind="stairs", step_height=0.13))
     tops = [stairs.geom_pos[g, 2] + stairs.geom_size[g, 2] for g in range(stairs.ngeom)
             if stairs.geom(g).name.startswith("terrain_")]
-    np.testing.assert_allclose(sorted(tops), 0.13 * np.arange(1, 7), atol=1e-9)
+    np.testing.assert_allclose(sorted(tops), 0.13 * np.arange(1, 5), atol=1e-9)
     blocks = scene.build_model(robot, scene.TerrainConfig(kind="blocks", seed=3))
     assert sum(blocks.geom(g).name.startswith("terrain_") for g in range(blocks.ngeom)) == 80
     loaded = scene.build_model(robot, payload=scene.Payload(5.0, (0.1, 0.0, 0.05)))

@@ -26,7 +26,8 @@ class TerrainConfig:
       "blocks" (random discrete boxes in bands ahead of the start, the authors' layout).
     step_height: riser height of stairs (m).
     step_length: tread length of stairs (m).
-    num_steps: steps up (and as many down).
+    num_steps: steps up (and as many down). Four, as the MJX training scene has them (13 cm risers:
+      a 52 cm climb, 1.2 m of treads before the landing); training and the CPU loop share the scene.
     start_x: distance from the start to the first step or block band (m).
     block_heights: (near, mid, far) maximum block heights of the three bands (m).
     num_blocks: number of random blocks.
@@ -37,7 +38,7 @@ class TerrainConfig:
     kind: str = "flat"
     step_height: float = 0.13
     step_length: float = 0.3
-    num_steps: int = 6
+    num_steps: int = 4
     start_x: float = 1.0
     block_heights: tuple[float, float, float] = (0.10, 0.12, 0.15)
     num_blocks: int = 80

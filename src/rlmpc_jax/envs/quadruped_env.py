@@ -72,8 +72,7 @@ class QuadrupedEnv(Env):
         if task.terrain == "flat":
             return scene.TerrainConfig()
         if task.terrain == "stairs":
-            return scene.TerrainConfig(kind="stairs", step_height=task.terrain_height_range[1],
-                                       num_steps=4)
+            return scene.TerrainConfig(kind="stairs", step_height=task.terrain_height_range[1])
         hi = task.terrain_height_range[1]
         return scene.TerrainConfig(kind="blocks", num_blocks=env.num_terrain_boxes,
                                    block_heights=(hi, hi, hi))
