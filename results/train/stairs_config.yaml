@@ -37,5 +37,6 @@ ppo:
   num_evals: 40
   num_eval_envs: 128
   run_evals: false
+  log_training_metrics: true
   normalize_observations: true
 env: {}
