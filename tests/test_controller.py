@@ -1,5 +1,6 @@
 """The locomotion controller in the CPU loop, against MuJoCo's own contact forces and motion."""
 import jax
+import jax.extend
 import jax.numpy as jnp
 import mujoco
 import numpy as np
@@ -147,3 +148,39 @@ def test_standing_on_a_raised_floor(follow):
         assert float(state.ground_height) == 0.0
         np.testing.assert_allclose(state.footholds[:, 2], robot.foot_radius, atol=1e-6)
         assert total_fz < 0.5 * robot.weight
+
+
+def _dot_precisions(jaxpr):
+    """Precision of every dot_general in a closed jaxpr, sub-jaxprs (loops, conds) included."""
+    found = []
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == "dot_general":
+            found.append(eqn.params["precision"])
+        for sub in jax.extend.core.jaxprs_in_params(eqn.params):
+            found += _dot_precisions(sub)
+    return found
+
+
+def test_controller_matrix_products_are_full_float32():
+    """Every matrix product of the controller (QP build, ADMM, leg control) is traced at HIGHEST:
+    JAX's default is TensorFloat32 on recent NVIDIA GPUs, which left the ADMM 1.3e-2 off PIQP in
+    median on an H200 against 8e-5 on the CPU. The structure is checked here, on any device."""
+    robot = robots.get("a1")
+    config = ctl.ControllerConfig()
+    e = _standing_estimate(robot, 0.0)
+    command = mpc.Command(jnp.array([0.5, 0.0]), jnp.array(0.0), jnp.array(robot.nominal_height))
+    solver = ctl.admm_solver()
+
+    def one(e):
+        state = ctl.init_state(robot, config, e)
+        state = ctl.mpc_update(robot, config, state, e, command, ctl.Action.zeros(), solver)
+        tau, state = ctl.low_level(robot, config, state, e)
+        return tau, state.forces
+
+    precisions = _dot_precisions(jax.make_jaxpr(one)(e).jaxpr)
+    assert len(precisions) > 20
+    highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
+    assert all(p == highest for p in precisions), set(map(str, precisions))
+    # The switch is local: outside the controller JAX's default is left as it was.
+    outside = _dot_precisions(jax.make_jaxpr(lambda a: a @ a)(jnp.eye(3)).jaxpr)
+    assert outside == [None]

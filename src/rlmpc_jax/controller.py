@@ -23,6 +23,7 @@ import numpy as np
 
 from rlmpc_jax import gait as gait_lib
 from rlmpc_jax import kinematics, mpc, qp, swing
+from rlmpc_jax.precision import full_float32
 from rlmpc_jax.robots import RobotConfig
 
 ACTION_SIZE = 18  # Δα (3), Δa (3), Δq (12)
@@ -163,6 +164,7 @@ def piqp_solver(timings: list | None = None) -> QPSolver:
     return solve
 
 
+@full_float32
 def init_state(robot: RobotConfig, config: ControllerConfig, estimate: Estimate,
                phase=0.0) -> ControllerState:
     """Controller state for a robot standing at `estimate` (feet where they are)."""
@@ -214,6 +216,7 @@ def _wrap_angle(a):
     return jnp.arctan2(jnp.sin(a), jnp.cos(a))
 
 
+@full_float32
 def mpc_update(robot: RobotConfig, config: ControllerConfig, state: ControllerState,
                estimate: Estimate, command: mpc.Command, action: Action,
                solver: QPSolver) -> ControllerState:
@@ -261,6 +264,7 @@ def mpc_update(robot: RobotConfig, config: ControllerConfig, state: ControllerSt
                           ref_xy=ref_xy, ref_yaw=ref_yaw, action=action, ground_height=ground)
 
 
+@full_float32
 def low_level(robot: RobotConfig, config: ControllerConfig, state: ControllerState,
               estimate: Estimate):
     """One sim step of leg control; advances the gait phase by sim_dt.

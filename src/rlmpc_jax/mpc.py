@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rlmpc_jax.precision import full_float32
 from rlmpc_jax.qp import DenseQP
 from rlmpc_jax.robots import RobotConfig
 
@@ -249,6 +250,7 @@ def friction_constraints(config: MPCConfig, robot: RobotConfig, contact_plan, dt
     return C, l, u
 
 
+@full_float32
 def build_qp(robot: RobotConfig, config: MPCConfig, state: BodyState, command: Command,
              feet_world, contact_plan, d_alpha=None, d_accel=None, weights=None,
              ref_xy0=None, ref_yaw0=None) -> DenseQP:
@@ -331,6 +333,7 @@ def first_forces(solution):
     return solution[:3 * NUM_LEGS].reshape(NUM_LEGS, 3)
 
 
+@full_float32
 def predict(robot: RobotConfig, config: MPCConfig, state: BodyState, feet_world, forces_seq,
             d_alpha=None, d_accel=None):
     """Roll the discrete model forward: (N, 12) forces -> (N, 13) states x1..xN (for checks)."""

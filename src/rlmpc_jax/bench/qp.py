@@ -3,7 +3,7 @@ against PIQP on the same QPs, and PIQP's own time per QP on one CPU core, all in
 
     python -m rlmpc_jax.bench.qp [robot=a1] [batches=1,64,1024,4096,16384] [repeats=20]
         [iters=40] [accuracy_qps=200] [solvers=inverse,cholesky(,pallas on GPU)]
-        [cholesky_batches=1,4096]
+        [cholesky_batches=1,4096] [precisions=highest(,default)]
         [budget_s=420] [out=results/bench]
 
 Writes <out>/qp_<device>.json and .md, rewritten after every stage so that a run stopped early
@@ -11,7 +11,10 @@ keeps what it measured. Times are medians over `repeats` calls of a jitted, vmap
 on rotating input sets (device synchronised); compile time is reported apart. Stages that would
 start after `budget_s` seconds are skipped and listed as such. Solver "pallas" is the ADMM with
 its iterations in one Pallas/Triton kernel (`qp.admm_pallas`, GPU only); its rows also report the
-largest deviation of its forces from the XLA ADMM's on the same QPs.
+largest deviation of its forces from the XLA ADMM's on the same QPs. `precisions` lists the ADMM's
+matrix-product precisions to run side by side (ADMMSettings.matmul_precision): "highest", the
+controller's (true float32), and "default", JAX's (TensorFloat32 on recent NVIDIA GPUs, the same as
+"highest" on the CPU); each gets its throughput rows and its accuracy against PIQP.
 """
 from __future__ import annotations
 
@@ -28,11 +31,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from rlmpc_jax import mpc, qp, robots
+from rlmpc_jax.precision import check_precision
 from rlmpc_jax.bench import problems
 from rlmpc_jax.qp.admm_pallas import solve_admm_pallas
 
 ALLOWED = {"robot", "batches", "repeats", "iters", "accuracy_qps", "solvers", "out", "input_sets",
-           "cholesky_batches", "budget_s"}
+           "cholesky_batches", "budget_s", "precisions"}
 
 
 def parse(argv):
@@ -192,11 +196,11 @@ def write_report(out, dev, robot, config, iters, repeats, result):
              f"n = {config.num_variables} variables, m = {config.num_constraints} rows, ADMM "
              f"{iters} iterations, float32; median of {repeats} calls, compile time apart.",
              ""]
-    acc = result.get("accuracy")
-    if acc:
+    for precision, acc in result.get("accuracy_by_precision", {}).items():
         lines += [
-            f"ADMM (cold) vs PIQP on {acc['qps']} QPs: median rel. error {acc['median_rel_err']:.2e}, "
-            f"p95 {acc['p95_rel_err']:.2e}, max constraint violation {acc['max_violation_N']:.3f} N.",
+            f"ADMM (cold, {precision} matmul precision) vs PIQP on {acc['qps']} QPs: median rel. "
+            f"error {acc['median_rel_err']:.2e}, p95 {acc['p95_rel_err']:.2e}, max constraint "
+            f"violation {acc['max_violation_N']:.3f} N.",
             "Warm start (same robots 2 ms later), median rel. error cold -> warm: "
             + ", ".join(f"{k} it {v['cold_median_rel_err']:.1e} -> {v['warm_median_rel_err']:.1e}"
                         for k, v in acc["warm_start"].items()) + "."]
@@ -237,6 +241,7 @@ def main(argv):
             raise SystemExit(f"unknown solver {solver!r}; allowed: inverse, cholesky, pallas")
         if solver == "pallas" and not on_gpu:
             raise SystemExit("solver 'pallas' needs a GPU (the kernel lowers through Triton)")
+    precisions = [check_precision(p) for p in args.get("precisions", "highest").split(",")]
     deadline = start + float(args.get("budget_s", 420))
     out = pathlib.Path(args.get("out", "results/bench"))
     out.mkdir(parents=True, exist_ok=True)
@@ -249,13 +254,16 @@ def main(argv):
         return write_report(out, dev, robot, config, iters, repeats, result)
 
     settings = qp.ADMMSettings(iters=iters)
-    for solver in solvers:
-        print(f"throughput, ADMM linear solver '{solver}':", flush=True)
-        s = dataclasses.replace(settings, linear_solver="cholesky" if solver == "cholesky" else "inverse")
+    runs = [(solver, precision) for precision in precisions for solver in solvers]
+    for solver, precision in runs:
+        key = solver if precision == "highest" else f"{solver}, {precision} precision"
+        print(f"throughput, ADMM linear solver '{key}':", flush=True)
+        s = dataclasses.replace(settings, matmul_precision=precision,
+                                linear_solver="cholesky" if solver == "cholesky" else "inverse")
         sizes = batches if solver != "cholesky" else [b for b in batches if b in cholesky_batches]
 
-        def on_row(rows, solver=solver):
-            result["throughput"][solver] = rows
+        def on_row(rows, key=key):
+            result["throughput"][key] = rows
             report()
 
         try:
@@ -266,18 +274,25 @@ def main(argv):
                 raise
             reason = f"failed: {type(err).__name__}: {str(err).splitlines()[0][:300]}"
             print(f"  pallas {reason}", flush=True)
-            done = result["throughput"].get(solver, [])
-            result["throughput"][solver] = done + [
+            done = result["throughput"].get(key, [])
+            result["throughput"][key] = done + [
                 {"batch": b, "skipped": reason} for b in sizes[len(done):]]
             report()
 
-    print("accuracy: float32 ADMM (cold) against float64 PIQP ...", flush=True)
-    acc = accuracy(robot, config, settings, int(args.get("accuracy_qps", 200)))
-    qp64 = acc.pop("piqp_qps")
-    result["accuracy"] = acc
-    report()
-    print(f"  median rel err {acc['median_rel_err']:.2e}, p95 {acc['p95_rel_err']:.2e}, "
-          f"max violation {acc['max_violation_N']:.3f} N; warm start {acc['warm_start']}", flush=True)
+    result["accuracy_by_precision"] = {}
+    for precision in precisions:
+        print(f"accuracy: float32 ADMM (cold, {precision} matmul precision) against float64 "
+              f"PIQP ...", flush=True)
+        acc = accuracy(robot, config, dataclasses.replace(settings, matmul_precision=precision),
+                       int(args.get("accuracy_qps", 200)))
+        qp64 = acc.pop("piqp_qps")
+        result["accuracy_by_precision"][precision] = acc
+        if precision == precisions[0]:
+            result["accuracy"] = acc
+        report()
+        print(f"  median rel err {acc['median_rel_err']:.2e}, p95 {acc['p95_rel_err']:.2e}, "
+              f"max violation {acc['max_violation_N']:.3f} N; warm start {acc['warm_start']}",
+              flush=True)
     print("PIQP on one CPU core ...", flush=True)
     result["piqp_one_core"] = piqp_time_one_core(qp64)
     print(f"  median {result['piqp_one_core']['median_ms']:.3f} ms per QP", flush=True)

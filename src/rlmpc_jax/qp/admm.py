@@ -19,6 +19,7 @@ import jax
 import jax.numpy as jnp
 from jax.scipy.linalg import cho_solve
 
+from rlmpc_jax.precision import check_precision
 from rlmpc_jax.qp.dense import DenseQP
 
 
@@ -35,6 +36,9 @@ class ADMMSettings:
     scaling_iters: Ruiz equilibration passes (0 disables scaling).
     linear_solver: "inverse" (K⁻¹ formed once, mat-vecs per iteration) or "cholesky" (two
       triangular solves per iteration); same iterates, different speed.
+    matmul_precision: precision of the matrix products, "highest" (true float32, the default) or
+      "high" / "default" (TensorFloat32 on recent NVIDIA GPUs; no effect on the CPU), for the
+      benchmark's side-by-side (rlmpc_jax.precision says why the default is "highest").
     """
 
     iters: int = 60
@@ -45,8 +49,10 @@ class ADMMSettings:
     alpha: float = 1.6
     scaling_iters: int = 10
     linear_solver: str = "inverse"
+    matmul_precision: str = "highest"
 
     def __post_init__(self):
+        check_precision(self.matmul_precision)
         if self.linear_solver not in ("inverse", "cholesky"):
             raise ValueError(f"linear_solver={self.linear_solver!r}; allowed: inverse, cholesky")
         if self.iters < 1:
@@ -151,6 +157,11 @@ def scaled_start(warm_start: ADMMWarmStart | None, D, E, c, ls, us):
 
 
 def _solve_one(qp: DenseQP, warm_start: ADMMWarmStart | None, s: ADMMSettings):
+    with jax.default_matmul_precision(s.matmul_precision):
+        return _solve_one_traced(qp, warm_start, s)
+
+
+def _solve_one_traced(qp: DenseQP, warm_start: ADMMWarmStart | None, s: ADMMSettings):
     H, g, C, l, u = qp
     dtype = H.dtype
     n = g.shape[0]

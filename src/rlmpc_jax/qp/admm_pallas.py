@@ -83,7 +83,13 @@ def _next_pow2(k: int) -> int:
 
 
 def _prepare_one(H, g, l, u, C, warm, s: ADMMSettings):
-    """The scaled problem, ρ, K⁻¹, K⁻¹ḡ and the scaled start of one QP, as solve_admm forms them."""
+    """The scaled problem, ρ, K⁻¹, K⁻¹ḡ and the scaled start of one QP, as solve_admm forms them
+    (matrix products at s.matmul_precision; the kernel itself multiplies in plain float32)."""
+    with jax.default_matmul_precision(s.matmul_precision):
+        return _prepare_one_traced(H, g, l, u, C, warm, s)
+
+
+def _prepare_one_traced(H, g, l, u, C, warm, s: ADMMSettings):
     D, E, c, _, gs, ls, us, rho, K = scaled_problem(DenseQP(H, g, C, l, u), s)
     chol = jnp.linalg.cholesky(K)
     K_inv = cho_solve((chol, True), jnp.eye(g.shape[0], dtype=H.dtype))
@@ -235,8 +241,9 @@ def _solve_batch(H, g, l, u, warm, *, mu, s, interpret, num_warps, num_stages, r
     x = D * xs
     z = zs / E
     y = E * ys / c[:, None]
-    primal = jnp.max(jnp.abs(x @ C.T - z), axis=-1)
-    dual = jnp.max(jnp.abs(jnp.einsum("bij,bj->bi", H, x) + g + y @ C), axis=-1)
+    with jax.default_matmul_precision(s.matmul_precision):
+        primal = jnp.max(jnp.abs(x @ C.T - z), axis=-1)
+        dual = jnp.max(jnp.abs(jnp.einsum("bij,bj->bi", H, x) + g + y @ C), axis=-1)
     return x, ADMMInfo(primal, dual, ADMMWarmStart(x, z, y))
 
 
