@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from rlmpc_jax import controller as ctl
-from rlmpc_jax import deploy, estimator, mpc, robots, scene
+from rlmpc_jax import deploy, estimator, mpc, observation, robots, scene
 
 
 def run(spec):
@@ -162,7 +162,8 @@ def _dot_precisions(jaxpr):
 
 
 def test_controller_matrix_products_are_full_float32():
-    """Every matrix product of the controller (QP build, ADMM, leg control) is traced at HIGHEST:
+    """Every matrix product of the controller (state, QP build, ADMM, leg control, observation) is
+    traced at HIGHEST:
     JAX's default is TensorFloat32 on recent NVIDIA GPUs, which left the ADMM 1.3e-2 off PIQP in
     median on an H200 against 8e-5 on the CPU. The structure is checked here, on any device."""
     robot = robots.get("a1")
@@ -171,13 +172,16 @@ def test_controller_matrix_products_are_full_float32():
     command = mpc.Command(jnp.array([0.5, 0.0]), jnp.array(0.0), jnp.array(robot.nominal_height))
     solver = ctl.admm_solver()
 
-    def one(e):
+    def one(qpos, qvel):
+        e = estimator.truth(qpos, qvel)
         state = ctl.init_state(robot, config, e)
         state = ctl.mpc_update(robot, config, state, e, command, ctl.Action.zeros(), solver)
         tau, state = ctl.low_level(robot, config, state, e)
-        return tau, state.forces
+        obs = observation.frame(robot, e, state, command, jnp.ones(4), jnp.zeros(ctl.ACTION_SIZE))
+        return tau, state.forces, obs
 
-    precisions = _dot_precisions(jax.make_jaxpr(one)(e).jaxpr)
+    qpos = jnp.concatenate([e.pos, jnp.array([1.0, 0, 0, 0]), e.q])
+    precisions = _dot_precisions(jax.make_jaxpr(one)(qpos, jnp.zeros(18)).jaxpr)
     assert len(precisions) > 20
     highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
     assert all(p == highest for p in precisions), set(map(str, precisions))

@@ -26,6 +26,7 @@ import jax.numpy as jnp
 
 from rlmpc_jax import kinematics
 from rlmpc_jax.controller import Estimate
+from rlmpc_jax.precision import full_float32
 from rlmpc_jax.robots import RobotConfig
 
 ESTIMATORS = ("truth", "kalman")
@@ -82,6 +83,7 @@ def rot_to_rpy(rot):
     return jnp.stack([roll, pitch, yaw])
 
 
+@full_float32
 def truth(qpos, qvel) -> Estimate:
     """Ground truth from MuJoCo's free-joint state.
 
@@ -94,6 +96,7 @@ def truth(qpos, qvel) -> Estimate:
                     omega=rot @ qvel[3:6], q=qpos[7:19], qd=qvel[6:18])
 
 
+@full_float32
 def kalman_init(robot: RobotConfig, pos, rot, q) -> KalmanState:
     """Filter state for a robot at rest at trunk position `pos` with orientation `rot`."""
     dtype = jnp.asarray(pos).dtype
@@ -103,6 +106,7 @@ def kalman_init(robot: RobotConfig, pos, rot, q) -> KalmanState:
     return KalmanState(x, P)
 
 
+@full_float32
 def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, sensors: Sensors,
                 stance, dt: float) -> tuple[KalmanState, Estimate]:
     """Predict with the IMU and correct with the legs; returns the new state and the Estimate.

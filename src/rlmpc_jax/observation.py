@@ -13,6 +13,7 @@ import jax.numpy as jnp
 
 from rlmpc_jax import controller as ctl
 from rlmpc_jax import mpc
+from rlmpc_jax.precision import full_float32
 from rlmpc_jax.robots import RobotConfig
 
 # (name, size) of each field of one frame, in order.
@@ -40,6 +41,7 @@ def layout_description() -> str:
     return f"history={HISTORY};newest_first;frame={fields}"
 
 
+@full_float32
 def frame(robot: RobotConfig, estimate: ctl.Estimate, state: ctl.ControllerState,
           command: mpc.Command, actual_contacts, last_action):
     """One observation frame (FRAME_SIZE,) float.
