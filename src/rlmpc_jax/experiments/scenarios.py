@@ -260,12 +260,17 @@ def _stairs_metrics(top_x):
     return metrics
 
 
-def stairs(ctx: Context):
-    """Blind stairs 13 cm with 8 cm swing height, and random blocks (Fig. 7), trot at 0.3 m/s."""
+def _stairs_13cm():
+    """The deploy loop's 13 cm stairs scene and the x its top step begins at (m)."""
     from rlmpc_jax import scene
 
     terrain = scene.TerrainConfig(kind="stairs", step_height=0.13)
-    top_x = terrain.start_x + terrain.num_steps * terrain.step_length
+    return terrain, terrain.start_x + terrain.num_steps * terrain.step_length
+
+
+def stairs(ctx: Context):
+    """Blind stairs 13 cm with 8 cm swing height, and random blocks (Fig. 7), trot at 0.3 m/s."""
+    terrain, top_x = _stairs_13cm()
     duration = ctx.duration(20.0, 6.0)
     common = ["gait=trot", "vx=0.3", "swing_height=0.08", f"duration={duration}"]
     rows, series = _runs(ctx, POLICY_TASK["stairs"], "a1", common + ["terrain=stairs", "step_height=0.13"],
@@ -284,9 +289,11 @@ def transfer(ctx: Context):
                                    f"duration={ctx.duration(8.0, 3.0)}"]),
              ("stairs", "stairs13cm", ["gait=trot", "vx=0.3", "swing_height=0.08", "terrain=stairs",
                                        "step_height=0.13", f"duration={ctx.duration(20.0, 4.0)}"]))
+    stairs_metrics = _stairs_metrics(_stairs_13cm()[1])
     for robot in ("go1", "aliengo"):
         for task, tag, args in cases:
-            r, s = _runs(ctx, task, robot, args, f"{task}_{tag}")
+            r, s = _runs(ctx, task, robot, args, f"{task}_{tag}",
+                         stairs_metrics if task == "stairs" else None)
             rows += r
             series.update(s)
     return rows, series

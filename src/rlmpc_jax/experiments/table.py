@@ -78,13 +78,21 @@ def describe(name: str, rows: list, controller: str) -> str:
         parts = [f"stairs: {'reached the top' if r['reached_top'] else 'did not reach the top'}, "
                  f"{r['distance_m']:.2f} m, {r['trap_events']} trapped swings"
                  + ("" if r["survived"] else f", fell at {r['time_to_fall_s']:.1f} s") for r in st]
-        if bl:
-            parts.append(f"blocks: {sum(r['reached_top'] for r in bl)}/{len(bl)} crossed, "
-                         f"{sum(r['trap_events'] for r in bl) / len(bl):.1f} trapped swings per run")
+        if bl:  # crossed: 3 m into the blocks and standing at the end of the run
+            crossed = sum(r["reached_top"] and r["survived"] for r in bl)
+            fell_past = sum(r["reached_top"] and not r["survived"] for r in bl)
+            parts.append(f"blocks: {crossed}/{len(bl)} crossed"
+                         + (f" ({fell_past} more made 3 m, then fell)" if fell_past else "")
+                         + f", {sum(r['trap_events'] for r in bl) / len(bl):.1f} trapped swings per run")
         return "; ".join(parts)
     if name == "transfer":
+        def stairs_part(r):  # runs made since the transfer stairs carry the stairs metrics
+            if "reached_top" not in r:
+                return ""
+            return (f", {'reached the top' if r['reached_top'] else 'did not reach the top'} "
+                    f"({r['distance_m']:.2f} m)")
         return "; ".join(f"{r['robot']} {r['case'].split('_')[0]}: " + ("survived" if r["survived"] else
-                         f"fell {r['time_to_fall_s']:.1f} s") for r in ok)
+                         f"fell {r['time_to_fall_s']:.1f} s") + stairs_part(r) for r in ok)
     if name == "compute":
         parts = []
         for r in ok:
