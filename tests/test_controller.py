@@ -60,7 +60,9 @@ def test_kalman_estimator_keeps_the_robot_up():
     assert not summary["fell"]
     late = series["time"] > 1.0
     vel_err = series["estimated_vel"][late] - series["base_vel_world"][late]
-    assert np.sqrt(np.mean(vel_err**2)) < 0.1  # m/s, against ground truth
+    # m/s, against ground truth: 0.032 measured, 0.041 with full trust in every planned stance
+    # (KalmanConfig.suspect_scale=0: the touchdown and lift-off instants count as firmly as mid-stance).
+    assert np.sqrt(np.mean(vel_err**2)) < 0.036
     pos_err = series["estimated_pos"][late] - series["base_pos"][late]
     assert np.abs(pos_err[:, 2]).max() < 0.03
     # The filter's position and velocity agree: the stance feet's centres roll forward in the
@@ -68,6 +70,11 @@ def test_kalman_estimator_keeps_the_robot_up():
     t = series["time"][late]
     pos_rate = (series["estimated_pos"][late][-1, 0] - series["estimated_pos"][late][0, 0]) / (t[-1] - t[0])
     assert abs(pos_rate - series["estimated_vel"][late][:, 0].mean()) < 0.006  # 0.016 without
+
+
+def test_contact_trust_ramps_over_the_stance_ends():
+    trust = estimator.contact_trust(jnp.array([0.0, 0.1, 0.5, 0.9, 0.99]))
+    np.testing.assert_allclose(trust, [0.0, 0.5, 1.0, 0.5, 0.05], atol=1e-6)
 
 
 def test_controller_vmaps_with_admm():

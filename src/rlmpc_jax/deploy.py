@@ -212,16 +212,16 @@ class _Loop:
         kcfg = est.KalmanConfig()
         gait = gait_lib.get_gait(config.gait)
 
-        def estimate(kal, qpos, qvel, sensors, stance):
+        def estimate(kal, qpos, qvel, sensors, phase):
             if estimator == "truth":
                 return kal, est.truth(qpos, qvel)
             s = est.Sensors(sensors[0:4], sensors[4:7], sensors[7:10], sensors[10:22], sensors[22:34])
-            return est.kalman_step(robot, kcfg, kal, s, stance, config.sim_dt)
+            return est.kalman_step(robot, kcfg, kal, s, gait_lib.in_stance(gait, phase),
+                                   config.sim_dt, gait_lib.stance_progress(gait, phase))
 
         def step(packed, qpos, qvel, sensors, command, action, run_mpc: bool):
             ctrl, kal = unravel(packed)
-            stance = gait_lib.in_stance(gait, ctrl.phase)
-            kal, estimate_now = estimate(kal, qpos, qvel, sensors, stance)
+            kal, estimate_now = estimate(kal, qpos, qvel, sensors, ctrl.phase)
             if run_mpc:
                 cmd = mpc.Command(command[0:2], command[2], command[3])
                 act = ctl.Action(action[0:3], action[3:6], action[6:18])

@@ -37,7 +37,9 @@ class KalmanConfig:
     """Noise parameters (MIT Cheetah's defaults): process noise of the trunk position, velocity
     and feet; measurement noise of foot positions relative to the trunk (m), of the velocity
     implied by a stance foot (m/s), of foot heights (m); `swing_scale` multiplies the noise of
-    quantities of swinging feet."""
+    quantities of swinging feet; `suspect_scale` multiplies (1 − trust) into the process noise,
+    velocity and height noise of a stance foot near touchdown and lift-off (MIT Cheetah's contact
+    trust: they grow by up to 1 + suspect_scale where the planned contact is least sure)."""
 
     process_pos: float = 0.02
     process_vel: float = 0.02
@@ -47,6 +49,7 @@ class KalmanConfig:
     meas_foot_height: float = 0.001
     swing_scale: float = 1e4
     ground_height: float = 0.0
+    suspect_scale: float = 10.0
 
 
 class KalmanState(NamedTuple):
@@ -106,13 +109,23 @@ def kalman_init(robot: RobotConfig, pos, rot, q) -> KalmanState:
     return KalmanState(x, P)
 
 
+def contact_trust(stance_progress, window: float = 0.2):
+    """(4,) trust in [0, 1] of a planned stance: ramps up over the first `window` of the stance
+    and down over the last (MIT Cheetah's estimator), 1 in between."""
+    p = stance_progress
+    return jnp.clip(jnp.minimum(p, 1.0 - p) / window, 0.0, 1.0)
+
+
 @full_float32
 def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, sensors: Sensors,
-                stance, dt: float) -> tuple[KalmanState, Estimate]:
+                stance, dt: float, stance_progress=None) -> tuple[KalmanState, Estimate]:
     """Predict with the IMU and correct with the legs; returns the new state and the Estimate.
 
     Args:
       stance: (4,) bool planned contacts (the controller's).  dt: sim period (s).
+      stance_progress: (4,) fraction of each stance elapsed, in [0, 1) (`gait.stance_progress`),
+        or None to trust every planned stance fully. The trust ramps 0 → 1 over the first 20 % of
+        a stance and back to 0 over the last 20 % (`contact_trust`).
     """
     dtype = state.x.dtype
     rot = quat_to_rot(sensors.quat / jnp.linalg.norm(sensors.quat))
@@ -138,9 +151,14 @@ def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, se
     x = x.at[3:6].add(dt * accel_world)
     x = x.at[0:3].add(0.5 * dt * dt * accel_world)
     swing = ~jnp.asarray(stance, bool)
+    # Contact trust: a stance foot near touchdown or lift-off may not be standing yet (or any
+    # more): its state may move, and its velocity and height say less.
+    trust = (jnp.ones(4, dtype) if stance_progress is None
+             else contact_trust(jnp.asarray(stance_progress, dtype)))
+    stance_scale = 1.0 + (1.0 - trust) * config.suspect_scale
     # (Without this the position estimate lags the velocity estimate by the rolling, 3-6 %.)
     x = x.at[6:18].add(dt * jnp.where(swing[:, None], 0.0, rolling).reshape(12))
-    foot_process = jnp.repeat(jnp.where(swing, config.swing_scale, 1.0), 3) * config.process_foot
+    foot_process = jnp.repeat(jnp.where(swing, config.swing_scale, stance_scale), 3) * config.process_foot
     q_diag = jnp.concatenate([jnp.full(3, dt / 20.0 * config.process_pos, dtype),
                               jnp.full(3, dt * 9.81 / 20.0 * config.process_vel, dtype),
                               (dt * foot_process).astype(dtype)])
@@ -163,13 +181,13 @@ def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, se
             values.append(feet_rel_world[leg, k])
             noise.append(jnp.asarray(config.meas_foot_pos, dtype))
     for leg in range(4):
-        scale = jnp.where(swing[leg], config.swing_scale, 1.0)
+        scale = jnp.where(swing[leg], config.swing_scale, stance_scale[leg])
         for k in range(3):
             rows.append(jnp.zeros(18, dtype).at[3 + k].set(1.0))
             values.append(vel_from_feet[leg, k])
             noise.append(scale * config.meas_foot_vel)
     for leg in range(4):
-        scale = jnp.where(swing[leg], config.swing_scale, 1.0)
+        scale = jnp.where(swing[leg], config.swing_scale, stance_scale[leg])
         rows.append(jnp.zeros(18, dtype).at[6 + 3 * leg + 2].set(1.0))
         values.append(jnp.asarray(config.ground_height + robot.foot_radius, dtype))
         noise.append(scale * config.meas_foot_height)
