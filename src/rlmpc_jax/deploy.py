@@ -215,9 +215,9 @@ class _Loop:
         def estimate(kal, qpos, qvel, sensors, phase):
             if estimator == "truth":
                 return kal, est.truth(qpos, qvel)
-            s = est.Sensors(sensors[0:4], sensors[4:7], sensors[7:10], sensors[10:22], sensors[22:34])
-            return est.kalman_step(robot, kcfg, kal, s, gait_lib.in_stance(gait, phase),
-                                   config.sim_dt, gait_lib.stance_progress(gait, phase))
+            return est.kalman_step(robot, kcfg, kal, est.sensors_from_vector(sensors),
+                                   gait_lib.in_stance(gait, phase), config.sim_dt,
+                                   gait_lib.stance_progress(gait, phase))
 
         def step(packed, qpos, qvel, sensors, command, action, run_mpc: bool):
             ctrl, kal = unravel(packed)
@@ -338,8 +338,7 @@ def run(args: DeployArgs):
     packed = loop.packed0
     rng = np.random.default_rng(args.seed)
     noisy = args.estimator == "kalman"
-    noise_std = np.concatenate([np.full(4, 0.0), np.full(3, 0.01), np.full(3, 0.05),
-                                np.full(12, 1e-3), np.full(12, 0.02)])
+    noise_std = est.SENSOR_NOISE_STD.astype(np.float64)
 
     dt = model.opt.timestep
     steps = int(round(args.duration / dt))

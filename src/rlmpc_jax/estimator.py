@@ -23,6 +23,7 @@ from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from rlmpc_jax import kinematics
 from rlmpc_jax.controller import Estimate
@@ -66,6 +67,36 @@ class Sensors(NamedTuple):
     accel: jnp.ndarray
     q: jnp.ndarray
     qd: jnp.ndarray
+
+
+# Standard deviation of the white noise added to each sensor reading, in the (34,) order of
+# `sensor_vector`: quat (4) none, gyro (3) rad/s, accelerometer (3) m/s², joint angles (12) rad,
+# joint velocities (12) rad/s. The CPU loop and the MJX env (EnvConfig.estimator="kalman") both
+# use it.
+SENSOR_NOISE_STD = np.concatenate([np.full(4, 0.0), np.full(3, 0.01), np.full(3, 0.05),
+                                   np.full(12, 1e-3), np.full(12, 0.02)]).astype(np.float32)
+
+
+def sensor_vector(sensors: Sensors):
+    """Sensors -> (34,) [quat, gyro, accel, q, qd]."""
+    return jnp.concatenate([sensors.quat, sensors.gyro, sensors.accel, sensors.q, sensors.qd])
+
+
+def sensors_from_vector(v) -> Sensors:
+    """(34,) [quat, gyro, accel, q, qd] -> Sensors."""
+    return Sensors(v[0:4], v[4:7], v[7:10], v[10:22], v[22:34])
+
+
+@full_float32
+def sensors_from_state(qpos, qvel, qacc) -> Sensors:
+    """The trunk IMU (at the trunk origin, aligned with it) and the joint encoders, from the
+    free-joint state: what MuJoCo's framequat, gyro and accelerometer sensors of the robot models
+    report, computed where the sensors are not (MJX). qacc (18,) is the acceleration of the last
+    step (`data.qacc`), so the accelerometer reads R^T(a + g ẑ) as MuJoCo's does."""
+    quat = qpos[3:7] / jnp.linalg.norm(qpos[3:7])
+    rot = quat_to_rot(quat)
+    specific_force_world = qacc[0:3] + jnp.array([0.0, 0.0, 9.81], qacc.dtype)
+    return Sensors(quat, qvel[3:6], rot.T @ specific_force_world, qpos[7:19], qvel[6:18])
 
 
 def quat_to_rot(quat):

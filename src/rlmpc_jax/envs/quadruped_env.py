@@ -19,22 +19,32 @@ from brax.envs.base import Env, State
 
 from rlmpc_jax import controller as ctl
 from rlmpc_jax import estimator, mpc, observation, qp, robots, scene
+from rlmpc_jax import gait as gait_lib
 from rlmpc_jax.envs.tasks import TaskConfig
 
 
 # The keys of State.info that belong to one episode (reset by envs.wrappers.AutoResetWrapper).
 EPISODE_INFO_KEYS = ("ctrl", "command", "command_target", "disturbance", "payload_force",
-                     "payload_offset", "last_action", "history", "step")
+                     "payload_offset", "last_action", "history", "step", "kalman", "estimate")
 
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """Environment parameters beyond the task: admm_iters (warm-started, per MPC step),
-    reset_noise (joint angle noise at reset, rad), num_terrain_boxes (MJX box count)."""
+    reset_noise (joint angle noise at reset, rad), num_terrain_boxes (MJX box count),
+    estimator: what the controller and the policy see, "truth" (the simulator's state) or
+    "kalman" (the CPU loop's `estimator=kalman`: IMU and encoders with
+    estimator.SENSOR_NOISE_STD noise, the same Kalman filter at every sim step). Rewards, metrics
+    and the fall test always use the true state."""
 
     admm_iters: int = 20
     reset_noise: float = 0.05
     num_terrain_boxes: int = 24
+    estimator: str = "truth"
+
+    def __post_init__(self):
+        if self.estimator not in estimator.ESTIMATORS:
+            raise ValueError(f"estimator={self.estimator!r}; allowed: {', '.join(estimator.ESTIMATORS)}")
 
 
 class QuadrupedEnv(Env):
@@ -63,6 +73,7 @@ class QuadrupedEnv(Env):
         self._trunk_id = model.body("trunk").id
         self._settings = qp.ADMMSettings(iters=env.admm_iters)
         self._solver = ctl.admm_solver(self._settings)
+        self._kalman_config = estimator.KalmanConfig()
         bounds = np.concatenate([task.alpha_bound, task.accel_bound, np.full(12, task.dq_bound)])
         self.action_bounds = bounds.astype(np.float32)
         self._episode_steps = int(round(task.episode_s / self.controller.mpc.dt))
@@ -142,6 +153,7 @@ class QuadrupedEnv(Env):
         data = self._mjx.forward(self.mjx_model, data)
         est = estimator.truth(data.qpos, data.qvel)
         ctrl = ctl.init_state(robot, self.controller, est)
+        kalman = estimator.kalman_init(robot, est.pos, est.rot, est.q)
         command, schedule = self._initial_command(k_cmd)
         payload_force, payload_offset = self._payload(k_payload)
         info = {
@@ -154,6 +166,8 @@ class QuadrupedEnv(Env):
             "last_action": jnp.zeros(ctl.ACTION_SIZE, jnp.float32),
             "history": jnp.zeros((observation.HISTORY, observation.FRAME_SIZE), jnp.float32),
             "step": jnp.zeros((), jnp.int32),
+            "kalman": kalman,
+            "estimate": est,  # what the controller sees at the next step (estimator="kalman")
             "rng": rng,
         }
         frame = self._frame(data, ctrl, command, info["last_action"], est)
@@ -166,7 +180,7 @@ class QuadrupedEnv(Env):
         robot, config, task = self.robot, self.controller, self.task
         info = dict(state.info)
         data = state.pipeline_state
-        rng, k_cmd, k_dist = jax.random.split(info["rng"], 3)
+        rng, k_cmd, k_dist, k_sensors = jax.random.split(info["rng"], 4)
         normalised = jnp.clip(action, -1.0, 1.0)
         scaled = normalised * jnp.asarray(self.action_bounds)
         act = ctl.Action(scaled[0:3], scaled[3:6], scaled[6:18])
@@ -174,31 +188,38 @@ class QuadrupedEnv(Env):
         disturbance = self._advance_disturbance(info, k_dist)
         cmd = self._command_struct(command)
 
-        est = estimator.truth(data.qpos, data.qvel)
-        ctrl = ctl.mpc_update(robot, config, info["ctrl"], est, cmd, act, self._solver)
+        kalman_mode = self.env_config.estimator == "kalman"
+        seen = info["estimate"] if kalman_mode else estimator.truth(data.qpos, data.qvel)
+        ctrl = ctl.mpc_update(robot, config, info["ctrl"], seen, cmd, act, self._solver)
         wrench = self._trunk_wrench(data, disturbance, info["payload_force"], info["payload_offset"])
 
-        def substep(carry, _):
-            data, ctrl = carry
+        def substep(carry, key):
+            data, ctrl, kalman, seen = carry
             e = estimator.truth(data.qpos, data.qvel)
-            tau, ctrl = ctl.low_level(robot, config, ctrl, e)
+            seen = seen if kalman_mode else e
+            tau, ctrl = ctl.low_level(robot, config, ctrl, seen)
             xfrc = data.xfrc_applied.at[self._trunk_id].set(wrench)
-            data = data.replace(ctrl=tau, xfrc_applied=xfrc)
-            data = self._mjx.step(self.mjx_model, data)
+            before = data
+            data = self._mjx.step(self.mjx_model, data.replace(ctrl=tau, xfrc_applied=xfrc))
+            if kalman_mode:
+                kalman, seen = self._kalman_step(kalman, ctrl, before, data, key)
             power = jnp.sum(jnp.abs(tau * data.qvel[6:18])) * config.sim_dt
             vel_body = e.rot.T @ e.vel
-            return (data, ctrl), (power, vel_body[:2], e.omega[2])
+            return (data, ctrl, kalman, seen), (power, vel_body[:2], e.omega[2])
 
-        (data, ctrl), (energy, vel_xy, yaw_rate) = jax.lax.scan(
-            substep, (data, ctrl), None, length=config.substeps)
+        (data, ctrl, kalman, seen), (energy, vel_xy, yaw_rate) = jax.lax.scan(
+            substep, (data, ctrl, info["kalman"], info["estimate"]),
+            jax.random.split(k_sensors, config.substeps))
         energy = energy.sum()
         vel_xy = vel_xy.mean(0)
         yaw_rate = yaw_rate.mean()
 
         est = estimator.truth(data.qpos, data.qvel)
+        seen = seen if kalman_mode else est
         info.update(ctrl=ctrl, command=command, command_target=target, disturbance=disturbance,
-                    last_action=normalised, rng=rng, step=info["step"] + 1)
-        frame = self._frame(data, ctrl, command, normalised, est)
+                    last_action=normalised, rng=rng, step=info["step"] + 1, kalman=kalman,
+                    estimate=seen)
+        frame = self._frame(data, ctrl, command, normalised, seen)
         info["history"] = observation.push(info["history"], frame)
 
         w = task.reward
@@ -224,6 +245,19 @@ class QuadrupedEnv(Env):
                              done=done.astype(jnp.float32), metrics=metrics, info=info)
 
     # --- pieces ----------------------------------------------------------------------------------
+    def _kalman_step(self, kalman, ctrl, before, after, key):
+        """The CPU loop's sensing after one sim step: the IMU as MuJoCo's sensors report it
+        (computed at the start of the step, `before`, with the step's acceleration), the encoders
+        after it, white noise of estimator.SENSOR_NOISE_STD, then one Kalman step."""
+        imu = estimator.sensors_from_state(before.qpos, before.qvel, after.qacc)
+        readings = estimator.Sensors(imu.quat, imu.gyro, imu.accel, after.qpos[7:19], after.qvel[6:18])
+        noise = jnp.asarray(estimator.SENSOR_NOISE_STD) * jax.random.normal(key, (34,), jnp.float32)
+        sensors = estimator.sensors_from_vector(estimator.sensor_vector(readings) + noise)
+        gait = gait_lib.get_gait(self.controller.gait)
+        return estimator.kalman_step(self.robot, self._kalman_config, kalman, sensors,
+                                     gait_lib.in_stance(gait, ctrl.phase), self.controller.sim_dt,
+                                     gait_lib.stance_progress(gait, ctrl.phase))
+
     def _frame(self, data, ctrl, command, last_action, est):
         return observation.frame(self.robot, est, ctrl, self._command_struct(command),
                                  self._foot_contacts(data), last_action)
