@@ -195,3 +195,31 @@ def test_controller_matrix_products_are_full_float32():
     # The switch is local: outside the controller JAX's default is left as it was.
     outside = _dot_precisions(jax.make_jaxpr(lambda a: a @ a)(jnp.eye(3)).jaxpr)
     assert outside == [None]
+
+
+@pytest.mark.parametrize("name", robots.ROBOT_NAMES)
+def test_sensors_from_state_match_mujoco_sensors(name):
+    """The IMU the MJX env computes (estimator.sensors_from_state) against MuJoCo's own
+    framequat, gyro and accelerometer sensors of the model, on a tumbling, actuated robot."""
+    robot = robots.get(name)
+    model = scene.build_model(robot)
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(0)
+    data.qpos[2] = robot.nominal_height + 0.1
+    quat = np.array([0.98, 0.1, -0.1, 0.12])
+    data.qpos[3:7] = quat / np.linalg.norm(quat)
+    data.qpos[7:] = robot.nominal_q
+    data.qvel[:] = rng.normal(0.0, 1.0, 18)
+    data.ctrl[:] = rng.normal(0.0, 5.0, 12)
+    for _ in range(3):
+        mujoco.mj_step(model, data)
+    mujoco.mj_forward(model, data)  # sensors, qacc and the state at one instant
+    adr = {n: model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, n)]
+           for n in ("trunk_quat", "trunk_gyro", "trunk_acc")}
+    ours = estimator.sensors_from_state(jnp.asarray(data.qpos, jnp.float32),
+                                        jnp.asarray(data.qvel, jnp.float32),
+                                        jnp.asarray(data.qacc, jnp.float32))
+    np.testing.assert_allclose(ours.quat, data.sensordata[adr["trunk_quat"]:][:4], atol=1e-6)
+    np.testing.assert_allclose(ours.gyro, data.sensordata[adr["trunk_gyro"]:][:3], atol=1e-5)
+    np.testing.assert_allclose(ours.accel, data.sensordata[adr["trunk_acc"]:][:3], atol=1e-3)
+    assert np.linalg.norm(ours.accel) > 1.0  # not a trivial state

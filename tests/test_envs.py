@@ -14,6 +14,8 @@ def test_make_rejects_unknown_names():
         envs.make("running", robot="spot")
     with pytest.raises(ValueError, match=r"unknown override\(s\) \['speed'\]"):
         envs.make("running", speed=3)
+    with pytest.raises(ValueError, match="estimator='ekf'; allowed: truth, kalman"):
+        envs.make("running", estimator="ekf")
 
 
 @pytest.mark.parametrize("task", envs.TASK_NAMES)
