@@ -16,6 +16,8 @@ def test_make_rejects_unknown_names():
         envs.make("running", speed=3)
     with pytest.raises(ValueError, match="estimator='ekf'; allowed: truth, kalman"):
         envs.make("running", estimator="ekf")
+    with pytest.raises(ValueError, match="env.estimator=kalman with task 'stairs'"):
+        envs.make("stairs", estimator="kalman")
 
 
 @pytest.mark.parametrize("task", envs.TASK_NAMES)

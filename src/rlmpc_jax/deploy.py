@@ -191,7 +191,12 @@ def parse_args(argv) -> DeployArgs:
         except ValueError as err:
             msg = str(err)
             raise ValueError(msg if msg.startswith(key) else f"{key}: {msg}") from None
-    return DeployArgs(**values)
+    args = DeployArgs(**values)
+    if args.estimator == "kalman" and args.terrain != "flat":
+        raise ValueError(f"estimator=kalman with terrain={args.terrain}: the filter measures the "
+                         f"stance feet's heights against a flat floor; allowed: terrain=flat, or "
+                         f"estimator=truth")
+    return args
 
 
 class _Loop:

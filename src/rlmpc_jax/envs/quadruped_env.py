@@ -34,8 +34,8 @@ class EnvConfig:
     reset_noise (joint angle noise at reset, rad), num_terrain_boxes (MJX box count),
     estimator: what the controller and the policy see, "truth" (the simulator's state) or
     "kalman" (the CPU loop's `estimator=kalman`: IMU and encoders with
-    estimator.SENSOR_NOISE_STD noise, the same Kalman filter at every sim step). Rewards, metrics
-    and the fall test always use the true state."""
+    estimator.SENSOR_NOISE_STD noise, the same Kalman filter at every sim step; flat ground only).
+    Rewards, metrics and the fall test always use the true state."""
 
     admm_iters: int = 20
     reset_noise: float = 0.05
@@ -74,6 +74,10 @@ class QuadrupedEnv(Env):
         self._settings = qp.ADMMSettings(iters=env.admm_iters)
         self._solver = ctl.admm_solver(self._settings)
         self._kalman_config = estimator.KalmanConfig()
+        if env.estimator == "kalman" and task.terrain != "flat":
+            raise ValueError(f"env.estimator=kalman with task {task.name!r} on {task.terrain}: the "
+                             f"filter measures the stance feet's heights against a flat floor; "
+                             f"allowed: flat-ground tasks (running, turning, uncertainty)")
         bounds = np.concatenate([task.alpha_bound, task.accel_bound, np.full(12, task.dq_bound)])
         self.action_bounds = bounds.astype(np.float32)
         self._episode_steps = int(round(task.episode_s / self.controller.mpc.dt))

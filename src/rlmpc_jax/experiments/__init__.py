@@ -57,6 +57,10 @@ def parse(argv):
     estimator = options.get("estimator", "truth")
     if estimator not in ("truth", "kalman"):
         raise ExperimentError(f"estimator={estimator!r}; allowed: truth, kalman")
+    off_flat = [n for n in ("stairs", "transfer") if n in names]
+    if estimator == "kalman" and off_flat:
+        raise ExperimentError(f"estimator=kalman with {', '.join(off_flat)}: the filter assumes flat "
+                              f"ground, and these run stairs and blocks; run them with estimator=truth")
     return list(dict.fromkeys(names)), options, seeds, estimator
 
 
