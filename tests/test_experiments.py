@@ -44,6 +44,7 @@ def test_attitude_and_body_velocity_from_the_log():
     (["running", "seeds=0"], "seeds='0'"),
     (["running", "quick=yes"], "quick='yes'"),
     (["running", "speed=2"], "unknown option 'speed'"),
+    (["all", "estimator=kalman"], "estimator=kalman with stairs, transfer"),
 ])
 def test_bad_arguments_give_one_line(argv, message, capsys):
     assert experiments.main(argv) == 2
