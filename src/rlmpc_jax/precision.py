@@ -16,7 +16,7 @@ import functools
 import jax
 
 # Names `jax.default_matmul_precision` accepts that this package uses.
-MATMUL_PRECISIONS = ("highest", "high", "default")
+MATMUL_PRECISIONS = ("highest", "default")
 CONTROLLER_PRECISION = "highest"
 
 

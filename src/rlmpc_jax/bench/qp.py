@@ -31,8 +31,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from rlmpc_jax import mpc, qp, robots
-from rlmpc_jax.precision import check_precision
 from rlmpc_jax.bench import problems
+from rlmpc_jax.precision import check_precision
 from rlmpc_jax.qp.admm_pallas import solve_admm_pallas
 
 ALLOWED = {"robot", "batches", "repeats", "iters", "accuracy_qps", "solvers", "out", "input_sets",
@@ -241,7 +241,10 @@ def main(argv):
             raise SystemExit(f"unknown solver {solver!r}; allowed: inverse, cholesky, pallas")
         if solver == "pallas" and not on_gpu:
             raise SystemExit("solver 'pallas' needs a GPU (the kernel lowers through Triton)")
-    precisions = [check_precision(p) for p in args.get("precisions", "highest").split(",")]
+    try:
+        precisions = [check_precision(p) for p in args.get("precisions", "highest").split(",")]
+    except ValueError as err:
+        raise SystemExit(f"precisions: {err}") from None
     deadline = start + float(args.get("budget_s", 420))
     out = pathlib.Path(args.get("out", "results/bench"))
     out.mkdir(parents=True, exist_ok=True)

@@ -37,7 +37,7 @@ class ADMMSettings:
     linear_solver: "inverse" (K⁻¹ formed once, mat-vecs per iteration) or "cholesky" (two
       triangular solves per iteration); same iterates, different speed.
     matmul_precision: precision of the matrix products, "highest" (true float32, the default) or
-      "high" / "default" (TensorFloat32 on recent NVIDIA GPUs; no effect on the CPU), for the
+      "default" (JAX's: TensorFloat32 on recent NVIDIA GPUs, no effect on the CPU), for the
       benchmark's side-by-side (rlmpc_jax.precision says why the default is "highest").
     """
 
