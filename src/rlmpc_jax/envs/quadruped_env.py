@@ -184,7 +184,10 @@ class QuadrupedEnv(Env):
         robot, config, task = self.robot, self.controller, self.task
         info = dict(state.info)
         data = state.pipeline_state
-        rng, k_cmd, k_dist, k_sensors = jax.random.split(info["rng"], 4)
+        rng, k_cmd, k_dist = jax.random.split(info["rng"], 3)
+        # The sensor noise's key apart from the split, so that truth-mode episodes (commands,
+        # disturbances) are the same as before the Kalman mode existed.
+        k_sensors = jax.random.fold_in(info["rng"], 0x5E45)
         normalised = jnp.clip(action, -1.0, 1.0)
         scaled = normalised * jnp.asarray(self.action_bounds)
         act = ctl.Action(scaled[0:3], scaled[3:6], scaled[6:18])
