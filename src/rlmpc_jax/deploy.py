@@ -192,10 +192,8 @@ def parse_args(argv) -> DeployArgs:
             msg = str(err)
             raise ValueError(msg if msg.startswith(key) else f"{key}: {msg}") from None
     args = DeployArgs(**values)
-    if args.estimator == "kalman" and args.terrain != "flat":
-        raise ValueError(f"estimator=kalman with terrain={args.terrain}: the filter measures the "
-                         f"stance feet's heights against a flat floor; allowed: terrain=flat, or "
-                         f"estimator=truth")
+    if args.estimator == "kalman":
+        est.require_flat_ground(args.terrain, "estimator=kalman")
     return args
 
 
@@ -343,7 +341,7 @@ def run(args: DeployArgs):
     packed = loop.packed0
     rng = np.random.default_rng(args.seed)
     noisy = args.estimator == "kalman"
-    noise_std = est.SENSOR_NOISE_STD.astype(np.float64)
+    noise_std = est.SENSOR_NOISE_STD
 
     dt = model.opt.timestep
     steps = int(round(args.duration / dt))

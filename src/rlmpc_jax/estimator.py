@@ -72,9 +72,9 @@ class Sensors(NamedTuple):
 # Standard deviation of the white noise added to each sensor reading, in the (34,) order of
 # `sensor_vector`: quat (4) none, gyro (3) rad/s, accelerometer (3) m/s², joint angles (12) rad,
 # joint velocities (12) rad/s. The CPU loop and the MJX env (EnvConfig.estimator="kalman") both
-# use it.
+# use it (float64: the CPU loop draws its noise in float64).
 SENSOR_NOISE_STD = np.concatenate([np.full(4, 0.0), np.full(3, 0.01), np.full(3, 0.05),
-                                   np.full(12, 1e-3), np.full(12, 0.02)]).astype(np.float32)
+                                   np.full(12, 1e-3), np.full(12, 0.02)])
 
 
 def sensor_vector(sensors: Sensors):
@@ -138,6 +138,14 @@ def kalman_init(robot: RobotConfig, pos, rot, q) -> KalmanState:
     x = jnp.concatenate([pos, jnp.zeros(3, dtype), feet.reshape(12)])
     P = jnp.eye(18, dtype=dtype) * 1e-4
     return KalmanState(x, P)
+
+
+def require_flat_ground(terrain: str, context: str) -> None:
+    """Raise ValueError unless `terrain` is "flat": the filter measures the stance feet's heights
+    against a flat floor (KalmanConfig.ground_height)."""
+    if terrain != "flat":
+        raise ValueError(f"{context} on terrain {terrain!r}: the Kalman filter measures the stance "
+                         f"feet's heights against a flat floor; allowed: flat ground, or the true state")
 
 
 def contact_trust(stance_progress, window: float = 0.2):

@@ -290,8 +290,6 @@ def main(argv):
                        int(args.get("accuracy_qps", 200)))
         qp64 = acc.pop("piqp_qps")
         result["accuracy_by_precision"][precision] = acc
-        if precision == precisions[0]:
-            result["accuracy"] = acc
         report()
         print(f"  median rel err {acc['median_rel_err']:.2e}, p95 {acc['p95_rel_err']:.2e}, "
               f"max violation {acc['max_violation_N']:.3f} N; warm start {acc['warm_start']}",

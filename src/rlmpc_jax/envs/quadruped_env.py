@@ -74,10 +74,9 @@ class QuadrupedEnv(Env):
         self._settings = qp.ADMMSettings(iters=env.admm_iters)
         self._solver = ctl.admm_solver(self._settings)
         self._kalman_config = estimator.KalmanConfig()
-        if env.estimator == "kalman" and task.terrain != "flat":
-            raise ValueError(f"env.estimator=kalman with task {task.name!r} on {task.terrain}: the "
-                             f"filter measures the stance feet's heights against a flat floor; "
-                             f"allowed: flat-ground tasks (running, turning, uncertainty)")
+        self._gait = gait_lib.get_gait(self.controller.gait)
+        if env.estimator == "kalman":
+            estimator.require_flat_ground(task.terrain, f"env.estimator=kalman with task {task.name!r}")
         bounds = np.concatenate([task.alpha_bound, task.accel_bound, np.full(12, task.dq_bound)])
         self.action_bounds = bounds.astype(np.float32)
         self._episode_steps = int(round(task.episode_s / self.controller.mpc.dt))
@@ -258,12 +257,13 @@ class QuadrupedEnv(Env):
         after it, white noise of estimator.SENSOR_NOISE_STD, then one Kalman step."""
         imu = estimator.sensors_from_state(before.qpos, before.qvel, after.qacc)
         readings = estimator.Sensors(imu.quat, imu.gyro, imu.accel, after.qpos[7:19], after.qvel[6:18])
-        noise = jnp.asarray(estimator.SENSOR_NOISE_STD) * jax.random.normal(key, (34,), jnp.float32)
+        noise = (jnp.asarray(estimator.SENSOR_NOISE_STD, jnp.float32)
+                 * jax.random.normal(key, (34,), jnp.float32))
         sensors = estimator.sensors_from_vector(estimator.sensor_vector(readings) + noise)
-        gait = gait_lib.get_gait(self.controller.gait)
         return estimator.kalman_step(self.robot, self._kalman_config, kalman, sensors,
-                                     gait_lib.in_stance(gait, ctrl.phase), self.controller.sim_dt,
-                                     gait_lib.stance_progress(gait, ctrl.phase))
+                                     gait_lib.in_stance(self._gait, ctrl.phase),
+                                     self.controller.sim_dt,
+                                     gait_lib.stance_progress(self._gait, ctrl.phase))
 
     def _frame(self, data, ctrl, command, last_action, est):
         return observation.frame(self.robot, est, ctrl, self._command_struct(command),

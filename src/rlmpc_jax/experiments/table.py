@@ -43,6 +43,10 @@ def _fmt(value, spec=".2f"):
     return "—" if value is None else format(value, spec)
 
 
+def _top(r) -> str:
+    return "reached the top" if r["reached_top"] else "did not reach the top"
+
+
 def describe(name: str, rows: list, controller: str) -> str:
     ok = _ok(rows, controller)
     if not ok:
@@ -75,8 +79,7 @@ def describe(name: str, rows: list, controller: str) -> str:
     if name == "stairs":
         st = [r for r in ok if r["case"] == "stairs13cm"]
         bl = [r for r in ok if r["case"] == "blocks"]
-        parts = [f"stairs: {'reached the top' if r['reached_top'] else 'did not reach the top'}, "
-                 f"{r['distance_m']:.2f} m, {r['trap_events']} trapped swings"
+        parts = [f"stairs: {_top(r)}, {r['distance_m']:.2f} m, {r['trap_events']} trapped swings"
                  + ("" if r["survived"] else f", fell at {r['time_to_fall_s']:.1f} s") for r in st]
         if bl:  # crossed: 3 m into the blocks and standing at the end of the run
             crossed = sum(r["reached_top"] and r["survived"] for r in bl)
@@ -86,13 +89,11 @@ def describe(name: str, rows: list, controller: str) -> str:
                          + f", {sum(r['trap_events'] for r in bl) / len(bl):.1f} trapped swings per run")
         return "; ".join(parts)
     if name == "transfer":
-        def stairs_part(r):  # runs made since the transfer stairs carry the stairs metrics
-            if "reached_top" not in r:
-                return ""
-            return (f", {'reached the top' if r['reached_top'] else 'did not reach the top'} "
-                    f"({r['distance_m']:.2f} m)")
+        # Stairs runs carry the stairs metrics (in results made since they were added).
         return "; ".join(f"{r['robot']} {r['case'].split('_')[0]}: " + ("survived" if r["survived"] else
-                         f"fell {r['time_to_fall_s']:.1f} s") + stairs_part(r) for r in ok)
+                         f"fell {r['time_to_fall_s']:.1f} s")
+                         + (f", {_top(r)} ({r['distance_m']:.2f} m)" if "reached_top" in r else "")
+                         for r in ok)
     if name == "compute":
         parts = []
         for r in ok:
