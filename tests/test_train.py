@@ -58,7 +58,7 @@ def test_training_without_evaluations(tmp_path):
     """ppo.run_evals=false: no evaluation rollouts, but checkpoints, exports and progress rows
     (with the training epoch's steps/s) at every epoch."""
     out = tmp_path / "noeval"
-    assert train.main(["preset=smoke", f"out={out}", "ppo.run_evals=false"]) == 0
+    assert train.main(["preset=smoke", f"out={out}", "ppo.run_evals=false", "export_every=1"]) == 0
     rows = [dict(zip(train.PROGRESS_COLUMNS, r.split(",")))
             for r in (out / "progress.csv").read_text().strip().splitlines()[1:]]
     assert [r["step"] for r in rows] == ["400"]
@@ -69,6 +69,10 @@ def test_training_without_evaluations(tmp_path):
     assert 0.0 <= float(rows[0]["train_vel_error"]) < 5.0
     assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["000000000000", "000000000400"]
     assert policy.load_npz(out / "policy.npz").train_steps == 400
+    # export_every=1: every epoch's export kept, the initial params' included.
+    assert sorted(p.name for p in (out / "exports").iterdir()) == ["policy_0.npz", "policy_400.npz"]
+    assert policy.load_npz(out / "exports" / "policy_0.npz").train_steps == 0
+    assert (out / "exports" / "policy_400.npz").read_bytes() == (out / "policy.npz").read_bytes()
 
 
 def test_checkpoint_export_and_numpy_inference_match_jax(smoke_run):
@@ -133,6 +137,8 @@ def test_bad_config_is_rejected(capsys):
     assert "ppo.distribution='beta'; allowed: normal, tanh_normal" in capsys.readouterr().err
     assert train.main(["ppo.policy_init_scale=0"]) == 2
     assert "must be > 0" in capsys.readouterr().err
+    assert train.main(["export_every=-1"]) == 2
+    assert "export_every=-1 must be >= 0" in capsys.readouterr().err
 
 
 @pytest.mark.skipif(not os.environ.get("RLMPC_MULTIDEVICE_TEST"),

@@ -30,6 +30,7 @@ import functools
 import hashlib
 import json
 import pathlib
+import shutil
 import sys
 import time
 from typing import Any, Dict, List
@@ -90,6 +91,9 @@ class TrainConfig:
     preset: str = ""
     resume: str = ""
     compilation_cache: str = ""
+    # >0: also keep every export_every-th epoch's export as exports/policy_<step>.npz, so that a
+    # run's learning can be read afterwards in the CPU loop (when a capability was reached).
+    export_every: int = 0
     devices: str = "1"
     coordinator: str = ""
     num_processes: int = 1
@@ -200,6 +204,8 @@ def validate(cfg, device_count: int) -> None:
     if p.init_noise_std <= 0 or p.policy_init_scale <= 0:
         raise ConfigError(f"ppo.init_noise_std={p.init_noise_std} and ppo.policy_init_scale="
                           f"{p.policy_init_scale} must be > 0")
+    if cfg.export_every < 0:
+        raise ConfigError(f"export_every={cfg.export_every} must be >= 0 (0: keep only the latest export)")
     if p.num_evals < 2:
         raise ConfigError(f"ppo.num_evals={p.num_evals} must be >= 2 (it sets the epochs; checkpoints are written at every epoch)")
 
@@ -208,8 +214,8 @@ def config_hash(cfg) -> str:
     from omegaconf import OmegaConf
 
     container = OmegaConf.to_container(cfg, resolve=True)
-    for key in ("out", "resume", "preset", "compilation_cache", "devices", "coordinator",
-                "num_processes", "process_id"):
+    for key in ("out", "resume", "preset", "compilation_cache", "export_every", "devices",
+                "coordinator", "num_processes", "process_id"):
         container.pop(key, None)
     return hashlib.sha256(json.dumps(container, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -490,11 +496,17 @@ def train(cfg) -> dict:
         observation_size=env.observation_size, action_size=env.action_size,
         normalize_observations=cfg.ppo.normalize_observations, network_factory=network_factory(cfg))
 
+    epochs_seen = [0]  # on_params calls in this process (the first one is the initial params)
+
     def on_params(step, make_policy, params):
         # Checkpoint under the run's global step (Brax's own saving counts from 0 after a resume).
         global_step = offset + int(step)
         brax_checkpoint.save(str((out / "checkpoints").resolve()), global_step, params, ckpt_config)
         export_policy(out / "policy.npz", params, env, cfg, train_steps=global_step)
+        epochs_seen[0] += 1
+        if cfg.export_every and (epochs_seen[0] - 1) % cfg.export_every == 0:
+            (out / "exports").mkdir(exist_ok=True)
+            shutil.copyfile(out / "policy.npz", out / "exports" / f"policy_{global_step}.npz")
         # Brax evaluates after this call: a run stopped during that evaluation resumes from here
         # with its wall-clock counted.
         if step:

@@ -8,3 +8,6 @@ ppo:
   num_minibatches: 32
   num_evals: 40
   run_evals: false
+# Keep every 4th epoch's export (exports/policy_<step>.npz, 10 of 40), to read afterwards when
+# the capability was reached.
+export_every: 4
