@@ -1,6 +1,7 @@
 """The main job on the CPU: the smoke preset trains, checkpoints, resumes, exports, deploys."""
 import json
 import os
+import pathlib
 import shutil
 
 import jax
@@ -209,3 +210,23 @@ def test_resume_refuses_changed_task_settings(smoke_run, tmp_path, capsys):
     (run / "env.json").write_text(json.dumps(settings))
     assert train.main([f"resume={run}", "total_steps=1200"]) == 2
     assert "task.reward" in capsys.readouterr().err
+
+
+def test_capability_check_tells_the_running_policy_from_the_baseline(tmp_path):
+    """The speed-goal reader on the paper's running scenario: the zero-action MPC peaks at 2.71 m/s
+    (results/paper/running.json), the committed running policy at 3.13 m/s (goal >= 3)."""
+    from rlmpc_jax.experiments import capability
+
+    baseline = capability.check("running", "none")
+    root = pathlib.Path(__file__).resolve().parents[1]
+    trained = capability.check("running", root / "policies" / "a1_running.npz")
+    assert not baseline["met"] and 2.5 < baseline["metric"] < 3.0
+    assert trained["met"] and trained["metric"] >= 3.0
+    run = tmp_path / "run"
+    (run / "exports").mkdir(parents=True)
+    for step in (2_000_000, 500_000):
+        shutil.copyfile(root / "policies" / "a1_running.npz", run / "exports" / f"policy_{step}.npz")
+    (run / "exports" / "policy_notes.npz").write_text("")  # not an export: ignored
+    assert [s for s, _ in capability.exports_of(run)] == [500_000, 2_000_000]
+    assert capability.main([str(tmp_path / "no_such_dir")]) == 2
+    assert capability.main([str(run), "bogus=1"]) == 2

@@ -1,0 +1,146 @@
+"""When did a training run reach its task's paper capability (SPEC §6)? The speed goal of training.
+
+    python -m rlmpc_jax.experiments.capability <run dir> [out=<run dir>/capability.json]
+
+Reads the run's kept exports (<run dir>/exports/policy_<step>.npz, written with `export_every=N`;
+the latest policy.npz too) and runs each, RL-augmented, in the CPU deployment loop with PIQP on the
+paper scenario of its task (the same commands as `rlmpc_jax.experiments`):
+
+  turning      yaw-rate command ramped to +7 and to -7 rad/s, flying trot, 10 s: the mean yaw rate
+               after the ramp is at least 7 rad/s in magnitude for both signs, without a fall
+  running      forward command ramped to 3.5 m/s, flying trot, 10 s: peak speed >= 3 m/s, no fall
+  uncertainty  a 10 kg payload at the trunk's COM, trot at 0.3 m/s, 20 s: no fall
+  stairs       13 cm stairs, trot at 0.3 m/s, 8 cm swing height, 20 s: the base reaches the top step
+
+Each export is matched to the run's progress.csv row of the same step for the training wall-clock
+(compilation included). Writes a JSON with one row per export and the first step that meets the
+capability; prints a line per export.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import pathlib
+import re
+import sys
+
+from rlmpc_jax.experiments.scenarios import (Context, _stairs_13cm, _stairs_metrics, base_metrics,
+                                             run_deploy)
+
+TASKS = ("turning", "running", "uncertainty", "stairs")
+
+
+def _deploy(policy, ground_from_stance_feet: bool, argv: list[str]):
+    ctx = Context(policies_dir=pathlib.Path("."))
+    extra = ["ground_from_stance_feet=true"] if ground_from_stance_feet else []
+    return run_deploy(ctx, argv + extra + ["robot=a1", f"policy={policy}", "seed=0"])
+
+
+def check(task: str, policy, ground_from_stance_feet: bool = False) -> dict:
+    """{"met": bool, "metric": float, "detail": ...} for one policy file (or "none": the baseline
+    MPC) on its task's capability."""
+    if task == "turning":
+        means, falls = [], []
+        for sign in (+1, -1):
+            summary, series = _deploy(policy, ground_from_stance_feet,
+                                      ["gait=flying_trot", f"yaw_rate={7.0 * sign}", "ramp_s=3.5",
+                                       "duration=10"])
+            m = base_metrics(summary, series)
+            means.append(sign * m["mean_yaw_rate"])
+            falls.append(m["fell"])
+        worst = min(means)
+        return {"met": worst >= 7.0 and not any(falls), "metric": worst,
+                "detail": {"mean_yaw_rate_plus": means[0], "mean_yaw_rate_minus": -means[1],
+                           "fell": falls}}
+    if task == "running":
+        summary, series = _deploy(policy, ground_from_stance_feet,
+                                  ["gait=flying_trot", "vx=3.5", "ramp_s=5.2", "duration=10"])
+        m = base_metrics(summary, series)
+        return {"met": m["peak_vx_body"] >= 3.0 and not m["fell"], "metric": m["peak_vx_body"],
+                "detail": {"mean_vx_body": m["mean_vx_body"], "fell": m["fell"]}}
+    if task == "uncertainty":
+        summary, series = _deploy(policy, ground_from_stance_feet,
+                                  ["gait=trot", "vx=0.3", "duration=20", "payload_kg=10.0"])
+        m = base_metrics(summary, series)
+        return {"met": not m["fell"], "metric": m["duration_s"] if not m["fell"] else m["time_to_fall_s"],
+                "detail": {"fell": m["fell"], "mean_vx_body": m["mean_vx_body"]}}
+    if task == "stairs":
+        terrain, top_x = _stairs_13cm()
+        summary, series = _deploy(policy, ground_from_stance_feet,
+                                  ["gait=trot", "vx=0.3", "swing_height=0.08", "duration=20",
+                                   "terrain=stairs", f"step_height={terrain.step_height}"])
+        s = _stairs_metrics(top_x)(summary, series)
+        return {"met": s["reached_top"] and not summary["fell"], "metric": s["max_x"],
+                "detail": {"fell": summary["fell"], "trap_events": s["trap_events"]}}
+    raise ValueError(f"task {task!r}; allowed: {', '.join(TASKS)}")
+
+
+def exports_of(run: pathlib.Path) -> list[tuple[int, pathlib.Path]]:
+    """[(step, path)] of a run's kept exports and its latest policy.npz, by step, one per step."""
+    from rlmpc_jax import policy as policy_lib
+
+    found = {}
+    for path in sorted((run / "exports").glob("policy_*.npz")):
+        match = re.fullmatch(r"policy_(\d+)\.npz", path.name)
+        if match:
+            found[int(match.group(1))] = path
+    latest = run / "policy.npz"
+    if latest.is_file():
+        found.setdefault(policy_lib.load_npz(latest).train_steps, latest)
+    return sorted(found.items())
+
+
+def wall_clock(run: pathlib.Path) -> dict[int, float]:
+    """step -> training wall-clock (s) from progress.csv."""
+    path = run / "progress.csv"
+    if not path.is_file():
+        return {}
+    with path.open() as f:
+        return {int(float(r["step"])): float(r["wall_s"]) for r in csv.DictReader(f)}
+
+
+def main(argv) -> int:
+    from rlmpc_jax import policy as policy_lib
+
+    if not argv or "=" in argv[0]:
+        print("usage: python -m rlmpc_jax.experiments.capability <run dir> [out=<file>]", file=sys.stderr)
+        return 2
+    run = pathlib.Path(argv[0])
+    options = dict(a.split("=", 1) for a in argv[1:] if "=" in a)
+    unknown = sorted(set(options) - {"out"})
+    if unknown or len(options) != len(argv) - 1:
+        print(f"unknown arguments {argv[1:]}; allowed: out=<file>", file=sys.stderr)
+        return 2
+    exports = exports_of(run) if run.is_dir() else []
+    if not exports:
+        print(f"{run}: no exports (exports/policy_<step>.npz or policy.npz) found", file=sys.stderr)
+        return 2
+    first = policy_lib.load_npz(exports[0][1])
+    task = first.task
+    if task not in TASKS:
+        print(f"{run}: task {task!r} has no capability check; allowed: {', '.join(TASKS)}", file=sys.stderr)
+        return 2
+    walls = wall_clock(run)
+    rows, first_met = [], None
+    for step, path in exports:
+        result = check(task, path, policy_lib.load_npz(path).ground_from_stance_feet)
+        row = {"step": step, "wall_s": walls.get(step), "file": path.name, **result}
+        rows.append(row)
+        if result["met"] and first_met is None:
+            first_met = row
+        wall = f"{row['wall_s']:.0f} s" if row["wall_s"] is not None else "wall-clock unknown"
+        print(f"[capability] {task} step {step:>11,} ({wall}): metric {result['metric']:.3f} "
+              f"{'MET' if result['met'] else 'not met'}", flush=True)
+    out = pathlib.Path(options.get("out", run / "capability.json"))
+    out.write_text(json.dumps({"run": str(run), "task": task, "robot": first.robot,
+                               "first_met": first_met, "rows": rows}, indent=1) + "\n")
+    if first_met is None:
+        print(f"[capability] {task}: not reached by step {exports[-1][0]:,}")
+    else:
+        print(f"[capability] {task}: first reached at step {first_met['step']:,}, wall-clock "
+              f"{first_met['wall_s']} s")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
