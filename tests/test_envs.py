@@ -256,3 +256,27 @@ def test_survival_weight_outweighs_the_baseline_tracking_penalty(task):
     MJX evaluations) a step alive must pay, or PPO learns to fall early (it did, at survival 0.1)."""
     w = envs.get_task(task).reward
     assert w.survival + w.velocity * 0.6 > 0.1
+
+
+def test_forward_ramp_steers_to_a_yaw_target_in_its_range():
+    """forward_ramp: vx and the yaw rate ramp at ramp_rate to per-episode targets in their ranges;
+    with the running task's yaw_range (0, 0) the yaw command stays 0."""
+    env = envs.make("running", yaw_range=(-1.0, 1.0))
+    dt = env.controller.mpc.dt
+    targets = []
+    for seed in range(8):
+        command, target = env._initial_command(jax.random.PRNGKey(seed))
+        assert np.all(np.asarray(command) == 0.0)
+        assert 1.0 <= float(target[0]) <= 3.5 and -1.0 <= float(target[2]) <= 1.0
+        info = {"command": command, "command_target": target, "step": jnp.int32(0)}
+        for _ in range(3):
+            command, target = env._advance_command(info, jax.random.PRNGKey(0))
+            info["command"] = command
+        expected_yaw = np.sign(float(target[2])) * min(abs(float(target[2])), 3 * env.task.ramp_rate * dt)
+        np.testing.assert_allclose(float(command[2]), expected_yaw, rtol=1e-5, atol=1e-7)
+        np.testing.assert_allclose(float(command[0]), 3 * env.task.ramp_rate * dt, rtol=1e-5)
+        targets.append(float(target[2]))
+    assert min(targets) < -0.1 and max(targets) > 0.1  # both directions drawn
+    straight = envs.make("running")
+    _, target = straight._initial_command(jax.random.PRNGKey(3))
+    assert float(target[2]) == 0.0

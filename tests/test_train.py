@@ -230,3 +230,13 @@ def test_capability_check_tells_the_running_policy_from_the_baseline(tmp_path):
     assert [s for s, _ in capability.exports_of(run)] == [500_000, 2_000_000]
     assert capability.main([str(tmp_path / "no_such_dir")]) == 2
     assert capability.main([str(run), "bogus=1"]) == 2
+
+
+def test_list_valued_env_override_reaches_the_task_as_a_tuple():
+    """env.yaw_range=[-1,1] (a list on the command line) becomes the TaskConfig's tuple, and the
+    run's env.json record can be written (an OmegaConf ListConfig once broke it)."""
+    cfg = train.load_config(["task=running", "env.yaw_range=[-1.0,1.0]"])
+    cfg = cfg[0] if isinstance(cfg, tuple) else cfg
+    env = train.make_env(cfg)
+    assert env.task.yaw_range == (-1.0, 1.0)
+    assert train.env_settings(env)["task"]["yaw_range"] == [-1.0, 1.0]

@@ -250,10 +250,16 @@ def check_env_settings(out: pathlib.Path, env, resuming: bool) -> None:
 
 
 def make_env(cfg):
+    from omegaconf import OmegaConf
+
     from rlmpc_jax import envs
 
+    # Plain values, lists as tuples (the TaskConfig / EnvConfig fields' type): an OmegaConf
+    # ListConfig would reach the env's JSON record and its jitted code.
+    overrides = {key: tuple(value) if isinstance(value, list) else value
+                 for key, value in OmegaConf.to_container(cfg.env, resolve=True).items()}
     try:
-        return envs.make(cfg.task, robot=cfg.robot, **dict(cfg.env))
+        return envs.make(cfg.task, robot=cfg.robot, **overrides)
     except TypeError as err:
         raise ConfigError(f"env overrides {dict(cfg.env)}: {err}") from None
 

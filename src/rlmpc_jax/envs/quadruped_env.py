@@ -293,7 +293,9 @@ class QuadrupedEnv(Env):
             return hi, hi
         if task.command_mode == "forward_ramp":
             top = jax.random.uniform(k2, (), minval=lo[0], maxval=hi[0])
-            return jnp.zeros(3, jnp.float32), jnp.array([top, 0.0, 0.0], jnp.float32)
+            # Steering while running: a per-episode yaw-rate target in yaw_range (0 by default).
+            yaw = jax.random.uniform(k3, (), minval=lo[2], maxval=hi[2])
+            return jnp.zeros(3, jnp.float32), jnp.stack([top, jnp.float32(0.0), yaw])
         if task.command_mode == "yaw_ramp":
             top = jax.random.uniform(k3, (), minval=lo[2], maxval=hi[2])
             sign = jnp.where(jax.random.bernoulli(k4), 1.0, -1.0)

@@ -40,7 +40,8 @@ class TaskConfig:
     alpha_bound, accel_bound (3,), dq_bound: action bounds.
     command_mode: how commands are drawn (COMMAND_MODES):
       uniform: vx, vy, yaw rate uniform in their ranges, redrawn every resample_s w.p. resample_prob;
-      forward_ramp: vx rises by ramp_rate m/s per s up to a per-episode maximum in vx_range;
+      forward_ramp: vx rises by ramp_rate m/s per s up to a per-episode maximum in vx_range, and
+        the yaw rate likewise (rad/s per s) to a per-episode target in yaw_range (running: 0);
       yaw_ramp: yaw rate rises by ramp_rate rad/s per s up to a per-episode maximum (random sign);
       run_steer: accelerate to vx_range[1], then steer at yaw_range[1];
       constant: vx_range[1], vy_range[1], yaw_range[1].
