@@ -28,7 +28,8 @@ from rlmpc_jax.deploy import heading_velocity, moving_average, trunk_attitude
 # Which A1 policy each scenario's RL-augmented controller uses (policies/a1_<task>.npz).
 # run_steer takes the running policy: the scenario runs at 2.5 m/s and steers mildly (0.5 rad/s);
 # the running task trains at such speeds, the turning task in place (the paper has one policy for
-# both). Measured with the 2.13 M-step policies: 2.23 m/s while steering (turning policy 2.09).
+# both). The 2.13 M-step running policy held 2.23 m/s while steering; the 12.45 M-step one, trained
+# without yaw commands, falls (README).
 POLICY_TASK = {"turning": "turning", "running": "running", "run_steer": "running",
                "payload": "uncertainty", "offset_load": "uncertainty", "stairs": "stairs",
                "transfer": None, "compute": None}
