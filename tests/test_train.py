@@ -214,7 +214,7 @@ def test_resume_refuses_changed_task_settings(smoke_run, tmp_path, capsys):
 
 def test_capability_check_tells_the_running_policy_from_the_baseline(tmp_path):
     """The speed-goal reader on the paper's running scenario: the zero-action MPC peaks at 2.71 m/s
-    (results/paper/running.json), the committed running policy at 3.13 m/s (goal >= 3)."""
+    (results/paper/running.json), the committed running policy at 3.34 m/s (goal >= 3)."""
     from rlmpc_jax.experiments import capability
 
     baseline = capability.check("running", "none")
@@ -236,7 +236,6 @@ def test_list_valued_env_override_reaches_the_task_as_a_tuple():
     """env.yaw_range=[-1,1] (a list on the command line) becomes the TaskConfig's tuple, and the
     run's env.json record can be written (an OmegaConf ListConfig once broke it)."""
     cfg = train.load_config(["task=running", "env.yaw_range=[-1.0,1.0]"])
-    cfg = cfg[0] if isinstance(cfg, tuple) else cfg
     env = train.make_env(cfg)
     assert env.task.yaw_range == (-1.0, 1.0)
     assert train.env_settings(env)["task"]["yaw_range"] == [-1.0, 1.0]
