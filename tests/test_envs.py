@@ -261,7 +261,8 @@ def test_survival_weight_outweighs_the_baseline_tracking_penalty(task):
 def test_forward_ramp_steers_to_a_yaw_target_in_its_range():
     """forward_ramp: vx and the yaw rate ramp at ramp_rate to per-episode targets in their ranges;
     with the running task's yaw_range (0, 0) the yaw command stays 0."""
-    env = envs.make("running", yaw_range=(-1.0, 1.0))
+    env = envs.make("running", yaw_range=[-1.0, 1.0])  # a list, as a command line gives it
+    assert env.task.yaw_range == (-1.0, 1.0)
     dt = env.controller.mpc.dt
     targets = []
     for seed in range(8):

@@ -254,10 +254,8 @@ def make_env(cfg):
 
     from rlmpc_jax import envs
 
-    # Plain values, lists as tuples (the TaskConfig / EnvConfig fields' type): an OmegaConf
-    # ListConfig would reach the env's JSON record and its jitted code.
-    overrides = {key: tuple(value) if isinstance(value, list) else value
-                 for key, value in OmegaConf.to_container(cfg.env, resolve=True).items()}
+    # Plain containers: an OmegaConf ListConfig would reach the env's JSON record (env.json).
+    overrides = OmegaConf.to_container(cfg.env, resolve=True)
     try:
         return envs.make(cfg.task, robot=cfg.robot, **overrides)
     except TypeError as err:
@@ -502,17 +500,18 @@ def train(cfg) -> dict:
         observation_size=env.observation_size, action_size=env.action_size,
         normalize_observations=cfg.ppo.normalize_observations, network_factory=network_factory(cfg))
 
-    epochs_seen = [0]  # on_params calls in this process (the first one is the initial params)
+    epochs_seen = 0  # on_params calls in this process (the first one is the initial params)
 
     def on_params(step, make_policy, params):
+        nonlocal epochs_seen
         # Checkpoint under the run's global step (Brax's own saving counts from 0 after a resume).
         global_step = offset + int(step)
         brax_checkpoint.save(str((out / "checkpoints").resolve()), global_step, params, ckpt_config)
         export_policy(out / "policy.npz", params, env, cfg, train_steps=global_step)
-        epochs_seen[0] += 1
-        if cfg.export_every and (epochs_seen[0] - 1) % cfg.export_every == 0:
+        if cfg.export_every and epochs_seen % cfg.export_every == 0:
             (out / "exports").mkdir(exist_ok=True)
             shutil.copyfile(out / "policy.npz", out / "exports" / f"policy_{global_step}.npz")
+        epochs_seen += 1
         # Brax evaluates after this call: a run stopped during that evaluation resumes from here
         # with its wall-clock counted.
         if step:

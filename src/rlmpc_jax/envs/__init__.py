@@ -23,6 +23,8 @@ def make(task: str, robot: str = "a1", **overrides) -> QuadrupedEnv:
     if unknown:
         raise ValueError(f"unknown override(s) {sorted(unknown)}; allowed: "
                          f"{', '.join(sorted(task_fields | env_fields))}")
+    # Lists (from a command line or a config file) as the tuples the config fields hold.
+    overrides = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
     config = dataclasses.replace(config, **{k: v for k, v in overrides.items() if k in task_fields})
     env_config = EnvConfig(**{k: v for k, v in overrides.items() if k in env_fields})
     return QuadrupedEnv(config, robot, env_config)

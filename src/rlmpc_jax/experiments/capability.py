@@ -24,28 +24,24 @@ import pathlib
 import re
 import sys
 
-from rlmpc_jax.experiments.scenarios import (Context, _stairs_13cm, _stairs_metrics, base_metrics,
-                                             run_deploy)
+from rlmpc_jax.experiments.scenarios import (Context, _stairs_13cm, _stairs_metrics, _survives,
+                                             base_metrics, run_deploy, running_args, stairs_args,
+                                             turning_args)
 
 TASKS = ("turning", "running", "uncertainty", "stairs")
-
-
-def _deploy(policy, ground_from_stance_feet: bool, argv: list[str]):
-    ctx = Context(policies_dir=pathlib.Path("."))
-    extra = ["ground_from_stance_feet=true"] if ground_from_stance_feet else []
-    return run_deploy(ctx, argv + extra + ["robot=a1", f"policy={policy}", "seed=0"])
+# The full-length scenarios (quick=False), on the true state, as the committed paper table.
+CONTEXT = Context(policies_dir=pathlib.Path("."))
 
 
 def check(task: str, policy, ground_from_stance_feet: bool = False) -> dict:
     """{"met": bool, "metric": float, "detail": ...} for one policy file (or "none": the baseline
     MPC) on its task's capability."""
+    common = (["ground_from_stance_feet=true"] if ground_from_stance_feet else []) + \
+        ["robot=a1", f"policy={policy}", "seed=0"]
     if task == "turning":
         means, falls = [], []
         for sign in (+1, -1):
-            summary, series = _deploy(policy, ground_from_stance_feet,
-                                      ["gait=flying_trot", f"yaw_rate={7.0 * sign}", "ramp_s=3.5",
-                                       "duration=10"])
-            m = base_metrics(summary, series)
+            m = base_metrics(*run_deploy(CONTEXT, turning_args(CONTEXT, sign) + common))
             means.append(sign * m["mean_yaw_rate"])
             falls.append(m["fell"])
         worst = min(means)
@@ -53,22 +49,18 @@ def check(task: str, policy, ground_from_stance_feet: bool = False) -> dict:
                 "detail": {"mean_yaw_rate_plus": means[0], "mean_yaw_rate_minus": -means[1],
                            "fell": falls}}
     if task == "running":
-        summary, series = _deploy(policy, ground_from_stance_feet,
-                                  ["gait=flying_trot", "vx=3.5", "ramp_s=5.2", "duration=10"])
-        m = base_metrics(summary, series)
+        m = base_metrics(*run_deploy(CONTEXT, running_args(CONTEXT) + common))
         return {"met": m["peak_vx_body"] >= 3.0 and not m["fell"], "metric": m["peak_vx_body"],
                 "detail": {"mean_vx_body": m["mean_vx_body"], "fell": m["fell"]}}
     if task == "uncertainty":
-        summary, series = _deploy(policy, ground_from_stance_feet,
-                                  ["gait=trot", "vx=0.3", "duration=20", "payload_kg=10.0"])
-        m = base_metrics(summary, series)
-        return {"met": not m["fell"], "metric": m["duration_s"] if not m["fell"] else m["time_to_fall_s"],
-                "detail": {"fell": m["fell"], "mean_vx_body": m["mean_vx_body"]}}
+        extra = ["ground_from_stance_feet=true"] if ground_from_stance_feet else []
+        survived, summary = _survives(CONTEXT, "a1", policy, 10.0, 20.0, extra=extra)
+        return {"met": survived, "metric": summary["duration_s"] if survived else summary["time_to_fall_s"],
+                "detail": {"fell": not survived, "mean_vx_body": summary["mean_vx_body"]}}
     if task == "stairs":
         terrain, top_x = _stairs_13cm()
-        summary, series = _deploy(policy, ground_from_stance_feet,
-                                  ["gait=trot", "vx=0.3", "swing_height=0.08", "duration=20",
-                                   "terrain=stairs", f"step_height={terrain.step_height}"])
+        summary, series = run_deploy(CONTEXT, stairs_args(CONTEXT) + common +
+                                     ["terrain=stairs", f"step_height={terrain.step_height}"])
         s = _stairs_metrics(top_x)(summary, series)
         return {"met": s["reached_top"] and not summary["fell"], "metric": s["max_x"],
                 "detail": {"fell": summary["fell"], "trap_events": s["trap_events"]}}
@@ -115,15 +107,16 @@ def main(argv) -> int:
     if not exports:
         print(f"{run}: no exports (exports/policy_<step>.npz or policy.npz) found", file=sys.stderr)
         return 2
-    first = policy_lib.load_npz(exports[0][1])
+    policies = [policy_lib.load_npz(path) for _, path in exports]
+    first = policies[0]
     task = first.task
     if task not in TASKS:
         print(f"{run}: task {task!r} has no capability check; allowed: {', '.join(TASKS)}", file=sys.stderr)
         return 2
     walls = wall_clock(run)
     rows, first_met = [], None
-    for step, path in exports:
-        result = check(task, path, policy_lib.load_npz(path).ground_from_stance_feet)
+    for (step, path), loaded in zip(exports, policies):
+        result = check(task, path, loaded.ground_from_stance_feet)
         row = {"step": step, "wall_s": walls.get(step), "file": path.name, **result}
         rows.append(row)
         if result["met"] and first_met is None:

@@ -156,13 +156,27 @@ def _runs(ctx, task, robot, common, tag, extra_metrics=None, seeds=None):
     return rows, series_out
 
 
+# Deploy arguments of the scenarios that the capability reader (experiments.capability) runs too.
+def turning_args(ctx: Context, sign: int) -> list[str]:
+    return ["gait=flying_trot", f"yaw_rate={7.0 * sign}", "ramp_s=3.5",
+            f"duration={ctx.duration(10.0, 5.0)}"]
+
+
+def running_args(ctx: Context) -> list[str]:
+    return ["gait=flying_trot", "vx=3.5", "ramp_s=5.2", f"duration={ctx.duration(10.0, 4.0)}"]
+
+
+def stairs_args(ctx: Context) -> list[str]:
+    """Trot at 0.3 m/s, 8 cm swing height, for 20 s; the terrain argument is added by the caller."""
+    return ["gait=trot", "vx=0.3", "swing_height=0.08", f"duration={ctx.duration(20.0, 6.0)}"]
+
+
 def turning(ctx: Context):
     """Turn in place, yaw-rate command ramped to ±7 rad/s (Fig. 3), flying trot."""
     rows, series = [], {}
     for sign in (+1, -1):
-        args = ["gait=flying_trot", f"yaw_rate={7.0 * sign}", "ramp_s=3.5",
-                f"duration={ctx.duration(10.0, 5.0)}"]
-        r, s = _runs(ctx, POLICY_TASK["turning"], "a1", args, f"yaw{'+' if sign > 0 else '-'}7")
+        r, s = _runs(ctx, POLICY_TASK["turning"], "a1", turning_args(ctx, sign),
+                     f"yaw{'+' if sign > 0 else '-'}7")
         rows += r
         series.update(s)
     return rows, series
@@ -170,8 +184,7 @@ def turning(ctx: Context):
 
 def running(ctx: Context):
     """Forward command ramped to 3.5 m/s at 0.67 m/s² (Fig. 4), flying trot."""
-    args = ["gait=flying_trot", "vx=3.5", "ramp_s=5.2", f"duration={ctx.duration(10.0, 4.0)}"]
-    return _runs(ctx, POLICY_TASK["running"], "a1", args, "vx3.5")
+    return _runs(ctx, POLICY_TASK["running"], "a1", running_args(ctx), "vx3.5")
 
 
 def run_steer(ctx: Context):
@@ -272,8 +285,7 @@ def _stairs_13cm():
 def stairs(ctx: Context):
     """Blind stairs 13 cm with 8 cm swing height, and random blocks (Fig. 7), trot at 0.3 m/s."""
     terrain, top_x = _stairs_13cm()
-    duration = ctx.duration(20.0, 6.0)
-    common = ["gait=trot", "vx=0.3", "swing_height=0.08", f"duration={duration}"]
+    common = stairs_args(ctx)
     rows, series = _runs(ctx, POLICY_TASK["stairs"], "a1", common + ["terrain=stairs", "step_height=0.13"],
                          "stairs13cm", _stairs_metrics(top_x))
     r, s = _runs(ctx, POLICY_TASK["stairs"], "a1", common + ["terrain=blocks"], "blocks",
