@@ -1,5 +1,6 @@
 """The experiments CLI: scenario metrics, the paper table, and a real (quick) scenario run."""
 import json
+import pathlib
 
 import numpy as np
 import pytest
@@ -85,3 +86,17 @@ def test_quick_running_scenario_end_to_end(tmp_path, constant_policy):
     for key in ("peak_vx_body", "mean_vx_body", "height_mean"):
         assert rows["rl"][key] == pytest.approx(rows["baseline"][key], abs=1e-4), key
     assert "peak" in table.describe("running", list(rows.values()), "rl")
+
+
+def test_committed_running_policy_keeps_its_speed_while_steering(tmp_path):
+    """The paper's run-then-steer scenario (Fig. 5) with policies/a1_running.npz, full length: it
+    holds 2.51 m/s at 0.48 rad/s while steering (results/paper/run_steer.json). A running policy
+    trained without yaw commands turned the wrong way and fell there; the baseline holds 2.03 m/s."""
+    root = pathlib.Path(__file__).resolve().parents[1]
+    out = tmp_path / "results"
+    experiments.run(["run_steer"], out, {"policies_dir": root / "policies"})
+    rows = {r["controller"]: r for r in json.loads((out / "run_steer.json").read_text())["rows"]}
+    rl, baseline = rows["rl"], rows["baseline"]
+    assert rl["status"] == "ok" and not rl["fell"]
+    assert rl["steer_vx_mean"] > 2.3 and rl["steer_vx_mean"] > baseline["steer_vx_mean"] + 0.2
+    assert rl["steer_yaw_rate_mean"] > 0.4

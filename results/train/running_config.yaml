@@ -40,4 +40,7 @@ ppo:
   run_evals: false
   log_training_metrics: true
   normalize_observations: true
-env: {}
+env:
+  yaw_range:
+  - -1.0
+  - 1.0

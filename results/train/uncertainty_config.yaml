@@ -1,12 +1,13 @@
 task: uncertainty
 robot: a1
-num_envs: 2048
+num_envs: 8192
 total_steps: 20000000
 seed: 0
 out: /tmp/runs/uncertainty
-preset: ''
+preset: gpu
 resume: ''
 compilation_cache: /tmp/jaxcache
+export_every: 4
 devices: '1'
 coordinator: ''
 num_processes: 1
@@ -19,7 +20,7 @@ ppo:
   clipping_epsilon: 0.2
   unroll_length: 20
   batch_size: 256
-  num_minibatches: 8
+  num_minibatches: 32
   num_updates_per_batch: 4
   reward_scaling: 1.0
   max_grad_norm: 1.0
@@ -34,7 +35,9 @@ ppo:
   - 256
   - 256
   - 256
-  num_evals: 20
+  num_evals: 40
   num_eval_envs: 128
+  run_evals: false
+  log_training_metrics: true
   normalize_observations: true
 env: {}

@@ -28,8 +28,8 @@ from rlmpc_jax.deploy import heading_velocity, moving_average, trunk_attitude
 # Which A1 policy each scenario's RL-augmented controller uses (policies/a1_<task>.npz).
 # run_steer takes the running policy: the scenario runs at 2.5 m/s and steers mildly (0.5 rad/s);
 # the running task trains at such speeds, the turning task in place (the paper has one policy for
-# both). The 2.13 M-step running policy held 2.23 m/s while steering; the 12.45 M-step one, trained
-# without yaw commands, falls (README).
+# both). The running task therefore draws a per-episode yaw-rate target in [-1, 1] rad/s: a policy
+# trained without yaw commands (12.45 M steps) turned the wrong way at 2.5 m/s and fell (README).
 POLICY_TASK = {"turning": "turning", "running": "running", "run_steer": "running",
                "payload": "uncertainty", "offset_load": "uncertainty", "stairs": "stairs",
                "transfer": None, "compute": None}
