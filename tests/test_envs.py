@@ -260,7 +260,7 @@ def test_survival_weight_outweighs_the_baseline_tracking_penalty(task):
 
 def test_forward_ramp_steers_to_a_yaw_target_in_its_range():
     """forward_ramp: vx and the yaw rate ramp at ramp_rate to per-episode targets in their ranges;
-    with the running task's yaw_range (0, 0) the yaw command stays 0."""
+    with yaw_range (0, 0) the yaw command stays 0."""
     env = envs.make("running", yaw_range=[-1.0, 1.0])  # a list, as a command line gives it
     assert env.task.yaw_range == (-1.0, 1.0)
     dt = env.controller.mpc.dt
@@ -278,6 +278,7 @@ def test_forward_ramp_steers_to_a_yaw_target_in_its_range():
         np.testing.assert_allclose(float(command[0]), 3 * env.task.ramp_rate * dt, rtol=1e-5)
         targets.append(float(target[2]))
     assert min(targets) < -0.1 and max(targets) > 0.1  # both directions drawn
-    straight = envs.make("running")
+    assert envs.get_task("running").yaw_range == (-1.0, 1.0)  # the committed policy's training
+    straight = envs.make("running", yaw_range=(0.0, 0.0))
     _, target = straight._initial_command(jax.random.PRNGKey(3))
     assert float(target[2]) == 0.0

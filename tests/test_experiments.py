@@ -100,3 +100,17 @@ def test_committed_running_policy_keeps_its_speed_while_steering(tmp_path):
     assert rl["status"] == "ok" and not rl["fell"]
     assert rl["steer_vx_mean"] > 2.3 and rl["steer_vx_mean"] > baseline["steer_vx_mean"] + 0.2
     assert rl["steer_yaw_rate_mean"] > 0.4
+
+
+def test_a_policy_trained_on_the_estimate_is_taken_with_that_estimator(tmp_path):
+    """estimator=kalman runs a1_<task>_kalman.npz where it exists, the true-state policy otherwise;
+    the true state never takes the estimate's policy."""
+    (tmp_path / "a1_turning.npz").write_bytes(b"")
+    kalman = scenarios.Context(policies_dir=tmp_path, estimator="kalman")
+    truth = scenarios.Context(policies_dir=tmp_path)
+    assert kalman.policy_path("turning") == tmp_path / "a1_turning.npz"
+    (tmp_path / "a1_turning_kalman.npz").write_bytes(b"")
+    assert kalman.policy_path("turning") == tmp_path / "a1_turning_kalman.npz"
+    assert truth.policy_path("turning") == tmp_path / "a1_turning.npz"
+    assert kalman.policy_path("running") == tmp_path / "a1_running.npz"
+    assert kalman.policy_path(None) is None

@@ -221,6 +221,8 @@ def test_capability_check_tells_the_running_policy_from_the_baseline(tmp_path):
     root = pathlib.Path(__file__).resolve().parents[1]
     trained = capability.check("running", root / "policies" / "a1_running.npz")
     assert not baseline["met"] and 2.5 < baseline["metric"] < 3.0
+    on_estimate = capability.check("running", "none", estimator="kalman")  # noisy sensors, filter
+    assert 2.5 < on_estimate["metric"] < 3.0 and on_estimate["metric"] != baseline["metric"]
     assert trained["met"] and trained["metric"] >= 3.0
     run = tmp_path / "run"
     (run / "exports").mkdir(parents=True)
@@ -230,6 +232,7 @@ def test_capability_check_tells_the_running_policy_from_the_baseline(tmp_path):
     assert [s for s, _ in capability.exports_of(run)] == [500_000, 2_000_000]
     assert capability.main([str(tmp_path / "no_such_dir")]) == 2
     assert capability.main([str(run), "bogus=1"]) == 2
+    assert capability.main([str(run), "estimator=oracle"]) == 2
 
 
 def test_list_valued_env_override_reaches_the_task_as_a_tuple():

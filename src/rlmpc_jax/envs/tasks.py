@@ -41,7 +41,7 @@ class TaskConfig:
     command_mode: how commands are drawn (COMMAND_MODES):
       uniform: vx, vy, yaw rate uniform in their ranges, redrawn every resample_s w.p. resample_prob;
       forward_ramp: vx rises by ramp_rate m/s per s up to a per-episode maximum in vx_range, and
-        the yaw rate likewise (rad/s per s) to a per-episode target in yaw_range (running: 0);
+        the yaw rate likewise (rad/s per s) to a per-episode target in yaw_range (running: ±1);
       yaw_ramp: yaw rate rises by ramp_rate rad/s per s up to a per-episode maximum (random sign);
       run_steer: accelerate to vx_range[1], then steer at yaw_range[1];
       constant: vx_range[1], vy_range[1], yaw_range[1].
@@ -89,11 +89,13 @@ class TaskConfig:
 
 
 TASKS = {
-    # Flying trot, forward-speed curriculum up to 3.5 m/s (authors: +0.1 m/s every 0.15 s).
+    # Flying trot, forward-speed curriculum up to 3.5 m/s (authors: +0.1 m/s every 0.15 s), and a
+    # mild per-episode yaw-rate target: a policy trained straight only turned the wrong way and
+    # fell when steered at 2.5 m/s (the paper's run-then-steer, Fig. 5).
     "running": TaskConfig(
         name="running", gait="flying_trot", episode_s=15.0, alpha_bound=(2.0, 10.0, 2.0),
         accel_bound=(4.0, 2.0, 3.0), command_mode="forward_ramp", vx_range=(1.0, 3.5),
-        vy_range=(0.0, 0.0), yaw_range=(0.0, 0.0), ramp_rate=0.67,
+        vy_range=(0.0, 0.0), yaw_range=(-1.0, 1.0), ramp_rate=0.67,
         reward=RewardWeights(survival=0.3, velocity=-0.6, energy=-0.002, height=0.5,
                              orientation=0.1)),
     # Yaw-rate commands up to ±7 rad/s, in place and while running.

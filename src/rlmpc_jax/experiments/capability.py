@@ -1,6 +1,7 @@
 """When did a training run reach its task's paper capability (SPEC §6)? The speed goal of training.
 
     python -m rlmpc_jax.experiments.capability <run dir> [out=<run dir>/capability.json]
+                                               [estimator=truth|kalman]
 
 Reads the run's kept exports (<run dir>/exports/policy_<step>.npz, written with `export_every=N`;
 the latest policy.npz too) and runs each, RL-augmented, in the CPU deployment loop with PIQP on the
@@ -12,6 +13,8 @@ paper scenario of its task (the same commands as `rlmpc_jax.experiments`):
   uncertainty  a 10 kg payload at the trunk's COM, trot at 0.3 m/s, 20 s: no fall
   stairs       13 cm stairs, trot at 0.3 m/s, 8 cm swing height, 20 s: the base reaches the top step
 
+estimator=kalman runs the loop on the Kalman filter's state with sensor noise (seed 0), for a
+run trained with `env.estimator=kalman`; the default is the true state, as the paper table.
 Each export is matched to the run's progress.csv row of the same step for the training wall-clock
 (compilation included). Writes a JSON with one row per export and the first step that meets the
 capability; prints a line per export.
@@ -19,6 +22,7 @@ capability; prints a line per export.
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import pathlib
 import re
@@ -27,21 +31,25 @@ import sys
 from rlmpc_jax.experiments.scenarios import (Context, _stairs_13cm, _stairs_metrics, _survives,
                                              base_metrics, run_deploy, running_args, stairs_args,
                                              turning_args)
+from rlmpc_jax.estimator import ESTIMATORS
 
 TASKS = ("turning", "running", "uncertainty", "stairs")
-# The full-length scenarios (quick=False), on the true state, as the committed paper table.
+# The full-length scenarios (quick=False), as the committed paper table.
 CONTEXT = Context(policies_dir=pathlib.Path("."))
+USAGE = ("python -m rlmpc_jax.experiments.capability <run dir> [out=<file>] "
+         "[estimator=truth|kalman]")
 
 
-def check(task: str, policy, ground_from_stance_feet: bool = False) -> dict:
+def check(task: str, policy, ground_from_stance_feet: bool = False, estimator: str = "truth") -> dict:
     """{"met": bool, "metric": float, "detail": ...} for one policy file (or "none": the baseline
-    MPC) on its task's capability."""
+    MPC) on its task's capability, with the deployment loop's `estimator` (truth | kalman)."""
+    ctx = dataclasses.replace(CONTEXT, estimator=estimator)
     common = (["ground_from_stance_feet=true"] if ground_from_stance_feet else []) + \
-        ["robot=a1", f"policy={policy}", "seed=0"]
+        ["robot=a1", f"policy={policy}", "seed=0", f"estimator={estimator}"]
     if task == "turning":
         means, falls = [], []
         for sign in (+1, -1):
-            m = base_metrics(*run_deploy(CONTEXT, turning_args(CONTEXT, sign) + common))
+            m = base_metrics(*run_deploy(ctx, turning_args(ctx, sign) + common))
             means.append(sign * m["mean_yaw_rate"])
             falls.append(m["fell"])
         worst = min(means)
@@ -49,17 +57,17 @@ def check(task: str, policy, ground_from_stance_feet: bool = False) -> dict:
                 "detail": {"mean_yaw_rate_plus": means[0], "mean_yaw_rate_minus": -means[1],
                            "fell": falls}}
     if task == "running":
-        m = base_metrics(*run_deploy(CONTEXT, running_args(CONTEXT) + common))
+        m = base_metrics(*run_deploy(ctx, running_args(ctx) + common))
         return {"met": m["peak_vx_body"] >= 3.0 and not m["fell"], "metric": m["peak_vx_body"],
                 "detail": {"mean_vx_body": m["mean_vx_body"], "fell": m["fell"]}}
     if task == "uncertainty":
         extra = ["ground_from_stance_feet=true"] if ground_from_stance_feet else []
-        survived, summary = _survives(CONTEXT, "a1", policy, 10.0, 20.0, extra=extra)
+        survived, summary = _survives(ctx, "a1", policy, 10.0, 20.0, extra=extra)
         return {"met": survived, "metric": summary["duration_s"] if survived else summary["time_to_fall_s"],
                 "detail": {"fell": not survived, "mean_vx_body": summary["mean_vx_body"]}}
     if task == "stairs":
         terrain, top_x = _stairs_13cm()
-        summary, series = run_deploy(CONTEXT, stairs_args(CONTEXT) + common +
+        summary, series = run_deploy(ctx, stairs_args(ctx) + common +
                                      ["terrain=stairs", f"step_height={terrain.step_height}"])
         s = _stairs_metrics(top_x)(summary, series)
         return {"met": s["reached_top"] and not summary["fell"], "metric": s["max_x"],
@@ -95,13 +103,18 @@ def main(argv) -> int:
     from rlmpc_jax import policy as policy_lib
 
     if not argv or "=" in argv[0]:
-        print("usage: python -m rlmpc_jax.experiments.capability <run dir> [out=<file>]", file=sys.stderr)
+        print(f"usage: {USAGE}", file=sys.stderr)
         return 2
     run = pathlib.Path(argv[0])
     options = dict(a.split("=", 1) for a in argv[1:] if "=" in a)
-    unknown = sorted(set(options) - {"out"})
+    unknown = sorted(set(options) - {"out", "estimator"})
     if unknown or len(options) != len(argv) - 1:
-        print(f"unknown arguments {argv[1:]}; allowed: out=<file>", file=sys.stderr)
+        print(f"unknown arguments {argv[1:]}; allowed: out=<file>, estimator=<{'|'.join(ESTIMATORS)}>",
+              file=sys.stderr)
+        return 2
+    estimator = options.get("estimator", "truth")
+    if estimator not in ESTIMATORS:
+        print(f"estimator={estimator!r} unknown; allowed: {', '.join(ESTIMATORS)}", file=sys.stderr)
         return 2
     exports = exports_of(run) if run.is_dir() else []
     if not exports:
@@ -116,7 +129,7 @@ def main(argv) -> int:
     walls = wall_clock(run)
     rows, first_met = [], None
     for (step, path), loaded in zip(exports, policies):
-        result = check(task, path, loaded.ground_from_stance_feet)
+        result = check(task, path, loaded.ground_from_stance_feet, estimator)
         row = {"step": step, "wall_s": walls.get(step), "file": path.name, **result}
         rows.append(row)
         if result["met"] and first_met is None:
@@ -125,7 +138,7 @@ def main(argv) -> int:
         print(f"[capability] {task} step {step:>11,} ({wall}): metric {result['metric']:.3f} "
               f"{'MET' if result['met'] else 'not met'}", flush=True)
     out = pathlib.Path(options.get("out", run / "capability.json"))
-    out.write_text(json.dumps({"run": str(run), "task": task, "robot": first.robot,
+    out.write_text(json.dumps({"run": str(run), "task": task, "robot": first.robot, "estimator": estimator,
                                "first_met": first_met, "rows": rows}, indent=1) + "\n")
     if first_met is None:
         print(f"[capability] {task}: not reached by step {exports[-1][0]:,}")

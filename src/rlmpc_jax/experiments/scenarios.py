@@ -47,9 +47,17 @@ class Context:
     progress: Callable[[str], None] = lambda message: None
 
     def policy_path(self, task: str | None, robot_trained: str = "a1") -> pathlib.Path | None:
+        """<policies>/<robot>_<task>.npz; with an estimator other than the true state, a policy
+        trained on that estimate (<robot>_<task>_<estimator>.npz, `env.estimator=...` in training)
+        takes its place where one exists, as a robot would deploy it."""
         if task is None:
             return None
-        return self.policies_dir / f"{robot_trained}_{task}.npz"
+        name = f"{robot_trained}_{task}"
+        if self.estimator != "truth":
+            on_estimate = self.policies_dir / f"{name}_{self.estimator}.npz"
+            if on_estimate.is_file():
+                return on_estimate
+        return self.policies_dir / f"{name}.npz"
 
     def duration(self, full: float, quick: float) -> float:
         return quick if self.quick else full
@@ -140,6 +148,8 @@ def _runs(ctx, task, robot, common, tag, extra_metrics=None, seeds=None):
     for label, pol, note in controllers(ctx, task):
         for seed in range(seeds if seeds is not None else ctx.seeds):
             row = {"robot": robot, "controller": label, "seed": seed, "case": tag}
+            if pol is not None and pol != "none":
+                row["policy_file"] = pathlib.Path(pol).name
             if pol is None:
                 row["status"] = note
                 rows.append(row)
