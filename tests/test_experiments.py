@@ -82,7 +82,8 @@ def test_quick_running_scenario_end_to_end(tmp_path, constant_policy):
     constant_policy(policies / "a1_running.npz", np.zeros(ctl.ACTION_SIZE))
     experiments.run(["running"], out, {"policies_dir": policies, "quick": True})
     rows = {r["controller"]: r for r in json.loads((out / "running.json").read_text())["rows"]}
-    assert rows["rl"]["status"] == "ok"
+    assert rows["rl"]["status"] == "ok" and rows["rl"]["policy_file"] == "a1_running.npz"
+    assert "Policy files of the RL-augmented rows" in (out / "paper_table.md").read_text()
     for key in ("peak_vx_body", "mean_vx_body", "height_mean"):
         assert rows["rl"][key] == pytest.approx(rows["baseline"][key], abs=1e-4), key
     assert "peak" in table.describe("running", list(rows.values()), "rl")

@@ -214,7 +214,7 @@ def test_resume_refuses_changed_task_settings(smoke_run, tmp_path, capsys):
 
 def test_capability_check_tells_the_running_policy_from_the_baseline(tmp_path):
     """The speed-goal reader on the paper's running scenario: the zero-action MPC peaks at 2.71 m/s
-    (results/paper/running.json), the committed running policy at 3.30 m/s (goal >= 3)."""
+    (results/paper/running.json), the committed running policy at 3.29 m/s (goal >= 3)."""
     from rlmpc_jax.experiments import capability
 
     baseline = capability.check("running", "none")

@@ -140,6 +140,11 @@ def base_metrics(summary, series) -> dict:
 
 
 # --- scenarios ----------------------------------------------------------------------------------
+def _policy_file(pol) -> dict:
+    """{"policy_file": name} for a row of an RL-augmented run (the file it ran), else {}."""
+    return {"policy_file": pathlib.Path(pol).name} if pol not in (None, "none") else {}
+
+
 def _runs(ctx, task, robot, common, tag, extra_metrics=None, seeds=None):
     """Run baseline and RL-augmented controllers on `common` deploy args, for `seeds` seeds
     (default: the command's `seeds=`); rows + series."""
@@ -147,9 +152,7 @@ def _runs(ctx, task, robot, common, tag, extra_metrics=None, seeds=None):
     common = common + shared_controller_args(ctx, task)
     for label, pol, note in controllers(ctx, task):
         for seed in range(seeds if seeds is not None else ctx.seeds):
-            row = {"robot": robot, "controller": label, "seed": seed, "case": tag}
-            if pol is not None and pol != "none":
-                row["policy_file"] = pathlib.Path(pol).name
+            row = {"robot": robot, "controller": label, "seed": seed, "case": tag, **_policy_file(pol)}
             if pol is None:
                 row["status"] = note
                 rows.append(row)
@@ -234,7 +237,8 @@ def payload(ctx: Context):
     shared = shared_controller_args(ctx, POLICY_TASK["payload"])
     for robot in ("a1", "go1", "aliengo"):
         for label, pol, note in controllers(ctx, POLICY_TASK["payload"]):
-            row = {"robot": robot, "controller": label, "seed": 0, "case": "max_payload"}
+            row = {"robot": robot, "controller": label, "seed": 0, "case": "max_payload",
+                   **_policy_file(pol)}
             if pol is None:
                 row["status"] = note
                 rows.append(row)

@@ -115,7 +115,7 @@ def paper_table(results_dir) -> str:
              "",
              "| experiment | paper: RL-augmented | paper: baseline | ours: RL-augmented | ours: baseline |",
              "|---|---|---|---|---|"]
-    notes = []
+    notes, policy_files = [], []
     for name, title in TITLES.items():
         path = results_dir / f"{name}.json"
         paper_rl, paper_base = PAPER[name]
@@ -132,6 +132,13 @@ def paper_table(results_dir) -> str:
         lines.append(f"| {title} | {paper_rl} | {paper_base} | {ours_rl} | {ours_base} |")
         if result.get("quick"):
             notes.append(name)
+        files = sorted({r["policy_file"] for r in rows if r.get("policy_file")})
+        if files:
+            estimator = result.get("estimator", "truth")
+            policy_files.append(f"{name} {', '.join(files)}" + (f" ({estimator})" if estimator != "truth" else ""))
     if notes:
         lines += ["", f"Quick (shortened) runs: {', '.join(notes)}; not comparable to the paper."]
+    if policy_files:
+        lines += ["", f"Policy files of the RL-augmented rows (state estimate where not the true state): "
+                      f"{'; '.join(policy_files)}."]
     return "\n".join(lines) + "\n"
