@@ -259,7 +259,7 @@ def make_env(cfg):
     try:
         return envs.make(cfg.task, robot=cfg.robot, **overrides)
     except TypeError as err:
-        raise ConfigError(f"env overrides {dict(cfg.env)}: {err}") from None
+        raise ConfigError(f"env overrides {overrides}: {err}") from None
 
 
 def network_factory(cfg):

@@ -37,15 +37,15 @@ TASKS = ("turning", "running", "uncertainty", "stairs")
 # The full-length scenarios (quick=False), as the committed paper table.
 CONTEXT = Context(policies_dir=pathlib.Path("."))
 USAGE = ("python -m rlmpc_jax.experiments.capability <run dir> [out=<file>] "
-         "[estimator=truth|kalman]")
+         f"[estimator={'|'.join(ESTIMATORS)}]")
 
 
 def check(task: str, policy, ground_from_stance_feet: bool = False, estimator: str = "truth") -> dict:
     """{"met": bool, "metric": float, "detail": ...} for one policy file (or "none": the baseline
     MPC) on its task's capability, with the deployment loop's `estimator` (truth | kalman)."""
     ctx = dataclasses.replace(CONTEXT, estimator=estimator)
-    common = (["ground_from_stance_feet=true"] if ground_from_stance_feet else []) + \
-        ["robot=a1", f"policy={policy}", "seed=0", f"estimator={estimator}"]
+    ground = ["ground_from_stance_feet=true"] if ground_from_stance_feet else []
+    common = ground + ["robot=a1", f"policy={policy}", "seed=0", f"estimator={estimator}"]
     if task == "turning":
         means, falls = [], []
         for sign in (+1, -1):
@@ -61,8 +61,7 @@ def check(task: str, policy, ground_from_stance_feet: bool = False, estimator: s
         return {"met": m["peak_vx_body"] >= 3.0 and not m["fell"], "metric": m["peak_vx_body"],
                 "detail": {"mean_vx_body": m["mean_vx_body"], "fell": m["fell"]}}
     if task == "uncertainty":
-        extra = ["ground_from_stance_feet=true"] if ground_from_stance_feet else []
-        survived, summary = _survives(ctx, "a1", policy, 10.0, 20.0, extra=extra)
+        survived, summary = _survives(ctx, "a1", policy, 10.0, 20.0, extra=ground)
         return {"met": survived, "metric": summary["duration_s"] if survived else summary["time_to_fall_s"],
                 "detail": {"fell": not survived, "mean_vx_body": summary["mean_vx_body"]}}
     if task == "stairs":
@@ -109,8 +108,7 @@ def main(argv) -> int:
     options = dict(a.split("=", 1) for a in argv[1:] if "=" in a)
     unknown = sorted(set(options) - {"out", "estimator"})
     if unknown or len(options) != len(argv) - 1:
-        print(f"unknown arguments {argv[1:]}; allowed: out=<file>, estimator=<{'|'.join(ESTIMATORS)}>",
-              file=sys.stderr)
+        print(f"unknown arguments {argv[1:]}; usage: {USAGE}", file=sys.stderr)
         return 2
     estimator = options.get("estimator", "truth")
     if estimator not in ESTIMATORS:
