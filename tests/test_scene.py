@@ -61,3 +61,70 @@ def test_stairs_blocks_and_payload():
     assert loaded.body_mass.sum() == pytest.approx(robot.mass + 5.0)
     with pytest.raises(ValueError, match="terrain"):
         scene.TerrainConfig(kind="lava")
+
+
+def _standing(model, robot):
+    """qpos of the robot standing with its feet 1 mm into the floor (at exactly the nominal
+    height the feet only touch, distance 0, and MuJoCo makes no contact at zero margin)."""
+    qpos = np.zeros(model.nq)
+    qpos[2] = robot.nominal_height - 1e-3
+    qpos[3:7] = [1, 0, 0, 0]
+    qpos[7:] = robot.nominal_q
+    return qpos
+
+
+def test_ground_friction_is_the_contact_friction():
+    """MuJoCo takes the max of two geoms' frictions at equal priority, so without the ground's
+    priority the feet's 0.8 would win over a floor at 0.3 (CPU and MJX alike)."""
+    import jax
+    from mujoco import mjx
+
+    robot = robots.get("a1")
+    model = scene.build_model(robot, scene.TerrainConfig(friction=0.3))
+    feet = {mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{leg}_foot")
+            for leg in ("FR", "FL", "RR", "RL")}
+    assert max(model.geom_friction[list(feet), 0]) > 0.3  # the feet's own is higher
+    data = mujoco.MjData(model)
+    data.qpos[:] = _standing(model, robot)
+    mujoco.mj_forward(model, data)
+    on_feet = [c for c in data.contact[:data.ncon] if {c.geom1, c.geom2} & feet]
+    assert len(on_feet) == 4
+    for c in on_feet:
+        np.testing.assert_allclose(c.friction[:2], 0.3)
+
+    mx = mjx.put_model(model)
+    dx = mjx.make_data(mx).replace(qpos=jax.numpy.asarray(_standing(model, robot), jax.numpy.float32))
+    dx = jax.jit(mjx.forward)(mx, dx)
+    con = dx._impl.contact if hasattr(dx, "_impl") else dx.contact  # as QuadrupedEnv reads it
+    geom, dist, friction = (np.asarray(v) for v in (con.geom, con.dist, con.friction))
+    active = (dist < 1e-3) & (np.isin(geom[:, 0], list(feet)) | np.isin(geom[:, 1], list(feet)))
+    assert active.sum() == 4
+    np.testing.assert_allclose(friction[active, :2], 0.3, rtol=1e-6)
+
+
+def test_terrain_takes_priority_over_every_robot_geom():
+    robot = robots.get("a1")
+    model = scene.build_model(robot, scene.TerrainConfig(kind="stairs", friction=0.3))
+    ground = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "floor")]
+    ground += scene.terrain_geom_ids(model)
+    robot_geoms = [g for g in range(model.ngeom) if model.geom_bodyid[g] > 0]
+    assert min(model.geom_priority[ground]) > max(model.geom_priority[robot_geoms])
+    np.testing.assert_allclose(model.geom_friction[ground, 0], 0.3)
+
+
+def test_fast_trot_slips_and_falls_on_low_friction():
+    """The MPC plans ground forces inside a μ = 0.4 pyramid; at 2 m/s on μ = 0.2 those forces
+    leave the friction cone, the stance feet slide and the trunk goes down, while μ = 0.8 holds.
+    (Before the ground's friction reached the contacts both runs were bit-identical.)"""
+    from rlmpc_jax import deploy
+
+    def trot(mu):
+        return deploy.run(deploy.parse_args(
+            ["robot=a1", "gait=flying_trot", "vx=2.0", "ramp_s=1.0", "duration=3",
+             f"friction={mu}", "progress=false"]))
+
+    (low, low_series), (high, _) = trot(0.2), trot(0.8)
+    assert not high["fell"] and high["mean_vx_body"] > 1.5
+    assert low["fell"]
+    assert high["mean_vx_body"] - low["mean_vx_body"] > 0.1
+    assert len(low_series["time"]) < 3000  # stopped at the fall

@@ -111,7 +111,8 @@ class ControllerState(NamedTuple):
     """phase () gait phase; stance_prev (4,) planned contact at the previous sim step;
     swing_start (4, 3) lift-off points, world; footholds (4, 3) touchdown targets, world;
     forces (4, 3) MPC ground reaction forces, world; contact_plan (N, 4) last plan;
-    warm_start: the QP solver's state; ref_xy (2,), ref_yaw () integrated reference;
+    warm_start: the QP solver's state; ref_xy (2,), ref_yaw () integrated reference at the next
+    MPC tick;
     action: the Action in force; ground_height () estimated ground height under the robot (m,
     world; stays 0 unless ControllerConfig.ground_from_stance_feet)."""
 
@@ -247,10 +248,13 @@ def mpc_update(robot: RobotConfig, config: ControllerConfig, state: ControllerSt
     # Lever arms: stance feet where they are, swinging feet at their touchdown targets.
     lever_feet = jnp.where(stance_now[:, None], feet, footholds)
 
-    # Integrated reference, restarted from the measurement when it runs away.
-    ref_xy = state.ref_xy + v_cmd_world[:2] * cfg.dt
-    ref_xy = jnp.where(jnp.linalg.norm(ref_xy - com[:2]) > cfg.reanchor_distance, com[:2], ref_xy)
-    ref_yaw = yaw + _wrap_angle(state.ref_yaw + command.yaw_rate * cfg.dt - yaw)
+    # Integrated reference, restarted from the measurement when it runs away. `state.ref_*` is
+    # the reference at this tick (the robot's pose at the start, advanced by one MPC period after
+    # each tick), so the QP's first reference point is one period, v·dt, ahead of it; the
+    # reference for the next tick is stored.
+    ref_xy = jnp.where(jnp.linalg.norm(state.ref_xy - com[:2]) > cfg.reanchor_distance, com[:2],
+                       state.ref_xy)
+    ref_yaw = yaw + _wrap_angle(state.ref_yaw - yaw)
     ref_yaw = jnp.where(jnp.abs(ref_yaw - yaw) > config.yaw_reanchor, yaw, ref_yaw)
 
     body = mpc.BodyState(estimate.rpy, com, estimate.omega, estimate.vel)
@@ -261,7 +265,9 @@ def mpc_update(robot: RobotConfig, config: ControllerConfig, state: ControllerSt
     solution, warm = solver(problem, state.warm_start)
     forces = mpc.first_forces(solution) * stance_now[:, None]
     return state._replace(footholds=footholds, forces=forces, contact_plan=plan, warm_start=warm,
-                          ref_xy=ref_xy, ref_yaw=ref_yaw, action=action, ground_height=ground)
+                          ref_xy=ref_xy + v_cmd_world[:2] * cfg.dt,
+                          ref_yaw=ref_yaw + command.yaw_rate * cfg.dt, action=action,
+                          ground_height=ground)
 
 
 @full_float32

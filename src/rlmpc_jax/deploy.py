@@ -5,6 +5,10 @@
     python -m rlmpc_jax.deploy robot=a1 commands=profile.csv duration=15   # a command profile:
         # CSV t,vx,vy,yaw_rate (held until the next row), instead of vx/vy/yaw_rate and their ramp
 
+    python -m rlmpc_jax.deploy gait=flying_trot yaw_rate=7 ramp_s=3.5 draw=turning seed=3
+        # seed 3 of the turning scenario's randomised conditions (rlmpc_jax.conditions): friction,
+        # start pose and joint noise, gait start phase, pushes; the summary records the draw
+
 Every sim step: sensors -> estimator -> leg control (jitted JAX, the same code MJX training
 vmaps). Every 30th step, first: observation -> policy (numpy) -> Δα, Δa, Δq, and the MPC with the
 chosen QP backend (PIQP, or the ADMM of training). The payload is welded to the trunk in the
@@ -24,6 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
+from rlmpc_jax import conditions as cond_lib
 from rlmpc_jax import controller as ctl
 from rlmpc_jax import estimator as est
 from rlmpc_jax import gait as gait_lib
@@ -53,6 +58,7 @@ class DeployArgs:
     step_height: float = 0.13
     friction: float = 0.8
     seed: int = 0
+    draw: str = "none"
     estimator: str = "truth"
     qp: str = "piqp"
     out: str | None = None
@@ -68,6 +74,18 @@ def _float(name, lo, hi):
         except ValueError:
             raise ValueError(f"{name}={text!r} is not a number; allowed: {lo} .. {hi}") from None
         if not (lo <= value <= hi) or math.isnan(value):
+            raise ValueError(f"{name}={text} outside the allowed range {lo} .. {hi}")
+        return value
+    return parse
+
+
+def _int(name, lo, hi):
+    def parse(text):
+        try:
+            value = int(text)
+        except ValueError:
+            raise ValueError(f"{name}={text!r} is not a whole number; allowed: {lo} .. {hi}") from None
+        if not lo <= value <= hi:
             raise ValueError(f"{name}={text} outside the allowed range {lo} .. {hi}")
         return value
     return parse
@@ -131,7 +149,8 @@ PARSERS = {
     "terrain": _choice("terrain", scene.TERRAIN_KINDS),
     "step_height": _float("step_height", 0.0, 0.3),
     "friction": _float("friction", 0.05, 3.0),
-    "seed": lambda t: int(_float("seed", 0, 2**31 - 1)(t)),
+    "seed": lambda t: _int("seed", 0, 2**31 - 1)(t),
+    "draw": _choice("draw", ("none",) + cond_lib.SCENARIO_NAMES),
     "estimator": _choice("estimator", est.ESTIMATORS),
     "qp": _choice("qp", QP_BACKENDS),
     "out": _path(".json"),
@@ -197,8 +216,29 @@ def parse_args(argv) -> DeployArgs:
     return args
 
 
+_LOOPS: dict = {}
+
+
 class _Loop:
     """The jitted pieces of one deployment, built once per robot/config."""
+
+    def initial(self, qpos0, phase: float):
+        """The packed controller and filter state of a robot standing at qpos0, gait at phase."""
+        dtype = jnp.float32
+        truth0 = est.truth(jnp.asarray(qpos0, dtype), jnp.zeros(18, dtype))
+        ctrl0 = ctl.init_state(self.robot, self.config, truth0, phase=phase)
+        kal0 = est.kalman_init(self.robot, truth0.pos, truth0.rot, truth0.q)
+        packed, self._unravel = ravel_pytree((ctrl0, kal0))
+        return packed
+
+    @classmethod
+    def cached(cls, robot, config, estimator: str, qp_backend: str, qpos0):
+        """One loop per (robot, controller config, estimator, QP backend) in a process: a worker
+        running many deployments compiles each once."""
+        key = (robot.name, config, estimator, qp_backend)
+        if key not in _LOOPS:
+            _LOOPS[key] = cls(robot, config, estimator, qp_backend, qpos0, [])
+        return _LOOPS[key]
 
     def __init__(self, robot, config: ctl.ControllerConfig, estimator: str, qp_backend: str,
                  qpos0, qp_times: list):
@@ -207,11 +247,9 @@ class _Loop:
             solver = ctl.piqp_solver(timings=qp_times)
         else:
             solver = ctl.admm_solver()
-        dtype = jnp.float32
-        truth0 = est.truth(jnp.asarray(qpos0, dtype), jnp.zeros(18, dtype))
-        ctrl0 = ctl.init_state(robot, config, truth0)
-        kal0 = est.kalman_init(robot, truth0.pos, truth0.rot, truth0.q)
-        self.packed0, unravel = ravel_pytree((ctrl0, kal0))
+        self.qp_times = qp_times
+        self.packed0 = self.initial(qpos0, 0.0)
+        unravel = self._unravel
         kcfg = est.KalmanConfig()
         gait = gait_lib.get_gait(config.gait)
 
@@ -322,24 +360,36 @@ def run(args: DeployArgs):
         args = dataclasses.replace(args, ground_from_stance_feet=policy.ground_from_stance_feet)
     config = ctl.ControllerConfig(gait=args.gait, swing_height=args.swing_height,
                                   ground_from_stance_feet=args.ground_from_stance_feet)
+    # The run's conditions: a scenario's randomised draw for this seed, or the ideal ones.
+    draw = (cond_lib.draw(cond_lib.scenario_ranges(args.draw), args.seed, args.duration)
+            if args.draw != "none" else None)
+    friction = draw.friction if draw is not None else args.friction
+    offset = np.asarray(args.payload_offset) + (np.asarray(draw.payload_shift) if draw is not None else 0.0)
     terrain = scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,
-                                  friction=args.friction, seed=args.seed)
-    payload = scene.Payload(args.payload_kg, args.payload_offset)
+                                  friction=friction, seed=args.seed)
+    payload = scene.Payload(args.payload_kg, tuple(float(v) for v in offset))
     model = scene.build_model(robot, terrain, payload)
     data = mujoco.MjData(model)
     height = robot.nominal_height if args.height is None else args.height
     data.qpos[:3] = [0.0, 0.0, robot.nominal_height]
     data.qpos[3:7] = [1.0, 0.0, 0.0, 0.0]
     data.qpos[7:] = robot.nominal_q
+    start_phase = 0.0
+    if draw is not None:
+        data.qpos[:3] += [draw.base_xy[0], draw.base_xy[1], draw.base_dz]
+        data.qpos[3:7] = cond_lib.rpy_to_quat(draw.roll, draw.pitch, draw.base_yaw)
+        data.qpos[7:] += np.asarray(draw.joint_offsets)
+        start_phase = draw.gait_phase(gait_lib.get_gait(args.gait).segments)
     mujoco.mj_forward(model, data)
+    trunk_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "trunk")
     foot_geoms = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in robots.FOOT_GEOMS]
     sensor_adr = {name: model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, name)]
                   for name in ("trunk_quat", "trunk_gyro", "trunk_acc")}
 
-    qp_times: list[float] = []
-    loop = _Loop(robot, config, args.estimator, args.qp, data.qpos.astype(np.float32), qp_times)
-    packed = loop.packed0
-    rng = np.random.default_rng(args.seed)
+    loop = _Loop.cached(robot, config, args.estimator, args.qp, data.qpos.astype(np.float32))
+    qp_times = loop.qp_times
+    packed = loop.initial(data.qpos.astype(np.float32), start_phase)
+    rng = np.random.default_rng(draw.sensor_seed if draw is not None else args.seed)
     noisy = args.estimator == "kalman"
     noise_std = est.SENSOR_NOISE_STD
 
@@ -368,7 +418,7 @@ def run(args: DeployArgs):
     mpc_times, policy_times = [], []
     fell, fall_time, fall_reason = False, None, ""
     start_pos = data.qpos[:3].copy()
-    start_yaw = 0.0
+    start_yaw = draw.base_yaw if draw is not None else 0.0
     wall_start = time.perf_counter()
     report_every = max(1, int(round(1.0 / dt)))
 
@@ -416,6 +466,8 @@ def run(args: DeployArgs):
             tau = np.asarray(tau)
         info = np.asarray(info)
         data.ctrl[:] = tau
+        if draw is not None and draw.pushes:
+            data.xfrc_applied[trunk_body, :2] = draw.push_force_at(t)
         mujoco.mj_step(model, data)
 
         log["time"].append(t)
@@ -463,6 +515,9 @@ def run(args: DeployArgs):
     series = {k: np.asarray(v, np.float32) for k, v in log.items()}
     summary = summarize(args, robot, series, fell, fall_time, fall_reason, start_pos, start_yaw,
                         wall, mpc_times, policy_times, qp_times)
+    summary["friction"] = friction
+    summary["conditions"] = None if draw is None else {"scenario": args.draw, "start_phase": start_phase,
+                                                       **draw.to_json()}
     _video_write(args.video, frames, summary)
     if args.out:
         pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -480,10 +535,12 @@ def summarize(args, robot, s, fell, fall_time, fall_reason, start_pos, start_yaw
     attitude = trunk_attitude(s)
     roll, pitch, _ = attitude
     vx_body, vy_body, yaw_rate = heading_velocity(s, attitude)
-    window_start = min(args.ramp_s + 1.0, max(0.0, sim_time - 1.0))
+    # One summary window for every run: from the ramp's end + 1 s (half the requested duration
+    # if that is earlier) to the end of the run. A run that fell before the window opens has no
+    # windowed metrics (None); the experiments' statistics take them over the runs that stayed up.
+    window_start = min(args.ramp_s + 1.0, 0.5 * args.duration)
     window = t >= window_start
-    if not np.any(window):
-        window = np.ones_like(t, bool)
+    lived_window = bool(np.any(window))
     cmd = s["command"].astype(np.float64)
     n_avg = 300  # 0.3 s moving average for peaks
     vel_err = np.sqrt((vx_body - cmd[:, 0]) ** 2 + (vy_body - cmd[:, 1]) ** 2)
@@ -492,6 +549,12 @@ def summarize(args, robot, s, fell, fall_time, fall_reason, start_pos, start_yaw
 
     def med_ms(v):
         return 1e3 * float(np.median(v)) if len(v) else None
+
+    def windowed(v):
+        return float(np.mean(v[window])) if lived_window else None
+
+    def windowed_rms(v):
+        return float(np.sqrt(np.mean(v[window] ** 2))) if lived_window else None
 
     return {
         "robot": robot.name,
@@ -511,17 +574,17 @@ def summarize(args, robot, s, fell, fall_time, fall_reason, start_pos, start_yaw
         "time_to_fall_s": fall_time,
         "fall_reason": fall_reason,
         "window_start_s": window_start,
-        "mean_vx_body": float(vx_body[window].mean()),
-        "mean_vy_body": float(vy_body[window].mean()),
-        "mean_yaw_rate": float(yaw_rate[window].mean()),
+        "mean_vx_body": windowed(vx_body),
+        "mean_vy_body": windowed(vy_body),
+        "mean_yaw_rate": windowed(yaw_rate),
         "peak_vx_body": float(moving_average(vx_body, n_avg).max()),
         "peak_yaw_rate": float(np.abs(moving_average(yaw_rate, n_avg)).max()),
         "distance_m": distance,
-        "vel_rmse": float(np.sqrt(np.mean(vel_err[window] ** 2))),
-        "yaw_rate_rmse": float(np.sqrt(np.mean((yaw_rate[window] - cmd[window, 2]) ** 2))),
-        "height_mean": float(s["base_pos"][window, 2].mean()),
+        "vel_rmse": windowed_rms(vel_err),
+        "yaw_rate_rmse": windowed_rms(yaw_rate - cmd[:, 2]),
+        "height_mean": windowed(s["base_pos"][:, 2].astype(np.float64)),
         "nominal_height": robot.nominal_height,
-        "roll_pitch_rms": float(np.sqrt(np.mean(roll[window] ** 2 + pitch[window] ** 2))),
+        "roll_pitch_rms": windowed_rms(np.sqrt(roll ** 2 + pitch ** 2)),
         "mpc_solve_ms_median": med_ms(qp_times) if qp_times else med_ms(mpc_times),
         "mpc_step_ms_median": med_ms(mpc_times),
         "policy_ms_median": med_ms(policy_times) if policy_times else 0.0,

@@ -16,6 +16,8 @@ import numpy as np
 from rlmpc_jax.robots import RobotConfig
 
 TERRAIN_KINDS = ("flat", "stairs", "blocks")
+# Contact priority of floor and terrain geoms, above the robot's (0): see `build_spec`.
+GROUND_PRIORITY = 1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -31,7 +33,8 @@ class TerrainConfig:
     start_x: distance from the start to the first step or block band (m).
     block_heights: (near, mid, far) maximum block heights of the three bands (m).
     num_blocks: number of random blocks.
-    friction: sliding friction of floor and terrain.
+    friction: sliding friction of floor and terrain, and so of every contact with the robot
+      (the ground geoms take priority over the robot's in contact mixing, see `build_spec`).
     seed: random layout of the blocks.
     """
 
@@ -110,13 +113,22 @@ def build_spec(robot: RobotConfig, terrain: TerrainConfig | None = None,
     spec = mujoco.MjSpec.from_file(robot.mjcf_path)
     world = spec.worldbody
     world.add_light(pos=[0, 0, 3], dir=[0, 0, -1])
+    # The ground's friction is the contact's. MuJoCo mixes two geoms' contact parameters by
+    # priority: at equal priority a contact takes the element-wise max of their frictions (and
+    # the max condim, solmix-weighted solref/solimp), so with the feet at friction 0.8 (foot
+    # class in assets/mjcf) any ground friction below 0.8 would be ignored. A geom of higher
+    # priority gives the contact its own friction, condim, solref and solimp outright, so
+    # floor and terrain get GROUND_PRIORITY above the robot's geoms (priority 0): feet and
+    # shins on the ground then slide at terrain.friction, lower or higher than their own.
+    # MJX does the same (mujoco/mjx/_src/collision_driver.py, _contact_groups: "use priority
+    # geom when specified instead of mixing"; _geom_groups takes condim likewise). Both sides
+    # use condim 3 and the default solref/solimp, so only the friction changes.
+    ground = dict(condim=3, priority=GROUND_PRIORITY, friction=[terrain.friction, 0.02, 0.01])
     world.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
-                   contype=1, conaffinity=0, condim=3,
-                   friction=[terrain.friction, 0.02, 0.01], rgba=[0.8, 0.8, 0.8, 1])
+                   contype=1, conaffinity=0, rgba=[0.8, 0.8, 0.8, 1], **ground)
     for i, (centre, half) in enumerate(terrain_boxes(terrain)):
         world.add_geom(name=f"terrain_{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=centre,
-                       size=half, contype=3, conaffinity=0, condim=3,
-                       friction=[terrain.friction, 0.02, 0.01], rgba=[0.6, 0.5, 0.4, 1])
+                       size=half, contype=3, conaffinity=0, rgba=[0.6, 0.5, 0.4, 1], **ground)
     if payload is not None and payload.mass > 0.0:
         trunk = spec.body("trunk")
         body = trunk.add_body(name="payload", pos=list(payload.offset))

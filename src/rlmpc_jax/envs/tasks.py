@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 
-COMMAND_MODES = ("uniform", "forward_ramp", "yaw_ramp", "run_steer", "constant")
+COMMAND_MODES = ("uniform", "forward_ramp", "yaw_ramp", "run_steer", "constant", "profile")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,6 +45,13 @@ class TaskConfig:
       yaw_ramp: yaw rate rises by ramp_rate rad/s per s up to a per-episode maximum (random sign);
       run_steer: accelerate to vx_range[1], then steer at yaw_range[1];
       constant: vx_range[1], vy_range[1], yaw_range[1].
+      profile: the CPU loop's constant command and its ramp (`deploy ... vx= vy= yaw_rate=
+        ramp_s= yaw_start_s=`): at MPC tick k (t = k·dt_mpc) vx_range[1] and vy_range[1] times
+        min(1, t / profile_ramp_s), the yaw rate yaw_range[1] times the same ramp, or with
+        profile_yaw_start_s > 0 times clip((t − profile_yaw_start_s) / 0.5, 0, 1); a function of
+        the step count alone (no RNG), read when the CPU loop reads it.
+    profile_ramp_s, profile_yaw_start_s: the profile's ramp_s and yaw_start_s (s).
+    command_height: the trunk height command (m); None = the robot's nominal height.
     disturbances: the authors' random external forces and moments on the trunk.
     payload_max_kg: random payload (as a trunk force and moment) up to this mass.
     terrain: "flat", "stairs" or "blocks"; the scene is built with step (stairs) or block
@@ -70,6 +77,9 @@ class TaskConfig:
     resample_s: float = 1.5
     resample_prob: float = 0.2
     ramp_rate: float = 0.67
+    profile_ramp_s: float = 1.0
+    profile_yaw_start_s: float = 0.0
+    command_height: float | None = None
     disturbances: bool = False
     payload_max_kg: float = 0.0
     terrain: str = "flat"
@@ -86,6 +96,9 @@ class TaskConfig:
             raise ValueError(f"command_mode={self.command_mode!r}; allowed: {', '.join(COMMAND_MODES)}")
         if self.episode_s <= 0:
             raise ValueError(f"episode_s={self.episode_s} must be > 0")
+        if self.profile_ramp_s < 0 or self.profile_yaw_start_s < 0:
+            raise ValueError(f"profile_ramp_s={self.profile_ramp_s}, profile_yaw_start_s="
+                             f"{self.profile_yaw_start_s}: must be >= 0")
 
 
 TASKS = {

@@ -1,30 +1,48 @@
-"""Reproduce the paper's experiments in the CPU deployment loop.
+"""Reproduce the paper's experiments in the CPU deployment loop, as distributions over seeds.
 
     python -m rlmpc_jax.experiments <name|all> [out=results/paper] [table=<out>/paper_table.md]
-        [quick=false] [seeds=1] [policies=policies] [estimator=truth|kalman] [bars=true]
+        [quick=false] [seeds=20] [seed=<k>] [jobs=1] [policies=policies]
+        [estimator=truth|kalman] [bars=false]
 
 names: turning, running, run_steer, payload, offset_load, stairs, transfer, compute.
-Writes <out>/<name>.json (rows of metrics, baseline and RL-augmented side by side),
-<out>/timeseries/<name>/<case>_<robot>_<controller>_seed<k>.csv (50 Hz), and regenerates
-the paper table (`table=`, default <out>/paper_table.md) from every scenario JSON found in <out>. `quick=true` shortens every run
-(the small results set the notebooks are tested on); the committed full results use the defaults.
+Every scenario runs the baseline (zero action) and the RL-augmented MPC for `seeds` seeds; each
+seed draws the conditions the robot meets (`rlmpc_jax.conditions`, recorded in every row), and
+`seed=k` replays that one draw alone. `jobs=N` runs the deployments in N processes (progress
+with an ETA on stderr). Writes <out>/<name>.json (one row per run and a summary per cell:
+success k/n with a 95 % Wilson interval, the metric over the runs that stayed up, the falls),
+<out>/timeseries/<name>/<case>_<robot>_<controller>_seed0.csv (50 Hz, seed 0 of each cell), and
+regenerates the paper table (`table=`, default <out>/paper_table.md) from every scenario JSON in
+<out>. `quick=true` shortens every run (the small results set the notebooks are tested on).
 """
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import pathlib
 import sys
 import time
 
+from rlmpc_jax.experiments import runner, stats
 from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context
-from rlmpc_jax.experiments.table import paper_table
+from rlmpc_jax.experiments.table import CELL_METRIC, paper_table
 
-ALLOWED = ("out", "table", "quick", "seeds", "policies", "estimator", "bars")
+ALLOWED = ("out", "table", "quick", "seeds", "seed", "jobs", "policies", "estimator", "bars")
 
 
 class ExperimentError(ValueError):
     """A bad experiment argument."""
+
+
+def _whole(options, key, default, lo, hi) -> int:
+    text = options.get(key, default)
+    try:
+        value = int(text)
+    except ValueError:
+        value = None
+    if value is None or not lo <= value <= hi:
+        raise ExperimentError(f"{key}={text!r}; allowed: a whole number {lo} .. {hi}")
+    return value
 
 
 def parse(argv):
@@ -48,12 +66,10 @@ def parse(argv):
     for key in ("quick", "bars"):
         if options.get(key, "false") not in ("true", "false"):
             raise ExperimentError(f"{key}={options[key]!r}; allowed: true, false")
-    try:
-        seeds = int(options.get("seeds", "1"))
-    except ValueError:
-        seeds = 0
-    if not 1 <= seeds <= 100:
-        raise ExperimentError(f"seeds={options.get('seeds')!r}; allowed: 1 .. 100")
+    seeds = _whole(options, "seeds", "20", 1, 100)
+    if "seed" in options:
+        _whole(options, "seed", "0", 0, 2**31 - 1)
+    _whole(options, "jobs", "1", 1, 256)
     estimator = options.get("estimator", "truth")
     if estimator not in ("truth", "kalman"):
         raise ExperimentError(f"estimator={estimator!r}; allowed: truth, kalman")
@@ -75,34 +91,81 @@ def write_series(directory: pathlib.Path, series: dict) -> None:
                 writer.writerow([f"{v:.5g}" for v in row])
 
 
-def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | None = None) -> dict:
+def _assemble(name, ctx, planned, results) -> tuple[list, dict]:
+    """Rows (the runs, then the controllers that could not run) and the seed-0 series."""
+    specs, missing = planned
+    rows, series = [], {}
+    for spec, (row, table) in zip(specs, results):
+        rows.append(row)
+        if table is not None:
+            series[spec.series_name] = table
+    return rows + missing, series
+
+
+def cells(name: str, rows: list) -> list[dict]:
+    """The scenario's cells (case × robot × controller) with their statistics (`stats.cell`)."""
+    keys = list(dict.fromkeys((r["case"], r["robot"], r["controller"]) for r in rows))
+    out = []
+    for case, robot, controller in keys:
+        members = [r for r in rows if (r["case"], r["robot"], r["controller"]) == (case, robot, controller)]
+        notes = sorted({r["status"] for r in members if r.get("status") != "ok"})
+        out.append({"case": case, "robot": robot, "controller": controller, "notes": notes,
+                    **stats.cell(members, CELL_METRIC.get(name))})
+    return out
+
+
+def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | None = None,
+        jobs: int = 1, only_seed: int | None = None, command: str | None = None) -> dict:
+    """Run the scenarios `names`; writes <out>/<name>.json and the paper table; returns the results.
+
+    only_seed: run that seed alone (`seed=k`: a replay of one draw). command: the command line
+    the table names as its source (default: none named)."""
     out.mkdir(parents=True, exist_ok=True)
-    start = time.perf_counter()
-    count = {"runs": 0}
-
-    def progress(message):
-        count["runs"] += 1
-        elapsed = time.perf_counter() - start
-        print(f"  [{count['runs']:3d}] {message:<48s} {elapsed:6.0f} s", flush=True)
-
-    ctx = Context(progress=progress, **ctx_kwargs)
-    results = {}
-    for i, name in enumerate(names):
-        print(f"[{i + 1}/{len(names)}] {name}: {SCENARIOS[name].__doc__.splitlines()[0]}", flush=True)
+    ctx = Context(**ctx_kwargs)
+    planned, start = {}, time.perf_counter()
+    for name in names:
+        if name == "compute":
+            continue
+        specs, missing = SCENARIOS[name](ctx)
+        if only_seed is not None:
+            specs = [dataclasses.replace(s, seed=only_seed, keep_series=True,
+                                         argv=tuple(a if not a.startswith("seed=") else f"seed={only_seed}"
+                                                    for a in s.argv))
+                     for s in specs if s.seed == 0]
+        planned[name] = (specs, missing)
+    everything = [s for specs, _ in planned.values() for s in specs]
+    print(f"{len(everything)} CPU-loop runs ({sum(s.sim_s for s in everything):.0f} s simulated) in "
+          f"{len(planned)} scenarios, {ctx.seeds if only_seed is None else 1} seed(s) a cell, "
+          f"{jobs} job(s)", flush=True)
+    results_all = runner.run_specs(everything, jobs, "experiments")
+    results, cursor = {}, 0
+    for name in names:
         t = time.perf_counter()
-        rows, series = SCENARIOS[name](ctx)
-        result = {"scenario": name, "quick": ctx.quick, "seeds": ctx.seeds,
-                  "estimator": ctx.estimator, "policies_dir": str(ctx.policies_dir),
-                  "wall_s": time.perf_counter() - t, "rows": rows}
+        if name == "compute":
+            rows, series = SCENARIOS[name](ctx)  # timing: alone, after the pool has stopped
+            wall = time.perf_counter() - t
+        else:
+            specs, _ = planned[name]
+            rows, series = _assemble(name, ctx, planned[name], results_all[cursor:cursor + len(specs)])
+            cursor += len(specs)
+            wall = None
+        errors = [r for r in rows if str(r.get("status", "")).startswith("error")]
+        result = {"scenario": name, "quick": ctx.quick, "seeds": ctx.seeds if only_seed is None else 1,
+                  "replayed_seed": only_seed, "estimator": ctx.estimator, "command": command,
+                  "policies_dir": str(ctx.policies_dir), "jobs": jobs,
+                  "wall_s": wall if wall is not None else time.perf_counter() - start,
+                  "cells": cells(name, rows) if name != "compute" else [], "rows": rows}
         (out / f"{name}.json").write_text(json.dumps(result, indent=1, default=float))
         write_series(out / "timeseries" / name, series)
         results[name] = result
-        print(f"      {len(rows)} rows, {len(series)} time series, {result['wall_s']:.0f} s", flush=True)
-    table = paper_table(out)
+        print(f"{name}: {len(rows)} rows, {len(series)} time series"
+              + (f"; {len(errors)} runs failed: {errors[0]['status']}" if errors else ""), flush=True)
+    table = paper_table(out, command=command)
     table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
     table_path.parent.mkdir(parents=True, exist_ok=True)
     table_path.write_text(table)
     print(table)
+    print(f"wrote {out}/<scenario>.json and {table_path} ({time.perf_counter() - start:.0f} s)")
     return results
 
 
@@ -116,5 +179,7 @@ def main(argv) -> int:
     ctx_kwargs = {"policies_dir": pathlib.Path(options.get("policies", "policies")),
                   "quick": options.get("quick", "false") == "true", "seeds": seeds,
                   "estimator": estimator, "bars": options.get("bars", "false") == "true"}
-    run(names, out, ctx_kwargs, options.get("table"))
+    only = int(options["seed"]) if "seed" in options else None
+    run(names, out, ctx_kwargs, options.get("table"), int(options.get("jobs", "1")), only,
+        command="python -m rlmpc_jax.experiments " + " ".join(argv))
     return 0

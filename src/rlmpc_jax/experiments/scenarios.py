@@ -1,13 +1,17 @@
-"""The paper's experiments (SPEC §6) as scripted scenarios in the CPU deployment loop (PIQP).
+"""The paper's experiments (Sec. IV of the paper) as scripted scenarios in the CPU deployment loop (PIQP).
 
-Each scenario runs the baseline MPC (policy=none) and the RL-augmented MPC (the A1 policy of the
-task that trained for it, from `policies/`) on the same commands, terrain and seeds, and returns
-rows of metrics plus the time series of every run. A controller whose policy file is missing is
-reported as such, never silently replaced.
+Each scenario plans its runs (`RunSpec`s): the baseline MPC (policy=none) and the RL-augmented
+MPC (the A1 policy of the task that trained for it, from `policies/`) on the same commands and
+terrain, one run per seed, each seed drawing the conditions it meets (`rlmpc_jax.conditions`:
+friction, start pose, joint noise, gait start phase, a push, payload position). `runner` executes
+the specs (in parallel with `jobs=N`), `stats` summarises each cell. A controller whose policy
+file is missing is reported as such, never silently replaced.
 
 Metric definitions (all from the deployment loop's own log, SI units):
   survived / time_to_fall_s   no fall (trunk below the robot's fall height or |roll|,|pitch| > 1 rad)
-  peak_* / mean_*             0.3 s moving-average peak; mean over [ramp end + 1 s, end] (deploy)
+  success                     survived, and on terrain the top step reached (`success`)
+  peak_* / mean_*             0.3 s moving-average peak over the run; mean over deploy's one window,
+                              [min(ramp end + 1 s, half the duration), end of the run]
   steer_vx_mean / steer_vx_min  forward speed while steering (run_steer), mean and 0.3 s-average min
   pitch_mean_deg / roll_mean_deg  trunk attitude averaged over the run after the first second
   distance_m                  forward distance made; reached_top: the base passed the stairs' top step
@@ -94,7 +98,7 @@ def shared_controller_args(ctx: Context, task: str | None) -> list[str]:
 
 def run_deploy(ctx: Context, argv: list[str]):
     """One deployment (rlmpc_jax.deploy): (summary, series)."""
-    return deploy.run(deploy.parse_args(argv + [f"progress={'true' if ctx.bars else 'false'}"]))
+    return deploy.run(deploy.parse_args(list(argv) + [f"progress={'true' if ctx.bars else 'false'}"]))
 
 
 # --- time-series helpers (attitude, heading velocity and moving average come from deploy) ---
@@ -136,88 +140,155 @@ def base_metrics(summary, series) -> dict:
             "roll_pitch_rms", "mpc_solve_ms_median", "policy_ms_median", "realtime_factor")
     m = {k: summary[k] for k in keys}
     m["survived"] = not summary["fell"]
+    m["abs_mean_yaw_rate"] = None if m["mean_yaw_rate"] is None else abs(m["mean_yaw_rate"])
     return m
 
 
-# --- scenarios ----------------------------------------------------------------------------------
+# --- runs as picklable specs (executed serially or by a process pool, `experiments.runner`) ---
+@dataclasses.dataclass(frozen=True)
+class RunSpec:
+    """One CPU-loop deployment of a scenario: its deploy arguments and how to score it.
+
+    argv: the deploy command line (seed and draw included: `seed=` replays this run exactly).
+    extras: names of EXTRA_METRICS to add to the row; params: their parameters (name, value).
+    keep_series: write the run's 50 Hz time series (seed 0 of each cell: what the notebooks plot).
+    """
+
+    scenario: str
+    case: str
+    robot: str
+    controller: str
+    seed: int
+    argv: tuple[str, ...]
+    extras: tuple[str, ...] = ()
+    params: tuple[tuple[str, float], ...] = ()
+    keep_series: bool = False
+    policy_file: str | None = None
+
+    @property
+    def sim_s(self) -> float:
+        """The run's requested duration (s): the ETA's unit of work."""
+        for item in self.argv:
+            if item.startswith("duration="):
+                return float(item.split("=", 1)[1])
+        return 10.0
+
+    @property
+    def series_name(self) -> str:
+        return f"{self.case}_{self.robot}_{self.controller}_seed{self.seed}"
+
+
+def _steer_metrics(summary, series, steer_at):
+    vx, _, yaw_rate = heading_velocity(series)
+    window = series["time"] >= steer_at + 1.0
+    if not window.any():
+        return {"steer_vx_mean": None, "steer_vx_min": None, "steer_yaw_rate_mean": None}
+    return {"steer_vx_mean": float(vx[window].mean()),
+            "steer_vx_min": float(moving_average(vx[window]).min()),
+            "steer_yaw_rate_mean": float(yaw_rate[window].mean())}
+
+
+def _attitude_metrics(summary, series):
+    roll, pitch, _ = trunk_attitude(series)
+    after = series["time"] >= 1.0
+    if not after.any():
+        return {"pitch_mean_deg": None, "roll_mean_deg": None}
+    pitch_deg = float(np.degrees(pitch[after].mean()))
+    return {"pitch_mean_deg": pitch_deg, "abs_pitch_deg": abs(pitch_deg),
+            "roll_mean_deg": float(np.degrees(roll[after].mean()))}
+
+
+def _terrain_metrics(summary, series, top_x):
+    x = series["base_pos"][:, 0]
+    return {"trap_events": trap_events(series), "max_x": float(x.max()),
+            "reached_top": bool(x.max() >= top_x)}
+
+
+EXTRA_METRICS = {"steer": _steer_metrics, "attitude": _attitude_metrics, "terrain": _terrain_metrics}
+
+
+def success(scenario: str, row: dict) -> bool:
+    """The scenario's success for one run: it stayed up, and on terrain it also reached the top
+    of the stairs (the 3 m mark on the blocks)."""
+    if row.get("status") != "ok":
+        return False
+    up = bool(row["survived"])
+    return up and row["reached_top"] if "reached_top" in row else up
+
+
+def execute(spec: RunSpec):
+    """Run one spec in this process: (row, 50 Hz series or None). Top-level, so a process pool
+    can pickle it."""
+    summary, series = run_deploy(_QUIET, list(spec.argv))
+    row = {"robot": spec.robot, "controller": spec.controller, "seed": spec.seed, "case": spec.case,
+           **({"policy_file": spec.policy_file} if spec.policy_file else {})}
+    row.update(base_metrics(summary, series))
+    params = dict(spec.params)
+    for name in spec.extras:
+        fn = EXTRA_METRICS[name]
+        kwargs = {k: params[k] for k in fn.__code__.co_varnames[2:fn.__code__.co_argcount]}
+        row.update(fn(summary, series, **kwargs))
+    row["conditions"] = summary["conditions"]
+    row["argv"] = list(spec.argv)
+    row["status"] = "ok"
+    row["success"] = success(spec.scenario, row)
+    return row, (timeseries_table(series) if spec.keep_series else None)
+
+
+def _cases(ctx, scenario, task, robot, common, tag, extras=(), params=(), draw=None, seeds=None):
+    """Specs for the baseline and the RL-augmented controller on `common` deploy args, one per
+    seed, plus rows for a controller that cannot run (its policy file is missing)."""
+    specs, missing = [], []
+    common = list(common) + shared_controller_args(ctx, task)
+    draw = draw or scenario
+    for label, pol, note in controllers(ctx, task):
+        if pol is None:
+            missing.append({"robot": robot, "controller": label, "seed": 0, "case": tag,
+                            "status": note, "success": False})
+            continue
+        for seed in range(seeds if seeds is not None else ctx.seeds):
+            argv = tuple(common + [f"robot={robot}", f"policy={pol}", f"seed={seed}",
+                                   f"estimator={ctx.estimator}", f"draw={draw}"])
+            specs.append(RunSpec(scenario, tag, robot, label, seed, argv, tuple(extras), tuple(params),
+                                 keep_series=seed == 0,
+                                 policy_file=_policy_file(pol).get("policy_file")))
+    return specs, missing
+
+
 def _policy_file(pol) -> dict:
     """{"policy_file": name} for a row of an RL-augmented run (the file it ran), else {}."""
     return {"policy_file": pathlib.Path(pol).name} if pol not in (None, "none") else {}
 
 
-def _runs(ctx, task, robot, common, tag, extra_metrics=None, seeds=None):
-    """Run baseline and RL-augmented controllers on `common` deploy args, for `seeds` seeds
-    (default: the command's `seeds=`); rows + series."""
-    rows, series_out = [], {}
-    common = common + shared_controller_args(ctx, task)
-    for label, pol, note in controllers(ctx, task):
-        for seed in range(seeds if seeds is not None else ctx.seeds):
-            row = {"robot": robot, "controller": label, "seed": seed, "case": tag, **_policy_file(pol)}
-            if pol is None:
-                row["status"] = note
-                rows.append(row)
-                continue
-            ctx.progress(f"{tag} {robot} {label} seed {seed}")
-            summary, series = run_deploy(ctx, common + [f"robot={robot}", f"policy={pol}", f"seed={seed}",
-                                                   f"estimator={ctx.estimator}"])
-            row.update(base_metrics(summary, series))
-            if extra_metrics is not None:
-                row.update(extra_metrics(summary, series))
-            row["status"] = "ok"
-            rows.append(row)
-            series_out[f"{tag}_{robot}_{label}_seed{seed}"] = timeseries_table(series)
-    return rows, series_out
-
-
 # Deploy arguments of the scenarios that the capability reader (experiments.capability) runs too.
-def turning_args(ctx: Context, sign: int) -> list[str]:
-    return ["gait=flying_trot", f"yaw_rate={7.0 * sign}", "ramp_s=3.5",
+def turning_args(ctx: Context, sign: int, rate: float = 7.0) -> list[str]:
+    """Flying trot, yaw-rate command ramped at 2 rad/s² to sign·rate (to ±7 in 3.5 s), 10 s."""
+    return ["gait=flying_trot", f"yaw_rate={rate * sign}", f"ramp_s={rate / 2.0}",
             f"duration={ctx.duration(10.0, 5.0)}"]
 
 
-def running_args(ctx: Context) -> list[str]:
-    return ["gait=flying_trot", "vx=3.5", "ramp_s=5.2", f"duration={ctx.duration(10.0, 4.0)}"]
+def running_args(ctx: Context, vx: float = 3.5) -> list[str]:
+    """Flying trot, forward command ramped at 0.67 m/s² to vx (to 3.5 m/s in 5.2 s), 10 s."""
+    return ["gait=flying_trot", f"vx={vx}", f"ramp_s={round(vx / 0.673, 2)}",
+            f"duration={ctx.duration(10.0, 4.0)}"]
 
 
-def stairs_args(ctx: Context) -> list[str]:
+def stairs_args(ctx: Context, vx: float = 0.3) -> list[str]:
     """Trot at 0.3 m/s, 8 cm swing height, for 20 s; the terrain argument is added by the caller."""
-    return ["gait=trot", "vx=0.3", "swing_height=0.08", f"duration={ctx.duration(20.0, 6.0)}"]
+    return ["gait=trot", f"vx={vx}", "swing_height=0.08", f"duration={ctx.duration(20.0, 6.0)}"]
 
 
-def turning(ctx: Context):
-    """Turn in place, yaw-rate command ramped to ±7 rad/s (Fig. 3), flying trot."""
-    rows, series = [], {}
-    for sign in (+1, -1):
-        r, s = _runs(ctx, POLICY_TASK["turning"], "a1", turning_args(ctx, sign),
-                     f"yaw{'+' if sign > 0 else '-'}7")
-        rows += r
-        series.update(s)
-    return rows, series
-
-
-def running(ctx: Context):
-    """Forward command ramped to 3.5 m/s at 0.67 m/s² (Fig. 4), flying trot."""
-    return _runs(ctx, POLICY_TASK["running"], "a1", running_args(ctx), "vx3.5")
-
-
-def run_steer(ctx: Context):
-    """Accelerate to 2.5 m/s, then steer at 0.5 rad/s (Fig. 5)."""
+def run_steer_args(ctx: Context) -> tuple[list[str], float]:
+    """Accelerate to 2.5 m/s, then steer at 0.5 rad/s from steer_at; (args, steer_at)."""
     steer_at = ctx.duration(5.0, 2.5)
+    return (["gait=flying_trot", "vx=2.5", f"ramp_s={ctx.duration(3.7, 2.0)}", "yaw_rate=0.5",
+             f"yaw_start_s={steer_at}", f"duration={ctx.duration(12.0, 4.5)}"], steer_at)
 
-    def steer_metrics(summary, series):
-        vx, _, yaw_rate = heading_velocity(series)
-        t = series["time"]
-        window = t >= steer_at + 1.0
-        if not window.any():
-            return {"steer_vx_mean": float("nan"), "steer_vx_min": float("nan"),
-                    "steer_yaw_rate_mean": float("nan")}
-        return {"steer_vx_mean": float(vx[window].mean()),
-                "steer_vx_min": float(moving_average(vx[window]).min()),
-                "steer_yaw_rate_mean": float(yaw_rate[window].mean())}
 
-    args = ["gait=flying_trot", "vx=2.5", f"ramp_s={ctx.duration(3.7, 2.0)}", "yaw_rate=0.5",
-            f"yaw_start_s={steer_at}", f"duration={ctx.duration(12.0, 4.5)}"]
-    return _runs(ctx, POLICY_TASK["run_steer"], "a1", args, "run2.5_steer0.5", steer_metrics)
+def payload_args(ctx: Context, mass: float, offset=(0.0, 0.0, 0.0)) -> list[str]:
+    """Trot at 0.3 m/s for 20 s carrying `mass` kg at `offset` (trunk frame, m)."""
+    return ["gait=trot", "vx=0.3", f"duration={ctx.duration(20.0, 3.0)}", f"payload_kg={mass:.3f}",
+            "payload_offset=" + ",".join(f"{v}" for v in offset)]
 
 
 def _survives(ctx, robot, policy, mass, duration, offset=(0.0, 0.0, 0.0), extra=()):
@@ -228,102 +299,104 @@ def _survives(ctx, robot, policy, mass, duration, offset=(0.0, 0.0, 0.0), extra=
     return not summary["fell"], summary
 
 
+# The masses the paper's RL-augmented MPC carried on hardware (Table I), the payload row's test.
+PAPER_PAYLOAD_KG = {"a1": 10.0, "go1": 7.0, "aliengo": 10.0}
+
+
+def turning(ctx: Context):
+    """Turn in place, yaw-rate command ramped to ±7 rad/s (Fig. 3), flying trot."""
+    specs, missing = [], []
+    for sign in (+1, -1):
+        s, m = _cases(ctx, "turning", POLICY_TASK["turning"], "a1", turning_args(ctx, sign),
+                      f"yaw{'+' if sign > 0 else '-'}7")
+        specs += s
+        missing += m
+    return specs, missing
+
+
+def running(ctx: Context):
+    """Forward command ramped to 3.5 m/s at 0.67 m/s² (Fig. 4), flying trot."""
+    return _cases(ctx, "running", POLICY_TASK["running"], "a1", running_args(ctx), "vx3.5")
+
+
+def run_steer(ctx: Context):
+    """Accelerate to 2.5 m/s, then steer at 0.5 rad/s (Fig. 5)."""
+    args, steer_at = run_steer_args(ctx)
+    return _cases(ctx, "run_steer", POLICY_TASK["run_steer"], "a1", args, "run2.5_steer0.5",
+                  ("steer",), (("steer_at", steer_at),))
+
+
 def payload(ctx: Context):
-    """Largest payload (at the trunk COM) that survives trotting at 0.3 m/s, by bisection (Table I);
-    the same A1-trained policy on A1, Go1 and AlienGo."""
-    duration = ctx.duration(20.0, 3.0)
-    iterations = 3 if ctx.quick else 6
-    rows = []
-    shared = shared_controller_args(ctx, POLICY_TASK["payload"])
-    for robot in ("a1", "go1", "aliengo"):
-        for label, pol, note in controllers(ctx, POLICY_TASK["payload"]):
-            row = {"robot": robot, "controller": label, "seed": 0, "case": "max_payload",
-                   **_policy_file(pol)}
-            if pol is None:
-                row["status"] = note
-                rows.append(row)
-                continue
-            lo, hi = 0.0, 30.0
-            ok, _ = _survives(ctx, robot, pol, hi, duration, extra=shared)
-            if ok:
-                lo = hi
-            else:
-                for it in range(iterations):
-                    mid = 0.5 * (lo + hi)
-                    ctx.progress(f"payload {robot} {label} {mid:.1f} kg ({it + 1}/{iterations})")
-                    ok, _ = _survives(ctx, robot, pol, mid, duration, extra=shared)
-                    lo, hi = (mid, hi) if ok else (lo, mid)
-            row.update({"max_payload_kg": lo, "first_failing_kg": hi if lo < 30.0 else None,
-                        "bisection_steps": iterations, "duration_s": duration, "status": "ok"})
-            rows.append(row)
-    return rows, {}
+    """The paper's payloads at the trunk COM (A1 10 kg, Go1 7 kg, AlienGo 10 kg), trot at 0.3 m/s
+    for 20 s (Table I); the same A1-trained policy on the three robots. The payload curve
+    (`experiments.curves payload`) sweeps the mass."""
+    specs, missing = [], []
+    for robot, mass in PAPER_PAYLOAD_KG.items():
+        s, m = _cases(ctx, "payload", POLICY_TASK["payload"], robot, payload_args(ctx, mass),
+                      f"{mass:g}kg")
+        specs += s
+        missing += m
+    return specs, missing
 
 
 def offset_load(ctx: Context):
     """A payload ahead of the COM (a pitch moment): Go1 5 kg, A1 10 kg, 10 cm forward (Fig. 6)."""
-    rows, series = [], {}
-
-    def attitude_metrics(summary, s):
-        roll, pitch, _ = trunk_attitude(s)
-        after = s["time"] >= 1.0
-        after = after if after.any() else np.ones_like(after)
-        return {"pitch_mean_deg": float(np.degrees(pitch[after].mean())),
-                "roll_mean_deg": float(np.degrees(roll[after].mean()))}
-
+    specs, missing = [], []
     for robot, mass in (("go1", 5.0), ("a1", 10.0)):
         args = ["gait=trot", "vx=0.3", f"duration={ctx.duration(10.0, 3.0)}",
                 f"payload_kg={mass}", "payload_offset=0.1,0,0.05"]
-        r, s = _runs(ctx, POLICY_TASK["offset_load"], robot, args, f"{mass:g}kg_front",
-                     attitude_metrics)
-        rows += r
-        series.update(s)
-    return rows, series
+        s, m = _cases(ctx, "offset_load", POLICY_TASK["offset_load"], robot, args,
+                      f"{mass:g}kg_front", ("attitude",))
+        specs += s
+        missing += m
+    return specs, missing
 
 
 def _stairs_metrics(top_x):
     def metrics(summary, series):
-        x = series["base_pos"][:, 0]
-        return {"trap_events": trap_events(series), "max_x": float(x.max()),
-                "reached_top": bool(x.max() >= top_x)}
+        return _terrain_metrics(summary, series, top_x)
     return metrics
 
 
-def _stairs_13cm():
-    """The deploy loop's 13 cm stairs scene and the x its top step begins at (m)."""
+def _stairs_13cm(step_height: float = 0.13):
+    """The deploy loop's stairs scene and the x its top step begins at (m)."""
     from rlmpc_jax import scene
 
-    terrain = scene.TerrainConfig(kind="stairs", step_height=0.13)
+    terrain = scene.TerrainConfig(kind="stairs", step_height=step_height)
     return terrain, terrain.start_x + terrain.num_steps * terrain.step_length
 
 
 def stairs(ctx: Context):
-    """Blind stairs 13 cm with 8 cm swing height, and random blocks (Fig. 7), trot at 0.3 m/s."""
+    """Blind stairs 13 cm with 8 cm swing height, and random blocks (Fig. 7), trot at 0.3 m/s;
+    success: no fall and the top step reached (3 m into the blocks). Each seed's blocks are a
+    different layout."""
     terrain, top_x = _stairs_13cm()
     common = stairs_args(ctx)
-    rows, series = _runs(ctx, POLICY_TASK["stairs"], "a1", common + ["terrain=stairs", "step_height=0.13"],
-                         "stairs13cm", _stairs_metrics(top_x))
-    r, s = _runs(ctx, POLICY_TASK["stairs"], "a1", common + ["terrain=blocks"], "blocks",
-                 _stairs_metrics(terrain.start_x + 3.0), seeds=max(ctx.seeds, 1 if ctx.quick else 3))
-    return rows + r, {**series, **s}
+    specs, missing = _cases(ctx, "stairs", POLICY_TASK["stairs"], "a1",
+                            common + ["terrain=stairs", "step_height=0.13"], "stairs13cm",
+                            ("terrain",), (("top_x", top_x),))
+    s, m = _cases(ctx, "stairs", POLICY_TASK["stairs"], "a1", common + ["terrain=blocks"], "blocks",
+                  ("terrain",), (("top_x", terrain.start_x + 3.0),), draw="blocks")
+    return specs + s, missing + m
 
 
 def transfer(ctx: Context):
     """The A1 policies zero-shot on Go1 and AlienGo: running, turning and stairs."""
-    rows, series = [], {}
+    top_x = _stairs_13cm()[1]
     cases = (("running", "vx3.5", ["gait=flying_trot", "vx=3.5", "ramp_s=5.2",
-                                   f"duration={ctx.duration(8.0, 3.0)}"]),
+                                   f"duration={ctx.duration(8.0, 3.0)}"], (), ()),
              ("turning", "yaw+7", ["gait=flying_trot", "yaw_rate=7", "ramp_s=3.5",
-                                   f"duration={ctx.duration(8.0, 3.0)}"]),
+                                   f"duration={ctx.duration(8.0, 3.0)}"], (), ()),
              ("stairs", "stairs13cm", ["gait=trot", "vx=0.3", "swing_height=0.08", "terrain=stairs",
-                                       "step_height=0.13", f"duration={ctx.duration(20.0, 4.0)}"]))
-    stairs_metrics = _stairs_metrics(_stairs_13cm()[1])
+                                       "step_height=0.13", f"duration={ctx.duration(20.0, 4.0)}"],
+              ("terrain",), (("top_x", top_x),)))
+    specs, missing = [], []
     for robot in ("go1", "aliengo"):
-        for task, tag, args in cases:
-            r, s = _runs(ctx, task, robot, args, f"{task}_{tag}",
-                         stairs_metrics if task == "stairs" else None)
-            rows += r
-            series.update(s)
-    return rows, series
+        for task, tag, args, extras, params in cases:
+            s, m = _cases(ctx, "transfer", task, robot, args, f"{task}_{tag}", extras, params)
+            specs += s
+            missing += m
+    return specs, missing
 
 
 def compute(ctx: Context):
@@ -369,6 +442,10 @@ def compute(ctx: Context):
     return rows, {}
 
 
+# A quiet context for pool workers (the deployment loop's own progress bar off).
+_QUIET = Context(policies_dir=pathlib.Path("."))
+
+# Scenarios that plan CPU-loop runs (specs); `compute` times the controller in this process.
 SCENARIOS = {"turning": turning, "running": running, "run_steer": run_steer, "payload": payload,
              "offset_load": offset_load, "stairs": stairs, "transfer": transfer, "compute": compute}
 SCENARIO_NAMES = tuple(SCENARIOS)

@@ -1,8 +1,18 @@
-"""results/paper_table.md: our numbers beside the paper's (SPEC §6), from the scenario JSONs."""
+"""results/paper_table.md: our distributions beside the paper's claims (Sec. IV), from the scenario JSONs.
+
+Each cell of ours is one case × robot × controller over its seeds: success k/n with a 95 % Wilson
+interval, the scenario's metric (mean ± std, 5th percentile) over the runs that stayed up, and the
+falls apart with their time to fall. The verdict compares the RL-augmented and the baseline cells:
+"supported" only where the two success intervals do not overlap (RL higher), or, where both
+succeed alike, where the 95 % intervals of the metric's mean do not overlap in the paper's
+direction; otherwise it says the intervals overlap.
+"""
 from __future__ import annotations
 
 import json
 import pathlib
+
+from rlmpc_jax.experiments import stats
 
 PAPER = {
     "turning": ("peak 8.5 rad/s, mean ≈ 7", "fails at once"),
@@ -15,121 +25,153 @@ PAPER = {
     "compute": ("policy ≈ 1 ms, MPC ≈ 3 ms (Raspberry Pi 4)", "—"),
 }
 TITLES = {
-    "turning": "turn in place, yaw command ramp to ±7 rad/s (A1)",
-    "running": "run, command ramp to 3.5 m/s (A1)",
+    "turning": "turn in place, yaw command ramp to ±7 rad/s, 10 s (A1)",
+    "running": "run, command ramp to 3.5 m/s, 10 s (A1)",
     "run_steer": "run 2.5 m/s then steer 0.5 rad/s (A1)",
-    "payload": "trot 0.3 m/s with the largest payload surviving, A1-trained policy",
-    "offset_load": "offset load 10 cm ahead of the COM: Go1 5 kg, A1 10 kg",
-    "stairs": "blind stairs 13 cm, swing height 8 cm; random blocks (A1)",
+    "payload": "trot 0.3 m/s for 20 s with the paper's payload at the COM, A1-trained policy",
+    "offset_load": "offset load 10 cm ahead of the COM: Go1 5 kg, A1 10 kg, 10 s",
+    "stairs": "blind stairs 13 cm, swing height 8 cm, 20 s; random blocks (A1)",
     "transfer": "A1 policies zero-shot on Go1 / AlienGo",
-    "compute": "compute per call on the CPU that ran the experiments (2-core development machine for the committed table)",
+    "compute": "compute per call on the CPU that ran the experiments",
 }
+# The metric each scenario's cells summarise over the runs that stayed up, its label, unit and
+# the direction the paper's claim goes (+1: RL higher is better, -1: lower is better).
+CELL_METRIC = {"turning": "abs_mean_yaw_rate", "running": "peak_vx_body",
+               "run_steer": "steer_vx_mean", "offset_load": "abs_pitch_deg", "stairs": "distance_m"}
+METRIC_TEXT = {"abs_mean_yaw_rate": ("mean yaw rate (magnitude)", "rad/s", +1),
+               "peak_vx_body": ("peak speed", "m/s", +1),
+               "steer_vx_mean": ("speed while steering", "m/s", +1),
+               "abs_pitch_deg": ("mean pitch (magnitude)", "°", -1),
+               "distance_m": ("distance", "m", +1)}
+SUCCESS_TEXT = {"stairs": "no fall and the top reached (blocks: 3 m)",
+                "transfer": "no fall (stairs: and the top reached)"}
 
 
-def _ok(rows, controller):
-    return [r for r in rows if r["controller"] == controller and r.get("status") == "ok"]
+def _pct(interval) -> str:
+    lo, hi = interval
+    return f"[{100 * lo:.0f}–{100 * hi:.0f} %]"
 
 
-def _missing(rows, controller):
-    notes = sorted({r["status"] for r in rows if r["controller"] == controller and r.get("status") != "ok"})
-    return "not run: " + "; ".join(notes) if notes else "—"
+def describe_cell(c: dict) -> str:
+    """'<case> <robot>: 18/20 [70–97 %]; peak speed 3.25 ± 0.04 m/s (p5 3.19); 2 falls at …'."""
+    if c["n"] == 0:
+        return f"not run: {'; '.join(c['notes'])}" if c["notes"] else "not run"
+    text = f"{c['success']}/{c['n']} {_pct(c['wilson95'])}"
+    values = c.get("values")
+    if values is not None:
+        label, unit, _ = METRIC_TEXT[c["metric"]]
+        text += f"; {label} {values['mean']:.2f} ± {values['std']:.2f} {unit} (p5 {values['p5']:.2f})"
+    if c["falls"]:
+        t = c["time_to_fall"]
+        text += (f"; {c['falls']} fell at {t['mean']:.1f} s" if c["falls"] == 1 else
+                 f"; {c['falls']} fell, at {t['mean']:.1f} ± {t['std']:.1f} s")
+    if c["notes"]:
+        text += f" ({'; '.join(c['notes'])})"
+    return text
 
 
-def _survival(rows):
-    return f"{sum(r['survived'] for r in rows)}/{len(rows)} survived"
+def verdict(rl: dict | None, base: dict | None) -> str:
+    """Whether the RL-augmented cell beats the baseline cell beyond the intervals."""
+    if not rl or not base or rl["n"] == 0 or base["n"] == 0:
+        return "not run"
+    if rl["wilson95"][0] > base["wilson95"][1]:
+        return "supported (success)"
+    if base["wilson95"][0] > rl["wilson95"][1]:
+        return "contradicted: baseline succeeds more"
+    a, b = rl.get("values"), base.get("values")
+    if a is not None and b is not None and stats.intervals_apart(a["ci95"], b["ci95"]):
+        label, _, direction = METRIC_TEXT[rl["metric"]]
+        better = (a["mean"] - b["mean"]) * direction > 0
+        return (f"supported on {label} (success alike)" if better else
+                f"contradicted on {label}: baseline better")
+    return "not supported: intervals overlap"
 
 
-def _fmt(value, spec=".2f"):
-    return "—" if value is None else format(value, spec)
+def _cell_label(c, several_robots):
+    return f"{c['case']} {c['robot']}" if several_robots else c["case"]
 
 
-def _top(r) -> str:
-    return "reached the top" if r["reached_top"] else "did not reach the top"
+def _describe_compute(rows, controller) -> str:
+    ok = [r for r in rows if r["controller"] == controller and r.get("status") == "ok"]
+    parts = []
+    for r in ok:
+        if r["case"].startswith("mpc_"):
+            parts.append(f"MPC {r['case'][4:].upper()} {r['mpc_solve_ms_median']:.2f} ms "
+                         f"(step with leg control {r['mpc_step_ms_median']:.2f} ms)")
+        else:
+            parts.append(f"policy {r['policy_ms_median']:.3f} ms")
+    return "; ".join(parts) or "—"
 
 
-def describe(name: str, rows: list, controller: str) -> str:
-    ok = _ok(rows, controller)
-    if not ok:
-        return _missing(rows, controller)
-    several_seeds = any(r["seed"] for r in ok)
-
-    def label(r, *names):
-        """'<names> [seed k]: ' (the seed only when several were run), '' when there is nothing to say."""
-        parts = [*names, f"seed {r['seed']}"] if several_seeds else list(names)
-        return " ".join(parts) + ": " if parts else ""
-
-    if name == "turning":
-        peak = max(r["peak_yaw_rate"] for r in ok)
-        means = ", ".join(f"{label(r, r['case'])}mean {r['mean_yaw_rate']:+.1f}" + ("" if r["survived"] else
-                          f" (fell {r['time_to_fall_s']:.1f} s)") for r in ok)
-        return f"peak {peak:.1f} rad/s; {means}"
-    if name == "running":
-        return "; ".join(f"{label(r)}peak {r['peak_vx_body']:.2f} m/s, "
-                         + ("survived" if r["survived"] else f"fell at {r['time_to_fall_s']:.1f} s") for r in ok)
-    if name == "run_steer":
-        return "; ".join(f"{label(r)}while steering: mean {_fmt(r['steer_vx_mean'])} m/s, min {_fmt(r['steer_vx_min'])} "
-                         f"m/s, yaw {_fmt(r['steer_yaw_rate_mean'])} rad/s" +
-                         ("" if r["survived"] else f" (fell at {r['time_to_fall_s']:.1f} s)") for r in ok)
-    if name == "payload":
-        return ", ".join(f"{r['robot']} {r['max_payload_kg']:.1f} kg" for r in ok)
-    if name == "offset_load":
-        return "; ".join(f"{label(r, r['robot'], r['case'])}pitch {r['pitch_mean_deg']:+.1f}°, roll "
-                         f"{r['roll_mean_deg']:+.1f}°" + ("" if r["survived"] else
-                         f", fell at {r['time_to_fall_s']:.1f} s") for r in ok)
-    if name == "stairs":
-        st = [r for r in ok if r["case"] == "stairs13cm"]
-        bl = [r for r in ok if r["case"] == "blocks"]
-        parts = [f"stairs: {_top(r)}, {r['distance_m']:.2f} m, {r['trap_events']} trapped swings"
-                 + ("" if r["survived"] else f", fell at {r['time_to_fall_s']:.1f} s") for r in st]
-        if bl:  # crossed: 3 m into the blocks and standing at the end of the run
-            crossed = sum(r["reached_top"] and r["survived"] for r in bl)
-            fell_past = sum(r["reached_top"] and not r["survived"] for r in bl)
-            parts.append(f"blocks: {crossed}/{len(bl)} crossed"
-                         + (f" ({fell_past} more made 3 m, then fell)" if fell_past else "")
-                         + f", {sum(r['trap_events'] for r in bl) / len(bl):.1f} trapped swings per run")
-        return "; ".join(parts)
-    if name == "transfer":
-        # Stairs runs carry the stairs metrics (in results made since they were added).
-        return "; ".join(f"{r['robot']} {r['case'].split('_')[0]}: " + ("survived" if r["survived"] else
-                         f"fell {r['time_to_fall_s']:.1f} s")
-                         + (f", {_top(r)} ({r['distance_m']:.2f} m)" if "reached_top" in r else "")
-                         for r in ok)
-    if name == "compute":
-        parts = []
-        for r in ok:
-            if r["case"].startswith("mpc_"):
-                parts.append(f"MPC {r['case'][4:].upper()} {r['mpc_solve_ms_median']:.2f} ms "
-                             f"(step with leg control {r['mpc_step_ms_median']:.2f} ms)")
-            else:
-                parts.append(f"policy {r['policy_ms_median']:.3f} ms")
-        return "; ".join(parts)
-    return "—"
+def scenario_cells(result: dict) -> list[tuple[str, dict | None, dict | None]]:
+    """[(label, rl cell, baseline cell)] of a scenario result, one per case × robot."""
+    cells = result.get("cells", [])
+    several = len({c["robot"] for c in cells}) > 1
+    keys = list(dict.fromkeys((c["case"], c["robot"]) for c in cells))
+    out = []
+    for case, robot in keys:
+        pick = {c["controller"]: c for c in cells if (c["case"], c["robot"]) == (case, robot)}
+        label = _cell_label(pick.get("rl") or pick.get("baseline"), several)
+        out.append((label, pick.get("rl"), pick.get("baseline")))
+    return out
 
 
-def paper_table(results_dir) -> str:
+def _mjx_text(result: dict, label: str) -> str:
+    """'RL 95 % / base 40 % (gap to CPU +5 / −10 pts)' from the scenario's MJX cells, if run."""
+    mjx = {(m["label"], m["controller"]): m for m in result.get("mjx", [])}
+    parts = []
+    for controller, name in (("rl", "RL"), ("baseline", "base")):
+        m = mjx.get((label, controller))
+        if m is not None:
+            parts.append(f"{name} {100 * m['rate']:.0f} % {_pct(m['wilson95'])}, gap "
+                         f"{100 * (m['rate'] - m['cpu_rate']):+.0f} pts")
+    return "; ".join(parts) if parts else "—"
+
+
+def paper_table(results_dir, command: str | None = None) -> str:
     results_dir = pathlib.Path(results_dir)
-    lines = ["# The paper's results (SPEC §6, hardware) beside ours (simulation, CPU deployment loop, PIQP)",
-             "",
-             "Regenerated by `python -m rlmpc_jax.experiments all out=results/paper table=results/paper_table.md`. Baseline = the MPC with "
-             "the zero action; RL-augmented = the A1 policy of the task from `policies/`.",
-             "",
-             "| experiment | paper: RL-augmented | paper: baseline | ours: RL-augmented | ours: baseline |",
-             "|---|---|---|---|---|"]
+    lines = ["# The paper's results (Sec. IV, hardware) beside ours (simulation, CPU deployment loop, PIQP)", ""]
+    results = {name: json.loads((results_dir / f"{name}.json").read_text())
+               for name in TITLES if (results_dir / f"{name}.json").is_file()}
+    commands = sorted({r.get("command") for r in results.values() if r.get("command")})
+    if commands:
+        lines.append("Regenerated by " + "; ".join(f"`{c}`" for c in commands) + ".")
+    else:
+        lines.append(f"Regenerated from the scenario JSONs in `{results_dir}`.")
+    seeds = sorted({r.get("seeds", 1) for n, r in results.items() if n != "compute"})
+    lines += ["",
+              "Baseline = the MPC with the zero action; RL-augmented = the A1 policy of the task from "
+              "`policies/`. Each cell: success k/n over the seeds with its 95 % Wilson interval; the "
+              "metric as mean ± std (5th percentile) over the runs that stayed up; falls apart, with "
+              "the time to fall. Success = no fall for the whole run (terrain: and the top reached). "
+              "Each seed draws its friction, start pose, joint noise, gait start phase, a push and the "
+              "payload position (`rlmpc_jax/conditions.py`). Seeds per cell: "
+              f"{', '.join(map(str, seeds)) or '—'}. Verdict: *supported* only where the RL and "
+              "baseline intervals do not overlap. MJX: the same draws in the batched MJX env (ADMM), "
+              "success rate and its gap to the CPU loop's.",
+              "",
+              "| experiment | paper: RL-augmented | paper: baseline | case | ours: RL-augmented | "
+              "ours: baseline | MJX | verdict |",
+              "|---|---|---|---|---|---|---|---|"]
     notes, policy_files = [], []
     for name, title in TITLES.items():
-        path = results_dir / f"{name}.json"
         paper_rl, paper_base = PAPER[name]
-        if not path.is_file():
-            lines.append(f"| {title} | {paper_rl} | {paper_base} | not run | not run |")
+        if name not in results:
+            lines.append(f"| {title} | {paper_rl} | {paper_base} | — | not run | not run | — | — |")
             continue
-        result = json.loads(path.read_text())
+        result = results[name]
         rows = result["rows"]
         if name == "compute":
-            ours_rl = describe(name, [r for r in rows if r["case"] == "policy_inference"], "rl")
-            ours_base = describe(name, [r for r in rows if r["case"] != "policy_inference"], "baseline")
-        else:
-            ours_rl, ours_base = describe(name, rows, "rl"), describe(name, rows, "baseline")
-        lines.append(f"| {title} | {paper_rl} | {paper_base} | {ours_rl} | {ours_base} |")
+            lines.append(f"| {title} | {paper_rl} | {paper_base} | — | "
+                         f"{_describe_compute(rows, 'rl')} | {_describe_compute(rows, 'baseline')} | — | — |")
+            continue
+        for i, (label, rl, base) in enumerate(scenario_cells(result)):
+            first = i == 0
+            lines.append(f"| {title if first else ''} | {paper_rl if first else ''} | "
+                         f"{paper_base if first else ''} | {label} | "
+                         f"{describe_cell(rl) if rl else 'not run'} | "
+                         f"{describe_cell(base) if base else 'not run'} | {_mjx_text(result, label)} | "
+                         f"{verdict(rl, base)} |")
         if result.get("quick"):
             notes.append(name)
         files = sorted({r["policy_file"] for r in rows if r.get("policy_file")})

@@ -1,0 +1,185 @@
+"""Capability curves: success rate against the command, both controllers, over seeds.
+
+    python -m rlmpc_jax.experiments.curves <yaw|speed|payload|offset|stairs|all> [seeds=10]
+        [jobs=1] [quick=false] [out=results/curves] [policies=policies] [estimator=truth|kalman]
+
+One point = one command value, run for `seeds` seeds by the baseline (zero action) and the
+RL-augmented MPC, each seed with its scenario's randomised conditions (`rlmpc_jax.conditions`).
+Success at a point:
+  yaw      yaw-rate command 4 … 10 rad/s (turning scenario, 2 rad/s² ramp, 10 s): no fall and a
+           mean yaw rate over the summary window within 10 % of the command
+  speed    forward command 2.0 … 4.0 m/s (running scenario, 0.67 m/s² ramp, 10 s): no fall and a
+           mean forward speed over the window within 10 % of the command
+  payload  0 … 30 kg in 2 kg steps at the trunk COM (A1, trot 0.3 m/s, 20 s): no fall. Success is
+           not assumed monotone in the mass (the bisection it replaces did)
+  offset   10 kg (A1) 0 … 10 cm ahead of the trunk origin, 5 cm up (trot 0.3 m/s, 10 s): no fall
+  stairs   riser 5 … 15 cm × command 0.2 … 0.5 m/s (trot, 8 cm swing height, 20 s): no fall and
+           the top step reached
+Writes <out>/curve_<name>.json: every run's row (with its draw) and, per point and controller,
+success k/n with a 95 % Wilson interval. `notebooks/capability.ipynb` plots them.
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import pathlib
+import sys
+import time
+
+
+from rlmpc_jax.experiments import runner, stats
+from rlmpc_jax.experiments.scenarios import (POLICY_TASK, Context, _cases, _stairs_13cm, payload_args,
+                                             running_args, stairs_args, turning_args)
+
+CURVES = ("yaw", "speed", "payload", "offset", "stairs")
+ALLOWED = ("seeds", "jobs", "quick", "out", "policies", "estimator")
+
+
+@dataclasses.dataclass(frozen=True)
+class Point:
+    """One point of a curve: its parameters, the scenario's deploy args and the success rule."""
+
+    params: dict
+    args: list
+    task: str
+    draw: str
+    robot: str = "a1"
+    extras: tuple = ()
+    extra_params: tuple = ()
+    track: tuple | None = None  # (row metric, command): success needs metric within 10 % of it
+
+
+def points(curve: str, ctx: Context) -> list[Point]:
+    """The points of `curve` (quick: the ends and the middle only)."""
+    def thin(values):
+        return [values[0], values[len(values) // 2], values[-1]] if ctx.quick else values
+
+    if curve == "yaw":
+        return [Point({"yaw_rate": r}, turning_args(ctx, +1, r), POLICY_TASK["turning"], "turning",
+                      track=("abs_mean_yaw_rate", r))
+                for r in thin([4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0])]
+    if curve == "speed":
+        return [Point({"vx": v}, running_args(ctx, v), POLICY_TASK["running"], "running",
+                      track=("mean_vx_body", v))
+                for v in thin([2.0, 2.25, 2.5, 2.75, 3.0, 3.25, 3.5, 3.75, 4.0])]
+    if curve == "payload":
+        return [Point({"payload_kg": m}, payload_args(ctx, m), POLICY_TASK["payload"], "payload")
+                for m in thin([float(m) for m in range(0, 31, 2)])]
+    if curve == "offset":
+        duration = ctx.duration(10.0, 3.0)
+        return [Point({"offset_m": x}, ["gait=trot", "vx=0.3", f"duration={duration}", "payload_kg=10",
+                                        f"payload_offset={x},0,0.05"],
+                      POLICY_TASK["offset_load"], "offset_load", extras=("attitude",))
+                for x in thin([0.0, 0.02, 0.04, 0.06, 0.08, 0.10])]
+    if curve == "stairs":
+        out = []
+        for riser in thin([0.05, 0.07, 0.09, 0.11, 0.13, 0.15]):
+            top_x = _stairs_13cm(riser)[1]
+            for vx in thin([0.2, 0.3, 0.4, 0.5]):
+                out.append(Point({"riser_m": riser, "vx": vx},
+                                 stairs_args(ctx, vx) + ["terrain=stairs", f"step_height={riser}"],
+                                 POLICY_TASK["stairs"], "stairs", extras=("terrain",),
+                                 extra_params=(("top_x", top_x),)))
+        return out
+    raise ValueError(f"unknown curve {curve!r}; allowed: {', '.join(CURVES)}, all")
+
+
+def point_success(point: Point, row: dict) -> bool:
+    if not row.get("success"):
+        return False
+    if point.track is None:
+        return True
+    metric, command = point.track
+    value = row.get(metric)
+    return value is not None and abs(value - command) <= 0.1 * abs(command)
+
+
+def run_curve(curve: str, ctx: Context, jobs: int = 1) -> dict:
+    """Run every point of `curve` for both controllers; the curve's JSON content."""
+    pts = points(curve, ctx)
+    planned = []
+    for i, p in enumerate(pts):
+        tag = f"{curve}_{i}"
+        specs, missing = _cases(ctx, p.draw, p.task, p.robot, p.args, tag, p.extras, p.extra_params,
+                                draw=p.draw)
+        planned.append((p, [dataclasses.replace(s, keep_series=False) for s in specs], missing))
+    everything = [s for _, specs, _ in planned for s in specs]
+    print(f"curve {curve}: {len(pts)} points, {len(everything)} runs "
+          f"({sum(s.sim_s for s in everything):.0f} s simulated), {jobs} job(s)", flush=True)
+    results = runner.run_specs(everything, jobs, f"curve {curve}")
+    out_points, rows, cursor = [], [], 0
+    for p, specs, missing in planned:
+        chunk = [row for row, _ in results[cursor:cursor + len(specs)]]
+        cursor += len(specs)
+        for row in chunk:
+            row["params"] = p.params
+            row["success"] = point_success(p, row)
+        rows += chunk + [{**m, "params": p.params} for m in missing]
+        for controller in ("baseline", "rl"):
+            mine = [r for r in chunk if r["controller"] == controller]
+            c = stats.cell(mine)
+            notes = sorted({m["status"] for m in missing if m["controller"] == controller})
+            out_points.append({"params": p.params, "controller": controller, "n": c["n"],
+                               "success": c["success"], "rate": c["rate"], "wilson95": c["wilson95"],
+                               "falls": c["falls"], "notes": notes})
+    return {"curve": curve, "quick": ctx.quick, "seeds": ctx.seeds, "estimator": ctx.estimator,
+            "policies_dir": str(ctx.policies_dir), "points": out_points, "rows": rows}
+
+
+def main(argv) -> int:
+    names, options = [], {}
+    for item in argv:
+        key, eq, value = item.partition("=")
+        if eq:
+            if key not in ALLOWED:
+                print(f"curves: unknown option {key!r}; allowed: {', '.join(ALLOWED)}", file=sys.stderr)
+                return 2
+            options[key] = value
+        elif item == "all":
+            names += list(CURVES)
+        elif item in CURVES:
+            names.append(item)
+        else:
+            print(f"curves: unknown curve {item!r}; allowed: {', '.join(CURVES)}, all", file=sys.stderr)
+            return 2
+    if not names:
+        print(f"curves: name a curve: {', '.join(CURVES)}, or all", file=sys.stderr)
+        return 2
+    try:
+        seeds, jobs = int(options.get("seeds", "10")), int(options.get("jobs", "1"))
+    except ValueError:
+        seeds = jobs = 0
+    if not (1 <= seeds <= 100 and 1 <= jobs <= 256):
+        print(f"curves: seeds={options.get('seeds')!r}, jobs={options.get('jobs')!r}; allowed: "
+              f"seeds 1 .. 100, jobs 1 .. 256", file=sys.stderr)
+        return 2
+    quick = options.get("quick", "false")
+    estimator = options.get("estimator", "truth")
+    if quick not in ("true", "false") or estimator not in ("truth", "kalman"):
+        print(f"curves: quick={quick!r} (true, false), estimator={estimator!r} (truth, kalman)",
+              file=sys.stderr)
+        return 2
+    if estimator == "kalman" and "stairs" in names:
+        print("curves: estimator=kalman with stairs: the filter assumes flat ground; run stairs with "
+              "estimator=truth", file=sys.stderr)
+        return 2
+    out = pathlib.Path(options.get("out", "results/curves"))
+    out.mkdir(parents=True, exist_ok=True)
+    ctx = Context(policies_dir=pathlib.Path(options.get("policies", "policies")), quick=quick == "true",
+                  seeds=seeds, estimator=estimator)
+    for name in dict.fromkeys(names):
+        t = time.perf_counter()
+        result = run_curve(name, ctx, jobs)
+        result["wall_s"] = time.perf_counter() - t
+        result["command"] = "python -m rlmpc_jax.experiments.curves " + " ".join(argv)
+        path = out / f"curve_{name}.json"
+        path.write_text(json.dumps(result, indent=1, default=float))
+        for p in result["points"]:
+            print(f"  {p['controller']:>8s} {p['params']}: {p['success']}/{p['n']} "
+                  f"[{100 * p['wilson95'][0]:.0f}–{100 * p['wilson95'][1]:.0f} %]", flush=True)
+        print(f"wrote {path} ({result['wall_s']:.0f} s)", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
