@@ -223,3 +223,36 @@ def test_sensors_from_state_match_mujoco_sensors(name):
     np.testing.assert_allclose(ours.gyro, data.sensordata[adr["trunk_gyro"]:][:3], atol=1e-5)
     np.testing.assert_allclose(ours.accel, data.sensordata[adr["trunk_acc"]:][:3], atol=1e-3)
     assert np.linalg.norm(ours.accel) > 1.0  # not a trivial state
+
+
+def test_mpc_reference_starts_one_period_ahead_of_the_measurement():
+    """The QP's first reference point is v·dt ahead of where the robot is (not 2·v·dt): the QP that
+    mpc_update solves equals build_qp with the reference started at the measured COM and yaw."""
+    robot = robots.get("a1")
+    config = ctl.ControllerConfig(gait="trot")
+    qpos = np.zeros(19, np.float32)
+    qpos[2], qpos[3], qpos[7:] = robot.nominal_height, 1.0, robot.nominal_q
+    est = estimator.truth(jnp.asarray(qpos), jnp.zeros(18, jnp.float32))
+    state = ctl.init_state(robot, config, est)
+    command = mpc.Command(jnp.array([1.0, 0.3], jnp.float32), jnp.float32(0.8),
+                          jnp.float32(robot.nominal_height))
+    seen = {}
+
+    def capture(problem, warm):
+        seen["qp"] = problem
+        return jnp.zeros_like(problem.g), warm
+
+    after = ctl.mpc_update(robot, config, state, est, command, ctl.Action.zeros(), capture)
+    com = est.pos + est.rot @ jnp.asarray(robot.com_offset, jnp.float32)
+    plan = after.contact_plan  # the plan mpc_update used
+    feet = ctl.feet_world(robot, est)
+    lever = jnp.where(plan[0][:, None] > 0.5, feet, after.footholds)
+    body = mpc.BodyState(est.rpy, com, est.omega, est.vel)
+    com_command = command._replace(height=command.height + robot.com_offset[2])
+    expected = mpc.build_qp(robot, config.mpc, body, com_command, lever, plan, jnp.zeros(3),
+                            jnp.zeros(3), ref_xy0=com[:2], ref_yaw0=est.rpy[2])
+    np.testing.assert_allclose(seen["qp"].g, expected.g, rtol=1e-5, atol=1e-4)
+    # and the reference for the next tick is one period on
+    dt = config.mpc.dt
+    np.testing.assert_allclose(after.ref_xy, com[:2] + dt * np.array([1.0, 0.3]), atol=1e-6)
+    np.testing.assert_allclose(after.ref_yaw, est.rpy[2] + 0.8 * dt, atol=1e-6)

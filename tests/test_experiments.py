@@ -42,7 +42,9 @@ def test_attitude_and_body_velocity_from_the_log():
 @pytest.mark.parametrize("argv, message", [
     ([], "name the experiment"),
     (["jumping"], "unknown experiment 'jumping'"),
-    (["running", "seeds=0"], "seeds='0'"),
+    (["running", "seeds=0"], "seeds='0'; allowed: a whole number 1 .. 100"),
+    (["running", "jobs=x"], "jobs='x'; allowed: a whole number 1 .. 256"),
+    (["running", "seed=-1"], "seed='-1'"),
     (["running", "quick=yes"], "quick='yes'"),
     (["running", "speed=2"], "unknown option 'speed'"),
     (["all", "estimator=kalman"], "estimator=kalman with stairs, transfer"),
@@ -52,18 +54,39 @@ def test_bad_arguments_give_one_line(argv, message, capsys):
     assert message in capsys.readouterr().err
 
 
-def test_seeds_option_runs_every_seed(tmp_path):
-    """seeds=2 runs each controller twice (the Kalman filter's sensor noise differs by seed), and
-    the table tells the seeds apart."""
-    out = tmp_path / "results"
-    experiments.run(["running"], out, {"policies_dir": tmp_path / "none", "quick": True, "seeds": 2,
-                                       "estimator": "kalman"})
-    rows = [r for r in json.loads((out / "running.json").read_text())["rows"] if r["controller"] == "baseline"]
-    assert [r["seed"] for r in rows] == [0, 1]
-    assert rows[0]["mean_vx_body"] != rows[1]["mean_vx_body"]
-    assert (out / "timeseries" / "running" / "vx3.5_a1_baseline_seed1.csv").is_file()
-    text = table.describe("running", rows, "baseline")
-    assert text.startswith("seed 0: peak") and "; seed 1: peak" in text
+def test_seeds_draw_their_conditions_and_jobs_do_not_change_the_rows(tmp_path):
+    """seeds=2: each seed draws its own conditions (recorded in its row); jobs=2 gives the same rows
+    as jobs=1; seed=1 replays seed 1's run exactly; the table names the command that made it."""
+    rows = {}
+    for jobs in (1, 2):
+        out = tmp_path / f"jobs{jobs}"
+        experiments.run(["running"], out, {"policies_dir": tmp_path / "none", "quick": True, "seeds": 2},
+                        jobs=jobs, command=f"python -m rlmpc_jax.experiments running quick=true seeds=2 jobs={jobs}")
+        result = json.loads((out / "running.json").read_text())
+        rows[jobs] = [r for r in result["rows"] if r["controller"] == "baseline"]
+    one, two = rows[1], rows[2]
+    assert [r["seed"] for r in one] == [0, 1]
+    assert one[0]["conditions"]["friction"] != one[1]["conditions"]["friction"]
+    assert one[0]["peak_vx_body"] != one[1]["peak_vx_body"]
+    for a, b in zip(one, two):
+        assert a["conditions"] == b["conditions"]
+        for key in ("peak_vx_body", "mean_vx_body", "survived", "time_to_fall_s", "distance_m"):
+            assert a[key] == b[key], key
+    text = (tmp_path / "jobs2" / "paper_table.md").read_text()
+    assert "`python -m rlmpc_jax.experiments running quick=true seeds=2 jobs=2`" in text
+    assert "python -m rlmpc_jax.experiments all" not in text
+    cell = [c for c in result["cells"] if c["controller"] == "baseline"][0]
+    assert cell["n"] == 2 and len(cell["wilson95"]) == 2
+    assert (tmp_path / "jobs1" / "timeseries" / "running" / "vx3.5_a1_baseline_seed0.csv").is_file()
+
+    replay = tmp_path / "replay"
+    experiments.run(["running"], replay, {"policies_dir": tmp_path / "none", "quick": True, "seeds": 2},
+                    only_seed=1)
+    again = [r for r in json.loads((replay / "running.json").read_text())["rows"]
+             if r["controller"] == "baseline"]
+    assert len(again) == 1 and again[0]["seed"] == 1
+    assert again[0]["conditions"] == one[1]["conditions"]
+    assert again[0]["peak_vx_body"] == one[1]["peak_vx_body"]
 
 
 def test_quick_running_scenario_end_to_end(tmp_path, constant_policy):
@@ -86,7 +109,8 @@ def test_quick_running_scenario_end_to_end(tmp_path, constant_policy):
     assert "Policy files of the RL-augmented rows" in (out / "paper_table.md").read_text()
     for key in ("peak_vx_body", "mean_vx_body", "height_mean"):
         assert rows["rl"][key] == pytest.approx(rows["baseline"][key], abs=1e-4), key
-    assert "peak" in table.describe("running", list(rows.values()), "rl")
+    rl_cell = [c for c in json.loads((out / "running.json").read_text())["cells"] if c["controller"] == "rl"][0]
+    assert table.describe_cell(rl_cell).startswith("1/1 [21–100 %]; peak speed")
 
 
 def test_committed_running_policy_keeps_its_speed_while_steering(tmp_path):

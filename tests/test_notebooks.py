@@ -7,7 +7,8 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("*.ipynb"))
 FIGURES = {"agility": ["fig3_turning_yaw_rate", "fig4_running_velocity", "fig5_run_steer"],
            "adaptation": ["table1_payload", "fig6_offset_load_pitch"],
-           "terrain": ["fig7_stairs_foot_heights", "fig7_stairs_distance"]}
+           "terrain": ["fig7_stairs_foot_heights", "fig7_stairs_distance"],
+           "capability": ["curves_agility_adaptation", "curves_stairs"]}
 
 
 def test_every_notebook_is_checked():

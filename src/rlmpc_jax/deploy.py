@@ -341,8 +341,11 @@ def heading_velocity(series, attitude=None):
     return vx, vy, yaw_rate
 
 
-def run(args: DeployArgs):
-    """Run one deployment. Returns (summary dict, time series dict of numpy arrays)."""
+def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
+    """Run one deployment. Returns (summary dict, time series dict of numpy arrays).
+
+    conditions: the run's conditions (rlmpc_jax.conditions); default: drawn from the scenario
+    `args.draw` for `args.seed`, or none (the nominal start, the scene's friction, no push)."""
     import mujoco
 
     robot = robots.get(args.robot)
@@ -361,8 +364,9 @@ def run(args: DeployArgs):
     config = ctl.ControllerConfig(gait=args.gait, swing_height=args.swing_height,
                                   ground_from_stance_feet=args.ground_from_stance_feet)
     # The run's conditions: a scenario's randomised draw for this seed, or the ideal ones.
-    draw = (cond_lib.draw(cond_lib.scenario_ranges(args.draw), args.seed, args.duration)
-            if args.draw != "none" else None)
+    draw = conditions
+    if draw is None and args.draw != "none":
+        draw = cond_lib.draw(cond_lib.scenario_ranges(args.draw), args.seed, args.duration)
     friction = draw.friction if draw is not None else args.friction
     offset = np.asarray(args.payload_offset) + (np.asarray(draw.payload_shift) if draw is not None else 0.0)
     terrain = scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,
@@ -516,7 +520,8 @@ def run(args: DeployArgs):
     summary = summarize(args, robot, series, fell, fall_time, fall_reason, start_pos, start_yaw,
                         wall, mpc_times, policy_times, qp_times)
     summary["friction"] = friction
-    summary["conditions"] = None if draw is None else {"scenario": args.draw, "start_phase": start_phase,
+    summary["conditions"] = None if draw is None else {"scenario": args.draw if conditions is None else "given",
+                                                       "start_phase": start_phase,
                                                        **draw.to_json()}
     _video_write(args.video, frames, summary)
     if args.out:
