@@ -46,6 +46,6 @@ def test_verdict_needs_intervals_apart():
     close = stats.cell(_rows(18, 2, 3.0), "peak_vx_body")
     assert table.verdict(rl, close) == "not supported: intervals overlap"  # 20/20 vs 18/20
     alike = stats.cell(_rows(20, 0, 2.0), "peak_vx_body")
-    assert table.verdict(rl, alike) == "supported on peak speed (success alike)"
+    assert table.verdict(rl, alike) == "supported on peak speed; success intervals overlap"
     assert table.verdict(alike, rl) == "contradicted on peak speed: baseline better"
     assert table.verdict(rl, rl) == "not supported: intervals overlap"

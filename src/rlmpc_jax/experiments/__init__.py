@@ -23,9 +23,9 @@ import pathlib
 import sys
 import time
 
-from rlmpc_jax.experiments import runner, stats
+from rlmpc_jax.experiments import runner
 from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context
-from rlmpc_jax.experiments.table import CELL_METRIC, paper_table
+from rlmpc_jax.experiments.table import cells, paper_table
 
 ALLOWED = ("out", "table", "quick", "seeds", "seed", "jobs", "policies", "estimator", "bars")
 
@@ -100,18 +100,6 @@ def _assemble(name, ctx, planned, results) -> tuple[list, dict]:
         if table is not None:
             series[spec.series_name] = table
     return rows + missing, series
-
-
-def cells(name: str, rows: list) -> list[dict]:
-    """The scenario's cells (case × robot × controller) with their statistics (`stats.cell`)."""
-    keys = list(dict.fromkeys((r["case"], r["robot"], r["controller"]) for r in rows))
-    out = []
-    for case, robot, controller in keys:
-        members = [r for r in rows if (r["case"], r["robot"], r["controller"]) == (case, robot, controller)]
-        notes = sorted({r["status"] for r in members if r.get("status") != "ok"})
-        out.append({"case": case, "robot": robot, "controller": controller, "notes": notes,
-                    **stats.cell(members, CELL_METRIC.get(name))})
-    return out
 
 
 def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | None = None,

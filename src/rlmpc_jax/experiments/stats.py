@@ -26,17 +26,22 @@ def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
 
 
 def describe_values(values) -> dict | None:
-    """{"n", "mean", "std", "p5", "ci95"} of finite values (std with n − 1; ci95: the mean's
-    normal-approximation interval, mean ± 1.96·std/√n); None when there are none."""
+    """{"n", "mean", "std", "p5", "ci95"} of finite values (std with n − 1; ci95: the mean's 95 %
+    Student-t interval, mean ± t(0.975, n − 1)·std/√n, None below two values); None when there
+    are no values."""
+    from scipy import stats as scipy_stats
+
     v = np.asarray([x for x in values if x is not None], np.float64)
     v = v[np.isfinite(v)]
     if v.size == 0:
         return None
-    std = float(v.std(ddof=1)) if v.size > 1 else 0.0
-    half = Z95 * std / math.sqrt(v.size)
     mean = float(v.mean())
-    return {"n": int(v.size), "mean": mean, "std": std, "p5": float(np.percentile(v, 5)),
-            "ci95": (mean - half, mean + half)}
+    std = float(v.std(ddof=1)) if v.size > 1 else 0.0
+    ci = None
+    if v.size > 1:
+        half = float(scipy_stats.t.ppf(0.975, v.size - 1)) * std / math.sqrt(v.size)
+        ci = (mean - half, mean + half)
+    return {"n": int(v.size), "mean": mean, "std": std, "p5": float(np.percentile(v, 5)), "ci95": ci}
 
 
 def cell(rows: list[dict], metric: str | None = None) -> dict:

@@ -5,7 +5,8 @@ interval, the scenario's metric (mean ± std, 5th percentile) over the runs that
 falls apart with their time to fall. The verdict compares the RL-augmented and the baseline cells:
 "supported" only where the two success intervals do not overlap (RL higher), or, where both
 succeed alike, where the 95 % intervals of the metric's mean do not overlap in the paper's
-direction; otherwise it says the intervals overlap.
+direction (Student-t intervals, two runs up at least on each side); otherwise it says the
+intervals overlap. Turning's metric is the magnitude of the mean yaw rate (both signs).
 """
 from __future__ import annotations
 
@@ -38,13 +39,25 @@ TITLES = {
 # the direction the paper's claim goes (+1: RL higher is better, -1: lower is better).
 CELL_METRIC = {"turning": "abs_mean_yaw_rate", "running": "peak_vx_body",
                "run_steer": "steer_vx_mean", "offset_load": "abs_pitch_deg", "stairs": "distance_m"}
-METRIC_TEXT = {"abs_mean_yaw_rate": ("mean yaw rate (magnitude)", "rad/s", +1),
+METRIC_TEXT = {"abs_mean_yaw_rate": ("mean yaw rate", "rad/s", +1),
                "peak_vx_body": ("peak speed", "m/s", +1),
                "steer_vx_mean": ("speed while steering", "m/s", +1),
-               "abs_pitch_deg": ("mean pitch (magnitude)", "°", -1),
+               "abs_pitch_deg": ("mean pitch (magnitude)", "°", -1),  # nose up or down
                "distance_m": ("distance", "m", +1)}
 SUCCESS_TEXT = {"stairs": "no fall and the top reached (blocks: 3 m)",
                 "transfer": "no fall (stairs: and the top reached)"}
+
+
+def cells(name: str, rows: list) -> list[dict]:
+    """The scenario's cells (case × robot × controller) with their statistics (`stats.cell`)."""
+    keys = list(dict.fromkeys((r["case"], r["robot"], r["controller"]) for r in rows))
+    out = []
+    for case, robot, controller in keys:
+        members = [r for r in rows if (r["case"], r["robot"], r["controller"]) == (case, robot, controller)]
+        notes = sorted({r["status"] for r in members if r.get("status") != "ok"})
+        out.append({"case": case, "robot": robot, "controller": controller, "notes": notes,
+                    **stats.cell(members, CELL_METRIC.get(name))})
+    return out
 
 
 def _pct(interval) -> str:
@@ -60,7 +73,8 @@ def describe_cell(c: dict) -> str:
     values = c.get("values")
     if values is not None:
         label, unit, _ = METRIC_TEXT[c["metric"]]
-        text += f"; {label} {values['mean']:.2f} ± {values['std']:.2f} {unit} (p5 {values['p5']:.2f})"
+        text += (f"; {label} {values['mean']:.2f} ± {values['std']:.2f} {unit} (p5 {values['p5']:.2f})"
+                 if values["n"] > 1 else f"; {label} {values['mean']:.2f} {unit} (one run up)")
     if c["falls"]:
         t = c["time_to_fall"]
         text += (f"; {c['falls']} fell at {t['mean']:.1f} s" if c["falls"] == 1 else
@@ -79,10 +93,11 @@ def verdict(rl: dict | None, base: dict | None) -> str:
     if base["wilson95"][0] > rl["wilson95"][1]:
         return "contradicted: baseline succeeds more"
     a, b = rl.get("values"), base.get("values")
-    if a is not None and b is not None and stats.intervals_apart(a["ci95"], b["ci95"]):
+    if (a is not None and b is not None and a["ci95"] is not None and b["ci95"] is not None
+            and stats.intervals_apart(a["ci95"], b["ci95"])):
         label, _, direction = METRIC_TEXT[rl["metric"]]
         better = (a["mean"] - b["mean"]) * direction > 0
-        return (f"supported on {label} (success alike)" if better else
+        return (f"supported on {label}; success intervals overlap" if better else
                 f"contradicted on {label}: baseline better")
     return "not supported: intervals overlap"
 
@@ -105,12 +120,12 @@ def _describe_compute(rows, controller) -> str:
 
 def scenario_cells(result: dict) -> list[tuple[str, dict | None, dict | None]]:
     """[(label, rl cell, baseline cell)] of a scenario result, one per case × robot."""
-    cells = result.get("cells", [])
-    several = len({c["robot"] for c in cells}) > 1
-    keys = list(dict.fromkeys((c["case"], c["robot"]) for c in cells))
+    found = cells(result["scenario"], result["rows"])  # recomputed: the rows are the record
+    several = len({c["robot"] for c in found}) > 1
+    keys = list(dict.fromkeys((c["case"], c["robot"]) for c in found))
     out = []
     for case, robot in keys:
-        pick = {c["controller"]: c for c in cells if (c["case"], c["robot"]) == (case, robot)}
+        pick = {c["controller"]: c for c in found if (c["case"], c["robot"]) == (case, robot)}
         label = _cell_label(pick.get("rl") or pick.get("baseline"), several)
         out.append((label, pick.get("rl"), pick.get("baseline")))
     return out
