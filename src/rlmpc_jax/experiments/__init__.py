@@ -13,6 +13,11 @@ success k/n with a 95 % Wilson interval, the metric over the runs that stayed up
 <out>/timeseries/<name>/<case>_<robot>_<controller>_seed0.csv (50 Hz, seed 0 of each cell), and
 regenerates the paper table (`table=`, default <out>/paper_table.md) from every scenario JSON in
 <out>. `quick=true` shortens every run (the small results set the notebooks are tested on).
+
+`mjx=N` also runs every cell's case in the batched MJX env (ADMM), N envs at once, env i with
+seed i's draw (`evaluate.evaluate_case`), and records the MJX success rate beside the CPU
+loop's: the sim-to-sim fidelity figure (on a GPU: N >= 1024). `cpu=false` skips the CPU-loop runs
+and adds the MJX cells to the scenario JSONs already in <out>.
 """
 from __future__ import annotations
 
@@ -27,7 +32,8 @@ from rlmpc_jax.experiments import runner
 from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context
 from rlmpc_jax.experiments.table import cells, paper_table
 
-ALLOWED = ("out", "table", "quick", "seeds", "seed", "jobs", "policies", "estimator", "bars")
+ALLOWED = ("out", "table", "quick", "seeds", "seed", "jobs", "policies", "estimator", "bars", "mjx",
+           "cpu")
 
 
 class ExperimentError(ValueError):
@@ -70,6 +76,9 @@ def parse(argv):
     if "seed" in options:
         _whole(options, "seed", "0", 0, 2**31 - 1)
     _whole(options, "jobs", "1", 1, 256)
+    _whole(options, "mjx", "0", 0, 65536)
+    if options.get("cpu", "true") not in ("true", "false"):
+        raise ExperimentError(f"cpu={options['cpu']!r}; allowed: true, false")
     estimator = options.get("estimator", "truth")
     if estimator not in ("truth", "kalman"):
         raise ExperimentError(f"estimator={estimator!r}; allowed: truth, kalman")
@@ -102,12 +111,46 @@ def _assemble(name, ctx, planned, results) -> tuple[list, dict]:
     return rows + missing, series
 
 
+def _success_per_env(spec, per_env) -> "list[bool]":
+    """The scenario's success rule (`scenarios.success`) on MJX's per-env results."""
+    import numpy as np
+
+    up = np.asarray(per_env["survived"], bool)
+    if "terrain" in spec.extras:
+        up = up & (np.asarray(per_env["max_x"]) >= dict(spec.params)["top_x"])
+    return up.tolist()
+
+
+def mjx_cells(name: str, specs: list, envs: int, cpu_rows: list) -> list[dict]:
+    """Each cell's case (its seed-0 spec) in MJX with `envs` envs: success k/n, Wilson interval,
+    and the CPU loop's rate over the same cell for the gap."""
+    from rlmpc_jax import evaluate
+    from rlmpc_jax.experiments import stats
+
+    out = []
+    for spec in [s for s in specs if s.seed == 0]:
+        argv = [a for a in spec.argv if not a.startswith("seed=")]
+        print(f"  MJX {name} {spec.case} {spec.robot} {spec.controller}: {envs} envs", flush=True)
+        per_env = evaluate.evaluate_case(argv, envs)
+        ok = _success_per_env(spec, per_env)
+        k, n = sum(ok), len(ok)
+        cpu = [r for r in cpu_rows if (r["case"], r["robot"], r["controller"]) ==
+               (spec.case, spec.robot, spec.controller) and r.get("status") == "ok"]
+        cpu_rate = sum(bool(r["success"]) for r in cpu) / len(cpu) if cpu else None
+        out.append({"case": spec.case, "robot": spec.robot, "controller": spec.controller, "n": n,
+                    "success": k, "rate": k / n, "wilson95": stats.wilson(k, n), "cpu_rate": cpu_rate,
+                    "cpu_n": len(cpu), "device": per_env.get("device"), "wall_s": per_env.get("wall_s")})
+    return out
+
+
 def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | None = None,
-        jobs: int = 1, only_seed: int | None = None, command: str | None = None) -> dict:
+        jobs: int = 1, only_seed: int | None = None, command: str | None = None,
+        mjx_envs: int = 0, cpu: bool = True) -> dict:
     """Run the scenarios `names`; writes <out>/<name>.json and the paper table; returns the results.
 
     only_seed: run that seed alone (`seed=k`: a replay of one draw). command: the command line
-    the table names as its source (default: none named)."""
+    the table names as its source (default: none named). mjx_envs: also run each cell in MJX
+    with that many envs (`mjx_cells`); cpu=False: only that, into the JSONs already in `out`."""
     out.mkdir(parents=True, exist_ok=True)
     ctx = Context(**ctx_kwargs)
     planned, start = {}, time.perf_counter()
@@ -121,6 +164,8 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
                                                     for a in s.argv))
                      for s in specs if s.seed == 0]
         planned[name] = (specs, missing)
+    if not cpu:
+        return _add_mjx(names, out, planned, mjx_envs, table_path, command)
     everything = [s for specs, _ in planned.values() for s in specs]
     print(f"{len(everything)} CPU-loop runs ({sum(s.sim_s for s in everything):.0f} s simulated) in "
           f"{len(planned)} scenarios, {ctx.seeds if only_seed is None else 1} seed(s) a cell, "
@@ -138,11 +183,12 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
             cursor += len(specs)
             wall = None
         errors = [r for r in rows if str(r.get("status", "")).startswith("error")]
+        mjx = mjx_cells(name, planned[name][0], mjx_envs, rows) if mjx_envs and name != "compute" else []
         result = {"scenario": name, "quick": ctx.quick, "seeds": ctx.seeds if only_seed is None else 1,
                   "replayed_seed": only_seed, "estimator": ctx.estimator, "command": command,
                   "policies_dir": str(ctx.policies_dir), "jobs": jobs,
                   "wall_s": wall if wall is not None else time.perf_counter() - start,
-                  "cells": cells(name, rows) if name != "compute" else [], "rows": rows}
+                  "cells": cells(name, rows) if name != "compute" else [], "mjx": mjx, "rows": rows}
         (out / f"{name}.json").write_text(json.dumps(result, indent=1, default=float))
         write_series(out / "timeseries" / name, series)
         results[name] = result
@@ -154,6 +200,25 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
     table_path.write_text(table)
     print(table)
     print(f"wrote {out}/<scenario>.json and {table_path} ({time.perf_counter() - start:.0f} s)")
+    return results
+
+
+def _add_mjx(names, out, planned, envs, table_path, command) -> dict:
+    """cpu=false: the MJX cells of each scenario, added to its JSON in `out` (the CPU rows kept)."""
+    results = {}
+    for name in names:
+        path = out / f"{name}.json"
+        if name == "compute" or not path.is_file():
+            print(f"{name}: no {path} to add MJX cells to; run the CPU loop first (cpu=true)", flush=True)
+            continue
+        result = json.loads(path.read_text())
+        result["mjx"] = mjx_cells(name, planned[name][0], envs, result["rows"])
+        result["mjx_command"] = command
+        path.write_text(json.dumps(result, indent=1, default=float))
+        results[name] = result
+    table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
+    table_path.write_text(paper_table(out))
+    print(table_path.read_text())
     return results
 
 
@@ -169,5 +234,6 @@ def main(argv) -> int:
                   "estimator": estimator, "bars": options.get("bars", "false") == "true"}
     only = int(options["seed"]) if "seed" in options else None
     run(names, out, ctx_kwargs, options.get("table"), int(options.get("jobs", "1")), only,
-        command="python -m rlmpc_jax.experiments " + " ".join(argv))
+        command="python -m rlmpc_jax.experiments " + " ".join(argv),
+        mjx_envs=int(options.get("mjx", "0")), cpu=options.get("cpu", "true") == "true")
     return 0

@@ -131,15 +131,15 @@ def scenario_cells(result: dict) -> list[tuple[str, dict | None, dict | None]]:
     return out
 
 
-def _mjx_text(result: dict, label: str) -> str:
-    """'RL 95 % / base 40 % (gap to CPU +5 / −10 pts)' from the scenario's MJX cells, if run."""
-    mjx = {(m["label"], m["controller"]): m for m in result.get("mjx", [])}
+def _mjx_text(result: dict, rl: dict | None, base: dict | None) -> str:
+    """'RL 95 % [..], gap +5 pts; base 40 % [..], gap −10 pts' from the scenario's MJX cells."""
+    mjx = {(m["case"], m["robot"], m["controller"]): m for m in result.get("mjx", [])}
     parts = []
-    for controller, name in (("rl", "RL"), ("baseline", "base")):
-        m = mjx.get((label, controller))
+    for c, name in ((rl, "RL"), (base, "base")):
+        m = mjx.get((c["case"], c["robot"], c["controller"])) if c else None
         if m is not None:
-            parts.append(f"{name} {100 * m['rate']:.0f} % {_pct(m['wilson95'])}, gap "
-                         f"{100 * (m['rate'] - m['cpu_rate']):+.0f} pts")
+            gap = "" if m["cpu_rate"] is None else f", gap {100 * (m['rate'] - m['cpu_rate']):+.0f} pts"
+            parts.append(f"{name} {m['success']}/{m['n']} {_pct(m['wilson95'])}{gap}")
     return "; ".join(parts) if parts else "—"
 
 
@@ -185,7 +185,7 @@ def paper_table(results_dir, command: str | None = None) -> str:
             lines.append(f"| {title if first else ''} | {paper_rl if first else ''} | "
                          f"{paper_base if first else ''} | {label} | "
                          f"{describe_cell(rl) if rl else 'not run'} | "
-                         f"{describe_cell(base) if base else 'not run'} | {_mjx_text(result, label)} | "
+                         f"{describe_cell(base) if base else 'not run'} | {_mjx_text(result, rl, base)} | "
                          f"{verdict(rl, base)} |")
         if result.get("quick"):
             notes.append(name)
