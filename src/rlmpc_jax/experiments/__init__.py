@@ -15,9 +15,9 @@ regenerates the paper table (`table=`, default <out>/paper_table.md) from every 
 <out>. `quick=true` shortens every run (the small results set the notebooks are tested on).
 
 `mjx=N` also runs every cell's case in the batched MJX env (ADMM), N envs at once, env i with
-seed i's draw (`evaluate.evaluate_case`), and records the MJX success rate beside the CPU
-loop's: the sim-to-sim fidelity figure (on a GPU: N >= 1024). `cpu=false` skips the CPU-loop runs
-and adds the MJX cells to the scenario JSONs already in <out>.
+seed i's draw (`evaluate.evaluate_case`), into <out>/<name>_mjx.json; the table sets the MJX
+success rate beside the CPU loop's and their gap: the sim-to-sim fidelity figure (on a GPU:
+N >= 1024). `cpu=false` runs only the MJX part.
 """
 from __future__ import annotations
 
@@ -27,6 +27,8 @@ import json
 import pathlib
 import sys
 import time
+
+import numpy as np
 
 from rlmpc_jax.experiments import runner
 from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context
@@ -111,19 +113,17 @@ def _assemble(name, ctx, planned, results) -> tuple[list, dict]:
     return rows + missing, series
 
 
-def _success_per_env(spec, per_env) -> "list[bool]":
+def _success_per_env(spec, per_env) -> list:
     """The scenario's success rule (`scenarios.success`) on MJX's per-env results."""
-    import numpy as np
-
     up = np.asarray(per_env["survived"], bool)
     if "terrain" in spec.extras:
         up = up & (np.asarray(per_env["max_x"]) >= dict(spec.params)["top_x"])
     return up.tolist()
 
 
-def mjx_cells(name: str, specs: list, envs: int, cpu_rows: list) -> list[dict]:
-    """Each cell's case (its seed-0 spec) in MJX with `envs` envs: success k/n, Wilson interval,
-    and the CPU loop's rate over the same cell for the gap."""
+def mjx_cells(name: str, specs: list, envs: int) -> list[dict]:
+    """Each cell's case (its seed-0 spec) in MJX with `envs` envs: success k/n and its Wilson
+    interval (the table sets them beside the CPU loop's cells)."""
     from rlmpc_jax import evaluate
     from rlmpc_jax.experiments import stats
 
@@ -134,12 +134,12 @@ def mjx_cells(name: str, specs: list, envs: int, cpu_rows: list) -> list[dict]:
         per_env = evaluate.evaluate_case(argv, envs)
         ok = _success_per_env(spec, per_env)
         k, n = sum(ok), len(ok)
-        cpu = [r for r in cpu_rows if (r["case"], r["robot"], r["controller"]) ==
-               (spec.case, spec.robot, spec.controller) and r.get("status") == "ok"]
-        cpu_rate = sum(bool(r["success"]) for r in cpu) / len(cpu) if cpu else None
         out.append({"case": spec.case, "robot": spec.robot, "controller": spec.controller, "n": n,
-                    "success": k, "rate": k / n, "wilson95": stats.wilson(k, n), "cpu_rate": cpu_rate,
-                    "cpu_n": len(cpu), "device": per_env.get("device"), "wall_s": per_env.get("wall_s")})
+                    "success": k, "rate": k / n, "wilson95": stats.wilson(k, n),
+                    "falls": int(n - np.asarray(per_env["survived"], bool).sum()),
+                    "device": per_env.get("device"), "wall_s": per_env.get("wall_s"),
+                    "argv": argv})
+        print(f"    {k}/{n} succeeded ({per_env.get('wall_s', 0):.0f} s)", flush=True)
     return out
 
 
@@ -165,7 +165,10 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
                      for s in specs if s.seed == 0]
         planned[name] = (specs, missing)
     if not cpu:
-        return _add_mjx(names, out, planned, mjx_envs, table_path, command)
+        _write_mjx(names, out, planned, mjx_envs, command)
+        table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
+        table_path.write_text(paper_table(out))
+        return {}
     everything = [s for specs, _ in planned.values() for s in specs]
     print(f"{len(everything)} CPU-loop runs ({sum(s.sim_s for s in everything):.0f} s simulated) in "
           f"{len(planned)} scenarios, {ctx.seeds if only_seed is None else 1} seed(s) a cell, "
@@ -183,17 +186,18 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
             cursor += len(specs)
             wall = None
         errors = [r for r in rows if str(r.get("status", "")).startswith("error")]
-        mjx = mjx_cells(name, planned[name][0], mjx_envs, rows) if mjx_envs and name != "compute" else []
         result = {"scenario": name, "quick": ctx.quick, "seeds": ctx.seeds if only_seed is None else 1,
                   "replayed_seed": only_seed, "estimator": ctx.estimator, "command": command,
                   "policies_dir": str(ctx.policies_dir), "jobs": jobs,
                   "wall_s": wall if wall is not None else time.perf_counter() - start,
-                  "cells": cells(name, rows) if name != "compute" else [], "mjx": mjx, "rows": rows}
+                  "cells": cells(name, rows) if name != "compute" else [], "rows": rows}
         (out / f"{name}.json").write_text(json.dumps(result, indent=1, default=float))
         write_series(out / "timeseries" / name, series)
         results[name] = result
         print(f"{name}: {len(rows)} rows, {len(series)} time series"
               + (f"; {len(errors)} runs failed: {errors[0]['status']}" if errors else ""), flush=True)
+    if mjx_envs:
+        _write_mjx(names, out, planned, mjx_envs, command)
     table = paper_table(out, command=command)
     table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
     table_path.parent.mkdir(parents=True, exist_ok=True)
@@ -203,23 +207,20 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
     return results
 
 
-def _add_mjx(names, out, planned, envs, table_path, command) -> dict:
-    """cpu=false: the MJX cells of each scenario, added to its JSON in `out` (the CPU rows kept)."""
-    results = {}
+def _write_mjx(names, out, planned, envs, command) -> None:
+    """<out>/<name>_mjx.json: the MJX cells of each scenario (the table reads them beside the CPU
+    loop's <name>.json)."""
+    import jax
+
     for name in names:
-        path = out / f"{name}.json"
-        if name == "compute" or not path.is_file():
-            print(f"{name}: no {path} to add MJX cells to; run the CPU loop first (cpu=true)", flush=True)
+        if name == "compute":
             continue
-        result = json.loads(path.read_text())
-        result["mjx"] = mjx_cells(name, planned[name][0], envs, result["rows"])
-        result["mjx_command"] = command
-        path.write_text(json.dumps(result, indent=1, default=float))
-        results[name] = result
-    table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
-    table_path.write_text(paper_table(out))
-    print(table_path.read_text())
-    return results
+        t = time.perf_counter()
+        mjx = mjx_cells(name, planned[name][0], envs)
+        (out / f"{name}_mjx.json").write_text(json.dumps(
+            {"scenario": name, "envs": envs, "device": jax.devices()[0].device_kind,
+             "command": command, "wall_s": time.perf_counter() - t, "cells": mjx}, indent=1,
+            default=float))
 
 
 def main(argv) -> int:

@@ -131,14 +131,14 @@ def scenario_cells(result: dict) -> list[tuple[str, dict | None, dict | None]]:
     return out
 
 
-def _mjx_text(result: dict, rl: dict | None, base: dict | None) -> str:
-    """'RL 95 % [..], gap +5 pts; base 40 % [..], gap −10 pts' from the scenario's MJX cells."""
-    mjx = {(m["case"], m["robot"], m["controller"]): m for m in result.get("mjx", [])}
+def _mjx_text(mjx: dict, rl: dict | None, base: dict | None) -> str:
+    """'RL 19/1024 [..], gap +5 pts; base …' from the scenario's MJX cells (<name>_mjx.json)."""
+    found = {(m["case"], m["robot"], m["controller"]): m for m in mjx.get("cells", [])}
     parts = []
     for c, name in ((rl, "RL"), (base, "base")):
-        m = mjx.get((c["case"], c["robot"], c["controller"])) if c else None
+        m = found.get((c["case"], c["robot"], c["controller"])) if c else None
         if m is not None:
-            gap = "" if m["cpu_rate"] is None else f", gap {100 * (m['rate'] - m['cpu_rate']):+.0f} pts"
+            gap = f", gap {100 * (m['rate'] - c['rate']):+.0f} pts" if c["n"] else ""
             parts.append(f"{name} {m['success']}/{m['n']} {_pct(m['wilson95'])}{gap}")
     return "; ".join(parts) if parts else "—"
 
@@ -162,8 +162,9 @@ def paper_table(results_dir, command: str | None = None) -> str:
               "Each seed draws its friction, start pose, joint noise, gait start phase, a push and the "
               "payload position (`rlmpc_jax/conditions.py`). Seeds per cell: "
               f"{', '.join(map(str, seeds)) or '—'}. Verdict: *supported* only where the RL and "
-              "baseline intervals do not overlap. MJX: the same draws in the batched MJX env (ADMM), "
-              "success rate and its gap to the CPU loop's.",
+              "baseline intervals do not overlap. MJX: the same case in the batched MJX env (ADMM), "
+              "env i with seed i's draw: successes, 95 % interval, and the gap of its success rate "
+              "to the CPU loop's (points).",
               "",
               "| experiment | paper: RL-augmented | paper: baseline | case | ours: RL-augmented | "
               "ours: baseline | MJX | verdict |",
@@ -176,6 +177,8 @@ def paper_table(results_dir, command: str | None = None) -> str:
             continue
         result = results[name]
         rows = result["rows"]
+        mjx_path = results_dir / f"{name}_mjx.json"
+        mjx = json.loads(mjx_path.read_text()) if mjx_path.is_file() else {}
         if name == "compute":
             lines.append(f"| {title} | {paper_rl} | {paper_base} | — | "
                          f"{_describe_compute(rows, 'rl')} | {_describe_compute(rows, 'baseline')} | — | — |")
@@ -185,7 +188,7 @@ def paper_table(results_dir, command: str | None = None) -> str:
             lines.append(f"| {title if first else ''} | {paper_rl if first else ''} | "
                          f"{paper_base if first else ''} | {label} | "
                          f"{describe_cell(rl) if rl else 'not run'} | "
-                         f"{describe_cell(base) if base else 'not run'} | {_mjx_text(result, rl, base)} | "
+                         f"{describe_cell(base) if base else 'not run'} | {_mjx_text(mjx, rl, base)} | "
                          f"{verdict(rl, base)} |")
         if result.get("quick"):
             notes.append(name)
