@@ -520,8 +520,7 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     summary = summarize(args, robot, series, fell, fall_time, fall_reason, start_pos, start_yaw,
                         wall, mpc_times, policy_times, qp_times)
     summary["friction"] = friction
-    summary["conditions"] = None if draw is None else {"scenario": args.draw if conditions is None else "given",
-                                                       "start_phase": start_phase,
+    summary["conditions"] = None if draw is None else {"scenario": args.draw, "start_phase": start_phase,
                                                        **draw.to_json()}
     _video_write(args.video, frames, summary)
     if args.out:

@@ -2,12 +2,13 @@
 
     python -m rlmpc_jax.experiments <name|all> [out=results/paper] [table=<out>/paper_table.md]
         [quick=false] [seeds=20] [seed=<k>] [jobs=1] [policies=policies]
-        [estimator=truth|kalman] [bars=false]
+        [estimator=truth|kalman] [bars=false] [draw.<field>=<value> ...]
 
 names: turning, running, run_steer, payload, offset_load, stairs, transfer, compute.
 Every scenario runs the baseline (zero action) and the RL-augmented MPC for `seeds` seeds; each
 seed draws the conditions the robot meets (`rlmpc_jax.conditions`, recorded in every row), and
-`seed=k` replays that one draw alone. `jobs=N` runs the deployments in N processes (progress
+`seed=k` replays that one draw alone; `draw.<field>=<value>` changes a field of every
+scenario's ranges (`conditions.ConditionRanges`, e.g. `draw.friction=0.3,0.5 draw.pushes=0`). `jobs=N` runs the deployments in N processes (progress
 with an ETA on stderr). Writes <out>/<name>.json (one row per run and a summary per cell:
 success k/n with a 95 % Wilson interval, the metric over the runs that stayed up, the falls),
 <out>/timeseries/<name>/<case>_<robot>_<controller>_seed0.csv (50 Hz, seed 0 of each cell), and
@@ -30,6 +31,7 @@ import time
 
 import numpy as np
 
+from rlmpc_jax import conditions
 from rlmpc_jax.experiments import runner
 from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context
 from rlmpc_jax.experiments.table import cells, paper_table
@@ -40,6 +42,31 @@ ALLOWED = ("out", "table", "quick", "seeds", "seed", "jobs", "policies", "estima
 
 class ExperimentError(ValueError):
     """A bad experiment argument."""
+
+
+RANGE_FIELDS = tuple(f.name for f in dataclasses.fields(conditions.ConditionRanges))
+
+
+def ranges_override(options) -> tuple:
+    """`draw.<field>=<value>` options as ConditionRanges fields, checked on every scenario's
+    ranges (ExperimentError with ConditionRanges' one-line message)."""
+    import ast
+
+    out = {}
+    for key, text in options.items():
+        if not key.startswith("draw."):
+            continue
+        try:
+            value = ast.literal_eval(text)
+        except (ValueError, SyntaxError):
+            raise ExperimentError(f"{key}={text!r} is not a number or a tuple of numbers") from None
+        out[key[5:]] = tuple(value) if isinstance(value, (list, tuple)) else value
+    try:
+        for name in conditions.SCENARIO_NAMES:
+            dataclasses.replace(conditions.scenario_ranges(name), **out)
+    except (conditions.ConditionError, TypeError) as err:
+        raise ExperimentError(f"draw.{err}") from None
+    return tuple(sorted(out.items()))
 
 
 def _whole(options, key, default, lo, hi) -> int:
@@ -60,6 +87,9 @@ def parse(argv):
     for item in argv:
         if "=" in item:
             key, value = item.split("=", 1)
+            if key.startswith("draw.") and key[5:] in RANGE_FIELDS:
+                options[key] = value
+                continue
             if key not in ALLOWED:
                 raise ExperimentError(f"unknown option {key!r}; allowed: {', '.join(ALLOWED)}")
             options[key] = value
@@ -81,6 +111,7 @@ def parse(argv):
     _whole(options, "mjx", "0", 0, 65536)
     if options.get("cpu", "true") not in ("true", "false"):
         raise ExperimentError(f"cpu={options['cpu']!r}; allowed: true, false")
+    ranges_override(options)
     estimator = options.get("estimator", "truth")
     if estimator not in ("truth", "kalman"):
         raise ExperimentError(f"estimator={estimator!r}; allowed: truth, kalman")
@@ -152,17 +183,12 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
     the table names as its source (default: none named). mjx_envs: also run each cell in MJX
     with that many envs (`mjx_cells`); cpu=False: only that, into the JSONs already in `out`."""
     out.mkdir(parents=True, exist_ok=True)
-    ctx = Context(**ctx_kwargs)
+    ctx = Context(**ctx_kwargs, only_seed=only_seed)
     planned, start = {}, time.perf_counter()
     for name in names:
         if name == "compute":
             continue
         specs, missing = SCENARIOS[name](ctx)
-        if only_seed is not None:
-            specs = [dataclasses.replace(s, seed=only_seed, keep_series=True,
-                                         argv=tuple(a if not a.startswith("seed=") else f"seed={only_seed}"
-                                                    for a in s.argv))
-                     for s in specs if s.seed == 0]
         planned[name] = (specs, missing)
     if not cpu:
         _write_mjx(names, out, planned, mjx_envs, command)
@@ -232,7 +258,8 @@ def main(argv) -> int:
     out = pathlib.Path(options.get("out", "results/paper"))
     ctx_kwargs = {"policies_dir": pathlib.Path(options.get("policies", "policies")),
                   "quick": options.get("quick", "false") == "true", "seeds": seeds,
-                  "estimator": estimator, "bars": options.get("bars", "false") == "true"}
+                  "estimator": estimator, "bars": options.get("bars", "false") == "true",
+                  "ranges_override": ranges_override(options)}
     only = int(options["seed"]) if "seed" in options else None
     run(names, out, ctx_kwargs, options.get("table"), int(options.get("jobs", "1")), only,
         command="python -m rlmpc_jax.experiments " + " ".join(argv),

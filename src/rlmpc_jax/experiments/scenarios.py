@@ -26,7 +26,7 @@ from typing import Callable
 
 import numpy as np
 
-from rlmpc_jax import deploy
+from rlmpc_jax import conditions, deploy
 from rlmpc_jax.deploy import heading_velocity, moving_average, trunk_attitude
 
 # Which A1 policy each scenario's RL-augmented controller uses (policies/a1_<task>.npz).
@@ -48,6 +48,9 @@ class Context:
     seeds: int = 1
     estimator: str = "truth"
     bars: bool = False  # the deployment loop's own progress bar (stderr) for every run
+    # ConditionRanges fields to change in every scenario's ranges (`draw.<field>=` on the CLI).
+    ranges_override: tuple = ()
+    only_seed: int | None = None  # run this seed alone (a replay of its draw), not 0 .. seeds-1
     progress: Callable[[str], None] = lambda message: None
 
     def policy_path(self, task: str | None, robot_trained: str = "a1") -> pathlib.Path | None:
@@ -65,6 +68,10 @@ class Context:
 
     def duration(self, full: float, quick: float) -> float:
         return quick if self.quick else full
+
+    def ranges(self, scenario: str) -> conditions.ConditionRanges:
+        """The scenario's condition ranges with this context's overrides (ConditionError if bad)."""
+        return dataclasses.replace(conditions.scenario_ranges(scenario), **dict(self.ranges_override))
 
 
 def controllers(ctx: Context, task: str | None):
@@ -164,6 +171,7 @@ class RunSpec:
     params: tuple[tuple[str, float], ...] = ()
     keep_series: bool = False
     policy_file: str | None = None
+    conditions: dict | None = None  # the run's draw (Conditions.to_json()), applied by `execute`
 
     @property
     def sim_s(self) -> float:
@@ -219,7 +227,8 @@ def success(scenario: str, row: dict) -> bool:
 def execute(spec: RunSpec):
     """Run one spec in this process: (row, 50 Hz series or None). Top-level, so a process pool
     can pickle it."""
-    summary, series = run_deploy(_QUIET, list(spec.argv))
+    drawn = conditions.Conditions.from_json(spec.conditions) if spec.conditions else None
+    summary, series = deploy.run(deploy.parse_args(list(spec.argv) + ["progress=false"]), drawn)
     row = {"robot": spec.robot, "controller": spec.controller, "seed": spec.seed, "case": spec.case,
            **({"policy_file": spec.policy_file} if spec.policy_file else {})}
     row.update(base_metrics(summary, series))
@@ -246,12 +255,16 @@ def _cases(ctx, scenario, task, robot, common, tag, extras=(), params=(), draw=N
             missing.append({"robot": robot, "controller": label, "seed": 0, "case": tag,
                             "status": note, "success": False})
             continue
-        for seed in range(seeds if seeds is not None else ctx.seeds):
+        seed_list = ([ctx.only_seed] if ctx.only_seed is not None else
+                     range(seeds if seeds is not None else ctx.seeds))
+        for seed in seed_list:
             argv = tuple(common + [f"robot={robot}", f"policy={pol}", f"seed={seed}",
                                    f"estimator={ctx.estimator}", f"draw={draw}"])
-            specs.append(RunSpec(scenario, tag, robot, label, seed, argv, tuple(extras), tuple(params),
-                                 keep_series=seed == 0,
-                                 policy_file=_policy_file(pol).get("policy_file")))
+            spec = RunSpec(scenario, tag, robot, label, seed, argv, tuple(extras), tuple(params),
+                           keep_series=seed == seed_list[0],
+                           policy_file=_policy_file(pol).get("policy_file"))
+            drawn = conditions.draw(ctx.ranges(draw), seed, spec.sim_s)
+            specs.append(dataclasses.replace(spec, conditions=drawn.to_json()))
     return specs, missing
 
 
