@@ -86,5 +86,7 @@ def test_a_push_moves_the_trunk_sideways():
 def test_deploy_rejects_an_unknown_scenario_draw():
     with pytest.raises(ValueError, match="draw='jump' unknown; allowed: none, turning"):
         deploy.parse_args(["draw=jump"])
+    with pytest.raises(ValueError, match="friction=0.3 with draw=turning: the draw sets the friction"):
+        deploy.parse_args(["draw=turning", "friction=0.3"])
     with pytest.raises(ValueError, match="seed='1.5' is not a whole number"):
         deploy.parse_args(["seed=1.5"])

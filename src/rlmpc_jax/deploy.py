@@ -211,6 +211,9 @@ def parse_args(argv) -> DeployArgs:
             msg = str(err)
             raise ValueError(msg if msg.startswith(key) else f"{key}: {msg}") from None
     args = DeployArgs(**values)
+    if args.draw != "none" and "friction" in values:
+        raise ValueError(f"friction={values['friction']} with draw={args.draw}: the draw sets the "
+                         f"friction; allowed: one of the two")
     if args.estimator == "kalman":
         est.require_flat_ground(args.terrain, "estimator=kalman")
     return args
