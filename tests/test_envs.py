@@ -282,3 +282,110 @@ def test_forward_ramp_steers_to_a_yaw_target_in_its_range():
     straight = envs.make("running", yaw_range=(0.0, 0.0))
     _, target = straight._initial_command(jax.random.PRNGKey(3))
     assert float(target[2]) == 0.0
+
+
+# --- The CPU loop's randomised conditions in MJX (evaluate.evaluate_case) ----------------------
+def _deploy_qpos(robot, draw):
+    """The initial qpos deploy.run sets for a draw (its own lines, restated)."""
+    from rlmpc_jax import conditions
+
+    qpos = np.zeros(19)
+    qpos[:3] = [0.0, 0.0, robot.nominal_height]
+    qpos[3:7] = [1.0, 0.0, 0.0, 0.0]
+    qpos[7:] = robot.nominal_q
+    qpos[:3] += [draw.base_xy[0], draw.base_xy[1], draw.base_dz]
+    qpos[3:7] = conditions.rpy_to_quat(draw.roll, draw.pitch, draw.base_yaw)
+    qpos[7:] += np.asarray(draw.joint_offsets)
+    return qpos
+
+
+def test_draws_reach_mjx():
+    """Env i of a case starts as deploy's run seed=i: its qpos and gait phase are the draw's, its
+    model has the draw's ground friction (in the contacts MJX makes) and payload place, and two
+    seeds differ in all of them."""
+    from rlmpc_jax import conditions, evaluate, gait, scene
+
+    argv = ["robot=a1", "gait=trot", "duration=2", "draw=offset_load", "payload_kg=10",
+            "payload_offset=0.1,0,0.05"]
+    case = evaluate.build_case(argv, num_envs=2, first_seed=3)
+    env = case.env
+    state = case.reset()
+    model = env.mj_model
+    floor = model.geom("floor").id
+    payload = model.body("payload").id
+    qpos = np.asarray(state.pipeline_state.qpos)
+    for i, seed in enumerate((3, 4)):
+        d = conditions.draw(conditions.scenario_ranges("offset_load"), seed, 2.0)
+        assert d == case.draws[i]
+        np.testing.assert_allclose(qpos[i], _deploy_qpos(env.robot, d), atol=1e-6)
+        assert float(state.info["ctrl"].phase[i]) == pytest.approx(
+            d.gait_phase(gait.get_gait("trot").segments))
+        assert float(case.sys_v.geom_friction[i, floor, 0]) == pytest.approx(d.friction, rel=1e-6)
+        np.testing.assert_allclose(np.asarray(case.sys_v.body_pos[i, payload]),
+                                   np.array([0.1, 0.0, 0.05]) + d.payload_shift, atol=1e-7)
+        # Everything MuJoCo derives from the payload's place is the CPU loop's scene's.
+        cpu = scene.build_model(env.robot, scene.TerrainConfig(friction=d.friction),
+                                scene.Payload(10.0, tuple(np.array([0.1, 0.0, 0.05]) + d.payload_shift)))
+        np.testing.assert_allclose(np.asarray(case.sys_v.body_invweight0[i]), cpu.body_invweight0,
+                                   rtol=1e-5)
+        # MJX's foot-floor contacts (the feet a few mm above the floor or touching it) slide at
+        # the draw's friction, not the feet's own 0.8.
+        contact = state.pipeline_state._impl.contact
+        on_floor = np.any(np.asarray(contact.geom[i]) == floor, axis=1)
+        assert on_floor.sum() >= 4
+        np.testing.assert_allclose(np.asarray(contact.friction[i, on_floor, 0]), d.friction, rtol=1e-6)
+    assert np.abs(qpos[0] - qpos[1]).max() > 1e-3
+    frictions = np.asarray(case.sys_v.geom_friction[:, floor, 0])
+    assert abs(frictions[0] - frictions[1]) > 1e-3
+    # Pushes on the CPU loop's sim steps: start_s <= i·dt < start_s + duration_s.
+    (push,) = case.draws[0].pushes
+    start, stop = int(case.conditions.push_start[0, 0]), int(case.conditions.push_stop[0, 0])
+    assert (start - 1) * 0.001 < push.start_s <= start * 0.001
+    assert (stop - 1) * 0.001 < push.start_s + push.duration_s <= stop * 0.001
+    np.testing.assert_allclose(np.asarray(case.conditions.push_force[0, 0]), [push.fx, push.fy],
+                               rtol=1e-6)
+    # Training resets are untouched by it.
+    assert "conditions" not in jax.eval_shape(env.reset, jax.random.PRNGKey(0)).info
+
+
+def test_scene_batch_gives_each_env_its_block_layout():
+    """Blocks: each env gets the layout deploy builds from its seed; a scene of another structure
+    is refused."""
+    from rlmpc_jax import scene
+
+    terrains = [scene.TerrainConfig(kind="blocks", seed=s, friction=f) for s, f in ((0, 0.7), (5, 0.9))]
+    env = envs.QuadrupedEnv(envs.get_task("stairs"), "a1", envs.EnvConfig(), terrain=terrains[0])
+    sys_v, in_axes = env.scene_batch(terrains, [None, None])
+    boxes = scene.terrain_geom_ids(env.mj_model)
+    assert len(boxes) == 80
+    for k, terrain in enumerate(terrains):
+        centres, halves = zip(*scene.terrain_boxes(terrain))
+        np.testing.assert_allclose(np.asarray(sys_v.geom_pos[k, boxes]), np.stack(centres), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(sys_v.geom_size[k, boxes]), np.stack(halves), atol=1e-6)
+        assert float(sys_v.geom_friction[k, boxes[0], 0]) == pytest.approx(terrain.friction)
+    assert in_axes.geom_pos == 0 and in_axes.body_mass is None
+    # Envs that happen to agree keep the batched structure that a probe scene shows.
+    same, same_axes = env.scene_batch(terrains[:1] * 2, [None, None], probes=[(terrains[1], None)])
+    assert same_axes.geom_friction == 0 and same_axes.geom_pos == 0
+    np.testing.assert_allclose(np.asarray(same.geom_friction[:, boxes[0], 0]), [0.7, 0.7], rtol=1e-6)
+    with pytest.raises(ValueError, match="differs in structure"):
+        env.scene_batch([terrains[0], scene.TerrainConfig(kind="stairs")], [None, None])
+
+
+def test_profile_command_is_deploys_ramped_command():
+    """The profile command mode gives, at MPC tick k, deploy's ramped_command(k · 0.03): a linear
+    ramp over ramp_s, the yaw rate over 0.5 s from yaw_start_s when that is set."""
+    for ramp_s, yaw_start_s in ((3.5, 0.0), (1.0, 5.0), (0.0, 0.0)):
+        env = envs.make("running", command_mode="profile", vx_range=(0.3, 0.3), vy_range=(0.1, 0.1),
+                        yaw_range=(7.0, 7.0), profile_ramp_s=ramp_s, profile_yaw_start_s=yaw_start_s)
+        for k in (0, 1, 50, 116, 117, 167, 170, 185, 300, 10**6):
+            t = (k * 30) * 0.001  # the CPU loop's clock at the tick
+            ramp = 1.0 if ramp_s <= 0 else min(1.0, t / ramp_s)
+            yaw = min(1.0, max(0.0, (t - yaw_start_s) / 0.5)) if yaw_start_s > 0 else ramp
+            expected = np.array([0.3 * ramp, 0.1 * ramp, 7.0 * yaw], np.float32)
+            np.testing.assert_array_equal(np.asarray(env._profile_command(k)), expected)
+            command, _ = env._advance_command({"command": jnp.zeros(3), "command_target": jnp.zeros(3),
+                                               "step": jnp.int32(k)}, jax.random.PRNGKey(0))
+            np.testing.assert_array_equal(np.asarray(command), expected)
+    with pytest.raises(ValueError, match="profile_ramp_s=-1"):
+        envs.make("running", profile_ramp_s=-1.0)

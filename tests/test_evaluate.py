@@ -1,9 +1,12 @@
-"""MJX evaluation of a policy against the zero-action baseline."""
+"""MJX evaluation of a policy against the zero-action baseline, and of the CPU loop's cases."""
+import dataclasses
+import json
+
 import numpy as np
 import pytest
 
 from rlmpc_jax import controller as ctl
-from rlmpc_jax import evaluate
+from rlmpc_jax import evaluate, intervals
 
 
 def test_zero_policy_equals_baseline_and_actions_matter(tmp_path, constant_policy):
@@ -59,3 +62,121 @@ def test_env_override_values():
     assert evaluate.parse_env_value("0") == 0 and evaluate.parse_env_value("2.5") == 2.5
     assert evaluate.parse_env_value("[0.1, 0.2]") == (0.1, 0.2)
     assert evaluate.parse_env_value("stairs") == "stairs"
+
+
+# --- evaluate_case: the CPU loop's randomised cases in MJX ------------------------------------
+# Flat trot at 1 m/s, the running scenario's draws (friction, start pose and joint noise, gait
+# phase, one push in [1, 2.8] s).
+TROT_CASE = ["robot=a1", "gait=trot", "vx=1.0", "ramp_s=1", "duration=3", "draw=running"]
+
+
+@pytest.fixture(scope="module")
+def trot_case():
+    return evaluate.evaluate_case(TROT_CASE, num_envs=2)
+
+
+@pytest.fixture(scope="module")
+def trot_cpu():
+    from rlmpc_jax import deploy
+
+    return [deploy.run(deploy.parse_args(TROT_CASE + [f"seed={i}", "progress=false"])) for i in range(2)]
+
+
+def test_case_follows_the_cpu_loop_seed_by_seed(trot_case, trot_cpu):
+    """Env i of the MJX case against the CPU loop's run seed=i (MuJoCo C + PIQP): same draw,
+    both stand, the same forward speed over deploy's window, peaks and distances alike."""
+    r = trot_case
+    assert r["envs"] == 2 and r["seeds"] == [0, 1] and r["window_start_s"] == 1.5
+    for key in evaluate.CASE_ARRAYS:
+        assert np.shape(r[key]) == (2,), key
+    for i, (summary, series) in enumerate(trot_cpu):
+        x_cpu = float(series["base_pos"][:, 0].max())
+        print(f"seed {i}: mean_vx MJX {r['mean_vx_body'][i]:.4f} CPU {summary['mean_vx_body']:.4f}; "
+              f"peak_vx {r['peak_vx_body'][i]:.4f} / {summary['peak_vx_body']:.4f}; distance "
+              f"{r['distance_m'][i]:.4f} / {summary['distance_m']:.4f}; max_x {r['max_x'][i]:.4f} / "
+              f"{x_cpu:.4f}; yaw rate {r['mean_yaw_rate'][i]:+.4f} / {summary['mean_yaw_rate']:+.4f}")
+        assert not summary["fell"] and r["survived"][i] and np.isnan(r["time_to_fall_s"][i])
+        assert abs(r["mean_vx_body"][i] - summary["mean_vx_body"]) < 0.05
+        assert abs(r["peak_vx_body"][i] - summary["peak_vx_body"]) < 0.08
+        assert abs(r["distance_m"][i] - summary["distance_m"]) < 0.1
+        assert abs(r["max_x"][i] - x_cpu) < 0.1
+        assert abs(r["mean_yaw_rate"][i] - summary["mean_yaw_rate"]) < 0.1
+    assert r["survival"] == 1.0 and r["survival_ci95"] == pytest.approx(intervals.wilson(2, 2))
+    assert "survival 2/2 = 1.000" in evaluate.format_case(r)
+    json.dumps(evaluate._jsonable(r))  # out= writes it (nan as null)
+
+
+def test_case_push_moves_the_robot(trot_cpu):
+    """Seed 1's draw (a 58 N push, mostly +y, for 0.17 s from 1.38 s) against the same draw
+    without its push, in MJX and in the CPU loop: identical until the push, then the pushed robot
+    moves along the push, by as much in both."""
+    from rlmpc_jax import conditions, deploy, robots
+
+    d = conditions.draw(conditions.scenario_ranges("running"), 1, 3.0)
+    (push,) = d.pushes
+    calm = dataclasses.replace(d, pushes=())
+    r = evaluate.evaluate_case(TROT_CASE, num_envs=2, first_seed=1, draws=[d, calm])
+    t, base = r["series"]["time"], r["series"]["base"]
+    direction = np.array([push.fx, push.fy]) / np.hypot(push.fx, push.fy)
+    before = t <= push.start_s
+    np.testing.assert_array_equal(base[0, before], base[1, before])
+    window = (t > push.start_s) & (t <= push.start_s + push.duration_s + 0.15)
+    v_push = base[:, :, 3:5] @ direction
+    gained = float(np.max(v_push[0, window] - v_push[1, window]))
+    # The CPU loop: seed 1 as drawn (trot_cpu) and the same draw without its push.
+    _, calm_series = deploy.run(deploy.parse_args(TROT_CASE + ["seed=1", "progress=false"]), calm)
+    _, series = trot_cpu[1]
+    t_cpu = series["time"] + 0.001  # the state after sim step i
+    cpu_window = (t_cpu > push.start_s) & (t_cpu <= push.start_s + push.duration_s + 0.15)
+    v_cpu = (series["base_vel_world"][:, :2] - calm_series["base_vel_world"][:, :2]) @ direction
+    assert np.all(v_cpu[t_cpu <= push.start_s] == 0.0)
+    cpu_gained = float(v_cpu[cpu_window].max())
+    impulse = np.hypot(push.fx, push.fy) * push.duration_s / robots.get("a1").mass
+    print(f"velocity gained along the push: MJX {gained:.3f} m/s, CPU {cpu_gained:.3f} m/s "
+          f"(impulse / trunk-robot mass {impulse:.3f} m/s)")
+    assert gained > 0.3
+    assert abs(gained - cpu_gained) < 0.25 * cpu_gained
+    assert r["survived"].all()
+
+
+def test_case_ranges_override_the_scenarios():
+    """ranges= draws the seeds from other ranges (the experiments' draw.<field>= overrides)."""
+    from rlmpc_jax import conditions
+
+    ranges = dataclasses.replace(conditions.scenario_ranges("running"), pushes=0, friction=(0.3, 0.3))
+    case = evaluate.build_case(TROT_CASE, 2, first_seed=4, ranges=ranges)
+    assert case.draws == [conditions.draw(ranges, s, 3.0) for s in (4, 5)]
+    assert all(d.pushes == () and d.friction == 0.3 for d in case.draws)
+    assert case.conditions.push_start.shape == (2, 0)
+    np.testing.assert_allclose(np.asarray(case.sys_v.geom_friction[:, 0, 0]), 0.3)  # the floor
+    with pytest.raises(ValueError, match="draws and ranges: give one of the two"):
+        evaluate.build_case(TROT_CASE, 2, draws=case.draws, ranges=ranges)
+
+
+def test_case_bad_arguments_raise_one_line():
+    with pytest.raises(ValueError, match="envs=0 must be"):
+        evaluate.evaluate_case(TROT_CASE, num_envs=0)
+    with pytest.raises(ValueError, match="seed= is not allowed"):
+        evaluate.evaluate_case(TROT_CASE + ["seed=3"], num_envs=2)
+    with pytest.raises(ValueError, match="vx=9.0 outside the allowed range"):
+        evaluate.evaluate_case(["vx=9.0"], num_envs=2)
+    with pytest.raises(ValueError, match="draw='parkour' unknown"):
+        evaluate.evaluate_case(["draw=parkour"], num_envs=2)
+    with pytest.raises(ValueError, match="estimator=kalman on terrain 'stairs'"):
+        evaluate.evaluate_case(["terrain=stairs", "estimator=kalman"], num_envs=2)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["case=robot=a1 vx=9", "envs=2"], "vx=9 outside the allowed range"),
+    (["case=robot=a1 gait=trot", "envs=0"], "envs=0 must be"),
+    (["case=gait=trot seed=2", "envs=2"], "seed= is not allowed"),
+    (["case=gait=trot", "policy=none"], "with case=, allowed keys: case, envs, seed, out, chunk"),
+    (["case=gait=trot", "envs=many"], "envs='many' is not a whole number"),
+    (["case=gait=trot", "env.vx_range=1"], "env.<field> overrides do not apply to case="),
+])
+def test_case_command_line_errors(argv, message, capsys):
+    assert evaluate.main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1
+
+

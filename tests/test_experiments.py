@@ -142,3 +142,32 @@ def test_a_policy_trained_on_the_estimate_is_taken_with_that_estimator(tmp_path)
     assert truth.policy_path("turning") == tmp_path / "a1_turning.npz"
     assert kalman.policy_path("running") == tmp_path / "a1_running.npz"
     assert kalman.policy_path(None) is None
+
+
+def test_mjx_cells_sit_beside_the_cpu_cells(tmp_path, monkeypatch):
+    """mjx=N: each cell's case goes to evaluate.evaluate_case with the scenario's ranges (seed
+    offsets and success rule as in the CPU loop), lands in <name>_mjx.json, and the table sets
+    its success and the gap to the CPU loop's rate beside the CPU cell."""
+    from rlmpc_jax import evaluate
+
+    calls = []
+
+    def fake_case(argv, num_envs, ranges=None, **_):
+        calls.append((argv, num_envs, ranges))
+        survived = np.array([True, False, True, True])[:num_envs]
+        return {"survived": survived, "max_x": np.zeros(num_envs), "device": "fake", "wall_s": 0.0}
+
+    monkeypatch.setattr(evaluate, "evaluate_case", fake_case)
+    out = tmp_path / "results"
+    experiments.run(["running"], out, {"policies_dir": tmp_path / "none", "quick": True, "seeds": 2},
+                    mjx_envs=4)
+    assert len(calls) == 1  # the baseline; the RL controller has no policy file here
+    argv, n, ranges = calls[0]
+    assert n == 4 and "draw=running" in argv and not any(a.startswith("seed=") for a in argv)
+    assert ranges.friction == (0.6, 1.0)
+    mjx = json.loads((out / "running_mjx.json").read_text())
+    cell = mjx["cells"][0]
+    assert (cell["success"], cell["n"], cell["falls"]) == (3, 4, 1)
+    cpu = [c for c in json.loads((out / "running.json").read_text())["cells"] if c["controller"] == "baseline"][0]
+    gap = round(100 * (0.75 - cpu["rate"]))
+    assert f"base 3/4 [30–95 %], gap {gap:+d} pts" in (out / "paper_table.md").read_text()

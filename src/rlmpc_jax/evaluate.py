@@ -5,6 +5,12 @@
     python -m rlmpc_jax.evaluate policy=none task=stairs          # the baseline alone
     python -m rlmpc_jax.evaluate policy=none task=uncertainty env.disturbances=false env.payload_max_kg=0
 
+    python -m rlmpc_jax.evaluate case="robot=a1 gait=flying_trot yaw_rate=7 ramp_s=3.5 duration=10 \
+        draw=turning policy=policies/a1_turning.npz" envs=1024 [seed=0] [out=results/mjx/turning.json]
+        # a CPU-loop case (deploy's key=value arguments, no seed=) in MJX: env i is deploy's run
+        # seed=<seed + i> (same draw, command, scene), reported as deploy's summary keys per env and
+        # the survival rate with its 95 % Wilson interval (`evaluate_case`)
+
 `env.<field>=<value>` overrides a field of the task's TaskConfig / EnvConfig (rlmpc_jax/envs/),
 as `env.*` does in training; values are Python literals (true/false accepted).
 
@@ -28,7 +34,14 @@ import time
 
 import numpy as np
 
-ALLOWED = ("policy", "task", "robot", "envs", "episode_s", "seed", "out", "chunk")
+from rlmpc_jax.intervals import wilson
+
+ALLOWED = ("policy", "task", "robot", "envs", "episode_s", "seed", "out", "chunk", "case")
+CASE_KEYS = ("case", "envs", "seed", "out", "chunk")
+# deploy arguments a case refuses: the seed is each env's own; out/log/video are the CPU loop's
+# files; command CSV profiles are not mirrored (only the ramped constant command). progress= and
+# qp= are accepted and have no effect (MJX solves the MPC with the env's ADMM).
+CASE_REJECTED = ("seed", "out", "log", "video", "commands")
 
 
 class EvalError(ValueError):
@@ -176,6 +189,379 @@ def evaluate(policy_path: str, task: str = "", robot: str = "", num_envs: int = 
     return result
 
 
+def _case_env(args, policy, scenes):
+    """The QuadrupedEnv of a deploy case: the command profile, gait, swing height, controller
+    ground mode, estimator and env 0's scene (terrain, payload body); the action bounds are the
+    policy's (the env's own scaling, normalised · bound, is the CPU loop's to_physical for the
+    symmetric bounds every export has)."""
+    from rlmpc_jax.envs import EnvConfig, QuadrupedEnv, TaskConfig
+
+    bounds = {}
+    if policy is not None:
+        low, high = np.asarray(policy.action_low), np.asarray(policy.action_high)
+        if not (np.allclose(low, -high) and np.allclose(high[6:], high[6])):
+            raise EvalError(f"policy={args.policy}: action bounds {low.tolist()} .. {high.tolist()} "
+                            "are not symmetric with one Δq bound; the MJX env scales actions as "
+                            "normalised · bound")
+        bounds = dict(alpha_bound=tuple(float(v) for v in high[0:3]),
+                      accel_bound=tuple(float(v) for v in high[3:6]), dq_bound=float(high[6]))
+    task = TaskConfig(
+        name="case", gait=args.gait, episode_s=args.duration, command_mode="profile",
+        vx_range=(args.vx, args.vx), vy_range=(args.vy, args.vy),
+        yaw_range=(args.yaw_rate, args.yaw_rate), profile_ramp_s=args.ramp_s,
+        profile_yaw_start_s=args.yaw_start_s, command_height=args.height, disturbances=False,
+        payload_max_kg=0.0, terrain=args.terrain,
+        terrain_height_range=(args.step_height, args.step_height), swing_height=args.swing_height,
+        ground_from_stance_feet=args.ground_from_stance_feet, **bounds)
+    terrain0, payload0 = scenes[0]
+    return QuadrupedEnv(task, args.robot, EnvConfig(reset_noise=0.0, estimator=args.estimator),
+                        terrain=terrain0, payload=payload0)
+
+
+@dataclasses.dataclass
+class Case:
+    """A deploy case set up in MJX (`build_case`): env i is the CPU loop's run seed = seeds[i].
+
+    args: the parsed DeployArgs (ground mode set from the policy, as deploy.run does).
+    policy: the NumpyPolicy or None.  env: the QuadrupedEnv (env 0's scene; the command profile).
+    draws: each env's conditions.Conditions (None with draw=none).
+    sys_v, in_axes: the MJX model batched over the envs (`QuadrupedEnv.scene_batch`).
+    conditions: the batched EpisodeConditions.  keys: (B, 2) reset keys from the sensor seeds.
+    """
+
+    args: object
+    policy: object
+    env: object
+    seeds: list
+    draws: list
+    sys_v: object
+    in_axes: object
+    conditions: object
+    keys: object
+
+    @property
+    def num_envs(self) -> int:
+        return len(self.seeds)
+
+    def with_sys(self, sys, fn, *a):
+        """fn(*a) traced with `sys` as the env's model (one env's slice under vmap)."""
+        env = self.env
+        original = env.sys
+        env.sys = sys
+        try:
+            return fn(*a)
+        finally:
+            env.sys = original
+
+    def reset_fn(self):
+        """jit(vmap(reset_with)) over (sys_v, keys, conditions)."""
+        import jax
+
+        return jax.jit(jax.vmap(lambda sys, k, c: self.with_sys(sys, self.env.reset_with, k, c),
+                                in_axes=(self.in_axes, 0, 0)))
+
+    def reset(self):
+        """The batched first state of every env."""
+        return self.reset_fn()(self.sys_v, self.keys, self.conditions)
+
+
+def build_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, draws=None,
+               ranges=None) -> Case:
+    """Parse a deploy case (no seed=) and set up its num_envs MJX envs (see `evaluate_case`).
+
+    ranges: a `conditions.ConditionRanges` to draw the seeds' conditions from instead of the
+    case's draw=<scenario> ranges (the experiments' draw.<field>= overrides; deploy.run takes
+    such a draw as its `conditions` argument). draws: a list of num_envs `conditions.Conditions`
+    to run as they are (e.g. a draw without its pushes). Either applies with draw=none too."""
+    import jax
+    import jax.numpy as jnp
+
+    from rlmpc_jax import conditions as cond_lib
+    from rlmpc_jax import deploy, scene
+
+    if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+        raise EvalError(f"envs={num_envs} must be a whole number >= 1")
+    if (isinstance(first_seed, bool) or not isinstance(first_seed, (int, np.integer)) or first_seed < 0
+            or first_seed + num_envs > 2**31):
+        raise EvalError(f"seed={first_seed} must be a whole number >= 0 (and seed + envs <= 2^31)")
+    argv = [str(a) for a in deploy_argv]
+    for item in argv:
+        key = item.split("=", 1)[0]
+        if key in CASE_REJECTED:
+            raise EvalError(f"case argument {item!r}: {key}= is not allowed in a case (env i runs "
+                            "seed + i; the CPU loop's output files and command CSVs are not "
+                            "mirrored); drop it")
+    args = deploy.parse_args(argv)  # ValueError with deploy's one-line message
+    policy = None
+    if args.policy != "none":
+        from rlmpc_jax import policy as policy_lib
+
+        policy = policy_lib.load_npz(args.policy)
+        # A policy runs with the controller it was trained with (as deploy.run does).
+        if args.ground_from_stance_feet and not policy.ground_from_stance_feet:
+            raise EvalError(f"ground_from_stance_feet=true, but {args.policy} was trained with the "
+                            "world-floor controller; allowed: false")
+        args = dataclasses.replace(args, ground_from_stance_feet=policy.ground_from_stance_feet)
+
+    # Each env's draw and scene, as deploy.run makes them for its seed.
+    seeds = [int(first_seed) + i for i in range(num_envs)]
+    if draws is not None and ranges is not None:
+        raise EvalError("draws and ranges: give one of the two")
+    if draws is None:
+        if ranges is None and args.draw != "none":
+            ranges = cond_lib.scenario_ranges(args.draw)
+        draws = [cond_lib.draw(ranges, s, args.duration) if ranges is not None else None for s in seeds]
+    elif len(draws) != num_envs:
+        raise EvalError(f"draws: {len(draws)} given for {num_envs} envs")
+    draws = list(draws)
+    scenes = []
+    for s, d in zip(seeds, draws):
+        friction = d.friction if d is not None else args.friction
+        shift = np.asarray(d.payload_shift) if d is not None else 0.0
+        offset = np.asarray(args.payload_offset) + shift
+        scenes.append((scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,
+                                           friction=friction, seed=s),
+                       scene.Payload(args.payload_kg, tuple(float(v) for v in offset))
+                       if args.payload_kg > 0 else None))
+    env = _case_env(args, policy, scenes)
+    # Probe scenes (not run) that vary what a draw varies, so that the batched fields are the
+    # case's whatever the draws: friction, the payload's place, the block layout.
+    terrain0, payload0 = scenes[0]
+    probes = [(dataclasses.replace(terrain0, friction=0.5 * terrain0.friction,
+                                   seed=terrain0.seed + 1 if terrain0.seed < 2**31 - 1 else 0),
+               None if payload0 is None else dataclasses.replace(
+                   payload0, offset=tuple(v + 0.01 for v in payload0.offset)))]
+    sys_v, in_axes = env.scene_batch([t for t, _ in scenes], [p for _, p in scenes], probes)
+    slots = max([len(d.pushes) for d in draws if d is not None] + [0])
+    conds = [env.episode_conditions(d, pushes=slots) for d in draws]
+    conds = jax.tree_util.tree_map(lambda *x: jnp.asarray(np.stack(x)), *conds)
+    sensor_seeds = [d.sensor_seed if d is not None else s for s, d in zip(seeds, draws)]
+    keys = jnp.stack([jax.random.PRNGKey(k) for k in sensor_seeds])
+    return Case(args, policy, env, seeds, draws, sys_v, in_axes, conds, keys)
+
+
+def evaluate_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, chunk: int = 25,
+                  draws=None, ranges=None) -> dict:
+    """A CPU-loop case (`deploy` key=value arguments without seed=) in MJX, num_envs at once:
+    env i is `deploy.run` with seed = first_seed + i (its draw with draw=<scenario>, command
+    profile, gait, scene, estimator and policy), run by the env's controller on MJX with ADMM.
+
+    Returns per-env numpy arrays under deploy's summary keys where they mean the same:
+    survived (bool), time_to_fall_s (nan if survived; the env's fall test after every sim step),
+    mean_vx_body, mean_yaw_rate (heading-frame forward speed and trunk yaw rate averaged over
+    deploy's window [min(ramp_s + 1, duration / 2), end or fall], per sim step; nan where the run
+    fell before it), peak_vx_body, peak_yaw_rate (0.3 s moving-average peaks, |.| for the yaw
+    rate, over the windows that end on an MPC tick), max_x (max trunk x), distance_m (along the
+    start heading), pitch_mean_deg, roll_mean_deg (t >= 1 s); "series": per MPC tick, "time"
+    (steps,) and "base" (B, steps, 6) trunk position and world velocity at the tick's end; and
+    device, envs, seeds, wall_s (set-up, compilation and rollout).
+    draws, ranges: see `build_case`. Bad arguments raise ValueError (EvalError) with a one-line
+    message."""
+    import jax
+    import jax.numpy as jnp
+
+    t_start = time.perf_counter()
+    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise EvalError(f"chunk={chunk} must be a whole number >= 1")
+    case = build_case(deploy_argv, num_envs, first_seed, draws, ranges)
+    args, env, policy = case.args, case.env, case.policy
+    B = case.num_envs
+
+    # The CPU loop's clock and windows, on its sim steps i (time i·dt, float32 log, as summarize).
+    dt = float(env.mj_model.opt.timestep)
+    substeps = env.controller.substeps
+    sim_steps = int(round(args.duration / dt))
+    env_steps = -(-sim_steps // substeps)  # the last env step may run past the duration
+    times = (np.arange(sim_steps) * dt).astype(np.float32)
+    window_start = min(args.ramp_s + 1.0, 0.5 * args.duration)
+
+    def first_index(mask):
+        return int(np.argmax(mask)) if mask.any() else sim_steps
+
+    i_window = first_index(times >= window_start)
+    i_after_1s = first_index(times >= 1.0)
+    n_avg = 300  # deploy's moving average (sim steps)
+    if n_avg % substeps:
+        raise EvalError(f"the 0.3 s moving average ({n_avg} sim steps) is no whole number of env "
+                        f"steps ({substeps} sim steps)")
+    avg_steps = n_avg // substeps
+    start_pos = np.asarray(case.conditions.qpos[:, :3], np.float64)
+    start_yaw = np.array([d.base_yaw if d is not None else 0.0 for d in case.draws])
+    heading0 = np.stack([np.cos(start_yaw), np.sin(start_yaw)], axis=1)
+
+    step_v = jax.vmap(lambda sys, s, a: case.with_sys(sys, env.step, s, a),
+                      in_axes=(case.in_axes, 0, 0))
+    state = case.reset()
+
+    def trace_values(trace):
+        """(B, substeps) heading-frame vx, yaw rate, roll, pitch, x, y of the sim-step trace, as
+        deploy.trunk_attitude and deploy.heading_velocity compute them."""
+        w, x, y, z = (trace[..., 3 + j] for j in range(4))
+        roll = jnp.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+        pitch = jnp.arcsin(jnp.clip(2 * (w * y - z * x), -1, 1))
+        yaw = jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+        vx = jnp.cos(yaw) * trace[..., 7] + jnp.sin(yaw) * trace[..., 8]
+        yaw_rate = trace[..., 12] * jnp.cos(roll) * jnp.cos(pitch)
+        return vx, yaw_rate, roll, pitch, trace[..., 0], trace[..., 1]
+
+    zeros = jnp.zeros(B, jnp.float32)
+    counts = jnp.zeros(B, jnp.int32)
+    acc0 = {"alive": jnp.ones(B, bool), "fall_step": jnp.full(B, -1, jnp.int32),
+            "n_samples": counts, "n_win": counts, "sum_vx": zeros, "sum_yaw": zeros,
+            "n_att": counts, "sum_roll": zeros, "sum_pitch": zeros,
+            "sum_roll_all": zeros, "sum_pitch_all": zeros,
+            "max_x": jnp.full(B, -jnp.inf), "last_xy": jnp.asarray(start_pos[:, :2], jnp.float32),
+            "raw_max_vx": jnp.full(B, -jnp.inf), "raw_max_yaw": jnp.full(B, -jnp.inf),
+            "ring": jnp.zeros((B, avg_steps, 2), jnp.float32), "full_steps": counts,
+            "peak_vx": jnp.full(B, -jnp.inf), "peak_yaw": jnp.full(B, -jnp.inf)}
+
+    def body(sys_v, carry, k):
+        state, acc = carry
+        obs = state.obs
+        action = jnp.zeros((B, env.action_size)) if policy is None else policy.forward(obs, jnp)
+        state = step_v(sys_v, state, action)
+        alive = acc["alive"] & (k < env_steps)
+        vx, yaw_rate, roll, pitch, px, py = trace_values(state.info["base_trace"])
+        j = jnp.arange(substeps, dtype=jnp.int32)
+        i = k * substeps + j  # the CPU loop's sim step of each sample
+        # The env's fall test after each sim step, as deploy tests; samples up to the fall's count.
+        falls = state.info["fall_trace"] & (i < sim_steps)[None, :]
+        fell = alive & falls.any(1)
+        first_fall = jnp.argmax(falls, axis=1)
+        upto = j[None, :] <= jnp.where(fell, first_fall, substeps)[:, None]
+        valid = alive[:, None] & (i < sim_steps)[None, :] & upto
+        win = valid & (i >= i_window)[None, :]
+        att = valid & (i >= i_after_1s)[None, :]
+
+        def total(mask, v):
+            return jnp.sum(jnp.where(mask, v, 0.0), axis=1)
+
+        def largest(mask, v):
+            return jnp.max(jnp.where(mask, v, -jnp.inf), axis=1)
+
+        n_valid = valid.sum(1)
+        last = jnp.maximum(n_valid - 1, 0)[:, None]
+        last_xy = jnp.concatenate([jnp.take_along_axis(px, last, 1),
+                                   jnp.take_along_axis(py, last, 1)], 1)
+        # 0.3 s moving averages ending on this tick: the mean of the last avg_steps full steps.
+        full = valid.all(1)
+        step_mean = jnp.stack([vx.mean(1), yaw_rate.mean(1)], axis=1)
+        ring = jnp.where(full[:, None, None],
+                         jnp.concatenate([acc["ring"][:, 1:], step_mean[:, None]], axis=1), acc["ring"])
+        full_steps = acc["full_steps"] + full
+        ready = full & (full_steps >= avg_steps)
+        avg = ring.mean(1)
+        acc = {"alive": alive & ~fell,
+               "fall_step": jnp.where(fell, k * substeps + first_fall, acc["fall_step"]),
+               "n_samples": acc["n_samples"] + n_valid,
+               "n_win": acc["n_win"] + win.sum(1),
+               "sum_vx": acc["sum_vx"] + total(win, vx),
+               "sum_yaw": acc["sum_yaw"] + total(win, yaw_rate),
+               "n_att": acc["n_att"] + att.sum(1),
+               "sum_roll": acc["sum_roll"] + total(att, roll),
+               "sum_pitch": acc["sum_pitch"] + total(att, pitch),
+               "sum_roll_all": acc["sum_roll_all"] + total(valid, roll),
+               "sum_pitch_all": acc["sum_pitch_all"] + total(valid, pitch),
+               "max_x": jnp.maximum(acc["max_x"], largest(valid, px)),
+               "last_xy": jnp.where((n_valid > 0)[:, None], last_xy, acc["last_xy"]),
+               "raw_max_vx": jnp.maximum(acc["raw_max_vx"], largest(valid, vx)),
+               "raw_max_yaw": jnp.maximum(acc["raw_max_yaw"], largest(valid, jnp.abs(yaw_rate))),
+               "ring": ring, "full_steps": full_steps,
+               "peak_vx": jnp.where(ready, jnp.maximum(acc["peak_vx"], avg[:, 0]), acc["peak_vx"]),
+               "peak_yaw": jnp.where(ready, jnp.maximum(acc["peak_yaw"], jnp.abs(avg[:, 1])),
+                                     acc["peak_yaw"])}
+        base = jnp.concatenate([state.pipeline_state.qpos[:, 0:3], state.pipeline_state.qvel[:, 0:3]], 1)
+        return (state, acc), base
+
+    # The batched model is an argument, not a constant of the compiled chunk: cases that differ
+    # only in their draws share one compilation (jax's persistent cache).
+    @jax.jit
+    def run_chunk(sys_v, state, acc, start):
+        (state, acc), base = jax.lax.scan(lambda c, k: body(sys_v, c, k), (state, acc),
+                                          start + jnp.arange(chunk, dtype=jnp.int32))
+        return state, acc, base
+
+    acc = acc0
+    done = 0
+    bases = []
+    while done < env_steps:
+        state, acc, base = run_chunk(case.sys_v, state, acc, jnp.asarray(done, jnp.int32))
+        bases.append(np.asarray(base))
+        done += chunk
+    acc = {k: np.asarray(v) for k, v in acc.items()}
+    base = np.concatenate(bases, axis=0)[:env_steps].transpose(1, 0, 2).astype(np.float64)
+
+    fell = acc["fall_step"] >= 0
+    n_win = acc["n_win"].astype(np.float64)
+    short = acc["n_samples"] < n_avg  # deploy's moving average is the series itself then
+    use_att = acc["n_att"] > 0  # deploy: the whole run where none is after 1 s
+    with np.errstate(invalid="ignore", divide="ignore"):
+        n_att = np.where(use_att, acc["n_att"], acc["n_samples"]).astype(np.float64)
+        roll_mean = np.where(use_att, acc["sum_roll"], acc["sum_roll_all"]) / n_att
+        pitch_mean = np.where(use_att, acc["sum_pitch"], acc["sum_pitch_all"]) / n_att
+        result = {
+            "survived": ~fell,
+            "time_to_fall_s": np.where(fell, (acc["fall_step"] + 1) * dt, np.nan),
+            "mean_vx_body": np.where(n_win > 0, acc["sum_vx"] / n_win, np.nan),
+            "mean_yaw_rate": np.where(n_win > 0, acc["sum_yaw"] / n_win, np.nan),
+            "peak_vx_body": np.where(short, acc["raw_max_vx"], acc["peak_vx"]).astype(np.float64),
+            "peak_yaw_rate": np.where(short, acc["raw_max_yaw"], acc["peak_yaw"]).astype(np.float64),
+            "max_x": acc["max_x"].astype(np.float64),
+            "distance_m": np.sum((acc["last_xy"] - start_pos[:, :2]) * heading0, axis=1),
+            "pitch_mean_deg": np.degrees(pitch_mean), "roll_mean_deg": np.degrees(roll_mean),
+        }
+    k = int(result["survived"].sum())
+    result.update({
+        "series": {"time": (np.arange(env_steps) + 1) * substeps * dt, "base": base},
+        "device": jax.devices()[0].device_kind, "envs": B, "seeds": case.seeds,
+        "argv": [str(a) for a in deploy_argv], "qp": "admm", "window_start_s": window_start,
+        "env_steps": env_steps, "survival": k / B, "survival_ci95": wilson(k, B),
+        "wall_s": time.perf_counter() - t_start})
+    return result
+
+
+CASE_ARRAYS = ("survived", "time_to_fall_s", "mean_vx_body", "mean_yaw_rate", "peak_vx_body",
+               "peak_yaw_rate", "max_x", "distance_m", "pitch_mean_deg", "roll_mean_deg")
+
+
+def format_case(result: dict) -> str:
+    """Survival with its 95 % Wilson interval and the medians of the per-env metrics."""
+    n = result["envs"]
+    k = int(np.sum(result["survived"]))
+    lo, hi = wilson(k, n)
+    seeds = result["seeds"]
+    lines = [f"{' '.join(result['argv'])}: {n} envs (seeds {seeds[0]}..{seeds[-1]}), "
+             f"{result['device']}, {result['wall_s']:.0f} s",
+             f"survival {k}/{n} = {k / n:.3f} (95 % Wilson interval {lo:.3f} .. {hi:.3f})"]
+    for key in CASE_ARRAYS[1:]:
+        values = np.asarray(result[key], np.float64)
+        finite = values[np.isfinite(values)]
+        if finite.size:
+            p10, p90 = np.percentile(finite, [10, 90])
+            lines.append(f"  {key:<15s} median {np.median(finite):+.3f}  (p10 {p10:+.3f}, "
+                         f"p90 {p90:+.3f}, {finite.size} envs)")
+        else:
+            lines.append(f"  {key:<15s} -")
+    return "\n".join(lines)
+
+
+def _jsonable(value):
+    """numpy arrays and scalars as JSON values, nan as null."""
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _jsonable(value.tolist())
+    if isinstance(value, (np.bool_, bool)):
+        return bool(value)
+    if isinstance(value, (np.integer, int)):
+        return int(value)
+    if isinstance(value, (np.floating, float)):
+        return None if not np.isfinite(value) else float(value)
+    return value
+
+
 def format_table(result: dict) -> str:
     rows = ["episode_reward", "vel_error", "yaw_rate_error", "survival", "late_vx",
             "late_abs_yaw_rate", "distance_x"]
@@ -190,6 +576,35 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def _whole(name, text):
+    try:
+        return int(text)
+    except ValueError:
+        raise EvalError(f"{name}={text!r} is not a whole number") from None
+
+
+def main_case(args: dict) -> int:
+    """`case="<deploy arguments>" envs=N [seed=S] [chunk=C] [out=file.json]`."""
+    import shlex
+
+    extra = sorted(set(args) - set(CASE_KEYS))
+    if extra:
+        raise EvalError(f"with case=, allowed keys: {', '.join(CASE_KEYS)}; got {', '.join(extra)}")
+    result = evaluate_case(shlex.split(args["case"]), _whole("envs", args.get("envs", "256")),
+                           _whole("seed", args.get("seed", "0")),
+                           _whole("chunk", args.get("chunk", "25")))
+    print(format_case(result))
+    out = args.get("out")
+    if out:
+        path = pathlib.Path(out)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # Per-env metrics and the run's facts; the per-tick series stay out (B × steps × 6).
+        path.write_text(json.dumps(_jsonable({k: v for k, v in result.items() if k != "series"}),
+                                   indent=1))
+        print(f"wrote {path}")
+    return 0
+
+
 def main(argv) -> int:
     args, env_overrides = {}, {}
     try:
@@ -201,6 +616,11 @@ def main(argv) -> int:
             if k not in ALLOWED or not v:
                 raise EvalError(f"bad argument {a!r}; allowed keys: {', '.join(ALLOWED)}, env.<field>")
             args[k] = v
+        if "case" in args:
+            if env_overrides:
+                raise EvalError("env.<field> overrides do not apply to case= (the case's deploy "
+                                "arguments set the env)")
+            return main_case(args)
         if "policy" not in args:
             raise EvalError("policy=<file.npz|none> is required")
         result = evaluate(args["policy"], args.get("task", ""), args.get("robot", ""),

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from rlmpc_jax.envs.quadruped_env import EnvConfig, QuadrupedEnv
+from rlmpc_jax.envs.quadruped_env import EnvConfig, EpisodeConditions, QuadrupedEnv
 from rlmpc_jax.envs.tasks import TASK_NAMES, TASKS, RewardWeights, TaskConfig, get_task
 from rlmpc_jax.envs.wrappers import wrap_for_training
 from rlmpc_jax.robots import ROBOT_NAMES
@@ -30,5 +30,6 @@ def make(task: str, robot: str = "a1", **overrides) -> QuadrupedEnv:
     return QuadrupedEnv(config, robot, env_config)
 
 
-__all__ = ["make", "wrap_for_training", "QuadrupedEnv", "EnvConfig", "TaskConfig", "RewardWeights", "TASKS",
+__all__ = ["make", "wrap_for_training", "QuadrupedEnv", "EnvConfig", "EpisodeConditions",
+           "TaskConfig", "RewardWeights", "TASKS",
            "TASK_NAMES", "get_task"]

@@ -7,10 +7,20 @@ as the CPU deployment loop (`rlmpc_jax.controller`); only the QP backend differs
 
 State.info holds everything that is not MJX data: the controller state, the command and its
 schedule, the disturbance and payload, the observation history, the step count and the RNG.
+
+Evaluation of the CPU loop's randomised scenarios (`rlmpc_jax.conditions`,
+`evaluate.evaluate_case`): `reset_with(rng, EpisodeConditions)` starts an episode from a deploy
+draw (start pose, joint offsets, gait phase); `step` then applies its pushes at the sim-step
+resolution and records the trunk's state and the fall test after every sim step
+(info["base_trace"], info["fall_trace"]). `episode_conditions(draw)` builds the conditions as
+`deploy.run` applies them, and `scene_batch(terrains, payloads)` gives each env the scene deploy
+builds for it (friction, payload place, block layout). Training never uses them and runs exactly
+as before.
 """
 from __future__ import annotations
 
 import dataclasses
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -47,11 +57,32 @@ class EnvConfig:
             raise ValueError(f"estimator={self.estimator!r}; allowed: {', '.join(estimator.ESTIMATORS)}")
 
 
+class EpisodeConditions(NamedTuple):
+    """What one episode starts from and meets, as the CPU loop applies a draw
+    (`QuadrupedEnv.episode_conditions`); leaves are arrays, batched with a leading env axis.
+
+    qpos (nq,) initial position (trunk pose and joints).  phase () initial gait phase (on a
+    segment boundary).  push_start, push_stop (P,) int32: push p acts on the sim steps i with
+    push_start[p] <= i < push_stop[p] (i counts from 0 at reset; an unused slot has start = stop).
+    push_force (P, 2) world horizontal force on the trunk (N), summed where pushes overlap.
+    """
+
+    qpos: jax.Array
+    phase: jax.Array
+    push_start: jax.Array
+    push_stop: jax.Array
+    push_force: jax.Array
+
+
 class QuadrupedEnv(Env):
-    """Brax Env: reset(rng) -> State; step(State, action (18,)) -> State."""
+    """Brax Env: reset(rng) -> State; step(State, action (18,)) -> State.
+
+    terrain, payload: the scene (`scene.build_model`) instead of the task's; None = the task's
+    terrain (its top height) and no payload body (the task's payload is a trunk force)."""
 
     def __init__(self, task: TaskConfig, robot: str = "a1", env: EnvConfig = EnvConfig(),
-                 controller: ctl.ControllerConfig | None = None):
+                 controller: ctl.ControllerConfig | None = None,
+                 terrain: scene.TerrainConfig | None = None, payload: scene.Payload | None = None):
         from mujoco import mjx
 
         self.task = task
@@ -60,11 +91,9 @@ class QuadrupedEnv(Env):
         self.controller = controller or ctl.ControllerConfig(
             gait=task.gait, swing_height=task.swing_height, sim_dt=task.sim_dt,
             ground_from_stance_feet=task.ground_from_stance_feet)
-        terrain = self._terrain(task, env)
-        model = scene.build_model(self.robot, terrain)
-        model.opt.timestep = task.sim_dt
-        model.opt.iterations = task.solver_iterations
-        model.opt.ls_iterations = task.ls_iterations
+        self.terrain = terrain if terrain is not None else self._terrain(task, env)
+        self.payload = payload
+        model = self._build_scene(self.terrain, payload)
         self.mj_model = model
         self.mjx_model = mjx.put_model(model)
         self._mjx = mjx
@@ -80,6 +109,14 @@ class QuadrupedEnv(Env):
         bounds = np.concatenate([task.alpha_bound, task.accel_bound, np.full(12, task.dq_bound)])
         self.action_bounds = bounds.astype(np.float32)
         self._episode_steps = int(round(task.episode_s / self.controller.mpc.dt))
+
+    def _build_scene(self, terrain: scene.TerrainConfig, payload: scene.Payload | None):
+        model = (scene.build_model(self.robot, terrain) if payload is None
+                 else scene.build_model(self.robot, terrain, payload))
+        model.opt.timestep = self.task.sim_dt
+        model.opt.iterations = self.task.solver_iterations
+        model.opt.ls_iterations = self.task.ls_iterations
+        return model
 
     @staticmethod
     def _terrain(task: TaskConfig, env: EnvConfig) -> scene.TerrainConfig:
@@ -131,6 +168,99 @@ class QuadrupedEnv(Env):
 
         return randomize
 
+    # --- Per-env scenes and conditions (evaluation of the CPU loop's scenarios) --------------
+    def scene_batch(self, terrains, payloads, probes=()):
+        """(MJX model batched over envs, in_axes) of env k's scene scene.build_model(robot,
+        terrains[k], payloads[k]) (payloads[k] None: no payload body), with this env's MJX
+        settings: the CPU loop's scene of each run, so friction, the payload's place (and the
+        inertias MuJoCo derives from it) and the block layout are each env's own.
+
+        The scenes must have the env's structure (same bodies and geoms: the same terrain kind
+        and box count, a payload body where this env has one). Every model field that differs
+        between them is batched (in_axes 0); one that MJX keeps static raises ValueError.
+        probes: more (terrain, payload) scenes, not in the batch, whose differing fields are
+        batched too: a caller whose envs may happen to agree (the same draw twice) keeps the
+        batched structure, and so the compiled rollout, of the general case."""
+        if len(terrains) != len(payloads) or not terrains:
+            raise ValueError(f"scene_batch: {len(terrains)} terrains and {len(payloads)} payloads; "
+                             "need as many of each, at least one")
+        probes = list(probes)
+        scenes = list(zip(terrains, payloads)) + probes
+        base = self.mj_model
+        names = [f.name for f in dataclasses.fields(self.mjx_model)
+                 if f.name not in ("opt", "stat", "_impl", "_sizes") and hasattr(base, f.name)]
+        base_values = {n: np.asarray(getattr(base, n)) for n in names}
+        differing: dict[str, list] = {}
+        for k, (terrain, payload) in enumerate(scenes):
+            model = self._build_scene(terrain, payload)
+            if (model.nbody, model.ngeom, model.nq) != (base.nbody, base.ngeom, base.nq):
+                raise ValueError(f"scene_batch: scene {k}'s ({model.nbody} bodies, {model.ngeom} "
+                                 f"geoms) differs in structure from the env's ({base.nbody}, "
+                                 f"{base.ngeom}): same terrain kind and payload presence needed")
+            for n in names:
+                value = np.asarray(getattr(model, n))
+                if n in differing:
+                    differing[n].append(value)
+                elif value.shape != base_values[n].shape or not np.array_equal(value, base_values[n]):
+                    differing[n] = [base_values[n]] * k + [value]
+        sys = self.mjx_model
+        replace, axes = {}, {}
+        for n, values in differing.items():
+            current = getattr(sys, n)
+            if not isinstance(current, jax.Array) or not np.allclose(
+                    np.asarray(current), base_values[n].astype(np.asarray(current).dtype)):
+                raise ValueError(f"scene_batch: model field {n} differs between the envs' scenes, "
+                                 "but MJX keeps it static (not batchable)")
+            values = values + [base_values[n]] * (len(scenes) - len(values))
+            replace[n] = jnp.asarray(np.stack(values[:len(terrains)]), current.dtype)
+            axes[n] = 0
+        in_axes = jax.tree_util.tree_map(lambda _: None, sys)
+        if not replace:
+            return sys, in_axes
+        return sys.tree_replace(replace), in_axes.tree_replace(axes)
+
+    def episode_conditions(self, draw=None, pushes: int | None = None) -> EpisodeConditions:
+        """The EpisodeConditions (numpy) of a `conditions.Conditions` draw, applied as deploy.run
+        applies it: trunk at (base_xy, nominal height + base_dz), orientation from (roll, pitch,
+        base_yaw), joints nominal + joint_offsets, the gait phase on the segment boundary below
+        gait_start, each push on the sim steps i with start_s <= i·dt < start_s + duration_s
+        (i·dt in float64, as the CPU loop's clock). draw None: the nominal start, no push.
+        pushes: push slots (>= the draw's pushes; default the draw's count), so that envs batch."""
+        from rlmpc_jax import conditions as cond_lib
+
+        robot, dt = self.robot, float(self.mj_model.opt.timestep)
+        qpos = np.array(self.mj_model.qpos0, np.float64)
+        qpos[:3] = [0.0, 0.0, robot.nominal_height]
+        qpos[3:7] = [1.0, 0.0, 0.0, 0.0]
+        qpos[7:19] = robot.nominal_q
+        phase = 0.0
+        drawn = () if draw is None else tuple(draw.pushes)
+        slots = len(drawn) if pushes is None else int(pushes)
+        if slots < len(drawn):
+            raise ValueError(f"episode_conditions: {len(drawn)} pushes drawn, {slots} slots")
+        if draw is not None:
+            qpos[:3] += [draw.base_xy[0], draw.base_xy[1], draw.base_dz]
+            qpos[3:7] = cond_lib.rpy_to_quat(draw.roll, draw.pitch, draw.base_yaw)
+            qpos[7:19] += np.asarray(draw.joint_offsets)
+            phase = draw.gait_phase(self._gait.segments)
+
+        def first_step(t_s):  # the first sim step i with i·dt >= t_s (float64 clock)
+            i = max(0, int(np.ceil(t_s / dt)))
+            while i > 0 and (i - 1) * dt >= t_s:
+                i -= 1
+            while i * dt < t_s:
+                i += 1
+            return i
+
+        start = np.zeros(slots, np.int32)
+        stop = np.zeros(slots, np.int32)
+        force = np.zeros((slots, 2), np.float32)
+        for p, push in enumerate(drawn):
+            start[p] = first_step(push.start_s)
+            stop[p] = first_step(push.start_s + push.duration_s)
+            force[p] = (push.fx, push.fy)
+        return EpisodeConditions(qpos.astype(np.float32), np.float32(phase), start, stop, force)
+
     # --- Brax Env interface -------------------------------------------------------------------
     @property
     def observation_size(self) -> int:
@@ -145,17 +275,36 @@ class QuadrupedEnv(Env):
         return "mjx"
 
     def reset(self, rng: jax.Array) -> State:
+        return self._reset(rng, None)
+
+    def reset_with(self, rng: jax.Array, conditions: EpisodeConditions) -> State:
+        """An episode from `conditions` (start pose and gait phase; pushes applied by `step`)
+        instead of the reset noise; rng seeds the rest (the sensor noise with estimator=kalman).
+        Its states carry info["conditions"], info["base_trace"] (substeps, 13): the trunk's
+        qpos[0:7] and qvel[0:6] after each sim step of the last env step, and info["fall_trace"]
+        (substeps,): the fall test after each of them (the step's own test is the last one), as
+        the CPU loop tests after every sim step; zeros at reset."""
+        return self._reset(rng, conditions)
+
+    def _reset(self, rng: jax.Array, conditions: EpisodeConditions | None) -> State:
         robot = self.robot
         rng, k_q, k_cmd, k_payload = jax.random.split(rng, 4)
-        qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
-        qpos = qpos.at[2].set(robot.nominal_height)
-        q = jnp.asarray(robot.nominal_q, jnp.float32)
-        q = q + self.env_config.reset_noise * jax.random.uniform(k_q, (12,), minval=-1, maxval=1)
-        qpos = qpos.at[7:19].set(q)
+        if conditions is None:
+            qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
+            qpos = qpos.at[2].set(robot.nominal_height)
+            q = jnp.asarray(robot.nominal_q, jnp.float32)
+            q = q + self.env_config.reset_noise * jax.random.uniform(k_q, (12,), minval=-1, maxval=1)
+            qpos = qpos.at[7:19].set(q)
+        else:
+            qpos = jnp.asarray(conditions.qpos, jnp.float32)
         data = self._mjx.make_data(self.mjx_model).replace(qpos=qpos)
         data = self._mjx.forward(self.mjx_model, data)
         est = estimator.truth(data.qpos, data.qvel)
-        ctrl = ctl.init_state(robot, self.controller, est)
+        if conditions is None:
+            ctrl = ctl.init_state(robot, self.controller, est)
+        else:
+            ctrl = ctl.init_state(robot, self.controller, est,
+                                  phase=jnp.asarray(conditions.phase, jnp.float32))
         kalman = estimator.kalman_init(robot, est.pos, est.rot, est.q)
         command, schedule = self._initial_command(k_cmd)
         payload_force, payload_offset = self._payload(k_payload)
@@ -173,6 +322,10 @@ class QuadrupedEnv(Env):
             "estimate": est,  # what the controller sees at the next step (estimator="kalman")
             "rng": rng,
         }
+        if conditions is not None:
+            info["conditions"] = jax.tree_util.tree_map(jnp.asarray, conditions)
+            info["base_trace"] = jnp.zeros((self.controller.substeps, 13), jnp.float32)
+            info["fall_trace"] = jnp.zeros(self.controller.substeps, bool)
         frame = self._frame(data, ctrl, command, info["last_action"], est)
         info["history"] = observation.initial_history(frame)
         metrics = {"vel_error": jnp.zeros(()), "yaw_rate_error": jnp.zeros(()),
@@ -193,29 +346,50 @@ class QuadrupedEnv(Env):
         command, target = self._advance_command(info, k_cmd)
         disturbance = self._advance_disturbance(info, k_dist)
         cmd = self._command_struct(command)
+        # The command the observation frame of the next step shows: in profile mode the next
+        # tick's (the CPU loop's policy reads the command of the tick it acts at), else this one.
+        frame_command = (self._profile_command(info["step"] + 1)
+                         if task.command_mode == "profile" else command)
 
         kalman_mode = self.env_config.estimator == "kalman"
         seen = info["estimate"] if kalman_mode else estimator.truth(data.qpos, data.qvel)
         ctrl = ctl.mpc_update(robot, config, info["ctrl"], seen, cmd, act, self._solver)
         wrench = self._trunk_wrench(data, disturbance, info["payload_force"], info["payload_offset"])
+        conditions = info.get("conditions")  # reset_with's episodes only
+        keys = jax.random.split(k_sensors, config.substeps)
 
-        def substep(carry, key):
+        def substep(carry, xs):
             data, ctrl, kalman, seen = carry
+            key = xs if conditions is None else xs[0]
             e = estimator.truth(data.qpos, data.qvel)
             seen = seen if kalman_mode else e
             tau, ctrl = ctl.low_level(robot, config, ctrl, seen)
-            xfrc = data.xfrc_applied.at[self._trunk_id].set(wrench)
+            if conditions is None:
+                xfrc = data.xfrc_applied.at[self._trunk_id].set(wrench)
+            else:
+                push = self._push_wrench(conditions, xs[1])
+                xfrc = data.xfrc_applied.at[self._trunk_id].set(wrench + push)
             before = data
             data = self._mjx.step(self.mjx_model, data.replace(ctrl=tau, xfrc_applied=xfrc))
             if kalman_mode:
                 kalman, seen = self._kalman_step(kalman, ctrl, before, data, key)
             power = jnp.sum(jnp.abs(tau * data.qvel[6:18])) * config.sim_dt
             vel_body = e.rot.T @ e.vel
-            return (data, ctrl, kalman, seen), (power, vel_body[:2], e.omega[2])
+            out = (power, vel_body[:2], e.omega[2])
+            if conditions is not None:  # the trunk and the fall test after this sim step
+                fell = self._fallen(data.qpos, estimator.truth(data.qpos, data.qvel), ctrl.ground_height)
+                out = out + (jnp.concatenate([data.qpos[0:7], data.qvel[0:6]]), fell)
+            return (data, ctrl, kalman, seen), out
 
-        (data, ctrl, kalman, seen), (energy, vel_xy, yaw_rate) = jax.lax.scan(
-            substep, (data, ctrl, info["kalman"], info["estimate"]),
-            jax.random.split(k_sensors, config.substeps))
+        if conditions is None:
+            xs = keys
+        else:
+            xs = (keys, info["step"] * config.substeps + jnp.arange(config.substeps, dtype=jnp.int32))
+        (data, ctrl, kalman, seen), outs = jax.lax.scan(
+            substep, (data, ctrl, info["kalman"], info["estimate"]), xs)
+        energy, vel_xy, yaw_rate = outs[:3]
+        if conditions is not None:
+            info["base_trace"], info["fall_trace"] = outs[3], outs[4]
         energy = energy.sum()
         vel_xy = vel_xy.mean(0)
         yaw_rate = yaw_rate.mean()
@@ -225,7 +399,7 @@ class QuadrupedEnv(Env):
         info.update(ctrl=ctrl, command=command, command_target=target, disturbance=disturbance,
                     last_action=normalised, rng=rng, step=info["step"] + 1, kalman=kalman,
                     estimate=seen)
-        frame = self._frame(data, ctrl, command, normalised, seen)
+        frame = self._frame(data, ctrl, frame_command, normalised, seen)
         info["history"] = observation.push(info["history"], frame)
 
         w = task.reward
@@ -236,8 +410,7 @@ class QuadrupedEnv(Env):
         height = est.pos[2] - ctrl.ground_height
         height_error = jnp.abs(height - robot.nominal_height)
         tilt = jnp.abs(est.rpy[0]) + jnp.abs(est.rpy[1])
-        fallen = (height < robot.fall_height) | (jnp.abs(est.rpy[0]) > 1.0) | (jnp.abs(est.rpy[1]) > 1.0)
-        fallen = fallen | ~jnp.all(jnp.isfinite(data.qpos))
+        fallen = self._fallen(data.qpos, est, ctrl.ground_height)
         reward = (w.survival + w.velocity * (vel_error + yaw_error) + w.energy * energy
                   + w.height * (0.02 - height_error) + w.orientation * (0.1 - tilt)
                   + w.termination * fallen)
@@ -251,6 +424,15 @@ class QuadrupedEnv(Env):
                              done=done.astype(jnp.float32), metrics=metrics, info=info)
 
     # --- pieces ----------------------------------------------------------------------------------
+    def _fallen(self, qpos, est, ground_height):
+        """The fall test (the CPU loop's): the trunk below robot.fall_height above the controller's
+        ground estimate (the world floor unless ControllerConfig.ground_from_stance_feet), |roll|
+        or |pitch| above 1 rad, or a non-finite state."""
+        height = est.pos[2] - ground_height
+        fallen = ((height < self.robot.fall_height) | (jnp.abs(est.rpy[0]) > 1.0)
+                  | (jnp.abs(est.rpy[1]) > 1.0))
+        return fallen | ~jnp.all(jnp.isfinite(qpos))
+
     def _kalman_step(self, kalman, ctrl, before, after, key):
         """The CPU loop's sensing after one sim step: the IMU as MuJoCo's sensors report it
         (computed at the start of the step, `before`, with the step's acceleration), the encoders
@@ -270,7 +452,35 @@ class QuadrupedEnv(Env):
                                  self._foot_contacts(data), last_action)
 
     def _command_struct(self, command):
-        return mpc.Command(command[0:2], command[2], jnp.asarray(self.robot.nominal_height, jnp.float32))
+        height = self.task.command_height
+        height = self.robot.nominal_height if height is None else height
+        return mpc.Command(command[0:2], command[2], jnp.asarray(height, jnp.float32))
+
+    def _push_wrench(self, conditions: EpisodeConditions, sim_step):
+        """(6,) world wrench of the conditions' pushes acting at sim step `sim_step`."""
+        active = (sim_step >= conditions.push_start) & (sim_step < conditions.push_stop)
+        fxy = jnp.sum(jnp.where(active[:, None], conditions.push_force, 0.0), axis=0)
+        return jnp.concatenate([fxy, jnp.zeros(4, fxy.dtype)]).astype(jnp.float32)
+
+    def _profile_table(self) -> np.ndarray:
+        """(n, 3) float32 profile command of every MPC tick until the ramps have ended (held
+        after): deploy's `ramped_command(t)` in float64 at t = (k · substeps) · sim_dt, its clock
+        at tick k, cast to float32 as the CPU loop casts it, so that the commands are its own."""
+        task, config = self.task, self.controller
+        ramps_end = max(task.profile_ramp_s, task.profile_yaw_start_s + 0.5)
+        n = int(np.ceil(ramps_end / config.mpc.dt)) + 2
+        t = (np.arange(n) * config.substeps) * config.sim_dt
+        ramp = np.ones(n) if task.profile_ramp_s <= 0 else np.minimum(1.0, t / task.profile_ramp_s)
+        yaw_ramp = (np.clip((t - task.profile_yaw_start_s) / 0.5, 0.0, 1.0)
+                    if task.profile_yaw_start_s > 0 else ramp)
+        return np.stack([task.vx_range[1] * ramp, task.vy_range[1] * ramp,
+                         task.yaw_range[1] * yaw_ramp], axis=1).astype(np.float32)
+
+    def _profile_command(self, step):
+        """(3,) the profile command mode's (vx, vy, yaw rate) at MPC tick `step` (deploy's
+        `ramped_command` at the tick's time)."""
+        table = self._profile_table()
+        return jnp.asarray(table)[jnp.clip(jnp.asarray(step, jnp.int32), 0, table.shape[0] - 1)]
 
     def _foot_contacts(self, data):
         """(4,) 1 where a foot touches something (MJX contact distance under 1 mm)."""
@@ -291,6 +501,8 @@ class QuadrupedEnv(Env):
             return command, command
         if task.command_mode == "constant":
             return hi, hi
+        if task.command_mode == "profile":
+            return self._profile_command(0), hi
         if task.command_mode == "forward_ramp":
             top = jax.random.uniform(k2, (), minval=lo[0], maxval=hi[0])
             # Steering while running: a per-episode yaw-rate target in yaw_range (0 by default).
@@ -317,6 +529,8 @@ class QuadrupedEnv(Env):
             return command, command
         if task.command_mode == "constant":
             return command, target
+        if task.command_mode == "profile":
+            return self._profile_command(info["step"]), target
         step = task.ramp_rate * dt
         if task.command_mode == "run_steer":
             vx = jnp.minimum(command[0] + step, target[0])

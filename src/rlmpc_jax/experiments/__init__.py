@@ -152,7 +152,7 @@ def _success_per_env(spec, per_env) -> list:
     return up.tolist()
 
 
-def mjx_cells(name: str, specs: list, envs: int) -> list[dict]:
+def mjx_cells(name: str, specs: list, envs: int, ctx: Context) -> list[dict]:
     """Each cell's case (its seed-0 spec) in MJX with `envs` envs: success k/n and its Wilson
     interval (the table sets them beside the CPU loop's cells)."""
     from rlmpc_jax import evaluate
@@ -162,7 +162,8 @@ def mjx_cells(name: str, specs: list, envs: int) -> list[dict]:
     for spec in [s for s in specs if s.seed == 0]:
         argv = [a for a in spec.argv if not a.startswith("seed=")]
         print(f"  MJX {name} {spec.case} {spec.robot} {spec.controller}: {envs} envs", flush=True)
-        per_env = evaluate.evaluate_case(argv, envs)
+        draw = next(a.split("=", 1)[1] for a in argv if a.startswith("draw="))
+        per_env = evaluate.evaluate_case(argv, envs, ranges=ctx.ranges(draw))
         ok = _success_per_env(spec, per_env)
         k, n = sum(ok), len(ok)
         out.append({"case": spec.case, "robot": spec.robot, "controller": spec.controller, "n": n,
@@ -191,7 +192,7 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
         specs, missing = SCENARIOS[name](ctx)
         planned[name] = (specs, missing)
     if not cpu:
-        _write_mjx(names, out, planned, mjx_envs, command)
+        _write_mjx(names, out, planned, mjx_envs, command, ctx)
         table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
         table_path.write_text(paper_table(out))
         return {}
@@ -223,7 +224,7 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
         print(f"{name}: {len(rows)} rows, {len(series)} time series"
               + (f"; {len(errors)} runs failed: {errors[0]['status']}" if errors else ""), flush=True)
     if mjx_envs:
-        _write_mjx(names, out, planned, mjx_envs, command)
+        _write_mjx(names, out, planned, mjx_envs, command, ctx)
     table = paper_table(out, command=command)
     table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
     table_path.parent.mkdir(parents=True, exist_ok=True)
@@ -233,7 +234,7 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
     return results
 
 
-def _write_mjx(names, out, planned, envs, command) -> None:
+def _write_mjx(names, out, planned, envs, command, ctx) -> None:
     """<out>/<name>_mjx.json: the MJX cells of each scenario (the table reads them beside the CPU
     loop's <name>.json)."""
     import jax
@@ -242,7 +243,7 @@ def _write_mjx(names, out, planned, envs, command) -> None:
         if name == "compute":
             continue
         t = time.perf_counter()
-        mjx = mjx_cells(name, planned[name][0], envs)
+        mjx = mjx_cells(name, planned[name][0], envs, ctx)
         (out / f"{name}_mjx.json").write_text(json.dumps(
             {"scenario": name, "envs": envs, "device": jax.devices()[0].device_kind,
              "command": command, "wall_s": time.perf_counter() - t, "cells": mjx}, indent=1,
