@@ -67,28 +67,24 @@ class DeployArgs:
     progress: bool = True
 
 
-def _float(name, lo, hi):
+def _number(name, lo, hi, cast=float, kind="a number"):
     def parse(text):
         try:
-            value = float(text)
+            value = cast(text)
         except ValueError:
-            raise ValueError(f"{name}={text!r} is not a number; allowed: {lo} .. {hi}") from None
+            raise ValueError(f"{name}={text!r} is not {kind}; allowed: {lo} .. {hi}") from None
         if not (lo <= value <= hi) or math.isnan(value):
             raise ValueError(f"{name}={text} outside the allowed range {lo} .. {hi}")
         return value
     return parse
 
 
+def _float(name, lo, hi):
+    return _number(name, lo, hi)
+
+
 def _int(name, lo, hi):
-    def parse(text):
-        try:
-            value = int(text)
-        except ValueError:
-            raise ValueError(f"{name}={text!r} is not a whole number; allowed: {lo} .. {hi}") from None
-        if not lo <= value <= hi:
-            raise ValueError(f"{name}={text} outside the allowed range {lo} .. {hi}")
-        return value
-    return parse
+    return _number(name, lo, hi, int, "a whole number")
 
 
 def _choice(name, options):

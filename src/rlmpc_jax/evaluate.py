@@ -245,13 +245,9 @@ class Case:
 
     def with_sys(self, sys, fn, *a):
         """fn(*a) traced with `sys` as the env's model (one env's slice under vmap)."""
-        env = self.env
-        original = env.sys
-        env.sys = sys
-        try:
-            return fn(*a)
-        finally:
-            env.sys = original
+        from rlmpc_jax.envs.wrappers import with_sys
+
+        return with_sys(self.env, sys, fn, *a)
 
     def reset_fn(self):
         """jit(vmap(reset_with)) over (sys_v, keys, conditions)."""

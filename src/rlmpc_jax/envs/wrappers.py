@@ -60,13 +60,7 @@ class TerrainRandomizationVmapWrapper(Wrapper):
         self._sys_v, self._in_axes = randomization_fn(self.env.unwrapped.sys)
 
     def _with_sys(self, sys, fn, *args):
-        base = self.env.unwrapped
-        original = base.sys
-        base.sys = sys
-        try:
-            return fn(*args)
-        finally:
-            base.sys = original
+        return with_sys(self.env.unwrapped, sys, fn, *args)
 
     def reset(self, rng: jax.Array):
         return jax.vmap(lambda sys, k: self._with_sys(sys, self.env.reset, k),
@@ -75,6 +69,17 @@ class TerrainRandomizationVmapWrapper(Wrapper):
     def step(self, state, action):
         return jax.vmap(lambda sys, s, a: self._with_sys(sys, self.env.step, s, a),
                         in_axes=(self._in_axes, 0, 0))(self._sys_v, state, action)
+
+
+def with_sys(env, sys, fn, *args):
+    """fn(*args) traced with `sys` as `env`'s model (one env's slice of a batched model under
+    vmap), the env's own model put back afterwards."""
+    original = env.sys
+    env.sys = sys
+    try:
+        return fn(*args)
+    finally:
+        env.sys = original
 
 
 def wrap_for_training(env, episode_length: int = 1000, action_repeat: int = 1,
