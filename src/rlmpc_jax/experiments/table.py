@@ -30,7 +30,7 @@ TITLES = {
     "running": "run, command ramp to 3.5 m/s, 10 s (A1)",
     "run_steer": "run 2.5 m/s then steer 0.5 rad/s (A1)",
     "payload": "trot 0.3 m/s for 20 s with the paper's payload at the COM, A1-trained policy",
-    "offset_load": "offset load 10 cm ahead of the COM: Go1 5 kg, A1 10 kg, 10 s",
+    "offset_load": "offset load 10 cm ahead of the trunk origin, 5 cm up (COM within 1 cm of the origin): Go1 5 kg, A1 10 kg, 10 s",
     "stairs": "blind stairs 13 cm, swing height 8 cm, 20 s; random blocks (A1)",
     "transfer": "A1 policies zero-shot on Go1 / AlienGo",
     "compute": "compute per call on the CPU that ran the experiments",
