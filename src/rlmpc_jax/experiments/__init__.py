@@ -7,7 +7,7 @@
 names: turning, running, run_steer, payload, offset_load, stairs, transfer, compute.
 Every scenario runs the baseline (zero action) and the RL-augmented MPC for `seeds` seeds; each
 seed draws the conditions the robot meets (`rlmpc_jax.conditions`, recorded in every row), and
-`seed=k` replays that one draw alone; `draw.<field>=<value>` changes a field of every
+`seed=k` replays that one draw alone (into results/replay_seed<k> unless out= is given); `draw.<field>=<value>` changes a field of every
 scenario's ranges (`conditions.ConditionRanges`, e.g. `draw.friction=0.3,0.5 draw.pushes=0`). `jobs=N` runs the deployments in N processes (progress
 with an ETA on stderr). Writes <out>/<name>.json (one row per run and a summary per cell:
 success k/n with a 95 % Wilson interval, the metric over the runs that stayed up, the falls),
@@ -256,7 +256,9 @@ def main(argv) -> int:
     except ExperimentError as err:
         print(f"experiments: {err}", file=sys.stderr)
         return 2
-    out = pathlib.Path(options.get("out", "results/paper"))
+    # A replay of one seed goes beside the full results by default, never over them.
+    default_out = f"results/replay_seed{options['seed']}" if "seed" in options else "results/paper"
+    out = pathlib.Path(options.get("out", default_out))
     ctx_kwargs = {"policies_dir": pathlib.Path(options.get("policies", "policies")),
                   "quick": options.get("quick", "false") == "true", "seeds": seeds,
                   "estimator": estimator, "bars": options.get("bars", "false") == "true",
