@@ -7,9 +7,10 @@
 names: turning, running, run_steer, payload, offset_load, stairs, transfer, compute.
 Every scenario runs the baseline (zero action) and the RL-augmented MPC for `seeds` seeds; each
 seed draws the conditions the robot meets (`rlmpc_jax.conditions`, recorded in every row), and
-`seed=k` replays that one draw alone (into results/replay_seed<k> unless out= is given); `draw.<field>=<value>` changes a field of every
-scenario's ranges (`conditions.ConditionRanges`, e.g. `draw.friction=0.3,0.5 draw.pushes=0`). `jobs=N` runs the deployments in N processes (progress
-with an ETA on stderr). Writes <out>/<name>.json (one row per run and a summary per cell:
+`seed=k` replays that one draw alone (into results/replay_seed<k> unless out= is given);
+`draw.<field>=<value>` changes a field of every scenario's ranges (`conditions.ConditionRanges`,
+e.g. `draw.friction=0.3,0.5 draw.pushes=0`). `jobs=N` runs the deployments in N processes
+(progress with an ETA on stderr). Writes <out>/<name>.json (one row per run and a summary per cell:
 success k/n with a 95 % Wilson interval, the metric over the runs that stayed up, the falls),
 <out>/timeseries/<name>/<case>_<robot>_<controller>_seed0.csv (50 Hz, seed 0 of each cell), and
 regenerates the paper table (`table=`, default <out>/paper_table.md) from every scenario JSON in
