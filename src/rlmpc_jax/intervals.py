@@ -16,4 +16,5 @@ def wilson(k: int, n: int, z: float = Z95) -> tuple[float, float]:
     denom = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # The interval contains p; the clamps only undo float rounding at k = 0 and k = n.
+    return min(p, max(0.0, centre - half)), max(p, min(1.0, centre + half))
