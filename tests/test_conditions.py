@@ -29,10 +29,18 @@ def test_draws_stay_inside_their_ranges():
         for p in d.pushes:
             assert 1.0 <= p.start_s <= 10.0 - 0.2 and 0.1 <= p.duration_s <= 0.2
             assert 20.0 - 1e-9 <= np.hypot(p.fx, p.fy) <= 60.0 + 1e-9
-    # a push acts over its own interval only
-    p = d.pushes[0]
-    assert d.push_force_at(p.start_s - 1e-3) != (p.fx, p.fy) or len(d.pushes) > 1
     assert conditions.draw(conditions.IDEAL, 3, 10.0).pushes == ()
+
+
+def test_a_push_acts_over_its_own_interval_and_overlaps_add():
+    d = dataclasses.replace(conditions.draw(conditions.IDEAL, 0, 10.0),
+                            pushes=(conditions.Push(1.0, 0.2, 30.0, -10.0),
+                                    conditions.Push(1.1, 0.2, 5.0, 5.0)))
+    assert d.push_force_at(0.999) == (0.0, 0.0)
+    assert d.push_force_at(1.05) == (30.0, -10.0)
+    assert d.push_force_at(1.15) == (35.0, -5.0)
+    assert d.push_force_at(1.25) == (5.0, 5.0)
+    assert d.push_force_at(1.3) == (0.0, 0.0)
 
 
 @pytest.mark.parametrize("field, value, message", [
