@@ -1,11 +1,11 @@
 """Write assets/mjcf/{a1,go1,aliengo}.xml from the robot facts file.
 
-The facts file (robot_facts.json, kept beside the project's reference documents) lists the
-physical values of each robot with their sources. This script turns the primary values into our
+The facts file (assets/robot_facts.json) lists the physical values of each robot with their
+sources. This script turns the primary values into our
 own MJCF models with primitive geoms; the generated files are committed, so the package never
 needs the facts file at run time. Re-run after changing a choice below:
 
-    python tools/make_mjcf.py /path/to/robot_facts.json
+    python tools/make_mjcf.py [/path/to/robot_facts.json]   # default: assets/robot_facts.json
 
 Choices where the facts list several values are made in CHOICES and repeated as comments in the
 generated files.
@@ -178,7 +178,7 @@ def build(name: str, facts: dict) -> str:
 
 
 def main(argv: list[str]) -> None:
-    facts_path = pathlib.Path(argv[1] if len(argv) > 1 else "../shared/reference/robot_facts.json")
+    facts_path = pathlib.Path(argv[1] if len(argv) > 1 else str(pathlib.Path(__file__).resolve().parent.parent / "assets" / "robot_facts.json"))
     facts = json.loads(facts_path.read_text())
     out_dir = pathlib.Path(__file__).resolve().parent.parent / "assets" / "mjcf"
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -2,7 +2,7 @@
 
 The same pure functions run vmapped inside MJX training and jitted in the CPU deployment loop;
 only the QP solver differs and is passed in (`admm_solver()` on the GPU, `piqp_solver()` on the
-CPU). Data flow, once per MPC step (SPEC §1):
+CPU). Data flow, once per MPC step (the paper's Sec. II-A and Fig. 2):
 
     estimate ─► gait plan (N × 4) ─► Raibert footholds ─► mpc.build_qp(…, Δα, Δa) ─► solver ─► forces
     then `low_level` every sim step: stance τ = Jᵀ(−Rᵀ f) − k_d q̇,

@@ -1,4 +1,4 @@
-"""Single-rigid-body convex MPC with the policy's dynamics compensation (paper §III, SPEC §2).
+"""Single-rigid-body convex MPC with the policy's dynamics compensation (paper Sec. II-B).
 
 State x = [Θ (roll, pitch, yaw), p, ω (world), v (world), 1] ∈ R¹³; input u = [F_FR, F_FL, F_RR,
 F_RL] ∈ R¹² (world-frame ground reaction forces). Continuous model, yaw-only rotation:

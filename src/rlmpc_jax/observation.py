@@ -1,4 +1,4 @@
-"""The policy's observation (SPEC §4): one frame per policy step, a history of five.
+"""The policy's observation (paper Sec. II-D): one frame per policy step, a history of five.
 
 Everything is proprioceptive and robot-agnostic: accelerations and positions, no mass property.
 Vectors are in the trunk frame (velocities) or the heading (yaw) frame (footholds, MPC

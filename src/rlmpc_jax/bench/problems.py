@@ -13,7 +13,7 @@ import numpy as np
 from rlmpc_jax import gait, mpc
 from rlmpc_jax.robots import RobotConfig
 
-# Union of the paper's action bounds over the tasks (SPEC §5), heading frame.
+# Union of the paper's action bounds over the tasks (envs/tasks.py), heading frame.
 D_ALPHA_BOUND = np.array([4.0, 10.0, 2.0])
 D_ACCEL_BOUND = np.array([4.0, 2.0, 8.0])
 PLAN_GAITS = ("trot", "flying_trot", "stand")

@@ -1,4 +1,4 @@
-"""Training tasks of the paper (SPEC §5) as config dataclasses.
+"""Training tasks of the paper (Sec. II-E and the set-ups of Sec. III) as config dataclasses.
 
 One `TaskConfig` per task; `envs.make(task, robot, **overrides)` builds the environment. Bounds
 of the action are the paper's (Δα rad/s², Δa m/s², Δq rad), in the heading frame.

@@ -1,4 +1,4 @@
-"""When did a training run reach its task's paper capability (SPEC §6)? The speed goal of training.
+"""When did a training run reach its task's paper capability (Sec. III)? The speed goal of training.
 
     python -m rlmpc_jax.experiments.capability <run dir> [out=<run dir>/capability.json]
                                                [estimator=truth|kalman]

@@ -1,4 +1,4 @@
-"""The paper's experiments (Sec. IV of the paper) as scripted scenarios in the CPU deployment loop (PIQP).
+"""The paper's experiments (Sec. III of the paper) as scripted scenarios in the CPU deployment loop (PIQP).
 
 Each scenario plans its runs (`RunSpec`s): the baseline MPC (policy=none) and the RL-augmented
 MPC (the A1 policy of the task that trained for it, from `policies/`) on the same commands and

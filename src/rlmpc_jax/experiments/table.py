@@ -1,4 +1,4 @@
-"""results/paper_table.md: our distributions beside the paper's claims (Sec. IV), from the scenario JSONs.
+"""results/paper_table.md: our distributions beside the paper's claims (Sec. III), from the scenario JSONs.
 
 Each cell of ours is one case × robot × controller over its seeds: success k/n with a 95 % Wilson
 interval, the scenario's metric (mean ± std, 5th percentile) over the runs that stayed up, and the
@@ -145,7 +145,7 @@ def _mjx_text(mjx: dict, rl: dict | None, base: dict | None) -> str:
 
 def paper_table(results_dir, command: str | None = None) -> str:
     results_dir = pathlib.Path(results_dir)
-    lines = ["# The paper's results (Sec. IV, hardware) beside ours (simulation, CPU deployment loop, PIQP)", ""]
+    lines = ["# The paper's results (Sec. III, hardware) beside ours (simulation, CPU deployment loop, PIQP)", ""]
     results = {name: json.loads((results_dir / f"{name}.json").read_text())
                for name in TITLES if (results_dir / f"{name}.json").is_file()}
     commands = sorted({r.get("command") for r in results.values() if r.get("command")})
