@@ -171,3 +171,30 @@ def test_mjx_cells_sit_beside_the_cpu_cells(tmp_path, monkeypatch):
     cpu = [c for c in json.loads((out / "running.json").read_text())["cells"] if c["controller"] == "baseline"][0]
     gap = round(100 * (0.75 - cpu["rate"]))
     assert f"base 3/4 [30–95 %], gap {gap:+d} pts" in (out / "paper_table.md").read_text()
+
+
+@pytest.mark.parametrize("argv, message", [
+    ([], "name a curve"),
+    (["jump"], "unknown curve 'jump'"),
+    (["yaw", "seeds=0"], "seeds='0'; allowed: a whole number 1 .. 100"),
+    (["yaw", "jobs=x"], "jobs='x'; allowed: a whole number 1 .. 256"),
+    (["stairs", "estimator=kalman"], "estimator=kalman with stairs"),
+])
+def test_curves_refuse_bad_arguments_in_one_line(argv, message, capsys):
+    from rlmpc_jax.experiments import curves
+
+    assert curves.main(argv) == 2
+    assert message in capsys.readouterr().err
+
+
+def test_curve_success_tracks_the_command_within_ten_percent():
+    from rlmpc_jax.experiments import curves
+
+    ctx = scenarios.Context(policies_dir=pathlib.Path("."), quick=True)
+    yaw7 = [p for p in curves.points("yaw", ctx) if p.params["yaw_rate"] == 7.0][0]
+    up = {"success": True, "abs_mean_yaw_rate": 6.4}
+    assert curves.point_success(yaw7, up)
+    assert not curves.point_success(yaw7, {**up, "abs_mean_yaw_rate": 6.2})
+    assert not curves.point_success(yaw7, {**up, "success": False})
+    payload = curves.points("payload", ctx)[0]
+    assert curves.point_success(payload, {"success": True}) and payload.track is None

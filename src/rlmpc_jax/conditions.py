@@ -181,6 +181,21 @@ def draw(ranges: ConditionRanges, seed: int, duration_s: float) -> Conditions:
         sensor_seed=int(seed))
 
 
+def start_qpos(draw: Conditions | None, nominal_height: float, nominal_q, qpos0=None) -> np.ndarray:
+    """(7 + 12,) float64 start qpos of a run: the trunk at (0, 0, nominal_height), level, the
+    joints at nominal_q, moved by the draw (xy, height, roll/pitch/yaw, joint offsets) if any.
+    qpos0: the model's qpos0 to start from (only its length matters for the robot alone)."""
+    qpos = np.zeros(19) if qpos0 is None else np.array(qpos0, np.float64)
+    qpos[:3] = [0.0, 0.0, nominal_height]
+    qpos[3:7] = [1.0, 0.0, 0.0, 0.0]
+    qpos[7:19] = nominal_q
+    if draw is not None:
+        qpos[:3] += [draw.base_xy[0], draw.base_xy[1], draw.base_dz]
+        qpos[3:7] = rpy_to_quat(draw.roll, draw.pitch, draw.base_yaw)
+        qpos[7:19] += np.asarray(draw.joint_offsets)
+    return qpos
+
+
 def rpy_to_quat(roll: float, pitch: float, yaw: float) -> np.ndarray:
     """(4,) w, x, y, z of R = Rz(yaw) Ry(pitch) Rx(roll)."""
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)

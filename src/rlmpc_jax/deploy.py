@@ -247,7 +247,7 @@ class _Loop:
         else:
             solver = ctl.admm_solver()
         self.qp_times = qp_times
-        self.packed0 = self.initial(qpos0, 0.0)
+        self.initial(qpos0, 0.0)  # the state's layout: sets the unravel the jitted steps use
         unravel = self._unravel
         kcfg = est.KalmanConfig()
         gait = gait_lib.get_gait(config.gait)
@@ -374,15 +374,8 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     model = scene.build_model(robot, terrain, payload)
     data = mujoco.MjData(model)
     height = robot.nominal_height if args.height is None else args.height
-    data.qpos[:3] = [0.0, 0.0, robot.nominal_height]
-    data.qpos[3:7] = [1.0, 0.0, 0.0, 0.0]
-    data.qpos[7:] = robot.nominal_q
-    start_phase = 0.0
-    if draw is not None:
-        data.qpos[:3] += [draw.base_xy[0], draw.base_xy[1], draw.base_dz]
-        data.qpos[3:7] = cond_lib.rpy_to_quat(draw.roll, draw.pitch, draw.base_yaw)
-        data.qpos[7:] += np.asarray(draw.joint_offsets)
-        start_phase = draw.gait_phase(gait_lib.get_gait(args.gait).segments)
+    data.qpos[:] = cond_lib.start_qpos(draw, robot.nominal_height, robot.nominal_q, data.qpos)
+    start_phase = 0.0 if draw is None else draw.gait_phase(gait_lib.get_gait(args.gait).segments)
     mujoco.mj_forward(model, data)
     trunk_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "trunk")
     foot_geoms = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in robots.FOOT_GEOMS]
@@ -531,6 +524,12 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     return summary, series
 
 
+def summary_window_start(args: DeployArgs) -> float:
+    """Start (s) of the one summary window of every run: the ramp's end + 1 s, or half the
+    requested duration if that is earlier; the window runs to the end of the run."""
+    return min(args.ramp_s + 1.0, 0.5 * args.duration)
+
+
 def summarize(args, robot, s, fell, fall_time, fall_reason, start_pos, start_yaw, wall,
               mpc_times, policy_times, qp_times):
     t = s["time"]
@@ -541,7 +540,7 @@ def summarize(args, robot, s, fell, fall_time, fall_reason, start_pos, start_yaw
     # One summary window for every run: from the ramp's end + 1 s (half the requested duration
     # if that is earlier) to the end of the run. A run that fell before the window opens has no
     # windowed metrics (None); the experiments' statistics take them over the runs that stayed up.
-    window_start = min(args.ramp_s + 1.0, 0.5 * args.duration)
+    window_start = summary_window_start(args)
     window = t >= window_start
     lived_window = bool(np.any(window))
     cmd = s["command"].astype(np.float64)

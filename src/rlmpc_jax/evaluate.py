@@ -369,7 +369,9 @@ def evaluate_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, ch
     sim_steps = int(round(args.duration / dt))
     env_steps = -(-sim_steps // substeps)  # the last env step may run past the duration
     times = (np.arange(sim_steps) * dt).astype(np.float32)
-    window_start = min(args.ramp_s + 1.0, 0.5 * args.duration)
+    from rlmpc_jax.deploy import summary_window_start
+
+    window_start = summary_window_start(args)
 
     def first_index(mask):
         return int(np.argmax(mask)) if mask.any() else sim_steps

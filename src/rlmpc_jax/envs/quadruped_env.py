@@ -229,20 +229,12 @@ class QuadrupedEnv(Env):
         from rlmpc_jax import conditions as cond_lib
 
         robot, dt = self.robot, float(self.mj_model.opt.timestep)
-        qpos = np.array(self.mj_model.qpos0, np.float64)
-        qpos[:3] = [0.0, 0.0, robot.nominal_height]
-        qpos[3:7] = [1.0, 0.0, 0.0, 0.0]
-        qpos[7:19] = robot.nominal_q
-        phase = 0.0
+        qpos = cond_lib.start_qpos(draw, robot.nominal_height, robot.nominal_q, self.mj_model.qpos0)
+        phase = 0.0 if draw is None else draw.gait_phase(self._gait.segments)
         drawn = () if draw is None else tuple(draw.pushes)
         slots = len(drawn) if pushes is None else int(pushes)
         if slots < len(drawn):
             raise ValueError(f"episode_conditions: {len(drawn)} pushes drawn, {slots} slots")
-        if draw is not None:
-            qpos[:3] += [draw.base_xy[0], draw.base_xy[1], draw.base_dz]
-            qpos[3:7] = cond_lib.rpy_to_quat(draw.roll, draw.pitch, draw.base_yaw)
-            qpos[7:19] += np.asarray(draw.joint_offsets)
-            phase = draw.gait_phase(self._gait.segments)
 
         def first_step(t_s):  # the first sim step i with i·dt >= t_s (float64 clock)
             i = max(0, int(np.ceil(t_s / dt)))

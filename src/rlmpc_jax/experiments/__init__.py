@@ -34,7 +34,7 @@ import numpy as np
 
 from rlmpc_jax import conditions
 from rlmpc_jax.experiments import runner
-from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context
+from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context, success
 from rlmpc_jax.experiments.table import cells, paper_table
 
 ALLOWED = ("out", "table", "quick", "seeds", "seed", "jobs", "policies", "estimator", "bars", "mjx",
@@ -145,14 +145,6 @@ def _assemble(name, ctx, planned, results) -> tuple[list, dict]:
     return rows + missing, series
 
 
-def _success_per_env(spec, per_env) -> list:
-    """The scenario's success rule (`scenarios.success`) on MJX's per-env results."""
-    up = np.asarray(per_env["survived"], bool)
-    if "terrain" in spec.extras:
-        up = up & (np.asarray(per_env["max_x"]) >= dict(spec.params)["top_x"])
-    return up.tolist()
-
-
 def mjx_cells(name: str, specs: list, envs: int, ctx: Context) -> list[dict]:
     """Each cell's case (its seed-0 spec) in MJX with `envs` envs: success k/n and its Wilson
     interval (the table sets them beside the CPU loop's cells)."""
@@ -165,8 +157,8 @@ def mjx_cells(name: str, specs: list, envs: int, ctx: Context) -> list[dict]:
         print(f"  MJX {name} {spec.case} {spec.robot} {spec.controller}: {envs} envs", flush=True)
         draw = next(a.split("=", 1)[1] for a in argv if a.startswith("draw="))
         per_env = evaluate.evaluate_case(argv, envs, ranges=ctx.ranges(draw))
-        ok = _success_per_env(spec, per_env)
-        k, n = sum(ok), len(ok)
+        ok = success(spec, per_env["survived"], per_env["max_x"])
+        k, n = int(ok.sum()), int(ok.size)
         out.append({"case": spec.case, "robot": spec.robot, "controller": spec.controller, "n": n,
                     "success": k, "rate": k / n, "wilson95": stats.wilson(k, n),
                     "falls": int(n - np.asarray(per_env["survived"], bool).sum()),

@@ -27,7 +27,7 @@ import sys
 import time
 
 
-from rlmpc_jax.experiments import runner, stats
+from rlmpc_jax.experiments import ExperimentError, _whole, runner, stats
 from rlmpc_jax.experiments.scenarios import (POLICY_TASK, Context, _cases, _stairs_13cm, payload_args,
                                              running_args, stairs_args, turning_args)
 
@@ -146,12 +146,10 @@ def main(argv) -> int:
         print(f"curves: name a curve: {', '.join(CURVES)}, or all", file=sys.stderr)
         return 2
     try:
-        seeds, jobs = int(options.get("seeds", "10")), int(options.get("jobs", "1"))
-    except ValueError:
-        seeds = jobs = 0
-    if not (1 <= seeds <= 100 and 1 <= jobs <= 256):
-        print(f"curves: seeds={options.get('seeds')!r}, jobs={options.get('jobs')!r}; allowed: "
-              f"seeds 1 .. 100, jobs 1 .. 256", file=sys.stderr)
+        seeds = _whole(options, "seeds", "10", 1, 100)
+        jobs = _whole(options, "jobs", "1", 1, 256)
+    except ExperimentError as err:
+        print(f"curves: {err}", file=sys.stderr)
         return 2
     quick = options.get("quick", "false")
     estimator = options.get("estimator", "truth")

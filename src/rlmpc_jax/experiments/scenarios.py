@@ -186,7 +186,8 @@ class RunSpec:
         return f"{self.case}_{self.robot}_{self.controller}_seed{self.seed}"
 
 
-def _steer_metrics(summary, series, steer_at):
+def _steer_metrics(summary, series, params):
+    steer_at = params["steer_at"]
     vx, _, yaw_rate = heading_velocity(series)
     window = series["time"] >= steer_at + 1.0
     if not window.any():
@@ -196,7 +197,7 @@ def _steer_metrics(summary, series, steer_at):
             "steer_yaw_rate_mean": float(yaw_rate[window].mean())}
 
 
-def _attitude_metrics(summary, series):
+def _attitude_metrics(summary, series, params):
     roll, pitch, _ = trunk_attitude(series)
     after = series["time"] >= 1.0
     if not after.any():
@@ -206,7 +207,8 @@ def _attitude_metrics(summary, series):
             "roll_mean_deg": float(np.degrees(roll[after].mean()))}
 
 
-def _terrain_metrics(summary, series, top_x):
+def _terrain_metrics(summary, series, params):
+    top_x = params["top_x"]
     x = series["base_pos"][:, 0]
     return {"trap_events": trap_events(series), "max_x": float(x.max()),
             "reached_top": bool(x.max() >= top_x)}
@@ -215,13 +217,13 @@ def _terrain_metrics(summary, series, top_x):
 EXTRA_METRICS = {"steer": _steer_metrics, "attitude": _attitude_metrics, "terrain": _terrain_metrics}
 
 
-def success(scenario: str, row: dict) -> bool:
-    """The scenario's success for one run: it stayed up, and on terrain it also reached the top
-    of the stairs (the 3 m mark on the blocks)."""
-    if row.get("status") != "ok":
-        return False
-    up = bool(row["survived"])
-    return up and row["reached_top"] if "reached_top" in row else up
+def success(spec: RunSpec, survived, max_x):
+    """The scenario's success, for one run or an array of runs (MJX): it stayed up, and on
+    terrain its trunk also reached the top of the stairs (the 3 m mark on the blocks)."""
+    survived = np.asarray(survived, bool)
+    if "terrain" in spec.extras:
+        return survived & (np.asarray(max_x) >= dict(spec.params)["top_x"])
+    return survived
 
 
 def execute(spec: RunSpec):
@@ -232,15 +234,12 @@ def execute(spec: RunSpec):
     row = {"robot": spec.robot, "controller": spec.controller, "seed": spec.seed, "case": spec.case,
            **({"policy_file": spec.policy_file} if spec.policy_file else {})}
     row.update(base_metrics(summary, series))
-    params = dict(spec.params)
     for name in spec.extras:
-        fn = EXTRA_METRICS[name]
-        kwargs = {k: params[k] for k in fn.__code__.co_varnames[2:fn.__code__.co_argcount]}
-        row.update(fn(summary, series, **kwargs))
+        row.update(EXTRA_METRICS[name](summary, series, dict(spec.params)))
     row["conditions"] = summary["conditions"]
     row["argv"] = list(spec.argv)
     row["status"] = "ok"
-    row["success"] = success(spec.scenario, row)
+    row["success"] = bool(success(spec, row["survived"], row.get("max_x")))
     return row, (timeseries_table(series) if spec.keep_series else None)
 
 
@@ -367,7 +366,7 @@ def offset_load(ctx: Context):
 
 def _stairs_metrics(top_x):
     def metrics(summary, series):
-        return _terrain_metrics(summary, series, top_x)
+        return _terrain_metrics(summary, series, {"top_x": top_x})
     return metrics
 
 
