@@ -1,6 +1,7 @@
 """MJX evaluation of a policy against the zero-action baseline, and of the CPU loop's cases."""
 import dataclasses
 import json
+import pathlib
 
 import numpy as np
 import pytest
@@ -104,6 +105,21 @@ def test_case_follows_the_cpu_loop_seed_by_seed(trot_case, trot_cpu):
     assert r["survival"] == 1.0 and r["survival_ci95"] == pytest.approx(intervals.wilson(2, 2))
     assert "survival 2/2 = 1.000" in evaluate.format_case(r)
     json.dumps(evaluate._jsonable(r))  # out= writes it (nan as null)
+
+
+def test_case_with_baseline_runs_both_controllers_in_one_batch(trot_case):
+    """with_baseline: the baseline's half of a policy case's batch is the baseline case run alone
+    (same seeds, the zero action), and the policy's half is not (the policy acts)."""
+    policy = pathlib.Path(__file__).parents[1] / "policies" / "a1_running.npz"
+    both = evaluate.evaluate_case(TROT_CASE + [f"policy={policy}"], num_envs=2, with_baseline=True)
+    base, rl = both["baseline"], both["rl"]
+    assert base["seeds"] == rl["seeds"] == [0, 1] and base["envs"] == rl["envs"] == 2
+    assert "policy=none" in base["argv"] and f"policy={policy}" in rl["argv"]
+    np.testing.assert_allclose(base["series"]["base"], trot_case["series"]["base"], atol=1e-4)
+    np.testing.assert_allclose(base["mean_vx_body"], trot_case["mean_vx_body"], atol=1e-4)
+    assert np.abs(rl["series"]["base"] - base["series"]["base"]).max() > 0.01
+    with pytest.raises(ValueError, match="with_baseline needs a policy= case"):
+        evaluate.build_case(TROT_CASE, 2, with_baseline=True)
 
 
 def test_case_push_moves_the_robot(trot_cpu):

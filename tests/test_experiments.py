@@ -198,3 +198,31 @@ def test_curve_success_tracks_the_command_within_ten_percent():
     assert not curves.point_success(yaw7, {**up, "success": False})
     payload = curves.points("payload", ctx)[0]
     assert curves.point_success(payload, {"success": True}) and payload.track is None
+
+
+def test_mjx_cells_run_a_rows_pair_in_one_batch(tmp_path, monkeypatch):
+    """A row's baseline and RL cells whose cases differ only in policy= go to evaluate_case once,
+    with_baseline=True, and each cell takes its own half's results."""
+    from rlmpc_jax import evaluate
+
+    import shutil
+
+    shutil.copy(pathlib.Path(__file__).parents[1] / "policies" / "a1_running.npz", tmp_path)
+    ctx = experiments.Context(policies_dir=tmp_path, quick=True, seeds=2)
+    specs, _ = experiments.SCENARIOS["running"](ctx)
+    calls = []
+
+    def fake_case(argv, num_envs, ranges=None, with_baseline=False, **_):
+        calls.append((argv, num_envs, with_baseline))
+        half = {"baseline": np.array([True, False, False]), "rl": np.array([True, True, False])}
+        return {c: {"survived": v, "max_x": np.zeros(3), "device": "fake", "wall_s": 1.0,
+                    "argv": argv} for c, v in half.items()}
+
+    monkeypatch.setattr(evaluate, "evaluate_case", fake_case)
+    cells = experiments.mjx_cells("running", specs, 3, ctx)
+    assert len(calls) == 1
+    argv, n, with_baseline = calls[0]
+    assert n == 3 and with_baseline and f"policy={tmp_path / 'a1_running.npz'}" in argv
+    by = {c["controller"]: c for c in cells}
+    assert (by["baseline"]["success"], by["rl"]["success"]) == (1, 2)
+    assert by["baseline"]["n"] == by["rl"]["n"] == 3

@@ -227,6 +227,8 @@ class Case:
     draws: each env's conditions.Conditions (None with draw=none).
     sys_v, in_axes: the MJX model batched over the envs (`QuadrupedEnv.scene_batch`).
     conditions: the batched EpisodeConditions.  keys: (B, 2) reset keys from the sensor seeds.
+    policy_on: (B,) bool, env i runs the policy's action (else the zero action: the baseline);
+    all True with a policy, all False with policy=none, half and half with with_baseline.
     """
 
     args: object
@@ -238,6 +240,7 @@ class Case:
     in_axes: object
     conditions: object
     keys: object
+    policy_on: np.ndarray
 
     @property
     def num_envs(self) -> int:
@@ -262,8 +265,14 @@ class Case:
 
 
 def build_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, draws=None,
-               ranges=None) -> Case:
+               ranges=None, with_baseline: bool = False) -> Case:
     """Parse a deploy case (no seed=) and set up its num_envs MJX envs (see `evaluate_case`).
+
+    with_baseline: a policy= case gets 2·num_envs envs, the first num_envs the baseline (zero
+    action) and the last num_envs the policy, env i and num_envs + i on seed first_seed + i: the
+    pair of a table row in one batch, one compilation (the zero action scaled by the policy's
+    bounds is the baseline's zero action; ground mode and everything else are the policy's case,
+    which the baseline's row shares).
 
     ranges: a `conditions.ConditionRanges` to draw the seeds' conditions from instead of the
     case's draw=<scenario> ranges (the experiments' draw.<field>= overrides; deploy.run takes
@@ -298,6 +307,8 @@ def build_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, draws
             raise EvalError(f"ground_from_stance_feet=true, but {args.policy} was trained with the "
                             "world-floor controller; allowed: false")
         args = dataclasses.replace(args, ground_from_stance_feet=policy.ground_from_stance_feet)
+    elif with_baseline:
+        raise EvalError("with_baseline needs a policy= case (policy=none is the baseline alone)")
 
     # Each env's draw and scene, as deploy.run makes them for its seed.
     seeds = [int(first_seed) + i for i in range(num_envs)]
@@ -319,6 +330,10 @@ def build_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, draws
                                            friction=friction, seed=s),
                        scene.Payload(args.payload_kg, tuple(float(v) for v in offset))
                        if args.payload_kg > 0 else None))
+    policy_on = np.full(num_envs, policy is not None)
+    if with_baseline:
+        seeds, draws, scenes = seeds * 2, draws * 2, scenes * 2
+        policy_on = np.arange(2 * num_envs) >= num_envs
     env = _case_env(args, policy, scenes)
     # Probe scenes (not run) that vary what a draw varies, so that the batched fields are the
     # case's whatever the draws: friction, the payload's place, the block layout.
@@ -333,11 +348,11 @@ def build_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, draws
     conds = jax.tree_util.tree_map(lambda *x: jnp.asarray(np.stack(x)), *conds)
     sensor_seeds = [d.sensor_seed if d is not None else s for s, d in zip(seeds, draws)]
     keys = jnp.stack([jax.random.PRNGKey(k) for k in sensor_seeds])
-    return Case(args, policy, env, seeds, draws, sys_v, in_axes, conds, keys)
+    return Case(args, policy, env, seeds, draws, sys_v, in_axes, conds, keys, policy_on)
 
 
 def evaluate_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, chunk: int = 25,
-                  draws=None, ranges=None) -> dict:
+                  draws=None, ranges=None, with_baseline: bool = False) -> dict:
     """A CPU-loop case (`deploy` key=value arguments without seed=) in MJX, num_envs at once:
     env i is `deploy.run` with seed = first_seed + i (its draw with draw=<scenario>, command
     profile, gait, scene, estimator and policy), run by the env's controller on MJX with ADMM.
@@ -351,15 +366,17 @@ def evaluate_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, ch
     start heading), pitch_mean_deg, roll_mean_deg (t >= 1 s); "series": per MPC tick, "time"
     (steps,) and "base" (B, steps, 6) trunk position and world velocity at the tick's end; and
     device, envs, seeds, wall_s (set-up, compilation and rollout).
-    draws, ranges: see `build_case`. Bad arguments raise ValueError (EvalError) with a one-line
-    message."""
+    draws, ranges: see `build_case`. with_baseline (a policy= case): the baseline and the policy
+    in one batch of 2·num_envs envs on the same seeds (`build_case`); returns {"baseline": result,
+    "rl": result}, each as above over its num_envs envs (device, wall_s: the batch's). Bad
+    arguments raise ValueError (EvalError) with a one-line message."""
     import jax
     import jax.numpy as jnp
 
     t_start = time.perf_counter()
     if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
         raise EvalError(f"chunk={chunk} must be a whole number >= 1")
-    case = build_case(deploy_argv, num_envs, first_seed, draws, ranges)
+    case = build_case(deploy_argv, num_envs, first_seed, draws, ranges, with_baseline)
     args, env, policy = case.args, case.env, case.policy
     B = case.num_envs
 
@@ -416,7 +433,12 @@ def evaluate_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, ch
     def body(sys_v, carry, k):
         state, acc = carry
         obs = state.obs
-        action = jnp.zeros((B, env.action_size)) if policy is None else policy.forward(obs, jnp)
+        if policy is None:
+            action = jnp.zeros((B, env.action_size))
+        elif case.policy_on.all():
+            action = policy.forward(obs, jnp)
+        else:  # the baseline's envs: exactly the zero action
+            action = jnp.where(jnp.asarray(case.policy_on)[:, None], policy.forward(obs, jnp), 0.0)
         state = step_v(sys_v, state, action)
         alive = acc["alive"] & (k < env_steps)
         vx, yaw_rate, roll, pitch, px, py = trace_values(state.info["base_trace"])
@@ -508,14 +530,25 @@ def evaluate_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, ch
             "distance_m": np.sum((acc["last_xy"] - start_pos[:, :2]) * heading0, axis=1),
             "pitch_mean_deg": np.degrees(pitch_mean), "roll_mean_deg": np.degrees(roll_mean),
         }
-    k = int(result["survived"].sum())
-    result.update({
-        "series": {"time": (np.arange(env_steps) + 1) * substeps * dt, "base": base},
-        "device": jax.devices()[0].device_kind, "envs": B, "seeds": case.seeds,
-        "argv": [str(a) for a in deploy_argv], "qp": "admm", "window_start_s": window_start,
-        "env_steps": env_steps, "survival": k / B, "survival_ci95": wilson(k, B),
-        "wall_s": time.perf_counter() - t_start})
-    return result
+    result["series_base"] = base
+    facts = {"device": jax.devices()[0].device_kind, "argv": [str(a) for a in deploy_argv],
+             "qp": "admm", "window_start_s": window_start, "env_steps": env_steps,
+             "wall_s": time.perf_counter() - t_start}
+
+    def part(rows: np.ndarray, argv: list[str]) -> dict:
+        """The result of the envs `rows` (survival over them)."""
+        r = {key: value[rows] for key, value in result.items()}
+        r["series"] = {"time": (np.arange(env_steps) + 1) * substeps * dt, "base": r.pop("series_base")}
+        k, n = int(r["survived"].sum()), int(rows.size)
+        r.update(facts, argv=argv, envs=n, seeds=[case.seeds[i] for i in rows],
+                 survival=k / n, survival_ci95=wilson(k, n))
+        return r
+
+    if not with_baseline:
+        return part(np.arange(B), facts["argv"])
+    baseline_argv = [a if not a.startswith("policy=") else "policy=none" for a in facts["argv"]]
+    return {"baseline": part(np.flatnonzero(~case.policy_on), baseline_argv),
+            "rl": part(np.flatnonzero(case.policy_on), facts["argv"])}
 
 
 CASE_ARRAYS = ("survived", "time_to_fall_s", "mean_vx_body", "mean_yaw_rate", "peak_vx_body",

@@ -147,25 +147,57 @@ def _assemble(name, ctx, planned, results) -> tuple[list, dict]:
 
 def mjx_cells(name: str, specs: list, envs: int, ctx: Context) -> list[dict]:
     """Each cell's case (its seed-0 spec) in MJX with `envs` envs: success k/n and its Wilson
-    interval (the table sets them beside the CPU loop's cells)."""
+    interval (the table sets them beside the CPU loop's cells). A row's baseline and RL cells
+    whose cases differ only in policy= run as one batch of 2·envs (`evaluate_case`
+    with_baseline: one compilation for the pair)."""
     from rlmpc_jax import evaluate
+
+    def case_argv(spec):
+        return [a for a in spec.argv if not a.startswith("seed=")]
+
+    def without_policy(argv):
+        return [a for a in argv if not a.startswith("policy=")]
+
+    first = [s for s in specs if s.seed == 0]
+    paired = {}  # baseline spec index -> its RL spec
+    for i, b in enumerate(first):
+        if b.controller != "baseline":
+            continue
+        for r in first:
+            if (r.controller == "rl" and (r.case, r.robot) == (b.case, b.robot)
+                    and without_policy(case_argv(r)) == without_policy(case_argv(b))):
+                paired[i] = r
+    in_pair = {id(r) for r in paired.values()}
+    out = []
+    for i, spec in enumerate(first):
+        if id(spec) in in_pair:
+            continue
+        argv = case_argv(spec)
+        draw = next(a.split("=", 1)[1] for a in argv if a.startswith("draw="))
+        if i in paired:
+            rl = paired[i]
+            print(f"  MJX {name} {spec.case} {spec.robot} baseline + rl: 2 x {envs} envs", flush=True)
+            both = evaluate.evaluate_case(case_argv(rl), envs, ranges=ctx.ranges(draw),
+                                          with_baseline=True)
+            out += [_mjx_cell(spec, both["baseline"]), _mjx_cell(rl, both["rl"])]
+        else:
+            print(f"  MJX {name} {spec.case} {spec.robot} {spec.controller}: {envs} envs", flush=True)
+            out.append(_mjx_cell(spec, evaluate.evaluate_case(argv, envs, ranges=ctx.ranges(draw))))
+    return out
+
+
+def _mjx_cell(spec, per_env: dict) -> dict:
+    """A table cell from an MJX case's per-env results: success (the CPU rows' rule) k/n."""
     from rlmpc_jax.experiments import stats
 
-    out = []
-    for spec in [s for s in specs if s.seed == 0]:
-        argv = [a for a in spec.argv if not a.startswith("seed=")]
-        print(f"  MJX {name} {spec.case} {spec.robot} {spec.controller}: {envs} envs", flush=True)
-        draw = next(a.split("=", 1)[1] for a in argv if a.startswith("draw="))
-        per_env = evaluate.evaluate_case(argv, envs, ranges=ctx.ranges(draw))
-        ok = success(spec, per_env["survived"], per_env["max_x"])
-        k, n = int(ok.sum()), int(ok.size)
-        out.append({"case": spec.case, "robot": spec.robot, "controller": spec.controller, "n": n,
-                    "success": k, "rate": k / n, "wilson95": stats.wilson(k, n),
-                    "falls": int(n - np.asarray(per_env["survived"], bool).sum()),
-                    "device": per_env.get("device"), "wall_s": per_env.get("wall_s"),
-                    "argv": argv})
-        print(f"    {k}/{n} succeeded ({per_env.get('wall_s', 0):.0f} s)", flush=True)
-    return out
+    ok = success(spec, per_env["survived"], per_env["max_x"])
+    k, n = int(ok.sum()), int(ok.size)
+    print(f"    {spec.controller}: {k}/{n} succeeded ({per_env.get('wall_s', 0):.0f} s)", flush=True)
+    return {"case": spec.case, "robot": spec.robot, "controller": spec.controller, "n": n,
+            "success": k, "rate": k / n, "wilson95": stats.wilson(k, n),
+            "falls": int(n - np.asarray(per_env["survived"], bool).sum()),
+            "device": per_env.get("device"), "wall_s": per_env.get("wall_s"),
+            "argv": per_env.get("argv", [a for a in spec.argv if not a.startswith("seed=")])}
 
 
 def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | None = None,
