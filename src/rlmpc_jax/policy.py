@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import pathlib
+import zipfile
 
 import numpy as np
 
@@ -28,6 +29,9 @@ REQUIRED_KEYS = ("activation", "obs_mean", "obs_std", "action_low", "action_high
 
 
 OUTPUTS = ("tanh", "clip")
+# The largest |bound| a policy file may give each action group (Δα rad/s², Δa m/s², Δq rad):
+# beyond these the MPC's reference or the swing targets leave what the robots can do.
+BOUND_LIMITS = (("Δα", slice(0, 3), 100.0), ("Δa", slice(3, 6), 50.0), ("Δq", slice(6, 18), 1.0))
 
 
 class PolicyFileError(ValueError):
@@ -99,48 +103,88 @@ def load_npz(path) -> NumpyPolicy:
     path = pathlib.Path(path)
     if not path.is_file():
         raise PolicyFileError(f"policy file {str(path)!r} does not exist")
-    with np.load(path, allow_pickle=False) as data:
-        files = set(data.files)
-        missing = [k for k in REQUIRED_KEYS if k not in files]
-        if missing:
-            raise PolicyFileError(f"{path}: missing keys {missing}")
-        layout = str(data["obs_layout"])
-        if layout != observation.layout_description():
-            raise PolicyFileError(f"{path}: observation layout {layout!r} differs from this code's "
-                                  f"{observation.layout_description()!r}")
-        if str(data["activation"]) != "tanh":
-            raise PolicyFileError(f"{path}: activation {str(data['activation'])!r}; supported: tanh")
-        output = str(data["output"]) if "output" in files else "tanh"
-        if output not in OUTPUTS:
-            raise PolicyFileError(f"{path}: output {output!r}; supported: {', '.join(OUTPUTS)}")
-        kernels, biases = [], []
-        i = 0
-        while f"layer_{i}_kernel" in files:
-            kernels.append(np.asarray(data[f"layer_{i}_kernel"], np.float64))
-            biases.append(np.asarray(data[f"layer_{i}_bias"], np.float64))
-            i += 1
-        if not kernels:
-            raise PolicyFileError(f"{path}: no layer_0_kernel")
-        expected_in = observation.OBSERVATION_SIZE
-        for j, (w, b) in enumerate(zip(kernels, biases)):
-            if w.ndim != 2 or w.shape[0] != expected_in or b.shape != (w.shape[1],):
-                raise PolicyFileError(f"{path}: layer_{j}_kernel has shape {w.shape} and bias "
-                                      f"{b.shape}; expected ({expected_in}, k) and (k,)")
-            expected_in = w.shape[1]
-        if expected_in != ACTION_SIZE:
-            raise PolicyFileError(f"{path}: last layer has {expected_in} outputs; expected {ACTION_SIZE}")
-        shapes = {"obs_mean": (observation.OBSERVATION_SIZE,), "obs_std": (observation.OBSERVATION_SIZE,),
-                  "action_low": (ACTION_SIZE,), "action_high": (ACTION_SIZE,)}
-        arrays = {}
-        for key, shape in shapes.items():
-            arrays[key] = np.asarray(data[key], np.float64)
-            if arrays[key].shape != shape:
-                raise PolicyFileError(f"{path}: {key} has shape {arrays[key].shape}; expected {shape}")
-        if np.any(arrays["obs_std"] <= 0):
-            raise PolicyFileError(f"{path}: obs_std must be positive")
-        return NumpyPolicy(tuple(kernels), tuple(biases), arrays["obs_mean"], arrays["obs_std"],
-                           arrays["action_low"], arrays["action_high"], str(data["task"]),
-                           str(data["robot"]), str(data["gait"]), output,
-                           int(data["train_steps"]) if "train_steps" in files else -1,
-                           bool(data["ground_from_stance_feet"])
-                           if "ground_from_stance_feet" in files else False)
+    with open(path, "rb") as f:
+        head = f.read(4)
+    if not head:
+        raise PolicyFileError(f"{path}: the file is empty (0 bytes); re-export the policy")
+    if head != b"PK\x03\x04":
+        raise PolicyFileError(f"{path}: not a .npz archive (it starts with {head!r}, not a zip "
+                              "header); policy files come from train's export")
+    try:
+        data = np.load(path, allow_pickle=False)
+        try:
+            return _validated(path, data)
+        finally:
+            data.close()
+    except (zipfile.BadZipFile, OSError, EOFError, KeyError, ValueError) as err:
+        if isinstance(err, PolicyFileError):
+            raise
+        raise PolicyFileError(f"{path}: damaged .npz archive ({type(err).__name__}: {err}); "
+                              "re-export the policy") from None
+
+
+def _validated(path: pathlib.Path, data) -> NumpyPolicy:
+    """The NumpyPolicy of an open .npz, every array checked (shapes, finite, bounds)."""
+    files = set(data.files)
+    missing = [k for k in REQUIRED_KEYS if k not in files]
+    if missing:
+        raise PolicyFileError(f"{path}: missing keys {missing}")
+    layout = str(data["obs_layout"])
+    if layout != observation.layout_description():
+        raise PolicyFileError(f"{path}: observation layout {layout!r} differs from this code's "
+                              f"{observation.layout_description()!r}")
+    if str(data["activation"]) != "tanh":
+        raise PolicyFileError(f"{path}: activation {str(data['activation'])!r}; supported: tanh")
+    output = str(data["output"]) if "output" in files else "tanh"
+    if output not in OUTPUTS:
+        raise PolicyFileError(f"{path}: output {output!r}; supported: {', '.join(OUTPUTS)}")
+    kernels, biases = [], []
+    i = 0
+    while f"layer_{i}_kernel" in files:
+        kernels.append(np.asarray(data[f"layer_{i}_kernel"], np.float64))
+        biases.append(np.asarray(data[f"layer_{i}_bias"], np.float64))
+        i += 1
+    if not kernels:
+        raise PolicyFileError(f"{path}: no layer_0_kernel")
+    expected_in = observation.OBSERVATION_SIZE
+    for j, (w, b) in enumerate(zip(kernels, biases)):
+        if w.ndim != 2 or w.shape[0] != expected_in or b.shape != (w.shape[1],):
+            raise PolicyFileError(f"{path}: layer_{j}_kernel has shape {w.shape} and bias "
+                                  f"{b.shape}; expected ({expected_in}, k) and (k,)")
+        expected_in = w.shape[1]
+    if expected_in != ACTION_SIZE:
+        raise PolicyFileError(f"{path}: last layer has {expected_in} outputs; expected {ACTION_SIZE}")
+    shapes = {"obs_mean": (observation.OBSERVATION_SIZE,), "obs_std": (observation.OBSERVATION_SIZE,),
+              "action_low": (ACTION_SIZE,), "action_high": (ACTION_SIZE,)}
+    arrays = {}
+    for key, shape in shapes.items():
+        arrays[key] = np.asarray(data[key], np.float64)
+        if arrays[key].shape != shape:
+            raise PolicyFileError(f"{path}: {key} has shape {arrays[key].shape}; expected {shape}")
+    for j, (w, b) in enumerate(zip(kernels, biases)):
+        for name, a in ((f"layer_{j}_kernel", w), (f"layer_{j}_bias", b)):
+            if not np.all(np.isfinite(a)):
+                raise PolicyFileError(f"{path}: {name} has {int((~np.isfinite(a)).sum())} "
+                                      "non-finite values (NaN or inf); a diverged training?")
+    for key, a in arrays.items():
+        if not np.all(np.isfinite(a)):
+            raise PolicyFileError(f"{path}: {key} has {int((~np.isfinite(a)).sum())} non-finite "
+                                  "values (NaN or inf)")
+    if np.any(arrays["obs_std"] <= 0):
+        raise PolicyFileError(f"{path}: obs_std must be positive")
+    low, high = arrays["action_low"], arrays["action_high"]
+    if np.any(low >= high):
+        i = int(np.argmax(low >= high))
+        raise PolicyFileError(f"{path}: action bound {i}: low {low[i]:g} >= high {high[i]:g}; "
+                              "need low < high")
+    for name, rows, limit in BOUND_LIMITS:
+        worst = float(np.max(np.abs(np.concatenate([low[rows], high[rows]]))))
+        if worst > limit:
+            raise PolicyFileError(f"{path}: {name} bound {worst:g} outside the allowed "
+                                  f"[-{limit:g}, {limit:g}]")
+    return NumpyPolicy(tuple(kernels), tuple(biases), arrays["obs_mean"], arrays["obs_std"],
+                       arrays["action_low"], arrays["action_high"], str(data["task"]),
+                       str(data["robot"]), str(data["gait"]), output,
+                       int(data["train_steps"]) if "train_steps" in files else -1,
+                       bool(data["ground_from_stance_feet"])
+                       if "ground_from_stance_feet" in files else False)
