@@ -57,3 +57,50 @@ def test_policy_with_bad_arrays_is_refused(tmp_path, good_policy, key, change, m
     with pytest.raises(policy.PolicyFileError, match=message):
         policy.load_npz(path)
     policy.load_npz(good_policy)  # the untouched file loads
+
+
+# --- faults in the CPU loop ---------------------------------------------------------------------
+@pytest.mark.parametrize("qp_name", ["piqp", "admm"])
+def test_nan_policy_in_the_cpu_loop_is_a_fault(tmp_path, good_policy, monkeypatch, capsys, qp_name):
+    """A policy whose output turns NaN (the loader refuses NaN files, so it is patched in) ends the
+    run as a fault under either solver: its own reason and exit code, summary and log written."""
+    import dataclasses
+    import json
+
+    from rlmpc_jax import deploy
+
+    nan_policy = dataclasses.replace(policy.load_npz(good_policy),
+                                     biases=(np.zeros(8), np.full(18, np.nan)))
+    monkeypatch.setattr(policy, "load_npz", lambda path: nan_policy)
+    out, log = tmp_path / "run.json", tmp_path / "run.npz"
+    code = deploy.main(["robot=a1", "gait=flying_trot", f"policy={good_policy}", f"qp={qp_name}",
+                        "duration=0.5", "progress=false", f"out={out}", f"log={log}"])
+    assert code == deploy.EXIT_FAULT
+    assert "deploy: fault: non-finite action at t = 0.000 s" in capsys.readouterr().err
+    summary = json.loads(out.read_text())
+    assert summary["fault"].startswith("non-finite action at t = 0.000 s")
+    assert summary["fell"] and summary["fall_reason"] == summary["fault"]
+    assert log.is_file()
+
+
+def test_diverging_state_in_the_cpu_loop_is_a_fault(tmp_path, monkeypatch):
+    """Torques that turn the state non-finite (a patched MuJoCo step) end the run as a fault
+    naming the state and its time, not as an ordinary fall."""
+    import mujoco
+
+    from rlmpc_jax import deploy
+
+    real_step, calls = mujoco.mj_step, []
+
+    def step(model, data):
+        real_step(model, data)
+        calls.append(1)
+        if len(calls) == 100:
+            data.qvel[0] = np.nan
+
+    monkeypatch.setattr(mujoco, "mj_step", step)
+    summary, series = deploy.run(deploy.parse_args(["robot=a1", "duration=0.5", "progress=false"]))
+    assert summary["fault"] == "non-finite state at t = 0.100 s (the simulation diverged)"
+    # The log keeps every step up to the fault, the diverged one last.
+    assert summary["fell"] and summary["time_to_fall_s"] == pytest.approx(0.1)
+    assert len(series["time"]) == 100 and np.isnan(series["base_vel_world"][-1, 0])

@@ -340,6 +340,14 @@ def heading_velocity(series, attitude=None):
     return vx, vy, yaw_rate
 
 
+# The log's series (one row a sim step) and the shape of a row.
+LOG_SHAPES = {"time": (), "base_pos": (3,), "base_quat": (4,), "base_vel_world": (3,),
+              "base_omega_body": (3,), "command": (4,), "planned_contacts": (4,),
+              "actual_contacts": (4,), "mpc_forces": (4, 3), "contact_forces": (4, 3),
+              "torques": (12,), "estimated_pos": (3,), "estimated_vel": (3,), "foot_pos": (4, 3),
+              "ground_height": ()}
+
+
 def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     """Run one deployment. Returns (summary dict, time series dict of numpy arrays).
 
@@ -407,12 +415,10 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
         jax.block_until_ready(loop.observe(*warm_inputs[:5], np.zeros(4, np.float32), action))
     qp_times.clear()
 
-    log_keys = ("time", "base_pos", "base_quat", "base_vel_world", "base_omega_body", "command",
-                "planned_contacts", "actual_contacts", "mpc_forces", "contact_forces", "torques",
-                "estimated_pos", "estimated_vel", "foot_pos", "ground_height")
-    log = {k: [] for k in log_keys}
+    log = {k: [] for k in LOG_SHAPES}
     mpc_times, policy_times = [], []
     fell, fall_time, fall_reason = False, None, ""
+    fault = None  # a non-finite value or a solver failure ends the run as a fault (exit code 4)
     start_pos = data.qpos[:3].copy()
     start_yaw = draw.base_yaw if draw is not None else 0.0
     wall_start = time.perf_counter()
@@ -450,17 +456,28 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
                 history = (np.tile(frame_now, (observation.HISTORY, 1)) if history is None
                            else np.concatenate([frame_now[None], history[:-1]]))
                 last_normalised = policy(history.reshape(-1)).astype(np.float32)
+                if not np.all(np.isfinite(last_normalised)):
+                    fault = f"non-finite action at t = {t:.3f} s (the policy's output)"
+                    break
                 phys = policy.to_physical(last_normalised)
                 action = np.concatenate([phys.d_alpha, phys.d_accel, phys.dq]).astype(np.float32)
                 policy_times.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
-            tau, packed, info = loop.step_mpc(packed, qpos, qvel, sensors, command, action)
-            tau = np.asarray(tau)
+            try:
+                tau, packed, info = loop.step_mpc(packed, qpos, qvel, sensors, command, action)
+                tau = np.asarray(tau)
+            except (qp.PIQPError, RuntimeError) as err:  # PIQP raises inside a jax callback
+                first = next((line for line in str(err).splitlines() if line.strip()), type(err).__name__)
+                fault = f"solver failure at t = {t:.3f} s ({first[:160]})"
+                break
             mpc_times.append(time.perf_counter() - t0)
         else:
             tau, packed, info = loop.step_low(packed, qpos, qvel, sensors, command, action)
             tau = np.asarray(tau)
         info = np.asarray(info)
+        if not np.all(np.isfinite(tau)):
+            fault = f"non-finite solver output (joint torques) at t = {t:.3f} s"
+            break
         data.ctrl[:] = tau
         if draw is not None and draw.pushes:
             data.xfrc_applied[trunk_body, :2] = draw.push_force_at(t)
@@ -494,8 +511,8 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
             fell, fall_time = True, t + dt
             fall_reason = "trunk too low" if too_low else "tipped over"
             break
-        if not np.all(np.isfinite(data.qpos)):
-            fell, fall_time, fall_reason = True, t + dt, "simulation diverged (NaN state)"
+        if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
+            fault = f"non-finite state at t = {t + dt:.3f} s (the simulation diverged)"
             break
         if args.progress and (i + 1) % report_every == 0:
             done = (i + 1) / steps
@@ -507,11 +524,14 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     wall = time.perf_counter() - wall_start
     if args.progress:
         sys.stderr.write("\n")
+    if fault is not None:  # a fault ends the run as a failure: it counts as a fall, named
+        fell, fall_time, fall_reason = True, len(log["time"]) * dt, fault
 
-    series = {k: np.asarray(v, np.float32) for k, v in log.items()}
+    series = {k: np.asarray(v, np.float32).reshape(len(v), *LOG_SHAPES[k]) for k, v in log.items()}
     summary = summarize(args, robot, series, fell, fall_time, fall_reason, start_pos, start_yaw,
                         wall, mpc_times, policy_times, qp_times)
     summary["friction"] = friction
+    summary["fault"] = fault
     summary["conditions"] = None if draw is None else {"scenario": args.draw, "start_phase": start_phase,
                                                        **draw.to_json()}
     _video_write(args.video, frames, summary)
@@ -579,8 +599,8 @@ def summarize(args, robot, s, fell, fall_time, fall_reason, start_pos, start_yaw
         "mean_vx_body": windowed(vx_body),
         "mean_vy_body": windowed(vy_body),
         "mean_yaw_rate": windowed(yaw_rate),
-        "peak_vx_body": float(moving_average(vx_body, n_avg).max()),
-        "peak_yaw_rate": float(np.abs(moving_average(yaw_rate, n_avg)).max()),
+        "peak_vx_body": float(moving_average(vx_body, n_avg).max()) if len(t) else None,
+        "peak_yaw_rate": float(np.abs(moving_average(yaw_rate, n_avg)).max()) if len(t) else None,
         "distance_m": distance,
         "vel_rmse": windowed_rms(vel_err),
         "yaw_rate_rmse": windowed_rms(yaw_rate - cmd[:, 2]),
@@ -624,6 +644,10 @@ def _video_write(path, frames, summary):
     summary["video"] = path
 
 
+EXIT_FAULT = 4  # the run ended on a fault (non-finite action, state or solver output); 2: bad
+# arguments or files, 3: the QP solver failed outside a run
+
+
 def main(argv) -> int:
     try:
         args = parse_args(argv)
@@ -635,8 +659,11 @@ def main(argv) -> int:
         print(f"deploy: the MPC's QP failed: {err}", file=sys.stderr)
         return 3
     keys = ("robot", "fell", "time_to_fall_s", "mean_vx_body", "mean_vy_body", "mean_yaw_rate",
-            "height_mean", "vel_rmse", "mpc_solve_ms_median", "realtime_factor")
+            "height_mean", "vel_rmse", "mpc_solve_ms_median", "realtime_factor", "fault")
     print(json.dumps({k: summary[k] for k in keys}, indent=1))
+    if summary["fault"]:
+        print(f"deploy: fault: {summary['fault']}; summary and log written as asked", file=sys.stderr)
+        return EXIT_FAULT
     return 0
 
 
