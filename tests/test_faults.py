@@ -104,3 +104,35 @@ def test_diverging_state_in_the_cpu_loop_is_a_fault(tmp_path, monkeypatch):
     # The log keeps every step up to the fault, the diverged one last.
     assert summary["fell"] and summary["time_to_fall_s"] == pytest.approx(0.1)
     assert len(series["time"]) == 100 and np.isnan(series["base_vel_world"][-1, 0])
+
+
+# --- outputs checked before any work ------------------------------------------------------------
+def test_unwritable_out_is_refused_before_the_run(tmp_path, capsys):
+    from rlmpc_jax import deploy, evaluate
+
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    bad = blocker / "run.json"  # a folder that is a file
+    assert deploy.main(["robot=a1", "duration=0.1", f"out={bad}"]) == 2
+    assert f"out={bad}: {blocker} is a file, not a folder" in capsys.readouterr().err
+    assert deploy.main(["robot=a1", "duration=0.1", f"log={tmp_path}/x/run.npz", f"out={tmp_path}"]) == 2
+    assert "expected a .json file" in capsys.readouterr().err
+    assert evaluate.main(["policy=none", "task=running", f"out={bad}"]) == 2
+    assert f"evaluate: out={bad}: {blocker} is a file" in capsys.readouterr().err
+    assert list(tmp_path.iterdir()) == [blocker]  # nothing written, no folder made
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["policy=none", "task=running", "chunk=0"], "chunk=0 outside the allowed range [1, 10000]"),
+    (["policy=none", "task=running", "chunk=-1"], "chunk=-1 outside the allowed range"),
+    (["policy=none", "task=running", "envs=0"], "envs=0 outside the allowed range [1, 65536]"),
+    (["policy=none", "task=running", "seed=1.5"], "seed='1.5' is not a whole number"),
+    (["policy=none", "task=running", "episode_s=-2"], "episode_s=-2 outside the allowed range"),
+    (["case=robot=a1", "chunk=0"], "chunk=0 outside the allowed range"),
+])
+def test_evaluate_bad_numbers_are_one_line(argv, message, capsys):
+    from rlmpc_jax import evaluate
+
+    assert evaluate.main(argv) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1

@@ -32,7 +32,7 @@ from rlmpc_jax import conditions as cond_lib
 from rlmpc_jax import controller as ctl
 from rlmpc_jax import estimator as est
 from rlmpc_jax import gait as gait_lib
-from rlmpc_jax import mpc, observation, qp, robots, scene
+from rlmpc_jax import files, mpc, observation, qp, robots, scene
 
 QP_BACKENDS = ("piqp", "admm")
 
@@ -118,10 +118,14 @@ def _policy(text):
     return text
 
 
-def _path(suffix):
+def _path(suffix, output_key=None):
+    """A file name ending in `suffix`; an output (output_key set) is checked writable now,
+    before the run, not after it."""
     def parse(text):
         if not text.endswith(suffix):
             raise ValueError(f"expected a {suffix} file, got {text!r}")
+        if output_key:
+            files.check_writable(text, output_key)
         return text
     return parse
 
@@ -149,9 +153,9 @@ PARSERS = {
     "draw": _choice("draw", ("none",) + cond_lib.SCENARIO_NAMES),
     "estimator": _choice("estimator", est.ESTIMATORS),
     "qp": _choice("qp", QP_BACKENDS),
-    "out": _path(".json"),
-    "log": _path(".npz"),
-    "video": _path(".mp4"),
+    "out": _path(".json", "out"),
+    "log": _path(".npz", "log"),
+    "video": _path(".mp4", "video"),
     "progress": _bool("progress"),
 }
 

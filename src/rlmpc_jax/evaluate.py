@@ -34,6 +34,7 @@ import time
 
 import numpy as np
 
+from rlmpc_jax import files
 from rlmpc_jax.intervals import wilson
 
 ALLOWED = ("policy", "task", "robot", "envs", "episode_s", "seed", "out", "chunk", "case")
@@ -56,6 +57,8 @@ def rollout_metrics(env, act_fn, num_envs: int, seed: int, chunk: int = 25, labe
     import jax
     import jax.numpy as jnp
 
+    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise EvalError(f"chunk={chunk} must be a whole number >= 1")
     steps = env._episode_steps
     late = max(1, int(round(2.0 / env.controller.mpc.dt)))
     keys = jax.random.split(jax.random.PRNGKey(seed), num_envs)
@@ -607,11 +610,15 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
-def _whole(name, text):
+def _whole(name, text, lo: int = 0, hi: int = 2**31 - 1):
+    """A whole-number argument in [lo, hi]; else EvalError naming it and the range."""
     try:
-        return int(text)
+        value = int(text)
     except ValueError:
         raise EvalError(f"{name}={text!r} is not a whole number") from None
+    if not lo <= value <= hi:
+        raise EvalError(f"{name}={value} outside the allowed range [{lo}, {hi}]")
+    return value
 
 
 def main_case(args: dict) -> int:
@@ -621,9 +628,9 @@ def main_case(args: dict) -> int:
     extra = sorted(set(args) - set(CASE_KEYS))
     if extra:
         raise EvalError(f"with case=, allowed keys: {', '.join(CASE_KEYS)}; got {', '.join(extra)}")
-    result = evaluate_case(shlex.split(args["case"]), _whole("envs", args.get("envs", "256")),
+    result = evaluate_case(shlex.split(args["case"]), _whole("envs", args.get("envs", "256"), 1, 65536),
                            _whole("seed", args.get("seed", "0")),
-                           _whole("chunk", args.get("chunk", "25")))
+                           _whole("chunk", args.get("chunk", "25"), 1, 10000))
     print(format_case(result))
     out = args.get("out")
     if out:
@@ -647,6 +654,8 @@ def main(argv) -> int:
             if k not in ALLOWED or not v:
                 raise EvalError(f"bad argument {a!r}; allowed keys: {', '.join(ALLOWED)}, env.<field>")
             args[k] = v
+        if "out" in args:  # before the rollouts, not after them
+            files.check_writable(args["out"], "out")
         if "case" in args:
             if env_overrides:
                 raise EvalError("env.<field> overrides do not apply to case= (the case's deploy "
@@ -654,9 +663,16 @@ def main(argv) -> int:
             return main_case(args)
         if "policy" not in args:
             raise EvalError("policy=<file.npz|none> is required")
+        try:
+            episode_s = float(args.get("episode_s", 0.0))
+        except ValueError:
+            raise EvalError(f"episode_s={args['episode_s']!r} is not a number") from None
+        if not 0.0 <= episode_s <= 600.0:
+            raise EvalError(f"episode_s={episode_s:g} outside the allowed range [0, 600] (0: the task's)")
         result = evaluate(args["policy"], args.get("task", ""), args.get("robot", ""),
-                          int(args.get("envs", 256)), float(args.get("episode_s", 0.0)),
-                          int(args.get("seed", 0)), int(args.get("chunk", 25)), env_overrides)
+                          _whole("envs", args.get("envs", "256"), 1, 65536), episode_s,
+                          _whole("seed", args.get("seed", "0")),
+                          _whole("chunk", args.get("chunk", "25"), 1, 10000), env_overrides)
     except ValueError as err:  # EvalError, PolicyFileError, unknown task/robot
         print(f"evaluate: {err}", file=sys.stderr)
         return 2

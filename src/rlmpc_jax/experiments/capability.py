@@ -118,7 +118,15 @@ def main(argv) -> int:
     if not exports:
         print(f"{run}: no exports (exports/policy_<step>.npz or policy.npz) found", file=sys.stderr)
         return 2
-    policies = [policy_lib.load_npz(path) for _, path in exports]
+    from rlmpc_jax import files
+
+    out = pathlib.Path(options.get("out", run / "capability.json"))
+    try:
+        files.check_writable(out, "out")
+        policies = [policy_lib.load_npz(path) for _, path in exports]
+    except ValueError as err:  # an unwritable out= or a damaged export: one line, before any run
+        print(f"capability: {err}", file=sys.stderr)
+        return 2
     first = policies[0]
     task = first.task
     if task not in TASKS:
@@ -135,7 +143,6 @@ def main(argv) -> int:
         wall = f"{row['wall_s']:.0f} s" if row["wall_s"] is not None else "wall-clock unknown"
         print(f"[capability] {task} step {step:>11,} ({wall}): metric {result['metric']:.3f} "
               f"{'MET' if result['met'] else 'not met'}", flush=True)
-    out = pathlib.Path(options.get("out", run / "capability.json"))
     out.write_text(json.dumps({"run": str(run), "task": task, "robot": first.robot, "estimator": estimator,
                                "first_met": first_met, "rows": rows}, indent=1) + "\n")
     if first_met is None:

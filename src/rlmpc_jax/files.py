@@ -1,0 +1,39 @@
+"""Output paths checked before any work starts (numpy-free, lowest layer)."""
+from __future__ import annotations
+
+import os
+import pathlib
+
+
+def check_writable(path, key: str = "out") -> pathlib.Path:
+    """`path` as a Path if a file can be written there (its folder exists and is writable, or can
+    be made: the nearest existing ancestor is a writable folder); else ValueError, one line naming
+    `key=path` and why. Creates nothing."""
+    path = pathlib.Path(path)
+    if path.is_dir():
+        raise ValueError(f"{key}={path}: is a folder; give a file name")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ValueError(f"{key}={path}: the file exists and is not writable")
+    ancestor = path.absolute().parent
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ValueError(f"{key}={path}: {ancestor} is a file, not a folder")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ValueError(f"{key}={path}: cannot write in {ancestor} (permission denied)")
+    return path
+
+
+def check_writable_dir(path, key: str = "out") -> pathlib.Path:
+    """`path` as a Path if it is (or can be made) a writable folder; else ValueError naming it."""
+    path = pathlib.Path(path)
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{key}={path}: is a file, not a folder")
+    ancestor = path.absolute()
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ValueError(f"{key}={path}: {ancestor} is a file, not a folder")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ValueError(f"{key}={path}: cannot write in {ancestor} (permission denied)")
+    return path
