@@ -136,3 +136,30 @@ def test_evaluate_bad_numbers_are_one_line(argv, message, capsys):
     assert evaluate.main(argv) == 2
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1
+
+
+# --- configuration values below the first layer ---------------------------------------------------
+@pytest.mark.parametrize("override, message", [
+    ("env.terrain=lava", "terrain='lava' unknown; allowed: flat, stairs, blocks"),
+    ("env.disturbances=maybe", "disturbances='maybe' must be true or false"),
+    ("env.vx_range=[2,-2]", "vx_range=(2, -2): low > high"),
+    ("env.payload_max_kg=-5", "payload_max_kg=-5 outside the allowed range [0, 50]"),
+    ("env.sim_dt=0", "sim_dt=0 outside the allowed range (0, 0.01]"),
+    ("env.admm_iters=fast", "admm_iters='fast' must be a whole number"),
+    ("env.resample_prob=1.5", "resample_prob=1.5 outside the allowed range [0, 1]"),
+    ("env.gait=hop", "gait='hop' unknown"),
+    ("ppo.learning_rate=-1", "ppo.learning_rate=-1.0 outside the allowed range (0, 1]"),
+    ("ppo.discounting=5", "ppo.discounting=5.0 outside the allowed range (0, 1]"),
+    ("ppo.gae_lambda=-0.1", "ppo.gae_lambda=-0.1 outside the allowed range [0, 1]"),
+    ("ppo.policy_hidden=[]", "ppo.policy_hidden=[] needs at least one hidden layer"),
+    ("seed=1.5", "config key 'seed': Value '1.5' of type 'float' could not be converted to Integer"),
+    ("seed=-1", "seed=-1 outside the allowed range"),
+])
+def test_bad_config_values_are_one_line_and_write_nothing(tmp_path, capsys, override, message):
+    from rlmpc_jax import train
+
+    out = tmp_path / "run"
+    assert train.main(["preset=smoke", f"out={out}", override]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1, err
+    assert not out.exists()

@@ -242,3 +242,77 @@ def test_list_valued_env_override_reaches_the_task_as_a_tuple():
     env = train.make_env(cfg)
     assert env.task.yaw_range == (-1.0, 1.0)
     assert train.env_settings(env)["task"]["yaw_range"] == [-1.0, 1.0]
+
+
+# --- run-directory integrity ----------------------------------------------------------------------
+def _copy_run(smoke_run, tmp_path):
+    out, _ = smoke_run
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    return run
+
+
+def test_fresh_run_refuses_an_existing_run_directory(smoke_run, tmp_path, capsys):
+    run = _copy_run(smoke_run, tmp_path)
+    before = {p.name: p.stat().st_mtime_ns for p in run.iterdir()}
+    assert train.main(["preset=smoke", f"out={run}"]) == 2
+    err = capsys.readouterr().err
+    assert f"out='{run}' already holds a run (config.yaml" in err
+    assert f"resume={run}" in err and "overwrite=true" in err and err.count("\n") == 1
+    assert {p.name: p.stat().st_mtime_ns for p in run.iterdir()} == before  # nothing touched
+
+
+def test_rejected_override_writes_nothing(tmp_path, capsys):
+    out = tmp_path / "new"
+    assert train.main(["preset=smoke", f"out={out}", "env.speed=3"]) == 2
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("override, key", [("num_envs=8", "num_envs=8"),
+                                           ("ppo.policy_hidden=[64]", "ppo.policy_hidden="),
+                                           ("task=stairs", "task='stairs'")])
+def test_resume_refuses_changed_settings_by_name(smoke_run, override, key, capsys):
+    out, _ = smoke_run
+    assert train.main([f"resume={out}", "total_steps=1200", override]) == 2
+    err = capsys.readouterr().err
+    assert key in err and "a resume may change only total_steps" in err
+
+
+def test_resume_skips_an_incomplete_checkpoint(smoke_run, tmp_path, capsys):
+    """A kill during a checkpoint write (an empty step folder, a leftover .partial/) does not block
+    resume: the newest complete checkpoint is used, and the note says so."""
+    run = _copy_run(smoke_run, tmp_path)
+    (run / "checkpoints" / "000000001200").mkdir()
+    (run / "checkpoints" / ".partial" / "000000001200").mkdir(parents=True)
+    assert train.main([f"resume={run}", "total_steps=800"]) == 0
+    out = capsys.readouterr().out
+    assert "checkpoint 000000001200 is incomplete" in out and "800 of 800 steps already done" in out
+
+
+def test_resume_after_a_lost_checkpoint_counts_from_the_one_it_restores(smoke_run, tmp_path, capsys):
+    """The newest checkpoint missing (state.json says 800): the resume restores 400, says so,
+    trains 400 → 800 again, and progress.csv has one row per step."""
+    run = _copy_run(smoke_run, tmp_path)
+    shutil.rmtree(run / "checkpoints" / "000000000800")
+    assert train.main([f"resume={run}", "total_steps=800"]) == 0
+    out = capsys.readouterr().out
+    assert "state.json counts 800 steps but the newest complete checkpoint is at 400" in out
+    assert json.loads((run / "state.json").read_text())["steps"] == 800
+    record = json.loads((run / "checkpoints" / "000000000800" / train.CHECKPOINT_RECORD).read_text())
+    assert record["steps"] == 800 and record["epoch_steps"] == 400
+    rows = (run / "progress.csv").read_text().strip().splitlines()
+    steps = [int(r.split(",")[0]) for r in rows[1:]]
+    assert steps == sorted(set(steps)) and steps[-1] == 800
+    assert policy.load_npz(run / "policy.npz").train_steps == 800
+
+
+def test_progress_csv_always_has_its_header_and_no_duplicate_steps(tmp_path):
+    path = tmp_path / "progress.csv"
+    path.write_text("")  # a kill before the first row
+    train._open_progress_csv(path).close()
+    assert path.read_text().splitlines() == [",".join(train.PROGRESS_COLUMNS)]
+    rows = [[str(s)] + ["1"] * (len(train.PROGRESS_COLUMNS) - 1) for s in (0, 400, 800)]
+    path.write_text("\n".join(",".join(r) for r in [train.PROGRESS_COLUMNS, *rows]) + "\n800,1,cut")
+    train._open_progress_csv(path, keep_below=400).close()
+    steps = [line.split(",")[0] for line in path.read_text().splitlines()[1:]]
+    assert steps == ["0"]

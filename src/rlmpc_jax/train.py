@@ -14,12 +14,19 @@ keys and values of the wrong type are rejected with a message naming them. `env.
 to the task's TaskConfig / EnvConfig (see rlmpc_jax.envs). The resolved config is saved as
 <out>/config.yaml.
 
-A run directory holds: config.yaml, progress.csv, tb/ (TensorBoard), checkpoints/<step>/ (orbax,
-one per evaluation: observation normaliser, policy and value parameters), policy.npz (the latest
-exported policy, refreshed at every evaluation) and state.json (steps done, wall-clock).
+A run directory holds: config.yaml (what ran), env.json, progress.csv, tb/ (TensorBoard),
+checkpoints/<step>/ (orbax, one per evaluation: observation normaliser, policy and value
+parameters, and rlmpc_state.json with the step count, wall-clock and epoch length; written under
+checkpoints/.partial/ and renamed into place, so a cut-off write never looks complete),
+policy.npz (the latest exported policy, refreshed at every evaluation) and state.json (steps done,
+wall-clock). A fresh run refuses a directory that holds a run (resume= it, or overwrite=true to
+delete it first).
 
-Resuming restores the normaliser, policy and value parameters of the last checkpoint and trains
-for the remaining steps. Brax's PPO does not checkpoint the optimiser moments or the environment
+Resuming restores the normaliser, policy and value parameters of the newest complete, readable
+checkpoint (an incomplete or damaged newer one is skipped with a note), counts its steps from
+that checkpoint's own record, drops progress rows from that step on, and trains for the remaining
+steps. A resume may change only total_steps and where it runs (RESUME_MAY_CHANGE); any other
+changed key is refused by name. Brax's PPO does not checkpoint the optimiser moments or the environment
 states, so those restart (documented limitation; the learning curve shows a short dip).
 """
 from __future__ import annotations
@@ -90,6 +97,8 @@ class TrainConfig:
     out: str = "runs/default"
     preset: str = ""
     resume: str = ""
+    # A fresh run refuses an out= that already holds a run; overwrite=true deletes that run first.
+    overwrite: bool = False
     compilation_cache: str = ""
     # >0: also keep every export_every-th epoch's export as exports/policy_<step>.npz, so that a
     # run's learning can be read afterwards in the CPU loop (when a capability was reached).
@@ -107,6 +116,41 @@ DISTRIBUTIONS = ("normal", "tanh_normal")
 
 class ConfigError(ValueError):
     """A bad key or value in the training configuration."""
+
+
+# What a resume may change (everything else is the run's own and is refused by name).
+RESUME_MAY_CHANGE = ("total_steps", "resume", "out", "compilation_cache", "devices",
+                     "export_every", "coordinator", "num_processes", "process_id")
+# The files and folders a run writes (overwrite=true deletes these, and nothing else).
+RUN_FILES = ("config.yaml", "env.json", "state.json", "progress.csv", "policy.npz",
+             "capability.json", "checkpoints", "exports", "tb")
+
+
+def _changed_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
+    """Dotted keys whose values differ between two nested dicts."""
+    keys = []
+    for k in sorted(set(a) | set(b)):
+        va, vb = a.get(k), b.get(k)
+        if isinstance(va, dict) and isinstance(vb, dict):
+            keys += _changed_keys(va, vb, f"{prefix}{k}.")
+        elif va != vb:
+            keys.append(f"{prefix}{k}")
+    return keys
+
+
+def prepare_run_dir(out: pathlib.Path, overwrite: bool) -> None:
+    """A fresh run's directory: refused if it holds a run (naming resume= and overwrite=true);
+    with overwrite, that run's files are deleted first."""
+    found = [n for n in RUN_FILES if (out / n).exists()]
+    if not found:
+        return
+    if not overwrite:
+        raise ConfigError(f"out={str(out)!r} already holds a run ({', '.join(found)}); continue it "
+                          f"with resume={out}, or start over with overwrite=true (deletes it)")
+    for name in found:
+        path = out / name
+        shutil.rmtree(path) if path.is_dir() else path.unlink()
+    print(f"[train] overwrite=true: deleted the run in {out} ({', '.join(found)})", flush=True)
 
 
 def _yaml(path: pathlib.Path):
@@ -131,7 +175,16 @@ def load_config(argv: list[str]):
             saved = pathlib.Path(resume) / "config.yaml"
             if not saved.is_file():
                 raise ConfigError(f"resume={resume!r}: no config.yaml there (not a run directory)")
-            cfg = OmegaConf.merge(schema, OmegaConf.load(saved), cli)
+            before = OmegaConf.merge(schema, OmegaConf.load(saved))
+            cfg = OmegaConf.merge(before, cli)
+            changed = [k for k in _changed_keys(OmegaConf.to_container(before),
+                                                OmegaConf.to_container(cfg))
+                       if k not in RESUME_MAY_CHANGE]
+            if changed:
+                raise ConfigError(
+                    f"resume={resume!r}: {', '.join(f'{k}={OmegaConf.select(cfg, k)!r}' for k in changed)} "
+                    f"differs from the run's ({', '.join(f'{OmegaConf.select(before, k)!r}' for k in changed)}); "
+                    f"a resume may change only {', '.join(RESUME_MAY_CHANGE)}; start a fresh run instead")
             cfg.out = str(pathlib.Path(resume))
             cfg.resume = str(pathlib.Path(resume))
             return cfg
@@ -181,7 +234,32 @@ def init_distributed(cfg) -> None:
 
 
 def validate(cfg, device_count: int) -> None:
-    from rlmpc_jax import envs, robots
+    from rlmpc_jax import checks, envs, robots
+
+    p = cfg.ppo
+    try:  # the values below the first layer: one line each, naming key, value and range
+        for name, value, lo, hi, lo_open in (
+                ("ppo.learning_rate", p.learning_rate, 0.0, 1.0, True),
+                ("ppo.entropy_cost", p.entropy_cost, 0.0, 1.0, False),
+                ("ppo.discounting", p.discounting, 0.0, 1.0, True),
+                ("ppo.gae_lambda", p.gae_lambda, 0.0, 1.0, False),
+                ("ppo.clipping_epsilon", p.clipping_epsilon, 0.0, 1.0, True),
+                ("ppo.reward_scaling", p.reward_scaling, 0.0, 1e3, True),
+                ("ppo.max_grad_norm", p.max_grad_norm, 0.0, 1e6, True)):
+            checks.number(name, value, lo, hi, lo_open)
+        for name, value in (("ppo.unroll_length", p.unroll_length), ("ppo.batch_size", p.batch_size),
+                            ("ppo.num_minibatches", p.num_minibatches),
+                            ("ppo.num_updates_per_batch", p.num_updates_per_batch),
+                            ("ppo.num_eval_envs", p.num_eval_envs)):
+            checks.whole(name, value, 1, 1 << 20)
+        for name, sizes in (("ppo.policy_hidden", p.policy_hidden), ("ppo.value_hidden", p.value_hidden)):
+            if not len(sizes):
+                raise ValueError(f"{name}=[] needs at least one hidden layer")
+            for size in sizes:
+                checks.whole(name, size, 1, 8192)
+        checks.whole("seed", cfg.seed, 0, 2**31 - 1)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
 
     if cfg.task not in envs.TASK_NAMES:
         raise ConfigError(f"task={cfg.task!r} unknown; allowed: {', '.join(envs.TASK_NAMES)}")
@@ -193,7 +271,6 @@ def validate(cfg, device_count: int) -> None:
     if (cfg.ppo.batch_size % device_count) or (cfg.ppo.num_eval_envs % device_count):
         raise ConfigError(f"ppo.batch_size={cfg.ppo.batch_size} and ppo.num_eval_envs="
                           f"{cfg.ppo.num_eval_envs} must be multiples of the device count ({device_count})")
-    p = cfg.ppo
     if (p.batch_size * p.num_minibatches) % cfg.num_envs:
         raise ConfigError(f"ppo.batch_size × ppo.num_minibatches = {p.batch_size * p.num_minibatches} "
                           f"must be a multiple of num_envs={cfg.num_envs} (Brax PPO)")
@@ -214,7 +291,7 @@ def config_hash(cfg) -> str:
     from omegaconf import OmegaConf
 
     container = OmegaConf.to_container(cfg, resolve=True)
-    for key in ("out", "resume", "preset", "compilation_cache", "export_every", "devices",
+    for key in ("out", "resume", "overwrite", "preset", "compilation_cache", "export_every", "devices",
                 "coordinator", "num_processes", "process_id"):
         container.pop(key, None)
     return hashlib.sha256(json.dumps(container, sort_keys=True).encode()).hexdigest()[:16]
@@ -313,12 +390,6 @@ def export_policy(path, params, env, cfg, train_steps: int = -1) -> None:
                         ground_from_stance_feet=env.controller.ground_from_stance_feet)
 
 
-def latest_checkpoint(run_dir: pathlib.Path):
-    ckpts = sorted((p for p in (run_dir / "checkpoints").glob("*") if p.name.isdigit()),
-                   key=lambda p: int(p.name))
-    return ckpts[-1] if ckpts else None
-
-
 def epoch_steps(cfg) -> int:
     """Env steps between two evaluations of a fresh run (Brax PPO's epoch)."""
     p = cfg.ppo
@@ -348,24 +419,88 @@ PROGRESS_COLUMNS = ["step", "wall_s", "steps_per_s", "eval_reward", "eval_reward
                     "train_reward", "train_vel_error", "train_episode_s"]
 
 
-def _open_progress_csv(path: pathlib.Path):
-    """progress.csv for appending; a file from an older version (fewer columns) is rewritten with
-    today's header, its rows padded with empty fields."""
+def _open_progress_csv(path: pathlib.Path, keep_below: int | None = None):
+    """progress.csv for appending, its header always written (and flushed) first. A file from an
+    older version (fewer columns) is rewritten with today's header, its rows padded with empty
+    fields. keep_below (a resume from the checkpoint at that step): rows from that step on are
+    dropped (the resumed run writes them again), so that no step has two rows."""
+    rows = []
     if path.is_file():
         with path.open(newline="") as f:
-            rows = list(csv.reader(f))
-        if rows and rows[0] != PROGRESS_COLUMNS:
-            old = rows[0]
-            with path.open("w", newline="") as f:
-                writer = csv.writer(f)
-                writer.writerow(PROGRESS_COLUMNS)
-                for row in rows[1:]:
-                    by_name = dict(zip(old, row))
-                    writer.writerow([by_name.get(c, "") for c in PROGRESS_COLUMNS])
-        return path.open("a", newline="")
-    f = path.open("w", newline="")
-    csv.writer(f).writerow(PROGRESS_COLUMNS)
-    return f
+            rows = [r for r in csv.reader(f) if r]
+    header = rows[0] if rows and rows[0] and rows[0][0] == "step" else PROGRESS_COLUMNS
+    body = rows[1:] if rows and rows[0] is header else rows
+    kept = []
+    for row in body:
+        by_name = dict(zip(header, row))
+        try:
+            step = int(float(by_name.get("step", "")))
+        except ValueError:
+            continue  # a row cut off by a kill
+        if keep_below is None or step < keep_below:
+            kept.append([by_name.get(c, "") for c in PROGRESS_COLUMNS])
+    if not rows or header != PROGRESS_COLUMNS or len(kept) != len(body):
+        tmp = path.with_suffix(".csv.tmp")
+        with tmp.open("w", newline="") as f:
+            writer = csv.writer(f)
+            writer.writerow(PROGRESS_COLUMNS)
+            writer.writerows(kept)
+        tmp.replace(path)
+    return path.open("a", newline="")
+
+
+CHECKPOINT_RECORD = "rlmpc_state.json"  # inside each checkpoint: its step counters
+
+
+def save_checkpoint(out: pathlib.Path, step: int, params, ckpt_config, record: dict) -> pathlib.Path:
+    """checkpoints/<step:012d>/ written atomically: Brax's checkpoint and our record (steps,
+    wall-clock, epoch length) go to checkpoints/.partial/ first and are renamed into place, so a
+    kill mid-write leaves no checkpoint that looks complete."""
+    from brax.training import checkpoint as brax_checkpoint
+
+    root = out / "checkpoints"
+    partial = root / ".partial"
+    if partial.exists():
+        shutil.rmtree(partial)
+    brax_checkpoint.save(str(partial.resolve()), step, params, ckpt_config)
+    name = f"{step:012d}"
+    (partial / name / CHECKPOINT_RECORD).write_text(json.dumps(record) + "\n")
+    final = root / name
+    if final.exists():
+        shutil.rmtree(final)
+    (partial / name).replace(final)
+    partial.rmdir()
+    return final
+
+
+def restorable_checkpoint(out: pathlib.Path, state: dict) -> tuple[pathlib.Path, dict]:
+    """(newest complete, readable checkpoint, its record {steps, wall_s, epoch_steps}); an
+    incomplete or unreadable newer one is skipped with a note. A checkpoint from before records
+    were written counts its steps from its name. ConfigError when none can be restored."""
+    from brax.training import checkpoint as brax_checkpoint
+
+    candidates = sorted((p for p in (out / "checkpoints").glob("*") if p.name.isdigit()),
+                        key=lambda p: int(p.name), reverse=True)
+    for path in candidates:
+        record_file = path / CHECKPOINT_RECORD
+        if record_file.is_file():
+            record = json.loads(record_file.read_text())
+        elif (path / "config.json").is_file():  # a checkpoint from before records
+            record = {"steps": int(path.name),
+                      "wall_s": state.get("wall_s") if int(state.get("steps", -1)) == int(path.name) else None}
+        else:
+            print(f"[train] note: checkpoint {path.name} is incomplete (a write that was cut "
+                  "off); falling back to the previous one", flush=True)
+            continue
+        try:
+            brax_checkpoint.load(str(path.resolve()))
+        except Exception as err:  # orbax raises many kinds on a damaged checkpoint
+            first = (str(err).splitlines() or [type(err).__name__])[0][:160]
+            print(f"[train] note: checkpoint {path.name} cannot be read ({first}); falling back "
+                  "to the previous one", flush=True)
+            continue
+        return path, record
+    raise ConfigError(f"resume={str(out)!r}: no complete checkpoint under {out / 'checkpoints'}")
 
 
 def _fmt_time(seconds: float) -> str:
@@ -393,6 +528,9 @@ def train(cfg) -> dict:
     device_count = resolve_devices(cfg)
     validate(cfg, device_count * max(int(cfg.num_processes), 1))
     out = pathlib.Path(cfg.out)
+    env = make_env(cfg)  # the env.* overrides are checked before anything is written
+    if not cfg.resume:
+        prepare_run_dir(out, bool(cfg.overwrite))
     out.mkdir(parents=True, exist_ok=True)
     state_file = out / "state.json"
     done_steps, wall_before = 0, 0.0
@@ -400,26 +538,26 @@ def train(cfg) -> dict:
     first_epoch_steps = epoch_steps(cfg)
     if cfg.resume:
         state = json.loads(state_file.read_text()) if state_file.is_file() else {}
-        done_steps = int(state.get("steps", 0))
-        wall_before = float(state.get("wall_s", 0.0))
-        first_epoch_steps = int(state.get("epoch_steps", first_epoch_steps))
-        restore = latest_checkpoint(out)
-        if restore is None:
-            raise ConfigError(f"resume={cfg.resume!r}: no checkpoint under {out / 'checkpoints'}")
-        done_steps = max(done_steps, int(restore.name))
-    else:
-        (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg))
+        restore, record = restorable_checkpoint(out, state)
+        done_steps = int(record["steps"])
+        wall_before = float(record.get("wall_s") or 0.0)
+        first_epoch_steps = int(record.get("epoch_steps") or state.get("epoch_steps") or first_epoch_steps)
+        if int(state.get("steps", done_steps)) > done_steps:
+            print(f"[train] note: state.json counts {int(state['steps']):,} steps but the newest "
+                  f"complete checkpoint is at {done_steps:,}: the steps after it are redone",
+                  flush=True)
+        check_env_settings(out, env, resuming=True)
     remaining = int(cfg.total_steps) - done_steps
     if remaining <= 0:
         print(f"[train] {out}: {done_steps} of {cfg.total_steps} steps already done; nothing to do")
         return json.loads(state_file.read_text())
-
-    env = make_env(cfg)
-    check_env_settings(out, env, resuming=bool(cfg.resume))
+    (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg))  # what runs (a resume's total_steps)
+    if not cfg.resume:
+        check_env_settings(out, env, resuming=False)
     eval_env = make_env(cfg)
     episode_length = int(round(env.task.episode_s / env.controller.mpc.dt))
     csv_path = out / "progress.csv"
-    csv_file = _open_progress_csv(csv_path)
+    csv_file = _open_progress_csv(csv_path, keep_below=done_steps if restore is not None else None)
     writer = csv.writer(csv_file)
     try:
         from tensorboardX import SummaryWriter
@@ -506,7 +644,9 @@ def train(cfg) -> dict:
         nonlocal epochs_seen
         # Checkpoint under the run's global step (Brax's own saving counts from 0 after a resume).
         global_step = offset + int(step)
-        brax_checkpoint.save(str((out / "checkpoints").resolve()), global_step, params, ckpt_config)
+        save_checkpoint(out, global_step, params, ckpt_config,
+                        {"steps": global_step, "wall_s": wall_before + time.perf_counter() - start,
+                         "epoch_steps": first_epoch_steps})
         export_policy(out / "policy.npz", params, env, cfg, train_steps=global_step)
         if cfg.export_every and epochs_seen % cfg.export_every == 0:
             (out / "exports").mkdir(exist_ok=True)

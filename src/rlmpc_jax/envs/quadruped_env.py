@@ -28,7 +28,7 @@ import numpy as np
 from brax.envs.base import Env, State
 
 from rlmpc_jax import controller as ctl
-from rlmpc_jax import estimator, mpc, observation, qp, robots, scene
+from rlmpc_jax import checks, estimator, mpc, observation, qp, robots, scene
 from rlmpc_jax import gait as gait_lib
 from rlmpc_jax.envs.tasks import TaskConfig
 
@@ -53,8 +53,10 @@ class EnvConfig:
     estimator: str = "truth"
 
     def __post_init__(self):
-        if self.estimator not in estimator.ESTIMATORS:
-            raise ValueError(f"estimator={self.estimator!r}; allowed: {', '.join(estimator.ESTIMATORS)}")
+        checks.whole("admm_iters", self.admm_iters, 1, 1000)
+        checks.number("reset_noise", self.reset_noise, 0.0, 0.5)
+        checks.whole("num_terrain_boxes", self.num_terrain_boxes, 1, 256)
+        checks.choice("estimator", self.estimator, estimator.ESTIMATORS)
 
 
 class EpisodeConditions(NamedTuple):

@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from rlmpc_jax import checks, gait, scene
+
 COMMAND_MODES = ("uniform", "forward_ramp", "yaw_ramp", "run_steer", "constant", "profile")
 
 
@@ -92,13 +94,33 @@ class TaskConfig:
     ls_iterations: int = 6
 
     def __post_init__(self):
-        if self.command_mode not in COMMAND_MODES:
-            raise ValueError(f"command_mode={self.command_mode!r}; allowed: {', '.join(COMMAND_MODES)}")
-        if self.episode_s <= 0:
-            raise ValueError(f"episode_s={self.episode_s} must be > 0")
-        if self.profile_ramp_s < 0 or self.profile_yaw_start_s < 0:
-            raise ValueError(f"profile_ramp_s={self.profile_ramp_s}, profile_yaw_start_s="
-                             f"{self.profile_yaw_start_s}: must be >= 0")
+        checks.choice("gait", self.gait, gait.GAIT_NAMES)
+        checks.choice("command_mode", self.command_mode, COMMAND_MODES)
+        checks.choice("terrain", self.terrain, scene.TERRAIN_KINDS)
+        checks.number("episode_s", self.episode_s, 0.0, 600.0, lo_open=True)
+        checks.vector("alpha_bound", self.alpha_bound, 3, 0.0, 100.0, lo_open=True)
+        checks.vector("accel_bound", self.accel_bound, 3, 0.0, 50.0, lo_open=True)
+        checks.number("dq_bound", self.dq_bound, 0.0, 1.0, lo_open=True)
+        checks.ordered("vx_range", self.vx_range, -4.0, 4.0)
+        checks.ordered("vy_range", self.vy_range, -2.0, 2.0)
+        checks.ordered("yaw_range", self.yaw_range, -10.0, 10.0)
+        checks.number("resample_s", self.resample_s, 0.0, 600.0, lo_open=True)
+        checks.number("resample_prob", self.resample_prob, 0.0, 1.0)
+        checks.number("ramp_rate", self.ramp_rate, 0.0, 100.0, lo_open=True)
+        checks.number("profile_ramp_s", self.profile_ramp_s, 0.0, 600.0)
+        checks.number("profile_yaw_start_s", self.profile_yaw_start_s, 0.0, 600.0)
+        if self.command_height is not None:
+            checks.number("command_height", self.command_height, 0.1, 0.6)
+        checks.flag("disturbances", self.disturbances)
+        checks.number("payload_max_kg", self.payload_max_kg, 0.0, 50.0)
+        checks.ordered("terrain_height_range", self.terrain_height_range, 0.0, 0.3)
+        checks.number("swing_height", self.swing_height, 0.0, 0.3, lo_open=True)
+        checks.flag("ground_from_stance_feet", self.ground_from_stance_feet)
+        if not isinstance(self.reward, RewardWeights):
+            raise ValueError(f"reward={self.reward!r} must be a RewardWeights")
+        checks.number("sim_dt", self.sim_dt, 0.0, 0.01, lo_open=True)
+        checks.whole("solver_iterations", self.solver_iterations, 1, 100)
+        checks.whole("ls_iterations", self.ls_iterations, 1, 100)
 
 
 TASKS = {
