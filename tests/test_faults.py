@@ -163,3 +163,35 @@ def test_bad_config_values_are_one_line_and_write_nothing(tmp_path, capsys, over
     err = capsys.readouterr().err
     assert message in err and err.count("\n") == 1, err
     assert not out.exists()
+
+
+# --- faults in the MJX env ----------------------------------------------------------------------
+def test_nan_action_in_one_mjx_env_of_four():
+    """A NaN action in env 1 of 4 (training wrappers): env 1 ends as a fall with the finite fall
+    penalty, is counted in the "nonfinite" metric and reset (finite observation, step counter 0);
+    envs 0, 2, 3 are exactly what they are when every action is zero."""
+    import jax
+    import jax.numpy as jnp
+
+    from rlmpc_jax import envs
+
+    env = envs.make("uncertainty", command_mode="constant", vx_range=(1.0, 1.0),
+                    vy_range=(0.0, 0.0), yaw_range=(0.0, 0.0), disturbances=False,
+                    payload_max_kg=0.0, reset_noise=0.0)
+    wrapped = envs.wrap_for_training(env, episode_length=100, action_repeat=1)
+    state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 4))
+    step = jax.jit(wrapped.step)
+    zeros = jnp.zeros((4, env.action_size))
+    calm = step(state, zeros)
+    faulty = step(state, zeros.at[1].set(jnp.nan))
+    reward = np.asarray(faulty.reward)
+    assert np.all(np.isfinite(reward)) and reward[1] == env.task.reward.termination
+    assert np.asarray(faulty.done).tolist() == [0.0, 1.0, 0.0, 0.0]
+    assert np.asarray(faulty.metrics["nonfinite"]).tolist() == [0.0, 1.0, 0.0, 0.0]
+    assert np.all(np.isfinite(np.asarray(faulty.obs)))
+    assert np.all(np.isfinite(np.asarray(faulty.pipeline_state.qpos)))  # env 1 restarted
+    assert int(faulty.info["step"][1]) == 0
+    others = [0, 2, 3]
+    np.testing.assert_array_equal(reward[others], np.asarray(calm.reward)[others])
+    np.testing.assert_array_equal(np.asarray(faulty.pipeline_state.qpos)[others],
+                                  np.asarray(calm.pipeline_state.qpos)[others])

@@ -68,7 +68,7 @@ def rollout_metrics(env, act_fn, num_envs: int, seed: int, chunk: int = 25, labe
              "vel_error": jnp.zeros(num_envs), "yaw_error": jnp.zeros(num_envs),
              "alive_steps": jnp.zeros(num_envs), "late_vx": jnp.zeros(num_envs),
              "late_yaw": jnp.zeros(num_envs), "late_steps": jnp.zeros(num_envs),
-             "x": x0}
+             "x": x0, "nonfinite": jnp.zeros(num_envs, bool)}
 
     def body(carry, t):
         state, acc = carry
@@ -87,7 +87,8 @@ def rollout_metrics(env, act_fn, num_envs: int, seed: int, chunk: int = 25, labe
                "late_vx": acc["late_vx"] + late_w * state.metrics["vx"],
                "late_yaw": acc["late_yaw"] + late_w * jnp.abs(state.pipeline_state.qvel[:, 5]),
                "late_steps": acc["late_steps"] + late_w,
-               "x": jnp.where(alive & ~fell & (t < steps), state.pipeline_state.qpos[:, 0], acc["x"])}
+               "x": jnp.where(alive & ~fell & (t < steps), state.pipeline_state.qpos[:, 0], acc["x"]),
+               "nonfinite": acc["nonfinite"] | ((counted > 0) & (state.metrics["nonfinite"] > 0.5))}
         return (state, acc), None
 
     @jax.jit
@@ -115,12 +116,15 @@ def rollout_metrics(env, act_fn, num_envs: int, seed: int, chunk: int = 25, labe
             "yaw_rate_error": acc["yaw_error"] / n, "survived": acc["alive"].astype(float),
             "late_vx": np.where(acc["late_steps"] > 0, acc["late_vx"] / m, np.nan),
             "late_abs_yaw_rate": np.where(acc["late_steps"] > 0, acc["late_yaw"] / m, np.nan),
-            "distance_x": acc["x"] - np.asarray(x0)}
+            "distance_x": acc["x"] - np.asarray(x0), "nonfinite": acc["nonfinite"]}
 
 
 def summarise(per_env: dict) -> dict:
     out = {}
     for key, values in per_env.items():
+        if key == "nonfinite":  # envs whose episode ended on a fault (NaN/inf), counted
+            out["nonfinite"] = int(np.sum(values))
+            continue
         values = np.asarray(values, np.float64)
         finite = values[np.isfinite(values)]
         name = "survival" if key == "survived" else key
@@ -598,7 +602,7 @@ def _jsonable(value):
 
 def format_table(result: dict) -> str:
     rows = ["episode_reward", "vel_error", "yaw_rate_error", "survival", "late_vx",
-            "late_abs_yaw_rate", "distance_x"]
+            "late_abs_yaw_rate", "distance_x", "nonfinite"]
     lines = [f"{result['task']} on {result['robot']}: {result['envs']} envs, {result['episode_s']} s "
              f"episodes, seed {result['seed']}",
              "| metric | baseline (zero action) | policy |", "|---|---|---|"]
@@ -606,6 +610,10 @@ def format_table(result: dict) -> str:
     for r in rows:
         b = result["baseline"].get(r, float("nan"))
         p = pol.get(r, float("nan"))
+        if r == "nonfinite":  # a count of envs, not a mean
+            lines.append(f"| nonfinite envs (NaN/inf, reset as falls) | {b} | "
+                         f"{p if 'nonfinite' in pol else '-'} |")
+            continue
         lines.append(f"| {r} | {b:.3f} | {p:.3f} |")
     return "\n".join(lines)
 

@@ -416,7 +416,7 @@ def epoch_schedule(cfg, done_steps: int, first_epoch_steps: int | None = None) -
 
 PROGRESS_COLUMNS = ["step", "wall_s", "steps_per_s", "eval_reward", "eval_reward_std",
                     "eval_vel_error", "eval_survival", "train_steps_per_s", "eval_s",
-                    "train_reward", "train_vel_error", "train_episode_s"]
+                    "train_reward", "train_vel_error", "train_episode_s", "nonfinite_resets"]
 
 
 def _open_progress_csv(path: pathlib.Path, keep_below: int | None = None):
@@ -574,7 +574,10 @@ def train(cfg) -> dict:
 
     # Training-episode metrics arrive between epochs (Brax's episode logger, every training step);
     # the latest are written with the next epoch's row.
-    training_episodes = {"reward": np.nan, "vel_error": np.nan, "episode_s": np.nan}
+    # nonfinite: the fraction of those episodes that ended on a fault (a NaN/inf action, state or
+    # reward: the env resets it as a fall with the fall penalty).
+    training_episodes = {"reward": np.nan, "vel_error": np.nan, "episode_s": np.nan,
+                         "nonfinite": np.nan}
 
     def progress(step, metrics):
         if any(k.startswith("episode/") for k in metrics):
@@ -583,7 +586,8 @@ def train(cfg) -> dict:
                 training_episodes.update(
                     reward=float(metrics["episode/sum_reward"]),
                     vel_error=float(metrics.get("episode/vel_error", np.nan)) / length,
-                    episode_s=length * env.controller.mpc.dt)
+                    episode_s=length * env.controller.mpc.dt,
+                    nonfinite=float(metrics.get("episode/nonfinite", np.nan)))
             return
         now = time.perf_counter()
         global_step = offset + int(step)
@@ -605,13 +609,15 @@ def train(cfg) -> dict:
         if np.isfinite(tr["reward"]):
             evaluation += (f"  | training episodes: reward {tr['reward']:8.2f}  vel err "
                            f"{tr['vel_error']:.3f} m/s  length {tr['episode_s']:.1f} s")
+            if tr["nonfinite"] > 0:
+                evaluation += f"  non-finite resets {100 * tr['nonfinite']:.1f} %"
         print(f"[train] step {global_step:>11,d}/{cfg.total_steps:,d} "
               f"({100.0 * global_step / cfg.total_steps:5.1f}%)  steps/s {rate:9.0f} "
               f"(training alone {train_sps:7.0f})  {evaluation}  "
               f"ETA {_fmt_time(eta) if np.isfinite(eta) else '-'}", flush=True)
         writer.writerow([global_step, f"{wall:.1f}", f"{rate:.1f}", reward, reward_std,
                          vel_error, survival, f"{train_sps:.1f}", f"{eval_s:.2f}",
-                         tr["reward"], tr["vel_error"], tr["episode_s"]])
+                         tr["reward"], tr["vel_error"], tr["episode_s"], tr["nonfinite"]])
         csv_file.flush()
         if tb is not None:
             for name, value in (("eval/episode_reward", reward), ("eval/vel_error", vel_error),

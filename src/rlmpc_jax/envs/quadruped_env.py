@@ -323,7 +323,8 @@ class QuadrupedEnv(Env):
         frame = self._frame(data, ctrl, command, info["last_action"], est)
         info["history"] = observation.initial_history(frame)
         metrics = {"vel_error": jnp.zeros(()), "yaw_rate_error": jnp.zeros(()),
-                   "energy": jnp.zeros(()), "survival": jnp.ones(()), "vx": jnp.zeros(())}
+                   "energy": jnp.zeros(()), "survival": jnp.ones(()), "vx": jnp.zeros(()),
+                   "nonfinite": jnp.zeros(())}
         return State(data, info["history"].reshape(-1), jnp.zeros(()), jnp.zeros(()), metrics, info)
 
     def step(self, state: State, action: jax.Array) -> State:
@@ -408,10 +409,22 @@ class QuadrupedEnv(Env):
         reward = (w.survival + w.velocity * (vel_error + yaw_error) + w.energy * energy
                   + w.height * (0.02 - height_error) + w.orientation * (0.1 - tilt)
                   + w.termination * fallen)
+        # A fault (a non-finite action, state or reward): the episode ends as a fall with the
+        # finite fall penalty, so that no NaN reaches PPO; the auto-reset starts it afresh, and
+        # the "nonfinite" metric counts it (train's progress, evaluate).
+        nonfinite = ~(jnp.all(jnp.isfinite(action)) & jnp.all(jnp.isfinite(data.qpos))
+                      & jnp.all(jnp.isfinite(data.qvel)) & jnp.isfinite(reward))
+        reward = jnp.where(nonfinite, w.termination, reward)
+        vel_error = jnp.where(nonfinite, 0.0, vel_error)
+        yaw_error = jnp.where(nonfinite, 0.0, yaw_error)
+        energy = jnp.where(nonfinite, 0.0, energy)
+        fallen = fallen | nonfinite
         done = fallen | (info["step"] >= self._episode_steps)
         # Keep keys wrappers added at reset (Brax's episode wrapper adds "reward").
         metrics = {**state.metrics, "vel_error": vel_error, "yaw_rate_error": yaw_error,
-                   "energy": energy, "survival": 1.0 - fallen.astype(jnp.float32), "vx": vel_xy[0]}
+                   "energy": energy, "survival": 1.0 - fallen.astype(jnp.float32),
+                   "vx": jnp.where(nonfinite, 0.0, vel_xy[0]),
+                   "nonfinite": nonfinite.astype(jnp.float32)}
         obs = info["history"].reshape(-1)
         obs = jnp.where(jnp.all(jnp.isfinite(obs)), obs, jnp.zeros_like(obs))
         return state.replace(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32),
