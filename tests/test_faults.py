@@ -195,3 +195,27 @@ def test_nan_action_in_one_mjx_env_of_four():
     np.testing.assert_array_equal(reward[others], np.asarray(calm.reward)[others])
     np.testing.assert_array_equal(np.asarray(faulty.pipeline_state.qpos)[others],
                                   np.asarray(calm.pipeline_state.qpos)[others])
+
+
+# --- a policy on another robot or gait ------------------------------------------------------------
+def test_policy_mismatch_is_said_and_the_gait_defaults_to_the_policys(good_policy, tmp_path, capsys):
+    """An A1 flying-trot policy: on Go1 a note names the transfer; without gait= the run uses the
+    policy's gait (not trot); with gait=trot a note names the other gait."""
+    import json
+
+    from rlmpc_jax import deploy
+
+    args, loaded, notes = deploy.with_policy(deploy.parse_args([f"policy={good_policy}"]))
+    assert args.gait == "flying_trot" and notes == [] and loaded.gait == "flying_trot"
+    args, _, notes = deploy.with_policy(deploy.parse_args([f"policy={good_policy}", "gait=trot"]))
+    assert args.gait == "trot" and notes == [f"{good_policy} was trained with gait flying_trot "
+                                              "(task running); it runs with gait trot here"]
+    assert deploy.with_policy(deploy.parse_args([]))[0].gait == "trot"
+    out = tmp_path / "go1.json"
+    assert deploy.main(["robot=go1", f"policy={good_policy}", "duration=0.1", "progress=false",
+                        f"out={out}"]) == 0
+    err = capsys.readouterr().err
+    assert err.strip() == (f"deploy: note: {good_policy} was trained on a1 (task running); it runs "
+                           "on go1 here (zero-shot transfer)")
+    summary = json.loads(out.read_text())
+    assert summary["gait"] == "flying_trot" and len(summary["notes"]) == 1

@@ -41,7 +41,7 @@ QP_BACKENDS = ("piqp", "admm")
 class DeployArgs:
     robot: str = "a1"
     policy: str = "none"
-    gait: str = "trot"
+    gait: str | None = None  # None: the policy's own gait (trot with policy=none)
     vx: float = 0.0
     vy: float = 0.0
     yaw_rate: float = 0.0
@@ -344,6 +344,34 @@ def heading_velocity(series, attitude=None):
     return vx, vy, yaw_rate
 
 
+def with_policy(args: DeployArgs):
+    """(args, policy, notes): the run's arguments with the controller the policy was trained
+    with (its ground mode; its gait where gait= was not given), the loaded NumpyPolicy (None for
+    policy=none), and one-line notes where the policy was trained on another robot or gait
+    (transfer is legitimate, but said). A bad file or a contradicting ground mode raises
+    ValueError with one line. deploy.run and evaluate.build_case both use it."""
+    gait = args.gait if args.gait is not None else "trot"
+    if args.policy == "none":
+        return dataclasses.replace(args, gait=gait), None, []
+    from rlmpc_jax import policy as policy_lib
+
+    policy = policy_lib.load_npz(args.policy)
+    if args.ground_from_stance_feet and not policy.ground_from_stance_feet:
+        raise ValueError(f"ground_from_stance_feet=true, but {args.policy} was trained with the "
+                         "world-floor controller; allowed: false")
+    if args.gait is None and policy.gait in gait_lib.GAIT_NAMES:
+        gait = policy.gait
+    notes = []
+    if policy.robot != args.robot:
+        notes.append(f"{args.policy} was trained on {policy.robot} (task {policy.task}); it runs "
+                     f"on {args.robot} here (zero-shot transfer)")
+    if policy.gait != gait:
+        notes.append(f"{args.policy} was trained with gait {policy.gait} (task {policy.task}); it "
+                     f"runs with gait {gait} here")
+    args = dataclasses.replace(args, gait=gait, ground_from_stance_feet=policy.ground_from_stance_feet)
+    return args, policy, notes
+
+
 # The log's series (one row a sim step) and the shape of a row.
 LOG_SHAPES = {"time": (), "base_pos": (3,), "base_quat": (4,), "base_vel_world": (3,),
               "base_omega_body": (3,), "command": (4,), "planned_contacts": (4,),
@@ -361,17 +389,7 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
 
     robot = robots.get(args.robot)
     profile = load_command_profile(args.commands) if args.commands else None
-    policy = None
-    if args.policy != "none":
-        from rlmpc_jax import policy as policy_lib
-
-        policy = policy_lib.load_npz(args.policy)
-    if policy is not None:
-        # A policy runs with the controller it was trained with.
-        if args.ground_from_stance_feet and not policy.ground_from_stance_feet:
-            raise ValueError(f"ground_from_stance_feet=true, but {args.policy} was trained with the "
-                             "world-floor controller; allowed: false")
-        args = dataclasses.replace(args, ground_from_stance_feet=policy.ground_from_stance_feet)
+    args, policy, notes = with_policy(args)
     config = ctl.ControllerConfig(gait=args.gait, swing_height=args.swing_height,
                                   ground_from_stance_feet=args.ground_from_stance_feet)
     # The run's conditions: a scenario's randomised draw for this seed, or the ideal ones.
@@ -536,6 +554,7 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
                         wall, mpc_times, policy_times, qp_times)
     summary["friction"] = friction
     summary["fault"] = fault
+    summary["notes"] = notes
     summary["conditions"] = None if draw is None else {"scenario": args.draw, "start_phase": start_phase,
                                                        **draw.to_json()}
     _video_write(args.video, frames, summary)
@@ -665,6 +684,8 @@ def main(argv) -> int:
     keys = ("robot", "fell", "time_to_fall_s", "mean_vx_body", "mean_vy_body", "mean_yaw_rate",
             "height_mean", "vel_rmse", "mpc_solve_ms_median", "realtime_factor", "fault")
     print(json.dumps({k: summary[k] for k in keys}, indent=1))
+    for note in summary["notes"]:
+        print(f"deploy: note: {note}", file=sys.stderr)
     if summary["fault"]:
         print(f"deploy: fault: {summary['fault']}; summary and log written as asked", file=sys.stderr)
         return EXIT_FAULT

@@ -304,17 +304,9 @@ def build_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, draws
                             "seed + i; the CPU loop's output files and command CSVs are not "
                             "mirrored); drop it")
     args = deploy.parse_args(argv)  # ValueError with deploy's one-line message
-    policy = None
-    if args.policy != "none":
-        from rlmpc_jax import policy as policy_lib
-
-        policy = policy_lib.load_npz(args.policy)
-        # A policy runs with the controller it was trained with (as deploy.run does).
-        if args.ground_from_stance_feet and not policy.ground_from_stance_feet:
-            raise EvalError(f"ground_from_stance_feet=true, but {args.policy} was trained with the "
-                            "world-floor controller; allowed: false")
-        args = dataclasses.replace(args, ground_from_stance_feet=policy.ground_from_stance_feet)
-    elif with_baseline:
+    # The policy runs with the controller it was trained with, as deploy.run runs it.
+    args, policy, _ = deploy.with_policy(args)
+    if policy is None and with_baseline:
         raise EvalError("with_baseline needs a policy= case (policy=none is the baseline alone)")
 
     # Each env's draw and scene, as deploy.run makes them for its seed.
