@@ -25,9 +25,11 @@ def good_policy(tmp_path, constant_policy):
     (b"PK\x03\x04garbage after a zip header", "damaged .npz archive (BadZipFile"),
 ])
 def test_corrupt_policy_file_is_one_line(tmp_path, content, message):
+    import re
+
     path = tmp_path / "bad.npz"
     path.write_bytes(content)
-    with pytest.raises(policy.PolicyFileError, match=message.replace("(", r"\(").replace(")", r"\)")) as err:
+    with pytest.raises(policy.PolicyFileError, match=re.escape(message)) as err:
         policy.load_npz(path)
     assert str(path) in str(err.value) and "\n" not in str(err.value)
 
@@ -219,3 +221,24 @@ def test_policy_mismatch_is_said_and_the_gait_defaults_to_the_policys(good_polic
                            "on go1 here (zero-shot transfer)")
     summary = json.loads(out.read_text())
     assert summary["gait"] == "flying_trot" and len(summary["notes"]) == 1
+
+
+# --- benchmark arguments --------------------------------------------------------------------------
+@pytest.mark.parametrize("module, argv, message", [
+    ("qp", ["repeats=0"], "repeats=0 outside the allowed range 1 .. 10000"),
+    ("qp", ["budget_s=-1"], "budget_s=-1 outside the allowed range (0, 86400]"),
+    ("qp", ["batches=fast"], "batches='fast': 'fast' is not a whole number"),
+    ("qp", ["batches=1,0"], "batches='1,0': 0 outside the allowed range"),
+    ("qp", ["robot=spot"], "robot='spot' unknown; allowed: a1, go1, aliengo"),
+    ("env", ["envs=0"], "envs='0': 0 outside the allowed range"),
+    ("env", ["steps=0"], "steps=0 outside the allowed range 1 .. 100000"),
+    ("env", ["robot=spot"], "robot='spot' unknown"),
+])
+def test_bench_arguments_are_checked_before_any_result(tmp_path, module, argv, message):
+    import importlib
+    import re
+
+    bench = importlib.import_module(f"rlmpc_jax.bench.{module}")
+    with pytest.raises(SystemExit, match=re.escape(message)):
+        bench.main(argv + [f"out={tmp_path}/bench"])
+    assert not (tmp_path / "bench").exists()

@@ -24,7 +24,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rlmpc_jax import envs
+from rlmpc_jax import envs, robots
+from rlmpc_jax.bench import cli
 from rlmpc_jax.bench.qp import device_description, device_tag
 
 ALLOWED = {"task", "robot", "envs", "steps", "repeats", "budget_s", "out", "breakdown"}
@@ -53,12 +54,13 @@ def main(argv):
         if k not in ALLOWED or not v:
             raise SystemExit(f"bad argument {a!r}; allowed keys: {sorted(ALLOWED)}")
         args[k] = v
-    task = args.get("task", "uncertainty")
-    env = envs.make(task, robot=args.get("robot", "a1"))
-    sizes = [int(n) for n in args.get("envs", "1024,2048,4096,8192").split(",")]
-    steps = int(args.get("steps", 10))
-    repeats = int(args.get("repeats", 5))
-    deadline = start + float(args.get("budget_s", 400))
+    task = cli.choice(args, "task", "uncertainty", envs.TASK_NAMES)
+    robot_name = cli.choice(args, "robot", "a1", robots.ROBOT_NAMES)
+    sizes = cli.wholes(args, "envs", "1024,2048,4096,8192")
+    steps = cli.whole(args, "steps", 10, 1, 100000)
+    repeats = cli.whole(args, "repeats", 5, 1, 10000)
+    deadline = start + cli.positive(args, "budget_s", 400)
+    env = envs.make(task, robot=robot_name)
     out = pathlib.Path(args.get("out", "results/bench"))
     out.mkdir(parents=True, exist_ok=True)
     dev = device_description()

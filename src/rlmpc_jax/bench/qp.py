@@ -31,7 +31,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rlmpc_jax import mpc, qp, robots
-from rlmpc_jax.bench import problems
+from rlmpc_jax.bench import cli, problems
 from rlmpc_jax.precision import check_precision
 from rlmpc_jax.qp.admm_pallas import solve_admm_pallas
 
@@ -226,15 +226,16 @@ def write_report(out, dev, robot, config, iters, repeats, result):
 def main(argv):
     start = time.perf_counter()
     args = parse(argv)
-    robot = robots.get(args.get("robot", "a1"))
+    robot = robots.get(cli.choice(args, "robot", "a1", robots.ROBOT_NAMES))
     config = mpc.MPCConfig()
     dev = device_description()
     on_gpu = dev["platform"] == "gpu"
     default_batches = "1,64,1024,4096,16384" if on_gpu else "1,16,256,1024"
-    batches = [int(b) for b in args.get("batches", default_batches).split(",")]
-    cholesky_batches = [int(b) for b in args.get("cholesky_batches", "1,4096" if on_gpu else "1,256").split(",")]
-    repeats = int(args.get("repeats", 20))
-    iters = int(args.get("iters", qp.ADMMSettings().iters))
+    batches = cli.wholes(args, "batches", default_batches)
+    cholesky_batches = cli.wholes(args, "cholesky_batches", "1,4096" if on_gpu else "1,256")
+    repeats = cli.whole(args, "repeats", 20, 1, 10000)
+    iters = cli.whole(args, "iters", qp.ADMMSettings().iters, 1, 10000)
+    budget_s = cli.positive(args, "budget_s", 420)
     solvers = args.get("solvers", "inverse,cholesky,pallas" if on_gpu else "inverse,cholesky").split(",")
     for solver in solvers:
         if solver not in ("inverse", "cholesky", "pallas"):
@@ -245,7 +246,7 @@ def main(argv):
         precisions = [check_precision(p) for p in args.get("precisions", "highest").split(",")]
     except ValueError as err:
         raise SystemExit(f"precisions: {err}") from None
-    deadline = start + float(args.get("budget_s", 420))
+    deadline = start + budget_s
     out = pathlib.Path(args.get("out", "results/bench"))
     out.mkdir(parents=True, exist_ok=True)
     print(f"device: {dev['device_kind']} ({dev['platform']}), robot {robot.name}, ADMM iters {iters}",
