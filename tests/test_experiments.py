@@ -226,3 +226,13 @@ def test_mjx_cells_run_a_rows_pair_in_one_batch(tmp_path, monkeypatch):
     by = {c["controller"]: c for c in cells}
     assert (by["baseline"]["success"], by["rl"]["success"]) == (1, 2)
     assert by["baseline"]["n"] == by["rl"]["n"] == 3
+
+
+def test_a_damaged_policy_is_a_missing_controller_not_the_end(tmp_path):
+    """A corrupt policy file: the scenario plans its baseline runs and lists the RL controller as
+    missing with the file's problem (the experiments go on)."""
+    (tmp_path / "a1_running.npz").write_bytes(b"garbage")
+    ctx = experiments.Context(policies_dir=tmp_path, quick=True, seeds=2)
+    specs, missing = experiments.SCENARIOS["running"](ctx)
+    assert specs and all(s.controller == "baseline" for s in specs)
+    assert any("policy file unusable" in str(m) and "not a .npz archive" in str(m) for m in missing)

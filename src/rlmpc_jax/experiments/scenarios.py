@@ -74,14 +74,27 @@ class Context:
         return dataclasses.replace(conditions.scenario_ranges(scenario), **dict(self.ranges_override))
 
 
+def _load_policy(path):
+    """(NumpyPolicy, "") or (None, why not): a missing or unreadable file is a missing controller
+    (the table says why), not the end of the experiments."""
+    from rlmpc_jax import policy as policy_lib
+
+    if path is None:
+        return None, "no policy for this scenario"
+    if not path.is_file():
+        return None, f"no policy file {path}"
+    try:
+        return policy_lib.load_npz(path), ""
+    except policy_lib.PolicyFileError as err:
+        return None, f"policy file unusable: {err}"
+
+
 def controllers(ctx: Context, task: str | None):
     """[(label, policy argument or None when missing, note)] for baseline and RL-augmented."""
     out = [("baseline", "none", "")]
     path = ctx.policy_path(task)
-    if path is not None and path.is_file():
-        out.append(("rl", str(path), ""))
-    else:
-        out.append(("rl", None, f"no policy file {path}" if path else "no policy for this scenario"))
+    loaded, why = _load_policy(path)
+    out.append(("rl", str(path), "") if loaded is not None else ("rl", None, why))
     return out
 
 
@@ -91,11 +104,9 @@ def shared_controller_args(ctx: Context, task: str | None) -> list[str]:
     without a policy file, the controller of the policy's task."""
     if task is None:
         return []
-    path = ctx.policy_path(task)
-    if path is not None and path.is_file():
-        from rlmpc_jax import policy as policy_lib
-
-        follow = policy_lib.load_npz(path).ground_from_stance_feet
+    loaded, _ = _load_policy(ctx.policy_path(task))
+    if loaded is not None:
+        follow = loaded.ground_from_stance_feet
     else:
         from rlmpc_jax import envs
 
@@ -428,10 +439,9 @@ def compute(ctx: Context):
                      "mpc_step_ms_median": summary["mpc_step_ms_median"],
                      "realtime_factor": summary["realtime_factor"], "status": "ok"})
     path = ctx.policy_path("turning")
-    if path is not None and path.is_file():
-        from rlmpc_jax import policy as policy_lib
-
-        pol, source = policy_lib.load_npz(path), str(path)
+    pol, _ = _load_policy(path)
+    if pol is not None:
+        source = str(path)
     else:  # timing depends on the shapes only: the paper's MLP with random weights
         from rlmpc_jax.policy import NumpyPolicy
 
