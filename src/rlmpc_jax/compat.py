@@ -4,8 +4,16 @@ brax 0.14.2's PPO calls `jax.device_put_replicated`, which jax removed in 0.10 (
 `install()` provides it again: the value is stacked along a new leading axis, one slice per
 device, and placed with a `NamedSharding` over those devices, which is what `jax.pmap` expects of
 replicated inputs. Nothing else of jax is changed.
+
+`import_mjx_quietly()` imports mujoco.mjx without the "Failed to import warp" lines it prints on
+stdout where warp-lang is not installed (the JAX physics this package uses needs no warp); any
+other output of the import is passed on.
 """
 from __future__ import annotations
+
+import contextlib
+import io
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -24,7 +32,24 @@ def _device_put_replicated(x, devices):
     return jax.tree_util.tree_map(replicate, x)
 
 
+WARP_IMPORT_NOISE = ("Failed to import warp", "Failed to import mujoco_warp")
+
+
+def import_mjx_quietly() -> None:
+    """Import mujoco.mjx (and its Warp probe) once, dropping the warp import messages."""
+    if "mujoco.mjx.warp" in sys.modules:
+        return
+    buffer = io.StringIO()
+    with contextlib.redirect_stdout(buffer):
+        import mujoco.mjx  # noqa: F401
+    for line in buffer.getvalue().splitlines():
+        if not line.startswith(WARP_IMPORT_NOISE):
+            print(line)
+
+
 def install() -> None:
-    """Add the missing jax functions brax uses (idempotent; no-op where jax still has them)."""
+    """Add the missing jax functions brax uses (idempotent; no-op where jax still has them), and
+    import mujoco.mjx quietly (`import_mjx_quietly`) before brax does."""
+    import_mjx_quietly()
     if not hasattr(jax, "device_put_replicated"):
         jax.device_put_replicated = _device_put_replicated

@@ -6,10 +6,14 @@ from __future__ import annotations
 
 import dataclasses
 
-from rlmpc_jax.envs.quadruped_env import EnvConfig, EpisodeConditions, QuadrupedEnv
-from rlmpc_jax.envs.tasks import TASK_NAMES, TASKS, RewardWeights, TaskConfig, get_task
-from rlmpc_jax.envs.wrappers import wrap_for_training
-from rlmpc_jax.robots import ROBOT_NAMES
+from rlmpc_jax import compat
+
+compat.import_mjx_quietly()  # before brax and the env import mujoco.mjx
+
+from rlmpc_jax.envs.quadruped_env import EnvConfig, EpisodeConditions, QuadrupedEnv  # noqa: E402
+from rlmpc_jax.envs.tasks import TASK_NAMES, TASKS, RewardWeights, TaskConfig, get_task  # noqa: E402
+from rlmpc_jax.envs.wrappers import wrap_for_training  # noqa: E402
+from rlmpc_jax.robots import ROBOT_NAMES  # noqa: E402
 
 
 def make(task: str, robot: str = "a1", **overrides) -> QuadrupedEnv:
