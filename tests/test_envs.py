@@ -14,7 +14,7 @@ def test_make_rejects_unknown_names():
         envs.make("running", robot="spot")
     with pytest.raises(ValueError, match=r"unknown override\(s\) \['speed'\]"):
         envs.make("running", speed=3)
-    with pytest.raises(ValueError, match="estimator='ekf'; allowed: truth, kalman"):
+    with pytest.raises(ValueError, match="estimator='ekf' unknown; allowed: truth, kalman"):
         envs.make("running", estimator="ekf")
     with pytest.raises(ValueError, match="env.estimator=kalman with task 'stairs'"):
         envs.make("stairs", estimator="kalman")

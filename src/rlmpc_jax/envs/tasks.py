@@ -97,7 +97,7 @@ class TaskConfig:
         checks.choice("gait", self.gait, gait.GAIT_NAMES)
         checks.choice("command_mode", self.command_mode, COMMAND_MODES)
         checks.choice("terrain", self.terrain, scene.TERRAIN_KINDS)
-        checks.number("episode_s", self.episode_s, 0.0, 600.0, lo_open=True)
+        checks.number("episode_s", self.episode_s, 0.0, 3600.0, lo_open=True)
         checks.vector("alpha_bound", self.alpha_bound, 3, 0.0, 100.0, lo_open=True)
         checks.vector("accel_bound", self.accel_bound, 3, 0.0, 50.0, lo_open=True)
         checks.number("dq_bound", self.dq_bound, 0.0, 1.0, lo_open=True)
@@ -114,7 +114,7 @@ class TaskConfig:
         checks.flag("disturbances", self.disturbances)
         checks.number("payload_max_kg", self.payload_max_kg, 0.0, 50.0)
         checks.ordered("terrain_height_range", self.terrain_height_range, 0.0, 0.3)
-        checks.number("swing_height", self.swing_height, 0.0, 0.3, lo_open=True)
+        checks.number("swing_height", self.swing_height, 0.0, 0.3)
         checks.flag("ground_from_stance_feet", self.ground_from_stance_feet)
         if not isinstance(self.reward, RewardWeights):
             raise ValueError(f"reward={self.reward!r} must be a RewardWeights")

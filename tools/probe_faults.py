@@ -1,0 +1,378 @@
+"""Fault probes: how the command-line tools answer bad input.
+
+    python tools/probe_faults.py <checkout dir> [out=results/reliability/probes.json] [only=<substring>]
+
+Each probe is one CLI call with one bad value (or one bad file, written by its setup into a fresh
+temporary directory). It runs as a subprocess of `sys.executable -m <module> ...` with
+JAX_PLATFORMS=cpu, cwd = the checkout and PYTHONPATH=<checkout>/src (so the checkout's code is the
+one imported), one probe at a time, under a timeout (45 s unless the probe says otherwise).
+Every output of a probe goes into its temporary directory, never into the checkout.
+
+Outcome classes:
+  clear error     nonzero exit, no "Traceback" in stderr, stderr's last line is a message
+  traceback       "Traceback" in stderr
+  hang            timed out with no progress: no output at all (noise lines aside), or output
+                  stuck repeating the same line (numbers followed by "s", elapsed times, ignored)
+  accepted        exit 0, or still running at the timeout while printing progress (a bad value
+                  that started work), or (benchmarks) a file written under the probe's out=
+  fault reported  exit code 4 from rlmpc_jax.deploy (a run ended as a fault, summary written)
+  other           anything else (e.g. nonzero exit with an empty stderr, or killed by a signal)
+
+Stderr lines starting with "Failed to import warp" / "Failed to import mujoco_warp" are noise and
+never chosen as the last line. Writes per-probe rows (name, module, argv, class, exit code, last
+stderr line (200 characters at most), seconds) and counts per class to out= as JSON, and prints a
+markdown table.
+"""
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import platform
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import numpy as np
+
+TIMEOUT_S = 45.0
+CLASSES = ("clear error", "traceback", "hang", "accepted", "fault reported", "other")
+NOISE = ("Failed to import warp", "Failed to import mujoco_warp")
+TAIL_BYTES = 64 * 1024
+POLICY = "policies/a1_running.npz"  # relative to the checkout
+
+
+# --- setups: each writes its bad input into the probe's temporary directory -----------------------
+
+def _empty_file(name):
+    def setup(tmp, root):
+        (tmp / name).write_bytes(b"")
+    return setup
+
+
+def _text_file(name):
+    def setup(tmp, root):
+        (tmp / name).write_text("this is not a policy\n")
+    return setup
+
+
+def _truncated_policy(name):
+    def setup(tmp, root):
+        data = (root / POLICY).read_bytes()
+        (tmp / name).write_bytes(data[: len(data) // 2])
+    return setup
+
+
+def _edited_policy(name, **changes):
+    """The real policy with some arrays replaced (a callable gets the old array)."""
+    def setup(tmp, root):
+        with np.load(root / POLICY) as f:
+            arrays = {k: f[k] for k in f.files}
+        for key, value in changes.items():
+            arrays[key] = value(arrays[key]) if callable(value) else value
+        np.savez(tmp / name, **arrays)
+    return setup
+
+
+def _nan_bias(a):
+    a = a.copy()
+    a[0] = np.nan
+    return a
+
+
+def _regular_file(name="afile"):
+    def setup(tmp, root):
+        (tmp / name).write_text("a regular file, not a folder\n")
+    return setup
+
+
+def _existing_run(tmp, root):
+    run = tmp / "run"
+    run.mkdir()
+    (run / "config.yaml").write_text("task: uncertainty\nnum_envs: 4\n")
+    (run / "state.json").write_text(json.dumps({"steps": 200, "wall_s": 10.0}))
+    (run / "progress.csv").write_text("step,wall_s,eval_reward\n")
+
+
+def _corrupt_policies_dir(tmp, root):
+    pol = tmp / "pol"
+    pol.mkdir()
+    (pol / "a1_running.npz").write_bytes(b"PK\x03\x04 garbage, not a zip archive" * 10)
+
+
+def _garbage_run_dir(tmp, root):
+    run = tmp / "caprun"
+    run.mkdir()
+    (run / "policy.npz").write_bytes(os.urandom(4096))
+    (run / "progress.csv").write_text("step,wall_s\n")
+
+
+def _good_run_dir_and_file(tmp, root):
+    run = tmp / "caprun"
+    run.mkdir()
+    (run / "policy.npz").write_bytes((root / POLICY).read_bytes())
+    (run / "progress.csv").write_text("step,wall_s\n")
+    _regular_file()(tmp, root)
+
+
+# --- the probes ---------------------------------------------------------------------------------
+# (name, module, argv, setup or None, options); {tmp} in argv is the probe's temporary directory.
+# options: timeout (s), bench (True: record the files written under {tmp}/bench).
+
+TRAIN = "rlmpc_jax.train"
+DEPLOY = "rlmpc_jax.deploy"
+EVAL = "rlmpc_jax.evaluate"
+EXP = "rlmpc_jax.experiments"
+CAP = "rlmpc_jax.experiments.capability"
+BQP = "rlmpc_jax.bench.qp"
+BENV = "rlmpc_jax.bench.env"
+
+SMOKE = ["preset=smoke", "out={tmp}/run"]
+DEP = ["duration=0.2", "progress=false"]
+EV = ["policy=none", "task=running", "envs=2", "episode_s=0.5"]
+EXQ = ["running", "quick=true", "seeds=1", "out={tmp}/exp"]
+BQ = ["out={tmp}/bench", "batches=1", "cholesky_batches=1", "accuracy_qps=2", "repeats=1"]
+BE = ["out={tmp}/bench", "envs=1", "steps=1", "repeats=1", "breakdown=0"]
+
+
+def _with(base, *items):
+    """base argv with the probed items, replacing base's items of the same keys."""
+    keys = {i.split("=", 1)[0] for i in items if "=" in i}
+    return [b for b in base if b.split("=", 1)[0] not in keys] + list(items)
+
+
+PROBES = [
+    # train (preset=smoke out=<tmp>/run)
+    ("train env.terrain=lava", TRAIN, SMOKE + ["env.terrain=lava"], None, {}),
+    ("train env.disturbances=maybe", TRAIN, SMOKE + ["env.disturbances=maybe"], None, {}),
+    ("train env.vx_range=[5,-5]", TRAIN, SMOKE + ["env.vx_range=[5,-5]"], None, {}),
+    ("train env.payload_max_kg=-5", TRAIN, SMOKE + ["env.payload_max_kg=-5"], None, {}),
+    ("train ppo.learning_rate=-1", TRAIN, SMOKE + ["ppo.learning_rate=-1"], None, {}),
+    ("train ppo.discounting=5", TRAIN, SMOKE + ["ppo.discounting=5"], None, {}),
+    ("train env.sim_dt=0", TRAIN, SMOKE + ["env.sim_dt=0"], None, {}),
+    ("train env.admm_iters=fast", TRAIN, SMOKE + ["env.admm_iters=fast"], None, {}),
+    ("train seed=1.5", TRAIN, SMOKE + ["seed=1.5"], None, {}),
+    ("train seed=-1", TRAIN, SMOKE + ["seed=-1"], None, {}),
+    ("train ppo.policy_hidden=[]", TRAIN, SMOKE + ["ppo.policy_hidden=[]"], None, {}),
+    ("train num_envs=6", TRAIN, SMOKE + ["num_envs=6"], None, {}),
+    ("train unknown key", TRAIN, SMOKE + ["no_such_key=1"], None, {}),
+    ("train fresh run into an existing run dir", TRAIN, SMOKE, _existing_run, {}),
+    # deploy (duration=0.2 progress=false)
+    ("deploy policy=empty file", DEPLOY, DEP + ["policy={tmp}/empty.npz"], _empty_file("empty.npz"), {}),
+    ("deploy policy=text file", DEPLOY, DEP + ["policy={tmp}/text.npz"], _text_file("text.npz"), {}),
+    ("deploy policy=truncated npz", DEPLOY, DEP + ["policy={tmp}/trunc.npz"],
+     _truncated_policy("trunc.npz"), {}),
+    ("deploy policy=NaN bias", DEPLOY, DEP + ["policy={tmp}/nan.npz"],
+     _edited_policy("nan.npz", layer_1_bias=_nan_bias), {}),
+    ("deploy policy=swapped action bounds", DEPLOY, DEP + ["policy={tmp}/swapped.npz"],
+     _edited_policy("swapped.npz", action_low=np.ones(18, np.float32),
+                    action_high=-np.ones(18, np.float32)), {}),
+    ("deploy policy=huge action bounds (1e6)", DEPLOY, DEP + ["policy={tmp}/huge.npz"],
+     _edited_policy("huge.npz", action_low=np.full(18, -1e6, np.float32),
+                    action_high=np.full(18, 1e6, np.float32)), {}),
+    ("deploy out= under a regular file", DEPLOY, DEP + ["out={tmp}/afile/summary.json"],
+     _regular_file(), {}),
+    ("deploy vx=9", DEPLOY, DEP + ["vx=9"], None, {}),
+    ("deploy seed=1.5", DEPLOY, DEP + ["seed=1.5"], None, {}),
+    ("deploy robot=spot", DEPLOY, DEP + ["robot=spot"], None, {}),
+    ("deploy friction=0", DEPLOY, DEP + ["friction=0"], None, {}),
+    ("deploy draw=parkour", DEPLOY, DEP + ["draw=parkour"], None, {}),
+    ("deploy estimator=kalman terrain=stairs", DEPLOY, DEP + ["estimator=kalman", "terrain=stairs"],
+     None, {}),
+    # evaluate (policy=none task=running envs=2 episode_s=0.5)
+    ("evaluate chunk=0", EVAL, EV + ["chunk=0"], None, {}),
+    ("evaluate chunk=-1", EVAL, EV + ["chunk=-1"], None, {}),
+    ("evaluate envs=0", EVAL, _with(EV, "envs=0"), None, {}),
+    ("evaluate seed=1.5", EVAL, EV + ["seed=1.5"], None, {}),
+    ("evaluate episode_s=-2", EVAL, _with(EV, "episode_s=-2"), None, {}),
+    ("evaluate out= under a regular file", EVAL, EV + ["out={tmp}/afile/eval.json"], _regular_file(), {}),
+    ("evaluate policy=empty file", EVAL, _with(EV, "policy={tmp}/empty.npz"), _empty_file("empty.npz"), {}),
+    ("evaluate case= with seed=3 inside", EVAL,
+     ["case=robot=a1 duration=0.5 vx=0.5 seed=3", "envs=2"], None, {}),
+    # experiments (running quick=true seeds=1 out=<tmp>/exp)
+    ("experiments seeds=0", EXP, _with(EXQ, "seeds=0"), None, {}),
+    ("experiments jobs=0", EXP, EXQ + ["jobs=0"], None, {}),
+    ("experiments unknown scenario", EXP, ["lava", "quick=true", "seeds=1", "out={tmp}/exp"], None, {}),
+    ("experiments draw.friction=-1", EXP, EXQ + ["draw.friction=-1"], None, {}),
+    ("experiments out= under a regular file", EXP, _with(EXQ, "out={tmp}/afile/exp"), _regular_file(), {}),
+    ("experiments policies=dir with a corrupt a1_running.npz", EXP, EXQ + ["policies={tmp}/pol"],
+     _corrupt_policies_dir, {"timeout": 120}),
+    # capability
+    ("capability run dir with a garbage policy.npz", CAP, ["{tmp}/caprun", "out={tmp}/cap.json"],
+     _garbage_run_dir, {}),
+    ("capability out= under a regular file", CAP, ["{tmp}/caprun", "out={tmp}/afile/cap.json"],
+     _good_run_dir_and_file, {}),
+    # benchmarks (out=<tmp>/bench, small sizes apart from the probed value)
+    ("bench.qp repeats=0", BQP, _with(BQ, "repeats=0"), None, {"bench": True}),
+    ("bench.qp budget_s=-1", BQP, BQ + ["budget_s=-1"], None, {"bench": True}),
+    ("bench.qp batches=fast", BQP, _with(BQ, "batches=fast"), None, {"bench": True}),
+    ("bench.qp batches=1,0", BQP, _with(BQ, "batches=1,0"), None, {"bench": True}),
+    ("bench.qp robot=spot", BQP, BQ + ["robot=spot"], None, {"bench": True}),
+    ("bench.env repeats=0", BENV, _with(BE, "repeats=0"), None, {"bench": True}),
+    ("bench.env budget_s=-1", BENV, BE + ["budget_s=-1"], None, {"bench": True}),
+    ("bench.env robot=spot", BENV, BE + ["robot=spot"], None, {"bench": True}),
+    ("bench.env envs=0", BENV, _with(BE, "envs=0"), None, {"bench": True}),
+    ("bench.env steps=0", BENV, _with(BE, "steps=0"), None, {"bench": True}),
+]
+
+
+# --- running and classifying --------------------------------------------------------------------
+
+class _Tail(threading.Thread):
+    """Reads a pipe to its end, keeping the first and the last TAIL_BYTES and a byte count
+    (a spinning process can print without end)."""
+
+    def __init__(self, pipe):
+        super().__init__(daemon=True)
+        self.pipe, self.head, self.tail, self.count = pipe, b"", b"", 0
+
+    def run(self):
+        while chunk := self.pipe.read1(65536) if hasattr(self.pipe, "read1") else self.pipe.read(65536):
+            self.count += len(chunk)
+            if len(self.head) < TAIL_BYTES:
+                self.head += chunk[: TAIL_BYTES - len(self.head)]
+            self.tail = (self.tail + chunk)[-TAIL_BYTES:]
+
+    def text(self):
+        data = self.head if self.count <= TAIL_BYTES else self.head + b"\n...\n" + self.tail
+        return data.decode("utf-8", "replace")
+
+
+def _segments(text):
+    """Non-empty, non-noise lines (a carriage return also ends one: progress bars)."""
+    return [s.strip() for s in re.split(r"[\r\n]", text)
+            if s.strip() and not s.strip().startswith(NOISE)]
+
+
+def _progressing(stdout, stderr) -> bool:
+    """Output that looks like work going on: something printed, and not the same line over and
+    over (elapsed seconds aside)."""
+    segs = _segments(stdout) + _segments(stderr)
+    if not segs:
+        return False
+    norm = [re.sub(r"\d+(\.\d+)?\s*s\b", "<t>", s) for s in segs[-20:]]
+    return not (len(norm) >= 5 and len(set(norm)) == 1)
+
+
+def run_probe(root: pathlib.Path, probe, env) -> dict:
+    name, module, argv, setup, opts = probe
+    timeout = opts.get("timeout", TIMEOUT_S)
+    with tempfile.TemporaryDirectory(prefix="probe_") as tmp_name:
+        tmp = pathlib.Path(tmp_name)
+        if setup:
+            setup(tmp, root)
+        args = [a.replace("{tmp}", tmp_name) for a in argv]
+        t0 = time.perf_counter()
+        proc = subprocess.Popen([sys.executable, "-m", module, *args], cwd=root, env=env,
+                                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, start_new_session=True)
+        readers = [_Tail(proc.stdout), _Tail(proc.stderr)]
+        for r in readers:
+            r.start()
+        timed_out = False
+        try:
+            proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            timed_out = True
+            for sig in (signal.SIGTERM, signal.SIGKILL):  # the probe's own process group
+                try:
+                    os.killpg(proc.pid, sig)
+                except ProcessLookupError:
+                    break
+                try:
+                    proc.wait(timeout=5)
+                    break
+                except subprocess.TimeoutExpired:
+                    continue
+        seconds = time.perf_counter() - t0
+        for r in readers:
+            r.join(timeout=5)
+        stdout, stderr = readers[0].text(), readers[1].text()
+        code = None if timed_out else proc.returncode
+        written = []
+        if opts.get("bench"):
+            bench = tmp / "bench"
+            written = sorted(str(p.relative_to(tmp)) for p in bench.rglob("*") if p.is_file()) \
+                if bench.is_dir() else []
+        err_lines = [s for s in _segments(stderr)]
+        last = err_lines[-1][:200] if err_lines else ""
+        if timed_out:
+            cls = "accepted" if _progressing(stdout, stderr) else "hang"
+        elif written:
+            cls = "accepted"
+        elif "Traceback" in stderr:
+            cls = "traceback"
+        elif code == 0:
+            cls = "accepted"
+        elif code == 4 and module == DEPLOY:
+            cls = "fault reported"
+        elif code is not None and code > 0 and last:
+            cls = "clear error"
+        else:
+            cls = "other"
+        if timed_out and not last:  # say what it was doing when stopped
+            out_lines = _segments(stdout)
+            last = ("(stdout) " + out_lines[-1])[:200] if out_lines else ""
+        row = {"name": name, "module": module, "argv": argv, "class": cls, "exit_code": code,
+               "timed_out": timed_out, "timeout_s": timeout, "last_stderr_line": last,
+               "seconds": round(seconds, 1)}
+        if opts.get("bench"):
+            row["files_written"] = written
+        return row
+
+
+def main(argv) -> int:
+    if not argv or "=" in argv[0]:
+        print(__doc__.split("\n\n")[1], file=sys.stderr)
+        return 2
+    root = pathlib.Path(argv[0]).resolve()
+    options = dict(a.split("=", 1) for a in argv[1:] if "=" in a)
+    unknown = set(options) - {"out", "only"}
+    if unknown or len(options) != len(argv) - 1:
+        print(f"unknown arguments {argv[1:]}; allowed: out=<file.json> only=<substring>", file=sys.stderr)
+        return 2
+    if not (root / "src" / "rlmpc_jax").is_dir() or not (root / POLICY).is_file():
+        print(f"{root}: not a checkout of rlmpc_jax (src/rlmpc_jax and {POLICY} needed)", file=sys.stderr)
+        return 2
+    out = pathlib.Path(options.get("out", "results/reliability/probes.json"))
+    out.parent.mkdir(parents=True, exist_ok=True)
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    env.update(JAX_PLATFORMS="cpu", PYTHONPATH=str(root / "src"), PYTHONUNBUFFERED="1")
+    try:
+        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True,
+                                text=True, check=True).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        commit = "unknown"
+    probes = [p for p in PROBES if options.get("only", "") in p[0]]
+    rows = []
+    t0 = time.perf_counter()
+    for i, probe in enumerate(probes):
+        row = run_probe(root, probe, env)
+        rows.append(row)
+        print(f"[{i + 1}/{len(probes)}] {row['name']}: {row['class']} ({row['seconds']} s) "
+              f"{row['last_stderr_line'][:100]}", file=sys.stderr, flush=True)
+        counts = {c: sum(r["class"] == c for r in rows) for c in CLASSES}
+        result = {"checkout": str(root), "commit": commit, "python": sys.executable,
+                  "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
+                              "processor": platform.processor() or platform.machine()},
+                  "timeout_s": TIMEOUT_S, "total_s": round(time.perf_counter() - t0, 1),
+                  "counts": counts, "probes": rows}
+        out.write_text(json.dumps(result, indent=1) + "\n")  # after every probe: a cut-off run keeps its rows
+    print(f"commit {commit}, {len(rows)} probes, {result['total_s']} s\n")
+    print("| class | count |\n|---|---|")
+    for c in CLASSES:
+        print(f"| {c} | {counts[c]} |")
+    print("\n| probe | class | exit | s | last stderr line |\n|---|---|---|---|---|")
+    for r in rows:
+        msg = r["last_stderr_line"].replace("|", "\\|")
+        print(f"| {r['name']} | {r['class']} | {r['exit_code']} | {r['seconds']} | {msg} |")
+    print(f"\nwrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
