@@ -109,3 +109,15 @@ def test_bad_shapes_are_rejected():
         qp.solve_admm(good._replace(C=jnp.eye(2, 3)))
     with pytest.raises(ValueError, match="alpha"):
         qp.ADMMSettings(alpha=2.5)
+
+
+def test_qp_package_does_not_import_the_mpc():
+    """Layering: the QP solvers (qp/, the Pallas kernel included) import nothing of the MPC."""
+    import subprocess
+    import sys
+
+    code = ("import sys, rlmpc_jax.qp, rlmpc_jax.qp.admm_pallas, rlmpc_jax.qp.friction; "
+            "print(sorted(m for m in sys.modules if m.startswith('rlmpc_jax.')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         env={**__import__("os").environ, "JAX_PLATFORMS": "cpu"}).stdout
+    assert "rlmpc_jax.qp.admm_pallas" in out and "rlmpc_jax.mpc" not in out, out

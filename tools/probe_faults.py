@@ -298,7 +298,8 @@ def run_probe(root: pathlib.Path, probe, env) -> dict:
             bench = tmp / "bench"
             written = sorted(str(p.relative_to(tmp)) for p in bench.rglob("*") if p.is_file()) \
                 if bench.is_dir() else []
-        err_lines = [s for s in _segments(stderr)]
+        stdout, stderr = stdout.replace(tmp_name, "{tmp}"), stderr.replace(tmp_name, "{tmp}")
+        err_lines = _segments(stderr)
         last = err_lines[-1][:200] if err_lines else ""
         if timed_out:
             cls = "accepted" if _progressing(stdout, stderr) else "hang"

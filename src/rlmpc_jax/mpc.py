@@ -27,12 +27,12 @@ import numpy as np
 
 from rlmpc_jax.precision import full_float32
 from rlmpc_jax.qp import DenseQP
+from rlmpc_jax.qp.friction import ROWS_PER_FOOT, friction_matrix
 from rlmpc_jax.robots import RobotConfig
 
 GRAVITY = 9.81
 NUM_STATES = 13
 NUM_LEGS = 4
-ROWS_PER_FOOT = 5
 # Relative damping of the least-norm support forces: with two stance feet the wrench map has rank
 # 5, and a smaller damping amplifies float32 rounding along the unattainable moment.
 SUPPORT_DAMPING = 1e-4
@@ -214,17 +214,6 @@ def reference_trajectory(config: MPCConfig, state: BodyState, command: Command,
     yaw_rate = jnp.broadcast_to(command.yaw_rate, k.shape).astype(dtype)
     return jnp.stack([zeros, zeros, yaw, x, y, height, zeros, zeros, yaw_rate,
                       vx, vy, zeros, jnp.ones_like(k)], axis=-1)
-
-
-def friction_block(mu: float) -> np.ndarray:
-    """(5, 3) pyramid rows of one foot on its (f_x, f_y, f_z): f_x ∓ μf_z, f_y ∓ μf_z, f_z."""
-    return np.array([[1.0, 0.0, -mu], [1.0, 0.0, mu], [0.0, 1.0, -mu], [0.0, 1.0, mu],
-                     [0.0, 0.0, 1.0]])
-
-
-def friction_matrix(feet: int, mu: float, dtype=jnp.float32):
-    """(5·feet, 3·feet) pyramid rows of `feet` feet: kron(I_feet, friction_block(mu))."""
-    return jnp.asarray(np.kron(np.eye(feet), friction_block(mu)), dtype)
 
 
 def friction_constraints(config: MPCConfig, robot: RobotConfig, contact_plan, dtype=jnp.float32):
