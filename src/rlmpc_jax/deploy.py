@@ -557,6 +557,8 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     summary["notes"] = notes
     summary["conditions"] = None if draw is None else {"scenario": args.draw, "start_phase": start_phase,
                                                        **draw.to_json()}
+    if renderer is not None:  # closed here, not at interpreter exit (where its GL context is gone)
+        renderer.close()
     _video_write(args.video, frames, summary)
     if args.out:
         pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
@@ -660,7 +662,7 @@ def _video_write(path, frames, summary):
     except ImportError:
         fallback = str(pathlib.Path(path).with_suffix(".frames.npz"))
         np.savez_compressed(fallback, frames=np.asarray(frames))
-        print(f"video={path}: imageio is not installed (pip install imageio[ffmpeg]); wrote the "
+        print(f"video={path}: imageio is not installed (pip install -e '.[video]'); wrote the "
               f"{len(frames)} frames to {fallback} instead", file=sys.stderr)
         return
     imageio.mimsave(path, frames, fps=30)
