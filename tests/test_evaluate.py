@@ -184,7 +184,7 @@ def test_case_bad_arguments_raise_one_line():
 
 @pytest.mark.parametrize("argv, message", [
     (["case=robot=a1 vx=9", "envs=2"], "vx=9 outside the allowed range"),
-    (["case=robot=a1 gait=trot", "envs=0"], "envs=0 must be"),
+    (["case=robot=a1 gait=trot", "envs=0"], "envs=0 outside the allowed range [1, 65536]"),
     (["case=gait=trot seed=2", "envs=2"], "seed= is not allowed"),
     (["case=gait=trot", "policy=none"], "with case=, allowed keys: case, envs, seed, out, chunk"),
     (["case=gait=trot", "envs=many"], "envs='many' is not a whole number"),
