@@ -242,3 +242,20 @@ def test_bench_arguments_are_checked_before_any_result(tmp_path, module, argv, m
     with pytest.raises(SystemExit, match=re.escape(message)):
         bench.main(argv + [f"out={tmp_path}/bench"])
     assert not (tmp_path / "bench").exists()
+
+
+def test_capability_and_experiments_refuse_bad_files_and_outputs(tmp_path, capsys):
+    from rlmpc_jax import experiments
+    from rlmpc_jax.experiments import capability
+
+    run = tmp_path / "run"
+    run.mkdir()
+    (run / "policy.npz").write_bytes(b"garbage")
+    assert capability.main([str(run)]) == 2
+    assert "capability: " in capsys.readouterr().err
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    assert capability.main([str(run), f"out={blocker}/cap.json"]) == 2
+    assert f"out={blocker}/cap.json: {blocker} is a file" in capsys.readouterr().err
+    assert experiments.main(["running", "quick=true", f"out={blocker}/paper"]) == 2
+    assert f"experiments: out={blocker}/paper: {blocker} is a file" in capsys.readouterr().err

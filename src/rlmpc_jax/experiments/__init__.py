@@ -284,6 +284,15 @@ def main(argv) -> int:
     # A replay of one seed goes beside the full results by default, never over them.
     default_out = f"results/replay_seed{options['seed']}" if "seed" in options else "results/paper"
     out = pathlib.Path(options.get("out", default_out))
+    try:  # before any run, not after the last
+        from rlmpc_jax import files
+
+        files.check_writable_dir(out, "out")
+        if options.get("table"):
+            files.check_writable(options["table"], "table")
+    except ValueError as err:
+        print(f"experiments: {err}", file=sys.stderr)
+        return 2
     ctx_kwargs = {"policies_dir": pathlib.Path(options.get("policies", "policies")),
                   "quick": options.get("quick", "false") == "true", "seeds": seeds,
                   "estimator": estimator, "bars": options.get("bars", "false") == "true",

@@ -114,15 +114,15 @@ def main(argv) -> int:
     if estimator not in ESTIMATORS:
         print(f"estimator={estimator!r} unknown; allowed: {', '.join(ESTIMATORS)}", file=sys.stderr)
         return 2
-    exports = exports_of(run) if run.is_dir() else []
-    if not exports:
-        print(f"{run}: no exports (exports/policy_<step>.npz or policy.npz) found", file=sys.stderr)
-        return 2
     from rlmpc_jax import files
 
     out = pathlib.Path(options.get("out", run / "capability.json"))
     try:
         files.check_writable(out, "out")
+        exports = exports_of(run) if run.is_dir() else []
+        if not exports:
+            print(f"{run}: no exports (exports/policy_<step>.npz or policy.npz) found", file=sys.stderr)
+            return 2
         policies = [policy_lib.load_npz(path) for _, path in exports]
     except ValueError as err:  # an unwritable out= or a damaged export: one line, before any run
         print(f"capability: {err}", file=sys.stderr)
