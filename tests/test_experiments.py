@@ -46,6 +46,7 @@ def test_attitude_and_body_velocity_from_the_log():
     (["running", "jobs=x"], "jobs='x'; allowed: a whole number 1 .. 256"),
     (["running", "seed=-1"], "seed='-1'"),
     (["running", "draw.friction=0,1"], "draw.friction=(0, 1): must be > 0"),
+    (["running", "draw.friction=-1"], "draw.friction=-1: give a range lo,hi (e.g. draw.friction=0.6,1.0)"),
     (["running", "draw.push_force=-10,60"], "draw.push_force=(-10, 60): must be >= 0"),
     (["running", "draw.pushes=x"], "draw.pushes='x' is not a number"),
     (["running", "quick=yes"], "quick='yes'"),

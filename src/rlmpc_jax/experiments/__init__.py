@@ -62,6 +62,16 @@ def ranges_override(options) -> tuple:
         except (ValueError, SyntaxError):
             raise ExperimentError(f"{key}={text!r} is not a number or a tuple of numbers") from None
         out[key[5:]] = tuple(value) if isinstance(value, (list, tuple)) else value
+    defaults = {f.name: f.default for f in dataclasses.fields(conditions.ConditionRanges)}
+    for field, value in out.items():
+        if field not in defaults:
+            raise ExperimentError(f"draw.{field}: no such range; allowed: "
+                                  + ", ".join(f"draw.{n}" for n in defaults))
+        pair = isinstance(defaults[field], tuple) and len(defaults[field]) == 2
+        if pair and not (isinstance(value, tuple) and len(value) == 2):
+            lo, hi = defaults[field]
+            raise ExperimentError(f"draw.{field}={options['draw.' + field]}: give a range lo,hi "
+                                  f"(e.g. draw.{field}={lo},{hi})")
     try:
         for name in conditions.SCENARIO_NAMES:
             dataclasses.replace(conditions.scenario_ranges(name), **out)
@@ -216,6 +226,10 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
             continue
         specs, missing = SCENARIOS[name](ctx)
         planned[name] = (specs, missing)
+        for m in missing:  # said, not only written into the table
+            if "policy file unusable" in str(m.get("status", "")):
+                print(f"experiments: note: {name} {m['case']} {m['robot']} {m['controller']} not run: "
+                      f"{m['status']}", file=sys.stderr)
     if not cpu:
         _write_mjx(names, out, planned, mjx_envs, command, ctx)
         table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
