@@ -20,8 +20,10 @@ Outcome classes:
 
 Stderr lines starting with "Failed to import warp" / "Failed to import mujoco_warp" are noise and
 never chosen as the last line. Writes per-probe rows (name, module, argv, class, exit code, last
-stderr line (200 characters at most), seconds) and counts per class to out= as JSON, and prints a
-markdown table.
+stderr line (200 characters at most; the probe's temporary directory written {tmp}; for a probe
+stopped at its timeout with nothing on stderr, its last stdout line marked "(stdout)"), seconds,
+whether stderr held a traceback, and for the benchmarks the files written) and counts per class to
+out= as JSON (rewritten after every probe), and prints a markdown table.
 """
 from __future__ import annotations
 
@@ -121,7 +123,8 @@ def _good_run_dir_and_file(tmp, root):
 
 # --- the probes ---------------------------------------------------------------------------------
 # (name, module, argv, setup or None, options); {tmp} in argv is the probe's temporary directory.
-# options: timeout (s), bench (True: record the files written under {tmp}/bench).
+# options: timeout (s), bench (True: record the files written under {tmp}/bench), expect_stdout
+# (a text the intended answer prints: the row records whether stdout held it).
 
 TRAIN = "rlmpc_jax.train"
 DEPLOY = "rlmpc_jax.deploy"
@@ -189,7 +192,10 @@ PROBES = [
     ("evaluate envs=0", EVAL, _with(EV, "envs=0"), None, {}),
     ("evaluate seed=1.5", EVAL, EV + ["seed=1.5"], None, {}),
     ("evaluate episode_s=-2", EVAL, _with(EV, "episode_s=-2"), None, {}),
-    ("evaluate out= under a regular file", EVAL, EV + ["out={tmp}/afile/eval.json"], _regular_file(), {}),
+    # 120 s: an evaluate that accepts this bad out= compiles silently for about a minute before it
+    # prints anything, which 45 s would call a hang
+    ("evaluate out= under a regular file", EVAL, EV + ["out={tmp}/afile/eval.json"], _regular_file(),
+     {"timeout": 120}),
     ("evaluate policy=empty file", EVAL, _with(EV, "policy={tmp}/empty.npz"), _empty_file("empty.npz"), {}),
     ("evaluate case= with seed=3 inside", EVAL,
      ["case=robot=a1 duration=0.5 vx=0.5 seed=3", "envs=2"], None, {}),
@@ -198,9 +204,10 @@ PROBES = [
     ("experiments jobs=0", EXP, EXQ + ["jobs=0"], None, {}),
     ("experiments unknown scenario", EXP, ["lava", "quick=true", "seeds=1", "out={tmp}/exp"], None, {}),
     ("experiments draw.friction=-1", EXP, EXQ + ["draw.friction=-1"], None, {}),
+    ("experiments draw.friction=-1,-0.5", EXP, EXQ + ["draw.friction=-1,-0.5"], None, {}),
     ("experiments out= under a regular file", EXP, _with(EXQ, "out={tmp}/afile/exp"), _regular_file(), {}),
     ("experiments policies=dir with a corrupt a1_running.npz", EXP, EXQ + ["policies={tmp}/pol"],
-     _corrupt_policies_dir, {"timeout": 120}),
+     _corrupt_policies_dir, {"timeout": 120, "expect_stdout": "policy file unusable"}),
     # capability
     ("capability run dir with a garbage policy.npz", CAP, ["{tmp}/caprun", "out={tmp}/cap.json"],
      _garbage_run_dir, {}),
@@ -319,10 +326,14 @@ def run_probe(root: pathlib.Path, probe, env) -> dict:
             out_lines = _segments(stdout)
             last = ("(stdout) " + out_lines[-1])[:200] if out_lines else ""
         row = {"name": name, "module": module, "argv": argv, "class": cls, "exit_code": code,
-               "timed_out": timed_out, "timeout_s": timeout, "last_stderr_line": last,
+               "timed_out": timed_out, "timeout_s": timeout, "traceback_in_stderr": "Traceback" in stderr,
+               "last_stderr_line": last,
                "seconds": round(seconds, 1)}
         if opts.get("bench"):
             row["files_written"] = written
+        if "expect_stdout" in opts:  # the intended answer is a report in the output, not an error
+            row["expect_stdout"] = opts["expect_stdout"]
+            row["stdout_has_expected"] = opts["expect_stdout"] in stdout
         return row
 
 
