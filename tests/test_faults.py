@@ -259,3 +259,16 @@ def test_capability_and_experiments_refuse_bad_files_and_outputs(tmp_path, capsy
     assert f"out={blocker}/cap.json: {blocker} is a file" in capsys.readouterr().err
     assert experiments.main(["running", "quick=true", f"out={blocker}/paper"]) == 2
     assert f"experiments: out={blocker}/paper: {blocker} is a file" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("cli", ["deploy", "evaluate"])
+def test_corrupt_policy_in_each_cli_is_one_line(tmp_path, capsys, cli):
+    import importlib
+
+    module = importlib.import_module(f"rlmpc_jax.{cli}")
+    path = tmp_path / "empty.npz"
+    path.write_bytes(b"")
+    argv = [f"policy={path}"] + (["duration=0.1"] if cli == "deploy" else ["envs=2"])
+    assert module.main(argv) == 2
+    err = capsys.readouterr().err
+    assert err == f"{cli}: {path}: the file is empty (0 bytes); re-export the policy\n"
