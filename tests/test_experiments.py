@@ -220,6 +220,7 @@ def test_mjx_cells_run_a_rows_pair_in_one_batch(tmp_path, monkeypatch):
                     "argv": argv} for c, v in half.items()}
 
     monkeypatch.setattr(evaluate, "evaluate_case", fake_case)
+    assert [(b.controller, r.controller) for b, r in experiments.mjx_tasks(specs)] == [("baseline", "rl")]
     cells = experiments.mjx_cells("running", specs, 3, ctx)
     assert len(calls) == 1
     argv, n, with_baseline = calls[0]
@@ -237,3 +238,20 @@ def test_a_damaged_policy_is_a_missing_controller_not_the_end(tmp_path):
     specs, missing = experiments.SCENARIOS["running"](ctx)
     assert specs and all(s.controller == "baseline" for s in specs)
     assert any("policy file unusable" in str(m) and "not a .npz archive" in str(m) for m in missing)
+
+
+def test_a_failing_mjx_case_is_an_error_cell(tmp_path, monkeypatch):
+    """An MJX case that raises becomes error cells (the table says so); the other cases go on."""
+    from rlmpc_jax import evaluate
+
+    def broken(*_, **__):
+        raise RuntimeError("out of memory")
+
+    monkeypatch.setattr(evaluate, "evaluate_case", broken)
+    ctx = experiments.Context(policies_dir=tmp_path / "none", quick=True, seeds=1)
+    specs, _ = experiments.SCENARIOS["running"](ctx)
+    (cell,) = experiments.mjx_cells("running", specs, 2, ctx)
+    assert cell["status"] == "error: RuntimeError: out of memory" and cell["controller"] == "baseline"
+    assert table._mjx_text({"cells": [cell]}, None, {"case": cell["case"], "robot": cell["robot"],
+                                                     "controller": "baseline", "n": 1, "rate": 1.0}) \
+        == "base error: RuntimeError: out of memory"

@@ -19,7 +19,9 @@ regenerates the paper table (`table=`, default <out>/paper_table.md) from every 
 `mjx=N` also runs every cell's case in the batched MJX env (ADMM), N envs at once, env i with
 seed i's draw (`evaluate.evaluate_case`), into <out>/<name>_mjx.json; the table sets the MJX
 success rate beside the CPU loop's and their gap: the sim-to-sim fidelity figure (on a GPU:
-N >= 1024). `cpu=false` runs only the MJX part.
+N >= 1024). `cpu=false` runs only the MJX part. `mjx_jobs=K` runs the MJX cases (one compilation
+each, a row's baseline and RL in one batch) in K processes sharing the accelerator, so that their
+compilations overlap; each scenario's JSON is written as soon as its cases are done.
 """
 from __future__ import annotations
 
@@ -38,7 +40,7 @@ from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context, 
 from rlmpc_jax.experiments.table import cells, paper_table
 
 ALLOWED = ("out", "table", "quick", "seeds", "seed", "jobs", "policies", "estimator", "bars", "mjx",
-           "cpu")
+           "mjx_jobs", "cpu")
 
 
 class ExperimentError(ValueError):
@@ -120,6 +122,7 @@ def parse(argv):
         _whole(options, "seed", "0", 0, 2**31 - 1)
     _whole(options, "jobs", "1", 1, 256)
     _whole(options, "mjx", "0", 0, 65536)
+    _whole(options, "mjx_jobs", "1", 1, 16)
     if options.get("cpu", "true") not in ("true", "false"):
         raise ExperimentError(f"cpu={options['cpu']!r}; allowed: true, false")
     ranges_override(options)
@@ -155,44 +158,57 @@ def _assemble(name, ctx, planned, results) -> tuple[list, dict]:
     return rows + missing, series
 
 
-def mjx_cells(name: str, specs: list, envs: int, ctx: Context) -> list[dict]:
-    """Each cell's case (its seed-0 spec) in MJX with `envs` envs: success k/n and its Wilson
-    interval (the table sets them beside the CPU loop's cells). A row's baseline and RL cells
-    whose cases differ only in policy= run as one batch of 2·envs (`evaluate_case`
-    with_baseline: one compilation for the pair)."""
-    from rlmpc_jax import evaluate
-
-    def case_argv(spec):
-        return [a for a in spec.argv if not a.startswith("seed=")]
-
-    def without_policy(argv):
-        return [a for a in argv if not a.startswith("policy=")]
+def mjx_tasks(specs: list) -> list[tuple]:
+    """The MJX work of a scenario: one (baseline spec, RL spec) pair per row whose two cases differ
+    only in policy= (one batch of 2·N envs, one compilation: `evaluate_case` with_baseline), and
+    (spec, None) for a cell without its pair. Seed-0 specs stand for their cells."""
+    def without_policy(spec):
+        return [a for a in spec.argv if not a.startswith(("seed=", "policy="))]
 
     first = [s for s in specs if s.seed == 0]
-    paired = {}  # baseline spec index -> its RL spec
-    for i, b in enumerate(first):
+    tasks, used = [], set()
+    for b in first:
         if b.controller != "baseline":
             continue
-        for r in first:
-            if (r.controller == "rl" and (r.case, r.robot) == (b.case, b.robot)
-                    and without_policy(case_argv(r)) == without_policy(case_argv(b))):
-                paired[i] = r
-    in_pair = {id(r) for r in paired.values()}
+        rl = next((r for r in first if r.controller == "rl" and (r.case, r.robot) == (b.case, b.robot)
+                   and without_policy(r) == without_policy(b)), None)
+        tasks.append((b, rl))
+        used.update({id(b), id(rl)})
+    tasks += [(s, None) for s in first if id(s) not in used]
+    return tasks
+
+
+def run_mjx_task(task: tuple, envs: int, ranges) -> list[dict]:
+    """The MJX cells of one task (`mjx_tasks`): success k/n and its Wilson interval per controller;
+    a failure becomes cells with status "error: ..." (the others go on)."""
+    from rlmpc_jax import evaluate
+
+    spec, rl = task
+    argv = [a for a in spec.argv if not a.startswith("seed=")]
+    try:
+        if rl is not None:
+            rl_argv = [a for a in rl.argv if not a.startswith("seed=")]
+            both = evaluate.evaluate_case(rl_argv, envs, ranges=ranges, with_baseline=True)
+            return [_mjx_cell(spec, both["baseline"]), _mjx_cell(rl, both["rl"])]
+        return [_mjx_cell(spec, evaluate.evaluate_case(argv, envs, ranges=ranges))]
+    except Exception as err:  # noqa: BLE001  one bad case must not lose the others
+        import traceback
+
+        last = traceback.format_exception_only(type(err), err)[-1].strip()
+        return [{"case": s.case, "robot": s.robot, "controller": s.controller, "n": 0,
+                 "status": f"error: {last}", "argv": argv} for s in (spec, rl) if s is not None]
+
+
+def mjx_cells(name: str, specs: list, envs: int, ctx: Context) -> list[dict]:
+    """Each cell's case (its seed-0 spec) in MJX with `envs` envs, in this process (`mjx_tasks`:
+    a row's pair in one batch)."""
     out = []
-    for i, spec in enumerate(first):
-        if id(spec) in in_pair:
-            continue
-        argv = case_argv(spec)
-        draw = next(a.split("=", 1)[1] for a in argv if a.startswith("draw="))
-        if i in paired:
-            rl = paired[i]
-            print(f"  MJX {name} {spec.case} {spec.robot} baseline + rl: 2 x {envs} envs", flush=True)
-            both = evaluate.evaluate_case(case_argv(rl), envs, ranges=ctx.ranges(draw),
-                                          with_baseline=True)
-            out += [_mjx_cell(spec, both["baseline"]), _mjx_cell(rl, both["rl"])]
-        else:
-            print(f"  MJX {name} {spec.case} {spec.robot} {spec.controller}: {envs} envs", flush=True)
-            out.append(_mjx_cell(spec, evaluate.evaluate_case(argv, envs, ranges=ctx.ranges(draw))))
+    for task in mjx_tasks(specs):
+        spec, rl = task
+        label = "baseline + rl: 2 x" if rl is not None else f"{spec.controller}:"
+        print(f"  MJX {name} {spec.case} {spec.robot} {label} {envs} envs", flush=True)
+        draw = next(a.split("=", 1)[1] for a in spec.argv if a.startswith("draw="))
+        out += run_mjx_task(task, envs, ctx.ranges(draw))
     return out
 
 
@@ -212,7 +228,7 @@ def _mjx_cell(spec, per_env: dict) -> dict:
 
 def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | None = None,
         jobs: int = 1, only_seed: int | None = None, command: str | None = None,
-        mjx_envs: int = 0, cpu: bool = True) -> dict:
+        mjx_envs: int = 0, cpu: bool = True, mjx_jobs: int = 1) -> dict:
     """Run the scenarios `names`; writes <out>/<name>.json and the paper table; returns the results.
 
     only_seed: run that seed alone (`seed=k`: a replay of one draw). command: the command line
@@ -231,7 +247,7 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
                 print(f"experiments: note: {name} {m['case']} {m['robot']} {m['controller']} not run: "
                       f"{m['status']}", file=sys.stderr)
     if not cpu:
-        _write_mjx(names, out, planned, mjx_envs, command, ctx)
+        _write_mjx(names, out, planned, mjx_envs, command, ctx, mjx_jobs)
         table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
         table_path.write_text(paper_table(out))
         return {}
@@ -263,7 +279,7 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
         print(f"{name}: {len(rows)} rows, {len(series)} time series"
               + (f"; {len(errors)} runs failed: {errors[0]['status']}" if errors else ""), flush=True)
     if mjx_envs:
-        _write_mjx(names, out, planned, mjx_envs, command, ctx)
+        _write_mjx(names, out, planned, mjx_envs, command, ctx, mjx_jobs)
     table = paper_table(out, command=command)
     table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
     table_path.parent.mkdir(parents=True, exist_ok=True)
@@ -273,20 +289,67 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
     return results
 
 
-def _write_mjx(names, out, planned, envs, command, ctx) -> None:
+def _mjx_worker_init(fraction: float):
+    import os
+
+    os.environ.setdefault("XLA_PYTHON_CLIENT_MEM_FRACTION", f"{fraction:.2f}")
+
+
+def _write_mjx(names, out, planned, envs, command, ctx, jobs: int = 1) -> None:
     """<out>/<name>_mjx.json: the MJX cells of each scenario (the table reads them beside the CPU
-    loop's <name>.json)."""
+    loop's <name>.json), each written as soon as its scenario's cases are done. jobs > 1: the
+    cases (one compilation each) run in that many spawned processes sharing the accelerator, each
+    given 0.9/jobs of its memory, so that compilations overlap."""
     import jax
 
-    for name in names:
-        if name == "compute":
-            continue
-        t = time.perf_counter()
-        mjx = mjx_cells(name, planned[name][0], envs, ctx)
+    names = [n for n in names if n != "compute"]
+    device = jax.devices()[0].device_kind
+    work = [(name, task) for name in names for task in mjx_tasks(planned[name][0])]
+    draws = {id(task): next(a.split("=", 1)[1] for a in task[0].argv if a.startswith("draw="))
+             for _, task in work}
+    results = {name: [] for name in names}
+    left = {name: sum(1 for n, _ in work if n == name) for name in names}
+    start = {name: time.perf_counter() for name in names}
+
+    def finish(name):
+        cells_ = sorted(results[name], key=lambda c: (c["case"], c["robot"], c["controller"]))
         (out / f"{name}_mjx.json").write_text(json.dumps(
-            {"scenario": name, "envs": envs, "device": jax.devices()[0].device_kind,
-             "command": command, "wall_s": time.perf_counter() - t, "cells": mjx}, indent=1,
-            default=float))
+            {"scenario": name, "envs": envs, "device": device, "command": command, "jobs": jobs,
+             "wall_s": time.perf_counter() - start[name], "cells": cells_}, indent=1, default=float))
+        print(f"  MJX {name}: {len(cells_)} cells -> {out / (name + '_mjx.json')}", flush=True)
+
+    t0 = time.perf_counter()
+
+    def done_one(name, cells_, k):
+        results[name] += cells_
+        left[name] -= 1
+        elapsed = time.perf_counter() - t0
+        eta = elapsed * (len(work) - k) / k
+        print(f"  MJX [{k}/{len(work)} cases] {name}: "
+              + ", ".join(f"{c['case']} {c['robot']} {c['controller']} "
+                          + (f"{c['success']}/{c['n']}" if "success" in c else c.get("status", "?"))
+                          for c in cells_)
+              + f"  ({elapsed:.0f} s elapsed, ETA {eta:.0f} s)", flush=True)
+        if left[name] == 0:
+            finish(name)
+
+    for name in names:
+        if left[name] == 0:
+            finish(name)
+    if jobs <= 1:
+        for k, (name, task) in enumerate(work, 1):
+            done_one(name, run_mjx_task(task, envs, ctx.ranges(draws[id(task)])), k)
+        return
+    import concurrent.futures as futures
+    import multiprocessing
+
+    context = multiprocessing.get_context("spawn")  # never fork a process that holds JAX
+    with futures.ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_mjx_worker_init,
+                                     initargs=(0.9 / jobs,)) as pool:
+        pending = {pool.submit(run_mjx_task, task, envs, ctx.ranges(draws[id(task)])): name
+                   for name, task in work}
+        for k, future in enumerate(futures.as_completed(pending), 1):
+            done_one(pending[future], future.result(), k)
 
 
 def main(argv) -> int:
@@ -314,5 +377,6 @@ def main(argv) -> int:
     only = int(options["seed"]) if "seed" in options else None
     run(names, out, ctx_kwargs, options.get("table"), int(options.get("jobs", "1")), only,
         command="python -m rlmpc_jax.experiments " + " ".join(argv),
-        mjx_envs=int(options.get("mjx", "0")), cpu=options.get("cpu", "true") == "true")
+        mjx_envs=int(options.get("mjx", "0")), cpu=options.get("cpu", "true") == "true",
+        mjx_jobs=int(options.get("mjx_jobs", "1")))
     return 0

@@ -137,7 +137,9 @@ def _mjx_text(mjx: dict, rl: dict | None, base: dict | None) -> str:
     parts = []
     for c, name in ((rl, "RL"), (base, "base")):
         m = found.get((c["case"], c["robot"], c["controller"])) if c else None
-        if m is not None:
+        if m is not None and "success" not in m:  # the MJX case failed: say so
+            parts.append(f"{name} {m.get('status', 'not run')}")
+        elif m is not None:
             gap = f", gap {100 * (m['rate'] - c['rate']):+.0f} pts" if c["n"] else ""
             parts.append(f"{name} {m['success']}/{m['n']} {_pct(m['wilson95'])}{gap}")
     return "; ".join(parts) if parts else "—"
