@@ -13,14 +13,44 @@ from rlmpc_jax import deploy, observation, policy, train
 
 
 @pytest.fixture(scope="module")
-def smoke_run(tmp_path_factory):
+def jax_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("jaxcache")
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory, jax_cache):
     out = tmp_path_factory.mktemp("runs") / "smoke"
-    cache = tmp_path_factory.mktemp("jaxcache")
-    assert train.main(["preset=smoke", f"out={out}", f"compilation_cache={cache}"]) == 0
+    assert train.main(["preset=smoke", f"out={out}", f"compilation_cache={jax_cache}"]) == 0
     first_policy = out.parent / "first_policy.npz"
     shutil.copy(out / "policy.npz", first_policy)
     assert train.main([f"resume={out}", "total_steps=800"]) == 0
     return out, first_policy
+
+
+@pytest.fixture(scope="module")
+def straight_run(tmp_path_factory, jax_cache):
+    """The smoke run's 800 steps in one go, on the same epoch grid (ppo.num_evals=3: epochs of
+    400 steps, as the 400-step run and its resume have; one 800-step epoch would split the keys
+    otherwise)."""
+    out = tmp_path_factory.mktemp("runs") / "straight"
+    assert train.main(["preset=smoke", "total_steps=800", "ppo.num_evals=3", f"out={out}",
+                       f"compilation_cache={jax_cache}"]) == 0
+    return out
+
+
+def _saved_state(checkpoint):
+    """{key path: array} of a checkpoint's saved training state."""
+    from rlmpc_jax import ppo_loop
+
+    leaves, manifest = ppo_loop.read_state(checkpoint / train.TRAINING_STATE)
+    return {m["path"]: leaf for m, leaf in zip(manifest["leaves"], leaves)}
+
+
+def _adam_count(checkpoint) -> int:
+    state = _saved_state(checkpoint)
+    (count,) = [v for k, v in state.items()
+                if k.startswith("['training_state'].optimizer_state") and k.endswith(".count")]
+    return int(count)
 
 
 def test_run_directory(smoke_run):
@@ -51,15 +81,25 @@ def test_older_progress_csv_gets_the_new_columns(tmp_path):
         f.write("400,20.0,3.0,-4.0,1.0,0.1,1.0,5.0,2.0\n")
     rows = [r.split(",") for r in path.read_text().splitlines()]
     assert rows[0] == train.PROGRESS_COLUMNS
-    assert rows[1] == ["0", "10.0", "0.0", "-5.0", "1.0", "0.2", "0.9", "", "", "", "", ""]
+    old = ["0", "10.0", "0.0", "-5.0", "1.0", "0.2", "0.9"]
+    assert rows[1] == old + [""] * (len(train.PROGRESS_COLUMNS) - len(old))
     assert rows[2][0] == "400"
 
 
-def test_training_without_evaluations(tmp_path):
+def test_training_without_evaluations(tmp_path, capsys):
     """ppo.run_evals=false: no evaluation rollouts, but checkpoints, exports and progress rows
-    (with the training epoch's steps/s) at every epoch."""
+    (with the training epoch's steps/s) at every epoch. The output: a first line before the
+    imports, the compilation announced, labelled fields, a last line naming where things are."""
     out = tmp_path / "noeval"
     assert train.main(["preset=smoke", f"out={out}", "ppo.run_evals=false", "export_every=1"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith(f"[train] starting {out}: task uncertainty")
+    assert any("compiling the training epoch" in line for line in lines)
+    (row,) = [line for line in lines if line.startswith("[train] step ")]
+    assert "eval -" in row and "training episodes reward" in row and "nan" not in row
+    assert lines[-1].startswith("[train] done: 400 steps") and lines[-1].endswith(
+        f"run directory {out}, latest checkpoint {out / 'checkpoints' / '000000000400'}, "
+        f"policy {out / 'policy.npz'}")
     rows = [dict(zip(train.PROGRESS_COLUMNS, r.split(",")))
             for r in (out / "progress.csv").read_text().strip().splitlines()[1:]]
     assert [r["step"] for r in rows] == ["400"]
@@ -290,16 +330,21 @@ def test_resume_skips_an_incomplete_checkpoint(smoke_run, tmp_path, capsys):
 
 
 def test_resume_after_a_lost_checkpoint_counts_from_the_one_it_restores(smoke_run, tmp_path, capsys):
-    """The newest checkpoint missing (state.json says 800): the resume restores 400, says so,
-    trains 400 → 800 again, and progress.csv has one row per step."""
+    """The newest checkpoint missing (state.json says 800), and the one before without a saved
+    training state (as from before exact resume): the resume restores 400's params only and
+    says both, trains 400 → 800 again with a fresh optimiser (Adam count 20 after one epoch,
+    not 40), and progress.csv has one row per step. (One run for both: CI time.)"""
     run = _copy_run(smoke_run, tmp_path)
     shutil.rmtree(run / "checkpoints" / "000000000800")
+    shutil.rmtree(run / "checkpoints" / "000000000400" / train.TRAINING_STATE)
     assert train.main([f"resume={run}", "total_steps=800"]) == 0
     out = capsys.readouterr().out
     assert "state.json counts 800 steps but the newest complete checkpoint is at 400" in out
+    assert "checkpoint 000000000400 has no saved training state" in out
     assert json.loads((run / "state.json").read_text())["steps"] == 800
     record = json.loads((run / "checkpoints" / "000000000800" / train.CHECKPOINT_RECORD).read_text())
     assert record["steps"] == 800 and record["epoch_steps"] == 400
+    assert _adam_count(run / "checkpoints" / "000000000800") == 20
     rows = (run / "progress.csv").read_text().strip().splitlines()
     steps = [int(r.split(",")[0]) for r in rows[1:]]
     assert steps == sorted(set(steps)) and steps[-1] == 800
@@ -316,3 +361,90 @@ def test_progress_csv_always_has_its_header_and_no_duplicate_steps(tmp_path):
     train._open_progress_csv(path, keep_below=400).close()
     steps = [line.split(",")[0] for line in path.read_text().splitlines()[1:]]
     assert steps == ["0"]
+
+
+# --- exact resume ---------------------------------------------------------------------------------
+def test_stop_and_resume_gives_the_uninterrupted_run(smoke_run, straight_run):
+    """400 steps, then resume=... total_steps=800, ends with the parameters of 800 steps in one
+    run, bit for bit: Brax's params checkpoint (normaliser, policy, value) and the whole saved
+    training state (Adam moments and count, env states, PRNG keys); the evaluation rows agree."""
+    from brax.training import checkpoint as brax_checkpoint
+
+    resumed, _ = smoke_run
+    name = "000000000800"
+    a = brax_checkpoint.load(str(resumed / "checkpoints" / name))
+    b = brax_checkpoint.load(str(straight_run / "checkpoints" / name))
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    state_a = _saved_state(resumed / "checkpoints" / name)
+    state_b = _saved_state(straight_run / "checkpoints" / name)
+    assert state_a.keys() == state_b.keys()
+    assert any(".optimizer_state" in k and ".mu" in k for k in state_a)
+    for key in state_a:
+        np.testing.assert_array_equal(state_a[key], state_b[key], err_msg=key)
+    columns = ["eval_reward", "eval_reward_std", "eval_vel_error", "eval_survival",
+               "train_reward", "train_vel_error", "train_episode_s"]
+
+    def rows(run):
+        lines = (run / "progress.csv").read_text().strip().splitlines()[1:]
+        return [[r[c] for c in ["step"] + columns]
+                for r in (dict(zip(train.PROGRESS_COLUMNS, line.split(","))) for line in lines)]
+
+    assert rows(resumed) == rows(straight_run)
+    assert policy.load_npz(resumed / "policy.npz").kernels[-1].tobytes() == \
+        policy.load_npz(straight_run / "policy.npz").kernels[-1].tobytes()
+
+
+def test_resume_continues_the_saved_optimizer_state(smoke_run):
+    """The Adam step count goes on from the checkpoint's (it would restart at 0 without the saved
+    state): 10 training steps of 2 minibatches per epoch; only the newest two checkpoints keep
+    their (large) training state."""
+    out, _ = smoke_run
+    root = out / "checkpoints"
+    assert _adam_count(root / "000000000400") == 20
+    assert _adam_count(root / "000000000800") == 40
+    assert not (root / "000000000000" / train.TRAINING_STATE).exists()
+    record = json.loads((root / "000000000400" / train.CHECKPOINT_RECORD).read_text())
+    assert record["steps"] == 400 and "training_episodes" in record
+
+
+def test_progress_output_names_every_field():
+    """The progress line: every value labelled, "-" where not known yet (the first row's rates)."""
+    line = train.progress_line(0, 800, 12.0, np.nan, np.nan,
+                               {"reward": 3.4, "reward_std": 2.1, "vel_error": 0.36,
+                                "survival": 1.0, "seconds": 121.0},
+                               {"reward": np.nan, "vel_error": np.nan, "episode_s": np.nan,
+                                "nonfinite": np.nan}, np.nan)
+    assert "steps/s - (training epoch alone -)" in line and "eval time 121.0 s" in line
+    assert "training episodes -" in line and "ETA -" in line and "nan" not in line
+    assert "(121 s)" not in line
+
+
+def test_training_loop_is_brax_ppo():
+    """ppo_loop.train (our loop, restartable) gives brax.training.agents.ppo.train's parameters
+    bit for bit, on Brax's tiny 'fast' test env (two epochs, normaliser, clipping, minibatches)."""
+    import functools
+
+    from brax import envs
+    from brax.training.agents.ppo import networks as ppo_networks
+    from brax.training.agents.ppo import train as brax_ppo
+
+    from rlmpc_jax import compat, ppo_loop
+
+    compat.install()
+    kwargs = {"num_envs": 4, "episode_length": 30, "learning_rate": 3e-4, "entropy_cost": 1e-3,
+              "discounting": 0.97, "gae_lambda": 0.95, "clipping_epsilon": 0.2,
+              "unroll_length": 5, "batch_size": 4, "num_minibatches": 2,
+              "num_updates_per_batch": 2, "reward_scaling": 1.0, "max_grad_norm": 1.0,
+              "normalize_observations": True, "num_eval_envs": 4, "run_evals": False,
+              "log_training_metrics": True, "seed": 3, "num_evals": 3,
+              "network_factory": functools.partial(ppo_networks.make_ppo_networks,
+                                                   policy_hidden_layer_sizes=(8,),
+                                                   value_hidden_layer_sizes=(8,))}
+    steps = 2 * 3 * 4 * 5 * 2  # two epochs of three training steps
+    _, brax_params, _ = brax_ppo.train(environment=envs.get_environment("fast"),
+                                       num_timesteps=steps, **kwargs)
+    _, our_params, _ = ppo_loop.train(envs.get_environment("fast"), steps, **kwargs)
+    for x, y in zip(jax.tree_util.tree_leaves(brax_params), jax.tree_util.tree_leaves(our_params),
+                    strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))

@@ -15,19 +15,51 @@ to the task's TaskConfig / EnvConfig (see rlmpc_jax.envs). The resolved config i
 <out>/config.yaml.
 
 A run directory holds: config.yaml (what ran), env.json, progress.csv, tb/ (TensorBoard),
-checkpoints/<step>/ (orbax, one per evaluation: observation normaliser, policy and value
-parameters, and rlmpc_state.json with the step count, wall-clock and epoch length; written under
-checkpoints/.partial/ and renamed into place, so a cut-off write never looks complete),
-policy.npz (the latest exported policy, refreshed at every evaluation) and state.json (steps done,
-wall-clock). A fresh run refuses a directory that holds a run (resume= it, or overwrite=true to
-delete it first).
+checkpoints/<step>/ (one per evaluation: Brax's orbax checkpoint of the observation normaliser,
+policy and value parameters; training_state/, the full state of the training loop, below; and
+rlmpc_state.json with the step count, wall-clock, epoch length and the training episodes'
+metrics; written under checkpoints/.partial/ and renamed into place, so a cut-off write never
+looks complete), policy.npz (the latest exported policy, refreshed at every evaluation) and
+state.json (steps done, wall-clock). A fresh run refuses a directory that holds a run (resume=
+it, or overwrite=true to delete it first).
 
-Resuming restores the normaliser, policy and value parameters of the newest complete, readable
-checkpoint (an incomplete or damaged newer one is skipped with a note), counts its steps from
-that checkpoint's own record, drops progress rows from that step on, and trains for the remaining
-steps. A resume may change only total_steps and where it runs (RESUME_MAY_CHANGE); any other
-changed key is refused by name. Brax's PPO does not checkpoint the optimiser moments or the environment
-states, so those restart (documented limitation; the learning curve shows a short dip).
+Resuming is exact: a run stopped and resumed at an epoch boundary (a checkpoint) ends with the
+same parameters, optimiser state and normaliser, bit for bit on the CPU, as the run that was not
+stopped, on the same epoch grid (tests/test_train.py). On a GPU, whose XLA reductions are not
+all deterministic, not even two uninterrupted runs need agree bit for bit; the state resumed
+from is still exactly the one saved.
+
+How (the way chosen, and why): Brax's `ppo.train` is one function whose state between epochs
+(Adam moments, PRNG keys, environment states) lives in its local variables, and its
+`restore_checkpoint_path` restores only the normaliser, policy and value parameters. So the
+training loop is our own, `rlmpc_jax.ppo_loop.train`: Brax's PPO written out from Brax's pieces
+(networks, loss, GAE, minibatching, normaliser update, acting.Evaluator, episode logger) with the
+same key splits, so that a fresh run gives Brax's parameters bit for bit (tested). Its state at
+every epoch boundary goes to checkpoints/<step>/training_state/, inside the same atomic
+checkpoint directory as Brax's params checkpoint (which stays as it was:
+brax.training.checkpoint.load and our export read it): Brax's TrainingState (optimizer state,
+params, normaliser, env steps), the training environments' states, the local PRNG key,
+key_envs, the key of that step's evaluation and the training-episode logger's buffers, as
+arrays.npz (every leaf of the flattened pytree) and manifest.json (their key paths, shapes and
+dtypes). A flat .npz rather than orbax: the env state is MJX's Data and our env's info, pytrees
+orbax would have to be taught to rebuild; restored into this run's own freshly built state
+(same key paths, shapes and dtypes, checked leaf by leaf) they are exactly the arrays saved.
+The env states take ~25 kB per env, so only the newest KEEP_TRAINING_STATES checkpoints keep
+their training state. A checkpoint without one (older, or from before this was written)
+resumes with Brax's params-only restore and a note that the optimiser moments, PRNG keys and
+env states restart. On another device count the state is restored with the env batch re-split
+(not bit for bit: per-device keys and gradient means differ); with several processes only the
+TrainingState is restored (each process's env states and keys restart).
+
+Resuming takes the newest complete, readable checkpoint (an incomplete or damaged newer one is
+skipped with a note), counts its steps from that checkpoint's own record, drops progress rows
+from that step on (the resumed run evaluates that step again, with the same key: the same
+numbers), and trains for the remaining steps. A resume may change only total_steps and where it
+runs (RESUME_MAY_CHANGE); any other changed key is refused by name.
+
+Output: a first line at once, then what is being compiled (the reset, the evaluation, the
+training epoch: minutes on a CPU), one line per evaluation with every value named ("-" where
+not known yet), and a last line naming the run directory, the latest checkpoint and policy.npz.
 """
 from __future__ import annotations
 
@@ -399,12 +431,14 @@ def epoch_steps(cfg) -> int:
 
 
 def epoch_schedule(cfg, done_steps: int, first_epoch_steps: int | None = None) -> tuple[int, int]:
-    """(num_timesteps, num_evals) to pass Brax PPO for the steps still to do.
+    """(num_timesteps, num_evals) to pass the PPO loop (Brax's arguments) for the steps still
+    to do.
 
     A fresh run uses total_steps and ppo.num_evals. A resumed run keeps the first run's epoch
-    (`first_epoch_steps`, saved in state.json), so that Brax compiles the same training epoch (a
-    persistent compilation cache can then serve it) and checkpoints stay on the first run's grid;
-    the remaining steps are rounded up to whole epochs.
+    (`first_epoch_steps`, saved in state.json), so that the same training epoch is compiled (a
+    persistent compilation cache can then serve it), checkpoints stay on the first run's grid
+    and the key splits per epoch are the uninterrupted run's (exact resume); the remaining steps
+    are rounded up to whole epochs.
     """
     if done_steps <= 0:
         return int(cfg.total_steps), int(cfg.ppo.num_evals)
@@ -450,12 +484,17 @@ def _open_progress_csv(path: pathlib.Path, keep_below: int | None = None):
 
 
 CHECKPOINT_RECORD = "rlmpc_state.json"  # inside each checkpoint: its step counters
+TRAINING_STATE = "training_state"  # inside each checkpoint: the full state of the training loop
+KEEP_TRAINING_STATES = 2  # the newest checkpoints that keep it (older ones: params only)
 
 
-def save_checkpoint(out: pathlib.Path, step: int, params, ckpt_config, record: dict) -> pathlib.Path:
-    """checkpoints/<step:012d>/ written atomically: Brax's checkpoint and our record (steps,
-    wall-clock, epoch length) go to checkpoints/.partial/ first and are renamed into place, so a
-    kill mid-write leaves no checkpoint that looks complete."""
+def save_checkpoint(out: pathlib.Path, step: int, params, ckpt_config, record: dict,
+                    save_state=None) -> pathlib.Path:
+    """checkpoints/<step:012d>/ written atomically: Brax's checkpoint, our record (steps,
+    wall-clock, epoch length) and, given save_state (ppo_loop's saver: directory -> None), the
+    full training state in training_state/, go to checkpoints/.partial/ first and are renamed
+    into place, so a kill mid-write leaves no checkpoint that looks complete. Then only the
+    newest KEEP_TRAINING_STATES checkpoints keep their training_state/."""
     from brax.training import checkpoint as brax_checkpoint
 
     root = out / "checkpoints"
@@ -464,12 +503,23 @@ def save_checkpoint(out: pathlib.Path, step: int, params, ckpt_config, record: d
         shutil.rmtree(partial)
     brax_checkpoint.save(str(partial.resolve()), step, params, ckpt_config)
     name = f"{step:012d}"
+    if save_state is not None:
+        save_state(partial / name / TRAINING_STATE)
     (partial / name / CHECKPOINT_RECORD).write_text(json.dumps(record) + "\n")
     final = root / name
     if final.exists():
         shutil.rmtree(final)
     (partial / name).replace(final)
     partial.rmdir()
+    if save_state is not None:
+        with_state = sorted((p for p in root.glob("*") if p.name.isdigit() and (p / TRAINING_STATE).is_dir()),
+                            key=lambda p: int(p.name))
+        for older in with_state[:-KEEP_TRAINING_STATES]:
+            from rlmpc_jax import ppo_loop
+
+            # The manifest first: a deletion cut off leaves a state that reads as absent.
+            (older / TRAINING_STATE / ppo_loop.MANIFEST_FILE).unlink(missing_ok=True)
+            shutil.rmtree(older / TRAINING_STATE)
     return final
 
 
@@ -510,8 +560,50 @@ def _fmt_time(seconds: float) -> str:
     return f"{h}h{m:02d}m{s:02d}s" if h else f"{m}m{s:02d}s"
 
 
+def _known(value: float, fmt: str, unit: str = "") -> str:
+    """value formatted, or "-" where it is not known (yet)."""
+    return f"{value:{fmt}}{unit}" if value is not None and np.isfinite(value) else "-"
+
+
+def progress_line(global_step: int, total_steps: int, elapsed: float, rate: float,
+                  train_sps: float, eval_metrics: dict | None, training: dict, eta: float) -> str:
+    """One progress line, every field named; "-" for a value not known yet (the first row has
+    no steps/s, the first epoch's ETA comes after it). eval_metrics: {reward, reward_std,
+    vel_error, survival, seconds}, None when no evaluation ran."""
+    parts = [f"[train] step {global_step:,d}/{total_steps:,d} ({100.0 * global_step / total_steps:.1f}%)",
+             f"elapsed {_fmt_time(elapsed)}",
+             f"steps/s {_known(rate, '.0f')} (training epoch alone {_known(train_sps, '.0f')})"]
+    if eval_metrics is None:
+        parts.append("eval -")
+    else:
+        e = eval_metrics
+        parts.append(f"eval reward {_known(e['reward'], '.2f')} ± {_known(e['reward_std'], '.2f')}, "
+                     f"vel err {_known(e['vel_error'], '.3f', ' m/s')}, "
+                     f"survival {_known(e['survival'], '.2f')}, eval time {_known(e['seconds'], '.1f', ' s')}")
+    if np.isfinite(training["reward"]):
+        text = (f"training episodes reward {training['reward']:.2f}, vel err "
+                f"{_known(training['vel_error'], '.3f', ' m/s')}, length "
+                f"{_known(training['episode_s'], '.2f', ' s')}")
+        if training["nonfinite"] > 0:
+            text += f", non-finite resets {100 * training['nonfinite']:.1f} %"
+        parts.append(text)
+    else:
+        parts.append("training episodes -")
+    parts.append(f"ETA {_fmt_time(eta) if eta is not None and np.isfinite(eta) else '-'}")
+    return "  |  ".join(parts)
+
+
+def _has_training_state(checkpoint: pathlib.Path) -> bool:
+    from rlmpc_jax import ppo_loop
+
+    return (checkpoint / TRAINING_STATE / ppo_loop.MANIFEST_FILE).is_file()
+
+
 def train(cfg) -> dict:
     """Run (or resume) a training; returns the final state.json contents."""
+    # The first line before the imports (jax, MuJoCo, Brax: seconds on a loaded machine).
+    print(f"[train] {'resuming' if cfg.resume else 'starting'} {cfg.out}: task {cfg.task}, robot "
+          f"{cfg.robot}; loading JAX and building the environment ...", flush=True)
     import jax
     from omegaconf import OmegaConf
 
@@ -522,7 +614,7 @@ def train(cfg) -> dict:
     if cfg.compilation_cache:
         jax.config.update("jax_compilation_cache_dir", cfg.compilation_cache)
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    from brax.training.agents.ppo import train as ppo_train
+    from rlmpc_jax import ppo_loop
 
     init_distributed(cfg)
     device_count = resolve_devices(cfg)
@@ -534,7 +626,7 @@ def train(cfg) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     state_file = out / "state.json"
     done_steps, wall_before = 0, 0.0
-    restore = None
+    restore, record = None, {}
     first_epoch_steps = epoch_steps(cfg)
     if cfg.resume:
         state = json.loads(state_file.read_text()) if state_file.is_file() else {}
@@ -551,13 +643,25 @@ def train(cfg) -> dict:
     if remaining <= 0:
         print(f"[train] {out}: {done_steps} of {cfg.total_steps} steps already done; nothing to do")
         return json.loads(state_file.read_text())
+    exact = restore is not None and _has_training_state(restore)
+    if restore is not None:
+        if exact:
+            print(f"[train] resuming exactly from checkpoint {restore.name} (optimizer state, "
+                  "params, normaliser, env states and keys)", flush=True)
+        else:
+            print(f"[train] note: checkpoint {restore.name} has no saved training state (written "
+                  "before exact resume, or older than the newest "
+                  f"{KEEP_TRAINING_STATES}): restoring the normaliser, policy and value parameters "
+                  "only; the optimiser moments, PRNG keys and env states restart", flush=True)
     (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg))  # what runs (a resume's total_steps)
     if not cfg.resume:
         check_env_settings(out, env, resuming=False)
     eval_env = make_env(cfg)
     episode_length = int(round(env.task.episode_s / env.controller.mpc.dt))
     csv_path = out / "progress.csv"
-    csv_file = _open_progress_csv(csv_path, keep_below=done_steps if restore is not None else None)
+    # Without evaluations a resumed run writes no row at its first step: the first run's is kept.
+    keep_below = None if restore is None else done_steps + (0 if cfg.ppo.run_evals else 1)
+    csv_file = _open_progress_csv(csv_path, keep_below=keep_below)
     writer = csv.writer(csv_file)
     try:
         from tensorboardX import SummaryWriter
@@ -567,10 +671,12 @@ def train(cfg) -> dict:
         tb = None
 
     start = time.perf_counter()
-    last = {"step": 0, "time": start}
-    offset = 0 if restore is None else done_steps
+    last = {"step": done_steps, "time": start, "rows": 0}
     print(f"[train] task {cfg.task}, robot {cfg.robot}, {cfg.num_envs} envs, "
           f"{remaining} steps to go (of {cfg.total_steps}), out {out}", flush=True)
+
+    def announce(message: str) -> None:
+        print(f"[train] {message}  (at {_fmt_time(time.perf_counter() - start)})", flush=True)
 
     # Training-episode metrics arrive between epochs (Brax's episode logger, every training step);
     # the latest are written with the next epoch's row.
@@ -578,6 +684,9 @@ def train(cfg) -> dict:
     # reward: the env resets it as a fall with the fall penalty).
     training_episodes = {"reward": np.nan, "vel_error": np.nan, "episode_s": np.nan,
                          "nonfinite": np.nan}
+    if exact:  # the row of the restored step is written again, with that step's training episodes
+        training_episodes.update({k: float(v) for k, v in record.get("training_episodes", {}).items()
+                                  if k in training_episodes})
 
     def progress(step, metrics):
         if any(k.startswith("episode/") for k in metrics):
@@ -590,33 +699,27 @@ def train(cfg) -> dict:
                     nonfinite=float(metrics.get("episode/nonfinite", np.nan)))
             return
         now = time.perf_counter()
-        global_step = offset + int(step)
-        rate = (step - last["step"]) / max(now - last["time"], 1e-9) if step else 0.0
-        overall = step / max(now - start, 1e-9)
-        eta = (cfg.total_steps - global_step) / overall if step and overall > 0 else float("nan")
+        global_step = int(step)  # the loop counts the run's global steps, a resume's included
+        first_row = last["rows"] == 0
+        rate = np.nan if first_row else (global_step - last["step"]) / max(now - last["time"], 1e-9)
+        overall = (global_step - done_steps) / max(now - start, 1e-9)
+        eta = (cfg.total_steps - global_step) / overall if overall > 0 else np.nan
         reward = float(metrics.get("eval/episode_reward", np.nan))
         reward_std = float(metrics.get("eval/episode_reward_std", np.nan))
         vel_error = float(metrics.get("eval/episode_vel_error", np.nan)) / episode_length
         survival = float(metrics.get("eval/episode_survival", np.nan)) / episode_length
-        # Where the time goes: Brax's steps/s of the training epoch alone, and the evaluation's s.
+        # Where the time goes: the steps/s of the training epoch alone, and the evaluation's s.
         train_sps = float(metrics.get("training/sps", np.nan))
         eval_s = float(metrics.get("eval/epoch_eval_time", np.nan))
         wall = wall_before + now - start
-        evaluation = (f"eval reward {reward:8.2f} ± {reward_std:6.2f}  vel err {vel_error:.3f} m/s  "
-                      f"survival {survival:.2f} ({eval_s:.0f} s)" if np.isfinite(reward)
-                      else "no evaluation")
         tr = training_episodes
-        if np.isfinite(tr["reward"]):
-            evaluation += (f"  | training episodes: reward {tr['reward']:8.2f}  vel err "
-                           f"{tr['vel_error']:.3f} m/s  length {tr['episode_s']:.1f} s")
-            if tr["nonfinite"] > 0:
-                evaluation += f"  non-finite resets {100 * tr['nonfinite']:.1f} %"
-        print(f"[train] step {global_step:>11,d}/{cfg.total_steps:,d} "
-              f"({100.0 * global_step / cfg.total_steps:5.1f}%)  steps/s {rate:9.0f} "
-              f"(training alone {train_sps:7.0f})  {evaluation}  "
-              f"ETA {_fmt_time(eta) if np.isfinite(eta) else '-'}", flush=True)
-        writer.writerow([global_step, f"{wall:.1f}", f"{rate:.1f}", reward, reward_std,
-                         vel_error, survival, f"{train_sps:.1f}", f"{eval_s:.2f}",
+        evaluated = "eval/episode_reward" in metrics
+        print(progress_line(global_step, int(cfg.total_steps), wall, rate, train_sps,
+                            {"reward": reward, "reward_std": reward_std, "vel_error": vel_error,
+                             "survival": survival, "seconds": eval_s} if evaluated else None,
+                            tr, eta), flush=True)
+        writer.writerow([global_step, f"{wall:.1f}", f"{0.0 if first_row else rate:.1f}", reward,
+                         reward_std, vel_error, survival, f"{train_sps:.1f}", f"{eval_s:.2f}",
                          tr["reward"], tr["vel_error"], tr["episode_s"], tr["nonfinite"]])
         csv_file.flush()
         if tb is not None:
@@ -630,7 +733,7 @@ def train(cfg) -> dict:
                     tb.add_scalar(name, value, global_step)
             tb.flush()
         write_state(global_step, wall)
-        last.update(step=step, time=now)
+        last.update(step=global_step, time=now, rows=last["rows"] + 1)
 
     def write_state(global_step, wall):
         state_file.write_text(json.dumps({"steps": global_step, "wall_s": wall,
@@ -645,29 +748,34 @@ def train(cfg) -> dict:
         normalize_observations=cfg.ppo.normalize_observations, network_factory=network_factory(cfg))
 
     epochs_seen = 0  # on_params calls in this process (the first one is the initial params)
+    latest = {"checkpoint": restore}
 
-    def on_params(step, make_policy, params):
+    def on_params(step, make_policy, params, save_state):
         nonlocal epochs_seen
-        # Checkpoint under the run's global step (Brax's own saving counts from 0 after a resume).
-        global_step = offset + int(step)
-        save_checkpoint(out, global_step, params, ckpt_config,
-                        {"steps": global_step, "wall_s": wall_before + time.perf_counter() - start,
-                         "epoch_steps": first_epoch_steps})
+        global_step = int(step)
+        # A resume's first call is the checkpoint it restored: left as it is.
+        if not (restore is not None and epochs_seen == 0 and global_step == done_steps):
+            latest["checkpoint"] = save_checkpoint(
+                out, global_step, params, ckpt_config,
+                {"steps": global_step, "wall_s": wall_before + time.perf_counter() - start,
+                 "epoch_steps": first_epoch_steps, "training_episodes": dict(training_episodes)},
+                save_state=save_state)
         export_policy(out / "policy.npz", params, env, cfg, train_steps=global_step)
         if cfg.export_every and epochs_seen % cfg.export_every == 0:
             (out / "exports").mkdir(exist_ok=True)
             shutil.copyfile(out / "policy.npz", out / "exports" / f"policy_{global_step}.npz")
         epochs_seen += 1
-        # Brax evaluates after this call: a run stopped during that evaluation resumes from here
-        # with its wall-clock counted.
-        if step:
+        # The evaluation follows this call: a run stopped during it resumes from here with its
+        # wall-clock counted.
+        if epochs_seen > 1:
             write_state(global_step, wall_before + time.perf_counter() - start)
 
     p = cfg.ppo
     num_timesteps, num_evals = epoch_schedule(cfg, done_steps if restore is not None else 0,
                                               first_epoch_steps)
-    ppo_train.train(
-        environment=env, eval_env=eval_env, num_timesteps=num_timesteps, num_envs=cfg.num_envs,
+    restore_params = brax_checkpoint.load(str(restore.resolve())) if restore is not None else None
+    ppo_loop.train(
+        env, num_timesteps, eval_env=eval_env, num_envs=cfg.num_envs,
         episode_length=episode_length, learning_rate=p.learning_rate, entropy_cost=p.entropy_cost,
         discounting=p.discounting, gae_lambda=p.gae_lambda, clipping_epsilon=p.clipping_epsilon,
         unroll_length=p.unroll_length, batch_size=p.batch_size, num_minibatches=p.num_minibatches,
@@ -675,18 +783,26 @@ def train(cfg) -> dict:
         max_grad_norm=p.max_grad_norm, normalize_observations=p.normalize_observations,
         num_evals=num_evals, num_eval_envs=p.num_eval_envs, run_evals=bool(p.run_evals),
         log_training_metrics=bool(p.log_training_metrics),
-        seed=int(cfg.seed) + offset,
+        # The run's own seed, a resume's too: its keys come from the checkpoint (exact), or are
+        # the seed's folded with the restored step (params-only restore).
+        seed=int(cfg.seed),
         network_factory=network_factory(cfg), progress_fn=progress, policy_params_fn=on_params,
         max_devices_per_host=device_count, wrap_env_fn=wrap_for_training,
         # Per-env terrain heights (stairs, blocks) across task.terrain_height_range; None on flat.
         randomization_fn=env.terrain_randomization(),
-        restore_checkpoint_path=str(restore.resolve()) if restore is not None else None)
-    # No export here: Brax hands every epoch's params, the last one's included, to on_params, so
-    # policy.npz and the latest checkpoint already hold the params it returns.
+        restore_state=restore / TRAINING_STATE if exact else None,
+        restore_params=restore_params, restore_step=done_steps, announce=announce)
+    # No export here: every epoch's params, the last one's included, went to on_params, so
+    # policy.npz and the latest checkpoint already hold the params the loop returns.
     csv_file.close()
     if tb is not None:
         tb.close()
-    return json.loads(state_file.read_text())
+    final = json.loads(state_file.read_text())
+    if jax.process_index() == 0:
+        print(f"[train] done: {final['steps']:,} steps in {_fmt_time(final['wall_s'])}; run "
+              f"directory {out}, latest checkpoint {latest['checkpoint']}, policy "
+              f"{out / 'policy.npz'}", flush=True)
+    return final
 
 
 def main(argv) -> int:
