@@ -272,3 +272,19 @@ def test_corrupt_policy_in_each_cli_is_one_line(tmp_path, capsys, cli):
     assert module.main(argv) == 2
     err = capsys.readouterr().err
     assert err == f"{cli}: {path}: the file is empty (0 bytes); re-export the policy\n"
+
+
+@pytest.mark.parametrize("backend", ["egl", "osmesa"])
+def test_video_ends_without_teardown_tracebacks(tmp_path, backend):
+    """video= with either offscreen backend (working or missing on this machine) ends without an
+    "Exception ignored ... GLContext" traceback at teardown."""
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "MUJOCO_GL": backend, "JAX_PLATFORMS": "cpu"}
+    proc = subprocess.run([sys.executable, "-m", "rlmpc_jax.deploy", "duration=0.1", "progress=false",
+                           f"video={tmp_path}/run.mp4"], capture_output=True, text=True, env=env,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "Traceback" not in proc.stderr and "Exception ignored" not in proc.stderr, proc.stderr

@@ -642,6 +642,11 @@ def summarize(args, robot, s, fell, fall_time, fall_reason, start_pos, start_yaw
 def _video_setup(model, path):
     if not path:
         return None, []
+    import gc
+
+    # A GL context that fails half-made raises from its destructor (OSMesa: no '_context'); it
+    # is collected here, quietly, not printed as an "Exception ignored" traceback.
+    hook, sys.unraisablehook = sys.unraisablehook, lambda *_: None
     try:
         import mujoco
 
@@ -650,7 +655,10 @@ def _video_setup(model, path):
         print(f"video={path}: no offscreen OpenGL backend ({type(err).__name__}: {err}); set "
               f"MUJOCO_GL=egl or MUJOCO_GL=osmesa on a machine that has one. Running without video.",
               file=sys.stderr)
-        return None, []
+        renderer = None
+    finally:
+        gc.collect()
+        sys.unraisablehook = hook
     return renderer, []
 
 
