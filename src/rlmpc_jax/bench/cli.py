@@ -9,6 +9,19 @@ def fail(message: str):
     raise SystemExit(message)
 
 
+def parse(argv, allowed) -> dict:
+    """key=value arguments -> dict; an unknown key or a bare word ends the run with one line."""
+    args = {}
+    for a in argv:
+        if "=" not in a:
+            fail(f"argument {a!r} is not key=value; allowed keys: {sorted(allowed)}")
+        k, v = a.split("=", 1)
+        if k not in allowed:
+            fail(f"unknown argument {k!r}; allowed: {sorted(allowed)}")
+        args[k] = v
+    return args
+
+
 def whole(args: dict, key: str, default: int, lo: int = 1, hi: int = 1 << 20) -> int:
     text = args.get(key, str(default))
     try:

@@ -40,15 +40,7 @@ ALLOWED = {"robot", "batches", "repeats", "iters", "accuracy_qps", "solvers", "o
 
 
 def parse(argv):
-    args = {}
-    for a in argv:
-        if "=" not in a:
-            raise SystemExit(f"argument {a!r} is not key=value; allowed keys: {sorted(ALLOWED)}")
-        k, v = a.split("=", 1)
-        if k not in ALLOWED:
-            raise SystemExit(f"unknown argument {k!r}; allowed: {sorted(ALLOWED)}")
-        args[k] = v
-    return args
+    return cli.parse(argv, ALLOWED)
 
 
 def device_description():

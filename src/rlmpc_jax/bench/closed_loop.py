@@ -1,0 +1,504 @@
+"""ADMM accuracy on the QPs the closed loop really produces, against PIQP, per task.
+
+    python -m rlmpc_jax.bench.closed_loop [tasks=running,turning,uncertainty,stairs] [envs=8]
+        [steps=150] [iters=5,10,20,40,60] [seed=0] [policies=policies] [chunk=25]
+        [out=results/bench]
+
+Method, per task:
+  1. Record. The MJX env (`envs.make(task)`, the controller mode the policy was trained with) runs
+     `steps` MPC steps on `envs` robots, the committed policy <policies>/a1_<task>.npz acting
+     through its `forward(obs, jnp)` (as `rlmpc_jax.evaluate` runs it: no auto-reset). At every
+     step the inputs of the env's `controller.mpc_update` call are recorded: the controller state
+     before the step (its `warm_start` is the env's warm start), the estimate the controller sees,
+     the command and the scaled Action (the last two read from the state after the step, which
+     stores both); also the env's own solution (the next state's warm_start.x). Nothing in the env
+     is changed: the env solves with its own ADMM (EnvConfig.admm_iters) as in training.
+  2. Rebuild. The QP of each step is rebuilt outside the env by the controller's own
+     `mpc_update` on the recorded inputs, with a solver that only captures the problem it is
+     handed (`build_step_qp`). As a check that this is what the env solved, the env's ADMM
+     (same settings, same recorded warm start) is re-run on the rebuilt QP and its solution
+     compared with the env's: `env_replay_max_abs_N` (tests/test_closed_loop.py also compares the
+     rebuilt QP with the one captured inside env.step).
+  3. Solve. On exactly those QPs: PIQP (float64, `qp.solve_piqp`) is the reference; ADMM (float32,
+     `qp.solve_admm`, the env's settings but the iteration count) for each count in `iters`:
+       cold     from zeros;
+       warm     from the previous step's solution of the same setting, unshifted (what the env
+                does: ControllerState.warm_start; zeros at the episode's first step);
+       shifted  from the previous step's solution shifted by one MPC step: the horizon's first
+                step dropped, its last repeated (x by 12, z and y by 20 rows).
+     The warm chains follow each setting's own solutions along the recorded trajectory (which the
+     env produced with its own count): what an env with that count would carry, on these QPs.
+  4. Errors (bench/qp.py's): relative error ‖x − x*‖ / max(‖x*‖, 1e-9) over the whole horizon,
+     and the constraint violation max(l − Cx, Cx − u, 0) in N (float64); also the first step's
+     largest force error max|x[:12] − x*[:12]| in N, what the leg control applies. A QP counts
+     while its robot has not fallen (the QP of the step after a fall and later ones are left out)
+     and its state is finite. Open-loop bounds (bench/qp.py, tests/test_qp.py): median relative
+     error <= 1e-3, p95 <= 1e-2, violation <= 0.5 N.
+
+Writes <out>/closed_loop_cpu.json and .md (the device's platform in the name: "cpu" or "gpu"),
+rewritten after every task so that a run stopped early keeps what it measured. The run sets
+OPENBLAS_NUM_THREADS=1 unless given (see `main`), and runs one ADMM solve per jitted computation
+(see `_AXES`). The default run takes about 4-5 minutes on the loaded 2-core development CPU.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import os
+import pathlib
+import sys
+import time
+from typing import ClassVar, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rlmpc_jax import controller as ctl
+from rlmpc_jax import estimator, mpc, qp
+from rlmpc_jax.bench import cli
+
+ALLOWED = {"tasks", "envs", "steps", "iters", "seed", "policies", "chunk", "out"}
+MODES = ("cold", "warm", "shifted")
+# bench/qp.py's open-loop accuracy bounds.
+BOUNDS = {"median_rel_err": 1e-3, "p95_rel_err": 1e-2, "max_violation_N": 0.5}
+LEGS_XYZ = 3 * mpc.NUM_LEGS
+
+
+class StepInputs(NamedTuple):
+    """The arguments of the env's `controller.mpc_update` call at one MPC step (leading axes:
+    steps, envs when recorded). ctrl: ControllerState before the step (warm_start: the env's
+    warm start); estimate: what the controller saw; command: mpc.Command; action: ctl.Action."""
+
+    ctrl: ctl.ControllerState
+    estimate: ctl.Estimate
+    command: mpc.Command
+    action: ctl.Action
+
+
+class Recording(NamedTuple):
+    """inputs: StepInputs (steps, envs, ...); env_solution (steps, envs, n): the env's ADMM
+    solution of each step's QP; counted (steps, envs) bool: the robot had not fallen before the
+    step and its state was finite."""
+
+    inputs: StepInputs
+    env_solution: np.ndarray
+    counted: np.ndarray
+
+
+def parse(argv):
+    return cli.parse(argv, ALLOWED)
+
+
+# --- 1. record ----------------------------------------------------------------------------------
+def make_env(task: str, policies: str = "policies"):
+    """(env, policy) of `task`: the committed policy <policies>/a1_<task>.npz and the env with the
+    controller it was trained with (evaluate.evaluate's choice)."""
+    from rlmpc_jax import envs
+    from rlmpc_jax import policy as policy_lib
+
+    path = pathlib.Path(policies) / f"a1_{task}.npz"
+    policy = policy_lib.load_npz(path)
+    env = envs.make(task, robot=policy.robot, ground_from_stance_feet=policy.ground_from_stance_feet)
+    return env, policy
+
+
+def step_recording(env):
+    """One env's step(state, action) -> (next state, StepInputs of its mpc_update, env solution)."""
+    kalman = env.env_config.estimator == "kalman"
+
+    def one(state, action):
+        data = state.pipeline_state
+        seen = state.info["estimate"] if kalman else estimator.truth(data.qpos, data.qvel)
+        nxt = env.step(state, action)
+        # The step stores the command its MPC used (info["command"]) and the Action (ctrl.action).
+        inputs = StepInputs(state.info["ctrl"], seen, env._command_struct(nxt.info["command"]),
+                            nxt.info["ctrl"].action)
+        return nxt, inputs, nxt.info["ctrl"].warm_start.x
+
+    return one
+
+
+def record(env, act_fn, num_envs: int, steps: int, seed: int = 0, chunk: int = 25,
+           on_progress=None) -> Recording:
+    """Roll `num_envs` envs for `steps` MPC steps from reset keys split from PRNGKey(seed), the
+    action act_fn(obs (B, obs_size)) -> (B, 18) (None: zero action); record every step's inputs.
+    on_progress(done_steps) after each chunk."""
+    keys = jax.random.split(jax.random.PRNGKey(seed), num_envs)
+    state = jax.jit(jax.vmap(env.reset))(keys)
+    one = jax.vmap(step_recording(env))
+
+    def body(carry, _):
+        state, alive = carry
+        action = (jnp.zeros((num_envs, env.action_size)) if act_fn is None else act_fn(state.obs))
+        finite = (jnp.all(jnp.isfinite(state.pipeline_state.qpos), axis=-1)
+                  & jnp.all(jnp.isfinite(state.pipeline_state.qvel), axis=-1))
+        nxt, inputs, x = one(state, action)
+        counted = alive & finite
+        alive = alive & (nxt.metrics["survival"] > 0.5)
+        return (nxt, alive), (inputs, x, counted)
+
+    chunk = max(1, min(chunk, steps))
+
+    @jax.jit
+    def run_chunk(state, alive):
+        return jax.lax.scan(body, (state, alive), None, length=chunk)
+
+    alive = jnp.ones(num_envs, bool)
+    parts = []
+    done = 0
+    while done < steps:
+        (state, alive), out = run_chunk(state, alive)
+        parts.append(jax.tree_util.tree_map(np.asarray, out))
+        done += chunk
+        if on_progress is not None:
+            on_progress(min(done, steps))
+    inputs, x, counted = jax.tree_util.tree_map(lambda *a: np.concatenate(a)[:steps], *parts)
+    return Recording(inputs, x, counted)
+
+
+# --- 2. rebuild ---------------------------------------------------------------------------------
+def build_step_qp(robot, config: ctl.ControllerConfig, inputs: StepInputs) -> qp.DenseQP:
+    """The QP `controller.mpc_update` builds from `inputs` (one robot): the controller's own code
+    run with a solver that captures the problem it is handed (and returns zeros)."""
+    captured = []
+
+    def capture(problem, warm):
+        captured.append(problem)
+        return jnp.zeros_like(problem.g), warm
+
+    ctl.mpc_update(robot, config, inputs.ctrl, inputs.estimate, inputs.command, inputs.action,
+                   capture)
+    return captured[0]
+
+
+def build_qps(env, inputs: StepInputs) -> qp.DenseQP:
+    """The QPs of recorded inputs with leading axes (steps, envs): H, g, l, u batched like the
+    inputs; C (m, n) once (the friction matrix, the same for every step and robot)."""
+    one = lambda i: build_step_qp(env.robot, env.controller, i)
+    problems = jax.jit(jax.vmap(jax.vmap(one)))(inputs)
+    C = np.asarray(problems.C)
+    flat = C.reshape(-1, *C.shape[-2:])
+    if not np.array_equal(flat.min(0), flat.max(0)):
+        raise AssertionError("the constraint matrix C differs between steps (expected constant)")
+    return qp.DenseQP(problems.H, problems.g, jnp.asarray(flat[0]), problems.l, problems.u)
+
+
+# --- 3. solve -----------------------------------------------------------------------------------
+def shift_warm_start(warm: qp.ADMMWarmStart, horizon: int) -> qp.ADMMWarmStart:
+    """The warm start moved on by one MPC step: the first horizon step dropped, the last repeated
+    (x: 12 per step; z, y: 20 rows per step). Works on (..., n) / (..., m) arrays."""
+
+    def shift(v):
+        per = v.shape[-1] // horizon
+        blocks = v.reshape(v.shape[:-1] + (horizon, per))
+        blocks = jnp.concatenate([blocks[..., 1:, :], blocks[..., -1:, :]], axis=-2)
+        return blocks.reshape(v.shape)
+
+    return qp.ADMMWarmStart(shift(warm.x), shift(warm.z), shift(warm.y))
+
+
+def setting_names(iters) -> list[str]:
+    return [f"{mode}_{k}" for mode in MODES for k in iters]
+
+
+# One ADMM solve per jitted computation. XLA on the CPU runs independent operations of one
+# computation on parallel threads, and two independent solves (their Cholesky factorisations,
+# LAPACK through OpenBLAS) running at once deadlock OpenBLAS's thread pool (reproduced with
+# OpenBLAS 0.3.30: a jit of two unrelated `solve_admm` calls never returns unless
+# OPENBLAS_NUM_THREADS=1). The env has one solve per step and is not affected.
+_AXES = qp.DenseQP(0, 0, None, 0, 0)  # C shared by the batch, as in the env's vmapped step
+
+
+@functools.cache
+def _solve_batch(settings: qp.ADMMSettings, warm: bool):
+    """jit of solve_admm over a (B, ...) batch of QPs with C unbatched; warm: with warm starts."""
+    if warm:
+        return jax.jit(jax.vmap(lambda q, w: qp.solve_admm(q, warm_start=w, settings=settings)[0],
+                                in_axes=(_AXES, 0)))
+    return jax.jit(jax.vmap(lambda q: qp.solve_admm(q, settings=settings)[0], in_axes=(_AXES,)))
+
+
+@functools.cache
+def _solve_modes_step(settings: qp.ADMMSettings, horizon: int):
+    """jit: one MPC step of every robot, (problem (envs, ...) with C unbatched, warm, shifted)
+    -> ((cold, warm, shifted) x (envs, n), next warm, next shifted). One batched solve: the three
+    starts of every robot side by side in the batch (vmap keeps them independent): zeros (cold;
+    the same iterates as solve_admm's cold start, the bounds contain 0); the same setting's
+    solution of the step before (warm); that solution shifted by one MPC step (shifted).
+    Called step by step from Python: a `lax.scan` over the steps around the ADMM's own loop
+    compiles 5-10x slower on the CPU."""
+    solve = jax.vmap(lambda q, w: qp.solve_admm(q, warm_start=w, settings=settings),
+                     in_axes=(_AXES, 0))
+
+    def step(problem: qp.DenseQP, warm: qp.ADMMWarmStart, shifted: qp.ADMMWarmStart):
+        envs_ = problem.g.shape[0]
+        zero = jax.tree_util.tree_map(jnp.zeros_like, warm)
+        starts = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), zero, warm,
+                                        shift_warm_start(shifted, horizon))
+        three = lambda a: jnp.concatenate([a, a, a])
+        x, info = solve(qp.DenseQP(three(problem.H), three(problem.g), problem.C,
+                                   three(problem.l), three(problem.u)), starts)
+        part = lambda a, i: a[i * envs_:(i + 1) * envs_]
+        nxt = [jax.tree_util.tree_map(lambda a, i=i: part(a, i), info.warm_start) for i in (1, 2)]
+        return (part(x, 0), part(x, 1), part(x, 2)), nxt[0], nxt[1]
+
+    return jax.jit(step)
+
+
+def replay(problems: qp.DenseQP, env_warm: qp.ADMMWarmStart, settings: qp.ADMMSettings, iters,
+           horizon: int, on_progress=None) -> dict:
+    """ADMM on the recorded QPs (leading (steps, envs), C unbatched), one computation at a time:
+    {"cold_k", "warm_k", "shifted_k": x (steps, envs, n)} for k in iters, and "env_replay": the
+    env's own solve (its settings, its recorded warm start) of each QP. The warm chains start
+    from zeros, the controller's initial warm start."""
+    steps, envs_ = problems.g.shape[:2]
+    H, g, l, u = (np.asarray(a) for a in (problems.H, problems.g, problems.l, problems.u))
+    C = jnp.asarray(problems.C)
+    flat = lambda a: np.reshape(a, (steps * envs_,) + a.shape[2:])
+    x = _solve_batch(settings, True)(qp.DenseQP(flat(H), flat(g), C, flat(l), flat(u)),
+                                     jax.tree_util.tree_map(lambda a: flat(np.asarray(a)), env_warm))
+    outs = {"env_replay": np.asarray(x).reshape((steps, envs_, -1))}
+    n, m = g.shape[-1], l.shape[-1]
+    for i, k in enumerate(iters):
+        step = _solve_modes_step(dataclasses.replace(settings, iters=int(k)), horizon)
+        zero = qp.ADMMWarmStart(jnp.zeros((envs_, n), g.dtype), jnp.zeros((envs_, m), g.dtype),
+                                jnp.zeros((envs_, m), g.dtype))
+        warm = shifted = zero
+        xs = {mode: np.empty_like(g) for mode in MODES}
+        for t in range(steps):
+            out, warm, shifted = step(qp.DenseQP(H[t], g[t], C, l[t], u[t]), warm, shifted)
+            for mode, x in zip(MODES, out):
+                xs[mode][t] = np.asarray(x)  # waited for: the next solve starts after it
+        for mode in MODES:
+            outs[f"{mode}_{k}"] = xs[mode]
+        if on_progress is not None:
+            on_progress((i + 1) / len(iters))
+    return outs
+
+
+def piqp_reference(problems: qp.DenseQP, counted: np.ndarray, on_progress=None):
+    """PIQP's float64 solution of every counted QP: (x (steps, envs, n) NaN where not solved,
+    failures (count), per-QP times (s))."""
+    H, g, l, u = (np.asarray(a, np.float64) for a in (problems.H, problems.g, problems.l, problems.u))
+    C = np.asarray(problems.C, np.float64)
+    x = np.full(g.shape, np.nan)
+    failures, times = 0, []
+    todo = np.argwhere(counted)
+    for i, (t, e) in enumerate(todo):
+        start = time.perf_counter()
+        try:
+            x[t, e] = qp.solve_piqp(qp.DenseQP(H[t, e], g[t, e], C, l[t, e], u[t, e]))
+        except qp.PIQPError:
+            failures += 1
+        times.append(time.perf_counter() - start)
+        if on_progress is not None and (i % 50 == 49 or i == len(todo) - 1):
+            on_progress((i + 1) / len(todo))
+    return x, failures, times
+
+
+# --- 4. errors ----------------------------------------------------------------------------------
+def relative_error(x, ref):
+    """bench/qp.py's: ‖x − x*‖ / max(‖x*‖, 1e-9) over the last axis."""
+    return np.linalg.norm(x - ref, axis=-1) / np.maximum(np.linalg.norm(ref, axis=-1), 1e-9)
+
+
+def violation(C, l, u, x):
+    """bench/qp.py's (qp.constraint_violation), in float64: max over rows of the distance of Cx
+    from [l, u] (N). x (..., n); l, u (..., m)."""
+    cx = np.einsum("ij,...j->...i", C, x)
+    return np.max(np.maximum(l - cx, 0.0) + np.maximum(cx - u, 0.0), axis=-1)
+
+
+def errors(problems: qp.DenseQP, x: np.ndarray, ref: np.ndarray, mask: np.ndarray):
+    """(relative error, violation (N), first-step force error (N)) of ADMM solutions x against
+    PIQP's ref, each (k,) over the QPs where `mask`."""
+    x, ref = np.asarray(x, np.float64)[mask], ref[mask]
+    C = np.asarray(problems.C, np.float64)
+    l, u = np.asarray(problems.l, np.float64)[mask], np.asarray(problems.u, np.float64)[mask]
+    first = np.max(np.abs(x[:, :LEGS_XYZ] - ref[:, :LEGS_XYZ]), axis=-1)
+    return relative_error(x, ref), violation(C, l, u, x), first
+
+
+def summarise(rel, viol, first) -> dict:
+    median, p95 = float(np.median(rel)), float(np.percentile(rel, 95))
+    return {"qps": int(rel.size), "median_rel_err": median, "p95_rel_err": p95,
+            "max_rel_err": float(rel.max()), "max_violation_N": float(viol.max()),
+            "p95_violation_N": float(np.percentile(viol, 95)),
+            "first_step_p95_abs_err_N": float(np.percentile(first, 95)),
+            "first_step_max_abs_err_N": float(first.max()),
+            "within_open_loop_bounds": bool(median <= BOUNDS["median_rel_err"]
+                                            and p95 <= BOUNDS["p95_rel_err"]
+                                            and viol.max() <= BOUNDS["max_violation_N"])}
+
+
+# --- the run ------------------------------------------------------------------------------------
+class Progress:
+    """One progress line with the elapsed time and an ETA over all tasks (stage weights below)."""
+
+    WEIGHTS: ClassVar[dict] = {"rollout": 0.75, "replay": 0.2, "piqp": 0.05}
+
+    def __init__(self, tasks):
+        self.tasks = list(tasks)
+        self.start = time.perf_counter()
+
+    def __call__(self, task_index: int, stage: str, fraction: float, text: str = ""):
+        order = list(self.WEIGHTS)
+        within = sum(self.WEIGHTS[s] for s in order[:order.index(stage)]) + self.WEIGHTS[stage] * fraction
+        done = (task_index + within) / len(self.tasks)
+        elapsed = time.perf_counter() - self.start
+        eta = f"{elapsed / done - elapsed:5.0f} s" if done > 0.02 else "    ?"
+        print(f"\r  [{task_index + 1}/{len(self.tasks)} {self.tasks[task_index]:<11s}] "
+              f"{stage:<7s} {text:<22s} elapsed {elapsed:5.0f} s, ETA {eta}   ",
+              end="", flush=True)
+
+
+def run_task(task: str, num_envs: int, steps: int, iters, seed: int, policies: str, chunk: int,
+             progress=None, task_index: int = 0) -> tuple[dict, tuple]:
+    """One task: record, rebuild, solve; (result dict, (problems, ADMM outputs, PIQP x, mask))."""
+    t0 = time.perf_counter()
+    env, policy = make_env(task, policies)
+    note = lambda stage, f, text="": progress and progress(task_index, stage, f, text)
+    rec = record(env, lambda obs: policy.forward(obs, jnp), num_envs, steps, seed, chunk,
+                 lambda d: note("rollout", d / steps, f"{d}/{steps} steps"))
+    t_rollout = time.perf_counter() - t0
+    note("replay", 0.0, "building QPs")
+    problems = build_qps(env, rec.inputs)
+    settings = env._settings  # the env's ADMMSettings (admm_iters)
+    outs = replay(problems, rec.inputs.ctrl.warm_start, settings, iters,
+                  env.controller.mpc.horizon,
+                  lambda f: note("replay", f, f"{int(f * 100)} % of ADMM runs"))
+    t_replay = time.perf_counter() - t0 - t_rollout
+    ref, failures, piqp_times = piqp_reference(
+        problems, rec.counted, lambda f: note("piqp", f, f"{int(f * 100)} % of QPs"))
+    mask = rec.counted & np.all(np.isfinite(ref), axis=-1)
+    for x in outs.values():
+        mask &= np.all(np.isfinite(x), axis=-1)
+    replay_dev = np.abs(outs["env_replay"][rec.counted] - rec.env_solution[rec.counted])
+    result = {
+        "task": task, "policy": str(pathlib.Path(policies) / f"a1_{task}.npz"),
+        "gait": env.controller.gait, "ground_from_stance_feet": env.controller.ground_from_stance_feet,
+        "env_admm_iters": settings.iters, "envs": num_envs, "steps": steps,
+        "qps_recorded": int(rec.counted.size), "qps_counted": int(mask.sum()),
+        "robots_fallen": int(np.sum(~rec.counted[-1])), "piqp_failures": failures,
+        "env_replay_max_abs_N": float(replay_dev.max()) if replay_dev.size else float("nan"),
+        "piqp_median_ms": 1e3 * float(np.median(piqp_times)) if piqp_times else float("nan"),
+        "settings": {name: summarise(*errors(problems, outs[name], ref, mask))
+                     for name in setting_names(iters)},
+        "time_s": {"rollout": t_rollout, "replay": t_replay,
+                   "piqp": float(np.sum(piqp_times)), "total": time.perf_counter() - t0},
+    }
+    return result, (problems, outs, ref, mask)
+
+
+def pooled_stats(parts, iters) -> dict:
+    """Statistics over the QPs of all tasks together; parts: (problems, outs, ref, mask) a task."""
+    out = {}
+    for name in setting_names(iters):
+        each = [errors(problems, outs[name], ref, mask) for problems, outs, ref, mask in parts]
+        out[name] = summarise(*(np.concatenate(a) for a in zip(*each)))
+    return out
+
+
+def table_lines(stats: dict, iters) -> list[str]:
+    lines = [("| setting | iters | median rel. err | p95 | max | max viol. (N) | p95 viol. (N) | "
+             "1st-step force err p95 / max (N) | open-loop bounds |"),
+             "|---|---|---|---|---|---|---|---|---|"]
+    for mode in MODES:
+        for k in iters:
+            s = stats[f"{mode}_{k}"]
+            lines.append(f"| {mode} | {k} | {s['median_rel_err']:.1e} | {s['p95_rel_err']:.1e} | "
+                         f"{s['max_rel_err']:.1e} | {s['max_violation_N']:.3f} | "
+                         f"{s['p95_violation_N']:.3f} | {s['first_step_p95_abs_err_N']:.2f} / "
+                         f"{s['first_step_max_abs_err_N']:.2f} | "
+                         f"{'pass' if s['within_open_loop_bounds'] else 'FAIL'} |")
+    return lines
+
+
+def write_report(out: pathlib.Path, tag: str, result: dict) -> None:
+    (out / f"closed_loop_{tag}.json").write_text(json.dumps(result, indent=1))
+    iters = result["iters"]
+    lines = [f"# ADMM on the closed loop's QPs against PIQP ({result['device']['device_kind']})", "",
+             (f"`{' '.join(['python -m rlmpc_jax.bench.closed_loop'] + result['argv'])}`"
+             f"{'' if result['argv'] else ' (the defaults)'}: {result['envs']} "
+             f"robots x {result['steps']} MPC steps per task, the committed policies acting; QPs "
+             f"rebuilt by the controller's own code from the recorded mpc_update inputs. Errors "
+             f"against PIQP (float64): relative ‖x − x*‖/‖x*‖ over the horizon, constraint "
+             f"violation (N), first-step force error max|f − f*| (N). Open-loop bounds: median "
+             f"<= 1e-3, p95 <= 1e-2, violation <= 0.5 N. Method: docs/solver_accuracy.md."), ""]
+    for task in result["tasks"]:
+        r = result["per_task"].get(task)
+        if r is None:
+            lines += [f"## {task}: not run", ""]
+            continue
+        lines += [f"## {task} ({r['gait']}, env ADMM {r['env_admm_iters']} iterations)", "",
+                  (f"{r['qps_counted']} of {r['qps_recorded']} QPs counted ({r['robots_fallen']} "
+                  f"robots fell; PIQP failures {r['piqp_failures']}); replay of the env's own "
+                  f"solve on the rebuilt QPs: max deviation {r['env_replay_max_abs_N']:.1e} N. "
+                  f"Time: rollout {r['time_s']['rollout']:.0f} s, ADMM replay "
+                  f"{r['time_s']['replay']:.0f} s, PIQP {r['time_s']['piqp']:.0f} s "
+                  f"({r['piqp_median_ms']:.2f} ms per QP)."), ""]
+        lines += table_lines(r["settings"], iters) + [""]
+    if "pooled" in result:
+        lines += ["## All tasks pooled", ""] + table_lines(result["pooled"], iters) + [""]
+    if "total_s" in result:
+        lines.append(f"Total wall time {result['total_s']:.0f} s.")
+    (out / f"closed_loop_{tag}.md").write_text("\n".join(lines) + "\n")
+
+
+def main(argv) -> int:
+    from rlmpc_jax import envs
+    from rlmpc_jax.bench.qp import device_description
+
+    # Before the first computation loads LAPACK (scipy's OpenBLAS): one BLAS thread. With
+    # OpenBLAS's own threads on top of XLA's, a small Cholesky runs 5-20x slower on a loaded
+    # 2-core machine (0.7 against 3-17 ms per ADMM solve of a batch of 8 QPs), and concurrent
+    # calls can deadlock (see _AXES above). An explicit OPENBLAS_NUM_THREADS is kept.
+    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    start = time.perf_counter()
+    args = parse(argv)
+    tasks = args.get("tasks", "running,turning,uncertainty,stairs").split(",")
+    for task in tasks:
+        if task not in envs.TASK_NAMES:
+            raise SystemExit(f"tasks: unknown task {task!r}; allowed: {', '.join(envs.TASK_NAMES)}")
+    num_envs = cli.whole(args, "envs", 8, 1, 4096)
+    steps = cli.whole(args, "steps", 150, 1, 100000)
+    iters = cli.wholes(args, "iters", "5,10,20,40,60", 1, 1000)
+    seed = cli.whole(args, "seed", 0, 0, 2**31 - 1)
+    chunk = cli.whole(args, "chunk", 25, 1, 100000)
+    policies = args.get("policies", "policies")
+    for task in tasks:
+        if not (pathlib.Path(policies) / f"a1_{task}.npz").is_file():
+            raise SystemExit(f"policies={policies}: no a1_{task}.npz there")
+    out = pathlib.Path(args.get("out", "results/bench"))
+    out.mkdir(parents=True, exist_ok=True)
+    dev = device_description()
+    tag = "cpu" if dev["platform"] == "cpu" else dev["platform"]
+    result = {"argv": list(argv), "device": dev, "tasks": tasks, "envs": num_envs, "steps": steps,
+              "iters": iters, "seed": seed, "bounds": BOUNDS,
+              "openblas_num_threads": os.environ.get("OPENBLAS_NUM_THREADS"), "per_task": {}}
+    print(f"closed-loop QP accuracy: tasks {','.join(tasks)}, {num_envs} envs x {steps} steps, "
+          f"ADMM iters {iters}, device {dev['device_kind']}", flush=True)
+    progress = Progress(tasks)
+    parts = []
+    for i, task in enumerate(tasks):
+        r, part = run_task(task, num_envs, steps, iters, seed, policies, chunk, progress, i)
+        parts.append(part)
+        result["per_task"][task] = r
+        env_key = f"warm_{r['env_admm_iters']}"
+        shown = r["settings"].get(env_key)
+        print(f"\n  {task}: {r['qps_counted']} QPs, {r['time_s']['total']:.0f} s"
+              + (f"; env setting ({env_key}) median {shown['median_rel_err']:.1e}, p95 "
+                 f"{shown['p95_rel_err']:.1e}, max viol. {shown['max_violation_N']:.3f} N"
+                 if shown else ""), flush=True)
+        write_report(out, tag, result)
+    result["pooled"] = pooled_stats(parts, iters)
+    result["total_s"] = time.perf_counter() - start
+    write_report(out, tag, result)
+    print((out / f"closed_loop_{tag}.md").read_text())
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
