@@ -49,6 +49,12 @@ class EvalError(ValueError):
     """A bad evaluation argument."""
 
 
+def _check_chunk(chunk) -> None:
+    """Rollout chunk length (env steps per compiled scan): a whole number >= 1."""
+    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
+        raise EvalError(f"chunk={chunk} must be a whole number >= 1")
+
+
 def rollout_metrics(env, act_fn, num_envs: int, seed: int, chunk: int = 25, label: str = ""):
     """Roll `num_envs` environments for one episode; returns per-env metric arrays (numpy).
 
@@ -57,8 +63,7 @@ def rollout_metrics(env, act_fn, num_envs: int, seed: int, chunk: int = 25, labe
     import jax
     import jax.numpy as jnp
 
-    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
-        raise EvalError(f"chunk={chunk} must be a whole number >= 1")
+    _check_chunk(chunk)
     steps = env._episode_steps
     late = max(1, int(round(2.0 / env.controller.mpc.dt)))
     keys = jax.random.split(jax.random.PRNGKey(seed), num_envs)
@@ -373,8 +378,7 @@ def evaluate_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, ch
     import jax.numpy as jnp
 
     t_start = time.perf_counter()
-    if isinstance(chunk, bool) or not isinstance(chunk, (int, np.integer)) or chunk < 1:
-        raise EvalError(f"chunk={chunk} must be a whole number >= 1")
+    _check_chunk(chunk)
     case = build_case(deploy_argv, num_envs, first_seed, draws, ranges, with_baseline)
     args, env, policy = case.args, case.env, case.policy
     B = case.num_envs

@@ -14,14 +14,19 @@ def check_writable(path, key: str = "out") -> pathlib.Path:
         raise ValueError(f"{key}={path}: is a folder; give a file name")
     if path.exists() and not os.access(path, os.W_OK):
         raise ValueError(f"{key}={path}: the file exists and is not writable")
-    ancestor = path.absolute().parent
-    while not ancestor.exists():
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise ValueError(f"{key}={path}: {ancestor} is a file, not a folder")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise ValueError(f"{key}={path}: cannot write in {ancestor} (permission denied)")
+    _check_can_make(path, path.absolute().parent, key)
     return path
+
+
+def _check_can_make(path: pathlib.Path, folder: pathlib.Path, key: str) -> None:
+    """ValueError unless `folder` exists as a writable folder or can be made: its nearest
+    existing ancestor is a writable folder."""
+    while not folder.exists():
+        folder = folder.parent
+    if not folder.is_dir():
+        raise ValueError(f"{key}={path}: {folder} is a file, not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ValueError(f"{key}={path}: cannot write in {folder} (permission denied)")
 
 
 def check_writable_dir(path, key: str = "out") -> pathlib.Path:
@@ -29,11 +34,5 @@ def check_writable_dir(path, key: str = "out") -> pathlib.Path:
     path = pathlib.Path(path)
     if path.exists() and not path.is_dir():
         raise ValueError(f"{key}={path}: is a file, not a folder")
-    ancestor = path.absolute()
-    while not ancestor.exists():
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise ValueError(f"{key}={path}: {ancestor} is a file, not a folder")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise ValueError(f"{key}={path}: cannot write in {ancestor} (permission denied)")
+    _check_can_make(path, path.absolute(), key)
     return path

@@ -523,8 +523,9 @@ def save_checkpoint(out: pathlib.Path, step: int, params, ckpt_config, record: d
     return final
 
 
-def restorable_checkpoint(out: pathlib.Path, state: dict) -> tuple[pathlib.Path, dict]:
-    """(newest complete, readable checkpoint, its record {steps, wall_s, epoch_steps}); an
+def restorable_checkpoint(out: pathlib.Path, state: dict) -> tuple[pathlib.Path, dict, object]:
+    """(newest complete, readable checkpoint, its record {steps, wall_s, epoch_steps}, its params
+    as brax.training.checkpoint.load reads them: read once, to check and to restore); an
     incomplete or unreadable newer one is skipped with a note. A checkpoint from before records
     were written counts its steps from its name. ConfigError when none can be restored."""
     from brax.training import checkpoint as brax_checkpoint
@@ -543,13 +544,13 @@ def restorable_checkpoint(out: pathlib.Path, state: dict) -> tuple[pathlib.Path,
                   "off); falling back to the previous one", flush=True)
             continue
         try:
-            brax_checkpoint.load(str(path.resolve()))
+            params = brax_checkpoint.load(str(path.resolve()))
         except Exception as err:  # orbax raises many kinds on a damaged checkpoint
             first = (str(err).splitlines() or [type(err).__name__])[0][:160]
             print(f"[train] note: checkpoint {path.name} cannot be read ({first}); falling back "
                   "to the previous one", flush=True)
             continue
-        return path, record
+        return path, record, params
     raise ConfigError(f"resume={str(out)!r}: no complete checkpoint under {out / 'checkpoints'}")
 
 
@@ -626,11 +627,11 @@ def train(cfg) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     state_file = out / "state.json"
     done_steps, wall_before = 0, 0.0
-    restore, record = None, {}
+    restore, record, restore_params = None, {}, None
     first_epoch_steps = epoch_steps(cfg)
     if cfg.resume:
         state = json.loads(state_file.read_text()) if state_file.is_file() else {}
-        restore, record = restorable_checkpoint(out, state)
+        restore, record, restore_params = restorable_checkpoint(out, state)
         done_steps = int(record["steps"])
         wall_before = float(record.get("wall_s") or 0.0)
         first_epoch_steps = int(record.get("epoch_steps") or state.get("epoch_steps") or first_epoch_steps)
@@ -773,7 +774,6 @@ def train(cfg) -> dict:
     p = cfg.ppo
     num_timesteps, num_evals = epoch_schedule(cfg, done_steps if restore is not None else 0,
                                               first_epoch_steps)
-    restore_params = brax_checkpoint.load(str(restore.resolve())) if restore is not None else None
     ppo_loop.train(
         env, num_timesteps, eval_env=eval_env, num_envs=cfg.num_envs,
         episode_length=episode_length, learning_rate=p.learning_rate, entropy_cost=p.entropy_cost,

@@ -158,6 +158,16 @@ def _assemble(name, ctx, planned, results) -> tuple[list, dict]:
     return rows + missing, series
 
 
+def _case_argv(spec) -> list[str]:
+    """A spec's deploy arguments without its seed= (an MJX case: env i runs seed i)."""
+    return [a for a in spec.argv if not a.startswith("seed=")]
+
+
+def _draw_of(spec) -> str:
+    """The scenario whose condition ranges a spec draws from (its draw= argument)."""
+    return next(a.split("=", 1)[1] for a in spec.argv if a.startswith("draw="))
+
+
 def mjx_tasks(specs: list) -> list[tuple]:
     """The MJX work of a scenario: one (baseline spec, RL spec) pair per row whose two cases differ
     only in policy= (one batch of 2·N envs, one compilation: `evaluate_case` with_baseline), and
@@ -184,11 +194,10 @@ def run_mjx_task(task: tuple, envs: int, ranges) -> list[dict]:
     from rlmpc_jax import evaluate
 
     spec, rl = task
-    argv = [a for a in spec.argv if not a.startswith("seed=")]
+    argv = _case_argv(spec)
     try:
         if rl is not None:
-            rl_argv = [a for a in rl.argv if not a.startswith("seed=")]
-            both = evaluate.evaluate_case(rl_argv, envs, ranges=ranges, with_baseline=True)
+            both = evaluate.evaluate_case(_case_argv(rl), envs, ranges=ranges, with_baseline=True)
             return [_mjx_cell(spec, both["baseline"]), _mjx_cell(rl, both["rl"])]
         return [_mjx_cell(spec, evaluate.evaluate_case(argv, envs, ranges=ranges))]
     except Exception as err:  # noqa: BLE001  one bad case must not lose the others
@@ -207,8 +216,7 @@ def mjx_cells(name: str, specs: list, envs: int, ctx: Context) -> list[dict]:
         spec, rl = task
         label = "baseline + rl: 2 x" if rl is not None else f"{spec.controller}:"
         print(f"  MJX {name} {spec.case} {spec.robot} {label} {envs} envs", flush=True)
-        draw = next(a.split("=", 1)[1] for a in spec.argv if a.startswith("draw="))
-        out += run_mjx_task(task, envs, ctx.ranges(draw))
+        out += run_mjx_task(task, envs, ctx.ranges(_draw_of(spec)))
     return out
 
 
@@ -223,7 +231,7 @@ def _mjx_cell(spec, per_env: dict) -> dict:
             "success": k, "rate": k / n, "wilson95": stats.wilson(k, n),
             "falls": int(n - np.asarray(per_env["survived"], bool).sum()),
             "device": per_env.get("device"), "wall_s": per_env.get("wall_s"),
-            "argv": per_env.get("argv", [a for a in spec.argv if not a.startswith("seed=")])}
+            "argv": per_env.get("argv", _case_argv(spec))}
 
 
 def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | None = None,
@@ -305,8 +313,7 @@ def _write_mjx(names, out, planned, envs, command, ctx, jobs: int = 1) -> None:
     names = [n for n in names if n != "compute"]
     device = jax.devices()[0].device_kind
     work = [(name, task) for name in names for task in mjx_tasks(planned[name][0])]
-    draws = {id(task): next(a.split("=", 1)[1] for a in task[0].argv if a.startswith("draw="))
-             for _, task in work}
+    draws = {id(task): _draw_of(task[0]) for _, task in work}
     results = {name: [] for name in names}
     left = {name: sum(1 for n, _ in work if n == name) for name in names}
     start = {name: time.perf_counter() for name in names}
