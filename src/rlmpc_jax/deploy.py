@@ -33,6 +33,7 @@ from rlmpc_jax import controller as ctl
 from rlmpc_jax import estimator as est
 from rlmpc_jax import gait as gait_lib
 from rlmpc_jax import files, mpc, observation, qp, robots, scene
+from rlmpc_jax import twin as twin_lib
 
 QP_BACKENDS = ("piqp", "admm")
 
@@ -61,6 +62,7 @@ class DeployArgs:
     draw: str = "none"
     estimator: str = "truth"
     qp: str = "piqp"
+    twin: str = "ideal"
     out: str | None = None
     log: str | None = None
     video: str | None = None
@@ -153,6 +155,7 @@ PARSERS = {
     "draw": _choice("draw", ("none",) + cond_lib.SCENARIO_NAMES),
     "estimator": _choice("estimator", est.ESTIMATORS),
     "qp": _choice("qp", QP_BACKENDS),
+    "twin": _choice("twin", twin_lib.TWINS),
     "out": _path(".json", "out"),
     "log": _path(".npz", "log"),
     "video": _path(".mp4", "video"),
@@ -225,26 +228,35 @@ _LOOPS: dict = {}
 class _Loop:
     """The jitted pieces of one deployment, built once per robot/config."""
 
-    def initial(self, qpos0, phase: float):
-        """The packed controller and filter state of a robot standing at qpos0, gait at phase."""
+    def initial(self, qpos0, phase: float, sensors0=None):
+        """The packed controller and filter state of a robot standing at qpos0, gait at phase
+        (and, on a twin, the plant's: its sensor delay line full of sensors0 (34,))."""
         dtype = jnp.float32
         truth0 = est.truth(jnp.asarray(qpos0, dtype), jnp.zeros(18, dtype))
         ctrl0 = ctl.init_state(self.robot, self.config, truth0, phase=phase)
         kal0 = est.kalman_init(self.robot, truth0.pos, truth0.rot, truth0.q)
-        packed, self._unravel = ravel_pytree((ctrl0, kal0))
+        state = (ctrl0, kal0)
+        if not self.ideal:
+            state = state + (twin_lib.plant_init(self.twin, truth0, sensors0),)
+        packed, self._unravel = ravel_pytree(state)
         return packed
 
     @classmethod
-    def cached(cls, robot, config, estimator: str, qp_backend: str, qpos0):
-        """One loop per (robot, controller config, estimator, QP backend) in a process: a worker
-        running many deployments compiles each once."""
-        key = (robot.name, config, estimator, qp_backend)
+    def cached(cls, robot, config, estimator: str, qp_backend: str, qpos0,
+               twin: twin_lib.TwinConfig = twin_lib.TwinConfig()):
+        """One loop per (robot, controller config, estimator, QP backend, twin) in a process: a
+        worker running many deployments compiles each once."""
+        key = (robot.name, config, estimator, qp_backend, twin)
         if key not in _LOOPS:
-            _LOOPS[key] = cls(robot, config, estimator, qp_backend, qpos0, [])
+            _LOOPS[key] = cls(robot, config, estimator, qp_backend, qpos0, [], twin)
         return _LOOPS[key]
 
     def __init__(self, robot, config: ctl.ControllerConfig, estimator: str, qp_backend: str,
-                 qpos0, qp_times: list):
+                 qpos0, qp_times: list, twin: twin_lib.TwinConfig = twin_lib.TwinConfig()):
+        # robot: the plant (its drives); self.robot: what the controller knows (twin's MPC model).
+        plant_robot = robot
+        self.twin, self.ideal = twin, twin_lib.is_ideal(twin)
+        robot = twin_lib.controller_robot(robot, twin)
         self.robot, self.config, self.estimator = robot, config, estimator
         if qp_backend == "piqp":
             solver = ctl.piqp_solver(timings=qp_times)
@@ -291,6 +303,50 @@ class _Loop:
         self.step_mpc = jax.jit(lambda *a: step(*a, run_mpc=True))
         self.step_low = jax.jit(lambda *a: step(*a, run_mpc=False))
         self.observe = jax.jit(observe)
+        if self.ideal:
+            return
+
+        # The twin (rlmpc_jax.twin): sense (sensor model, filter, the estimate held for the next
+        # tick), then the policy reads the held estimate, then act (MPC at ticks on the held
+        # estimate, leg control on the current one, the drives' delay and envelope).
+        noise_std = est.SENSOR_NOISE_STD
+
+        def sense(packed, qpos, qvel, sensors, z, capture):
+            ctrl, kal, plant = unravel(packed)
+            if estimator == "kalman":
+                sensors, plant = twin_lib.corrupt_sensors(twin, plant, sensors, noise_std, z[:34],
+                                                          z[34:], config.sim_dt)
+            kal, estimate_now = estimate(kal, qpos, qvel, sensors, ctrl.phase)
+            plant = twin_lib.hold_estimate(plant, estimate_now, capture)
+            packed, _ = ravel_pytree((ctrl, kal, plant))
+            return packed, ravel_pytree(estimate_now)[0]
+
+        unravel_estimate = ravel_pytree(est.truth(jnp.zeros(19), jnp.zeros(18)))[1]
+
+        def act(packed, estimate_flat, qvel, command, action, run_mpc: bool):
+            ctrl, kal, plant = unravel(packed)
+            estimate_now = unravel_estimate(estimate_flat)
+            if run_mpc:
+                cmd = mpc.Command(command[0:2], command[2], command[3])
+                act_ = ctl.Action(action[0:3], action[3:6], action[6:18])
+                ctrl = ctl.mpc_update(robot, config, ctrl, plant.held, cmd, act_, solver)
+            tau_cmd, ctrl = ctl.low_level(robot, config, ctrl, estimate_now)
+            tau, plant = twin_lib.plant_torque(plant_robot, twin, plant, tau_cmd, qvel[6:18])
+            feet = ctl.feet_world(robot, estimate_now)
+            info = jnp.concatenate([estimate_now.pos, estimate_now.vel, ctrl.forces.reshape(12),
+                                    ctrl.contact_plan[0], feet.reshape(12), ctrl.ground_height[None]])
+            packed, _ = ravel_pytree((ctrl, kal, plant))
+            return tau, packed, info
+
+        def observe_held(packed, command, contacts, last_action):
+            ctrl, kal, plant = unravel(packed)
+            cmd = mpc.Command(command[0:2], command[2], command[3])
+            return observation.frame(robot, plant.held, ctrl, cmd, contacts, last_action)
+
+        self.sense = jax.jit(sense)
+        self.act_mpc = jax.jit(lambda *a: act(*a, run_mpc=True))
+        self.act_low = jax.jit(lambda *a: act(*a, run_mpc=False))
+        self.observe_held = jax.jit(observe_held)
 
 
 def _foot_contacts(model, data, foot_geoms):
@@ -388,6 +444,7 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     import mujoco
 
     robot = robots.get(args.robot)
+    twin = twin_lib.get(args.twin)
     profile = load_command_profile(args.commands) if args.commands else None
     args, policy, notes = with_policy(args)
     config = ctl.ControllerConfig(gait=args.gait, swing_height=args.swing_height,
@@ -401,7 +458,7 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     terrain = scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,
                                   friction=friction, seed=args.seed)
     payload = scene.Payload(args.payload_kg, tuple(float(v) for v in offset))
-    model = scene.build_model(robot, terrain, payload)
+    model = twin_lib.apply_drive_train(scene.build_model(robot, terrain, payload), robot, twin)
     data = mujoco.MjData(model)
     height = robot.nominal_height if args.height is None else args.height
     data.qpos[:] = cond_lib.start_qpos(draw, robot.nominal_height, robot.nominal_q, data.qpos)
@@ -412,9 +469,17 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     sensor_adr = {name: model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, name)]
                   for name in ("trunk_quat", "trunk_gyro", "trunk_acc")}
 
-    loop = _Loop.cached(robot, config, args.estimator, args.qp, data.qpos.astype(np.float32))
+    def true_sensors():
+        """(34,) float64 the sensors' readings now: IMU quaternion, gyro, accelerometer, joints."""
+        return np.concatenate([data.sensordata[sensor_adr["trunk_quat"]:sensor_adr["trunk_quat"] + 4],
+                               data.sensordata[sensor_adr["trunk_gyro"]:sensor_adr["trunk_gyro"] + 3],
+                               data.sensordata[sensor_adr["trunk_acc"]:sensor_adr["trunk_acc"] + 3],
+                               data.qpos[7:], data.qvel[6:]])
+
+    loop = _Loop.cached(robot, config, args.estimator, args.qp, data.qpos.astype(np.float32), twin)
     qp_times = loop.qp_times
-    packed = loop.initial(data.qpos.astype(np.float32), start_phase)
+    packed = loop.initial(data.qpos.astype(np.float32), start_phase,
+                          true_sensors().astype(np.float32))
     rng = np.random.default_rng(draw.sensor_seed if draw is not None else args.seed)
     noisy = args.estimator == "kalman"
     noise_std = est.SENSOR_NOISE_STD
@@ -431,10 +496,20 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     warm_inputs = (packed, data.qpos.astype(np.float32), data.qvel.astype(np.float32),
                    np.zeros(34, np.float32) + np.r_[1.0, np.zeros(33)].astype(np.float32),
                    np.array([0, 0, 0, height], np.float32), action)
-    jax.block_until_ready(loop.step_mpc(*warm_inputs))
-    jax.block_until_ready(loop.step_low(*warm_inputs))
-    if policy is not None:
-        jax.block_until_ready(loop.observe(*warm_inputs[:5], np.zeros(4, np.float32), action))
+    if loop.ideal:
+        jax.block_until_ready(loop.step_mpc(*warm_inputs))
+        jax.block_until_ready(loop.step_low(*warm_inputs))
+        if policy is not None:
+            jax.block_until_ready(loop.observe(*warm_inputs[:5], np.zeros(4, np.float32), action))
+    else:
+        capture_at = twin_lib.capture_step(twin, substeps)
+        z = np.zeros(68, np.float32)
+        warm_packed, warm_est = loop.sense(*warm_inputs[:4], z, True)
+        jax.block_until_ready(loop.act_mpc(warm_packed, warm_est, warm_inputs[2], *warm_inputs[4:]))
+        jax.block_until_ready(loop.act_low(warm_packed, warm_est, warm_inputs[2], *warm_inputs[4:]))
+        if policy is not None:
+            jax.block_until_ready(loop.observe_held(warm_packed, warm_inputs[4],
+                                                    np.zeros(4, np.float32), action))
     qp_times.clear()
 
     log = {k: [] for k in LOG_SHAPES}
@@ -461,20 +536,26 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
         command = np.array([*command_xy_yaw(t), height], np.float32)
         qpos = data.qpos.astype(np.float32)
         qvel = data.qvel.astype(np.float32)
-        sensors = np.concatenate([data.sensordata[sensor_adr["trunk_quat"]:sensor_adr["trunk_quat"] + 4],
-                                  data.sensordata[sensor_adr["trunk_gyro"]:sensor_adr["trunk_gyro"] + 3],
-                                  data.sensordata[sensor_adr["trunk_acc"]:sensor_adr["trunk_acc"] + 3],
-                                  data.qpos[7:], data.qvel[6:]])
-        if noisy:
-            sensors = sensors + rng.normal(0.0, 1.0, sensors.shape) * noise_std
+        sensors = true_sensors()
+        if loop.ideal:
+            if noisy:
+                sensors = sensors + rng.normal(0.0, 1.0, sensors.shape) * noise_std
+        else:  # the twin's sensor model (noise, bias walk, delays) runs inside loop.sense
+            z = (rng.normal(0.0, 1.0, 68) if noisy else np.zeros(68)).astype(np.float32)
+            packed, estimate_flat = loop.sense(packed, qpos, qvel, sensors.astype(np.float32), z,
+                                               i % substeps == capture_at)
         sensors = sensors.astype(np.float32)
         touching, contact_forces = _foot_contacts(model, data, foot_geoms)
 
         if i % substeps == 0:
             if policy is not None:
                 t0 = time.perf_counter()
-                frame_now = np.asarray(loop.observe(packed, qpos, qvel, sensors, command,
-                                                    touching.astype(np.float32), last_normalised))
+                if loop.ideal:
+                    frame_now = np.asarray(loop.observe(packed, qpos, qvel, sensors, command,
+                                                        touching.astype(np.float32), last_normalised))
+                else:
+                    frame_now = np.asarray(loop.observe_held(packed, command, touching.astype(np.float32),
+                                                             last_normalised))
                 history = (np.tile(frame_now, (observation.HISTORY, 1)) if history is None
                            else np.concatenate([frame_now[None], history[:-1]]))
                 last_normalised = policy(history.reshape(-1)).astype(np.float32)
@@ -486,15 +567,21 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
                 policy_times.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             try:
-                tau, packed, info = loop.step_mpc(packed, qpos, qvel, sensors, command, action)
+                if loop.ideal:
+                    tau, packed, info = loop.step_mpc(packed, qpos, qvel, sensors, command, action)
+                else:
+                    tau, packed, info = loop.act_mpc(packed, estimate_flat, qvel, command, action)
                 tau = np.asarray(tau)
             except (qp.PIQPError, RuntimeError) as err:  # PIQP raises inside a jax callback
                 first = next((line for line in str(err).splitlines() if line.strip()), type(err).__name__)
                 fault = f"solver failure at t = {t:.3f} s ({first[:160]})"
                 break
             mpc_times.append(time.perf_counter() - t0)
-        else:
+        elif loop.ideal:
             tau, packed, info = loop.step_low(packed, qpos, qvel, sensors, command, action)
+            tau = np.asarray(tau)
+        else:
+            tau, packed, info = loop.act_low(packed, estimate_flat, qvel, command, action)
             tau = np.asarray(tau)
         info = np.asarray(info)
         if not np.all(np.isfinite(tau)):
@@ -553,6 +640,7 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     summary = summarize(args, robot, series, fell, fall_time, fall_reason, start_pos, start_yaw,
                         wall, mpc_times, policy_times, qp_times)
     summary["friction"] = friction
+    summary["twin"] = dataclasses.asdict(twin)
     summary["fault"] = fault
     summary["notes"] = notes
     summary["conditions"] = None if draw is None else {"scenario": args.draw, "start_phase": start_phase,

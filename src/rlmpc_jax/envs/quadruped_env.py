@@ -29,13 +29,15 @@ from brax.envs.base import Env, State
 
 from rlmpc_jax import controller as ctl
 from rlmpc_jax import checks, estimator, mpc, observation, qp, robots, scene
+from rlmpc_jax import twin as twin_lib
 from rlmpc_jax import gait as gait_lib
 from rlmpc_jax.envs.tasks import TaskConfig
 
 
 # The keys of State.info that belong to one episode (reset by envs.wrappers.AutoResetWrapper).
 EPISODE_INFO_KEYS = ("ctrl", "command", "command_target", "disturbance", "payload_force",
-                     "payload_offset", "last_action", "history", "step", "kalman", "estimate")
+                     "payload_offset", "last_action", "history", "step", "kalman", "estimate",
+                     "plant")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -45,18 +47,22 @@ class EnvConfig:
     estimator: what the controller and the policy see, "truth" (the simulator's state) or
     "kalman" (the CPU loop's `estimator=kalman`: IMU and encoders with
     estimator.SENSOR_NOISE_STD noise, the same Kalman filter at every sim step; flat ground only).
-    Rewards, metrics and the fall test always use the true state."""
+    Rewards, metrics and the fall test always use the true state.
+    twin: the plant, "ideal" or "realistic" (`rlmpc_jax.twin`: drives, latency, the MPC's
+    nominal model, the sensor model), as the CPU loop's twin=."""
 
     admm_iters: int = 20
     reset_noise: float = 0.05
     num_terrain_boxes: int = 24
     estimator: str = "truth"
+    twin: str = "ideal"
 
     def __post_init__(self):
         checks.whole("admm_iters", self.admm_iters, 1, 1000)
         checks.number("reset_noise", self.reset_noise, 0.0, 0.5)
         checks.whole("num_terrain_boxes", self.num_terrain_boxes, 1, 256)
         checks.choice("estimator", self.estimator, estimator.ESTIMATORS)
+        checks.choice("twin", self.twin, twin_lib.TWINS)
 
 
 class EpisodeConditions(NamedTuple):
@@ -89,7 +95,11 @@ class QuadrupedEnv(Env):
 
         self.task = task
         self.env_config = env
-        self.robot = robots.get(robot)
+        self.robot = robots.get(robot)  # the plant
+        self.twin = twin_lib.get(env.twin)
+        self._twin_on = not twin_lib.is_ideal(self.twin)
+        # What the controller (MPC, leg control, filter, observation) knows of the robot.
+        self.ctl_robot = twin_lib.controller_robot(self.robot, self.twin)
         self.controller = controller or ctl.ControllerConfig(
             gait=task.gait, swing_height=task.swing_height, sim_dt=task.sim_dt,
             ground_from_stance_feet=task.ground_from_stance_feet)
@@ -111,10 +121,12 @@ class QuadrupedEnv(Env):
         bounds = np.concatenate([task.alpha_bound, task.accel_bound, np.full(12, task.dq_bound)])
         self.action_bounds = bounds.astype(np.float32)
         self._episode_steps = int(round(task.episode_s / self.controller.mpc.dt))
+        self._capture = twin_lib.capture_step(self.twin, self.controller.substeps)
 
     def _build_scene(self, terrain: scene.TerrainConfig, payload: scene.Payload | None):
         model = (scene.build_model(self.robot, terrain) if payload is None
                  else scene.build_model(self.robot, terrain, payload))
+        twin_lib.apply_drive_train(model, self.robot, twin_lib.get(self.env_config.twin))
         model.opt.timestep = self.task.sim_dt
         model.opt.iterations = self.task.solver_iterations
         model.opt.ls_iterations = self.task.ls_iterations
@@ -294,12 +306,13 @@ class QuadrupedEnv(Env):
         data = self._mjx.make_data(self.mjx_model).replace(qpos=qpos)
         data = self._mjx.forward(self.mjx_model, data)
         est = estimator.truth(data.qpos, data.qvel)
+        ctl_robot = self.ctl_robot
         if conditions is None:
-            ctrl = ctl.init_state(robot, self.controller, est)
+            ctrl = ctl.init_state(ctl_robot, self.controller, est)
         else:
-            ctrl = ctl.init_state(robot, self.controller, est,
+            ctrl = ctl.init_state(ctl_robot, self.controller, est,
                                   phase=jnp.asarray(conditions.phase, jnp.float32))
-        kalman = estimator.kalman_init(robot, est.pos, est.rot, est.q)
+        kalman = estimator.kalman_init(ctl_robot, est.pos, est.rot, est.q)
         command, schedule = self._initial_command(k_cmd)
         payload_force, payload_offset = self._payload(k_payload)
         info = {
@@ -316,6 +329,11 @@ class QuadrupedEnv(Env):
             "estimate": est,  # what the controller sees at the next step (estimator="kalman")
             "rng": rng,
         }
+        if self._twin_on:
+            imu = estimator.sensors_from_state(data.qpos, data.qvel, data.qacc)
+            first = estimator.sensor_vector(estimator.Sensors(imu.quat, imu.gyro, imu.accel,
+                                                              data.qpos[7:19], data.qvel[6:18]))
+            info["plant"] = twin_lib.plant_init(self.twin, est, first)
         if conditions is not None:
             info["conditions"] = jax.tree_util.tree_map(jnp.asarray, conditions)
             info["base_trace"] = jnp.zeros((self.controller.substeps, 13), jnp.float32)
@@ -348,40 +366,52 @@ class QuadrupedEnv(Env):
 
         kalman_mode = self.env_config.estimator == "kalman"
         seen = info["estimate"] if kalman_mode else estimator.truth(data.qpos, data.qvel)
-        ctrl = ctl.mpc_update(robot, config, info["ctrl"], seen, cmd, act, self._solver)
+        twin_on, capture, ctl_robot = self._twin_on, self._capture, self.ctl_robot
+        plant = info.get("plant")
+        if twin_on:  # the MPC (and the policy, below) use the estimate held for this tick
+            if capture == 0:
+                plant = twin_lib.hold_estimate(plant, seen, True)
+            ctrl = ctl.mpc_update(ctl_robot, config, info["ctrl"], plant.held, cmd, act, self._solver)
+        else:
+            ctrl = ctl.mpc_update(robot, config, info["ctrl"], seen, cmd, act, self._solver)
         wrench = self._trunk_wrench(data, disturbance, info["payload_force"], info["payload_offset"])
         conditions = info.get("conditions")  # reset_with's episodes only
         keys = jax.random.split(k_sensors, config.substeps)
 
         def substep(carry, xs):
-            data, ctrl, kalman, seen = carry
-            key = xs if conditions is None else xs[0]
+            data, ctrl, kalman, seen, plant = carry
+            key = xs["key"]
             e = estimator.truth(data.qpos, data.qvel)
             seen = seen if kalman_mode else e
-            tau, ctrl = ctl.low_level(robot, config, ctrl, seen)
+            if twin_on:
+                if capture > 0:
+                    plant = twin_lib.hold_estimate(plant, seen, xs["j"] == capture)
+                tau_cmd, ctrl = ctl.low_level(ctl_robot, config, ctrl, seen)
+                tau, plant = twin_lib.plant_torque(robot, self.twin, plant, tau_cmd, data.qvel[6:18])
+            else:
+                tau, ctrl = ctl.low_level(robot, config, ctrl, seen)
             if conditions is None:
                 xfrc = data.xfrc_applied.at[self._trunk_id].set(wrench)
             else:
-                push = self._push_wrench(conditions, xs[1])
+                push = self._push_wrench(conditions, xs["sim_step"])
                 xfrc = data.xfrc_applied.at[self._trunk_id].set(wrench + push)
             before = data
             data = self._mjx.step(self.mjx_model, data.replace(ctrl=tau, xfrc_applied=xfrc))
             if kalman_mode:
-                kalman, seen = self._kalman_step(kalman, ctrl, before, data, key)
+                kalman, seen, plant = self._kalman_step(kalman, ctrl, before, data, key, plant)
             power = jnp.sum(jnp.abs(tau * data.qvel[6:18])) * config.sim_dt
             vel_body = e.rot.T @ e.vel
             out = (power, vel_body[:2], e.omega[2])
             if conditions is not None:  # the trunk and the fall test after this sim step
                 fell = self._fallen(data.qpos, estimator.truth(data.qpos, data.qvel), ctrl.ground_height)
                 out = out + (jnp.concatenate([data.qpos[0:7], data.qvel[0:6]]), fell)
-            return (data, ctrl, kalman, seen), out
+            return (data, ctrl, kalman, seen, plant), out
 
-        if conditions is None:
-            xs = keys
-        else:
-            xs = (keys, info["step"] * config.substeps + jnp.arange(config.substeps, dtype=jnp.int32))
-        (data, ctrl, kalman, seen), outs = jax.lax.scan(
-            substep, (data, ctrl, info["kalman"], info["estimate"]), xs)
+        xs = {"key": keys, "j": jnp.arange(config.substeps, dtype=jnp.int32)}
+        if conditions is not None:
+            xs["sim_step"] = info["step"] * config.substeps + xs["j"]
+        (data, ctrl, kalman, seen, plant), outs = jax.lax.scan(
+            substep, (data, ctrl, info["kalman"], info["estimate"], plant), xs)
         energy, vel_xy, yaw_rate = outs[:3]
         if conditions is not None:
             info["base_trace"], info["fall_trace"] = outs[3], outs[4]
@@ -394,7 +424,12 @@ class QuadrupedEnv(Env):
         info.update(ctrl=ctrl, command=command, command_target=target, disturbance=disturbance,
                     last_action=normalised, rng=rng, step=info["step"] + 1, kalman=kalman,
                     estimate=seen)
-        frame = self._frame(data, ctrl, frame_command, normalised, seen)
+        if twin_on:
+            info["plant"] = plant
+        # The policy at the next tick sees what the MPC will: the held estimate on a twin with
+        # a compute delay.
+        policy_sees = plant.held if twin_on and capture > 0 else seen
+        frame = self._frame(data, ctrl, frame_command, normalised, policy_sees)
         info["history"] = observation.push(info["history"], frame)
 
         w = task.reward
@@ -440,22 +475,31 @@ class QuadrupedEnv(Env):
                   | (jnp.abs(est.rpy[1]) > 1.0))
         return fallen | ~jnp.all(jnp.isfinite(qpos))
 
-    def _kalman_step(self, kalman, ctrl, before, after, key):
+    def _kalman_step(self, kalman, ctrl, before, after, key, plant):
         """The CPU loop's sensing after one sim step: the IMU as MuJoCo's sensors report it
         (computed at the start of the step, `before`, with the step's acceleration), the encoders
-        after it, white noise of estimator.SENSOR_NOISE_STD, then one Kalman step."""
+        after it, white noise of estimator.SENSOR_NOISE_STD (on a twin: its sensor model,
+        twin.corrupt_sensors), then one Kalman step. Returns (kalman, estimate, plant)."""
         imu = estimator.sensors_from_state(before.qpos, before.qvel, after.qacc)
         readings = estimator.Sensors(imu.quat, imu.gyro, imu.accel, after.qpos[7:19], after.qvel[6:18])
-        noise = (jnp.asarray(estimator.SENSOR_NOISE_STD, jnp.float32)
-                 * jax.random.normal(key, (34,), jnp.float32))
-        sensors = estimator.sensors_from_vector(estimator.sensor_vector(readings) + noise)
-        return estimator.kalman_step(self.robot, self._kalman_config, kalman, sensors,
-                                     gait_lib.in_stance(self._gait, ctrl.phase),
-                                     self.controller.sim_dt,
-                                     gait_lib.stance_progress(self._gait, ctrl.phase))
+        if self._twin_on:
+            z = jax.random.normal(key, (68,), jnp.float32)
+            vector, plant = twin_lib.corrupt_sensors(
+                self.twin, plant, estimator.sensor_vector(readings), estimator.SENSOR_NOISE_STD,
+                z[:34], z[34:], self.controller.sim_dt)
+        else:
+            noise = (jnp.asarray(estimator.SENSOR_NOISE_STD, jnp.float32)
+                     * jax.random.normal(key, (34,), jnp.float32))
+            vector = estimator.sensor_vector(readings) + noise
+        kalman, est = estimator.kalman_step(self.ctl_robot, self._kalman_config, kalman,
+                                            estimator.sensors_from_vector(vector),
+                                            gait_lib.in_stance(self._gait, ctrl.phase),
+                                            self.controller.sim_dt,
+                                            gait_lib.stance_progress(self._gait, ctrl.phase))
+        return kalman, est, plant
 
     def _frame(self, data, ctrl, command, last_action, est):
-        return observation.frame(self.robot, est, ctrl, self._command_struct(command),
+        return observation.frame(self.ctl_robot, est, ctrl, self._command_struct(command),
                                  self._foot_contacts(data), last_action)
 
     def _command_struct(self, command):

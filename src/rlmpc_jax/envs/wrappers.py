@@ -39,7 +39,7 @@ class AutoResetWrapper(Wrapper):
             return jnp.where(done > 0, new, old)
 
         info = dict(state.info)
-        for key in EPISODE_INFO_KEYS:
+        for key in (k for k in EPISODE_INFO_KEYS if k in fresh.info):  # "plant": twins only
             info[key] = jax.tree_util.tree_map(where_done, fresh.info[key], state.info[key])
         pipeline_state = jax.tree_util.tree_map(where_done, fresh.pipeline_state, state.pipeline_state)
         obs = where_done(fresh.obs, state.obs)
