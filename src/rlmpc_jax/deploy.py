@@ -421,6 +421,9 @@ def with_policy(args: DeployArgs):
     if policy.robot != args.robot:
         notes.append(f"{args.policy} was trained on {policy.robot} (task {policy.task}); it runs "
                      f"on {args.robot} here (zero-shot transfer)")
+    if policy.twin != args.twin:
+        notes.append(f"{args.policy} was trained on twin={policy.twin}; it runs on twin={args.twin} "
+                     "here")
     if policy.gait != gait:
         notes.append(f"{args.policy} was trained with gait {policy.gait} (task {policy.task}); it "
                      f"runs with gait {gait} here")

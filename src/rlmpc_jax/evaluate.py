@@ -226,7 +226,8 @@ def _case_env(args, policy, scenes):
         terrain_height_range=(args.step_height, args.step_height), swing_height=args.swing_height,
         ground_from_stance_feet=args.ground_from_stance_feet, **bounds)
     terrain0, payload0 = scenes[0]
-    return QuadrupedEnv(task, args.robot, EnvConfig(reset_noise=0.0, estimator=args.estimator),
+    return QuadrupedEnv(task, args.robot, EnvConfig(reset_noise=0.0, estimator=args.estimator,
+                                                    twin=args.twin),
                         terrain=terrain0, payload=payload0)
 
 

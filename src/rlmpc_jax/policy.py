@@ -12,6 +12,8 @@ File keys:
   ground_from_stance_feet   the controller it was trained with followed the ground from its
                   stance feet (ControllerConfig.ground_from_stance_feet; absent: False); the
                   evaluation and the CPU loop run the policy with the same controller
+  twin            the plant it was trained on (rlmpc_jax.twin: "ideal" or "realistic"; absent:
+                  "ideal", every policy trained before the twin)
 """
 from __future__ import annotations
 
@@ -54,6 +56,7 @@ class NumpyPolicy:
     output: str = "tanh"
     train_steps: int = -1
     ground_from_stance_feet: bool = False
+    twin: str = "ideal"
 
     def __call__(self, obs) -> np.ndarray:
         return self.forward(np.asarray(obs, np.float64))
@@ -79,9 +82,9 @@ class NumpyPolicy:
 
 def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, task, robot, gait,
              config_hash: str = "", output: str = "tanh", train_steps: int = -1,
-             ground_from_stance_feet: bool = False) -> None:
+             ground_from_stance_feet: bool = False, twin: str = "ideal") -> None:
     """Write a policy file (see module docstring); train_steps: env steps trained (-1: unknown);
-    ground_from_stance_feet: the training controller's ground mode."""
+    ground_from_stance_feet: the training controller's ground mode; twin: the training plant."""
     if output not in OUTPUTS:
         raise PolicyFileError(f"output={output!r}; allowed: {', '.join(OUTPUTS)}")
     arrays = {}
@@ -95,7 +98,7 @@ def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, 
              obs_layout=observation.layout_description(), task=task, robot=robot, gait=gait,
              config_hash=config_hash, version=__version__, output=output,
              train_steps=np.int64(train_steps),
-             ground_from_stance_feet=np.bool_(ground_from_stance_feet), **arrays)
+             ground_from_stance_feet=np.bool_(ground_from_stance_feet), twin=twin, **arrays)
 
 
 def load_npz(path) -> NumpyPolicy:
@@ -187,4 +190,5 @@ def _validated(path: pathlib.Path, data) -> NumpyPolicy:
                        str(data["robot"]), str(data["gait"]), output,
                        int(data["train_steps"]) if "train_steps" in files else -1,
                        bool(data["ground_from_stance_feet"])
-                       if "ground_from_stance_feet" in files else False)
+                       if "ground_from_stance_feet" in files else False,
+                       str(data["twin"]) if "twin" in files else "ideal")

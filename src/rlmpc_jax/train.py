@@ -419,7 +419,8 @@ def export_policy(path, params, env, cfg, train_steps: int = -1) -> None:
     policy_lib.save_npz(path, kernels, biases, mean, std, -bounds, bounds, cfg.task, cfg.robot,
                         env.task.gait, config_hash(cfg), output=output,
                         train_steps=train_steps,
-                        ground_from_stance_feet=env.controller.ground_from_stance_feet)
+                        ground_from_stance_feet=env.controller.ground_from_stance_feet,
+                        twin=env.env_config.twin)
 
 
 def epoch_steps(cfg) -> int:

@@ -14,3 +14,8 @@ ppo:
   num_updates_per_batch: 4
   num_evals: 15
   run_evals: false
+# The robot twin (rlmpc_jax/twin.py: motor envelopes, latency, the MPC's nominal model, sensor
+# model) is the training plant of the presets; env.twin=ideal trains on the plant of the committed
+# policies.
+env:
+  twin: realistic

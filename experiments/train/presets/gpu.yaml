@@ -11,3 +11,8 @@ ppo:
 # Keep every 4th epoch's export (exports/policy_<step>.npz, 10 of 40), to read afterwards when
 # the capability was reached.
 export_every: 4
+# The robot twin (rlmpc_jax/twin.py: motor envelopes, latency, the MPC's nominal model, sensor
+# model) is the training plant of the presets; env.twin=ideal trains on the plant of the committed
+# policies.
+env:
+  twin: realistic

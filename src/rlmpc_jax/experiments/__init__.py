@@ -2,7 +2,7 @@
 
     python -m rlmpc_jax.experiments <name|all> [out=results/paper] [table=<out>/paper_table.md]
         [quick=false] [seeds=20] [seed=<k>] [jobs=1] [policies=policies]
-        [estimator=truth|kalman] [bars=false] [draw.<field>=<value> ...]
+        [estimator=truth|kalman] [twin=ideal|realistic] [bars=false] [draw.<field>=<value> ...]
 
 names: turning, running, run_steer, payload, offset_load, stairs, transfer, compute.
 Every scenario runs the baseline (zero action) and the RL-augmented MPC for `seeds` seeds; each
@@ -15,6 +15,8 @@ success k/n with a 95 % Wilson interval, the metric over the runs that stayed up
 <out>/timeseries/<name>/<case>_<robot>_<controller>_seed0.csv (50 Hz, seed 0 of each cell), and
 regenerates the paper table (`table=`, default <out>/paper_table.md) from every scenario JSON in
 <out>. `quick=true` shortens every run (the small results set the notebooks are tested on).
+`twin=` is the plant every run meets (`rlmpc_jax.twin`; default ideal, the plant the committed
+policies were trained on and the committed tables ran).
 
 `mjx=N` also runs every cell's case in the batched MJX env (ADMM), N envs at once, env i with
 seed i's draw (`evaluate.evaluate_case`), into <out>/<name>_mjx.json; the table sets the MJX
@@ -36,10 +38,11 @@ import numpy as np
 
 from rlmpc_jax import conditions
 from rlmpc_jax.experiments import runner
+from rlmpc_jax.twin import TWINS
 from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context, success
 from rlmpc_jax.experiments.table import cells, paper_table
 
-ALLOWED = ("out", "table", "quick", "seeds", "seed", "jobs", "policies", "estimator", "bars", "mjx",
+ALLOWED = ("out", "table", "quick", "seeds", "seed", "jobs", "policies", "estimator", "twin", "bars", "mjx",
            "mjx_jobs", "cpu")
 
 
@@ -129,6 +132,8 @@ def parse(argv):
     estimator = options.get("estimator", "truth")
     if estimator not in ("truth", "kalman"):
         raise ExperimentError(f"estimator={estimator!r}; allowed: truth, kalman")
+    if options.get("twin", "ideal") not in TWINS:
+        raise ExperimentError(f"twin={options['twin']!r}; allowed: {', '.join(TWINS)}")
     off_flat = [n for n in ("stairs", "transfer") if n in names]
     if estimator == "kalman" and off_flat:
         raise ExperimentError(f"estimator=kalman with {', '.join(off_flat)}: the filter assumes flat "
@@ -277,7 +282,8 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
             wall = None
         errors = [r for r in rows if str(r.get("status", "")).startswith("error")]
         result = {"scenario": name, "quick": ctx.quick, "seeds": ctx.seeds if only_seed is None else 1,
-                  "replayed_seed": only_seed, "estimator": ctx.estimator, "command": command,
+                  "replayed_seed": only_seed, "estimator": ctx.estimator, "twin": ctx.twin,
+                  "command": command,
                   "policies_dir": str(ctx.policies_dir), "jobs": jobs,
                   "wall_s": wall if wall is not None else time.perf_counter() - start,
                   "cells": cells(name, rows) if name != "compute" else [], "rows": rows}
@@ -379,7 +385,8 @@ def main(argv) -> int:
         return 2
     ctx_kwargs = {"policies_dir": pathlib.Path(options.get("policies", "policies")),
                   "quick": options.get("quick", "false") == "true", "seeds": seeds,
-                  "estimator": estimator, "bars": options.get("bars", "false") == "true",
+                  "estimator": estimator, "twin": options.get("twin", "ideal"),
+                  "bars": options.get("bars", "false") == "true",
                   "ranges_override": ranges_override(options)}
     only = int(options["seed"]) if "seed" in options else None
     run(names, out, ctx_kwargs, options.get("table"), int(options.get("jobs", "1")), only,

@@ -47,6 +47,7 @@ class Context:
     quick: bool = False
     seeds: int = 1
     estimator: str = "truth"
+    twin: str = "ideal"  # the plant (rlmpc_jax.twin), deploy's twin=
     bars: bool = False  # the deployment loop's own progress bar (stderr) for every run
     # ConditionRanges fields to change in every scenario's ranges (`draw.<field>=` on the CLI).
     ranges_override: tuple = ()
@@ -269,7 +270,7 @@ def _cases(ctx, scenario, task, robot, common, tag, extras=(), params=(), draw=N
                      range(seeds if seeds is not None else ctx.seeds))
         for seed in seed_list:
             argv = tuple(common + [f"robot={robot}", f"policy={pol}", f"seed={seed}",
-                                   f"estimator={ctx.estimator}", f"draw={draw}"])
+                                   f"estimator={ctx.estimator}", f"twin={ctx.twin}", f"draw={draw}"])
             spec = RunSpec(scenario, tag, robot, label, seed, argv, tuple(extras), tuple(params),
                            keep_series=seed == seed_list[0],
                            policy_file=_policy_file(pol).get("policy_file"))
@@ -318,7 +319,7 @@ def _survives(ctx, robot, policy, mass, duration, offset=(0.0, 0.0, 0.0), extra=
     summary, _ = run_deploy(ctx, [f"robot={robot}", f"policy={policy}", "gait=trot", "vx=0.3",
                              f"duration={duration}", f"payload_kg={mass:.3f}",
                              "payload_offset=" + ",".join(f"{v}" for v in offset),
-                             f"estimator={ctx.estimator}", *extra])
+                             f"estimator={ctx.estimator}", f"twin={ctx.twin}", *extra])
     return not summary["fell"], summary
 
 

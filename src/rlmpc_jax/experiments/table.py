@@ -160,7 +160,13 @@ def paper_table(results_dir, command: str | None = None) -> str:
     if mjx_made:
         lines.append("MJX cells: " + "; ".join(f"`{c}` ({n} envs on {d})" for c, n, d in mjx_made) + ".")
     seeds = sorted({r.get("seeds", 1) for n, r in results.items() if n != "compute"})
-    lines += ["",
+    twins = sorted({r.get("twin", "ideal") for n, r in results.items() if n != "compute"})
+    plant = ("the ideal plant (`twin=ideal`: the MPC knows the exact mass and inertia, ideal "
+             "motors, no latency)" if twins == ["ideal"] else
+             "the robot twin `twin=" + "|".join(twins) + "` (`rlmpc_jax/twin.py`: motor "
+             "envelopes, latency, the MPC's nominal model, sensor model)")
+    lines += ["", f"Plant: {plant}.",
+              "",
               "Baseline = the MPC with the zero action; RL-augmented = the A1 policy of the task from "
               "`policies/`. Each cell: success k/n over the seeds with its 95 % Wilson interval; the "
               "metric as mean ± std (5th percentile) over the runs that stayed up; falls apart, with "
