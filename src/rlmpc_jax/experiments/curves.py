@@ -2,6 +2,7 @@
 
     python -m rlmpc_jax.experiments.curves <yaw|speed|payload|offset|stairs|all> [seeds=10]
         [jobs=1] [quick=false] [out=results/curves] [policies=policies] [estimator=truth|kalman]
+        [twin=ideal|realistic]
 
 One point = one command value, run for `seeds` seeds by the baseline (zero action) and the
 RL-augmented MPC, each seed with its scenario's randomised conditions (`rlmpc_jax.conditions`).
@@ -28,11 +29,12 @@ import time
 
 
 from rlmpc_jax.experiments import ExperimentError, _whole, runner, stats
+from rlmpc_jax.twin import TWINS
 from rlmpc_jax.experiments.scenarios import (POLICY_TASK, Context, _cases, _stairs_13cm, payload_args,
                                              running_args, stairs_args, turning_args)
 
 CURVES = ("yaw", "speed", "payload", "offset", "stairs")
-ALLOWED = ("seeds", "jobs", "quick", "out", "policies", "estimator")
+ALLOWED = ("seeds", "jobs", "quick", "out", "policies", "estimator", "twin")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,7 +125,7 @@ def run_curve(curve: str, ctx: Context, jobs: int = 1) -> dict:
                                "success": c["success"], "rate": c["rate"], "wilson95": c["wilson95"],
                                "falls": c["falls"], "notes": notes})
     return {"curve": curve, "quick": ctx.quick, "seeds": ctx.seeds, "estimator": ctx.estimator,
-            "policies_dir": str(ctx.policies_dir), "points": out_points, "rows": rows}
+            "twin": ctx.twin, "policies_dir": str(ctx.policies_dir), "points": out_points, "rows": rows}
 
 
 def main(argv) -> int:
@@ -157,6 +159,10 @@ def main(argv) -> int:
         print(f"curves: quick={quick!r} (true, false), estimator={estimator!r} (truth, kalman)",
               file=sys.stderr)
         return 2
+    twin = options.get("twin", "ideal")
+    if twin not in TWINS:
+        print(f"curves: twin={twin!r}; allowed: {', '.join(TWINS)}", file=sys.stderr)
+        return 2
     if estimator == "kalman" and "stairs" in names:
         print("curves: estimator=kalman with stairs: the filter assumes flat ground; run stairs with "
               "estimator=truth", file=sys.stderr)
@@ -164,7 +170,7 @@ def main(argv) -> int:
     out = pathlib.Path(options.get("out", "results/curves"))
     out.mkdir(parents=True, exist_ok=True)
     ctx = Context(policies_dir=pathlib.Path(options.get("policies", "policies")), quick=quick == "true",
-                  seeds=seeds, estimator=estimator)
+                  seeds=seeds, estimator=estimator, twin=twin)
     for name in dict.fromkeys(names):
         t = time.perf_counter()
         result = run_curve(name, ctx, jobs)
