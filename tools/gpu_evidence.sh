@@ -3,8 +3,9 @@
 #   1. the CPU-loop table at 20 seeds with jobs=CPU_JOBS processes, timed (wall_s in each JSON);
 #   2. beside it, the MJX column at MJX_ENVS envs a case on the GPU, MJX_JOBS cases at a time.
 # Usage: tools/gpu_evidence.sh OUT_DIR [CPU_JOBS] [MJX_ENVS] [MJX_JOBS] [LIMIT_S]
-# Writes OUT_DIR/cpu/*.json, OUT_DIR/mjx/*_mjx.json, cpu.log, mjx.log and machine.txt; merge the
-# results into results/paper/ and regenerate the table with `python -m rlmpc_jax.experiments.table`.
+# Writes OUT_DIR/cpu/*.json, OUT_DIR/mjx/*_mjx.json, cpu.log, mjx.log and machine.txt; copy the
+# JSONs into results/paper/ and regenerate the table from them:
+#   python -c "from rlmpc_jax.experiments import table; print(table.paper_table('results/paper'), end='')" > results/paper_table.md
 set -u
 out=${1:?usage: tools/gpu_evidence.sh OUT_DIR [CPU_JOBS] [MJX_ENVS] [MJX_JOBS] [LIMIT_S]}
 cpu_jobs=${2:-12}
