@@ -1,4 +1,5 @@
 """The robot twin (rlmpc_jax.twin): drives, latency, the nominal model, sensors; both loops."""
+import functools
 import json
 import pathlib
 
@@ -134,10 +135,10 @@ def test_drive_train_sets_the_scene():
     from rlmpc_jax import scene
 
     robot = robots.get("aliengo")
-    model = twin.apply_drive_train(scene.build_model(robot), robot, twin.REALISTIC)
+    model = twin.apply_to_model(scene.build_model(robot), robot, twin.REALISTIC)
     np.testing.assert_allclose(model.dof_frictionloss[6:18], robot.motor.frictionloss)
     np.testing.assert_allclose(model.dof_armature[6:18], robot.motor.armature)
-    ideal = twin.apply_drive_train(scene.build_model(robot), robot, twin.TwinConfig())
+    ideal = twin.apply_to_model(scene.build_model(robot), robot, twin.TwinConfig())
     assert np.all(ideal.dof_frictionloss == 0.0)
 
 
@@ -182,3 +183,111 @@ def test_twin_traces_with_the_kalman_filter():
     assert state.info["plant"].sensor_line.shape == (twin.REALISTIC.sensor_delay_steps, 34)
     out = jax.eval_shape(env.step, state, jnp.zeros(env.action_size))
     assert out.info["plant"].bias.shape == (34,)
+
+
+# --- Domain randomisation (twin.RandomizeConfig, QuadrupedEnv.randomization) ------------------
+@pytest.mark.parametrize("kwargs, message", [
+    (dict(friction=(0.0, 1.0)), r"randomize.friction=0.0 outside the allowed range \[0.05, 3\]"),
+    (dict(motor_strength=(1.2, 0.8)), r"randomize.motor_strength=\(1.2, 0.8\): low > high"),
+    (dict(compute_delay_steps=(1.5, 3)), r"randomize.compute_delay_steps=\(1.5, 3\) must be whole"),
+    (dict(com_shift=(0.01, 0.01)), r"randomize.com_shift=\(0.01, 0.01\) must be 3 numbers"),
+    (dict(trunk_mass_kg=(-5.0, 1.0)), r"randomize.trunk_mass_kg=-5.0 outside"),
+])
+def test_bad_randomisation_ranges_are_refused_in_one_line(kwargs, message):
+    with pytest.raises(ValueError, match=message) as err:
+        twin.RandomizeConfig(enabled=True, **kwargs)
+    assert "\n" not in str(err.value)
+
+
+def test_randomisation_needs_the_twin_and_known_keys():
+    with pytest.raises(ValueError, match="randomize.enabled=true with twin=ideal"):
+        envs.EnvConfig(randomize={"enabled": True})
+    with pytest.raises(ValueError, match="randomize.mass unknown; allowed: com_shift"):
+        envs.EnvConfig(twin="realistic", randomize={"enabled": True, "mass": [0, 1]})
+    config = envs.EnvConfig(twin="realistic", randomize={"enabled": True, "friction": [0.3, 0.5]})
+    assert config.randomize.friction == (0.3, 0.5)
+
+
+def test_episode_draws_are_reproducible_and_in_range():
+    r = twin.RandomizeConfig(enabled=True)
+    draws = [twin.draw_episode(twin.REALISTIC, r, jax.random.PRNGKey(k)) for k in range(40)]
+    again = twin.draw_episode(twin.REALISTIC, r, jax.random.PRNGKey(3))
+    assert all(np.array_equal(a, b) for a, b in zip(draws[3], again))
+    strengths = np.array([d.motor_strength for d in draws])
+    delays = np.array([d.compute_delay for d in draws])
+    assert strengths.min() >= 0.9 and strengths.max() <= 1.1 and len(set(strengths)) == 40
+    assert set(delays) <= set(range(2, 9)) and len(set(delays)) > 3
+    fixed = twin.draw_episode(twin.REALISTIC, twin.RandomizeConfig(), jax.random.PRNGKey(0))
+    assert float(fixed.motor_strength) == 1.0 and int(fixed.compute_delay) == 4
+
+
+def test_per_env_body_draws_replay_on_a_mujoco_model():
+    """Env k's friction, trunk mass and COM in the batched MJX model are what twin.apply_body_draw
+    and the ground friction make of the CPU loop's model; they depend on the batch size only."""
+    from rlmpc_jax import scene
+    from rlmpc_jax.envs.quadruped_env import body_draws
+
+    r = twin.RandomizeConfig(enabled=True)
+    env = envs.make("uncertainty", twin="realistic", randomize=r)
+    sys_v, axes = env.randomization()(env.sys, jax.random.split(jax.random.PRNGKey(0), 4))
+    again, _ = env.randomization()(env.sys, jax.random.split(jax.random.PRNGKey(9), 4))
+    np.testing.assert_array_equal(sys_v.body_mass, again.body_mass)
+    assert axes.body_mass == 0 and axes.geom_friction == 0
+    draws = body_draws(r, 4)
+    assert len(set(draws["friction"])) == 4
+    for k in (0, 3):
+        model = env._build_scene(scene.TerrainConfig(friction=float(draws["friction"][k])), None)
+        twin.apply_body_draw(model, float(draws["trunk_mass_kg"][k]), draws["com_shift"][k])
+        np.testing.assert_allclose(sys_v.body_mass[k], model.body_mass, rtol=1e-6)
+        np.testing.assert_allclose(sys_v.body_ipos[k], model.body_ipos, atol=1e-7)
+        np.testing.assert_allclose(sys_v.body_subtreemass[k], model.body_subtreemass, rtol=1e-6)
+        np.testing.assert_allclose(sys_v.geom_friction[k], model.geom_friction, rtol=1e-6)
+
+
+def test_deploy_twin_values_are_typed_and_checked():
+    args = deploy.parse_args(["twin=realistic", "twin.motor_strength=0.9", "twin.compute_delay_steps=6",
+                              "twin.com_shift=0.01,0,0", "twin.drive_train=false"])
+    config = deploy.run_twin(args)
+    assert (config.motor_strength, config.compute_delay_steps, config.com_shift, config.drive_train) == \
+        (0.9, 6, (0.01, 0.0, 0.0), False)
+    for argv, message in ((["twin.motor_strength=5"], r"twin.motor_strength=5.0 outside"),
+                          (["twin.compute_delay_steps=2.5"], "must be a whole number"),
+                          (["twin.speed=1"], "twin.speed unknown; allowed: twin.motor_envelope")):
+        with pytest.raises(ValueError, match=message):
+            deploy.parse_args(argv)
+
+
+def test_a_randomised_draw_replays_in_the_cpu_loop():
+    """One MJX training env with a degenerate randomisation (every range one value) and the CPU
+    loop given those values as twin.<field>= and friction=: the same 1 m/s trot within 0.05 m/s."""
+    from rlmpc_jax.envs import wrap_for_training
+
+    r = twin.RandomizeConfig(enabled=True, motor_strength=(0.85, 0.85), kp_scale=(0.8, 0.8),
+                             kd_scale=(1.2, 1.2), torque_delay_steps=(2, 2),
+                             compute_delay_steps=(7, 7), friction=(0.6, 0.6),
+                             trunk_mass_kg=(1.5, 1.5), com_shift=(0.0, 0.0, 0.0))
+    env = envs.make("uncertainty", command_mode="constant", vx_range=(1.0, 1.0),
+                    vy_range=(0.0, 0.0), yaw_range=(0.0, 0.0), disturbances=False,
+                    payload_max_kg=0.0, reset_noise=0.0, twin="realistic", randomize=r)
+    steps = int(round(5.0 / 0.03))
+    # As Brax's PPO hands it over: the rng bound, one env.
+    fn = functools.partial(env.randomization(), rng=jax.random.split(jax.random.PRNGKey(1), 1))
+    wrapped = wrap_for_training(env, episode_length=steps + 10, randomization_fn=fn)
+    step = jax.jit(wrapped.step)
+    state = jax.jit(wrapped.reset)(jax.random.PRNGKey(0)[None])
+    assert float(state.info["plant"].draw.compute_delay[0]) == 7
+
+    def rollout(state, _):
+        state = step(state, jnp.zeros((1, env.action_size)))
+        return state, (state.metrics["vx"][0], state.done[0])
+
+    _, (vx, done) = jax.lax.scan(rollout, state, None, length=steps)
+    assert not np.asarray(done).any()
+    mjx_mean = float(np.asarray(vx)[int(1.0 / 0.03):].mean())
+    summary, _ = deploy.run(deploy.parse_args(
+        ["gait=trot", "vx=1.0", "ramp_s=0", "duration=5", "progress=false", "twin=realistic",
+         "twin.motor_strength=0.85", "twin.kp_scale=0.8", "twin.kd_scale=1.2",
+         "twin.torque_delay_steps=2", "twin.compute_delay_steps=7", "friction=0.6",
+         "twin.trunk_mass_kg=1.5"]))
+    assert not summary["fell"]
+    assert abs(mjx_mean - summary["mean_vx_body"]) < 0.05, (mjx_mean, summary["mean_vx_body"])

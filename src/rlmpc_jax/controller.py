@@ -272,8 +272,11 @@ def mpc_update(robot: RobotConfig, config: ControllerConfig, state: ControllerSt
 
 @full_float32
 def low_level(robot: RobotConfig, config: ControllerConfig, state: ControllerState,
-              estimate: Estimate):
+              estimate: Estimate, gain_scale=None):
     """One sim step of leg control; advances the gait phase by sim_dt.
+
+    gain_scale: None, or (kp_scale, kd_scale) scalars (the robot twin's per-episode draw) that
+    multiply the swing Kp and the swing and stance Kd.
 
     Returns:
       torques: (12,) clipped to the robot's torque limits.
@@ -282,6 +285,8 @@ def low_level(robot: RobotConfig, config: ControllerConfig, state: ControllerSta
     dtype = estimate.pos.dtype
     gait = gait_lib.get_gait(config.gait)
     kp, kd, stance_kd = config.gains(robot)
+    if gain_scale is not None:
+        kp, kd, stance_kd = kp * gain_scale[0], kd * gain_scale[1], stance_kd * gain_scale[1]
     stance = gait_lib.in_stance(gait, state.phase)
     feet = feet_world(robot, estimate)
     jac = kinematics.foot_jacobians(robot, estimate.q)  # (4, 3, 3) trunk frame

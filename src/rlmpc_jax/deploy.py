@@ -63,6 +63,8 @@ class DeployArgs:
     estimator: str = "truth"
     qp: str = "piqp"
     twin: str = "ideal"
+    # twin.<field>=<value> pairs: the twin's values changed (e.g. one MJX randomisation draw).
+    twin_set: tuple = ()
     out: str | None = None
     log: str | None = None
     video: str | None = None
@@ -201,11 +203,14 @@ def command_at(profile, t: float) -> np.ndarray:
 
 def parse_args(argv) -> DeployArgs:
     """key=value arguments -> DeployArgs; raises ValueError with a one-line message."""
-    values = {}
+    values, twin_set = {}, []
     for item in argv:
         if "=" not in item:
             raise ValueError(f"argument {item!r} is not key=value; keys: {', '.join(PARSERS)}")
         key, text = item.split("=", 1)
+        if key.startswith("twin."):
+            twin_set.append(_twin_value(key[5:], text))
+            continue
         if key not in PARSERS:
             raise ValueError(f"unknown argument {key!r}; allowed: {', '.join(PARSERS)}")
         try:
@@ -213,13 +218,47 @@ def parse_args(argv) -> DeployArgs:
         except ValueError as err:
             msg = str(err)
             raise ValueError(msg if msg.startswith(key) else f"{key}: {msg}") from None
-    args = DeployArgs(**values)
+    args = DeployArgs(**values, twin_set=tuple(twin_set))
+    run_twin(args)  # a twin.<field>= value out of its range: its one-line message now
     if args.draw != "none" and "friction" in values:
         raise ValueError(f"friction={values['friction']} with draw={args.draw}: the draw sets the "
                          f"friction; allowed: one of the two")
     if args.estimator == "kalman":
         est.require_flat_ground(args.terrain, "estimator=kalman")
     return args
+
+
+def _twin_value(field: str, text: str):
+    """(field, value) of a twin.<field>=<text> argument, typed as the TwinConfig field."""
+    fields = {f.name: f for f in dataclasses.fields(twin_lib.TwinConfig) if f.name != "name"}
+    if field not in fields:
+        raise ValueError(f"twin.{field} unknown; allowed: {', '.join('twin.' + n for n in fields)}")
+    default = getattr(twin_lib.TwinConfig(), field)
+    try:
+        if isinstance(default, bool):
+            if text not in ("true", "false"):
+                raise ValueError
+            return field, text == "true"
+        if isinstance(default, int):
+            return field, int(text)
+        if isinstance(default, float):
+            return field, float(text)
+        if isinstance(default, tuple):
+            return field, tuple(float(v) for v in text.split(","))
+        return field, text
+    except ValueError:
+        kinds = {bool: "true or false", int: "a whole number", float: "a number",
+                 tuple: "comma-separated numbers", str: "text"}
+        raise ValueError(f"twin.{field}={text!r} must be {kinds[type(default)]}") from None
+
+
+def run_twin(args: DeployArgs) -> twin_lib.TwinConfig:
+    """The TwinConfig of a run: twin=<name>'s, with the twin.<field>= values of the command line
+    (ValueError with one line when one is out of its range)."""
+    twin = twin_lib.get(args.twin)
+    if args.twin_set:
+        twin = dataclasses.replace(twin, name=f"{args.twin}+", **dict(args.twin_set))
+    return twin
 
 
 _LOOPS: dict = {}
@@ -330,7 +369,8 @@ class _Loop:
                 cmd = mpc.Command(command[0:2], command[2], command[3])
                 act_ = ctl.Action(action[0:3], action[3:6], action[6:18])
                 ctrl = ctl.mpc_update(robot, config, ctrl, plant.held, cmd, act_, solver)
-            tau_cmd, ctrl = ctl.low_level(robot, config, ctrl, estimate_now)
+            tau_cmd, ctrl = ctl.low_level(robot, config, ctrl, estimate_now,
+                                          (plant.draw.kp_scale, plant.draw.kd_scale))
             tau, plant = twin_lib.plant_torque(plant_robot, twin, plant, tau_cmd, qvel[6:18])
             feet = ctl.feet_world(robot, estimate_now)
             info = jnp.concatenate([estimate_now.pos, estimate_now.vel, ctrl.forces.reshape(12),
@@ -447,7 +487,7 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     import mujoco
 
     robot = robots.get(args.robot)
-    twin = twin_lib.get(args.twin)
+    twin = run_twin(args)
     profile = load_command_profile(args.commands) if args.commands else None
     args, policy, notes = with_policy(args)
     config = ctl.ControllerConfig(gait=args.gait, swing_height=args.swing_height,
@@ -461,7 +501,7 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     terrain = scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,
                                   friction=friction, seed=args.seed)
     payload = scene.Payload(args.payload_kg, tuple(float(v) for v in offset))
-    model = twin_lib.apply_drive_train(scene.build_model(robot, terrain, payload), robot, twin)
+    model = twin_lib.apply_to_model(scene.build_model(robot, terrain, payload), robot, twin)
     data = mujoco.MjData(model)
     height = robot.nominal_height if args.height is None else args.height
     data.qpos[:] = cond_lib.start_qpos(draw, robot.nominal_height, robot.nominal_q, data.qpos)

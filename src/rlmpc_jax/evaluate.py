@@ -305,6 +305,9 @@ def build_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, draws
     argv = [str(a) for a in deploy_argv]
     for item in argv:
         key = item.split("=", 1)[0]
+        if key.startswith("twin."):
+            raise EvalError(f"case argument {item!r}: twin.<field>= values are the CPU loop's "
+                            "(one draw replayed); an MJX case runs a named twin (twin=); drop it")
         if key in CASE_REJECTED:
             raise EvalError(f"case argument {item!r}: {key}= is not allowed in a case (env i runs "
                             "seed + i; the CPU loop's output files and command CSVs are not "

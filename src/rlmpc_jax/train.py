@@ -789,8 +789,9 @@ def train(cfg) -> dict:
         seed=int(cfg.seed),
         network_factory=network_factory(cfg), progress_fn=progress, policy_params_fn=on_params,
         max_devices_per_host=device_count, wrap_env_fn=wrap_for_training,
-        # Per-env terrain heights (stairs, blocks) across task.terrain_height_range; None on flat.
-        randomization_fn=env.terrain_randomization(),
+        # Per-env terrain heights (stairs, blocks) across task.terrain_height_range and, with
+        # env.randomize on the twin, per-env friction, trunk mass and COM; None when neither.
+        randomization_fn=env.randomization(),
         restore_state=restore / TRAINING_STATE if exact else None,
         restore_params=restore_params, restore_step=done_steps, announce=announce)
     # No export here: every epoch's params, the last one's included, went to on_params, so

@@ -9,7 +9,7 @@ motor gives its peak torque at any speed, commands act at once and the sensors a
 - the drives (`robots.MotorModel`): each joint's torque-speed envelope (the DC-motor line from
   the peak torque at stall to zero at the no-load speed, for the driving quadrant; braking gets
   the peak), a motor-strength scale, and in the scene the rotor armature, viscous damping and
-  Coulomb friction (`apply_drive_train`);
+  Coulomb friction (`apply_to_model`);
 - latency: the torque command takes effect `torque_delay_steps` sim steps late; the MPC and the
   policy at a tick use the estimate of `compute_delay_steps` sim steps before it (their output
   acts that long after the state it was computed from); with `estimator=kalman` the IMU and the
@@ -50,6 +50,12 @@ class TwinConfig:
     imu_delay_steps, encoder_delay_steps: latencies in sim steps (1 ms each at 1 kHz).
     mpc_model: "exact" or "nominal".  gyro_bias_walk (rad/s/√s), accel_bias_walk (m/s²/√s):
     bias random walks.  encoder_resolution: quantisation step of the joint angles (rad, 0: none).
+    kp_scale, kd_scale: scales of the leg controller's joint gains (swing Kp; swing and stance
+    Kd).  noise_scale: scale of the sensors' white noise (estimator=kalman).  trunk_mass_kg,
+    com_shift (3,): mass added to the trunk body and the shift of its COM (m), in the scene.
+    motor_strength, the two delays, the gain scales and noise_scale are what `RandomizeConfig`
+    draws per episode in MJX, and friction, trunk_mass_kg and com_shift what it draws per env; a
+    draw replays in the CPU loop as deploy's twin.<field>= values (and friction=).
     """
 
     name: str = "ideal"
@@ -64,9 +70,19 @@ class TwinConfig:
     gyro_bias_walk: float = 0.0
     accel_bias_walk: float = 0.0
     encoder_resolution: float = 0.0
+    kp_scale: float = 1.0
+    kd_scale: float = 1.0
+    noise_scale: float = 1.0
+    trunk_mass_kg: float = 0.0
+    com_shift: tuple = (0.0, 0.0, 0.0)
 
     def __post_init__(self):
+        checks.number("twin.trunk_mass_kg", self.trunk_mass_kg, -2.0, 20.0)
+        checks.vector("twin.com_shift", self.com_shift, 3, -0.1, 0.1)
         checks.number("twin.motor_strength", self.motor_strength, 0.1, 2.0)
+        for name in ("kp_scale", "kd_scale"):
+            checks.number(f"twin.{name}", getattr(self, name), 0.1, 3.0)
+        checks.number("twin.noise_scale", self.noise_scale, 0.0, 10.0)
         for name in ("torque_delay_steps", "compute_delay_steps", "imu_delay_steps",
                      "encoder_delay_steps"):
             checks.whole(f"twin.{name}", getattr(self, name), 0, 29)
@@ -106,15 +122,34 @@ def controller_robot(robot: RobotConfig, twin: TwinConfig) -> RobotConfig:
 
 
 # --- The drives -------------------------------------------------------------------------------
-def apply_drive_train(model, robot: RobotConfig, twin: TwinConfig):
-    """Set the scene's joint armature, damping and Coulomb friction (MuJoCo's frictionloss, a
-    constraint in MuJoCo C and MJX alike) from robot.motor when twin.drive_train; in place on the
-    `mujoco.MjModel`, which is returned. The robot's 12 joints are the dofs 6..17."""
+def apply_to_model(model, robot: RobotConfig, twin: TwinConfig):
+    """The twin's scene, in place on the `mujoco.MjModel` (returned): with twin.drive_train the
+    joints' armature, damping and Coulomb friction (MuJoCo's frictionloss, a constraint in MuJoCo
+    C and MJX alike) from robot.motor (the robot's 12 joints are the dofs 6..17); the trunk's
+    extra mass and COM shift (`apply_body_draw`)."""
     if twin.drive_train:
         motor = robot.motor
         model.dof_armature[6:18] = motor.armature
         model.dof_damping[6:18] = motor.damping
         model.dof_frictionloss[6:18] = motor.frictionloss
+    if twin.trunk_mass_kg != 0.0 or any(twin.com_shift):
+        apply_body_draw(model, twin.trunk_mass_kg, twin.com_shift)
+    return model
+
+
+def apply_body_draw(model, trunk_mass_kg: float, com_shift):
+    """Add `trunk_mass_kg` to the trunk body's mass and shift its COM by `com_shift` (3,) (m,
+    trunk frame), in place on a `mujoco.MjModel`: one env's per-env randomisation draw
+    (`QuadrupedEnv.randomization` does the same on the MJX model's fields)."""
+    import mujoco
+
+    trunk = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "trunk")
+    if model.body_mass[trunk] + trunk_mass_kg <= 0:
+        raise ValueError(f"twin.trunk_mass_kg={trunk_mass_kg} leaves the trunk no mass "
+                         f"({model.body_mass[trunk]:.3f} kg)")
+    model.body_mass[trunk] += trunk_mass_kg
+    model.body_ipos[trunk] += np.asarray(com_shift, np.float64)
+    mujoco.mj_setConst(model, mujoco.MjData(model))  # the derived constants (subtree masses, ...)
     return model
 
 
@@ -139,53 +174,70 @@ def motor_torque(robot: RobotConfig, twin: TwinConfig, tau, qd, strength=1.0):
     return jnp.clip(tau, lower, upper)
 
 
-# --- Latency ----------------------------------------------------------------------------------
-def delay_init(steps: int, value):
-    """(steps, *value.shape) a delay line full of `value` (steps 0: an empty line)."""
-    value = jnp.asarray(value)
-    return jnp.broadcast_to(value, (steps,) + value.shape)
+# --- Latency and the per-episode draw -------------------------------------------------------
+class TwinDraw(NamedTuple):
+    """One episode's values of the parameters that vary between episodes (scalars, arrays under
+    vmap): motor_strength, kp_scale, kd_scale, noise_scale (float32); torque_delay and
+    compute_delay (int32, sim steps)."""
+
+    motor_strength: jnp.ndarray
+    kp_scale: jnp.ndarray
+    kd_scale: jnp.ndarray
+    noise_scale: jnp.ndarray
+    torque_delay: jnp.ndarray
+    compute_delay: jnp.ndarray
 
 
-def delay_push(line, value):
-    """Push `value` into the delay line `line` (steps, ...) and return (the value `steps` pushes
-    ago, the new line); a line of 0 steps returns `value` itself."""
-    if line.shape[0] == 0:
-        return value, line
-    out = line[0]
-    return out, jnp.concatenate([line[1:], value[None]], axis=0)
+def fixed_draw(twin: TwinConfig) -> TwinDraw:
+    """The TwinDraw of the twin's own values (the CPU loop's, and MJX's without randomisation)."""
+    f, i = jnp.float32, jnp.int32
+    return TwinDraw(jnp.asarray(twin.motor_strength, f), jnp.asarray(twin.kp_scale, f),
+                    jnp.asarray(twin.kd_scale, f), jnp.asarray(twin.noise_scale, f),
+                    jnp.asarray(twin.torque_delay_steps, i), jnp.asarray(twin.compute_delay_steps, i))
 
 
 class PlantState(NamedTuple):
-    """The twin's state beside the simulator's: torque_line (torque_delay_steps, 12) the torque
-    commands not yet applied, oldest first; sensor_line (sensor_delay_steps, 34) the last sensor
-    vectors, oldest first; bias (34,) the sensors' random-walk biases (the gyro's and the
-    accelerometer's entries move); held: the estimate the next MPC tick uses (compute delay)."""
+    """The twin's state beside the simulator's: torque_line (L, 12) the last L torque commands,
+    oldest first (L = the largest torque delay + 1); sensor_line (sensor_delay_steps, 34) the
+    last sensor vectors, oldest first; bias (34,) the sensors' random-walk biases (the gyro's and
+    the accelerometer's entries move); held: the estimate the next MPC tick uses (compute
+    delay); draw: the episode's TwinDraw."""
 
     torque_line: jnp.ndarray
     sensor_line: jnp.ndarray
     bias: jnp.ndarray
     held: object
+    draw: TwinDraw
 
 
-def plant_init(twin: TwinConfig, estimate, sensor_vector0=None, dtype=jnp.float32) -> PlantState:
-    """The twin's state at rest: no torque pending, the line full of the first sensor vector
-    (34,) (zeros when None), no bias, `estimate` held."""
+def plant_init(twin: TwinConfig, estimate, sensor_vector0=None, draw: TwinDraw | None = None,
+               max_torque_delay: int | None = None, dtype=jnp.float32) -> PlantState:
+    """The twin's state at rest: no torque pending, the sensor line full of the first sensor
+    vector (34,) (zeros when None), no bias, `estimate` held, the episode's `draw` (default the
+    twin's own values). max_torque_delay: the largest torque delay a draw may hold (default the
+    twin's)."""
     sensors = jnp.zeros(34, dtype) if sensor_vector0 is None else jnp.asarray(sensor_vector0, dtype)
-    return PlantState(delay_init(twin.torque_delay_steps, jnp.zeros(12, dtype)),
-                      delay_init(twin.sensor_delay_steps, sensors), jnp.zeros(34, dtype), estimate)
+    longest = twin.torque_delay_steps if max_torque_delay is None else int(max_torque_delay)
+    line = jnp.zeros((longest + 1, 12), dtype)
+    sensor_line = jnp.broadcast_to(sensors, (twin.sensor_delay_steps, 34))
+    return PlantState(line, sensor_line, jnp.zeros(34, dtype), estimate,
+                      fixed_draw(twin) if draw is None else draw)
 
 
-def plant_torque(robot: RobotConfig, twin: TwinConfig, plant: PlantState, tau, qd, strength=1.0):
+def plant_torque(robot: RobotConfig, twin: TwinConfig, plant: PlantState, tau, qd):
     """One sim step of the drives: the command `tau` (12,) enters the delay line, the one
-    torque_delay_steps old leaves it and is limited by `motor_torque` at the true joint speeds
-    `qd` (12,). Returns (applied torque (12,), plant)."""
-    late, line = delay_push(plant.torque_line, tau)
-    return motor_torque(robot, twin, late, qd, strength), plant._replace(torque_line=line)
+    draw.torque_delay steps old leaves it and is limited by `motor_torque` (strength
+    draw.motor_strength) at the true joint speeds `qd` (12,). Returns (applied (12,), plant)."""
+    line = jnp.concatenate([plant.torque_line[1:], tau[None]], axis=0)  # newest last
+    late = line[line.shape[0] - 1 - plant.draw.torque_delay]
+    twin_at = dataclasses.replace(twin, motor_strength=1.0)
+    return (motor_torque(robot, twin_at, late, qd, plant.draw.motor_strength),
+            plant._replace(torque_line=line))
 
 
 def hold_estimate(plant: PlantState, estimate, capture):
     """The estimate the next MPC tick will use: `estimate` where `capture` (a bool, true
-    compute_delay_steps sim steps before the tick, or at the tick when there is no delay)."""
+    compute_delay sim steps before the tick, or at the tick when there is no delay)."""
     import jax
 
     held = jax.tree_util.tree_map(lambda new, old: jnp.where(capture, new, old), estimate, plant.held)
@@ -202,6 +254,93 @@ def capture_step(twin: TwinConfig, substeps: int):
     return 0 if d == 0 else substeps - d
 
 
+def captures(plant: PlantState, j, substeps: int):
+    """Whether sim step j of an MPC period (0 = the tick; j may be traced) captures the next
+    tick's estimate under the episode's compute delay (`capture_step`'s rule, traced)."""
+    d = plant.draw.compute_delay
+    return jnp.where(d == 0, j == 0, j == substeps - d)
+
+
+# --- Domain randomisation ---------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class RandomizeConfig:
+    """Domain randomisation of the MJX env on the twin (`env.randomize.*`): each field a
+    (low, high) range, drawn uniformly (delays: whole steps, both ends included).
+
+    Per episode (at every reset): motor_strength, kp_scale, kd_scale, noise_scale,
+    torque_delay_steps, compute_delay_steps. Per env, once (`QuadrupedEnv.randomization`, as
+    Brax's and Playground's domain randomisation do it): friction (the ground's), trunk_mass_kg
+    (added to the trunk body), com_shift (half-widths (x, y, z) of the box the trunk COM moves
+    in, m). Pushes and payloads are the tasks' own (TaskConfig.disturbances, payload_max_kg).
+    enabled: draw at all (False: the twin's own values everywhere).
+    """
+
+    enabled: bool = False
+    motor_strength: tuple = (0.9, 1.1)
+    kp_scale: tuple = (0.8, 1.2)
+    kd_scale: tuple = (0.8, 1.2)
+    noise_scale: tuple = (0.5, 1.5)
+    torque_delay_steps: tuple = (0, 2)
+    compute_delay_steps: tuple = (2, 8)
+    friction: tuple = (0.4, 1.0)
+    trunk_mass_kg: tuple = (-0.5, 1.5)
+    com_shift: tuple = (0.02, 0.01, 0.01)
+
+    def __post_init__(self):
+        checks.flag("randomize.enabled", self.enabled)
+        checks.ordered("randomize.motor_strength", self.motor_strength, 0.1, 2.0)
+        checks.ordered("randomize.kp_scale", self.kp_scale, 0.1, 3.0)
+        checks.ordered("randomize.kd_scale", self.kd_scale, 0.1, 3.0)
+        checks.ordered("randomize.noise_scale", self.noise_scale, 0.0, 10.0)
+        for name in ("torque_delay_steps", "compute_delay_steps"):
+            pair = getattr(self, name)
+            checks.ordered(f"randomize.{name}", pair, 0, 29)
+            if any(v != int(v) for v in pair):
+                raise ValueError(f"randomize.{name}={tuple(pair)} must be whole numbers of sim steps")
+        checks.ordered("randomize.friction", self.friction, 0.05, 3.0)
+        checks.ordered("randomize.trunk_mass_kg", self.trunk_mass_kg, -2.0, 20.0)
+        checks.vector("randomize.com_shift", self.com_shift, 3, 0.0, 0.1)
+
+    @staticmethod
+    def from_value(value) -> "RandomizeConfig":
+        """A RandomizeConfig from itself, or from a dict (a config file's env.randomize; lists
+        become tuples); unknown keys are refused in one line."""
+        if isinstance(value, RandomizeConfig):
+            return value
+        if not isinstance(value, dict):
+            raise ValueError(f"randomize={value!r}: expected a mapping of "
+                             f"{', '.join(f.name for f in dataclasses.fields(RandomizeConfig))}")
+        names = {f.name for f in dataclasses.fields(RandomizeConfig)}
+        unknown = sorted(set(value) - names)
+        if unknown:
+            raise ValueError(f"randomize.{unknown[0]} unknown; allowed: {', '.join(sorted(names))}")
+        return RandomizeConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
+
+
+def draw_episode(twin: TwinConfig, randomize: RandomizeConfig, key) -> TwinDraw:
+    """One episode's TwinDraw: uniform in `randomize`'s ranges when enabled, else the twin's."""
+    import jax
+
+    if not randomize.enabled:
+        return fixed_draw(twin)
+    ks = jax.random.split(key, 6)
+
+    def uniform(k, pair):
+        return jax.random.uniform(k, (), jnp.float32, pair[0], pair[1])
+
+    def steps(k, pair):
+        return jax.random.randint(k, (), int(pair[0]), int(pair[1]) + 1, jnp.int32)
+
+    return TwinDraw(uniform(ks[0], randomize.motor_strength), uniform(ks[1], randomize.kp_scale),
+                    uniform(ks[2], randomize.kd_scale), uniform(ks[3], randomize.noise_scale),
+                    steps(ks[4], randomize.torque_delay_steps),
+                    steps(ks[5], randomize.compute_delay_steps))
+
+
+def longest_torque_delay(twin: TwinConfig, randomize: RandomizeConfig) -> int:
+    return int(randomize.torque_delay_steps[1]) if randomize.enabled else twin.torque_delay_steps
+
+
 # --- Sensors ----------------------------------------------------------------------------------
 def bias_walk_std(twin: TwinConfig, dt: float) -> np.ndarray:
     """(34,) standard deviation of one step of the bias random walk per sensor entry (quaternion
@@ -216,11 +355,12 @@ def corrupt_sensors(twin: TwinConfig, plant: PlantState, vector, noise_std, z_no
                     dt: float):
     """The sensor vector (34,) the filter receives: `vector` (this step's true readings) plus
     the bias walk (advanced by the standard normal draws z_bias (34,)) plus white noise
-    noise_std · z_noise, then delayed (IMU entries 0..9 by imu_delay_steps, encoder entries by
+    noise_std · draw.noise_scale · z_noise, then delayed (IMU entries 0..9 by imu_delay_steps, encoder entries by
     encoder_delay_steps) and the joint angles quantised. Returns (vector, plant). Each loop draws
     its own normals (numpy in the CPU loop, jax.random in MJX); the arithmetic is this."""
     bias = plant.bias + jnp.asarray(bias_walk_std(twin, dt), vector.dtype) * z_bias
-    noisy = vector + bias + jnp.asarray(noise_std, vector.dtype) * z_noise
+    noise = jnp.asarray(noise_std, vector.dtype) * plant.draw.noise_scale
+    noisy = vector + bias + noise * z_noise
     line = plant.sensor_line  # (n, 34), oldest first: line[n - k] is k steps old
     if line.shape[0]:
         n, a, b = line.shape[0], twin.imu_delay_steps, twin.encoder_delay_steps

@@ -49,20 +49,28 @@ class EnvConfig:
     estimator.SENSOR_NOISE_STD noise, the same Kalman filter at every sim step; flat ground only).
     Rewards, metrics and the fall test always use the true state.
     twin: the plant, "ideal" or "realistic" (`rlmpc_jax.twin`: drives, latency, the MPC's
-    nominal model, the sensor model), as the CPU loop's twin=."""
+    nominal model, the sensor model), as the CPU loop's twin=.
+    randomize: domain randomisation on the twin (`twin.RandomizeConfig`, env.randomize.* in a
+    training config; a dict is accepted): per-episode motor strength, gain scales, delays and
+    noise scale, per-env ground friction, trunk mass and COM (`QuadrupedEnv.randomization`)."""
 
     admm_iters: int = 20
     reset_noise: float = 0.05
     num_terrain_boxes: int = 24
     estimator: str = "truth"
     twin: str = "ideal"
+    randomize: twin_lib.RandomizeConfig = twin_lib.RandomizeConfig()
 
     def __post_init__(self):
+        object.__setattr__(self, "randomize", twin_lib.RandomizeConfig.from_value(self.randomize))
         checks.whole("admm_iters", self.admm_iters, 1, 1000)
         checks.number("reset_noise", self.reset_noise, 0.0, 0.5)
         checks.whole("num_terrain_boxes", self.num_terrain_boxes, 1, 256)
         checks.choice("estimator", self.estimator, estimator.ESTIMATORS)
         checks.choice("twin", self.twin, twin_lib.TWINS)
+        if self.randomize.enabled and self.twin == "ideal":
+            raise ValueError("randomize.enabled=true with twin=ideal: randomisation varies the "
+                             "twin's parameters; allowed: twin=realistic")
 
 
 class EpisodeConditions(NamedTuple):
@@ -80,6 +88,18 @@ class EpisodeConditions(NamedTuple):
     push_start: jax.Array
     push_stop: jax.Array
     push_force: jax.Array
+
+
+def body_draws(randomize: twin_lib.RandomizeConfig, batch: int) -> dict:
+    """Each of `batch` envs' per-env draw (`QuadrupedEnv.randomization`), numpy: friction (B,),
+    trunk_mass_kg (B,), com_shift (B, 3); from a fixed key and the batch size."""
+    key = jax.random.fold_in(jax.random.PRNGKey(0x7A1), batch)
+    k1, k2, k3 = jax.random.split(key, 3)
+    half = jnp.asarray(randomize.com_shift, jnp.float32)
+    return {"friction": np.asarray(jax.random.uniform(k1, (batch,), jnp.float32, *randomize.friction)),
+            "trunk_mass_kg": np.asarray(jax.random.uniform(k2, (batch,), jnp.float32,
+                                                           *randomize.trunk_mass_kg)),
+            "com_shift": np.asarray(jax.random.uniform(k3, (batch, 3), jnp.float32, -half, half))}
 
 
 class QuadrupedEnv(Env):
@@ -122,11 +142,15 @@ class QuadrupedEnv(Env):
         self.action_bounds = bounds.astype(np.float32)
         self._episode_steps = int(round(task.episode_s / self.controller.mpc.dt))
         self._capture = twin_lib.capture_step(self.twin, self.controller.substeps)
+        substeps = self.controller.substeps
+        if env.randomize.enabled and env.randomize.compute_delay_steps[1] >= substeps:
+            raise ValueError(f"randomize.compute_delay_steps={env.randomize.compute_delay_steps}: "
+                             f"the largest must be below the MPC period's {substeps} sim steps")
 
     def _build_scene(self, terrain: scene.TerrainConfig, payload: scene.Payload | None):
         model = (scene.build_model(self.robot, terrain) if payload is None
                  else scene.build_model(self.robot, terrain, payload))
-        twin_lib.apply_drive_train(model, self.robot, twin_lib.get(self.env_config.twin))
+        twin_lib.apply_to_model(model, self.robot, twin_lib.get(self.env_config.twin))
         model.opt.timestep = self.task.sim_dt
         model.opt.iterations = self.task.solver_iterations
         model.opt.ls_iterations = self.task.ls_iterations
@@ -179,6 +203,45 @@ class QuadrupedEnv(Env):
             batched = sys.tree_replace({"geom_size": size, "geom_pos": pos})
             in_axes = jax.tree_util.tree_map(lambda _: None, sys)
             return batched, in_axes.tree_replace({"geom_size": 0, "geom_pos": 0})
+
+        return randomize
+
+    def randomization(self):
+        """Brax `randomization_fn` of training: `terrain_randomization`'s per-env terrain and,
+        with env.randomize enabled on the twin, each env's ground friction (the floor's and the
+        terrain's: they set the contact's, see scene.build_spec), trunk mass (added) and trunk
+        COM (shifted in a box), uniform in env.randomize's ranges. The draws come from a fixed
+        key and the batch size, not from `rng`, for terrain_randomization's reason (the batched
+        model is a constant of the compiled step; a resume must not change it). None when
+        there is nothing to vary. `twin.apply_body_draw` replays env k's draw on a MuJoCo model
+        (the CPU loop: deploy's friction= and twin.trunk_mass_kg= / twin.com_shift=)."""
+        terrain = self.terrain_randomization()
+        r = self.env_config.randomize
+        if not (self._twin_on and r.enabled):
+            return terrain
+        model = self.mj_model
+        ground = np.flatnonzero(model.geom_priority == scene.GROUND_PRIORITY)
+        trunk = self._trunk_id
+
+        def randomize(sys, rng):
+            batch = rng.shape[0]
+            sys_v, in_axes = (terrain(sys, rng) if terrain is not None
+                              else (sys, jax.tree_util.tree_map(lambda _: None, sys)))
+            draws = body_draws(r, batch)
+            friction = jnp.broadcast_to(sys.geom_friction, (batch,) + sys.geom_friction.shape)
+            friction = friction.at[:, ground, 0].set(draws["friction"][:, None])
+            mass = jnp.broadcast_to(sys.body_mass, (batch,) + sys.body_mass.shape)
+            mass = mass.at[:, trunk].add(draws["trunk_mass_kg"])
+            ipos = jnp.broadcast_to(sys.body_ipos, (batch,) + sys.body_ipos.shape)
+            ipos = ipos.at[:, trunk].add(draws["com_shift"])
+            # The trunk's subtree and the world's hold the extra mass too (mj_setConst's).
+            subtree = jnp.broadcast_to(sys.body_subtreemass, (batch,) + sys.body_subtreemass.shape)
+            subtree = subtree.at[:, jnp.array([0, trunk])].add(draws["trunk_mass_kg"][:, None])
+            fields = {"geom_friction": friction, "body_mass": mass, "body_ipos": ipos,
+                      "body_subtreemass": subtree}
+            sys_v = sys_v.tree_replace(fields)
+            in_axes = in_axes.tree_replace({k: 0 for k in fields})
+            return sys_v, in_axes
 
         return randomize
 
@@ -333,7 +396,11 @@ class QuadrupedEnv(Env):
             imu = estimator.sensors_from_state(data.qpos, data.qvel, data.qacc)
             first = estimator.sensor_vector(estimator.Sensors(imu.quat, imu.gyro, imu.accel,
                                                               data.qpos[7:19], data.qvel[6:18]))
-            info["plant"] = twin_lib.plant_init(self.twin, est, first)
+            draw = twin_lib.draw_episode(self.twin, self.env_config.randomize,
+                                         jax.random.fold_in(k_payload, 0x7A1))
+            info["plant"] = twin_lib.plant_init(
+                self.twin, est, first, draw,
+                twin_lib.longest_torque_delay(self.twin, self.env_config.randomize))
         if conditions is not None:
             info["conditions"] = jax.tree_util.tree_map(jnp.asarray, conditions)
             info["base_trace"] = jnp.zeros((self.controller.substeps, 13), jnp.float32)
@@ -366,11 +433,11 @@ class QuadrupedEnv(Env):
 
         kalman_mode = self.env_config.estimator == "kalman"
         seen = info["estimate"] if kalman_mode else estimator.truth(data.qpos, data.qvel)
-        twin_on, capture, ctl_robot = self._twin_on, self._capture, self.ctl_robot
+        twin_on, ctl_robot = self._twin_on, self.ctl_robot
         plant = info.get("plant")
+        substeps = config.substeps
         if twin_on:  # the MPC (and the policy, below) use the estimate held for this tick
-            if capture == 0:
-                plant = twin_lib.hold_estimate(plant, seen, True)
+            plant = twin_lib.hold_estimate(plant, seen, twin_lib.captures(plant, 0, substeps))
             ctrl = ctl.mpc_update(ctl_robot, config, info["ctrl"], plant.held, cmd, act, self._solver)
         else:
             ctrl = ctl.mpc_update(robot, config, info["ctrl"], seen, cmd, act, self._solver)
@@ -384,9 +451,11 @@ class QuadrupedEnv(Env):
             e = estimator.truth(data.qpos, data.qvel)
             seen = seen if kalman_mode else e
             if twin_on:
-                if capture > 0:
-                    plant = twin_lib.hold_estimate(plant, seen, xs["j"] == capture)
-                tau_cmd, ctrl = ctl.low_level(ctl_robot, config, ctrl, seen)
+                j = xs["j"]
+                plant = twin_lib.hold_estimate(plant, seen,
+                                               (j > 0) & twin_lib.captures(plant, j, substeps))
+                tau_cmd, ctrl = ctl.low_level(ctl_robot, config, ctrl, seen,
+                                              (plant.draw.kp_scale, plant.draw.kd_scale))
                 tau, plant = twin_lib.plant_torque(robot, self.twin, plant, tau_cmd, data.qvel[6:18])
             else:
                 tau, ctrl = ctl.low_level(robot, config, ctrl, seen)
@@ -428,7 +497,11 @@ class QuadrupedEnv(Env):
             info["plant"] = plant
         # The policy at the next tick sees what the MPC will: the held estimate on a twin with
         # a compute delay.
-        policy_sees = plant.held if twin_on and capture > 0 else seen
+        policy_sees = seen
+        if twin_on:
+            no_delay = plant.draw.compute_delay == 0
+            policy_sees = jax.tree_util.tree_map(lambda now, held: jnp.where(no_delay, now, held),
+                                                 seen, plant.held)
         frame = self._frame(data, ctrl, frame_command, normalised, policy_sees)
         info["history"] = observation.push(info["history"], frame)
 
