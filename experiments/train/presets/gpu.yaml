@@ -12,7 +12,9 @@ ppo:
 # the capability was reached.
 export_every: 4
 # The robot twin (rlmpc_jax/twin.py: motor envelopes, latency, the MPC's nominal model, sensor
-# model) is the training plant of the presets; env.twin=ideal trains on the plant of the committed
-# policies.
+# model) with its domain randomisation (twin.RandomizeConfig) is the presets' training plant;
+# env.twin=ideal env.randomize.enabled=false trains on the plant of the committed policies.
 env:
   twin: realistic
+  randomize:
+    enabled: true
