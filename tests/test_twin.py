@@ -291,3 +291,29 @@ def test_a_randomised_draw_replays_in_the_cpu_loop():
          "twin.trunk_mass_kg=1.5"]))
     assert not summary["fell"]
     assert abs(mjx_mean - summary["mean_vx_body"]) < 0.05, (mjx_mean, summary["mean_vx_body"])
+
+
+def test_deploy_takes_the_policys_swing_height_and_names_its_plant(tmp_path):
+    """A policy file records its training swing height and twin: deploy uses the swing height when
+    swing_height= is not given, and a note names a different swing height or twin."""
+    from rlmpc_jax import controller as ctl
+    from rlmpc_jax import observation, policy
+
+    sizes = (observation.OBSERVATION_SIZE, 8, ctl.ACTION_SIZE)
+    kernels = [np.zeros((a, b)) for a, b in zip(sizes[:-1], sizes[1:])]
+    biases = [np.zeros(8), np.zeros(ctl.ACTION_SIZE)]
+    bounds = np.ones(ctl.ACTION_SIZE)
+    path = tmp_path / "p.npz"
+    policy.save_npz(path, kernels, biases, np.zeros(sizes[0]), np.ones(sizes[0]), -bounds, bounds,
+                    "stairs", "a1", "trot", output="clip", twin="realistic", swing_height=0.11)
+    args, loaded, notes = deploy.with_policy(deploy.parse_args([f"policy={path}", "twin=realistic"]))
+    assert (loaded.twin, loaded.swing_height, args.swing_height, notes) == ("realistic", 0.11, 0.11, [])
+    args, _, notes = deploy.with_policy(deploy.parse_args([f"policy={path}", "swing_height=0.08"]))
+    assert args.swing_height == 0.08
+    assert notes == [f"{path} was trained with swing_height=0.11; it runs with swing_height=0.08 here",
+                     f"{path} was trained on twin=realistic; it runs on twin=ideal here"]
+    # The committed policies record neither: the defaults (0.08 m, ideal), no note.
+    args, loaded, notes = deploy.with_policy(deploy.parse_args(
+        [f"policy={ROOT / 'policies/a1_stairs.npz'}"]))
+    assert (loaded.swing_height, loaded.twin, args.swing_height, notes) == (None, "ideal", 0.08, [])
+    assert deploy.with_policy(deploy.parse_args([]))[0].swing_height == 0.08

@@ -36,6 +36,7 @@ from rlmpc_jax import files, mpc, observation, qp, robots, scene
 from rlmpc_jax import twin as twin_lib
 
 QP_BACKENDS = ("piqp", "admm")
+DEFAULT_SWING_HEIGHT = 0.08  # m, every task's (envs/tasks.py) and the CPU loop's without a policy
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,7 +52,7 @@ class DeployArgs:
     commands: str | None = None
     duration: float = 10.0
     height: float | None = None
-    swing_height: float = 0.08
+    swing_height: float | None = None  # None: the policy's own (0.08 m without one)
     ground_from_stance_feet: bool = False
     payload_kg: float = 0.0
     payload_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -442,13 +443,14 @@ def heading_velocity(series, attitude=None):
 
 def with_policy(args: DeployArgs):
     """(args, policy, notes): the run's arguments with the controller the policy was trained
-    with (its ground mode; its gait where gait= was not given), the loaded NumpyPolicy (None for
-    policy=none), and one-line notes where the policy was trained on another robot or gait
-    (transfer is legitimate, but said). A bad file or a contradicting ground mode raises
+    with (its ground mode; its gait and swing height where gait= / swing_height= were not given),
+    the loaded NumpyPolicy (None for policy=none), and one-line notes where the policy was
+    trained on another robot, gait, swing height or twin (transfer is legitimate, but said). A bad file or a contradicting ground mode raises
     ValueError with one line. deploy.run and evaluate.build_case both use it."""
     gait = args.gait if args.gait is not None else "trot"
     if args.policy == "none":
-        return dataclasses.replace(args, gait=gait), None, []
+        swing = DEFAULT_SWING_HEIGHT if args.swing_height is None else args.swing_height
+        return dataclasses.replace(args, gait=gait, swing_height=swing), None, []
     from rlmpc_jax import policy as policy_lib
 
     policy = policy_lib.load_npz(args.policy)
@@ -461,13 +463,20 @@ def with_policy(args: DeployArgs):
     if policy.robot != args.robot:
         notes.append(f"{args.policy} was trained on {policy.robot} (task {policy.task}); it runs "
                      f"on {args.robot} here (zero-shot transfer)")
+    swing = args.swing_height
+    if swing is None:
+        swing = policy.swing_height if policy.swing_height is not None else DEFAULT_SWING_HEIGHT
+    elif policy.swing_height is not None and abs(swing - policy.swing_height) > 1e-9:
+        notes.append(f"{args.policy} was trained with swing_height={policy.swing_height:g}; it "
+                     f"runs with swing_height={swing:g} here")
     if policy.twin != args.twin:
         notes.append(f"{args.policy} was trained on twin={policy.twin}; it runs on twin={args.twin} "
                      "here")
     if policy.gait != gait:
         notes.append(f"{args.policy} was trained with gait {policy.gait} (task {policy.task}); it "
                      f"runs with gait {gait} here")
-    args = dataclasses.replace(args, gait=gait, ground_from_stance_feet=policy.ground_from_stance_feet)
+    args = dataclasses.replace(args, gait=gait, ground_from_stance_feet=policy.ground_from_stance_feet,
+                               swing_height=swing)
     return args, policy, notes
 
 

@@ -12,6 +12,7 @@ File keys:
   ground_from_stance_feet   the controller it was trained with followed the ground from its
                   stance feet (ControllerConfig.ground_from_stance_feet; absent: False); the
                   evaluation and the CPU loop run the policy with the same controller
+  swing_height    the training controller's swing apex (m; absent: unknown, deploy uses 0.08)
   twin            the plant it was trained on (rlmpc_jax.twin: "ideal" or "realistic"; absent:
                   "ideal", every policy trained before the twin)
 """
@@ -57,6 +58,7 @@ class NumpyPolicy:
     train_steps: int = -1
     ground_from_stance_feet: bool = False
     twin: str = "ideal"
+    swing_height: float | None = None
 
     def __call__(self, obs) -> np.ndarray:
         return self.forward(np.asarray(obs, np.float64))
@@ -82,9 +84,11 @@ class NumpyPolicy:
 
 def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, task, robot, gait,
              config_hash: str = "", output: str = "tanh", train_steps: int = -1,
-             ground_from_stance_feet: bool = False, twin: str = "ideal") -> None:
+             ground_from_stance_feet: bool = False, twin: str = "ideal",
+             swing_height: float | None = None) -> None:
     """Write a policy file (see module docstring); train_steps: env steps trained (-1: unknown);
-    ground_from_stance_feet: the training controller's ground mode; twin: the training plant."""
+    ground_from_stance_feet: the training controller's ground mode; twin: the training plant;
+    swing_height: the training controller's swing apex (m; None: not recorded)."""
     if output not in OUTPUTS:
         raise PolicyFileError(f"output={output!r}; allowed: {', '.join(OUTPUTS)}")
     arrays = {}
@@ -98,7 +102,8 @@ def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, 
              obs_layout=observation.layout_description(), task=task, robot=robot, gait=gait,
              config_hash=config_hash, version=__version__, output=output,
              train_steps=np.int64(train_steps),
-             ground_from_stance_feet=np.bool_(ground_from_stance_feet), twin=twin, **arrays)
+             ground_from_stance_feet=np.bool_(ground_from_stance_feet), twin=twin,
+             **({} if swing_height is None else {"swing_height": np.float64(swing_height)}), **arrays)
 
 
 def load_npz(path) -> NumpyPolicy:
@@ -191,4 +196,5 @@ def _validated(path: pathlib.Path, data) -> NumpyPolicy:
                        int(data["train_steps"]) if "train_steps" in files else -1,
                        bool(data["ground_from_stance_feet"])
                        if "ground_from_stance_feet" in files else False,
-                       str(data["twin"]) if "twin" in files else "ideal")
+                       str(data["twin"]) if "twin" in files else "ideal",
+                       float(data["swing_height"]) if "swing_height" in files else None)

@@ -420,7 +420,7 @@ def export_policy(path, params, env, cfg, train_steps: int = -1) -> None:
                         env.task.gait, config_hash(cfg), output=output,
                         train_steps=train_steps,
                         ground_from_stance_feet=env.controller.ground_from_stance_feet,
-                        twin=env.env_config.twin)
+                        twin=env.env_config.twin, swing_height=env.controller.swing_height)
 
 
 def epoch_steps(cfg) -> int:
