@@ -99,10 +99,10 @@ def test_shift_drops_the_first_step_and_repeats_the_last():
     horizon = 3
     x = jnp.arange(12 * horizon, dtype=jnp.float32)
     z = jnp.arange(20 * horizon, dtype=jnp.float32)
-    shifted = cl.shift_warm_start(qp.ADMMWarmStart(x, z, -z), horizon)
+    shifted = qp.shift_warm_start(qp.ADMMWarmStart(x, z, -z), horizon)
     np.testing.assert_array_equal(shifted.x, np.concatenate([x[12:], x[24:]]))
     np.testing.assert_array_equal(shifted.z, np.concatenate([z[20:], z[40:]]))
     np.testing.assert_array_equal(shifted.y, -np.concatenate([z[20:], z[40:]]))
-    batched = cl.shift_warm_start(qp.ADMMWarmStart(x[None].repeat(2, 0), z[None].repeat(2, 0),
+    batched = qp.shift_warm_start(qp.ADMMWarmStart(x[None].repeat(2, 0), z[None].repeat(2, 0),
                                                    z[None].repeat(2, 0)), horizon)
     np.testing.assert_array_equal(batched.x[1], shifted.x)

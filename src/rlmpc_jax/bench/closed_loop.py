@@ -186,19 +186,6 @@ def build_qps(env, inputs: StepInputs) -> qp.DenseQP:
 
 
 # --- 3. solve -----------------------------------------------------------------------------------
-def shift_warm_start(warm: qp.ADMMWarmStart, horizon: int) -> qp.ADMMWarmStart:
-    """The warm start moved on by one MPC step: the first horizon step dropped, the last repeated
-    (x: 12 per step; z, y: 20 rows per step). Works on (..., n) / (..., m) arrays."""
-
-    def shift(v):
-        per = v.shape[-1] // horizon
-        blocks = v.reshape(v.shape[:-1] + (horizon, per))
-        blocks = jnp.concatenate([blocks[..., 1:, :], blocks[..., -1:, :]], axis=-2)
-        return blocks.reshape(v.shape)
-
-    return qp.ADMMWarmStart(shift(warm.x), shift(warm.z), shift(warm.y))
-
-
 def setting_names(iters) -> list[str]:
     return [f"{mode}_{k}" for mode in MODES for k in iters]
 
@@ -236,7 +223,7 @@ def _solve_modes_step(settings: qp.ADMMSettings, horizon: int):
         envs_ = problem.g.shape[0]
         zero = jax.tree_util.tree_map(jnp.zeros_like, warm)
         starts = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), zero, warm,
-                                        shift_warm_start(shifted, horizon))
+                                        qp.shift_warm_start(shifted, horizon))
         three = lambda a: jnp.concatenate([a, a, a])
         x, info = solve(qp.DenseQP(three(problem.H), three(problem.g), problem.C,
                                    three(problem.l), three(problem.u)), starts)

@@ -2,7 +2,7 @@
 against PIQP on the same QPs, and PIQP's own time per QP on one CPU core, all in one run.
 
     python -m rlmpc_jax.bench.qp [robot=a1] [batches=1,64,1024,4096,16384] [repeats=20]
-        [iters=40] [accuracy_qps=200] [solvers=inverse,cholesky(,pallas on GPU)]
+        [iters=60] [accuracy_qps=200] [solvers=inverse,cholesky(,pallas on GPU)]
         [cholesky_batches=1,4096] [precisions=highest(,default)]
         [budget_s=420] [out=results/bench]
 

@@ -231,3 +231,19 @@ def solve_admm(qp: DenseQP, iters: int | None = None, warm_start: ADMMWarmStart 
     if H.ndim != 2:
         raise ValueError(f"DenseQP.H must be (n, n) or (B, n, n), got shape {H.shape}")
     return _solve_one(qp, warm_start, s)
+
+
+def shift_warm_start(warm: ADMMWarmStart, horizon: int) -> ADMMWarmStart:
+    """The warm start moved on by one MPC step: the first horizon step dropped, the last repeated
+    (x: 12 per step; z, y: 20 rows per step). Works on (..., n) / (..., m) arrays. Closed-loop,
+    the next QP's first step is this one's second: a shifted start is about 4x closer to its
+    solution than the unshifted one (docs/solver_accuracy.md, `python -m
+    rlmpc_jax.bench.closed_loop`)."""
+
+    def shift(v):
+        per = v.shape[-1] // horizon
+        blocks = v.reshape(v.shape[:-1] + (horizon, per))
+        blocks = jnp.concatenate([blocks[..., 1:, :], blocks[..., -1:, :]], axis=-2)
+        return blocks.reshape(v.shape)
+
+    return ADMMWarmStart(shift(warm.x), shift(warm.z), shift(warm.y))
