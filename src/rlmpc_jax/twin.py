@@ -17,7 +17,10 @@ motor gives its peak torque at any speed, commands act at once and the sensors a
 - the MPC's model is the nominal one (`robots.nominal_model`): the vendor's mass, a simple
   diagonal inertia, the COM at the trunk origin;
 - sensors (with `estimator=kalman`): gyro and accelerometer bias random walks and encoder
-  quantisation on top of the white noise the filter already meets.
+  quantisation on top of the white noise the filter already meets;
+- domain randomisation in training (`RandomizeConfig`, env.randomize.*): per episode the motor
+  strength, gain scales, delays and noise scale (`TwinDraw`), per env the ground friction and
+  the trunk's mass and COM; deploy's twin.<field>= replays one draw in the CPU loop.
 
 Defaults and why: compute delay 4 ms = the paper's compute times on the robot's computer (policy
 ≈ 1 ms + MPC ≈ 3 ms, Raspberry Pi 4, Sec. III); one 1 kHz cycle of torque delay (the command
