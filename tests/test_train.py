@@ -448,3 +448,22 @@ def test_training_loop_is_brax_ppo():
     for x, y in zip(jax.tree_util.tree_leaves(brax_params), jax.tree_util.tree_leaves(our_params),
                     strict=True):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+def test_resume_accepts_fields_added_since_at_their_defaults(tmp_path):
+    """A run from before the robot twin has no env.twin / env.randomize in its env.json: at their
+    defaults (ideal, off) the run is unchanged and resumes; a saved value that differs refuses."""
+    from rlmpc_jax import envs
+
+    env = envs.make("uncertainty")
+    saved = train.env_settings(env)
+    del saved["env"]["twin"], saved["env"]["randomize"]
+    (tmp_path / "env.json").write_text(json.dumps(saved))
+    train.check_env_settings(tmp_path, env, resuming=True)
+    saved["env"]["admm_iters"] = 40
+    (tmp_path / "env.json").write_text(json.dumps(saved))
+    with pytest.raises(train.ConfigError, match="env.admm_iters: 40 -> 20"):
+        train.check_env_settings(tmp_path, env, resuming=True)
+    twin_env = envs.make("uncertainty", twin="realistic")
+    with pytest.raises(train.ConfigError, match="env.twin: None -> 'realistic'"):
+        train.check_env_settings(tmp_path, twin_env, resuming=True)

@@ -336,6 +336,24 @@ def env_settings(env) -> dict:
                                   "controller": dataclasses.asdict(env.controller)}))
 
 
+def _field_defaults(env) -> dict:
+    """{group: {field: default}} of the env's task, env and controller dataclasses, JSON-ready
+    (fields without a default left out)."""
+    out = {}
+    for group, obj in (("task", env.task), ("env", env.env_config), ("controller", env.controller)):
+        defaults = {}
+        for f in dataclasses.fields(obj):
+            if f.default is not dataclasses.MISSING:
+                value = f.default
+            elif f.default_factory is not dataclasses.MISSING:
+                value = f.default_factory()
+            else:
+                continue
+            defaults[f.name] = dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value
+        out[group] = json.loads(json.dumps(defaults))
+    return out
+
+
 def check_env_settings(out: pathlib.Path, env, resuming: bool) -> None:
     """A fresh run writes env.json (the resolved task, env and controller settings); a resumed run
     must find the same, or the code's defaults changed under it: a ConfigError names the fields."""
@@ -349,9 +367,14 @@ def check_env_settings(out: pathlib.Path, env, resuming: bool) -> None:
               "env and controller settings cannot be checked against the run's start", flush=True)
         return
     saved = json.loads(path.read_text())
+    # A field the code added since the run started, at its default, changes nothing the run did
+    # (e.g. env.twin "ideal" and env.randomize off for a run from before the robot twin).
+    added_at_default = _field_defaults(env)
     changed = [f"{group}.{key}: {saved.get(group, {}).get(key)!r} -> {value!r}"
                for group, fields in now.items() for key, value in fields.items()
-               if saved.get(group, {}).get(key) != value]
+               if saved.get(group, {}).get(key) != value
+               and not (key not in saved.get(group, {})
+                        and added_at_default.get(group, {}).get(key, object()) == value)]
     if changed:
         raise ConfigError(f"resume={str(out)!r}: the run started with other settings than this code "
                           f"resolves now ({'; '.join(changed)}); start a fresh run, or pass the "
