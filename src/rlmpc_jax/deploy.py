@@ -213,7 +213,8 @@ def parse_args(argv) -> DeployArgs:
             twin_set.append(_twin_value(key[5:], text))
             continue
         if key not in PARSERS:
-            raise ValueError(f"unknown argument {key!r}; allowed: {', '.join(PARSERS)}")
+            raise ValueError(f"unknown argument {key!r}; allowed: {', '.join(PARSERS)}, "
+                             "twin.<field>")
         try:
             values[key] = PARSERS[key](text)
         except ValueError as err:
