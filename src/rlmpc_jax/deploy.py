@@ -316,17 +316,24 @@ class _Loop:
                                    gait_lib.in_stance(gait, phase), config.sim_dt,
                                    gait_lib.stance_progress(gait, phase))
 
-        def step(packed, qpos, qvel, sensors, command, action, run_mpc: bool):
-            ctrl, kal = unravel(packed)
-            kal, estimate_now = estimate(kal, qpos, qvel, sensors, ctrl.phase)
+        def control(ctrl, mpc_estimate, estimate_now, command, action, run_mpc: bool,
+                    gain_scale=None):
+            """The MPC at a tick (on mpc_estimate) and the leg control (on estimate_now):
+            (torque command (12,), ctrl, the logged info (35,))."""
             if run_mpc:
                 cmd = mpc.Command(command[0:2], command[2], command[3])
                 act = ctl.Action(action[0:3], action[3:6], action[6:18])
-                ctrl = ctl.mpc_update(robot, config, ctrl, estimate_now, cmd, act, solver)
-            tau, ctrl = ctl.low_level(robot, config, ctrl, estimate_now)
+                ctrl = ctl.mpc_update(robot, config, ctrl, mpc_estimate, cmd, act, solver)
+            tau, ctrl = ctl.low_level(robot, config, ctrl, estimate_now, gain_scale)
             feet = ctl.feet_world(robot, estimate_now)
             info = jnp.concatenate([estimate_now.pos, estimate_now.vel, ctrl.forces.reshape(12),
                                     ctrl.contact_plan[0], feet.reshape(12), ctrl.ground_height[None]])
+            return tau, ctrl, info
+
+        def step(packed, qpos, qvel, sensors, command, action, run_mpc: bool):
+            ctrl, kal = unravel(packed)
+            kal, estimate_now = estimate(kal, qpos, qvel, sensors, ctrl.phase)
+            tau, ctrl, info = control(ctrl, estimate_now, estimate_now, command, action, run_mpc)
             packed, _ = ravel_pytree((ctrl, kal))
             return tau, packed, info
 
@@ -347,10 +354,13 @@ class _Loop:
         if self.ideal:
             return
 
-        # The twin (rlmpc_jax.twin): sense (sensor model, filter, the estimate held for the next
-        # tick), then the policy reads the held estimate, then act (MPC at ticks on the held
-        # estimate, leg control on the current one, the drives' delay and envelope).
+        # The twin (rlmpc_jax.twin), each sim step: sense (sensor model, filter, the estimate
+        # held for the next tick), then act (the MPC at a tick on the held estimate, the leg
+        # control on the current one, the drives' delay and envelope); at a tick the policy reads
+        # the held estimate in between. (Two calls a step: fused into one between ticks, XLA
+        # rounds differently in float32 and the committed results/twin runs would not replay.)
         noise_std = est.SENSOR_NOISE_STD
+        unravel_estimate = ravel_pytree(est.truth(jnp.zeros(19), jnp.zeros(18)))[1]
 
         def sense(packed, qpos, qvel, sensors, z, capture):
             ctrl, kal, plant = unravel(packed)
@@ -362,21 +372,11 @@ class _Loop:
             packed, _ = ravel_pytree((ctrl, kal, plant))
             return packed, ravel_pytree(estimate_now)[0]
 
-        unravel_estimate = ravel_pytree(est.truth(jnp.zeros(19), jnp.zeros(18)))[1]
-
         def act(packed, estimate_flat, qvel, command, action, run_mpc: bool):
             ctrl, kal, plant = unravel(packed)
-            estimate_now = unravel_estimate(estimate_flat)
-            if run_mpc:
-                cmd = mpc.Command(command[0:2], command[2], command[3])
-                act_ = ctl.Action(action[0:3], action[3:6], action[6:18])
-                ctrl = ctl.mpc_update(robot, config, ctrl, plant.held, cmd, act_, solver)
-            tau_cmd, ctrl = ctl.low_level(robot, config, ctrl, estimate_now,
-                                          (plant.draw.kp_scale, plant.draw.kd_scale))
+            tau_cmd, ctrl, info = control(ctrl, plant.held, unravel_estimate(estimate_flat), command,
+                                          action, run_mpc, (plant.draw.kp_scale, plant.draw.kd_scale))
             tau, plant = twin_lib.plant_torque(plant_robot, twin, plant, tau_cmd, qvel[6:18])
-            feet = ctl.feet_world(robot, estimate_now)
-            info = jnp.concatenate([estimate_now.pos, estimate_now.vel, ctrl.forces.reshape(12),
-                                    ctrl.contact_plan[0], feet.reshape(12), ctrl.ground_height[None]])
             packed, _ = ravel_pytree((ctrl, kal, plant))
             return tau, packed, info
 
@@ -593,11 +593,12 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
         if loop.ideal:
             if noisy:
                 sensors = sensors + rng.normal(0.0, 1.0, sensors.shape) * noise_std
-        else:  # the twin's sensor model (noise, bias walk, delays) runs inside loop.sense
+        else:  # the twin's sensor model (noise, bias walk, delays) runs inside its jitted steps
             z = (rng.normal(0.0, 1.0, 68) if noisy else np.zeros(68)).astype(np.float32)
-            packed, estimate_flat = loop.sense(packed, qpos, qvel, sensors.astype(np.float32), z,
-                                               i % substeps == capture_at)
+            capture = i % substeps == capture_at
         sensors = sensors.astype(np.float32)
+        if not loop.ideal:
+            packed, estimate_flat = loop.sense(packed, qpos, qvel, sensors, z, capture)
         touching, contact_forces = _foot_contacts(model, data, foot_geoms)
 
         if i % substeps == 0:

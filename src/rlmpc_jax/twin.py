@@ -156,13 +156,14 @@ def apply_body_draw(model, trunk_mass_kg: float, com_shift):
     return model
 
 
-def motor_torque(robot: RobotConfig, twin: TwinConfig, tau, qd, strength=1.0):
+def motor_torque(robot: RobotConfig, twin: TwinConfig, tau, qd, strength=None):
     """(12,) the torque the motors deliver for the command `tau` (12,) at joint speeds `qd` (12,):
     within ±peak·strength, and, with twin.motor_envelope, within the DC-motor envelope: driving
     (τ·ω > 0) at most τ_sat·strength·(1 − |ω|/ω_nl) (zero beyond the no-load speed), braking up to
-    the peak. `strength` (scalar or (12,)) multiplies twin.motor_strength."""
+    the peak. `strength` (scalar or (12,), may be traced): the motors' strength, default
+    twin.motor_strength."""
     motor = robot.motor
-    scale = twin.motor_strength * strength
+    scale = twin.motor_strength if strength is None else strength
     peak = jnp.asarray(motor.peak_torque, tau.dtype) * scale
     if not twin.motor_envelope:
         return jnp.clip(tau, -peak, peak)
@@ -233,8 +234,7 @@ def plant_torque(robot: RobotConfig, twin: TwinConfig, plant: PlantState, tau, q
     draw.motor_strength) at the true joint speeds `qd` (12,). Returns (applied (12,), plant)."""
     line = jnp.concatenate([plant.torque_line[1:], tau[None]], axis=0)  # newest last
     late = line[line.shape[0] - 1 - plant.draw.torque_delay]
-    twin_at = dataclasses.replace(twin, motor_strength=1.0)
-    return (motor_torque(robot, twin_at, late, qd, plant.draw.motor_strength),
+    return (motor_torque(robot, twin, late, qd, plant.draw.motor_strength),
             plant._replace(torque_line=line))
 
 

@@ -141,7 +141,7 @@ class QuadrupedEnv(Env):
         bounds = np.concatenate([task.alpha_bound, task.accel_bound, np.full(12, task.dq_bound)])
         self.action_bounds = bounds.astype(np.float32)
         self._episode_steps = int(round(task.episode_s / self.controller.mpc.dt))
-        self._capture = twin_lib.capture_step(self.twin, self.controller.substeps)
+        twin_lib.capture_step(self.twin, self.controller.substeps)  # refuses a too long delay
         substeps = self.controller.substeps
         if env.randomize.enabled and env.randomize.compute_delay_steps[1] >= substeps:
             raise ValueError(f"randomize.compute_delay_steps={env.randomize.compute_delay_steps}: "
@@ -150,7 +150,7 @@ class QuadrupedEnv(Env):
     def _build_scene(self, terrain: scene.TerrainConfig, payload: scene.Payload | None):
         model = (scene.build_model(self.robot, terrain) if payload is None
                  else scene.build_model(self.robot, terrain, payload))
-        twin_lib.apply_to_model(model, self.robot, twin_lib.get(self.env_config.twin))
+        twin_lib.apply_to_model(model, self.robot, self.twin)
         model.opt.timestep = self.task.sim_dt
         model.opt.iterations = self.task.solver_iterations
         model.opt.ls_iterations = self.task.ls_iterations
