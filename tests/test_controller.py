@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from rlmpc_jax import controller as ctl
-from rlmpc_jax import deploy, estimator, mpc, observation, robots, scene
+from rlmpc_jax import deploy, estimator, mpc, observation, qp, robots, scene
 
 
 def run(spec):
@@ -93,11 +93,11 @@ def test_controller_vmaps_with_admm():
     qpos = jnp.asarray(np.stack(qpos))
     qvel = jnp.zeros((3, 18), jnp.float32)
     command = mpc.Command(jnp.array([0.5, 0.0]), jnp.array(0.0), jnp.array(robot.nominal_height))
-    solver = ctl.admm_solver()
+    solver = qp.admm_solver()
 
     def one(qpos, qvel):
         e = estimator.truth(qpos, qvel)
-        state = ctl.init_state(robot, config, e)
+        state = ctl.init_state(robot, config, e, solver)
         state = ctl.mpc_update(robot, config, state, e, command, ctl.Action.zeros(), solver)
         tau, state = ctl.low_level(robot, config, state, e)
         return tau, state.forces
@@ -139,9 +139,9 @@ def test_standing_on_a_raised_floor(follow):
     config = ctl.ControllerConfig(gait="stand", ground_from_stance_feet=follow)
     estimate = _standing_estimate(robot, lift)
     command = mpc.Command(jnp.zeros(2), jnp.asarray(0.0), jnp.asarray(robot.nominal_height))
-    state = ctl.init_state(robot, config, estimate)
-    state = ctl.mpc_update(robot, config, state, estimate, command, ctl.Action.zeros(),
-                           ctl.piqp_solver())
+    solver = qp.piqp_solver()
+    state = ctl.init_state(robot, config, estimate, solver)
+    state = ctl.mpc_update(robot, config, state, estimate, command, ctl.Action.zeros(), solver)
     feet_z = ctl.feet_world(robot, estimate)[:, 2]
     total_fz = float(state.forces[:, 2].sum())
     if follow:
@@ -177,11 +177,11 @@ def test_controller_matrix_products_are_full_float32():
     config = ctl.ControllerConfig()
     e = _standing_estimate(robot, 0.0)
     command = mpc.Command(jnp.array([0.5, 0.0]), jnp.array(0.0), jnp.array(robot.nominal_height))
-    solver = ctl.admm_solver()
+    solver = qp.admm_solver()
 
     def one(qpos, qvel):
         e = estimator.truth(qpos, qvel)
-        state = ctl.init_state(robot, config, e)
+        state = ctl.init_state(robot, config, e, solver)
         state = ctl.mpc_update(robot, config, state, e, command, ctl.Action.zeros(), solver)
         tau, state = ctl.low_level(robot, config, state, e)
         obs = observation.frame(robot, e, state, command, jnp.ones(4), jnp.zeros(ctl.ACTION_SIZE))
@@ -233,7 +233,6 @@ def test_mpc_reference_starts_one_period_ahead_of_the_measurement():
     qpos = np.zeros(19, np.float32)
     qpos[2], qpos[3], qpos[7:] = robot.nominal_height, 1.0, robot.nominal_q
     est = estimator.truth(jnp.asarray(qpos), jnp.zeros(18, jnp.float32))
-    state = ctl.init_state(robot, config, est)
     command = mpc.Command(jnp.array([1.0, 0.3], jnp.float32), jnp.float32(0.8),
                           jnp.float32(robot.nominal_height))
     seen = {}
@@ -242,7 +241,9 @@ def test_mpc_reference_starts_one_period_ahead_of_the_measurement():
         seen["qp"] = problem
         return jnp.zeros_like(problem.g), warm
 
-    after = ctl.mpc_update(robot, config, state, est, command, ctl.Action.zeros(), capture)
+    solver = qp.QPSolver("capture", qp.admm_solver().init, capture)
+    state = ctl.init_state(robot, config, est, solver)
+    after = ctl.mpc_update(robot, config, state, est, command, ctl.Action.zeros(), solver)
     com = est.pos + est.rot @ jnp.asarray(robot.com_offset, jnp.float32)
     plan = after.contact_plan  # the plan mpc_update used
     feet = ctl.feet_world(robot, est)

@@ -49,7 +49,6 @@ def test_frames_round_trip_and_relative_velocity():
         vel = (world(h)[0] - world(-h)[0]) / (2 * h)
         rel = swing.world_to_trunk_velocity(pts, vel, b0, vb, omega, rot)
         np.testing.assert_allclose(rel, u, atol=1e-6)
-    np.testing.assert_allclose(swing.yaw_rotation(0.4), rot_z(0.4), atol=1e-6)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -1,8 +1,8 @@
 """The locomotion controller: MPC and policy hook at 33 Hz, leg control at 1 kHz.
 
 The same pure functions run vmapped inside MJX training and jitted in the CPU deployment loop;
-only the QP solver differs and is passed in (`admm_solver()` on the GPU, `piqp_solver()` on the
-CPU). Data flow, once per MPC step (the paper's Sec. II-A and Fig. 2):
+only the QP solver differs and is passed in (`qp.admm_solver()` on the GPU, `qp.piqp_solver()`
+on the CPU). Data flow, once per MPC step (the paper's Sec. II-A and Fig. 2):
 
     estimate ─► gait plan (N × 4) ─► Raibert footholds ─► mpc.build_qp(…, Δα, Δa) ─► solver ─► forces
     then `low_level` every sim step: stance τ = Jᵀ(−Rᵀ f) − k_d q̇,
@@ -15,16 +15,17 @@ change only at MPC ticks.
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, NamedTuple
+from typing import Any, NamedTuple
 
-import jax
 import jax.numpy as jnp
-import numpy as np
 
 from rlmpc_jax import gait as gait_lib
-from rlmpc_jax import kinematics, mpc, qp, swing
+from rlmpc_jax import kinematics, mpc, swing
 from rlmpc_jax.precision import full_float32
+from rlmpc_jax.qp import QPSolver
 from rlmpc_jax.robots import RobotConfig
+from rlmpc_jax.rotations import wrap_angle
+from rlmpc_jax.types import Action, Command, Estimate  # noqa: F401 (part of its interface)
 
 ACTION_SIZE = 18  # Δα (3), Δa (3), Δq (12)
 
@@ -77,41 +78,11 @@ class ControllerConfig:
                 g.stance_kd if self.stance_kd is None else self.stance_kd)
 
 
-class Estimate(NamedTuple):
-    """What the controller knows of the robot (from ground truth or the Kalman filter).
-
-    pos (3,) trunk origin, world.  rot (3, 3) trunk-to-world rotation.  rpy (3,) roll, pitch, yaw.
-    vel (3,) trunk linear velocity, world.  omega (3,) angular velocity, world.
-    q, qd (12,) joint angles and rates.
-    """
-
-    pos: jnp.ndarray
-    rot: jnp.ndarray
-    rpy: jnp.ndarray
-    vel: jnp.ndarray
-    omega: jnp.ndarray
-    q: jnp.ndarray
-    qd: jnp.ndarray
-
-
-class Action(NamedTuple):
-    """The policy's residuals in physical units: d_alpha (3,) rad/s², d_accel (3,) m/s² (heading
-    frame), dq (12,) rad joint offsets of the swing legs."""
-
-    d_alpha: jnp.ndarray
-    d_accel: jnp.ndarray
-    dq: jnp.ndarray
-
-    @staticmethod
-    def zeros(dtype=jnp.float32) -> "Action":
-        return Action(jnp.zeros(3, dtype), jnp.zeros(3, dtype), jnp.zeros(12, dtype))
-
-
 class ControllerState(NamedTuple):
     """phase () gait phase; stance_prev (4,) planned contact at the previous sim step;
     swing_start (4, 3) lift-off points, world; footholds (4, 3) touchdown targets, world;
     forces (4, 3) MPC ground reaction forces, world; contact_plan (N, 4) last plan;
-    warm_start: the QP solver's state; ref_xy (2,), ref_yaw () integrated reference at the next
+    warm_start: the QP solver's own state (`QPSolver.init`; the ADMM's warm start); ref_xy (2,), ref_yaw () integrated reference at the next
     MPC tick;
     action: the Action in force; ground_height () estimated ground height under the robot (m,
     world; stays 0 unless ControllerConfig.ground_from_stance_feet)."""
@@ -122,53 +93,18 @@ class ControllerState(NamedTuple):
     footholds: jnp.ndarray
     forces: jnp.ndarray
     contact_plan: jnp.ndarray
-    warm_start: qp.ADMMWarmStart
+    warm_start: Any
     ref_xy: jnp.ndarray
     ref_yaw: jnp.ndarray
     action: Action
     ground_height: jnp.ndarray
 
 
-QPSolver = Callable[[qp.DenseQP, qp.ADMMWarmStart], tuple[jnp.ndarray, qp.ADMMWarmStart]]
-
-
-def admm_solver(settings: qp.ADMMSettings | None = None) -> QPSolver:
-    """The batched GPU backend: warm-started fixed-iteration ADMM."""
-
-    def solve(problem: qp.DenseQP, warm: qp.ADMMWarmStart):
-        x, info = qp.solve_admm(problem, warm_start=warm, settings=settings)
-        return x, info.warm_start
-
-    return solve
-
-
-def piqp_solver(timings: list | None = None) -> QPSolver:
-    """The CPU backend: PIQP (float64) called from inside jit through `jax.pure_callback`.
-
-    A solve PIQP cannot finish raises `PIQPError` in the caller. If `timings` is a list, the wall
-    time of each PIQP solve (s) is appended to it.
-    """
-    import time
-
-    def host_solve(H, g, C, l, u):
-        start = time.perf_counter()
-        x = qp.solve_piqp(qp.DenseQP(H, g, C, l, u))
-        if timings is not None:
-            timings.append(time.perf_counter() - start)
-        return x.astype(np.asarray(g).dtype)
-
-    def solve(problem: qp.DenseQP, warm: qp.ADMMWarmStart):
-        out = jax.ShapeDtypeStruct(problem.g.shape, problem.g.dtype)
-        x = jax.pure_callback(host_solve, out, *problem, vmap_method="sequential")
-        return x, qp.ADMMWarmStart(x, problem.C @ x, jnp.zeros_like(warm.y))
-
-    return solve
-
-
 @full_float32
 def init_state(robot: RobotConfig, config: ControllerConfig, estimate: Estimate,
-               phase=0.0) -> ControllerState:
-    """Controller state for a robot standing at `estimate` (feet where they are)."""
+               solver: QPSolver, phase=0.0) -> ControllerState:
+    """Controller state for a robot standing at `estimate` (feet where they are), with the
+    `solver`'s initial state."""
     dtype = estimate.pos.dtype
     feet = feet_world(robot, estimate)
     n, m = config.mpc.num_variables, config.mpc.num_constraints
@@ -182,7 +118,7 @@ def init_state(robot: RobotConfig, config: ControllerConfig, estimate: Estimate,
         footholds=feet,
         forces=forces,
         contact_plan=jnp.ones((config.mpc.horizon, 4), dtype),
-        warm_start=qp.ADMMWarmStart(jnp.zeros(n, dtype), jnp.zeros(m, dtype), jnp.zeros(m, dtype)),
+        warm_start=solver.init(n, m, dtype),
         ref_xy=com[:2],
         ref_yaw=estimate.rpy[2],
         action=Action.zeros(dtype),
@@ -206,27 +142,23 @@ def feet_world(robot: RobotConfig, estimate: Estimate):
     return estimate.pos + kinematics.foot_positions(robot, estimate.q) @ estimate.rot.T
 
 
-def command_world_velocity(command: mpc.Command, yaw):
+def command_world_velocity(command: Command, yaw):
     """(3,) commanded velocity in the world frame."""
     c, s = jnp.cos(yaw), jnp.sin(yaw)
     vx, vy = command.vel_heading[0], command.vel_heading[1]
     return jnp.stack([c * vx - s * vy, s * vx + c * vy, jnp.zeros_like(vx)])
 
 
-def _wrap_angle(a):
-    return jnp.arctan2(jnp.sin(a), jnp.cos(a))
-
-
 @full_float32
 def mpc_update(robot: RobotConfig, config: ControllerConfig, state: ControllerState,
-               estimate: Estimate, command: mpc.Command, action: Action,
+               estimate: Estimate, command: Command, action: Action,
                solver: QPSolver) -> ControllerState:
     """One MPC step (call at gait-segment boundaries): footholds, QP, forces.
 
     Args:
-      command: mpc.Command (heading-frame velocity, yaw rate, trunk height).
+      command: Command (heading-frame velocity, yaw rate, trunk height).
       action: the policy's Action for this step (Action.zeros() for the baseline).
-      solver: admm_solver() or piqp_solver().
+      solver: a QPSolver, `qp.admm_solver()` or `qp.piqp_solver()`.
     """
     dtype = estimate.pos.dtype
     gait = gait_lib.get_gait(config.gait)
@@ -254,7 +186,7 @@ def mpc_update(robot: RobotConfig, config: ControllerConfig, state: ControllerSt
     # reference for the next tick is stored.
     ref_xy = jnp.where(jnp.linalg.norm(state.ref_xy - com[:2]) > cfg.reanchor_distance, com[:2],
                        state.ref_xy)
-    ref_yaw = yaw + _wrap_angle(state.ref_yaw - yaw)
+    ref_yaw = yaw + wrap_angle(state.ref_yaw - yaw)
     ref_yaw = jnp.where(jnp.abs(ref_yaw - yaw) > config.yaw_reanchor, yaw, ref_yaw)
 
     body = mpc.BodyState(estimate.rpy, com, estimate.omega, estimate.vel)
@@ -262,7 +194,7 @@ def mpc_update(robot: RobotConfig, config: ControllerConfig, state: ControllerSt
     com_command = command._replace(height=command.height + robot.com_offset[2] + ground)
     problem = mpc.build_qp(robot, cfg, body, com_command, lever_feet, plan, action.d_alpha,
                            action.d_accel, ref_xy0=ref_xy, ref_yaw0=ref_yaw)
-    solution, warm = solver(problem, state.warm_start)
+    solution, warm = solver.solve(problem, state.warm_start)
     forces = mpc.first_forces(solution) * stance_now[:, None]
     return state._replace(footholds=footholds, forces=forces, contact_plan=plan, warm_start=warm,
                           ref_xy=ref_xy + v_cmd_world[:2] * cfg.dt,

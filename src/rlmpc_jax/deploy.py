@@ -22,6 +22,7 @@ import math
 import pathlib
 import sys
 import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -263,153 +264,6 @@ def run_twin(args: DeployArgs) -> twin_lib.TwinConfig:
     return twin
 
 
-_LOOPS: dict = {}
-
-
-class _Loop:
-    """The jitted pieces of one deployment, built once per robot/config."""
-
-    def initial(self, qpos0, phase: float, sensors0=None):
-        """The packed controller and filter state of a robot standing at qpos0, gait at phase
-        (and, on a twin, the plant's: its sensor delay line full of sensors0 (34,))."""
-        dtype = jnp.float32
-        truth0 = est.truth(jnp.asarray(qpos0, dtype), jnp.zeros(18, dtype))
-        ctrl0 = ctl.init_state(self.robot, self.config, truth0, phase=phase)
-        kal0 = est.kalman_init(self.robot, truth0.pos, truth0.rot, truth0.q)
-        state = (ctrl0, kal0)
-        if not self.ideal:
-            state = state + (twin_lib.plant_init(self.twin, truth0, sensors0),)
-        packed, self._unravel = ravel_pytree(state)
-        return packed
-
-    @classmethod
-    def cached(cls, robot, config, estimator: str, qp_backend: str, qpos0,
-               twin: twin_lib.TwinConfig = twin_lib.TwinConfig()):
-        """One loop per (robot, controller config, estimator, QP backend, twin) in a process: a
-        worker running many deployments compiles each once."""
-        key = (robot.name, config, estimator, qp_backend, twin)
-        if key not in _LOOPS:
-            _LOOPS[key] = cls(robot, config, estimator, qp_backend, qpos0, [], twin)
-        return _LOOPS[key]
-
-    def __init__(self, robot, config: ctl.ControllerConfig, estimator: str, qp_backend: str,
-                 qpos0, qp_times: list, twin: twin_lib.TwinConfig = twin_lib.TwinConfig()):
-        # robot: the plant (its drives); self.robot: what the controller knows (twin's MPC model).
-        plant_robot = robot
-        self.twin, self.ideal = twin, twin_lib.is_ideal(twin)
-        robot = twin_lib.controller_robot(robot, twin)
-        self.robot, self.config, self.estimator = robot, config, estimator
-        if qp_backend == "piqp":
-            solver = ctl.piqp_solver(timings=qp_times)
-        else:
-            solver = ctl.admm_solver()
-        self.qp_times = qp_times
-        self.initial(qpos0, 0.0)  # the state's layout: sets the unravel the jitted steps use
-        unravel = self._unravel
-        kcfg = est.KalmanConfig()
-        gait = gait_lib.get_gait(config.gait)
-
-        def estimate(kal, qpos, qvel, sensors, phase):
-            if estimator == "truth":
-                return kal, est.truth(qpos, qvel)
-            return est.kalman_step(robot, kcfg, kal, est.sensors_from_vector(sensors),
-                                   gait_lib.in_stance(gait, phase), config.sim_dt,
-                                   gait_lib.stance_progress(gait, phase))
-
-        def control(ctrl, mpc_estimate, estimate_now, command, action, run_mpc: bool,
-                    gain_scale=None):
-            """The MPC at a tick (on mpc_estimate) and the leg control (on estimate_now):
-            (torque command (12,), ctrl, the logged info (35,))."""
-            if run_mpc:
-                cmd = mpc.Command(command[0:2], command[2], command[3])
-                act = ctl.Action(action[0:3], action[3:6], action[6:18])
-                ctrl = ctl.mpc_update(robot, config, ctrl, mpc_estimate, cmd, act, solver)
-            tau, ctrl = ctl.low_level(robot, config, ctrl, estimate_now, gain_scale)
-            feet = ctl.feet_world(robot, estimate_now)
-            info = jnp.concatenate([estimate_now.pos, estimate_now.vel, ctrl.forces.reshape(12),
-                                    ctrl.contact_plan[0], feet.reshape(12), ctrl.ground_height[None]])
-            return tau, ctrl, info
-
-        def step(packed, qpos, qvel, sensors, command, action, run_mpc: bool):
-            ctrl, kal = unravel(packed)
-            kal, estimate_now = estimate(kal, qpos, qvel, sensors, ctrl.phase)
-            tau, ctrl, info = control(ctrl, estimate_now, estimate_now, command, action, run_mpc)
-            packed, _ = ravel_pytree((ctrl, kal))
-            return tau, packed, info
-
-        def observe(packed, qpos, qvel, sensors, command, contacts, last_action):
-            ctrl, kal = unravel(packed)
-            if estimator == "truth":
-                e = est.truth(qpos, qvel)
-            else:
-                rot = est.quat_to_rot(sensors[0:4] / jnp.linalg.norm(sensors[0:4]))
-                e = ctl.Estimate(kal.x[0:3], rot, est.rot_to_rpy(rot), kal.x[3:6], rot @ sensors[4:7],
-                                 sensors[10:22], sensors[22:34])
-            cmd = mpc.Command(command[0:2], command[2], command[3])
-            return observation.frame(robot, e, ctrl, cmd, contacts, last_action)
-
-        self.step_mpc = jax.jit(lambda *a: step(*a, run_mpc=True))
-        self.step_low = jax.jit(lambda *a: step(*a, run_mpc=False))
-        self.observe = jax.jit(observe)
-        if self.ideal:
-            return
-
-        # The twin (rlmpc_jax.twin), each sim step: sense (sensor model, filter, the estimate
-        # held for the next tick), then act (the MPC at a tick on the held estimate, the leg
-        # control on the current one, the drives' delay and envelope); at a tick the policy reads
-        # the held estimate in between. (Two calls a step: fused into one between ticks, XLA
-        # rounds differently in float32 and the committed results/twin runs would not replay.)
-        noise_std = est.SENSOR_NOISE_STD
-        unravel_estimate = ravel_pytree(est.truth(jnp.zeros(19), jnp.zeros(18)))[1]
-
-        def sense(packed, qpos, qvel, sensors, z, capture):
-            ctrl, kal, plant = unravel(packed)
-            if estimator == "kalman":
-                sensors, plant = twin_lib.corrupt_sensors(twin, plant, sensors, noise_std, z[:34],
-                                                          z[34:], config.sim_dt)
-            kal, estimate_now = estimate(kal, qpos, qvel, sensors, ctrl.phase)
-            plant = twin_lib.hold_estimate(plant, estimate_now, capture)
-            packed, _ = ravel_pytree((ctrl, kal, plant))
-            return packed, ravel_pytree(estimate_now)[0]
-
-        def act(packed, estimate_flat, qvel, command, action, run_mpc: bool):
-            ctrl, kal, plant = unravel(packed)
-            tau_cmd, ctrl, info = control(ctrl, plant.held, unravel_estimate(estimate_flat), command,
-                                          action, run_mpc, (plant.draw.kp_scale, plant.draw.kd_scale))
-            tau, plant = twin_lib.plant_torque(plant_robot, twin, plant, tau_cmd, qvel[6:18])
-            packed, _ = ravel_pytree((ctrl, kal, plant))
-            return tau, packed, info
-
-        def observe_held(packed, command, contacts, last_action):
-            ctrl, kal, plant = unravel(packed)
-            cmd = mpc.Command(command[0:2], command[2], command[3])
-            return observation.frame(robot, plant.held, ctrl, cmd, contacts, last_action)
-
-        self.sense = jax.jit(sense)
-        self.act_mpc = jax.jit(lambda *a: act(*a, run_mpc=True))
-        self.act_low = jax.jit(lambda *a: act(*a, run_mpc=False))
-        self.observe_held = jax.jit(observe_held)
-
-
-def _foot_contacts(model, data, foot_geoms):
-    """(4,) contact flags and (4, 3) world contact forces on the feet."""
-    import mujoco
-
-    touching = np.zeros(4)
-    forces = np.zeros((4, 3))
-    buf = np.zeros(6)
-    for i in range(data.ncon):
-        con = data.contact[i]
-        for leg, g in enumerate(foot_geoms):
-            if con.geom1 == g or con.geom2 == g:
-                mujoco.mj_contactForce(model, data, i, buf)
-                frame = con.frame.reshape(3, 3)
-                f_world = frame.T @ buf[:3]  # acting on geom2
-                forces[leg] += f_world if con.geom2 == g else -f_world
-                touching[leg] = 1.0
-    return touching, forces
-
-
 def moving_average(x, n: int = 300):
     """(T - n + 1,) running mean over n samples (0.3 s at 1 kHz); x itself if shorter than n."""
     if len(x) < n or n <= 1:
@@ -489,6 +343,416 @@ LOG_SHAPES = {"time": (), "base_pos": (3,), "base_quat": (4,), "base_vel_world":
               "ground_height": ()}
 
 
+_LOOPS: dict = {}
+
+
+class StepInfo(NamedTuple):
+    """What one control step reports to the CPU loop (numpy, read by name).
+
+    Fields:
+      est_pos: (3,) estimated trunk position, world (m).
+      est_vel: (3,) estimated trunk velocity, world (m/s).
+      forces: (4, 3) MPC ground reaction forces, world (N).
+      plan: (4,) planned contacts now (1 stance).
+      feet: (4, 3) foot centres from the estimate, world (m).
+      ground: () the controller's ground height (m).
+    """
+
+    est_pos: np.ndarray
+    est_vel: np.ndarray
+    forces: np.ndarray
+    plan: np.ndarray
+    feet: np.ndarray
+    ground: np.ndarray
+
+
+# The jitted steps return StepInfo flattened into one vector (one device-to-host copy a step);
+# `_unflatten_info` reads it back in this layout.
+_INFO_SHAPES = ((3,), (3,), (4, 3), (4,), (4, 3), ())
+
+
+def _flatten_info(info: StepInfo):
+    return ravel_pytree(tuple(info))[0]
+
+
+def _unflatten_info(flat) -> StepInfo:
+    flat = np.asarray(flat)
+    parts, start = [], 0
+    for shape in _INFO_SHAPES:
+        size = int(np.prod(shape))
+        parts.append(flat[start:start + size].reshape(shape))
+        start += size
+    return StepInfo(*parts)
+
+
+class _Loop:
+    """The jitted pieces of one deployment, built once per robot/config.
+
+    Each sim step the CPU loop calls `sensor_inputs` (noise), `sense`, at a tick `observe`
+    (the policy's frame), then `act` (the MPC at a tick, the leg control, the drives): the same
+    calls on the ideal robot and on a twin, whose pieces differ inside.
+    """
+
+    def initial(self, qpos0, phase: float, sensors0=None):
+        """The packed controller and estimator state of a robot standing at qpos0, gait at
+        phase (and, on a twin, the plant's: its sensor delay line full of sensors0 (34,))."""
+        dtype = jnp.float32
+        truth0 = est.truth(jnp.asarray(qpos0, dtype), jnp.zeros(18, dtype))
+        ctrl0 = ctl.init_state(self.robot, self.config, truth0, self.solver, phase=phase)
+        state = (ctrl0, self.estimator.init(truth0))
+        if not self.ideal:
+            state = state + (twin_lib.plant_init(self.twin, truth0, sensors0),)
+        packed, self._unravel = ravel_pytree(state)
+        return packed
+
+    @classmethod
+    def cached(cls, robot, config, estimator: str, qp_backend: str, qpos0,
+               twin: twin_lib.TwinConfig = twin_lib.TwinConfig()):
+        """One loop per (robot, controller config, estimator, QP backend, twin) in a process: a
+        worker running many deployments compiles each once."""
+        key = (robot.name, config, estimator, qp_backend, twin)
+        if key not in _LOOPS:
+            _LOOPS[key] = cls(robot, config, estimator, qp_backend, qpos0, [], twin)
+        return _LOOPS[key]
+
+    def __init__(self, robot, config: ctl.ControllerConfig, estimator: str, qp_backend: str,
+                 qpos0, qp_times: list, twin: twin_lib.TwinConfig = twin_lib.TwinConfig()):
+        # robot: the plant (its drives); self.robot: what the controller knows (twin's MPC model).
+        self.plant_robot = robot
+        self.twin, self.ideal = twin, twin_lib.is_ideal(twin)
+        robot = twin_lib.controller_robot(robot, twin)
+        self.robot, self.config = robot, config
+        self.estimator = est.make(estimator, robot, config.gait, config.sim_dt)
+        self.solver = (qp.piqp_solver(timings=qp_times) if qp_backend == "piqp"
+                       else qp.admm_solver())
+        self.qp_times = qp_times
+        self.initial(qpos0, 0.0)  # the state's layout: sets the unravel the jitted steps use
+        if self.ideal:
+            self._build_ideal()
+        else:
+            self._build_twin()
+
+    def _control(self, ctrl, mpc_estimate, estimate_now, command, action, run_mpc: bool,
+                 gain_scale=None):
+        """The MPC at a tick (on mpc_estimate) and the leg control (on estimate_now):
+        (torque command (12,), ctrl, the StepInfo flattened)."""
+        robot, config = self.robot, self.config
+        if run_mpc:
+            cmd = mpc.Command(command[0:2], command[2], command[3])
+            act = ctl.Action(action[0:3], action[3:6], action[6:18])
+            ctrl = ctl.mpc_update(robot, config, ctrl, mpc_estimate, cmd, act, self.solver)
+        tau, ctrl = ctl.low_level(robot, config, ctrl, estimate_now, gain_scale)
+        info = StepInfo(estimate_now.pos, estimate_now.vel, ctrl.forces, ctrl.contact_plan[0],
+                        ctl.feet_world(robot, estimate_now), ctrl.ground_height)
+        return tau, ctrl, _flatten_info(info)
+
+    def _build_ideal(self):
+        """The ideal robot: one jitted call a sim step (estimator, MPC at a tick, leg control)."""
+        unravel, estimator, robot = self._unravel, self.estimator, self.robot
+
+        def step(packed, qpos, qvel, sensors, command, action, run_mpc: bool):
+            ctrl, est_state = unravel(packed)
+            est_state, estimate_now = estimator.step(est_state, est.truth(qpos, qvel), sensors,
+                                                     ctrl.phase)
+            tau, ctrl, info = self._control(ctrl, estimate_now, estimate_now, command, action,
+                                            run_mpc)
+            packed, _ = ravel_pytree((ctrl, est_state))
+            return tau, packed, info
+
+        def observe(packed, qpos, qvel, sensors, command, contacts, last_action):
+            ctrl, est_state = unravel(packed)
+            seen = estimator.peek(est_state, est.truth(qpos, qvel), sensors)
+            cmd = mpc.Command(command[0:2], command[2], command[3])
+            return observation.frame(robot, seen, ctrl, cmd, contacts, last_action)
+
+        self._step = {True: jax.jit(lambda *a: step(*a, run_mpc=True)),
+                      False: jax.jit(lambda *a: step(*a, run_mpc=False))}
+        self._observe = jax.jit(observe)
+
+    def _build_twin(self):
+        """The twin (rlmpc_jax.twin), each sim step: sense (sensor model, estimator, the estimate
+        held for the next tick), then act (the MPC at a tick on the held estimate, the leg
+        control on the current one, the drives' delay and envelope); at a tick the policy reads
+        the held estimate in between. (Two calls a step: fused into one between ticks, XLA
+        rounds differently in float32 and the committed results/twin runs would not replay.)"""
+        unravel, estimator, robot, twin = self._unravel, self.estimator, self.robot, self.twin
+        noise_std, sim_dt = est.SENSOR_NOISE_STD, self.config.sim_dt
+        unravel_estimate = ravel_pytree(est.truth(jnp.zeros(19), jnp.zeros(18)))[1]
+
+        def sense(packed, qpos, qvel, sensors, z, capture):
+            ctrl, est_state, plant = unravel(packed)
+            if estimator.uses_sensors:
+                sensors, plant = twin_lib.corrupt_sensors(twin, plant, sensors, noise_std,
+                                                          z[:34], z[34:], sim_dt)
+            est_state, estimate_now = estimator.step(est_state, est.truth(qpos, qvel), sensors,
+                                                     ctrl.phase)
+            plant = twin_lib.hold_estimate(plant, estimate_now, capture)
+            packed, _ = ravel_pytree((ctrl, est_state, plant))
+            return packed, ravel_pytree(estimate_now)[0]
+
+        def act(packed, estimate_flat, qvel, command, action, run_mpc: bool):
+            ctrl, est_state, plant = unravel(packed)
+            tau_cmd, ctrl, info = self._control(ctrl, plant.held, unravel_estimate(estimate_flat),
+                                                command, action, run_mpc,
+                                                (plant.draw.kp_scale, plant.draw.kd_scale))
+            tau, plant = twin_lib.plant_torque(self.plant_robot, twin, plant, tau_cmd,
+                                               qvel[6:18])
+            packed, _ = ravel_pytree((ctrl, est_state, plant))
+            return tau, packed, info
+
+        def observe_held(packed, command, contacts, last_action):
+            ctrl, est_state, plant = unravel(packed)
+            cmd = mpc.Command(command[0:2], command[2], command[3])
+            return observation.frame(robot, plant.held, ctrl, cmd, contacts, last_action)
+
+        self._sense = jax.jit(sense)
+        self._act = {True: jax.jit(lambda *a: act(*a, run_mpc=True)),
+                     False: jax.jit(lambda *a: act(*a, run_mpc=False))}
+        self._observe_held = jax.jit(observe_held)
+
+    # --- the calls of one sim step (the same on the ideal robot and a twin) ------------------
+    def sensor_inputs(self, sensors, rng):
+        """(34,) float32 sensor vector and the (68,) float32 noise draws (None on the ideal
+        robot, which adds its white noise here) of the true readings `sensors` (34,) float64:
+        noise is drawn only for an estimator that reads the sensors."""
+        z = None
+        if self.ideal:
+            if self.estimator.uses_sensors:
+                sensors = sensors + rng.normal(0.0, 1.0, sensors.shape) * est.SENSOR_NOISE_STD
+        else:  # the twin's sensor model (noise, bias walk, delays) runs inside its jitted steps
+            z = (rng.normal(0.0, 1.0, 68) if self.estimator.uses_sensors
+                 else np.zeros(68)).astype(np.float32)
+        return sensors.astype(np.float32), z
+
+    def sense(self, packed, qpos, qvel, sensors, z, capture: bool):
+        """(packed, sensed): on a twin the estimator's step now; on the ideal robot the inputs
+        are kept for `act`, whose one call runs it."""
+        if self.ideal:
+            return packed, (qpos, qvel, sensors)
+        return self._sense(packed, qpos, qvel, sensors, z, capture)
+
+    def observe(self, packed, sensed, command, contacts, last_action) -> np.ndarray:
+        """(FRAME_SIZE,) the policy's observation frame at a tick."""
+        if self.ideal:
+            return np.asarray(self._observe(packed, *sensed, command, contacts, last_action))
+        return np.asarray(self._observe_held(packed, command, contacts, last_action))
+
+    def act(self, packed, sensed, qvel, command, action, run_mpc: bool):
+        """(torques (12,) numpy, packed, StepInfo): the control of one sim step."""
+        if self.ideal:
+            tau, packed, info = self._step[run_mpc](packed, *sensed, command, action)
+        else:
+            tau, packed, info = self._act[run_mpc](packed, sensed, qvel, command, action)
+        return np.asarray(tau), packed, _unflatten_info(info)
+
+    def warm_up(self, packed, qpos, qvel, command, action, with_policy: bool):
+        """Compile every jitted piece before the clock starts (the results are thrown away)."""
+        sensors = np.r_[1.0, np.zeros(33)].astype(np.float32)
+        zeros4 = np.zeros(4, np.float32)
+        packed, sensed = self.sense(packed, qpos, qvel, sensors, np.zeros(68, np.float32), True)
+        for run_mpc in (True, False):
+            jax.block_until_ready(self.act(packed, sensed, qvel, command, action, run_mpc)[1])
+        if with_policy:
+            self.observe(packed, sensed, command, zeros4, action)
+        self.qp_times.clear()
+
+
+class Sim(NamedTuple):
+    """A MuJoCo simulation of one deployment and the indices the loop reads it by.
+
+    Fields:
+      model, data: mujoco.MjModel and mujoco.MjData.
+      trunk_body: the trunk's body id (pushes act on it).
+      foot_geoms: (4,) the feet's geom ids, FR FL RR RL.
+      sensor_adr: sensordata address of each IMU sensor by name.
+    """
+
+    model: object
+    data: object
+    trunk_body: int
+    foot_geoms: list
+    sensor_adr: dict
+
+
+IMU_SENSORS = (("trunk_quat", 4), ("trunk_gyro", 3), ("trunk_acc", 3))
+
+
+def build_sim(robot: robots.RobotConfig, twin: twin_lib.TwinConfig, terrain: scene.TerrainConfig,
+              payload: scene.Payload, draw: cond_lib.Conditions | None) -> Sim:
+    """The scene (with the twin's drives) and the robot at the draw's start (or the nominal
+    stance), forwarded once so that the sensors read the start."""
+    import mujoco
+
+    model = twin_lib.apply_to_model(scene.build_model(robot, terrain, payload), robot, twin)
+    data = mujoco.MjData(model)
+    data.qpos[:] = cond_lib.start_qpos(draw, robot.nominal_height, robot.nominal_q, data.qpos)
+    mujoco.mj_forward(model, data)
+    trunk_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "trunk")
+    foot_geoms = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in robots.FOOT_GEOMS]
+    sensor_adr = {name: model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, name)]
+                  for name, _ in IMU_SENSORS}
+    return Sim(model, data, trunk_body, foot_geoms, sensor_adr)
+
+
+def read_sensors(sim: Sim) -> np.ndarray:
+    """(34,) float64 the sensors' readings now, in `estimator.sensor_vector` order: the IMU's
+    quaternion, gyro and accelerometer (as MuJoCo computed them in the last step), then the
+    joint encoders."""
+    data = sim.data
+    imu = [data.sensordata[sim.sensor_adr[name]:sim.sensor_adr[name] + size]
+           for name, size in IMU_SENSORS]
+    return np.concatenate([*imu, data.qpos[7:], data.qvel[6:]])
+
+
+def foot_contacts(sim: Sim):
+    """(4,) contact flags and (4, 3) world contact forces on the feet."""
+    import mujoco
+
+    model, data = sim.model, sim.data
+    touching = np.zeros(4)
+    forces = np.zeros((4, 3))
+    buf = np.zeros(6)
+    for i in range(data.ncon):
+        con = data.contact[i]
+        for leg, g in enumerate(sim.foot_geoms):
+            if con.geom1 == g or con.geom2 == g:
+                mujoco.mj_contactForce(model, data, i, buf)
+                frame = con.frame.reshape(3, 3)
+                f_world = frame.T @ buf[:3]  # acting on geom2
+                forces[leg] += f_world if con.geom2 == g else -f_world
+                touching[leg] = 1.0
+    return touching, forces
+
+
+def fall_reason(data, ground_height: float, fall_height: float) -> str | None:
+    """Why the robot has fallen, or None: the trunk below `fall_height` above the controller's
+    ground (the world floor unless it follows the ground from its stance feet, as in the MJX
+    env), or |roll| or |pitch| above 1 rad."""
+    rot = data.xmat[1].reshape(3, 3)
+    roll, pitch = math.atan2(rot[2, 1], rot[2, 2]), -math.asin(max(-1.0, min(1.0, rot[2, 0])))
+    if data.qpos[2] - ground_height < fall_height:
+        return "trunk too low"
+    if abs(roll) > 1.0 or abs(pitch) > 1.0:
+        return "tipped over"
+    return None
+
+
+class Recorder:
+    """The run's time series, one row a sim step (LOG_SHAPES)."""
+
+    def __init__(self):
+        self.log = {k: [] for k in LOG_SHAPES}
+
+    def __len__(self) -> int:
+        return len(self.log["time"])
+
+    def append(self, t: float, data, command, info: StepInfo, touching, contact_forces, tau):
+        """One sim step: the plant's state after it (data), the command and the controller's
+        StepInfo of it, the measured foot contacts and the applied torques."""
+        log = self.log
+        log["time"].append(t)
+        log["base_pos"].append(data.qpos[:3].copy())
+        log["base_quat"].append(data.qpos[3:7].copy())
+        log["base_vel_world"].append(data.qvel[:3].copy())
+        log["base_omega_body"].append(data.qvel[3:6].copy())
+        log["command"].append(command.copy())
+        log["planned_contacts"].append(info.plan)
+        log["actual_contacts"].append(touching)
+        log["mpc_forces"].append(info.forces)
+        log["contact_forces"].append(contact_forces)
+        log["torques"].append(tau.copy())
+        log["estimated_pos"].append(info.est_pos)
+        log["estimated_vel"].append(info.est_vel)
+        log["foot_pos"].append(info.feet)
+        log["ground_height"].append(info.ground)
+
+    def series(self) -> dict:
+        """{name: (T, ...) float32 array} of every series."""
+        return {k: np.asarray(v, np.float32).reshape(len(v), *LOG_SHAPES[k])
+                for k, v in self.log.items()}
+
+
+class _Progress:
+    """A progress line on stderr once a simulated second: sim time and the real-time factor."""
+
+    def __init__(self, enabled: bool, duration: float, dt: float):
+        self.enabled, self.duration, self.dt = enabled, duration, dt
+        self.every = max(1, int(round(1.0 / dt)))
+        self.start = time.perf_counter()
+
+    def update(self, i: int, steps: int):
+        if not self.enabled or (i + 1) % self.every:
+            return
+        t = (i + 1) * self.dt
+        bar = "#" * int(30 * (i + 1) / steps)
+        elapsed = time.perf_counter() - self.start
+        sys.stderr.write(f"\r[{bar:<30s}] {t:6.1f}/{self.duration:.1f} s sim, "
+                         f"{t / elapsed:5.2f}x real time")
+        sys.stderr.flush()
+
+    def close(self):
+        if self.enabled:
+            sys.stderr.write("\n")
+
+
+def command_source(args: DeployArgs):
+    """t -> (vx, vy, yaw_rate): the command profile's (zero-order hold), or the constant command
+    ramped in over ramp_s (the yaw rate over 0.5 s from yaw_start_s when that is set: steer
+    later)."""
+    if args.commands:
+        profile = load_command_profile(args.commands)
+        return lambda t: command_at(profile, t)
+
+    def ramped_command(t):
+        ramp = 1.0 if args.ramp_s <= 0 else min(1.0, t / args.ramp_s)
+        yaw_ramp = (min(1.0, max(0.0, (t - args.yaw_start_s) / 0.5)) if args.yaw_start_s > 0
+                    else ramp)
+        return args.vx * ramp, args.vy * ramp, args.yaw_rate * yaw_ramp
+
+    return ramped_command
+
+
+class _PolicyStep:
+    """The policy at a tick: observation history, normalised action, physical action."""
+
+    def __init__(self, policy):
+        self.policy = policy
+        self.history = None
+        self.last_normalised = np.zeros(ctl.ACTION_SIZE, np.float32)
+        self.action = np.zeros(ctl.ACTION_SIZE, np.float32)  # [Δα, Δa, Δq] in force
+
+    def __call__(self, frame_now) -> bool:
+        """Push the frame, run the policy; False when its output is not finite."""
+        history = self.history
+        self.history = (np.tile(frame_now, (observation.HISTORY, 1)) if history is None
+                        else np.concatenate([frame_now[None], history[:-1]]))
+        self.last_normalised = self.policy(self.history.reshape(-1)).astype(np.float32)
+        if not np.all(np.isfinite(self.last_normalised)):
+            return False
+        phys = self.policy.to_physical(self.last_normalised)
+        self.action = np.concatenate([phys.d_alpha, phys.d_accel, phys.dq]).astype(np.float32)
+        return True
+
+
+def _first_line(err: Exception) -> str:
+    return next((line for line in str(err).splitlines() if line.strip()), type(err).__name__)
+
+
+def _run_conditions(args: DeployArgs, conditions):
+    """(draw or None, friction, terrain, payload) of a run: a scenario's randomised draw for
+    this seed (or the given conditions), or the ideal ones."""
+    draw = conditions
+    if draw is None and args.draw != "none":
+        draw = cond_lib.draw(cond_lib.scenario_ranges(args.draw), args.seed, args.duration)
+    friction = draw.friction if draw is not None else args.friction
+    offset = (np.asarray(args.payload_offset)
+              + (np.asarray(draw.payload_shift) if draw is not None else 0.0))
+    terrain = scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,
+                                  friction=friction, seed=args.seed)
+    payload = scene.Payload(args.payload_kg, tuple(float(v) for v in offset))
+    return draw, friction, terrain, payload
+
+
 def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     """Run one deployment. Returns (summary dict, time series dict of numpy arrays).
 
@@ -498,217 +762,114 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
 
     robot = robots.get(args.robot)
     twin = run_twin(args)
-    profile = load_command_profile(args.commands) if args.commands else None
+    command_xy_yaw = command_source(args)
     args, policy, notes = with_policy(args)
     config = ctl.ControllerConfig(gait=args.gait, swing_height=args.swing_height,
                                   ground_from_stance_feet=args.ground_from_stance_feet)
-    # The run's conditions: a scenario's randomised draw for this seed, or the ideal ones.
-    draw = conditions
-    if draw is None and args.draw != "none":
-        draw = cond_lib.draw(cond_lib.scenario_ranges(args.draw), args.seed, args.duration)
-    friction = draw.friction if draw is not None else args.friction
-    offset = np.asarray(args.payload_offset) + (np.asarray(draw.payload_shift) if draw is not None else 0.0)
-    terrain = scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,
-                                  friction=friction, seed=args.seed)
-    payload = scene.Payload(args.payload_kg, tuple(float(v) for v in offset))
-    model = twin_lib.apply_to_model(scene.build_model(robot, terrain, payload), robot, twin)
-    data = mujoco.MjData(model)
+    draw, friction, terrain, payload = _run_conditions(args, conditions)
+    sim = build_sim(robot, twin, terrain, payload, draw)
+    model, data = sim.model, sim.data
     height = robot.nominal_height if args.height is None else args.height
-    data.qpos[:] = cond_lib.start_qpos(draw, robot.nominal_height, robot.nominal_q, data.qpos)
     start_phase = 0.0 if draw is None else draw.gait_phase(gait_lib.get_gait(args.gait).segments)
-    mujoco.mj_forward(model, data)
-    trunk_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "trunk")
-    foot_geoms = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in robots.FOOT_GEOMS]
-    sensor_adr = {name: model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, name)]
-                  for name in ("trunk_quat", "trunk_gyro", "trunk_acc")}
-
-    def true_sensors():
-        """(34,) float64 the sensors' readings now: IMU quaternion, gyro, accelerometer, joints."""
-        return np.concatenate([data.sensordata[sensor_adr["trunk_quat"]:sensor_adr["trunk_quat"] + 4],
-                               data.sensordata[sensor_adr["trunk_gyro"]:sensor_adr["trunk_gyro"] + 3],
-                               data.sensordata[sensor_adr["trunk_acc"]:sensor_adr["trunk_acc"] + 3],
-                               data.qpos[7:], data.qvel[6:]])
 
     loop = _Loop.cached(robot, config, args.estimator, args.qp, data.qpos.astype(np.float32), twin)
-    qp_times = loop.qp_times
     packed = loop.initial(data.qpos.astype(np.float32), start_phase,
-                          true_sensors().astype(np.float32))
+                          read_sensors(sim).astype(np.float32))
     rng = np.random.default_rng(draw.sensor_seed if draw is not None else args.seed)
-    noisy = args.estimator == "kalman"
-    noise_std = est.SENSOR_NOISE_STD
-
     dt = model.opt.timestep
     steps = int(round(args.duration / dt))
     substeps = config.substeps
-    action = np.zeros(ctl.ACTION_SIZE, np.float32)
-    last_normalised = np.zeros(ctl.ACTION_SIZE, np.float32)
-    history = None
+    capture_at = twin_lib.capture_step(twin, substeps)
+    pilot = _PolicyStep(policy) if policy is not None else None
+    no_action = np.zeros(ctl.ACTION_SIZE, np.float32)
     renderer, frames = _video_setup(model, args.video)
+    loop.warm_up(packed, data.qpos.astype(np.float32), data.qvel.astype(np.float32),
+                 np.array([0, 0, 0, height], np.float32), no_action, policy is not None)
 
-    # Compile before the clock starts (the results are thrown away).
-    warm_inputs = (packed, data.qpos.astype(np.float32), data.qvel.astype(np.float32),
-                   np.zeros(34, np.float32) + np.r_[1.0, np.zeros(33)].astype(np.float32),
-                   np.array([0, 0, 0, height], np.float32), action)
-    if loop.ideal:
-        jax.block_until_ready(loop.step_mpc(*warm_inputs))
-        jax.block_until_ready(loop.step_low(*warm_inputs))
-        if policy is not None:
-            jax.block_until_ready(loop.observe(*warm_inputs[:5], np.zeros(4, np.float32), action))
-    else:
-        capture_at = twin_lib.capture_step(twin, substeps)
-        z = np.zeros(68, np.float32)
-        warm_packed, warm_est = loop.sense(*warm_inputs[:4], z, True)
-        jax.block_until_ready(loop.act_mpc(warm_packed, warm_est, warm_inputs[2], *warm_inputs[4:]))
-        jax.block_until_ready(loop.act_low(warm_packed, warm_est, warm_inputs[2], *warm_inputs[4:]))
-        if policy is not None:
-            jax.block_until_ready(loop.observe_held(warm_packed, warm_inputs[4],
-                                                    np.zeros(4, np.float32), action))
-    qp_times.clear()
-
-    log = {k: [] for k in LOG_SHAPES}
+    recorder = Recorder()
     mpc_times, policy_times = [], []
-    fell, fall_time, fall_reason = False, None, ""
+    fell, fall_time, why = False, None, ""
     fault = None  # a non-finite value or a solver failure ends the run as a fault (exit code 4)
     start_pos = data.qpos[:3].copy()
     start_yaw = draw.base_yaw if draw is not None else 0.0
     wall_start = time.perf_counter()
-    report_every = max(1, int(round(1.0 / dt)))
-
-    def ramped_command(t):
-        """(vx, vy, yaw_rate) of the constant command, ramped in over ramp_s (the yaw rate over
-        0.5 s from yaw_start_s when that is set: steer later)."""
-        ramp = 1.0 if args.ramp_s <= 0 else min(1.0, t / args.ramp_s)
-        yaw_ramp = (min(1.0, max(0.0, (t - args.yaw_start_s) / 0.5)) if args.yaw_start_s > 0
-                    else ramp)
-        return args.vx * ramp, args.vy * ramp, args.yaw_rate * yaw_ramp
-
-    command_xy_yaw = ramped_command if profile is None else (lambda t: command_at(profile, t))
+    progress = _Progress(args.progress, args.duration, dt)
 
     for i in range(steps):
         t = i * dt
         command = np.array([*command_xy_yaw(t), height], np.float32)
-        qpos = data.qpos.astype(np.float32)
-        qvel = data.qvel.astype(np.float32)
-        sensors = true_sensors()
-        if loop.ideal:
-            if noisy:
-                sensors = sensors + rng.normal(0.0, 1.0, sensors.shape) * noise_std
-        else:  # the twin's sensor model (noise, bias walk, delays) runs inside its jitted steps
-            z = (rng.normal(0.0, 1.0, 68) if noisy else np.zeros(68)).astype(np.float32)
-            capture = i % substeps == capture_at
-        sensors = sensors.astype(np.float32)
-        if not loop.ideal:
-            packed, estimate_flat = loop.sense(packed, qpos, qvel, sensors, z, capture)
-        touching, contact_forces = _foot_contacts(model, data, foot_geoms)
-
-        if i % substeps == 0:
-            if policy is not None:
-                t0 = time.perf_counter()
-                if loop.ideal:
-                    frame_now = np.asarray(loop.observe(packed, qpos, qvel, sensors, command,
-                                                        touching.astype(np.float32), last_normalised))
-                else:
-                    frame_now = np.asarray(loop.observe_held(packed, command, touching.astype(np.float32),
-                                                             last_normalised))
-                history = (np.tile(frame_now, (observation.HISTORY, 1)) if history is None
-                           else np.concatenate([frame_now[None], history[:-1]]))
-                last_normalised = policy(history.reshape(-1)).astype(np.float32)
-                if not np.all(np.isfinite(last_normalised)):
-                    fault = f"non-finite action at t = {t:.3f} s (the policy's output)"
-                    break
-                phys = policy.to_physical(last_normalised)
-                action = np.concatenate([phys.d_alpha, phys.d_accel, phys.dq]).astype(np.float32)
-                policy_times.append(time.perf_counter() - t0)
+        qpos, qvel = data.qpos.astype(np.float32), data.qvel.astype(np.float32)
+        sensors, z = loop.sensor_inputs(read_sensors(sim), rng)
+        packed, sensed = loop.sense(packed, qpos, qvel, sensors, z, i % substeps == capture_at)
+        touching, contact_forces = foot_contacts(sim)
+        tick = i % substeps == 0
+        if tick and pilot is not None:
             t0 = time.perf_counter()
-            try:
-                if loop.ideal:
-                    tau, packed, info = loop.step_mpc(packed, qpos, qvel, sensors, command, action)
-                else:
-                    tau, packed, info = loop.act_mpc(packed, estimate_flat, qvel, command, action)
-                tau = np.asarray(tau)
-            except (qp.PIQPError, RuntimeError) as err:  # PIQP raises inside a jax callback
-                first = next((line for line in str(err).splitlines() if line.strip()), type(err).__name__)
-                fault = f"solver failure at t = {t:.3f} s ({first[:160]})"
+            frame_now = loop.observe(packed, sensed, command, touching.astype(np.float32),
+                                     pilot.last_normalised)
+            if not pilot(frame_now):
+                fault = f"non-finite action at t = {t:.3f} s (the policy's output)"
                 break
+            policy_times.append(time.perf_counter() - t0)
+        action = pilot.action if pilot is not None else no_action
+        t0 = time.perf_counter()
+        try:
+            tau, packed, info = loop.act(packed, sensed, qvel, command, action, tick)
+        except (qp.PIQPError, RuntimeError) as err:  # PIQP raises inside a jax callback
+            fault = f"solver failure at t = {t:.3f} s ({_first_line(err)[:160]})"
+            break
+        if tick:
             mpc_times.append(time.perf_counter() - t0)
-        elif loop.ideal:
-            tau, packed, info = loop.step_low(packed, qpos, qvel, sensors, command, action)
-            tau = np.asarray(tau)
-        else:
-            tau, packed, info = loop.act_low(packed, estimate_flat, qvel, command, action)
-            tau = np.asarray(tau)
-        info = np.asarray(info)
         if not np.all(np.isfinite(tau)):
             fault = f"non-finite solver output (joint torques) at t = {t:.3f} s"
             break
         data.ctrl[:] = tau
         if draw is not None and draw.pushes:
-            data.xfrc_applied[trunk_body, :2] = draw.push_force_at(t)
+            data.xfrc_applied[sim.trunk_body, :2] = draw.push_force_at(t)
         mujoco.mj_step(model, data)
 
-        log["time"].append(t)
-        log["base_pos"].append(data.qpos[:3].copy())
-        log["base_quat"].append(data.qpos[3:7].copy())
-        log["base_vel_world"].append(data.qvel[:3].copy())
-        log["base_omega_body"].append(data.qvel[3:6].copy())
-        log["command"].append(command.copy())
-        log["planned_contacts"].append(info[18:22])
-        log["actual_contacts"].append(touching)
-        log["mpc_forces"].append(info[6:18].reshape(4, 3))
-        log["contact_forces"].append(contact_forces)
-        log["torques"].append(tau.copy())
-        log["estimated_pos"].append(info[0:3])
-        log["estimated_vel"].append(info[3:6])
-        log["foot_pos"].append(info[22:34].reshape(4, 3))
-        log["ground_height"].append(info[34])
+        recorder.append(t, data, command, info, touching, contact_forces, tau)
         if renderer is not None and i % int(round(1.0 / (30 * dt))) == 0:
             renderer.update_scene(data, camera=-1)
             frames.append(renderer.render())
-
-        rot = data.xmat[1].reshape(3, 3)
-        roll, pitch = math.atan2(rot[2, 1], rot[2, 2]), -math.asin(max(-1.0, min(1.0, rot[2, 0])))
-        # Trunk height above the controller's ground (the world floor unless it follows the
-        # ground from its stance feet), as in the MJX env.
-        too_low = data.qpos[2] - info[34] < robot.fall_height
-        if too_low or abs(roll) > 1.0 or abs(pitch) > 1.0:
-            fell, fall_time = True, t + dt
-            fall_reason = "trunk too low" if too_low else "tipped over"
+        reason = fall_reason(data, float(info.ground), robot.fall_height)
+        if reason is not None:
+            fell, fall_time, why = True, t + dt, reason
             break
         if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
             fault = f"non-finite state at t = {t + dt:.3f} s (the simulation diverged)"
             break
-        if args.progress and (i + 1) % report_every == 0:
-            done = (i + 1) / steps
-            bar = "#" * int(30 * done)
-            elapsed = time.perf_counter() - wall_start
-            sys.stderr.write(f"\r[{bar:<30s}] {t + dt:6.1f}/{args.duration:.1f} s sim, "
-                             f"{(t + dt) / elapsed:5.2f}x real time")
-            sys.stderr.flush()
+        progress.update(i, steps)
     wall = time.perf_counter() - wall_start
-    if args.progress:
-        sys.stderr.write("\n")
+    progress.close()
     if fault is not None:  # a fault ends the run as a failure: it counts as a fall, named
-        fell, fall_time, fall_reason = True, len(log["time"]) * dt, fault
+        fell, fall_time, why = True, len(recorder) * dt, fault
 
-    series = {k: np.asarray(v, np.float32).reshape(len(v), *LOG_SHAPES[k]) for k, v in log.items()}
-    summary = summarize(args, robot, series, fell, fall_time, fall_reason, start_pos, start_yaw,
-                        wall, mpc_times, policy_times, qp_times)
+    series = recorder.series()
+    summary = summarize(args, robot, series, fell, fall_time, why, start_pos, start_yaw,
+                        wall, mpc_times, policy_times, loop.qp_times)
     summary["friction"] = friction
     summary["twin"] = dataclasses.asdict(twin)
     summary["fault"] = fault
     summary["notes"] = notes
-    summary["conditions"] = None if draw is None else {"scenario": args.draw, "start_phase": start_phase,
+    summary["conditions"] = None if draw is None else {"scenario": args.draw,
+                                                       "start_phase": start_phase,
                                                        **draw.to_json()}
     if renderer is not None:  # closed here, not at interpreter exit (where its GL context is gone)
         renderer.close()
     _video_write(args.video, frames, summary)
+    _write_outputs(args, summary, series)
+    return summary, series
+
+
+def _write_outputs(args: DeployArgs, summary: dict, series: dict):
+    """The summary JSON (out=) and the time series .npz (log=), where asked for."""
     if args.out:
         pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
         pathlib.Path(args.out).write_text(json.dumps(summary, indent=1))
     if args.log:
         pathlib.Path(args.log).parent.mkdir(parents=True, exist_ok=True)
         np.savez_compressed(args.log, **series)
-    return summary, series
 
 
 def summary_window_start(args: DeployArgs) -> float:

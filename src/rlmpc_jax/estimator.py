@@ -19,16 +19,18 @@ All functions are pure and jittable; the state is a pytree.
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple
+from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+from rlmpc_jax import gait as gait_lib
 from rlmpc_jax import kinematics
-from rlmpc_jax.controller import Estimate
 from rlmpc_jax.precision import full_float32
 from rlmpc_jax.robots import RobotConfig
+from rlmpc_jax.rotations import quat_to_rot, rot_to_rpy
+from rlmpc_jax.types import Estimate
 
 ESTIMATORS = ("truth", "kalman")
 
@@ -99,24 +101,6 @@ def sensors_from_state(qpos, qvel, qacc) -> Sensors:
     return Sensors(quat, qvel[3:6], rot.T @ specific_force_world, qpos[7:19], qvel[6:18])
 
 
-def quat_to_rot(quat):
-    """(4,) unit quaternion (w, x, y, z) -> (3, 3) rotation matrix."""
-    w, x, y, z = quat[0], quat[1], quat[2], quat[3]
-    return jnp.stack([
-        jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)]),
-        jnp.stack([2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)]),
-        jnp.stack([2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]),
-    ])
-
-
-def rot_to_rpy(rot):
-    """(3, 3) rotation -> (3,) roll, pitch, yaw (ZYX)."""
-    roll = jnp.arctan2(rot[2, 1], rot[2, 2])
-    pitch = -jnp.arcsin(jnp.clip(rot[2, 0], -1.0, 1.0))
-    yaw = jnp.arctan2(rot[1, 0], rot[0, 0])
-    return jnp.stack([roll, pitch, yaw])
-
-
 @full_float32
 def truth(qpos, qvel) -> Estimate:
     """Ground truth from MuJoCo's free-joint state.
@@ -155,24 +139,10 @@ def contact_trust(stance_progress, window: float = 0.2):
     return jnp.clip(jnp.minimum(p, 1.0 - p) / window, 0.0, 1.0)
 
 
-@full_float32
-def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, sensors: Sensors,
-                stance, dt: float, stance_progress=None) -> tuple[KalmanState, Estimate]:
-    """Predict with the IMU and correct with the legs; returns the new state and the Estimate.
-
-    Args:
-      stance: (4,) bool planned contacts (the controller's).  dt: sim period (s).
-      stance_progress: (4,) fraction of each stance elapsed, in [0, 1) (`gait.stance_progress`),
-        or None to trust every planned stance fully. The trust ramps 0 → 1 over the first 20 % of
-        a stance and back to 0 over the last 20 % (`contact_trust`).
-    """
-    dtype = state.x.dtype
-    rot = quat_to_rot(sensors.quat / jnp.linalg.norm(sensors.quat))
-    omega_world = rot @ sensors.gyro
-    accel_world = rot @ sensors.accel + jnp.array([0.0, 0.0, -9.81], dtype)
-
-    # A stance foot rolls without slipping: its contact point is still, so the sphere's centre
-    # (what the kinematics and the filter's foot states describe) moves at ω_calf × (r ẑ).
+def _rolling(robot: RobotConfig, sensors: Sensors, rot):
+    """(4, 3) world velocity of each foot sphere's centre when it rolls without slipping:
+    ω_calf × (r ẑ), with ω_calf from the gyro (body frame) and the leg's joint rates."""
+    dtype = rot.dtype
     q_legs, qd_legs = sensors.q.reshape(4, 3), sensors.qd.reshape(4, 3)
     omega_body = sensors.gyro
     c0, s0 = jnp.cos(q_legs[:, 0]), jnp.sin(q_legs[:, 0])
@@ -180,37 +150,33 @@ def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, se
     omega_calf_trunk = (omega_body[None, :] + qd_legs[:, 0:1] * jnp.array([1.0, 0.0, 0.0], dtype)
                         + (qd_legs[:, 1:2] + qd_legs[:, 2:3]) * pitch_axis)
     omega_calf_world = omega_calf_trunk @ rot.T
-    rolling = jnp.cross(omega_calf_world, jnp.array([0.0, 0.0, robot.foot_radius], dtype))  # (4, 3)
+    return jnp.cross(omega_calf_world, jnp.array([0.0, 0.0, robot.foot_radius], dtype))
 
-    # Predict: trunk with the IMU; stance feet centres roll (swing feet follow the kinematics
-    # through their large process noise).
-    eye3 = jnp.eye(3, dtype=dtype)
-    F = jnp.eye(18, dtype=dtype).at[0:3, 3:6].set(dt * eye3)
-    x = F @ state.x
-    x = x.at[3:6].add(dt * accel_world)
-    x = x.at[0:3].add(0.5 * dt * dt * accel_world)
-    swing = ~jnp.asarray(stance, bool)
-    # Contact trust: a stance foot near touchdown or lift-off may not be standing yet (or any
-    # more): its state may move, and its velocity and height say less.
-    trust = (jnp.ones(4, dtype) if stance_progress is None
-             else contact_trust(jnp.asarray(stance_progress, dtype)))
-    stance_scale = 1.0 + (1.0 - trust) * config.suspect_scale
-    # (Without this the position estimate lags the velocity estimate by the rolling, 3-6 %.)
-    x = x.at[6:18].add(dt * jnp.where(swing[:, None], 0.0, rolling).reshape(12))
-    foot_process = jnp.repeat(jnp.where(swing, config.swing_scale, stance_scale), 3) * config.process_foot
-    q_diag = jnp.concatenate([jnp.full(3, dt / 20.0 * config.process_pos, dtype),
-                              jnp.full(3, dt * 9.81 / 20.0 * config.process_vel, dtype),
-                              (dt * foot_process).astype(dtype)])
-    P = F @ state.P @ F.T + jnp.diag(q_diag)
 
-    # Measurements from the legs.
+def _leg_measurements(robot: RobotConfig, config: KalmanConfig, sensors: Sensors, rot, rolling,
+                      swing, stance_scale):
+    """The legs' 28 scalar measurements of the filter state, one row each.
+
+    Args:
+      sensors: the readings.
+      rot: (3, 3) trunk-to-world rotation from the IMU.
+      rolling: (4, 3) rolling velocity of the foot centres (`_rolling`).
+      swing: (4,) bool swinging feet.
+      stance_scale: (4,) noise multiplier of a stance foot (contact trust).
+    Returns:
+      H: (28, 18) measurement rows.
+      y: (28,) measured values.
+      r: (28,) measurement noise variances.
+    """
+    dtype = rot.dtype
+    omega_body = sensors.gyro
     feet_trunk = kinematics.foot_positions(robot, sensors.q)  # (4, 3)
     feet_rel_world = feet_trunk @ rot.T
     foot_vel_trunk = kinematics.foot_velocities(robot, sensors.q, sensors.qd)
     # With the kinematic centre velocity v + R(ω_b × r_b + J q̇) of a rolling stance foot:
     #   v = ω_calf × (r ẑ) − R(ω_b × r_b + J q̇).
     # (Leaving out the rolling term biases v by about ω_leg · r: 5-10 % at a trot.)
-    vel_from_feet = rolling - (jnp.cross(omega_body, feet_trunk) + foot_vel_trunk) @ rot.T  # (4, 3)
+    vel_from_feet = rolling - (jnp.cross(omega_body, feet_trunk) + foot_vel_trunk) @ rot.T
 
     rows, values, noise = [], [], []
     for leg in range(4):
@@ -230,9 +196,56 @@ def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, se
         rows.append(jnp.zeros(18, dtype).at[6 + 3 * leg + 2].set(1.0))
         values.append(jnp.asarray(config.ground_height + robot.foot_radius, dtype))
         noise.append(scale * config.meas_foot_height)
-    H = jnp.stack(rows)
-    y = jnp.stack(values)
-    r = jnp.stack(noise).astype(dtype) ** 2
+    return jnp.stack(rows), jnp.stack(values), jnp.stack(noise).astype(dtype) ** 2
+
+
+@full_float32
+def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, sensors: Sensors,
+                stance, dt: float, stance_progress=None) -> tuple[KalmanState, Estimate]:
+    """Predict with the IMU and correct with the legs; returns the new state and the Estimate.
+
+    Args:
+      robot: what the filter knows of the robot (kinematics, foot radius).
+      config: the noise parameters.
+      state: the filter's state before the step.
+      sensors: this step's readings.
+      stance: (4,) bool planned contacts (the controller's).
+      dt: sim period (s).
+      stance_progress: (4,) fraction of each stance elapsed, in [0, 1) (`gait.stance_progress`),
+        or None to trust every planned stance fully. The trust ramps 0 → 1 over the first 20 % of
+        a stance and back to 0 over the last 20 % (`contact_trust`).
+    """
+    dtype = state.x.dtype
+    rot = quat_to_rot(sensors.quat / jnp.linalg.norm(sensors.quat))
+    omega_world = rot @ sensors.gyro
+    accel_world = rot @ sensors.accel + jnp.array([0.0, 0.0, -9.81], dtype)
+    # A stance foot rolls without slipping: its contact point is still, so the sphere's centre
+    # (what the kinematics and the filter's foot states describe) moves at ω_calf × (r ẑ).
+    rolling = _rolling(robot, sensors, rot)  # (4, 3)
+
+    # Predict: trunk with the IMU; stance feet centres roll (swing feet follow the kinematics
+    # through their large process noise).
+    eye3 = jnp.eye(3, dtype=dtype)
+    F = jnp.eye(18, dtype=dtype).at[0:3, 3:6].set(dt * eye3)
+    x = F @ state.x
+    x = x.at[3:6].add(dt * accel_world)
+    x = x.at[0:3].add(0.5 * dt * dt * accel_world)
+    swing = ~jnp.asarray(stance, bool)
+    # Contact trust: a stance foot near touchdown or lift-off may not be standing yet (or any
+    # more): its state may move, and its velocity and height say less.
+    trust = (jnp.ones(4, dtype) if stance_progress is None
+             else contact_trust(jnp.asarray(stance_progress, dtype)))
+    stance_scale = 1.0 + (1.0 - trust) * config.suspect_scale
+    # (Without this the position estimate lags the velocity estimate by the rolling, 3-6 %.)
+    x = x.at[6:18].add(dt * jnp.where(swing[:, None], 0.0, rolling).reshape(12))
+    foot_process = (jnp.repeat(jnp.where(swing, config.swing_scale, stance_scale), 3)
+                    * config.process_foot)
+    q_diag = jnp.concatenate([jnp.full(3, dt / 20.0 * config.process_pos, dtype),
+                              jnp.full(3, dt * 9.81 / 20.0 * config.process_vel, dtype),
+                              (dt * foot_process).astype(dtype)])
+    P = F @ state.P @ F.T + jnp.diag(q_diag)
+
+    H, y, r = _leg_measurements(robot, config, sensors, rot, rolling, swing, stance_scale)
 
     def update(i, carry):
         x, P = carry
@@ -249,3 +262,73 @@ def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, se
     estimate = Estimate(pos=x[0:3], rot=rot, rpy=rot_to_rpy(rot), vel=x[3:6], omega=omega_world,
                         q=sensors.q, qd=sensors.qd)
     return KalmanState(x, P), estimate
+
+
+# --------------------------------------------------------------------------------------------
+# Estimators as objects, passed to the MJX env and the CPU loop like the QP solver
+# --------------------------------------------------------------------------------------------
+
+
+class Estimator(NamedTuple):
+    """A state estimator: what the controller and the policy see (a pure-function version of
+    MIT Cheetah's GenericEstimator). The loops call it at the same points (the MJX env after
+    each physics step; the CPU loop before each control step, on the sensors MuJoCo computed
+    in the step before) and never branch on which one it is.
+
+    Fields:
+      name: "truth" or "kalman" (ESTIMATORS).
+      uses_sensors: whether `step` reads the sensor vector; the loops only make noisy sensor
+        readings for one that does.
+      init: (truth0: Estimate) -> the estimator's state (a pytree) for a robot at rest at truth0.
+      step: (state, truth: Estimate, sensors (34,) `sensor_vector` order, phase () gait phase)
+        -> (state, Estimate): one sim step's estimate.
+      peek: (state, truth: Estimate, sensors (34,)) -> Estimate: what it knows now, before this
+        step's update (the filter's position and velocity with the current IMU and encoders).
+    """
+
+    name: str
+    uses_sensors: bool
+    init: Callable[[Estimate], Any]
+    step: Callable[[Any, Estimate, jax.Array, jax.Array], tuple[Any, Estimate]]
+    peek: Callable[[Any, Estimate, jax.Array], Estimate]
+
+
+class TruthState(NamedTuple):
+    """The true state needs no memory."""
+
+
+def truth_estimator() -> Estimator:
+    """The simulator's own state (the paper's training and its table runs)."""
+    return Estimator("truth", False, lambda truth0: TruthState(),
+                     lambda state, truth_now, sensors, phase: (state, truth_now),
+                     lambda state, truth_now, sensors: truth_now)
+
+
+def kalman_estimator(robot: RobotConfig, gait: gait_lib.Gait, sim_dt: float,
+                     config: KalmanConfig = KalmanConfig()) -> Estimator:
+    """The Kalman filter on IMU and leg kinematics (`kalman_step`), trusting the planned stances
+    of `gait` (contact trust from the stance progress at the phase)."""
+
+    def init(truth0: Estimate) -> KalmanState:
+        return kalman_init(robot, truth0.pos, truth0.rot, truth0.q)
+
+    def step(state: KalmanState, truth_now: Estimate, sensors, phase):
+        return kalman_step(robot, config, state, sensors_from_vector(sensors),
+                           gait_lib.in_stance(gait, phase), sim_dt,
+                           gait_lib.stance_progress(gait, phase))
+
+    def peek(state: KalmanState, truth_now: Estimate, sensors) -> Estimate:
+        rot = quat_to_rot(sensors[0:4] / jnp.linalg.norm(sensors[0:4]))
+        return Estimate(state.x[0:3], rot, rot_to_rpy(rot), state.x[3:6], rot @ sensors[4:7],
+                        sensors[10:22], sensors[22:34])
+
+    return Estimator("kalman", True, init, step, peek)
+
+
+def make(name: str, robot: RobotConfig, gait: str, sim_dt: float) -> Estimator:
+    """The estimator called `name` (one of ESTIMATORS) for `robot` walking `gait`."""
+    if name == "truth":
+        return truth_estimator()
+    if name == "kalman":
+        return kalman_estimator(robot, gait_lib.get_gait(gait), sim_dt)
+    raise ValueError(f"estimator={name!r} unknown; allowed: {', '.join(ESTIMATORS)}")

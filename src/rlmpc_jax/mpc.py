@@ -29,6 +29,8 @@ from rlmpc_jax.precision import full_float32
 from rlmpc_jax.qp import DenseQP
 from rlmpc_jax.qp.friction import ROWS_PER_FOOT, friction_matrix
 from rlmpc_jax.robots import RobotConfig
+from rlmpc_jax.rotations import rot_z, skew
+from rlmpc_jax.types import Command
 
 GRAVITY = 9.81
 NUM_STATES = 13
@@ -97,29 +99,6 @@ class BodyState(NamedTuple):
     pos: jnp.ndarray
     omega: jnp.ndarray
     vel: jnp.ndarray
-
-
-class Command(NamedTuple):
-    """Velocity command: vel_heading (2,) forward/lateral speed in the heading frame (m/s),
-    yaw_rate () (rad/s), height () desired COM height (m)."""
-
-    vel_heading: jnp.ndarray
-    yaw_rate: jnp.ndarray
-    height: jnp.ndarray
-
-
-def rot_z(yaw):
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    zero, one = jnp.zeros_like(yaw), jnp.ones_like(yaw)
-    return jnp.stack([jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]),
-                      jnp.stack([zero, zero, one])])
-
-
-def skew(v):
-    x, y, z = v[0], v[1], v[2]
-    zero = jnp.zeros_like(x)
-    return jnp.stack([jnp.stack([zero, -z, y]), jnp.stack([z, zero, -x]),
-                      jnp.stack([-y, x, zero])])
 
 
 def continuous_dynamics(robot: RobotConfig, yaw, feet_rel_com, d_alpha_world, d_accel_world):

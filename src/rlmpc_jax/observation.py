@@ -15,6 +15,7 @@ from rlmpc_jax import controller as ctl
 from rlmpc_jax import mpc
 from rlmpc_jax.precision import full_float32
 from rlmpc_jax.robots import RobotConfig
+from rlmpc_jax.rotations import rot_z
 
 # (name, size) of each field of one frame, in order.
 FRAME_LAYOUT = (
@@ -51,7 +52,7 @@ def frame(robot: RobotConfig, estimate: ctl.Estimate, state: ctl.ControllerState
     """
     dtype = estimate.pos.dtype
     yaw = estimate.rpy[2]
-    heading = mpc.rot_z(yaw).astype(dtype)
+    heading = rot_z(yaw).astype(dtype)
     vel_trunk = estimate.rot.T @ estimate.vel
     omega_trunk = estimate.rot.T @ estimate.omega
     planned = state.contact_plan[0]

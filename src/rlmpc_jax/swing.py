@@ -21,15 +21,6 @@ SWING_HEIGHT = 0.08  # m, apex of the swing above the higher of lift-off and tou
 # --------------------------------------------------------------------------------------------
 
 
-def yaw_rotation(yaw) -> jax.Array:
-    """(3, 3) rotation about z by `yaw` (rad)."""
-    yaw = jnp.asarray(yaw)
-    c, s = jnp.cos(yaw), jnp.sin(yaw)
-    zero, one = jnp.zeros_like(yaw), jnp.ones_like(yaw)
-    return jnp.stack([jnp.stack([c, -s, zero]), jnp.stack([s, c, zero]),
-                      jnp.stack([zero, zero, one])])
-
-
 def world_to_trunk(points, base_pos, rot) -> jax.Array:
     """Points from the world frame to the trunk frame: rotᵀ (p − base_pos).
 

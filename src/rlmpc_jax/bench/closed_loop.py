@@ -56,7 +56,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rlmpc_jax import controller as ctl
-from rlmpc_jax import estimator, mpc, qp
+from rlmpc_jax import mpc, qp
 from rlmpc_jax.bench import cli
 
 ALLOWED = {"tasks", "envs", "steps", "iters", "seed", "policies", "chunk", "out"}
@@ -106,11 +106,9 @@ def make_env(task: str, policies: str = "policies"):
 
 def step_recording(env):
     """One env's step(state, action) -> (next state, StepInputs of its mpc_update, env solution)."""
-    kalman = env.env_config.estimator == "kalman"
 
     def one(state, action):
-        data = state.pipeline_state
-        seen = state.info["estimate"] if kalman else estimator.truth(data.qpos, data.qvel)
+        seen = state.info["estimate"]  # what the env's MPC sees (its estimator's last estimate)
         nxt = env.step(state, action)
         # The step stores the command its MPC used (info["command"]) and the Action (ctrl.action).
         inputs = StepInputs(state.info["ctrl"], seen, env._command_struct(nxt.info["command"]),

@@ -36,7 +36,7 @@ from rlmpc_jax.envs.tasks import TaskConfig
 
 # The keys of State.info that belong to one episode (reset by envs.wrappers.AutoResetWrapper).
 EPISODE_INFO_KEYS = ("ctrl", "command", "command_target", "disturbance", "payload_force",
-                     "payload_offset", "last_action", "history", "step", "kalman", "estimate",
+                     "payload_offset", "last_action", "history", "step", "estimator", "estimate",
                      "plant")
 
 
@@ -133,9 +133,11 @@ class QuadrupedEnv(Env):
         self._foot_ids = np.array(foot_ids)
         self._trunk_id = model.body("trunk").id
         self._settings = qp.ADMMSettings(iters=env.admm_iters)
-        self._solver = ctl.admm_solver(self._settings)
-        self._kalman_config = estimator.KalmanConfig()
+        self._solver = qp.admm_solver(self._settings)
         self._gait = gait_lib.get_gait(self.controller.gait)
+        # What the controller and the policy see (estimator.Estimator, as the CPU loop's).
+        self._estimator = estimator.make(env.estimator, self.ctl_robot, self.controller.gait,
+                                         self.controller.sim_dt)
         if env.estimator == "kalman":
             estimator.require_flat_ground(task.terrain, f"env.estimator=kalman with task {task.name!r}")
         bounds = np.concatenate([task.alpha_bound, task.accel_bound, np.full(12, task.dq_bound)])
@@ -371,11 +373,11 @@ class QuadrupedEnv(Env):
         est = estimator.truth(data.qpos, data.qvel)
         ctl_robot = self.ctl_robot
         if conditions is None:
-            ctrl = ctl.init_state(ctl_robot, self.controller, est)
+            ctrl = ctl.init_state(ctl_robot, self.controller, est, self._solver)
         else:
-            ctrl = ctl.init_state(ctl_robot, self.controller, est,
+            ctrl = ctl.init_state(ctl_robot, self.controller, est, self._solver,
                                   phase=jnp.asarray(conditions.phase, jnp.float32))
-        kalman = estimator.kalman_init(ctl_robot, est.pos, est.rot, est.q)
+        est_state = self._estimator.init(est)
         command, schedule = self._initial_command(k_cmd)
         payload_force, payload_offset = self._payload(k_payload)
         info = {
@@ -388,8 +390,8 @@ class QuadrupedEnv(Env):
             "last_action": jnp.zeros(ctl.ACTION_SIZE, jnp.float32),
             "history": jnp.zeros((observation.HISTORY, observation.FRAME_SIZE), jnp.float32),
             "step": jnp.zeros((), jnp.int32),
-            "kalman": kalman,
-            "estimate": est,  # what the controller sees at the next step (estimator="kalman")
+            "estimator": est_state,
+            "estimate": est,  # what the controller sees at the next step
             "rng": rng,
         }
         if self._twin_on:
@@ -431,8 +433,8 @@ class QuadrupedEnv(Env):
         frame_command = (self._profile_command(info["step"] + 1)
                          if task.command_mode == "profile" else command)
 
-        kalman_mode = self.env_config.estimator == "kalman"
-        seen = info["estimate"] if kalman_mode else estimator.truth(data.qpos, data.qvel)
+        # The estimator ran after the last physics step (the truth: the state it left).
+        seen = info["estimate"]
         twin_on, ctl_robot = self._twin_on, self.ctl_robot
         plant = info.get("plant")
         substeps = config.substeps
@@ -446,10 +448,9 @@ class QuadrupedEnv(Env):
         keys = jax.random.split(k_sensors, config.substeps)
 
         def substep(carry, xs):
-            data, ctrl, kalman, seen, plant = carry
+            data, ctrl, est_state, seen, plant = carry
             key = xs["key"]
             e = estimator.truth(data.qpos, data.qvel)
-            seen = seen if kalman_mode else e
             if twin_on:
                 j = xs["j"]
                 plant = twin_lib.hold_estimate(plant, seen,
@@ -466,21 +467,20 @@ class QuadrupedEnv(Env):
                 xfrc = data.xfrc_applied.at[self._trunk_id].set(wrench + push)
             before = data
             data = self._mjx.step(self.mjx_model, data.replace(ctrl=tau, xfrc_applied=xfrc))
-            if kalman_mode:
-                kalman, seen, plant = self._kalman_step(kalman, ctrl, before, data, key, plant)
+            est_state, seen, plant = self._estimate(est_state, ctrl, before, data, key, plant)
             power = jnp.sum(jnp.abs(tau * data.qvel[6:18])) * config.sim_dt
             vel_body = e.rot.T @ e.vel
             out = (power, vel_body[:2], e.omega[2])
             if conditions is not None:  # the trunk and the fall test after this sim step
                 fell = self._fallen(data.qpos, estimator.truth(data.qpos, data.qvel), ctrl.ground_height)
                 out = out + (jnp.concatenate([data.qpos[0:7], data.qvel[0:6]]), fell)
-            return (data, ctrl, kalman, seen, plant), out
+            return (data, ctrl, est_state, seen, plant), out
 
         xs = {"key": keys, "j": jnp.arange(config.substeps, dtype=jnp.int32)}
         if conditions is not None:
             xs["sim_step"] = info["step"] * config.substeps + xs["j"]
-        (data, ctrl, kalman, seen, plant), outs = jax.lax.scan(
-            substep, (data, ctrl, info["kalman"], info["estimate"], plant), xs)
+        (data, ctrl, est_state, seen, plant), outs = jax.lax.scan(
+            substep, (data, ctrl, info["estimator"], info["estimate"], plant), xs)
         energy, vel_xy, yaw_rate = outs[:3]
         if conditions is not None:
             info["base_trace"], info["fall_trace"] = outs[3], outs[4]
@@ -489,9 +489,8 @@ class QuadrupedEnv(Env):
         yaw_rate = yaw_rate.mean()
 
         est = estimator.truth(data.qpos, data.qvel)
-        seen = seen if kalman_mode else est
         info.update(ctrl=ctrl, command=command, command_target=target, disturbance=disturbance,
-                    last_action=normalised, rng=rng, step=info["step"] + 1, kalman=kalman,
+                    last_action=normalised, rng=rng, step=info["step"] + 1, estimator=est_state,
                     estimate=seen)
         if twin_on:
             info["plant"] = plant
@@ -548,11 +547,23 @@ class QuadrupedEnv(Env):
                   | (jnp.abs(est.rpy[1]) > 1.0))
         return fallen | ~jnp.all(jnp.isfinite(qpos))
 
-    def _kalman_step(self, kalman, ctrl, before, after, key, plant):
+    def _estimate(self, est_state, ctrl, before, after, key, plant):
+        """The estimator's step after one sim step, as the CPU loop's: on the sensors (for an
+        estimator that reads them, `_sensors`) and the state the step left. Returns
+        (estimator state, Estimate, plant)."""
+        if self._estimator.uses_sensors:
+            vector, plant = self._sensors(before, after, key, plant)
+        else:
+            vector = jnp.zeros(34, jnp.float32)
+        est_state, est = self._estimator.step(est_state, estimator.truth(after.qpos, after.qvel),
+                                              vector, ctrl.phase)
+        return est_state, est, plant
+
+    def _sensors(self, before, after, key, plant):
         """The CPU loop's sensing after one sim step: the IMU as MuJoCo's sensors report it
         (computed at the start of the step, `before`, with the step's acceleration), the encoders
         after it, white noise of estimator.SENSOR_NOISE_STD (on a twin: its sensor model,
-        twin.corrupt_sensors), then one Kalman step. Returns (kalman, estimate, plant)."""
+        twin.corrupt_sensors). Returns ((34,) sensor vector, plant)."""
         imu = estimator.sensors_from_state(before.qpos, before.qvel, after.qacc)
         readings = estimator.Sensors(imu.quat, imu.gyro, imu.accel, after.qpos[7:19], after.qvel[6:18])
         if self._twin_on:
@@ -564,12 +575,7 @@ class QuadrupedEnv(Env):
             noise = (jnp.asarray(estimator.SENSOR_NOISE_STD, jnp.float32)
                      * jax.random.normal(key, (34,), jnp.float32))
             vector = estimator.sensor_vector(readings) + noise
-        kalman, est = estimator.kalman_step(self.ctl_robot, self._kalman_config, kalman,
-                                            estimator.sensors_from_vector(vector),
-                                            gait_lib.in_stance(self._gait, ctrl.phase),
-                                            self.controller.sim_dt,
-                                            gait_lib.stance_progress(self._gait, ctrl.phase))
-        return kalman, est, plant
+        return vector, plant
 
     def _frame(self, data, ctrl, command, last_action, est):
         return observation.frame(self.ctl_robot, est, ctrl, self._command_struct(command),
