@@ -14,10 +14,10 @@ def test_quat_to_rot_matches_mujoco_and_rpy_round_trips():
         expected = np.zeros(9)
         mujoco.mju_quat2Mat(expected, quat)
         rot = np.asarray(rotations.quat_to_rot(quat))
-        np.testing.assert_allclose(rot, expected.reshape(3, 3), atol=1e-12)
+        np.testing.assert_allclose(rot, expected.reshape(3, 3), atol=1e-6)  # float32
         rpy = np.asarray(rotations.rot_to_rpy(rot))
         # ZYX Euler angles: R = Rz(yaw) Ry(pitch) Rx(roll), SciPy's extrinsic "xyz".
-        np.testing.assert_allclose(Rotation.from_euler("xyz", rpy).as_matrix(), rot, atol=1e-9)
+        np.testing.assert_allclose(Rotation.from_euler("xyz", rpy).as_matrix(), rot, atol=1e-5)
 
 
 def test_rot_z_skew_and_wrap_angle():
