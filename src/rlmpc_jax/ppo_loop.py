@@ -177,6 +177,8 @@ def _episode_logger_class():
     return EpisodeMetricsLogger
 
 
+# Long on purpose: Brax's `ppo.train` line for line, in its order of key splits (a fresh run must
+# give Brax's parameters bit for bit); splitting it would hide that correspondence.
 def train(environment, num_timesteps: int, *, eval_env=None, num_envs: int, episode_length: int,
           learning_rate: float, entropy_cost: float, discounting: float, gae_lambda: float,
           clipping_epsilon: float, unroll_length: int, batch_size: int, num_minibatches: int,
