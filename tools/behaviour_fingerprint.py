@@ -11,6 +11,7 @@ change and one after must be equal for a change that claims "behaviour unchanged
 """
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import pathlib
@@ -74,8 +75,13 @@ def env_fingerprint() -> dict:
         env = envs.make(case.pop("task"), **case)
         batch = 2
         # Episodes of 3 steps: the 4th step runs on an auto-reset episode (the wrappers' reset).
-        wrapped = envs.wrap_for_training(env, episode_length=3,
-                                         randomization_fn=env.randomization())
+        # The randomisation gets its rng as Brax's PPO binds it (its draws depend on the batch
+        # size alone, not on the keys).
+        randomize = env.randomization()
+        if randomize is not None:
+            randomize = functools.partial(randomize,
+                                          rng=jax.random.split(jax.random.PRNGKey(0), batch))
+        wrapped = envs.wrap_for_training(env, episode_length=3, randomization_fn=randomize)
         state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(7), batch))
         run = jax.jit(wrapped.step)
         actions = jax.random.uniform(jax.random.PRNGKey(11), (4, batch, 18), jnp.float32, -0.5, 0.5)
