@@ -2,6 +2,7 @@
 
     python tools/behaviour_fingerprint.py deploy OUT.json   # short CPU-loop runs (PIQP), ~3 min
     python tools/behaviour_fingerprint.py env OUT.json      # a few MJX env steps per task, ~6 min
+    python tools/behaviour_fingerprint.py evaluate OUT.json # an MJX case beside its baseline, ~2 min
     python tools/behaviour_fingerprint.py compare A.json B.json
 
 Each entry is the SHA-256 of every logged array (deploy: the time series; env: observations,
@@ -99,6 +100,24 @@ def env_fingerprint() -> dict:
     return out
 
 
+EVALUATE_CASE = ["policy=policies/a1_turning.npz", "gait=flying_trot", "yaw_rate=5", "ramp_s=0.5",
+                 "duration=1.2", "draw=turning"]
+
+
+def evaluate_fingerprint() -> dict:
+    from rlmpc_jax import evaluate
+
+    out = {}
+    result = evaluate.evaluate_case(EVALUATE_CASE, 2, first_seed=3, chunk=10, with_baseline=True)
+    for name, part in result.items():
+        out[name] = {k: _digest(v) for k, v in sorted(part.items())
+                     if k in evaluate.CASE_ARRAYS}
+        out[name]["series_base"] = _digest(part["series"]["base"])
+        out[name]["survived"] = np.asarray(part["survived"]).tolist()
+        print(f"{name}: survived {part['survived']} vx {part['mean_vx_body']}", file=sys.stderr)
+    return out
+
+
 def compare(a: dict, b: dict, path="") -> list[str]:
     diffs = []
     for k in sorted(set(a) | set(b)):
@@ -113,7 +132,7 @@ def compare(a: dict, b: dict, path="") -> list[str]:
 
 
 def main(argv) -> int:
-    wanted = {"deploy": 2, "env": 2, "compare": 3}
+    wanted = {"deploy": 2, "env": 2, "evaluate": 2, "compare": 3}
     if not argv or wanted.get(argv[0]) != len(argv):
         print(__doc__, file=sys.stderr)
         return 2
@@ -122,7 +141,8 @@ def main(argv) -> int:
         diffs = compare(a, b)
         print("\n".join(diffs) if diffs else "identical")
         return 1 if diffs else 0
-    result = deploy_fingerprint() if argv[0] == "deploy" else env_fingerprint()
+    result = {"deploy": deploy_fingerprint, "env": env_fingerprint,
+              "evaluate": evaluate_fingerprint}[argv[0]]()
     pathlib.Path(argv[1]).write_text(json.dumps(result, indent=1, sort_keys=True))
     return 0
 
