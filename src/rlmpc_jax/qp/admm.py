@@ -20,7 +20,8 @@ import jax.numpy as jnp
 from jax.scipy.linalg import cho_solve
 
 from rlmpc_jax.precision import check_precision
-from rlmpc_jax.qp.dense import DenseQP
+from rlmpc_jax.qp._scaling import scaled_problem, scaled_start
+from rlmpc_jax.qp.dense import DenseQP, objective
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,88 +73,21 @@ class ADMMWarmStart(NamedTuple):
 
 
 class ADMMInfo(NamedTuple):
-    """primal_residual = ‖Cx − z‖∞, dual_residual = ‖Hx + g + Cᵀy‖∞ (unscaled), warm_start."""
+    """What a solve reports (OSQP's OSQPInfo, without a status: the iteration count is fixed).
+
+    Fields:
+      primal_residual: () ‖Cx − z‖∞ (unscaled).
+      dual_residual: () ‖Hx + g + Cᵀy‖∞ (unscaled).
+      warm_start: ADMMWarmStart for the next solve.
+      iters: () int32 iterations run.
+      objective: () ½ xᵀHx + gᵀx at the returned x.
+    """
 
     primal_residual: jnp.ndarray
     dual_residual: jnp.ndarray
     warm_start: ADMMWarmStart
-
-
-def _inf_norm_cols(a):
-    return jnp.max(jnp.abs(a), axis=0)
-
-
-def _equilibrate(H, g, C, iters: int):
-    """Modified Ruiz equilibration of the KKT matrix [[H, Cᵀ], [C, 0]] plus cost scaling.
-
-    The scaled problem is H̄ = c D H D, ḡ = c D g, C̄ = E C D. C̄ is never formed: C is usually the
-    same constant for every robot of a batch, and keeping it unscaled lets XLA multiply a whole
-    batch of vectors by it as one matrix product.
-    Returns (D (n,), E (m,), c (), H̄, ḡ).
-    """
-    dtype = H.dtype
-    n, m = H.shape[0], C.shape[0]
-    D = jnp.ones(n, dtype)
-    E = jnp.ones(m, dtype)
-    c = jnp.ones((), dtype)
-    abs_C = jnp.abs(C)
-
-    def clip(s):
-        return jnp.clip(s, 1e-4, 1e4)
-
-    for _ in range(iters):  # static, small: unrolled
-        scaled_abs_C = E[:, None] * abs_C * D[None, :]
-        col = jnp.maximum(_inf_norm_cols(H), jnp.max(scaled_abs_C, axis=0))
-        row = jnp.max(scaled_abs_C, axis=1)
-        dD = 1.0 / jnp.sqrt(clip(col))
-        dE = 1.0 / jnp.sqrt(clip(row))
-        H = dD[:, None] * H * dD[None, :]
-        g = dD * g
-        D, E = D * dD, E * dE
-        # Cost scaling: keep the objective's curvature and gradient of order one.
-        gamma = 1.0 / clip(jnp.maximum(jnp.mean(_inf_norm_cols(H)), jnp.max(jnp.abs(g))))
-        H, g, c = gamma * H, gamma * g, gamma * c
-    return D, E, c, H, g
-
-
-def scaled_problem(qp: DenseQP, s: ADMMSettings):
-    """The equilibrated problem ADMM iterates on, shared by every ADMM back end.
-
-    Returns D (n,), E (m,), c (): variable, row and cost scaling; H̄ (n, n), ḡ (n,); l̄, ū (m,);
-    ρ (m,) per row (stiff for equalities, soft for free rows); K = H̄ + σI + C̄ᵀdiag(ρ)C̄ (n, n).
-    """
-    H, g, C, l, u = qp
-    dtype = H.dtype
-    n, m = g.shape[0], l.shape[0]
-    if H.shape != (n, n) or C.shape != (m, n) or u.shape != (m,) or g.shape != (n,):
-        raise ValueError(f"inconsistent QP shapes: H {H.shape}, g {g.shape}, C {C.shape}, "
-                         f"l {l.shape}, u {u.shape} (expected H (n, n), g (n,), C (m, n), l, u (m,))")
-    if s.scaling_iters > 0:
-        D, E, c, Hs, gs = _equilibrate(H, g, C, s.scaling_iters)
-    else:
-        D, E, c = jnp.ones(n, dtype), jnp.ones(m, dtype), jnp.ones((), dtype)
-        Hs, gs = H, g
-    ls, us = E * l, E * u  # ±inf stays ±inf (E > 0)
-    is_eq = jnp.isfinite(l) & jnp.isfinite(u) & (l == u)
-    is_free = ~jnp.isfinite(l) & ~jnp.isfinite(u)
-    rho = jnp.where(is_eq, s.rho * s.rho_eq_scale, jnp.where(is_free, s.rho_min, s.rho)).astype(dtype)
-    # K = H̄ + σI + C̄ᵀ diag(ρ) C̄, formed and factorised once per solve.
-    weighted = (rho * E * E)[:, None] * C
-    K = Hs + s.sigma * jnp.eye(n, dtype=dtype) + D[:, None] * (C.T @ weighted) * D[None, :]
-    return D, E, c, Hs, gs, ls, us, rho, K
-
-
-def scaled_start(warm_start: ADMMWarmStart | None, D, E, c, ls, us):
-    """The scaled (x, z, y) to start the iterations from: zeros, or a warm start's, z clipped."""
-    n, m = D.shape[0], E.shape[0]
-    dtype = D.dtype
-    if warm_start is None:
-        return jnp.zeros(n, dtype), jnp.zeros(m, dtype), jnp.zeros(m, dtype)
-    x0 = warm_start.x.astype(dtype) / D
-    z0 = E * warm_start.z.astype(dtype)
-    y0 = c * warm_start.y.astype(dtype) / E
-    # The bounds may have moved since the warm start: start from a feasible z.
-    return x0, jnp.clip(z0, ls, us), y0
+    iters: jnp.ndarray
+    objective: jnp.ndarray
 
 
 def _solve_one(qp: DenseQP, warm_start: ADMMWarmStart | None, s: ADMMSettings):
@@ -203,7 +137,8 @@ def _solve_one_traced(qp: DenseQP, warm_start: ADMMWarmStart | None, s: ADMMSett
     y = E * ys / c
     primal = jnp.max(jnp.abs(C @ x - z))
     dual = jnp.max(jnp.abs(H @ x + g + C.T @ y))
-    return x, ADMMInfo(primal, dual, ADMMWarmStart(x, z, y))
+    return x, ADMMInfo(primal, dual, ADMMWarmStart(x, z, y), jnp.asarray(s.iters, jnp.int32),
+                       objective(qp, x))
 
 
 def solve_admm(qp: DenseQP, iters: int | None = None, warm_start: ADMMWarmStart | None = None,

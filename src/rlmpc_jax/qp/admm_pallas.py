@@ -47,9 +47,10 @@ from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as plgpu
 from jax.scipy.linalg import cho_solve
 
-from rlmpc_jax.qp.admm import ADMMInfo, ADMMSettings, ADMMWarmStart, scaled_problem, scaled_start
+from rlmpc_jax.qp._scaling import scaled_problem, scaled_start
+from rlmpc_jax.qp.admm import ADMMInfo, ADMMSettings, ADMMWarmStart
 from rlmpc_jax.qp.friction import friction_matrix
-from rlmpc_jax.qp.dense import DenseQP
+from rlmpc_jax.qp.dense import DenseQP, objective
 
 COMPONENTS = 3  # force components per foot (fx, fy, fz)
 ROWS = 5        # pyramid rows per foot
@@ -244,7 +245,8 @@ def _solve_batch(H, g, l, u, warm, *, mu, s, interpret, num_warps, num_stages, r
     with jax.default_matmul_precision(s.matmul_precision):
         primal = jnp.max(jnp.abs(x @ C.T - z), axis=-1)
         dual = jnp.max(jnp.abs(jnp.einsum("bij,bj->bi", H, x) + g + y @ C), axis=-1)
-    return x, ADMMInfo(primal, dual, ADMMWarmStart(x, z, y))
+    return x, ADMMInfo(primal, dual, ADMMWarmStart(x, z, y), jnp.full(B, s.iters, jnp.int32),
+                       objective(DenseQP(H, g, C, l, u), x))
 
 
 def solve_admm_pallas(qp: DenseQP, mu: float, settings: ADMMSettings | None = None,
