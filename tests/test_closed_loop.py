@@ -22,9 +22,9 @@ def recorded():
 
     def spy(problem, warm):
         jax.debug.callback(lambda *a: captured.append([np.asarray(v) for v in a]), *problem)
-        return env_solver(problem, warm)
+        return env_solver.solve(problem, warm)
 
-    env._solver = spy  # traced into env.step by record() below
+    env._solver = env_solver._replace(solve=spy)  # traced into env.step by record() below
     rec = cl.record(env, lambda obs: policy.forward(obs, jnp), ENVS, STEPS, seed=3, chunk=STEPS)
     jax.effects_barrier()
     env._solver = env_solver

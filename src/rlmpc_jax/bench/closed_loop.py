@@ -167,7 +167,7 @@ def build_step_qp(robot, config: ctl.ControllerConfig, inputs: StepInputs) -> qp
         return jnp.zeros_like(problem.g), warm
 
     ctl.mpc_update(robot, config, inputs.ctrl, inputs.estimate, inputs.command, inputs.action,
-                   capture)
+                   qp.QPSolver("capture", qp.admm_solver().init, capture))
     return captured[0]
 
 
