@@ -75,7 +75,7 @@ def test_kalman_mode_mjx_follows_the_cpu_loop():
 
     def rollout(state, _):
         state = env.step(state, jnp.zeros(env.action_size))
-        seen = state.info["estimate"]
+        seen = env.estimate(state)
         true_vel = state.pipeline_state.qvel[:3]
         return state, (state.metrics["vx"], state.done, seen.vel - true_vel, state.obs)
 

@@ -452,8 +452,8 @@ class _Loop:
 
         def step(packed, qpos, qvel, sensors, command, action, run_mpc: bool):
             ctrl, est_state = unravel(packed)
-            est_state, estimate_now = estimator.step(est_state, est.truth(qpos, qvel), sensors,
-                                                     ctrl.phase)
+            est_state = estimator.update(est_state, sensors, ctrl.phase)
+            estimate_now = estimator.current(est_state, est.truth(qpos, qvel))
             tau, ctrl, info = self._control(ctrl, estimate_now, estimate_now, command, action,
                                             run_mpc)
             packed, _ = ravel_pytree((ctrl, est_state))
@@ -484,8 +484,8 @@ class _Loop:
             if estimator.uses_sensors:
                 sensors, plant = twin_lib.corrupt_sensors(twin, plant, sensors, noise_std,
                                                           z[:34], z[34:], sim_dt)
-            est_state, estimate_now = estimator.step(est_state, est.truth(qpos, qvel), sensors,
-                                                     ctrl.phase)
+            est_state = estimator.update(est_state, sensors, ctrl.phase)
+            estimate_now = estimator.current(est_state, est.truth(qpos, qvel))
             plant = twin_lib.hold_estimate(plant, estimate_now, capture)
             packed, _ = ravel_pytree((ctrl, est_state, plant))
             return packed, ravel_pytree(estimate_now)[0]

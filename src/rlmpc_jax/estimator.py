@@ -271,25 +271,28 @@ def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, se
 
 class Estimator(NamedTuple):
     """A state estimator: what the controller and the policy see (a pure-function version of
-    MIT Cheetah's GenericEstimator). The loops call it at the same points (the MJX env after
-    each physics step; the CPU loop before each control step, on the sensors MuJoCo computed
-    in the step before) and never branch on which one it is.
+    MIT Cheetah's GenericEstimator). The loops call it at the same points and never branch on
+    which one it is: `update` once a sim step with that step's sensor readings (the MJX env after
+    each physics step; the CPU loop before each control step, on the readings MuJoCo made in the
+    step before), `current` wherever the controller or the policy needs the estimate.
 
     Fields:
       name: "truth" or "kalman" (ESTIMATORS).
-      uses_sensors: whether `step` reads the sensor vector; the loops only make noisy sensor
+      uses_sensors: whether `update` reads the sensor vector; the loops only make noisy sensor
         readings for one that does.
       init: (truth0: Estimate) -> the estimator's state (a pytree) for a robot at rest at truth0.
-      step: (state, truth: Estimate, sensors (34,) `sensor_vector` order, phase () gait phase)
-        -> (state, Estimate): one sim step's estimate.
-      peek: (state, truth: Estimate, sensors (34,)) -> Estimate: what it knows now, before this
+      update: (state, sensors (34,) in `sensor_vector` order, phase () gait phase) -> state.
+      current: (state, truth_now: Estimate) -> Estimate: the estimate now (the truth: truth_now;
+        the filter: its last update's).
+      peek: (state, truth_now: Estimate, sensors (34,)) -> Estimate: what it knows before this
         step's update (the filter's position and velocity with the current IMU and encoders).
     """
 
     name: str
     uses_sensors: bool
     init: Callable[[Estimate], Any]
-    step: Callable[[Any, Estimate, jax.Array, jax.Array], tuple[Any, Estimate]]
+    update: Callable[[Any, jax.Array, jax.Array], Any]
+    current: Callable[[Any, Estimate], Estimate]
     peek: Callable[[Any, Estimate, jax.Array], Estimate]
 
 
@@ -297,32 +300,43 @@ class TruthState(NamedTuple):
     """The true state needs no memory."""
 
 
+class KalmanEstimatorState(NamedTuple):
+    """The filter's state and the estimate of its last update."""
+
+    filter: KalmanState
+    estimate: Estimate
+
+
 def truth_estimator() -> Estimator:
     """The simulator's own state (the paper's training and its table runs)."""
     return Estimator("truth", False, lambda truth0: TruthState(),
-                     lambda state, truth_now, sensors, phase: (state, truth_now),
+                     lambda state, sensors, phase: state,
+                     lambda state, truth_now: truth_now,
                      lambda state, truth_now, sensors: truth_now)
 
 
 def kalman_estimator(robot: RobotConfig, gait: gait_lib.Gait, sim_dt: float,
                      config: KalmanConfig = KalmanConfig()) -> Estimator:
     """The Kalman filter on IMU and leg kinematics (`kalman_step`), trusting the planned stances
-    of `gait` (contact trust from the stance progress at the phase)."""
+    of `gait` (contact trust from the stance progress at the phase). Before its first update
+    its estimate is the start's (truth0)."""
 
-    def init(truth0: Estimate) -> KalmanState:
-        return kalman_init(robot, truth0.pos, truth0.rot, truth0.q)
+    def init(truth0: Estimate) -> KalmanEstimatorState:
+        return KalmanEstimatorState(kalman_init(robot, truth0.pos, truth0.rot, truth0.q), truth0)
 
-    def step(state: KalmanState, truth_now: Estimate, sensors, phase):
-        return kalman_step(robot, config, state, sensors_from_vector(sensors),
-                           gait_lib.in_stance(gait, phase), sim_dt,
-                           gait_lib.stance_progress(gait, phase))
+    def update(state: KalmanEstimatorState, sensors, phase) -> KalmanEstimatorState:
+        return KalmanEstimatorState(*kalman_step(robot, config, state.filter,
+                                                 sensors_from_vector(sensors),
+                                                 gait_lib.in_stance(gait, phase), sim_dt,
+                                                 gait_lib.stance_progress(gait, phase)))
 
-    def peek(state: KalmanState, truth_now: Estimate, sensors) -> Estimate:
+    def peek(state: KalmanEstimatorState, truth_now: Estimate, sensors) -> Estimate:
+        x = state.filter.x
         rot = quat_to_rot(sensors[0:4] / jnp.linalg.norm(sensors[0:4]))
-        return Estimate(state.x[0:3], rot, rot_to_rpy(rot), state.x[3:6], rot @ sensors[4:7],
+        return Estimate(x[0:3], rot, rot_to_rpy(rot), x[3:6], rot @ sensors[4:7],
                         sensors[10:22], sensors[22:34])
 
-    return Estimator("kalman", True, init, step, peek)
+    return Estimator("kalman", True, init, update, lambda state, truth_now: state.estimate, peek)
 
 
 def make(name: str, robot: RobotConfig, gait: str, sim_dt: float) -> Estimator:

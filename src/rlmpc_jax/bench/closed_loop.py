@@ -108,7 +108,7 @@ def step_recording(env):
     """One env's step(state, action) -> (next state, StepInputs of its mpc_update, env solution)."""
 
     def one(state, action):
-        seen = state.info["estimate"]  # what the env's MPC sees (its estimator's last estimate)
+        seen = env.estimate(state)  # what the env's MPC sees
         nxt = env.step(state, action)
         # The step stores the command its MPC used (info["command"]) and the Action (ctrl.action).
         inputs = StepInputs(state.info["ctrl"], seen, env._command_struct(nxt.info["command"]),

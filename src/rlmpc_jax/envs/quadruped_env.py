@@ -36,7 +36,7 @@ from rlmpc_jax.envs.tasks import TaskConfig
 
 # The keys of State.info that belong to one episode (reset by envs.wrappers.AutoResetWrapper).
 EPISODE_INFO_KEYS = ("ctrl", "command", "command_target", "disturbance", "payload_force",
-                     "payload_offset", "last_action", "history", "step", "estimator", "estimate",
+                     "payload_offset", "last_action", "history", "step", "estimator",
                      "plant")
 
 
@@ -390,8 +390,7 @@ class QuadrupedEnv(Env):
             "last_action": jnp.zeros(ctl.ACTION_SIZE, jnp.float32),
             "history": jnp.zeros((observation.HISTORY, observation.FRAME_SIZE), jnp.float32),
             "step": jnp.zeros((), jnp.int32),
-            "estimator": est_state,
-            "estimate": est,  # what the controller sees at the next step
+            "estimator": est_state,  # what the controller sees: `estimate(state)`
             "rng": rng,
         }
         if self._twin_on:
@@ -433,8 +432,7 @@ class QuadrupedEnv(Env):
         frame_command = (self._profile_command(info["step"] + 1)
                          if task.command_mode == "profile" else command)
 
-        # The estimator ran after the last physics step (the truth: the state it left).
-        seen = info["estimate"]
+        seen = self._estimator.current(info["estimator"], estimator.truth(data.qpos, data.qvel))
         twin_on, ctl_robot = self._twin_on, self.ctl_robot
         plant = info.get("plant")
         substeps = config.substeps
@@ -448,9 +446,10 @@ class QuadrupedEnv(Env):
         keys = jax.random.split(k_sensors, config.substeps)
 
         def substep(carry, xs):
-            data, ctrl, est_state, seen, plant = carry
+            data, ctrl, est_state, plant = carry
             key = xs["key"]
             e = estimator.truth(data.qpos, data.qvel)
+            seen = self._estimator.current(est_state, e)
             if twin_on:
                 j = xs["j"]
                 plant = twin_lib.hold_estimate(plant, seen,
@@ -467,20 +466,20 @@ class QuadrupedEnv(Env):
                 xfrc = data.xfrc_applied.at[self._trunk_id].set(wrench + push)
             before = data
             data = self._mjx.step(self.mjx_model, data.replace(ctrl=tau, xfrc_applied=xfrc))
-            est_state, seen, plant = self._estimate(est_state, ctrl, before, data, key, plant)
+            est_state, plant = self._update_estimator(est_state, ctrl, before, data, key, plant)
             power = jnp.sum(jnp.abs(tau * data.qvel[6:18])) * config.sim_dt
             vel_body = e.rot.T @ e.vel
             out = (power, vel_body[:2], e.omega[2])
             if conditions is not None:  # the trunk and the fall test after this sim step
                 fell = self._fallen(data.qpos, estimator.truth(data.qpos, data.qvel), ctrl.ground_height)
                 out = out + (jnp.concatenate([data.qpos[0:7], data.qvel[0:6]]), fell)
-            return (data, ctrl, est_state, seen, plant), out
+            return (data, ctrl, est_state, plant), out
 
         xs = {"key": keys, "j": jnp.arange(config.substeps, dtype=jnp.int32)}
         if conditions is not None:
             xs["sim_step"] = info["step"] * config.substeps + xs["j"]
-        (data, ctrl, est_state, seen, plant), outs = jax.lax.scan(
-            substep, (data, ctrl, info["estimator"], info["estimate"], plant), xs)
+        (data, ctrl, est_state, plant), outs = jax.lax.scan(
+            substep, (data, ctrl, info["estimator"], plant), xs)
         energy, vel_xy, yaw_rate = outs[:3]
         if conditions is not None:
             info["base_trace"], info["fall_trace"] = outs[3], outs[4]
@@ -490,8 +489,8 @@ class QuadrupedEnv(Env):
 
         est = estimator.truth(data.qpos, data.qvel)
         info.update(ctrl=ctrl, command=command, command_target=target, disturbance=disturbance,
-                    last_action=normalised, rng=rng, step=info["step"] + 1, estimator=est_state,
-                    estimate=seen)
+                    last_action=normalised, rng=rng, step=info["step"] + 1, estimator=est_state)
+        seen = self._estimator.current(est_state, est)
         if twin_on:
             info["plant"] = plant
         # The policy at the next tick sees what the MPC will: the held estimate on a twin with
@@ -547,17 +546,22 @@ class QuadrupedEnv(Env):
                   | (jnp.abs(est.rpy[1]) > 1.0))
         return fallen | ~jnp.all(jnp.isfinite(qpos))
 
-    def _estimate(self, est_state, ctrl, before, after, key, plant):
-        """The estimator's step after one sim step, as the CPU loop's: on the sensors (for an
-        estimator that reads them, `_sensors`) and the state the step left. Returns
-        (estimator state, Estimate, plant)."""
+    def estimate(self, state: State):
+        """The Estimate the controller and the policy see in `state` (its estimator's current
+        one: the truth, or the filter's last update)."""
+        data = state.pipeline_state
+        return self._estimator.current(state.info["estimator"],
+                                       estimator.truth(data.qpos, data.qvel))
+
+    def _update_estimator(self, est_state, ctrl, before, after, key, plant):
+        """The estimator's update after one sim step, as the CPU loop's, on that step's sensor
+        readings (`_sensors`; made only for an estimator that reads them). Returns (estimator
+        state, plant)."""
         if self._estimator.uses_sensors:
             vector, plant = self._sensors(before, after, key, plant)
         else:
             vector = jnp.zeros(34, jnp.float32)
-        est_state, est = self._estimator.step(est_state, estimator.truth(after.qpos, after.qvel),
-                                              vector, ctrl.phase)
-        return est_state, est, plant
+        return self._estimator.update(est_state, vector, ctrl.phase), plant
 
     def _sensors(self, before, after, key, plant):
         """The CPU loop's sensing after one sim step: the IMU as MuJoCo's sensors report it
