@@ -32,138 +32,82 @@ from rlmpc_jax import conditions as cond_lib
 from rlmpc_jax import controller as ctl
 from rlmpc_jax import estimator as est
 from rlmpc_jax import gait as gait_lib
-from rlmpc_jax import files, mpc, observation, qp, robots, scene
+from rlmpc_jax import cli, mpc, observation, qp, robots, scene
 from rlmpc_jax import twin as twin_lib
 
 QP_BACKENDS = ("piqp", "admm")
 DEFAULT_SWING_HEIGHT = 0.08  # m, every task's (envs/tasks.py) and the CPU loop's without a policy
 
 
-@dataclasses.dataclass(frozen=True)
-class DeployArgs:
-    robot: str = "a1"
-    policy: str = "none"
-    gait: str | None = None  # None: the policy's own gait (trot with policy=none)
-    vx: float = 0.0
-    vy: float = 0.0
-    yaw_rate: float = 0.0
-    ramp_s: float = 1.0
-    yaw_start_s: float = 0.0
-    commands: str | None = None
-    duration: float = 10.0
-    height: float | None = None
-    swing_height: float | None = None  # None: the policy's own (0.08 m without one)
-    ground_from_stance_feet: bool = False
-    payload_kg: float = 0.0
-    payload_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    terrain: str = "flat"
-    step_height: float = 0.13
-    friction: float = 0.8
-    seed: int = 0
-    draw: str = "none"
-    estimator: str = "truth"
-    qp: str = "piqp"
-    twin: str = "ideal"
-    # twin.<field>=<value> pairs: the twin's values changed (e.g. one MJX randomisation draw).
-    twin_set: tuple = ()
-    out: str | None = None
-    log: str | None = None
-    video: str | None = None
-    progress: bool = True
+DEFAULT_FRICTION = 0.8  # the scene's ground friction without a draw
 
 
-def _number(name, lo, hi, cast=float, kind="a number"):
-    def parse(text):
-        try:
-            value = cast(text)
-        except ValueError:
-            raise ValueError(f"{name}={text!r} is not {kind}; allowed: {lo} .. {hi}") from None
-        if not (lo <= value <= hi) or math.isnan(value):
-            raise ValueError(f"{name}={text} outside the allowed range {lo} .. {hi}")
-        return value
-    return parse
-
-
-def _float(name, lo, hi):
-    return _number(name, lo, hi)
-
-
-def _int(name, lo, hi):
-    return _number(name, lo, hi, int, "a whole number")
-
-
-def _choice(name, options):
-    def parse(text):
-        if text not in options:
-            raise ValueError(f"{name}={text!r} unknown; allowed: {', '.join(options)}")
-        return text
-    return parse
-
-
-def _bool(name):
-    return lambda text: _choice(name, ("true", "false"))(text) == "true"
-
-
-def _vector3(name, bound):
-    def parse(text):
-        parts = text.split(",")
-        try:
-            values = tuple(float(p) for p in parts)
-        except ValueError:
-            values = ()
-        if len(values) != 3 or any(abs(v) > bound for v in values):
-            raise ValueError(f"{name}={text!r} must be x,y,z in metres, each within ±{bound}")
-        return values
-    return parse
-
-
-def _policy(text):
+def _policy(name: str, text: str) -> None:
     if text != "none" and not text.endswith(".npz"):
         raise ValueError(f"policy={text!r}; allowed: none or a .npz file exported by rlmpc_jax.train")
-    return text
 
 
-def _path(suffix, output_key=None):
-    """A file name ending in `suffix`; an output (output_key set) is checked writable now,
-    before the run, not after it."""
-    def parse(text):
-        if not text.endswith(suffix):
-            raise ValueError(f"expected a {suffix} file, got {text!r}")
-        if output_key:
-            files.check_writable(text, output_key)
-        return text
-    return parse
+@dataclasses.dataclass(frozen=True)
+class DeployArgs:
+    """One deployment (`run`): every command-line key of `python -m rlmpc_jax.deploy` is a field,
+    with the same default and the same check (`rlmpc_jax.cli` rules): a bad value raises the
+    same one-line ValueError whether it comes from the command line or from Python. SI units
+    (m, s, m/s, rad/s, kg)."""
+
+    robot: str = cli.arg("a1", cli.Choice(robots.ROBOT_NAMES))
+    policy: str = cli.arg("none", cli.Text(_policy))  # none or a .npz of rlmpc_jax.train
+    # None: the policy's own gait (trot with policy=none)
+    gait: str | None = cli.arg(None, cli.Choice(gait_lib.GAIT_NAMES))
+    vx: float = cli.arg(0.0, cli.Number(-4.0, 4.0))
+    vy: float = cli.arg(0.0, cli.Number(-2.0, 2.0))
+    yaw_rate: float = cli.arg(0.0, cli.Number(-10.0, 10.0))
+    ramp_s: float = cli.arg(1.0, cli.Number(0.0, 120.0))
+    yaw_start_s: float = cli.arg(0.0, cli.Number(0.0, 3600.0))
+    commands: str | None = cli.arg(None, cli.Path(".csv"))  # a command profile (load_command_profile)
+    duration: float = cli.arg(10.0, cli.Number(0.03, 3600.0))
+    height: float | None = cli.arg(None, cli.Number(0.15, 0.6))  # None: the robot's nominal
+    # None: the policy's own (0.08 m without one)
+    swing_height: float | None = cli.arg(None, cli.Number(0.0, 0.3))
+    ground_from_stance_feet: bool = cli.arg(False, cli.Flag())
+    payload_kg: float = cli.arg(0.0, cli.Number(0.0, 30.0))
+    payload_offset: tuple[float, float, float] = cli.arg((0.0, 0.0, 0.0), cli.Vector(3, 0.5))
+    terrain: str = cli.arg("flat", cli.Choice(scene.TERRAIN_KINDS))
+    step_height: float = cli.arg(0.13, cli.Number(0.0, 0.3))
+    friction: float = cli.arg(DEFAULT_FRICTION, cli.Number(0.05, 3.0))
+    seed: int = cli.arg(0, cli.Number(0, 2**31 - 1, whole=True))
+    draw: str = cli.arg("none", cli.Choice(("none",) + cond_lib.SCENARIO_NAMES))
+    estimator: str = cli.arg("truth", cli.Choice(est.ESTIMATORS))
+    qp: str = cli.arg("piqp", cli.Choice(QP_BACKENDS))
+    twin: str = cli.arg("ideal", cli.Choice(twin_lib.TWINS))
+    # (field, value) pairs (twin.<field>=<value> on the command line): the twin's values changed
+    # (e.g. one MJX randomisation draw).
+    twin_set: tuple = ()
+    out: str | None = cli.arg(None, cli.Path(".json", output=True))  # the summary's JSON
+    log: str | None = cli.arg(None, cli.Path(".npz", output=True))  # the time series
+    video: str | None = cli.arg(None, cli.Path(".mp4", output=True))
+    progress: bool = cli.arg(True, cli.Flag())  # the progress bar on stderr
+
+    def __post_init__(self):
+        cli.check_fields(self)
+        object.__setattr__(self, "twin_set", tuple(tuple(p) for p in self.twin_set))
+        for field, _ in self.twin_set:
+            _twin_field(field)
+        run_twin(self)  # a twin.<field>= value out of its range: its one-line message now
+        if self.draw != "none" and self.friction != DEFAULT_FRICTION:
+            _friction_with_draw(self.friction, self.draw)
+        if self.estimator == "kalman":
+            est.require_flat_ground(self.terrain, "estimator=kalman")
 
 
-PARSERS = {
-    "robot": _choice("robot", robots.ROBOT_NAMES),
-    "policy": _policy,
-    "gait": _choice("gait", gait_lib.GAIT_NAMES),
-    "vx": _float("vx", -4.0, 4.0),
-    "vy": _float("vy", -2.0, 2.0),
-    "yaw_rate": _float("yaw_rate", -10.0, 10.0),
-    "ramp_s": _float("ramp_s", 0.0, 120.0),
-    "yaw_start_s": _float("yaw_start_s", 0.0, 3600.0),
-    "commands": _path(".csv"),
-    "duration": _float("duration", 0.03, 3600.0),
-    "height": _float("height", 0.15, 0.6),
-    "swing_height": _float("swing_height", 0.0, 0.3),
-    "ground_from_stance_feet": _bool("ground_from_stance_feet"),
-    "payload_kg": _float("payload_kg", 0.0, 30.0),
-    "payload_offset": _vector3("payload_offset", 0.5),
-    "terrain": _choice("terrain", scene.TERRAIN_KINDS),
-    "step_height": _float("step_height", 0.0, 0.3),
-    "friction": _float("friction", 0.05, 3.0),
-    "seed": lambda t: _int("seed", 0, 2**31 - 1)(t),
-    "draw": _choice("draw", ("none",) + cond_lib.SCENARIO_NAMES),
-    "estimator": _choice("estimator", est.ESTIMATORS),
-    "qp": _choice("qp", QP_BACKENDS),
-    "twin": _choice("twin", twin_lib.TWINS),
-    "out": _path(".json", "out"),
-    "log": _path(".npz", "log"),
-    "video": _path(".mp4", "video"),
-    "progress": _bool("progress"),
-}
+def _friction_with_draw(friction, draw):
+    raise ValueError(f"friction={friction} with draw={draw}: the draw sets the friction; allowed: "
+                     "one of the two")
+
+
+ARG_RULES = cli.rules(DeployArgs)  # the command-line keys and their checks
+MESSAGES = cli.Messages(
+    not_pair="argument {item!r} is not key=value; keys: {keys}",
+    unknown="unknown argument {key!r}; allowed: {keys}, twin.<field>")
 
 
 COMMAND_COLUMNS = ("t", "vx", "vy", "yaw_rate")
@@ -192,7 +136,7 @@ def load_command_profile(path) -> tuple[np.ndarray, np.ndarray]:
         raise ValueError(f"commands={str(path)!r}: t must start at 0 and increase")
     for j, key in enumerate(("vx", "vy", "yaw_rate")):
         for value in commands[:, j]:  # the same ranges as the constant commands
-            PARSERS[key](repr(float(value)))
+            ARG_RULES[key].check(key, float(value))
     return times, commands
 
 
@@ -203,38 +147,27 @@ def command_at(profile, t: float) -> np.ndarray:
 
 
 def parse_args(argv) -> DeployArgs:
-    """key=value arguments -> DeployArgs; raises ValueError with a one-line message."""
-    values, twin_set = {}, []
-    for item in argv:
-        if "=" not in item:
-            raise ValueError(f"argument {item!r} is not key=value; keys: {', '.join(PARSERS)}")
-        key, text = item.split("=", 1)
-        if key.startswith("twin."):
-            twin_set.append(_twin_value(key[5:], text))
-            continue
-        if key not in PARSERS:
-            raise ValueError(f"unknown argument {key!r}; allowed: {', '.join(PARSERS)}, "
-                             "twin.<field>")
-        try:
-            values[key] = PARSERS[key](text)
-        except ValueError as err:
-            msg = str(err)
-            raise ValueError(msg if msg.startswith(key) else f"{key}: {msg}") from None
-    args = DeployArgs(**values, twin_set=tuple(twin_set))
-    run_twin(args)  # a twin.<field>= value out of its range: its one-line message now
-    if args.draw != "none" and "friction" in values:
-        raise ValueError(f"friction={values['friction']} with draw={args.draw}: the draw sets the "
-                         f"friction; allowed: one of the two")
-    if args.estimator == "kalman":
-        est.require_flat_ground(args.terrain, "estimator=kalman")
+    """key=value arguments (`python -m rlmpc_jax.deploy`) -> DeployArgs; raises ValueError with
+    a one-line message (the same as DeployArgs(...) gives for the same value)."""
+    groups = {"twin.": cli.Group("twin_set", _twin_value)}
+    values = cli.parse_values(argv, DeployArgs, MESSAGES, groups)
+    args = DeployArgs(**values)
+    if args.draw != "none" and "friction" in values:  # given, even at its default
+        _friction_with_draw(values["friction"], args.draw)
     return args
+
+
+def _twin_field(field: str):
+    """The TwinConfig field `field` (not its name); else a one-line ValueError."""
+    fields = {f.name: f for f in dataclasses.fields(twin_lib.TwinConfig) if f.name != "name"}
+    if field not in fields:
+        raise ValueError(f"twin.{field} unknown; allowed: {', '.join('twin.' + n for n in fields)}")
+    return fields[field]
 
 
 def _twin_value(field: str, text: str):
     """(field, value) of a twin.<field>=<text> argument, typed as the TwinConfig field."""
-    fields = {f.name: f for f in dataclasses.fields(twin_lib.TwinConfig) if f.name != "name"}
-    if field not in fields:
-        raise ValueError(f"twin.{field} unknown; allowed: {', '.join('twin.' + n for n in fields)}")
+    _twin_field(field)
     default = getattr(twin_lib.TwinConfig(), field)
     try:
         if isinstance(default, bool):
@@ -823,7 +756,10 @@ EXIT_FAULT = 4  # the run ended on a fault (non-finite action, state or solver o
 # arguments or files, 3: the QP solver failed outside a run
 
 
-def main(argv) -> int:
+def main(argv=None) -> int:
+    """`python -m rlmpc_jax.deploy key=value ...` (`rlmpc-deploy`): parse_args, run, the summary's
+    main keys on stdout; the exit status (0, 2 bad arguments or files, 3 QP failure, 4 fault)."""
+    argv = sys.argv[1:] if argv is None else argv
     try:
         args = parse_args(argv)
         summary, _ = run(args)

@@ -1,0 +1,328 @@
+"""One key=value command-line parser for every entry point, driven by a config dataclass.
+
+Each field that is a command-line key carries its rule in its metadata
+(`cli.arg(default, rule)`); the same rule checks a value given as text on the command line
+(`Rule.parse`) and a value given to the dataclass in Python (`Rule.check`, called by the
+dataclass's `__post_init__` through `check_fields`), so that both raise the same one-line
+ValueError naming the key, the value and what is allowed:
+
+    @dataclasses.dataclass(frozen=True)
+    class Args:
+        vx: float = cli.arg(0.0, cli.Number(-4.0, 4.0))
+        gait: str = cli.arg("trot", cli.Choice(("trot", "stand")))
+
+        def __post_init__(self):
+            cli.check_fields(self)
+
+    cli.parse(["vx=0.5"], Args) == Args(vx=0.5)
+
+Prefix groups (`twin.<field>=`, `env.<field>=`, `draw.<field>=`) and positional words
+(experiment names) are declared per call. The message templates are `str.format` strings over
+the names listed in each rule; every entry point keeps its own wording. Lowest layer: the
+standard library and `rlmpc_jax.files` only.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import numbers
+import os
+from typing import Any, Callable, NamedTuple
+
+from rlmpc_jax import files
+
+RULE = "rlmpc_jax.cli"  # the dataclasses.field metadata key holding a field's rule
+
+
+def arg(default, rule, **field_kwargs):
+    """A dataclass field that is a command-line key checked by `rule` (default: its value when
+    the key is not given; a field defaulting to None accepts None in Python)."""
+    return dataclasses.field(default=default, metadata={RULE: rule}, **field_kwargs)
+
+
+def _fill(template: str, **names) -> str:
+    return template.format(**names)
+
+
+def _text(value) -> str:
+    """A Python value as the command line would have written it (for a message)."""
+    return value if isinstance(value, str) else repr(value)
+
+
+@dataclasses.dataclass(frozen=True)
+class Number:
+    """A number in [lo, hi] ((lo, hi] with lo_open), whole with whole=True; NaN is refused.
+
+    Templates: bad (not a number) and outside (out of range), over name, text, value, lo, hi,
+    kind ("a number" or "a whole number")."""
+
+    lo: float
+    hi: float
+    whole: bool = False
+    lo_open: bool = False
+    bad: str = "{name}={text!r} is not {kind}; allowed: {lo} .. {hi}"
+    outside: str = "{name}={text} outside the allowed range {lo} .. {hi}"
+
+    def _say(self, template, name, text, value=None) -> str:
+        kind = "a whole number" if self.whole else "a number"
+        return _fill(template, name=name, text=text, value=value, lo=self.lo, hi=self.hi,
+                     kind=kind)
+
+    def _in_range(self, name, text, value):
+        if (math.isnan(value) or not self.lo <= value <= self.hi
+                or (self.lo_open and value == self.lo)):
+            raise ValueError(self._say(self.outside, name, text, value))
+        return value
+
+    def parse(self, name: str, text: str, default=None):
+        try:
+            value = (int if self.whole else float)(text)
+        except ValueError:
+            raise ValueError(self._say(self.bad, name, text)) from None
+        return self._in_range(name, text, value)
+
+    def check(self, name: str, value):
+        kind = numbers.Integral if self.whole else numbers.Real
+        if isinstance(value, bool) or not isinstance(value, kind):
+            raise ValueError(self._say(self.bad, name, _text(value)))
+        value = int(value) if self.whole else float(value)
+        return self._in_range(name, repr(value), value)
+
+
+@dataclasses.dataclass(frozen=True)
+class Choice:
+    """One of `options` (text). Template message over name, text, options (joined by ", ")."""
+
+    options: tuple
+    message: str = "{name}={text!r} unknown; allowed: {options}"
+
+    def _refuse(self, name, text):
+        raise ValueError(_fill(self.message, name=name, text=text,
+                               options=", ".join(self.options)))
+
+    def parse(self, name: str, text: str, default=None):
+        if text not in self.options:
+            self._refuse(name, text)
+        return text
+
+    def check(self, name: str, value):
+        if not isinstance(value, str) or value not in self.options:
+            self._refuse(name, _text(value))
+        return value
+
+
+@dataclasses.dataclass(frozen=True)
+class Flag(Choice):
+    """true or false on the command line, a bool in Python."""
+
+    options: tuple = ("true", "false")
+
+    def parse(self, name: str, text: str, default=None):
+        return super().parse(name, text) == "true"
+
+    def check(self, name: str, value):
+        if not isinstance(value, bool):
+            self._refuse(name, _text(value))
+        return value
+
+
+@dataclasses.dataclass(frozen=True)
+class Vector:
+    """`size` comma-separated numbers, each within ±bound (a tuple of floats). Template message
+    over name, text, size, bound."""
+
+    size: int
+    bound: float
+    message: str = "{name}={text!r} must be x,y,z in metres, each within ±{bound}"
+
+    def parse(self, name: str, text: str, default=None):
+        try:
+            values = tuple(float(p) for p in text.split(","))
+        except ValueError:
+            values = ()
+        if len(values) != self.size or any(abs(v) > self.bound for v in values):
+            raise ValueError(_fill(self.message, name=name, text=text, size=self.size,
+                                   bound=self.bound))
+        return values
+
+    def check(self, name: str, value):
+        real = isinstance(value, (tuple, list)) and all(
+            isinstance(v, numbers.Real) and not isinstance(v, bool) for v in value)
+        if not real or len(value) != self.size or any(abs(v) > self.bound for v in value):
+            text = ",".join(str(v) for v in value) if real else _text(value)
+            raise ValueError(_fill(self.message, name=name, text=text, size=self.size,
+                                   bound=self.bound))
+        return tuple(float(v) for v in value)
+
+
+@dataclasses.dataclass(frozen=True)
+class Wholes:
+    """Comma-separated whole numbers, each in [lo, hi], at least one (a tuple of ints).
+
+    Templates: bad over name, text, part, default (the key's default as text); outside over
+    name, text, part, lo, hi."""
+
+    lo: int = 1
+    hi: int = 1 << 20
+    bad: str = "{name}={text!r}: {part!r} is not a whole number; give e.g. {name}={default}"
+    outside: str = "{name}={text!r}: {part} outside the allowed range {lo} .. {hi}"
+
+    def parse(self, name: str, text: str, default=None):
+        values = []
+        for part in text.split(","):
+            try:
+                values.append(int(part))
+            except ValueError:
+                raise ValueError(_fill(self.bad, name=name, text=text, part=part,
+                                       default=format_value(default))) from None
+        for v in values:
+            if not self.lo <= v <= self.hi:
+                raise ValueError(_fill(self.outside, name=name, text=text, part=v, lo=self.lo,
+                                       hi=self.hi))
+        return tuple(values)
+
+    def check(self, name: str, value):
+        ok = isinstance(value, (tuple, list)) and value and all(
+            isinstance(v, numbers.Integral) and not isinstance(v, bool) for v in value)
+        return self.parse(name, format_value(value) if ok else _text(value), value)
+
+
+@dataclasses.dataclass(frozen=True)
+class Path:
+    """A file name ending in `suffix`; an output (output=True) is checked writable now, before
+    any work (`files.check_writable`). Template message over name, text, suffix."""
+
+    suffix: str
+    output: bool = False
+    message: str = "{name}: expected a {suffix} file, got {text!r}"
+
+    def parse(self, name: str, text: str, default=None):
+        if not text.endswith(self.suffix):
+            raise ValueError(_fill(self.message, name=name, text=text, suffix=self.suffix))
+        if self.output:
+            files.check_writable(text, name)
+        return text
+
+    def check(self, name: str, value):
+        text = os.fspath(value) if isinstance(value, (str, os.PathLike)) else _text(value)
+        return self.parse(name, text)
+
+
+@dataclasses.dataclass(frozen=True)
+class Text:
+    """Any text; `test(name, text)` (optional) raises ValueError with one line if it is bad."""
+
+    test: Callable[[str, str], None] | None = None
+
+    def parse(self, name: str, text: str, default=None):
+        if self.test is not None:
+            self.test(name, text)
+        return text
+
+    def check(self, name: str, value):
+        text = os.fspath(value) if isinstance(value, (str, os.PathLike)) else _text(value)
+        return self.parse(name, text)
+
+
+def format_value(value) -> str:
+    """A value as command-line text: true/false, numbers as Python writes them, sequences
+    comma-separated."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, (tuple, list)):
+        return ",".join(format_value(v) for v in value)
+    return str(value)
+
+
+class Messages(NamedTuple):
+    """The parser's own one-line messages, `str.format` templates over item (the argument as
+    given), key, keys (the keys joined by ", ") and sorted_keys (Python's list of them, sorted).
+    empty: the message for key= with no value (None: an empty value goes to the key's rule)."""
+
+    not_pair: str = "argument {item!r} is not key=value; keys: {keys}"
+    unknown: str = "unknown argument {key!r}; allowed: {keys}"
+    empty: str | None = None
+
+
+class Group(NamedTuple):
+    """`<prefix><name>=<text>` arguments gathered into the tuple field `field` as the
+    (name, value) pairs that `item(name, text)` returns (it raises ValueError if bad)."""
+
+    field: str
+    item: Callable[[str, str], tuple]
+
+
+class Positional(NamedTuple):
+    """Bare words gathered into the tuple field `field`: `item(word)` returns the values a word
+    adds (it raises ValueError for a word it does not know)."""
+
+    field: str
+    item: Callable[[str], tuple]
+
+
+def rules(config) -> dict[str, Any]:
+    """{key: rule} of a config dataclass (type or instance), in field order."""
+    return {f.name: f.metadata[RULE] for f in dataclasses.fields(config) if RULE in f.metadata}
+
+
+def check_fields(instance) -> None:
+    """Check every ruled field of a dataclass instance (its `__post_init__` calls this); a
+    value is stored in its normal form (a float for an int given to a number, a tuple for a
+    list). None passes where the field's default is None."""
+    for f in dataclasses.fields(instance):
+        if RULE not in f.metadata:
+            continue
+        value = getattr(instance, f.name)
+        if value is None and f.default is None:
+            continue
+        normal = f.metadata[RULE].check(f.name, value)
+        if normal is not value:
+            object.__setattr__(instance, f.name, normal)
+
+
+def parse_values(argv, config, messages: Messages = Messages(), groups: dict | None = None,
+                 positional: Positional | None = None, defaults: dict | None = None) -> dict:
+    """key=value arguments -> {field: value} of a config dataclass, each by its field's rule, in
+    the order given (a later key wins); raises ValueError with one line.
+
+    groups: {prefix: Group}; positional: the bare words' handler (else a bare word is refused);
+    defaults: the keys' defaults where they are not the dataclass's (e.g. the device's), for
+    the messages that name a default."""
+    table, groups, defaults = rules(config), groups or {}, defaults or {}
+    keys = ", ".join(table)
+    names = {"keys": keys, "sorted_keys": str(sorted(table))}
+    values, gathered = {}, {g.field: [] for g in groups.values()}
+    if positional is not None:
+        gathered[positional.field] = []
+    for item in argv:
+        if "=" not in item:
+            if positional is None:
+                raise ValueError(_fill(messages.not_pair, item=item, key=item, **names))
+            gathered[positional.field].extend(positional.item(item))
+            continue
+        key, text = item.split("=", 1)
+        prefix = next((p for p in groups if key.startswith(p)), None)
+        if prefix is not None:
+            gathered[groups[prefix].field].append(groups[prefix].item(key[len(prefix):], text))
+            continue
+        if key not in table or (messages.empty is not None and not text):
+            template = messages.unknown if key not in table else messages.empty
+            raise ValueError(_fill(template, item=item, key=key, **names))
+        default = defaults.get(key, _field_default(config, key))
+        values[key] = table[key].parse(key, text, default)
+    values.update({name: tuple(items) for name, items in gathered.items()})
+    return values
+
+
+def _field_default(config, key):
+    f = next(f for f in dataclasses.fields(config) if f.name == key)
+    return None if f.default is dataclasses.MISSING else f.default
+
+
+def parse(argv, config, messages: Messages = Messages(), groups: dict | None = None,
+          positional: Positional | None = None, defaults: dict | None = None):
+    """key=value arguments -> an instance of the config dataclass (see `parse_values`; the
+    dataclass's own checks, in its `__post_init__`, run last)."""
+    values = parse_values(argv, config, messages, groups, positional, defaults)
+    unset = {k: v for k, v in (defaults or {}).items() if k not in values}
+    return config(**unset, **values)
