@@ -134,3 +134,22 @@ def test_deploy_keys_are_the_dataclass_fields():
     with pytest.raises(ValueError, match="friction=0.8 with draw=turning"):  # given, at its default
         deploy.parse_args(["draw=turning", "friction=0.8"])
     assert deploy.DeployArgs(draw="turning").friction == deploy.DEFAULT_FRICTION
+
+
+def test_every_console_script_is_a_main_of_argv(monkeypatch, capsys):
+    import importlib
+    import inspect
+    import pathlib
+    import tomllib
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    scripts = tomllib.loads((root / "pyproject.toml").read_text())["project"]["scripts"]
+    assert {"rlmpc-train", "rlmpc-deploy", "rlmpc-evaluate", "rlmpc-experiments"} <= set(scripts)
+    for target in scripts.values():
+        module, name = target.split(":")
+        main = getattr(importlib.import_module(module), name)
+        assert inspect.signature(main).parameters["argv"].default is None, target
+    # As a console script runs it: main() reads sys.argv.
+    monkeypatch.setattr("sys.argv", ["rlmpc-deploy", "vx=9"])
+    assert deploy.main() == 2
+    assert "vx=9 outside the allowed range" in capsys.readouterr().err

@@ -34,10 +34,9 @@ import time
 
 import numpy as np
 
-from rlmpc_jax import files
+from rlmpc_jax import cli
 from rlmpc_jax.intervals import wilson
 
-ALLOWED = ("policy", "task", "robot", "envs", "episode_s", "seed", "out", "chunk", "case")
 CASE_KEYS = ("case", "envs", "seed", "out", "chunk")
 # deploy arguments a case refuses: the seed is each env's own; out/log/video are the CPU loop's
 # files; command CSV profiles are not mirrored (only the ramped constant command). progress= and
@@ -618,29 +617,63 @@ def format_table(result: dict) -> str:
     return "\n".join(lines)
 
 
-def _whole(name, text, lo: int = 0, hi: int = 2**31 - 1):
-    """A whole-number argument in [lo, hi]; else EvalError naming it and the range."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise EvalError(f"{name}={text!r} is not a whole number") from None
-    if not lo <= value <= hi:
-        raise EvalError(f"{name}={value} outside the allowed range [{lo}, {hi}]")
-    return value
+def _whole(lo: int = 0, hi: int = 2**31 - 1) -> cli.Number:
+    """A whole-number argument in [lo, hi] (this CLI's wording)."""
+    return cli.Number(lo, hi, whole=True, bad="{name}={text!r} is not a whole number",
+                      outside="{name}={value} outside the allowed range [{lo}, {hi}]")
 
 
-def main_case(args: dict) -> int:
+@dataclasses.dataclass(frozen=True)
+class EvalArgs:
+    """`python -m rlmpc_jax.evaluate` arguments: a policy on its task (policy=, task=, robot=,
+    episode_s=, env.<field>=), or a CPU-loop case in MJX (case=, `evaluate_case`)."""
+
+    policy: str | None = cli.arg(None, cli.Text())  # a .npz or none; required without case=
+    task: str = cli.arg("", cli.Text())  # "": the policy file's
+    robot: str = cli.arg("", cli.Text())  # "": the policy file's
+    envs: int = cli.arg(256, _whole(1, 65536))
+    episode_s: float = cli.arg(0.0, cli.Number(
+        0.0, 600.0, bad="{name}={text!r} is not a number",
+        outside="{name}={value:g} outside the allowed range [0, 600] (0: the task's)"))  # 0: task's
+    seed: int = cli.arg(0, _whole())
+    out: str | None = cli.arg(None, cli.Path("", output=True))  # checked before the rollouts
+    chunk: int = cli.arg(25, _whole(1, 10000))
+    case: str | None = cli.arg(None, cli.Text())  # deploy's key=value arguments, no seed=
+    env_overrides: tuple = ()  # (field, value) pairs of env.<field>=<value>
+
+    def __post_init__(self):
+        cli.check_fields(self)
+
+
+_BAD = "bad argument {item!r}; allowed keys: {keys}, env.<field>"
+MESSAGES = cli.Messages(not_pair=_BAD, unknown=_BAD, empty=_BAD)
+
+
+def _env_item(field: str, text: str) -> tuple:
+    """(field, value) of an env.<field>=<value> argument (value a Python literal)."""
+    if not field or not text:
+        keys = ", ".join(cli.rules(EvalArgs))
+        raise EvalError(_BAD.format(item=f"env.{field}={text}", keys=keys))
+    return field, parse_env_value(text)
+
+
+def parse_args(argv) -> tuple[EvalArgs, dict]:
+    """key=value arguments -> (EvalArgs, the {key: value} given); ValueError with one line."""
+    groups = {"env.": cli.Group("env_overrides", _env_item)}
+    given = cli.parse_values(argv, EvalArgs, MESSAGES, groups)
+    return EvalArgs(**given), {k: v for k, v in given.items() if k != "env_overrides"}
+
+
+def main_case(args: EvalArgs, given: dict) -> int:
     """`case="<deploy arguments>" envs=N [seed=S] [chunk=C] [out=file.json]`."""
     import shlex
 
-    extra = sorted(set(args) - set(CASE_KEYS))
+    extra = sorted(set(given) - set(CASE_KEYS))
     if extra:
         raise EvalError(f"with case=, allowed keys: {', '.join(CASE_KEYS)}; got {', '.join(extra)}")
-    result = evaluate_case(shlex.split(args["case"]), _whole("envs", args.get("envs", "256"), 1, 65536),
-                           _whole("seed", args.get("seed", "0")),
-                           _whole("chunk", args.get("chunk", "25"), 1, 10000))
+    result = evaluate_case(shlex.split(args.case), args.envs, args.seed, args.chunk)
     print(format_case(result))
-    out = args.get("out")
+    out = args.out
     if out:
         path = pathlib.Path(out)
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -651,41 +684,26 @@ def main_case(args: dict) -> int:
     return 0
 
 
-def main(argv) -> int:
-    args, env_overrides = {}, {}
+def main(argv=None) -> int:
+    """`python -m rlmpc_jax.evaluate key=value ...` (`rlmpc-evaluate`): the exit status (0; 2 bad
+    arguments or files, one line on stderr)."""
+    argv = sys.argv[1:] if argv is None else argv
     try:
-        for a in argv:
-            k, _, v = a.partition("=")
-            if k.startswith("env.") and len(k) > 4 and v:
-                env_overrides[k[4:]] = parse_env_value(v)
-                continue
-            if k not in ALLOWED or not v:
-                raise EvalError(f"bad argument {a!r}; allowed keys: {', '.join(ALLOWED)}, env.<field>")
-            args[k] = v
-        if "out" in args:  # before the rollouts, not after them
-            files.check_writable(args["out"], "out")
-        if "case" in args:
-            if env_overrides:
+        args, given = parse_args(argv)
+        if args.case is not None:
+            if args.env_overrides:
                 raise EvalError("env.<field> overrides do not apply to case= (the case's deploy "
                                 "arguments set the env)")
-            return main_case(args)
-        if "policy" not in args:
+            return main_case(args, given)
+        if args.policy is None:
             raise EvalError("policy=<file.npz|none> is required")
-        try:
-            episode_s = float(args.get("episode_s", 0.0))
-        except ValueError:
-            raise EvalError(f"episode_s={args['episode_s']!r} is not a number") from None
-        if not 0.0 <= episode_s <= 600.0:
-            raise EvalError(f"episode_s={episode_s:g} outside the allowed range [0, 600] (0: the task's)")
-        result = evaluate(args["policy"], args.get("task", ""), args.get("robot", ""),
-                          _whole("envs", args.get("envs", "256"), 1, 65536), episode_s,
-                          _whole("seed", args.get("seed", "0")),
-                          _whole("chunk", args.get("chunk", "25"), 1, 10000), env_overrides)
+        result = evaluate(args.policy, args.task, args.robot, args.envs, args.episode_s,
+                          args.seed, args.chunk, dict(args.env_overrides))
     except ValueError as err:  # EvalError, PolicyFileError, unknown task/robot
         print(f"evaluate: {err}", file=sys.stderr)
         return 2
     print(format_table(result))
-    out = args.get("out")
+    out = args.out
     if out:
         path = pathlib.Path(out)
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -830,7 +830,9 @@ def train(cfg) -> dict:
     return final
 
 
-def main(argv) -> int:
+def main(argv=None) -> int:
+    """`python -m rlmpc_jax.train key=value ...` (`rlmpc-train`): the exit status (2: bad config)."""
+    argv = sys.argv[1:] if argv is None else argv
     try:
         cfg = load_config(argv)
         train(cfg)

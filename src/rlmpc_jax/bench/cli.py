@@ -1,66 +1,43 @@
-"""Argument checks shared by the benchmark CLIs: a bad value ends the run with one line naming
-the key, the value and the allowed range, before any work (and so before any result is written)."""
+"""The benchmark CLIs' arguments: `rlmpc_jax.cli` rules in the benchmarks' wording. A bad value
+ends the run with one line naming the key, the value and the allowed range, before any work
+(and so before any result is written)."""
 from __future__ import annotations
 
-import math
+from rlmpc_jax import cli
+
+MESSAGES = cli.Messages(
+    not_pair="argument {item!r} is not key=value; allowed keys: {sorted_keys}",
+    unknown="unknown argument {key!r}; allowed: {sorted_keys}")
 
 
-def fail(message: str):
-    raise SystemExit(message)
-
-
-def parse(argv, allowed) -> dict:
-    """key=value arguments -> dict; an unknown key or a bare word ends the run with one line."""
-    args = {}
-    for a in argv:
-        if "=" not in a:
-            fail(f"argument {a!r} is not key=value; allowed keys: {sorted(allowed)}")
-        k, v = a.split("=", 1)
-        if k not in allowed:
-            fail(f"unknown argument {k!r}; allowed: {sorted(allowed)}")
-        args[k] = v
-    return args
-
-
-def whole(args: dict, key: str, default: int, lo: int = 1, hi: int = 1 << 20) -> int:
-    text = args.get(key, str(default))
+def parse(argv, config, defaults: dict | None = None, messages: cli.Messages = MESSAGES):
+    """key=value arguments -> a config dataclass instance; a bad one ends the run (SystemExit
+    with its one-line message). defaults: the keys' defaults where they are the device's."""
     try:
-        value = int(text)
-    except ValueError:
-        fail(f"{key}={text!r} is not a whole number; allowed: {lo} .. {hi}")
-    if not lo <= value <= hi:
-        fail(f"{key}={value} outside the allowed range {lo} .. {hi}")
-    return value
+        return cli.parse(argv, config, messages, defaults=defaults)
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
 
 
-def wholes(args: dict, key: str, default: str, lo: int = 1, hi: int = 1 << 20) -> list[int]:
+def whole(lo: int = 1, hi: int = 1 << 20) -> cli.Number:
+    """A whole number in [lo, hi]."""
+    return cli.Number(lo, hi, whole=True,
+                      bad="{name}={text!r} is not a whole number; allowed: {lo} .. {hi}",
+                      outside="{name}={value} outside the allowed range {lo} .. {hi}")
+
+
+def wholes(lo: int = 1, hi: int = 1 << 20) -> cli.Wholes:
     """A comma-separated list of whole numbers, each in [lo, hi], at least one."""
-    text = args.get(key, default)
-    values = []
-    for part in text.split(","):
-        try:
-            values.append(int(part))
-        except ValueError:
-            fail(f"{key}={text!r}: {part!r} is not a whole number; give e.g. {key}={default}")
-    bad = [v for v in values if not lo <= v <= hi]
-    if bad:
-        fail(f"{key}={text!r}: {bad[0]} outside the allowed range {lo} .. {hi}")
-    return values
+    return cli.Wholes(lo, hi)
 
 
-def positive(args: dict, key: str, default: float, hi: float = 86400.0) -> float:
-    text = args.get(key, str(default))
-    try:
-        value = float(text)
-    except ValueError:
-        fail(f"{key}={text!r} is not a number; allowed: > 0 .. {hi:g}")
-    if not (math.isfinite(value) and 0 < value <= hi):
-        fail(f"{key}={text} outside the allowed range (0, {hi:g}]")
-    return value
+def positive(hi: float = 86400.0) -> cli.Number:
+    """A number in (0, hi]."""
+    return cli.Number(0, hi, lo_open=True,
+                      bad="{name}={text!r} is not a number; allowed: > 0 .. {hi:g}",
+                      outside="{name}={text} outside the allowed range (0, {hi:g}]")
 
 
-def choice(args: dict, key: str, default: str, options) -> str:
-    value = args.get(key, default)
-    if value not in options:
-        fail(f"{key}={value!r} unknown; allowed: {', '.join(options)}")
-    return value
+def choice(options) -> cli.Choice:
+    """One of options."""
+    return cli.Choice(tuple(options))

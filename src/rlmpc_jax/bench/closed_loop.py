@@ -56,10 +56,8 @@ import jax.numpy as jnp
 import numpy as np
 
 from rlmpc_jax import controller as ctl
-from rlmpc_jax import estimator, mpc, qp
-from rlmpc_jax.bench import cli
-
-ALLOWED = {"tasks", "envs", "steps", "iters", "seed", "policies", "chunk", "out"}
+from rlmpc_jax import cli, estimator, mpc, qp
+from rlmpc_jax.bench import cli as bench_cli
 MODES = ("cold", "warm", "shifted")
 # bench/qp.py's open-loop accuracy bounds.
 BOUNDS = {"median_rel_err": 1e-3, "p95_rel_err": 1e-2, "max_violation_N": 0.5}
@@ -87,8 +85,25 @@ class Recording(NamedTuple):
     counted: np.ndarray
 
 
-def parse(argv):
-    return cli.parse(argv, ALLOWED)
+@dataclasses.dataclass(frozen=True)
+class ClosedLoopArgs:
+    """`python -m rlmpc_jax.bench.closed_loop` arguments."""
+
+    tasks: str = cli.arg("running,turning,uncertainty,stairs", cli.Text())  # comma-separated
+    envs: int = cli.arg(8, bench_cli.whole(1, 4096))
+    steps: int = cli.arg(150, bench_cli.whole(1, 100000))
+    iters: tuple[int, ...] = cli.arg((5, 10, 20, 40, 60), bench_cli.wholes(1, 1000))
+    seed: int = cli.arg(0, bench_cli.whole(0, 2**31 - 1))
+    policies: str = cli.arg("policies", cli.Text())  # the folder of a1_<task>.npz
+    chunk: int = cli.arg(25, bench_cli.whole(1, 100000))
+    out: str = cli.arg("results/bench", cli.Text())
+
+    def __post_init__(self):
+        cli.check_fields(self)
+
+
+def parse(argv) -> ClosedLoopArgs:
+    return bench_cli.parse(argv, ClosedLoopArgs)
 
 
 # --- 1. record ----------------------------------------------------------------------------------
@@ -434,7 +449,9 @@ def write_report(out: pathlib.Path, tag: str, result: dict) -> None:
     (out / f"closed_loop_{tag}.md").write_text("\n".join(lines) + "\n")
 
 
-def main(argv) -> int:
+def main(argv=None) -> int:
+    """`python -m rlmpc_jax.bench.closed_loop key=value ...`; a bad argument: SystemExit."""
+    argv = sys.argv[1:] if argv is None else argv
     from rlmpc_jax import envs
     from rlmpc_jax.bench.qp import device_description
 
@@ -445,20 +462,17 @@ def main(argv) -> int:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     start = time.perf_counter()
     args = parse(argv)
-    tasks = args.get("tasks", "running,turning,uncertainty,stairs").split(",")
+    tasks = args.tasks.split(",")
     for task in tasks:
         if task not in envs.TASK_NAMES:
             raise SystemExit(f"tasks: unknown task {task!r}; allowed: {', '.join(envs.TASK_NAMES)}")
-    num_envs = cli.whole(args, "envs", 8, 1, 4096)
-    steps = cli.whole(args, "steps", 150, 1, 100000)
-    iters = cli.wholes(args, "iters", "5,10,20,40,60", 1, 1000)
-    seed = cli.whole(args, "seed", 0, 0, 2**31 - 1)
-    chunk = cli.whole(args, "chunk", 25, 1, 100000)
-    policies = args.get("policies", "policies")
+    num_envs, steps, iters = args.envs, args.steps, list(args.iters)
+    seed, chunk = args.seed, args.chunk
+    policies = args.policies
     for task in tasks:
         if not (pathlib.Path(policies) / f"a1_{task}.npz").is_file():
             raise SystemExit(f"policies={policies}: no a1_{task}.npz there")
-    out = pathlib.Path(args.get("out", "results/bench"))
+    out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     dev = device_description()
     tag = "cpu" if dev["platform"] == "cpu" else dev["platform"]

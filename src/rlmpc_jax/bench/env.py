@@ -15,6 +15,7 @@ step. Their sum against the whole env step says what bounds it.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 import sys
@@ -24,11 +25,32 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rlmpc_jax import envs, robots
-from rlmpc_jax.bench import cli
+from rlmpc_jax import cli, envs, robots
+from rlmpc_jax.bench import cli as bench_cli
 from rlmpc_jax.bench.qp import device_description, device_tag
 
-ALLOWED = {"task", "robot", "envs", "steps", "repeats", "budget_s", "out", "breakdown"}
+
+@dataclasses.dataclass(frozen=True)
+class EnvBenchArgs:
+    """`python -m rlmpc_jax.bench.env` arguments."""
+
+    task: str = cli.arg("uncertainty", bench_cli.choice(envs.TASK_NAMES))
+    robot: str = cli.arg("a1", bench_cli.choice(robots.ROBOT_NAMES))
+    envs: tuple[int, ...] = cli.arg((1024, 2048, 4096, 8192), bench_cli.wholes())
+    steps: int = cli.arg(10, bench_cli.whole(1, 100000))
+    repeats: int = cli.arg(5, bench_cli.whole(1, 10000))
+    budget_s: float = cli.arg(400.0, bench_cli.positive())
+    out: str = cli.arg("results/bench", cli.Text())
+    breakdown: int = cli.arg(0, bench_cli.whole(0, 1 << 20))  # 0: off
+
+    def __post_init__(self):
+        cli.check_fields(self)
+
+
+# This CLI's own wording: every malformed argument is a "bad argument".
+MESSAGES = cli.Messages(not_pair="bad argument {item!r}; allowed keys: {sorted_keys}",
+                        unknown="bad argument {item!r}; allowed keys: {sorted_keys}",
+                        empty="bad argument {item!r}; allowed keys: {sorted_keys}")
 
 
 def _time(fn, args, repeats):
@@ -46,22 +68,16 @@ def _time(fn, args, repeats):
     return float(np.median(times)), compile_s
 
 
-def main(argv):
+def main(argv=None) -> int:
+    """`python -m rlmpc_jax.bench.env key=value ...`; a bad argument: SystemExit, one line."""
+    argv = sys.argv[1:] if argv is None else argv
     start = time.perf_counter()
-    args = {}
-    for a in argv:
-        k, _, v = a.partition("=")
-        if k not in ALLOWED or not v:
-            raise SystemExit(f"bad argument {a!r}; allowed keys: {sorted(ALLOWED)}")
-        args[k] = v
-    task = cli.choice(args, "task", "uncertainty", envs.TASK_NAMES)
-    robot_name = cli.choice(args, "robot", "a1", robots.ROBOT_NAMES)
-    sizes = cli.wholes(args, "envs", "1024,2048,4096,8192")
-    steps = cli.whole(args, "steps", 10, 1, 100000)
-    repeats = cli.whole(args, "repeats", 5, 1, 10000)
-    deadline = start + cli.positive(args, "budget_s", 400)
+    args = bench_cli.parse(argv, EnvBenchArgs, messages=MESSAGES)
+    task, robot_name, sizes = args.task, args.robot, list(args.envs)
+    steps, repeats = args.steps, args.repeats
+    deadline = start + args.budget_s
     env = envs.make(task, robot=robot_name)
-    out = pathlib.Path(args.get("out", "results/bench"))
+    out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     dev = device_description()
     tag = device_tag(dev)
@@ -131,7 +147,7 @@ def main(argv):
     def one_env_step(states):
         return jax.vmap(env.step)(states, jnp.zeros((states.obs.shape[0], env.action_size))).reward
 
-    n_break = int(args.get("breakdown", 0))
+    n_break = args.breakdown
     if n_break:
         keys = jax.random.split(jax.random.PRNGKey(0), n_break)
         states = jax.jit(jax.vmap(env.reset))(keys)

@@ -30,17 +30,43 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rlmpc_jax import mpc, qp, robots
-from rlmpc_jax.bench import cli, problems
+from rlmpc_jax import cli, mpc, qp, robots
+from rlmpc_jax.bench import cli as bench_cli
+from rlmpc_jax.bench import problems
 from rlmpc_jax.precision import check_precision
 from rlmpc_jax.qp.admm_pallas import solve_admm_pallas
 
-ALLOWED = {"robot", "batches", "repeats", "iters", "accuracy_qps", "solvers", "out", "input_sets",
-           "cholesky_batches", "budget_s", "precisions"}
+
+@dataclasses.dataclass(frozen=True)
+class QPBenchArgs:
+    """`python -m rlmpc_jax.bench.qp` arguments; defaults: a CPU's (`device_defaults`: a GPU's)."""
+
+    robot: str = cli.arg("a1", bench_cli.choice(robots.ROBOT_NAMES))
+    batches: tuple[int, ...] = cli.arg((1, 16, 256, 1024), bench_cli.wholes())
+    repeats: int = cli.arg(20, bench_cli.whole(1, 10000))
+    iters: int = cli.arg(qp.ADMMSettings().iters, bench_cli.whole(1, 10000))
+    accuracy_qps: int = cli.arg(200, bench_cli.whole(1, 1 << 20))
+    solvers: str = cli.arg("inverse,cholesky", cli.Text())  # of inverse, cholesky, pallas
+    out: str = cli.arg("results/bench", cli.Text())
+    input_sets: int = cli.arg(3, bench_cli.whole(1, 1000))
+    cholesky_batches: tuple[int, ...] = cli.arg((1, 256), bench_cli.wholes())
+    budget_s: float = cli.arg(420.0, bench_cli.positive())
+    precisions: str = cli.arg("highest", cli.Text())  # of highest, default
+
+    def __post_init__(self):
+        cli.check_fields(self)
 
 
-def parse(argv):
-    return cli.parse(argv, ALLOWED)
+def device_defaults(on_gpu: bool) -> dict:
+    """The defaults that differ on a GPU (larger batches, the Pallas kernel)."""
+    if not on_gpu:
+        return {}
+    return {"batches": (1, 64, 1024, 4096, 16384), "cholesky_batches": (1, 4096),
+            "solvers": "inverse,cholesky,pallas"}
+
+
+def parse(argv, on_gpu: bool = False) -> QPBenchArgs:
+    return bench_cli.parse(argv, QPBenchArgs, device_defaults(on_gpu))
 
 
 def device_description():
@@ -215,31 +241,29 @@ def write_report(out, dev, robot, config, iters, repeats, result):
     return lines
 
 
-def main(argv):
+def main(argv=None) -> int:
+    """`python -m rlmpc_jax.bench.qp key=value ...`; a bad argument: SystemExit, one line."""
+    argv = sys.argv[1:] if argv is None else argv
     start = time.perf_counter()
-    args = parse(argv)
-    robot = robots.get(cli.choice(args, "robot", "a1", robots.ROBOT_NAMES))
-    config = mpc.MPCConfig()
     dev = device_description()
     on_gpu = dev["platform"] == "gpu"
-    default_batches = "1,64,1024,4096,16384" if on_gpu else "1,16,256,1024"
-    batches = cli.wholes(args, "batches", default_batches)
-    cholesky_batches = cli.wholes(args, "cholesky_batches", "1,4096" if on_gpu else "1,256")
-    repeats = cli.whole(args, "repeats", 20, 1, 10000)
-    iters = cli.whole(args, "iters", qp.ADMMSettings().iters, 1, 10000)
-    budget_s = cli.positive(args, "budget_s", 420)
-    solvers = args.get("solvers", "inverse,cholesky,pallas" if on_gpu else "inverse,cholesky").split(",")
+    args = parse(argv, on_gpu)
+    robot = robots.get(args.robot)
+    config = mpc.MPCConfig()
+    batches, cholesky_batches = list(args.batches), list(args.cholesky_batches)
+    repeats, iters, budget_s = args.repeats, args.iters, args.budget_s
+    solvers = args.solvers.split(",")
     for solver in solvers:
         if solver not in ("inverse", "cholesky", "pallas"):
             raise SystemExit(f"unknown solver {solver!r}; allowed: inverse, cholesky, pallas")
         if solver == "pallas" and not on_gpu:
             raise SystemExit("solver 'pallas' needs a GPU (the kernel lowers through Triton)")
     try:
-        precisions = [check_precision(p) for p in args.get("precisions", "highest").split(",")]
+        precisions = [check_precision(p) for p in args.precisions.split(",")]
     except ValueError as err:
         raise SystemExit(f"precisions: {err}") from None
     deadline = start + budget_s
-    out = pathlib.Path(args.get("out", "results/bench"))
+    out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     print(f"device: {dev['device_kind']} ({dev['platform']}), robot {robot.name}, ADMM iters {iters}",
           flush=True)
@@ -263,7 +287,7 @@ def main(argv):
             report()
 
         try:
-            throughput(robot, config, s, sizes, repeats, int(args.get("input_sets", 3)), deadline,
+            throughput(robot, config, s, sizes, repeats, args.input_sets, deadline,
                        on_row, pallas=solver == "pallas")
         except Exception as err:  # noqa: BLE001 -- a kernel that fails to lower must not cost the rest
             if solver != "pallas":
@@ -280,7 +304,7 @@ def main(argv):
         print(f"accuracy: float32 ADMM (cold, {precision} matmul precision) against float64 "
               f"PIQP ...", flush=True)
         acc = accuracy(robot, config, dataclasses.replace(settings, matmul_precision=precision),
-                       int(args.get("accuracy_qps", 200)))
+                       args.accuracy_qps)
         qp64 = acc.pop("piqp_qps")
         result["accuracy_by_precision"][precision] = acc
         report()

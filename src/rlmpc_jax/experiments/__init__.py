@@ -36,15 +36,11 @@ import time
 
 import numpy as np
 
-from rlmpc_jax import conditions
+from rlmpc_jax import cli, conditions
 from rlmpc_jax.experiments import runner
 from rlmpc_jax.twin import TWINS
 from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context, success
 from rlmpc_jax.experiments.table import cells, paper_table
-
-ALLOWED = ("out", "table", "quick", "seeds", "seed", "jobs", "policies", "estimator", "twin", "bars", "mjx",
-           "mjx_jobs", "cpu")
-
 
 class ExperimentError(ValueError):
     """A bad experiment argument."""
@@ -85,60 +81,91 @@ def ranges_override(options) -> tuple:
     return tuple(sorted(out.items()))
 
 
-def _whole(options, key, default, lo, hi) -> int:
-    text = options.get(key, default)
-    try:
-        value = int(text)
-    except ValueError:
-        value = None
-    if value is None or not lo <= value <= hi:
-        raise ExperimentError(f"{key}={text!r}; allowed: a whole number {lo} .. {hi}")
-    return value
+def whole(lo: int, hi: int) -> cli.Number:
+    """A whole-number option in [lo, hi] (the experiments' wording)."""
+    message = "{name}={text!r}; allowed: a whole number {lo} .. {hi}"
+    return cli.Number(lo, hi, whole=True, bad=message, outside=message)
 
 
-def parse(argv):
+def flag() -> cli.Flag:
+    """A true/false option (the experiments' wording)."""
+    return cli.Flag(message="{name}={text!r}; allowed: {options}")
+
+
+def choice(options) -> cli.Choice:
+    """One of options (the experiments' wording)."""
+    return cli.Choice(tuple(options), message="{name}={text!r}; allowed: {options}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ExperimentArgs:
+    """`python -m rlmpc_jax.experiments <name|all> ... key=value ...` (see the module's doc)."""
+
+    out: str | None = cli.arg(None, cli.Text())  # None: results/paper (a replay: replay_seed<k>)
+    table: str | None = cli.arg(None, cli.Text())  # None: <out>/paper_table.md
+    quick: bool = cli.arg(False, flag())
+    seeds: int = cli.arg(20, whole(1, 100))
+    seed: int | None = cli.arg(None, whole(0, 2**31 - 1))  # replay this seed alone
+    jobs: int = cli.arg(1, whole(1, 256))
+    policies: str = cli.arg("policies", cli.Text())
+    estimator: str = cli.arg("truth", choice(("truth", "kalman")))
+    twin: str = cli.arg("ideal", choice(TWINS))
+    bars: bool = cli.arg(False, flag())
+    mjx: int = cli.arg(0, whole(0, 65536))  # envs a cell in MJX (0: none)
+    mjx_jobs: int = cli.arg(1, whole(1, 16))
+    cpu: bool = cli.arg(True, flag())
+    names: tuple = ()  # the experiments, in order, once each
+    ranges: tuple = ()  # (field, text) of draw.<field>=<text>, unchecked (`ranges_override`)
+
+    def __post_init__(self):
+        cli.check_fields(self)
+
+
+MESSAGES = cli.Messages(unknown="unknown option {key!r}; allowed: {keys}")
+
+
+def _names(word: str) -> tuple:
+    if word == "all":
+        return SCENARIO_NAMES
+    if word in SCENARIOS:
+        return (word,)
+    raise ExperimentError(f"unknown experiment {word!r}; allowed: {', '.join(SCENARIO_NAMES)}, all")
+
+
+def _range_item(field: str, text: str) -> tuple:
+    if field not in RANGE_FIELDS:
+        raise ExperimentError(f"unknown option {'draw.' + field!r}; allowed: "
+                              + ", ".join(cli.rules(ExperimentArgs)))
+    return field, text
+
+
+def parse(argv) -> ExperimentArgs:
+    """The command line -> ExperimentArgs; ExperimentError with one line."""
+    none = f"name the experiment: one of {', '.join(SCENARIO_NAMES)}, or all"
     if not argv:
-        raise ExperimentError(f"name the experiment: one of {', '.join(SCENARIO_NAMES)}, or all")
-    names, options = [], {}
-    for item in argv:
-        if "=" in item:
-            key, value = item.split("=", 1)
-            if key.startswith("draw.") and key[5:] in RANGE_FIELDS:
-                options[key] = value
-                continue
-            if key not in ALLOWED:
-                raise ExperimentError(f"unknown option {key!r}; allowed: {', '.join(ALLOWED)}")
-            options[key] = value
-        elif item == "all":
-            names.extend(SCENARIO_NAMES)
-        elif item in SCENARIOS:
-            names.append(item)
-        else:
-            raise ExperimentError(f"unknown experiment {item!r}; allowed: {', '.join(SCENARIO_NAMES)}, all")
-    if not names:
-        raise ExperimentError(f"name the experiment: one of {', '.join(SCENARIO_NAMES)}, or all")
-    for key in ("quick", "bars"):
-        if options.get(key, "false") not in ("true", "false"):
-            raise ExperimentError(f"{key}={options[key]!r}; allowed: true, false")
-    seeds = _whole(options, "seeds", "20", 1, 100)
-    if "seed" in options:
-        _whole(options, "seed", "0", 0, 2**31 - 1)
-    _whole(options, "jobs", "1", 1, 256)
-    _whole(options, "mjx", "0", 0, 65536)
-    _whole(options, "mjx_jobs", "1", 1, 16)
-    if options.get("cpu", "true") not in ("true", "false"):
-        raise ExperimentError(f"cpu={options['cpu']!r}; allowed: true, false")
-    ranges_override(options)
-    estimator = options.get("estimator", "truth")
-    if estimator not in ("truth", "kalman"):
-        raise ExperimentError(f"estimator={estimator!r}; allowed: truth, kalman")
-    if options.get("twin", "ideal") not in TWINS:
-        raise ExperimentError(f"twin={options['twin']!r}; allowed: {', '.join(TWINS)}")
-    off_flat = [n for n in ("stairs", "transfer") if n in names]
-    if estimator == "kalman" and off_flat:
+        raise ExperimentError(none)
+    try:
+        values = cli.parse_values(argv, ExperimentArgs, MESSAGES,
+                                  groups={"draw.": cli.Group("ranges", _range_item)},
+                                  positional=cli.Positional("names", _names))
+    except ValueError as err:
+        raise ExperimentError(str(err)) from None
+    values["names"] = tuple(dict.fromkeys(values["names"]))
+    values["ranges"] = tuple(dict(values["ranges"]).items())  # a later draw.<field>= wins
+    if not values["names"]:
+        raise ExperimentError(none)
+    args = ExperimentArgs(**values)
+    ranges_override(draw_options(args))
+    off_flat = [n for n in ("stairs", "transfer") if n in args.names]
+    if args.estimator == "kalman" and off_flat:
         raise ExperimentError(f"estimator=kalman with {', '.join(off_flat)}: the filter assumes flat "
                               f"ground, and these run stairs and blocks; run them with estimator=truth")
-    return list(dict.fromkeys(names)), options, seeds, estimator
+    return args
+
+
+def draw_options(args: ExperimentArgs) -> dict:
+    """{"draw.<field>": text} of the command line's range overrides."""
+    return {f"draw.{field}": text for field, text in args.ranges}
 
 
 def write_series(directory: pathlib.Path, series: dict) -> None:
@@ -365,32 +392,31 @@ def _write_mjx(names, out, planned, envs, command, ctx, jobs: int = 1) -> None:
             done_one(pending[future], future.result(), k)
 
 
-def main(argv) -> int:
+def main(argv=None) -> int:
+    """`python -m rlmpc_jax.experiments ...` (`rlmpc-experiments`): the exit status (0; 2 bad
+    arguments, one line on stderr)."""
+    argv = sys.argv[1:] if argv is None else argv
     try:
-        names, options, seeds, estimator = parse(argv)
+        args = parse(argv)
     except ExperimentError as err:
         print(f"experiments: {err}", file=sys.stderr)
         return 2
     # A replay of one seed goes beside the full results by default, never over them.
-    default_out = f"results/replay_seed{options['seed']}" if "seed" in options else "results/paper"
-    out = pathlib.Path(options.get("out", default_out))
+    default_out = f"results/replay_seed{args.seed}" if args.seed is not None else "results/paper"
+    out = pathlib.Path(args.out if args.out is not None else default_out)
     try:  # before any run, not after the last
         from rlmpc_jax import files
 
         files.check_writable_dir(out, "out")
-        if options.get("table"):
-            files.check_writable(options["table"], "table")
+        if args.table:
+            files.check_writable(args.table, "table")
     except ValueError as err:
         print(f"experiments: {err}", file=sys.stderr)
         return 2
-    ctx_kwargs = {"policies_dir": pathlib.Path(options.get("policies", "policies")),
-                  "quick": options.get("quick", "false") == "true", "seeds": seeds,
-                  "estimator": estimator, "twin": options.get("twin", "ideal"),
-                  "bars": options.get("bars", "false") == "true",
-                  "ranges_override": ranges_override(options)}
-    only = int(options["seed"]) if "seed" in options else None
-    run(names, out, ctx_kwargs, options.get("table"), int(options.get("jobs", "1")), only,
+    ctx_kwargs = {"policies_dir": pathlib.Path(args.policies), "quick": args.quick,
+                  "seeds": args.seeds, "estimator": args.estimator, "twin": args.twin,
+                  "bars": args.bars, "ranges_override": ranges_override(draw_options(args))}
+    run(list(args.names), out, ctx_kwargs, args.table, args.jobs, args.seed,
         command="python -m rlmpc_jax.experiments " + " ".join(argv),
-        mjx_envs=int(options.get("mjx", "0")), cpu=options.get("cpu", "true") == "true",
-        mjx_jobs=int(options.get("mjx_jobs", "1")))
+        mjx_envs=args.mjx, cpu=args.cpu, mjx_jobs=args.mjx_jobs)
     return 0

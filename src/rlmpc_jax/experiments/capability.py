@@ -28,6 +28,7 @@ import pathlib
 import re
 import sys
 
+from rlmpc_jax import cli
 from rlmpc_jax.experiments.scenarios import (Context, _stairs_13cm, _stairs_metrics, _survives,
                                              base_metrics, run_deploy, running_args, stairs_args,
                                              turning_args)
@@ -38,6 +39,23 @@ TASKS = ("turning", "running", "uncertainty", "stairs")
 CONTEXT = Context(policies_dir=pathlib.Path("."))
 USAGE = ("python -m rlmpc_jax.experiments.capability <run dir> [out=<file>] "
          f"[estimator={'|'.join(ESTIMATORS)}]")
+
+
+@dataclasses.dataclass(frozen=True)
+class CapabilityArgs:
+    """`python -m rlmpc_jax.experiments.capability <run dir> [out=<file>] [estimator=...]`."""
+
+    out: str | None = cli.arg(None, cli.Text())  # None: <run dir>/capability.json
+    estimator: str = cli.arg("truth", cli.Choice(ESTIMATORS))
+
+
+def parse(argv) -> tuple[pathlib.Path, CapabilityArgs]:
+    """(run dir, CapabilityArgs) of the command line; ValueError with one line."""
+    if not argv or "=" in argv[0]:
+        raise ValueError(f"usage: {USAGE}")
+    unknown = f"unknown arguments {argv[1:]}; usage: {USAGE}".replace("{", "{{").replace("}", "}}")
+    args = cli.parse(argv[1:], CapabilityArgs, cli.Messages(not_pair=unknown, unknown=unknown))
+    return pathlib.Path(argv[0]), args
 
 
 def check(task: str, policy, ground_from_stance_feet: bool = False, estimator: str = "truth") -> dict:
@@ -98,25 +116,20 @@ def wall_clock(run: pathlib.Path) -> dict[int, float]:
         return {int(float(r["step"])): float(r["wall_s"]) for r in csv.DictReader(f)}
 
 
-def main(argv) -> int:
+def main(argv=None) -> int:
+    """`python -m rlmpc_jax.experiments.capability ...`: the exit status (0; 2 bad arguments)."""
     from rlmpc_jax import policy as policy_lib
 
-    if not argv or "=" in argv[0]:
-        print(f"usage: {USAGE}", file=sys.stderr)
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        run, args = parse(argv)
+    except ValueError as err:
+        print(err, file=sys.stderr)
         return 2
-    run = pathlib.Path(argv[0])
-    options = dict(a.split("=", 1) for a in argv[1:] if "=" in a)
-    unknown = sorted(set(options) - {"out", "estimator"})
-    if unknown or len(options) != len(argv) - 1:
-        print(f"unknown arguments {argv[1:]}; usage: {USAGE}", file=sys.stderr)
-        return 2
-    estimator = options.get("estimator", "truth")
-    if estimator not in ESTIMATORS:
-        print(f"estimator={estimator!r} unknown; allowed: {', '.join(ESTIMATORS)}", file=sys.stderr)
-        return 2
+    estimator = args.estimator
     from rlmpc_jax import files
 
-    out = pathlib.Path(options.get("out", run / "capability.json"))
+    out = pathlib.Path(args.out if args.out is not None else run / "capability.json")
     try:
         files.check_writable(out, "out")
         exports = exports_of(run) if run.is_dir() else []

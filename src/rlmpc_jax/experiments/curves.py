@@ -28,13 +28,58 @@ import sys
 import time
 
 
-from rlmpc_jax.experiments import ExperimentError, _whole, runner, stats
+from rlmpc_jax import cli
+from rlmpc_jax.experiments import ExperimentError, choice, runner, stats, whole
 from rlmpc_jax.twin import TWINS
 from rlmpc_jax.experiments.scenarios import (POLICY_TASK, Context, _cases, _stairs_13cm, payload_args,
                                              running_args, stairs_args, turning_args)
 
 CURVES = ("yaw", "speed", "payload", "offset", "stairs")
-ALLOWED = ("seeds", "jobs", "quick", "out", "policies", "estimator", "twin")
+
+
+@dataclasses.dataclass(frozen=True)
+class CurvesArgs:
+    """`python -m rlmpc_jax.experiments.curves <curve|all> ... key=value ...`."""
+
+    seeds: int = cli.arg(10, whole(1, 100))
+    jobs: int = cli.arg(1, whole(1, 256))
+    quick: str = cli.arg("false", cli.Text())  # true or false (checked with estimator=, `parse`)
+    out: str = cli.arg("results/curves", cli.Text())
+    policies: str = cli.arg("policies", cli.Text())
+    estimator: str = cli.arg("truth", cli.Text())  # truth or kalman
+    twin: str = cli.arg("ideal", choice(TWINS))
+    names: tuple = ()  # the curves, in order
+
+    def __post_init__(self):
+        cli.check_fields(self)
+
+
+def _names(word: str) -> tuple:
+    if word == "all":
+        return CURVES
+    if word in CURVES:
+        return (word,)
+    raise ExperimentError(f"unknown curve {word!r}; allowed: {', '.join(CURVES)}, all")
+
+
+def parse(argv) -> CurvesArgs:
+    """The command line -> CurvesArgs; ExperimentError with one line."""
+    try:
+        values = cli.parse_values(argv, CurvesArgs,
+                                  cli.Messages(unknown="unknown option {key!r}; allowed: {keys}"),
+                                  positional=cli.Positional("names", _names))
+    except ValueError as err:
+        raise ExperimentError(str(err)) from None
+    if not values["names"]:
+        raise ExperimentError(f"name a curve: {', '.join(CURVES)}, or all")
+    args = CurvesArgs(**values)
+    if args.quick not in ("true", "false") or args.estimator not in ("truth", "kalman"):
+        raise ExperimentError(f"quick={args.quick!r} (true, false), estimator={args.estimator!r} "
+                              "(truth, kalman)")
+    if args.estimator == "kalman" and "stairs" in args.names:
+        raise ExperimentError("estimator=kalman with stairs: the filter assumes flat ground; run "
+                              "stairs with estimator=truth")
+    return args
 
 
 @dataclasses.dataclass(frozen=True)
@@ -128,49 +173,19 @@ def run_curve(curve: str, ctx: Context, jobs: int = 1) -> dict:
             "twin": ctx.twin, "policies_dir": str(ctx.policies_dir), "points": out_points, "rows": rows}
 
 
-def main(argv) -> int:
-    names, options = [], {}
-    for item in argv:
-        key, eq, value = item.partition("=")
-        if eq:
-            if key not in ALLOWED:
-                print(f"curves: unknown option {key!r}; allowed: {', '.join(ALLOWED)}", file=sys.stderr)
-                return 2
-            options[key] = value
-        elif item == "all":
-            names += list(CURVES)
-        elif item in CURVES:
-            names.append(item)
-        else:
-            print(f"curves: unknown curve {item!r}; allowed: {', '.join(CURVES)}, all", file=sys.stderr)
-            return 2
-    if not names:
-        print(f"curves: name a curve: {', '.join(CURVES)}, or all", file=sys.stderr)
-        return 2
+def main(argv=None) -> int:
+    """`python -m rlmpc_jax.experiments.curves ...`: the exit status (0; 2 bad arguments)."""
+    argv = sys.argv[1:] if argv is None else argv
     try:
-        seeds = _whole(options, "seeds", "10", 1, 100)
-        jobs = _whole(options, "jobs", "1", 1, 256)
+        args = parse(argv)
     except ExperimentError as err:
         print(f"curves: {err}", file=sys.stderr)
         return 2
-    quick = options.get("quick", "false")
-    estimator = options.get("estimator", "truth")
-    if quick not in ("true", "false") or estimator not in ("truth", "kalman"):
-        print(f"curves: quick={quick!r} (true, false), estimator={estimator!r} (truth, kalman)",
-              file=sys.stderr)
-        return 2
-    twin = options.get("twin", "ideal")
-    if twin not in TWINS:
-        print(f"curves: twin={twin!r}; allowed: {', '.join(TWINS)}", file=sys.stderr)
-        return 2
-    if estimator == "kalman" and "stairs" in names:
-        print("curves: estimator=kalman with stairs: the filter assumes flat ground; run stairs with "
-              "estimator=truth", file=sys.stderr)
-        return 2
-    out = pathlib.Path(options.get("out", "results/curves"))
+    names, jobs = args.names, args.jobs
+    out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    ctx = Context(policies_dir=pathlib.Path(options.get("policies", "policies")), quick=quick == "true",
-                  seeds=seeds, estimator=estimator, twin=twin)
+    ctx = Context(policies_dir=pathlib.Path(args.policies), quick=args.quick == "true",
+                  seeds=args.seeds, estimator=args.estimator, twin=args.twin)
     for name in dict.fromkeys(names):
         t = time.perf_counter()
         result = run_curve(name, ctx, jobs)
