@@ -59,8 +59,9 @@ def test_a_bad_range_is_refused_in_one_line(field, value, message):
 
 def test_deploy_applies_and_records_the_draw():
     """seed=k with draw=<scenario> starts where the draw says, records it, and replays exactly."""
-    argv = ["robot=a1", "gait=trot", "vx=0.5", "duration=1.2", "draw=running", "seed=4", "progress=false"]
-    summary, series = deploy.run(deploy.parse_args(argv))
+    args = deploy.DeployArgs(robot="a1", gait="trot", vx=0.5, duration=1.2, draw="running", seed=4,
+                             progress=False)
+    summary, series = deploy.run(args)
     d = conditions.draw(conditions.scenario_ranges("running"), 4, 1.2)
     assert summary["conditions"]["friction"] == pytest.approx(d.friction)
     assert summary["friction"] == pytest.approx(d.friction)
@@ -69,9 +70,9 @@ def test_deploy_applies_and_records_the_draw():
     # The log's first sample is after one step: the start pose is within a step's motion of the draw.
     np.testing.assert_allclose(series["base_pos"][0, :2], d.base_xy, atol=2e-3)
     assert summary["conditions"]["start_phase"] in [k / 10 for k in range(10)]
-    again, again_series = deploy.run(deploy.parse_args(argv))
+    again, again_series = deploy.run(args)
     np.testing.assert_array_equal(series["base_pos"], again_series["base_pos"])
-    other, _ = deploy.run(deploy.parse_args(argv[:-2] + ["seed=5", "progress=false"]))
+    other, _ = deploy.run(dataclasses.replace(args, seed=5))
     assert other["conditions"]["friction"] != summary["conditions"]["friction"]
     assert robot.nominal_height > 0
 
@@ -80,12 +81,12 @@ def test_a_push_moves_the_trunk_sideways():
     """The same draw with its push removed stands still; with the push the trunk is shoved."""
     d = conditions.draw(conditions.scenario_ranges("running"), 0, 3.0)
     push = conditions.Push(start_s=1.0, duration_s=0.2, fx=0.0, fy=60.0)
-    base = ["robot=a1", "gait=trot", "duration=2.0", "progress=false"]
+    base = deploy.DeployArgs(robot="a1", gait="trot", duration=2.0, progress=False)
     with_push = dataclasses.replace(d, pushes=(push,))
     still = dataclasses.replace(d, pushes=())
     lateral = {}
     for name, cond in (("push", with_push), ("still", still)):
-        summary, series = deploy.run(deploy.parse_args(base), conditions=cond)
+        summary, series = deploy.run(base, conditions=cond)
         window = (series["time"] > 1.0) & (series["time"] < 1.6)
         lateral[name] = float(np.abs(series["base_vel_world"][window, 1]).max())
     assert lateral["push"] > lateral["still"] + 0.3, lateral

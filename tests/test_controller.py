@@ -10,18 +10,19 @@ from rlmpc_jax import controller as ctl
 from rlmpc_jax import deploy, estimator, mpc, observation, robots, scene
 
 
-def run(spec):
-    return deploy.run(deploy.parse_args(spec.split() + ["progress=false"]))
+def run(**fields):
+    return deploy.run(deploy.DeployArgs(**fields, progress=False))
 
 
 @pytest.fixture(scope="module")
 def trot_piqp():
-    return run("robot=a1 gait=trot vx=0.5 ramp_s=0.5 duration=3.0 qp=piqp estimator=truth")
+    return run(robot="a1", gait="trot", vx=0.5, ramp_s=0.5, duration=3.0, qp="piqp",
+               estimator="truth")
 
 
 def test_stance_forces_reach_the_ground():
     """Standing: the ground reaction MuJoCo measures at each foot equals the MPC's force."""
-    summary, series = run("robot=go1 gait=stand duration=1.5")
+    summary, series = run(robot="go1", gait="stand", duration=1.5)
     assert not summary["fell"]
     late = series["time"] > 1.0
     measured = series["contact_forces"][late].mean(0)
@@ -50,13 +51,15 @@ def test_a1_trots_at_the_commanded_speed(trot_piqp):
 
 def test_admm_backend_matches_piqp(trot_piqp):
     piqp_summary, _ = trot_piqp
-    summary, _ = run("robot=a1 gait=trot vx=0.5 ramp_s=0.5 duration=3.0 qp=admm estimator=truth")
+    summary, _ = run(robot="a1", gait="trot", vx=0.5, ramp_s=0.5, duration=3.0, qp="admm",
+                     estimator="truth")
     assert not summary["fell"]
     assert abs(summary["mean_vx_body"] - piqp_summary["mean_vx_body"]) < 0.05
 
 
 def test_kalman_estimator_keeps_the_robot_up():
-    summary, series = run("robot=a1 gait=trot vx=0.5 ramp_s=0.5 duration=3.0 estimator=kalman")
+    summary, series = run(robot="a1", gait="trot", vx=0.5, ramp_s=0.5, duration=3.0,
+                          estimator="kalman")
     assert not summary["fell"]
     late = series["time"] > 1.0
     vel_err = series["estimated_vel"][late] - series["base_vel_world"][late]

@@ -1,4 +1,5 @@
 """The deployment CLI: arguments, summary, payload, policy hook."""
+import dataclasses
 import json
 
 import numpy as np
@@ -65,10 +66,9 @@ def test_policy_hook_applies_the_action(tmp_path):
     bias = np.zeros(ctl.ACTION_SIZE)
     bias[5] = np.arctanh(1.5 / 3.0)  # Δa_z bound 3 -> +1.5 m/s²
     random_policy(path, scale=0.0, bias=bias)
-    base, base_series = deploy.run(deploy.parse_args(["robot=a1", "gait=stand", "duration=1.0",
-                                                      "progress=false"]))
-    summary, series = deploy.run(deploy.parse_args(["robot=a1", "gait=stand", "duration=1.0",
-                                                    f"policy={path}", "progress=false"]))
+    stand = deploy.DeployArgs(robot="a1", gait="stand", duration=1.0, progress=False)
+    base, base_series = deploy.run(stand)
+    summary, series = deploy.run(dataclasses.replace(stand, policy=str(path)))
     assert summary["policy_ms_median"] > 0.0 and not summary["fell"]
     drop = base_series["mpc_forces"][0, :, 2].sum() - series["mpc_forces"][0, :, 2].sum()
     assert drop == pytest.approx(12.453 * 1.5, rel=0.02)
@@ -121,8 +121,8 @@ def test_policy_carries_its_controller_ground_mode(tmp_path):
         contents = {k: v for k, v in data.items() if k != "ground_from_stance_feet"}
     np.savez(tmp_path / "old.npz", **contents)
     assert policy.load_npz(tmp_path / "old.npz").ground_from_stance_feet is False
-    summary, series = deploy.run(deploy.parse_args(["robot=a1", "gait=stand", "duration=0.1",
-                                                    f"policy={path}", "progress=false"]))
+    summary, series = deploy.run(deploy.DeployArgs(robot="a1", gait="stand", duration=0.1,
+                                                   policy=str(path), progress=False))
     assert summary["ground_from_stance_feet"] is True
     # Standing on the floor, the stance feet put the ground at the floor (foot centres at r).
     assert np.abs(series["ground_height"]).max() < 0.01

@@ -56,8 +56,8 @@ def test_zero_action_mjx_follows_the_cpu_loop(trot_env):
     assert np.all(np.isfinite(np.asarray(obs)))
     mjx_mean = vx[int(1.0 / 0.03):].mean()
 
-    summary, _ = deploy.run(deploy.parse_args(
-        ["robot=a1", "gait=trot", "vx=1.0", "ramp_s=0", "duration=5", "qp=piqp", "progress=false"]))
+    summary, _ = deploy.run(deploy.DeployArgs(robot="a1", gait="trot", vx=1.0, ramp_s=0.0,
+                                              duration=5.0, qp="piqp", progress=False))
     assert not summary["fell"]
     assert abs(mjx_mean - summary["mean_vx_body"]) < 0.05, (mjx_mean, summary["mean_vx_body"])
     assert abs(mjx_mean - 1.0) < 0.1
@@ -84,9 +84,9 @@ def test_kalman_mode_mjx_follows_the_cpu_loop():
     assert not done.any()
     late = slice(int(1.0 / 0.03), None)
     mjx_rmse = float(np.sqrt(np.mean(vel_err[late] ** 2)))
-    summary, series = deploy.run(deploy.parse_args(
-        ["robot=a1", "gait=trot", "vx=1.0", "ramp_s=0", "duration=4", "estimator=kalman",
-         "progress=false"]))
+    summary, series = deploy.run(deploy.DeployArgs(robot="a1", gait="trot", vx=1.0, ramp_s=0.0,
+                                                   duration=4.0, estimator="kalman",
+                                                   progress=False))
     t = series["time"]
     cpu_err = series["estimated_vel"][t > 1.0] - series["base_vel_world"][t > 1.0]
     cpu_rmse = float(np.sqrt(np.mean(cpu_err ** 2)))

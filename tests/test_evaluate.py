@@ -68,7 +68,8 @@ def test_env_override_values():
 # --- evaluate_case: the CPU loop's randomised cases in MJX ------------------------------------
 # Flat trot at 1 m/s, the running scenario's draws (friction, start pose and joint noise, gait
 # phase, one push in [1, 2.8] s).
-TROT_CASE = ["robot=a1", "gait=trot", "vx=1.0", "ramp_s=1", "duration=3", "draw=running"]
+TROT = dict(robot="a1", gait="trot", vx=1.0, ramp_s=1.0, duration=3.0, draw="running")
+TROT_CASE = ["robot=a1", "gait=trot", "vx=1.0", "ramp_s=1", "duration=3", "draw=running"]  # TROT
 
 
 @pytest.fixture(scope="module")
@@ -80,7 +81,8 @@ def trot_case():
 def trot_cpu():
     from rlmpc_jax import deploy
 
-    return [deploy.run(deploy.parse_args(TROT_CASE + [f"seed={i}", "progress=false"])) for i in range(2)]
+    assert deploy.parse_args(TROT_CASE) == deploy.DeployArgs(**TROT)  # the same case
+    return [deploy.run(deploy.DeployArgs(**TROT, seed=i, progress=False)) for i in range(2)]
 
 
 def test_case_follows_the_cpu_loop_seed_by_seed(trot_case, trot_cpu):
@@ -140,7 +142,7 @@ def test_case_push_moves_the_robot(trot_cpu):
     v_push = base[:, :, 3:5] @ direction
     gained = float(np.max(v_push[0, window] - v_push[1, window]))
     # The CPU loop: seed 1 as drawn (trot_cpu) and the same draw without its push.
-    _, calm_series = deploy.run(deploy.parse_args(TROT_CASE + ["seed=1", "progress=false"]), calm)
+    _, calm_series = deploy.run(deploy.DeployArgs(**TROT, seed=1, progress=False), calm)
     _, series = trot_cpu[1]
     t_cpu = series["time"] + 0.001  # the state after sim step i
     cpu_window = (t_cpu > push.start_s) & (t_cpu <= push.start_s + push.duration_s + 0.15)

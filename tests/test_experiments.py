@@ -255,3 +255,39 @@ def test_a_failing_mjx_case_is_an_error_cell(tmp_path, monkeypatch):
     assert table._mjx_text({"cells": [cell]}, None, {"case": cell["case"], "robot": cell["robot"],
                                                      "controller": "baseline", "n": 1, "rate": 1.0}) \
         == "base error: RuntimeError: out of memory"
+
+
+def _planned_specs(ctx):
+    """Every CPU-loop run the scenarios and the curves plan for ctx."""
+    from rlmpc_jax.experiments import curves
+
+    specs = [s for name, plan in scenarios.SCENARIOS.items() if name != "compute"
+             for s in plan(ctx)[0]]
+    for curve in curves.CURVES:
+        for i, p in enumerate(curves.points(curve, ctx)):
+            specs += scenarios._cases(ctx, p.draw, p.task, p.robot, p.args, f"{curve}_{i}",
+                                      p.extras, p.extra_params, draw=p.draw)[0]
+    return specs
+
+
+@pytest.mark.parametrize("quick", [False, True])
+def test_every_planned_run_replays_from_its_recorded_command_line(quick):
+    """A row records its run's deploy command line; run on deploy's CLI, that line gives the very
+    DeployArgs the experiments ran (floats written as "0.30" or "10.000" parse to the same)."""
+    root = pathlib.Path(__file__).resolve().parents[1]
+    ctx = scenarios.Context(policies_dir=root / "policies", quick=quick, seeds=2)
+    specs = _planned_specs(ctx)
+    assert len(specs) > 100
+    for spec in specs:
+        assert deploy.parse_args(list(spec.argv)) == spec.args, spec.argv
+        assert spec.sim_s == spec.args.duration
+    # The committed rows' records (written before twin= was recorded), as written.
+    for name in ("payload", "offset_load", "transfer", "turning", "run_steer", "stairs"):
+        path = root / f"results/{'quick' if quick else 'paper'}/{name}.json"
+        rows = json.loads(path.read_text())["rows"]
+        for row in rows:
+            if row["controller"] != "baseline" or row["seed"] != 0:
+                continue
+            spec = next(s for s in specs if (s.scenario, s.case, s.robot, s.controller, s.seed)
+                        == (name, row["case"], row["robot"], "baseline", 0))
+            assert [a for a in spec.argv if a != "twin=ideal"] == row["argv"]

@@ -101,7 +101,7 @@ def test_diverging_state_in_the_cpu_loop_is_a_fault(tmp_path, monkeypatch):
             data.qvel[0] = np.nan
 
     monkeypatch.setattr(mujoco, "mj_step", step)
-    summary, series = deploy.run(deploy.parse_args(["robot=a1", "duration=0.5", "progress=false"]))
+    summary, series = deploy.run(deploy.DeployArgs(robot="a1", duration=0.5, progress=False))
     assert summary["fault"] == "non-finite state at t = 0.100 s (the simulation diverged)"
     # The log keeps every step up to the fault, the diverged one last.
     assert summary["fell"] and summary["time_to_fall_s"] == pytest.approx(0.1)
@@ -207,12 +207,12 @@ def test_policy_mismatch_is_said_and_the_gait_defaults_to_the_policys(good_polic
 
     from rlmpc_jax import deploy
 
-    args, loaded, notes = deploy.with_policy(deploy.parse_args([f"policy={good_policy}"]))
+    args, loaded, notes = deploy.with_policy(deploy.DeployArgs(policy=str(good_policy)))
     assert args.gait == "flying_trot" and notes == [] and loaded.gait == "flying_trot"
-    args, _, notes = deploy.with_policy(deploy.parse_args([f"policy={good_policy}", "gait=trot"]))
+    args, _, notes = deploy.with_policy(deploy.DeployArgs(policy=str(good_policy), gait="trot"))
     assert args.gait == "trot" and notes == [f"{good_policy} was trained with gait flying_trot "
                                               "(task running); it runs with gait trot here"]
-    assert deploy.with_policy(deploy.parse_args([]))[0].gait == "trot"
+    assert deploy.with_policy(deploy.DeployArgs())[0].gait == "trot"
     out = tmp_path / "go1.json"
     assert deploy.main(["robot=go1", f"policy={good_policy}", "duration=0.1", "progress=false",
                         f"out={out}"]) == 0

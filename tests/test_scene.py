@@ -119,9 +119,8 @@ def test_fast_trot_slips_and_falls_on_low_friction():
     from rlmpc_jax import deploy
 
     def trot(mu):
-        return deploy.run(deploy.parse_args(
-            ["robot=a1", "gait=flying_trot", "vx=2.0", "ramp_s=1.0", "duration=3",
-             f"friction={mu}", "progress=false"]))
+        return deploy.run(deploy.DeployArgs(robot="a1", gait="flying_trot", vx=2.0, ramp_s=1.0,
+                                            duration=3.0, friction=mu, progress=False))
 
     (low, low_series), (high, _) = trot(0.2), trot(0.8)
     assert not high["fell"] and high["mean_vx_body"] > 1.5

@@ -161,8 +161,8 @@ def test_untrained_policy_is_the_zero_action(smoke_run):
 
 def test_exported_policy_runs_in_the_deployment_loop(smoke_run):
     out, _ = smoke_run
-    summary, _ = deploy.run(deploy.parse_args(
-        ["robot=a1", f"policy={out / 'policy.npz'}", "vx=0.3", "duration=2", "progress=false"]))
+    summary, _ = deploy.run(deploy.DeployArgs(robot="a1", policy=str(out / "policy.npz"), vx=0.3,
+                                              duration=2.0, progress=False))
     assert summary["policy_ms_median"] > 0.0
     assert summary["duration_s"] > 0.5
 

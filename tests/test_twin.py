@@ -169,9 +169,9 @@ def test_twin_mjx_follows_the_cpu_loop():
     _, (vx, done) = jax.lax.scan(rollout, state, None, length=int(round(5.0 / 0.03)))
     assert not np.asarray(done).any()
     mjx_mean = float(np.asarray(vx)[int(1.0 / 0.03):].mean())
-    summary, _ = deploy.run(deploy.parse_args(
-        ["robot=a1", "gait=trot", "vx=1.0", "ramp_s=0", "duration=5", "qp=piqp", "progress=false",
-         "twin=realistic"]))
+    summary, _ = deploy.run(deploy.DeployArgs(robot="a1", gait="trot", vx=1.0, ramp_s=0.0,
+                                              duration=5.0, qp="piqp", progress=False,
+                                              twin="realistic"))
     assert not summary["fell"] and summary["twin"]["mpc_model"] == "nominal"
     assert abs(mjx_mean - summary["mean_vx_body"]) < 0.05, (mjx_mean, summary["mean_vx_body"])
 
@@ -284,11 +284,11 @@ def test_a_randomised_draw_replays_in_the_cpu_loop():
     _, (vx, done) = jax.lax.scan(rollout, state, None, length=steps)
     assert not np.asarray(done).any()
     mjx_mean = float(np.asarray(vx)[int(1.0 / 0.03):].mean())
-    summary, _ = deploy.run(deploy.parse_args(
-        ["gait=trot", "vx=1.0", "ramp_s=0", "duration=5", "progress=false", "twin=realistic",
-         "twin.motor_strength=0.85", "twin.kp_scale=0.8", "twin.kd_scale=1.2",
-         "twin.torque_delay_steps=2", "twin.compute_delay_steps=7", "friction=0.6",
-         "twin.trunk_mass_kg=1.5"]))
+    summary, _ = deploy.run(deploy.DeployArgs(
+        gait="trot", vx=1.0, ramp_s=0.0, duration=5.0, progress=False, twin="realistic",
+        twin_set=(("motor_strength", 0.85), ("kp_scale", 0.8), ("kd_scale", 1.2),
+                  ("torque_delay_steps", 2), ("compute_delay_steps", 7), ("trunk_mass_kg", 1.5)),
+        friction=0.6))
     assert not summary["fell"]
     assert abs(mjx_mean - summary["mean_vx_body"]) < 0.05, (mjx_mean, summary["mean_vx_body"])
 
@@ -306,14 +306,14 @@ def test_deploy_takes_the_policys_swing_height_and_names_its_plant(tmp_path):
     path = tmp_path / "p.npz"
     policy.save_npz(path, kernels, biases, np.zeros(sizes[0]), np.ones(sizes[0]), -bounds, bounds,
                     "stairs", "a1", "trot", output="clip", twin="realistic", swing_height=0.11)
-    args, loaded, notes = deploy.with_policy(deploy.parse_args([f"policy={path}", "twin=realistic"]))
+    args, loaded, notes = deploy.with_policy(deploy.DeployArgs(policy=str(path), twin="realistic"))
     assert (loaded.twin, loaded.swing_height, args.swing_height, notes) == ("realistic", 0.11, 0.11, [])
-    args, _, notes = deploy.with_policy(deploy.parse_args([f"policy={path}", "swing_height=0.08"]))
+    args, _, notes = deploy.with_policy(deploy.DeployArgs(policy=str(path), swing_height=0.08))
     assert args.swing_height == 0.08
     assert notes == [f"{path} was trained with swing_height=0.11; it runs with swing_height=0.08 here",
                      f"{path} was trained on twin=realistic; it runs on twin=ideal here"]
     # The committed policies record neither: the defaults (0.08 m, ideal), no note.
-    args, loaded, notes = deploy.with_policy(deploy.parse_args(
-        [f"policy={ROOT / 'policies/a1_stairs.npz'}"]))
+    args, loaded, notes = deploy.with_policy(deploy.DeployArgs(
+        policy=str(ROOT / "policies/a1_stairs.npz")))
     assert (loaded.swing_height, loaded.twin, args.swing_height, notes) == (None, "ideal", 0.08, [])
-    assert deploy.with_policy(deploy.parse_args([]))[0].swing_height == 0.08
+    assert deploy.with_policy(deploy.DeployArgs())[0].swing_height == 0.08

@@ -16,23 +16,25 @@ import sys
 
 import numpy as np
 
+# Each plant's DeployArgs fields (twin_set: deploy's twin.<field>= values).
 FACTORS = {
-    "ideal": ["twin=ideal"],
-    "realistic": ["twin=realistic"],
-    "envelope only": ["twin.motor_envelope=true"],
-    "drive train only": ["twin.drive_train=true"],
-    "delays only (torque 1, compute 4)": ["twin.torque_delay_steps=1", "twin.compute_delay_steps=4"],
-    "nominal MPC model only": ["twin.mpc_model=nominal"],
+    "ideal": {"twin": "ideal"},
+    "realistic": {"twin": "realistic"},
+    "envelope only": {"twin_set": (("motor_envelope", True),)},
+    "drive train only": {"twin_set": (("drive_train", True),)},
+    "delays only (torque 1, compute 4)": {"twin_set": (("torque_delay_steps", 1),
+                                                       ("compute_delay_steps", 4))},
+    "nominal MPC model only": {"twin_set": (("mpc_model", "nominal"),)},
 }
-BASE = ["gait=flying_trot", "vx=3.5", "ramp_s=5.2", "duration=10.0", "robot=a1", "policy=none",
-        "estimator=truth", "draw=running", "progress=false"]
+BASE = dict(gait="flying_trot", vx=3.5, ramp_s=5.2, duration=10.0, robot="a1", policy="none",
+            estimator="truth", draw="running", progress=False)
 
 
 def _one(job):
     name, seed = job
     from rlmpc_jax import deploy
 
-    summary, _ = deploy.run(deploy.parse_args(BASE + [f"seed={seed}"] + FACTORS[name]))
+    summary, _ = deploy.run(deploy.DeployArgs(**BASE, seed=seed, **FACTORS[name]))
     return name, seed, bool(summary["fell"]), float(summary["peak_vx_body"])
 
 

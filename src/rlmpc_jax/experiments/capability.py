@@ -62,8 +62,9 @@ def check(task: str, policy, ground_from_stance_feet: bool = False, estimator: s
     """{"met": bool, "metric": float, "detail": ...} for one policy file (or "none": the baseline
     MPC) on its task's capability, with the deployment loop's `estimator` (truth | kalman)."""
     ctx = dataclasses.replace(CONTEXT, estimator=estimator)
-    ground = ["ground_from_stance_feet=true"] if ground_from_stance_feet else []
-    common = ground + ["robot=a1", f"policy={policy}", "seed=0", f"estimator={estimator}"]
+    ground = [("ground_from_stance_feet", True)] if ground_from_stance_feet else []
+    common = ground + [("robot", "a1"), ("policy", str(policy)), ("seed", 0),
+                       ("estimator", estimator)]
     if task == "turning":
         means, falls = [], []
         for sign in (+1, -1):
@@ -85,7 +86,7 @@ def check(task: str, policy, ground_from_stance_feet: bool = False, estimator: s
     if task == "stairs":
         terrain, top_x = _stairs_13cm()
         summary, series = run_deploy(ctx, stairs_args(ctx) + common +
-                                     ["terrain=stairs", f"step_height={terrain.step_height}"])
+                                     [("terrain", "stairs"), ("step_height", terrain.step_height)])
         s = _stairs_metrics(top_x)(summary, series)
         return {"met": s["reached_top"] and not summary["fell"], "metric": s["max_x"],
                 "detail": {"fell": summary["fell"], "trap_events": s["trap_events"]}}

@@ -84,7 +84,8 @@ def parse(argv) -> CurvesArgs:
 
 @dataclasses.dataclass(frozen=True)
 class Point:
-    """One point of a curve: its parameters, the scenario's deploy args and the success rule."""
+    """One point of a curve: its parameters, the scenario's deploy settings (`scenarios`) and the
+    success rule."""
 
     params: dict
     args: list
@@ -114,8 +115,8 @@ def points(curve: str, ctx: Context) -> list[Point]:
                 for m in thin([float(m) for m in range(0, 31, 2)])]
     if curve == "offset":
         duration = ctx.duration(10.0, 3.0)
-        return [Point({"offset_m": x}, ["gait=trot", "vx=0.3", f"duration={duration}", "payload_kg=10",
-                                        f"payload_offset={x},0,0.05"],
+        return [Point({"offset_m": x}, [("gait", "trot"), ("vx", 0.3), ("duration", duration),
+                                        ("payload_kg", 10), ("payload_offset", (x, 0, 0.05))],
                       POLICY_TASK["offset_load"], "offset_load", extras=("attitude",))
                 for x in thin([0.0, 0.02, 0.04, 0.06, 0.08, 0.10])]
     if curve == "stairs":
@@ -124,7 +125,8 @@ def points(curve: str, ctx: Context) -> list[Point]:
             top_x = _stairs_13cm(riser)[1]
             for vx in thin([0.2, 0.3, 0.4, 0.5]):
                 out.append(Point({"riser_m": riser, "vx": vx},
-                                 stairs_args(ctx, vx) + ["terrain=stairs", f"step_height={riser}"],
+                                 stairs_args(ctx, vx) + [("terrain", "stairs"),
+                                                         ("step_height", riser)],
                                  POLICY_TASK["stairs"], "stairs", extras=("terrain",),
                                  extra_params=(("top_x", top_x),)))
         return out

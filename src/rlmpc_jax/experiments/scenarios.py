@@ -26,7 +26,7 @@ from typing import Callable
 
 import numpy as np
 
-from rlmpc_jax import conditions, deploy
+from rlmpc_jax import cli, conditions, deploy
 from rlmpc_jax.deploy import heading_velocity, moving_average, trunk_attitude
 
 # Which A1 policy each scenario's RL-augmented controller uses (policies/a1_<task>.npz).
@@ -99,8 +99,8 @@ def controllers(ctx: Context, task: str | None):
     return out
 
 
-def shared_controller_args(ctx: Context, task: str | None) -> list[str]:
-    """Deploy arguments for both controllers of a scenario: the baseline runs the controller the
+def shared_controller_args(ctx: Context, task: str | None) -> list[tuple]:
+    """Deploy settings for both controllers of a scenario: the baseline runs the controller the
     RL policy was trained with (its ground mode), so that the two differ by the policy alone;
     without a policy file, the controller of the policy's task."""
     if task is None:
@@ -112,12 +112,27 @@ def shared_controller_args(ctx: Context, task: str | None) -> list[str]:
         from rlmpc_jax import envs
 
         follow = envs.get_task(task).ground_from_stance_feet
-    return ["ground_from_stance_feet=true"] if follow else []
+    return [("ground_from_stance_feet", True)] if follow else []
 
 
-def run_deploy(ctx: Context, argv: list[str]):
-    """One deployment (rlmpc_jax.deploy): (summary, series)."""
-    return deploy.run(deploy.parse_args(list(argv) + [f"progress={'true' if ctx.bars else 'false'}"]))
+# A scenario's deploy settings: (key, value) pairs of DeployArgs fields, in command-line order
+# (a later key wins), or (key, value, text) where the command line writes the value otherwise
+# than `cli.format_value` (e.g. a mass to the gram, "10.000").
+def deploy_args(settings, **more) -> deploy.DeployArgs:
+    """The DeployArgs of deploy settings (and the fields `more`); ValueError with deploy's
+    one-line message for a bad value."""
+    return deploy.DeployArgs(**{**{item[0]: item[1] for item in settings}, **more})
+
+
+def command_line(settings) -> tuple[str, ...]:
+    """Deploy settings as deploy's key=value command line (a row's record, which replays it)."""
+    return tuple(f"{item[0]}={item[2] if len(item) > 2 else cli.format_value(item[1])}"
+                 for item in settings)
+
+
+def run_deploy(ctx: Context, settings):
+    """One deployment (rlmpc_jax.deploy) of deploy settings: (summary, series)."""
+    return deploy.run(deploy_args(settings, progress=ctx.bars))
 
 
 # --- time-series helpers (attitude, heading velocity and moving average come from deploy) ---
@@ -166,9 +181,10 @@ def base_metrics(summary, series) -> dict:
 # --- runs as picklable specs (executed serially or by a process pool, `experiments.runner`) ---
 @dataclasses.dataclass(frozen=True)
 class RunSpec:
-    """One CPU-loop deployment of a scenario: its deploy arguments and how to score it.
+    """One CPU-loop deployment of a scenario: its deploy settings and how to score it.
 
-    argv: the deploy command line (seed and draw included: `seed=` replays this run exactly).
+    settings: the run's deploy settings (seed and draw included; `deploy_args`); `argv` is their
+    command line (`seed=` replays this run exactly), `args` their DeployArgs.
     extras: names of EXTRA_METRICS to add to the row; params: their parameters (name, value).
     keep_series: write the run's 50 Hz time series (seed 0 of each cell: what the notebooks plot).
     """
@@ -178,7 +194,7 @@ class RunSpec:
     robot: str
     controller: str
     seed: int
-    argv: tuple[str, ...]
+    settings: tuple[tuple, ...]
     extras: tuple[str, ...] = ()
     params: tuple[tuple[str, float], ...] = ()
     keep_series: bool = False
@@ -186,12 +202,21 @@ class RunSpec:
     conditions: dict | None = None  # the run's draw (Conditions.to_json()), applied by `execute`
 
     @property
+    def argv(self) -> tuple[str, ...]:
+        """The run's deploy command line."""
+        return command_line(self.settings)
+
+    @property
+    def args(self) -> deploy.DeployArgs:
+        """The run's deploy arguments."""
+        return deploy_args(self.settings)
+
+    @property
     def sim_s(self) -> float:
-        """The run's requested duration (s): the ETA's unit of work."""
-        for item in self.argv:
-            if item.startswith("duration="):
-                return float(item.split("=", 1)[1])
-        return 10.0
+        """The run's requested duration (s): the ETA's unit of work (read, not checked: a bad
+        spec fails in its run, as an error row)."""
+        durations = [float(item[1]) for item in self.settings if item[0] == "duration"]
+        return durations[0] if durations else deploy.DeployArgs.duration
 
     @property
     def series_name(self) -> str:
@@ -242,7 +267,7 @@ def execute(spec: RunSpec):
     """Run one spec in this process: (row, 50 Hz series or None). Top-level, so a process pool
     can pickle it."""
     drawn = conditions.Conditions.from_json(spec.conditions) if spec.conditions else None
-    summary, series = deploy.run(deploy.parse_args(list(spec.argv) + ["progress=false"]), drawn)
+    summary, series = deploy.run(deploy_args(spec.settings, progress=False), drawn)
     row = {"robot": spec.robot, "controller": spec.controller, "seed": spec.seed, "case": spec.case,
            **({"policy_file": spec.policy_file} if spec.policy_file else {})}
     row.update(base_metrics(summary, series))
@@ -269,9 +294,11 @@ def _cases(ctx, scenario, task, robot, common, tag, extras=(), params=(), draw=N
         seed_list = ([ctx.only_seed] if ctx.only_seed is not None else
                      range(seeds if seeds is not None else ctx.seeds))
         for seed in seed_list:
-            argv = tuple(common + [f"robot={robot}", f"policy={pol}", f"seed={seed}",
-                                   f"estimator={ctx.estimator}", f"twin={ctx.twin}", f"draw={draw}"])
-            spec = RunSpec(scenario, tag, robot, label, seed, argv, tuple(extras), tuple(params),
+            settings = tuple(common + [("robot", robot), ("policy", pol), ("seed", seed),
+                                       ("estimator", ctx.estimator), ("twin", ctx.twin),
+                                       ("draw", draw)])
+            spec = RunSpec(scenario, tag, robot, label, seed, settings, tuple(extras),
+                           tuple(params),
                            keep_series=seed == seed_list[0],
                            policy_file=_policy_file(pol).get("policy_file"))
             drawn = conditions.draw(ctx.ranges(draw), seed, spec.sim_s)
@@ -284,42 +311,49 @@ def _policy_file(pol) -> dict:
     return {"policy_file": pathlib.Path(pol).name} if pol not in (None, "none") else {}
 
 
-# Deploy arguments of the scenarios that the capability reader (experiments.capability) runs too.
-def turning_args(ctx: Context, sign: int, rate: float = 7.0) -> list[str]:
+# Deploy settings of the scenarios that the capability reader (experiments.capability) runs too.
+def turning_args(ctx: Context, sign: int, rate: float = 7.0) -> list[tuple]:
     """Flying trot, yaw-rate command ramped at 2 rad/s² to sign·rate (to ±7 in 3.5 s), 10 s."""
-    return ["gait=flying_trot", f"yaw_rate={rate * sign}", f"ramp_s={rate / 2.0}",
-            f"duration={ctx.duration(10.0, 5.0)}"]
+    return [("gait", "flying_trot"), ("yaw_rate", rate * sign), ("ramp_s", rate / 2.0),
+            ("duration", ctx.duration(10.0, 5.0))]
 
 
-def running_args(ctx: Context, vx: float = 3.5) -> list[str]:
+def running_args(ctx: Context, vx: float = 3.5) -> list[tuple]:
     """Flying trot, forward command ramped at 0.67 m/s² to vx (to 3.5 m/s in 5.2 s), 10 s."""
-    return ["gait=flying_trot", f"vx={vx}", f"ramp_s={round(vx / 0.673, 2)}",
-            f"duration={ctx.duration(10.0, 4.0)}"]
+    return [("gait", "flying_trot"), ("vx", vx), ("ramp_s", round(vx / 0.673, 2)),
+            ("duration", ctx.duration(10.0, 4.0))]
 
 
-def stairs_args(ctx: Context, vx: float = 0.3) -> list[str]:
-    """Trot at 0.3 m/s, 8 cm swing height, for 20 s; the terrain argument is added by the caller."""
-    return ["gait=trot", f"vx={vx}", "swing_height=0.08", f"duration={ctx.duration(20.0, 6.0)}"]
+def stairs_args(ctx: Context, vx: float = 0.3) -> list[tuple]:
+    """Trot at 0.3 m/s, 8 cm swing height, for 20 s; the terrain settings are the caller's."""
+    return [("gait", "trot"), ("vx", vx), ("swing_height", 0.08),
+            ("duration", ctx.duration(20.0, 6.0))]
 
 
-def run_steer_args(ctx: Context) -> tuple[list[str], float]:
-    """Accelerate to 2.5 m/s, then steer at 0.5 rad/s from steer_at; (args, steer_at)."""
+def run_steer_args(ctx: Context) -> tuple[list[tuple], float]:
+    """Accelerate to 2.5 m/s, then steer at 0.5 rad/s from steer_at; (settings, steer_at)."""
     steer_at = ctx.duration(5.0, 2.5)
-    return (["gait=flying_trot", "vx=2.5", f"ramp_s={ctx.duration(3.7, 2.0)}", "yaw_rate=0.5",
-             f"yaw_start_s={steer_at}", f"duration={ctx.duration(12.0, 4.5)}"], steer_at)
+    return ([("gait", "flying_trot"), ("vx", 2.5), ("ramp_s", ctx.duration(3.7, 2.0)),
+             ("yaw_rate", 0.5), ("yaw_start_s", steer_at), ("duration", ctx.duration(12.0, 4.5))],
+            steer_at)
 
 
-def payload_args(ctx: Context, mass: float, offset=(0.0, 0.0, 0.0)) -> list[str]:
+def payload_settings(mass: float, offset=(0.0, 0.0, 0.0)) -> list[tuple]:
+    """`mass` kg (written to the gram) at `offset` (trunk frame, m)."""
+    return [("payload_kg", mass, f"{mass:.3f}"), ("payload_offset", tuple(offset))]
+
+
+def payload_args(ctx: Context, mass: float, offset=(0.0, 0.0, 0.0)) -> list[tuple]:
     """Trot at 0.3 m/s for 20 s carrying `mass` kg at `offset` (trunk frame, m)."""
-    return ["gait=trot", "vx=0.3", f"duration={ctx.duration(20.0, 3.0)}", f"payload_kg={mass:.3f}",
-            "payload_offset=" + ",".join(f"{v}" for v in offset)]
+    return ([("gait", "trot"), ("vx", 0.3), ("duration", ctx.duration(20.0, 3.0))]
+            + payload_settings(mass, offset))
 
 
 def _survives(ctx, robot, policy, mass, duration, offset=(0.0, 0.0, 0.0), extra=()):
-    summary, _ = run_deploy(ctx, [f"robot={robot}", f"policy={policy}", "gait=trot", "vx=0.3",
-                             f"duration={duration}", f"payload_kg={mass:.3f}",
-                             "payload_offset=" + ",".join(f"{v}" for v in offset),
-                             f"estimator={ctx.estimator}", f"twin={ctx.twin}", *extra])
+    summary, _ = run_deploy(ctx, [("robot", robot), ("policy", str(policy)), ("gait", "trot"),
+                                  ("vx", 0.3), ("duration", duration),
+                                  *payload_settings(mass, offset),
+                                  ("estimator", ctx.estimator), ("twin", ctx.twin), *extra])
     return not summary["fell"], summary
 
 
@@ -367,8 +401,8 @@ def offset_load(ctx: Context):
     """A payload ahead of the COM (a pitch moment): Go1 5 kg, A1 10 kg, 10 cm forward (Fig. 6)."""
     specs, missing = [], []
     for robot, mass in (("go1", 5.0), ("a1", 10.0)):
-        args = ["gait=trot", "vx=0.3", f"duration={ctx.duration(10.0, 3.0)}",
-                f"payload_kg={mass}", "payload_offset=0.1,0,0.05"]
+        args = [("gait", "trot"), ("vx", 0.3), ("duration", ctx.duration(10.0, 3.0)),
+                ("payload_kg", mass), ("payload_offset", (0.1, 0, 0.05))]
         s, m = _cases(ctx, "offset_load", POLICY_TASK["offset_load"], robot, args,
                       f"{mass:g}kg_front", ("attitude",))
         specs += s
@@ -397,9 +431,10 @@ def stairs(ctx: Context):
     terrain, top_x = _stairs_13cm()
     common = stairs_args(ctx)
     specs, missing = _cases(ctx, "stairs", POLICY_TASK["stairs"], "a1",
-                            common + ["terrain=stairs", "step_height=0.13"], "stairs13cm",
+                            common + [("terrain", "stairs"), ("step_height", 0.13)], "stairs13cm",
                             ("terrain",), (("top_x", top_x),))
-    s, m = _cases(ctx, "stairs", POLICY_TASK["stairs"], "a1", common + ["terrain=blocks"], "blocks",
+    s, m = _cases(ctx, "stairs", POLICY_TASK["stairs"], "a1", common + [("terrain", "blocks")],
+                  "blocks",
                   ("terrain",), (("top_x", terrain.start_x + 3.0),), draw="blocks")
     return specs + s, missing + m
 
@@ -407,12 +442,13 @@ def stairs(ctx: Context):
 def transfer(ctx: Context):
     """The A1 policies zero-shot on Go1 and AlienGo: running, turning and stairs."""
     top_x = _stairs_13cm()[1]
-    cases = (("running", "vx3.5", ["gait=flying_trot", "vx=3.5", "ramp_s=5.2",
-                                   f"duration={ctx.duration(8.0, 3.0)}"], (), ()),
-             ("turning", "yaw+7", ["gait=flying_trot", "yaw_rate=7", "ramp_s=3.5",
-                                   f"duration={ctx.duration(8.0, 3.0)}"], (), ()),
-             ("stairs", "stairs13cm", ["gait=trot", "vx=0.3", "swing_height=0.08", "terrain=stairs",
-                                       "step_height=0.13", f"duration={ctx.duration(20.0, 4.0)}"],
+    cases = (("running", "vx3.5", [("gait", "flying_trot"), ("vx", 3.5), ("ramp_s", 5.2),
+                                   ("duration", ctx.duration(8.0, 3.0))], (), ()),
+             ("turning", "yaw+7", [("gait", "flying_trot"), ("yaw_rate", 7), ("ramp_s", 3.5),
+                                   ("duration", ctx.duration(8.0, 3.0))], (), ()),
+             ("stairs", "stairs13cm", [("gait", "trot"), ("vx", 0.3), ("swing_height", 0.08),
+                                       ("terrain", "stairs"), ("step_height", 0.13),
+                                       ("duration", ctx.duration(20.0, 4.0))],
               ("terrain",), (("top_x", top_x),)))
     specs, missing = [], []
     for robot in ("go1", "aliengo"):
@@ -433,8 +469,8 @@ def compute(ctx: Context):
     rows = []
     for qp_name in ("piqp", "admm"):
         ctx.progress(f"compute mpc {qp_name}")
-        summary, _ = run_deploy(ctx, ["robot=a1", "gait=trot", "vx=1.0", f"qp={qp_name}",
-                                 f"duration={ctx.duration(5.0, 2.0)}"])
+        summary, _ = run_deploy(ctx, [("robot", "a1"), ("gait", "trot"), ("vx", 1.0),
+                                      ("qp", qp_name), ("duration", ctx.duration(5.0, 2.0))])
         rows.append({"robot": "a1", "controller": "baseline", "seed": 0, "case": f"mpc_{qp_name}",
                      "mpc_solve_ms_median": summary["mpc_solve_ms_median"],
                      "mpc_step_ms_median": summary["mpc_step_ms_median"],
