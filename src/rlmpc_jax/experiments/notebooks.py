@@ -8,9 +8,12 @@ executed notebooks (with their outputs) back to notebooks/.
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 import pathlib
 import sys
+
+from rlmpc_jax import cli
 
 NOTEBOOK_DIR = pathlib.Path(__file__).resolve().parents[3] / "notebooks"
 
@@ -43,19 +46,31 @@ def execute(results, figures, inplace: bool = False, names=None) -> list[pathlib
     return paths
 
 
-def main(argv) -> int:
-    args = {"results": "results/paper", "figures": "results/figures", "inplace": "false"}
-    for item in argv:
-        key, _, value = item.partition("=")
-        if key not in args or not value:
-            print(f"notebooks: bad argument {item!r}; allowed: {', '.join(args)}", file=sys.stderr)
-            return 2
-        args[key] = value
-    if not pathlib.Path(args["results"]).is_dir():
-        print(f"notebooks: results={args['results']!r} is not a directory (run "
+@dataclasses.dataclass(frozen=True)
+class NotebooksArgs:
+    """`python -m rlmpc_jax.experiments.notebooks` arguments."""
+
+    results: str = cli.arg("results/paper", cli.Text())
+    figures: str = cli.arg("results/figures", cli.Text())
+    inplace: str = cli.arg("false", cli.Text())  # true: save the executed notebooks
+
+
+_BAD = "bad argument {item!r}; allowed: {keys}"
+
+
+def main(argv=None) -> int:
+    """`python -m rlmpc_jax.experiments.notebooks ...`: the exit status (0; 2 bad arguments)."""
+    argv = sys.argv[1:] if argv is None else argv
+    try:
+        args = cli.parse(argv, NotebooksArgs, cli.Messages(not_pair=_BAD, unknown=_BAD, empty=_BAD))
+    except ValueError as err:
+        print(f"notebooks: {err}", file=sys.stderr)
+        return 2
+    if not pathlib.Path(args.results).is_dir():
+        print(f"notebooks: results={args.results!r} is not a directory (run "
               f"python -m rlmpc_jax.experiments first)", file=sys.stderr)
         return 2
-    execute(args["results"], args["figures"], args["inplace"] == "true")
+    execute(args.results, args.figures, args.inplace == "true")
     return 0
 
 
