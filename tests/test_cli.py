@@ -115,16 +115,19 @@ def test_deploy_command_line_and_dataclass_give_the_same_args():
     (["twin.motor_strength=5"], dict(twin_set=(("motor_strength", 5.0),)),
      "twin.motor_strength=5.0 outside the allowed range [0.1, 2]"),
     (["twin.speed=1"], dict(twin_set=(("speed", 1.0),)), "twin.speed unknown; allowed: twin."),
+    (None, dict(twin_set=("motor_strength", 0.9)), "twin_set=('motor_strength', 0.9); allowed: "
+     "(field, value) pairs"),
 ])
 def test_deploy_refuses_a_bad_value_alike_from_text_and_from_python(argv, kwargs, message):
-    with pytest.raises(ValueError) as from_text:
-        deploy.parse_args(argv)
     with pytest.raises(ValueError) as from_python:
         deploy.DeployArgs(**kwargs)
-    if argv == ["payload_offset=1,2"]:  # the command line quotes its own text
-        assert str(from_text.value) == message.replace("1.0,2.0", "1,2")
-    else:
-        assert str(from_text.value) == str(from_python.value)
+    if argv is not None:  # None: a Python value only
+        with pytest.raises(ValueError) as from_text:
+            deploy.parse_args(argv)
+        if argv == ["payload_offset=1,2"]:  # the command line quotes its own text
+            assert str(from_text.value) == message.replace("1.0,2.0", "1,2")
+        else:
+            assert str(from_text.value) == str(from_python.value)
     assert str(from_python.value).startswith(message) and "\n" not in str(from_python.value)
 
 

@@ -44,7 +44,8 @@ DEFAULT_FRICTION = 0.8  # the scene's ground friction without a draw
 
 def _policy(name: str, text: str) -> None:
     if text != "none" and not text.endswith(".npz"):
-        raise ValueError(f"policy={text!r}; allowed: none or a .npz file exported by rlmpc_jax.train")
+        raise ValueError(f"policy={text!r}; allowed: none or a .npz file exported by "
+                         "rlmpc_jax.train")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,7 +64,8 @@ class DeployArgs:
     yaw_rate: float = cli.arg(0.0, cli.Number(-10.0, 10.0))
     ramp_s: float = cli.arg(1.0, cli.Number(0.0, 120.0))
     yaw_start_s: float = cli.arg(0.0, cli.Number(0.0, 3600.0))
-    commands: str | None = cli.arg(None, cli.Path(".csv"))  # a command profile (load_command_profile)
+    # A command profile (load_command_profile) instead of vx/vy/yaw_rate and their ramp
+    commands: str | None = cli.arg(None, cli.Path(".csv"))
     duration: float = cli.arg(10.0, cli.Number(0.03, 3600.0))
     height: float | None = cli.arg(None, cli.Number(0.15, 0.6))  # None: the robot's nominal
     # None: the policy's own (0.08 m without one)
@@ -89,7 +91,12 @@ class DeployArgs:
 
     def __post_init__(self):
         cli.check_fields(self)
-        object.__setattr__(self, "twin_set", tuple(tuple(p) for p in self.twin_set))
+        pairs = self.twin_set
+        if not (isinstance(pairs, (tuple, list))
+                and all(isinstance(p, (tuple, list)) and len(p) == 2 for p in pairs)):
+            raise ValueError(f"twin_set={pairs!r}; allowed: (field, value) pairs, e.g. "
+                             "(('motor_strength', 0.9),)")
+        object.__setattr__(self, "twin_set", tuple(tuple(p) for p in pairs))
         for field, _ in self.twin_set:
             _twin_field(field)
         run_twin(self)  # a twin.<field>= value out of its range: its one-line message now

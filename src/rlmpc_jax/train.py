@@ -831,7 +831,7 @@ def train(cfg) -> dict:
 
 
 def main(argv=None) -> int:
-    """`python -m rlmpc_jax.train key=value ...` (`rlmpc-train`): the exit status (2: bad config)."""
+    """`python -m rlmpc_jax.train key=value ...` (`rlmpc-train`): exit status 2 on a bad config."""
     argv = sys.argv[1:] if argv is None else argv
     try:
         cfg = load_config(argv)
