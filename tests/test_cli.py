@@ -131,6 +131,20 @@ def test_deploy_refuses_a_bad_value_alike_from_text_and_from_python(argv, kwargs
     assert str(from_python.value).startswith(message) and "\n" not in str(from_python.value)
 
 
+def test_deploy_command_line_of_args_gives_them_back():
+    args = deploy.DeployArgs(robot="go1", vx=0.1 + 0.2, payload_offset=(0.1, 0, 0.05), seed=7,
+                             ground_from_stance_feet=True, progress=False, twin="realistic",
+                             twin_set=(("motor_strength", 0.85), ("drive_train", False),
+                                       ("com_shift", (0.01, 0.0, 0.0))))
+    argv = deploy.command_line(args)
+    assert argv == ["robot=go1", "vx=0.30000000000000004", "ground_from_stance_feet=true",
+                    "payload_offset=0.1,0.0,0.05", "seed=7", "twin=realistic", "progress=false",
+                    "twin.motor_strength=0.85", "twin.drive_train=false",
+                    "twin.com_shift=0.01,0.0,0.0"]
+    assert deploy.parse_args(argv) == args
+    assert deploy.command_line(deploy.DeployArgs()) == []
+
+
 def test_deploy_keys_are_the_dataclass_fields():
     keys = [f.name for f in dataclasses.fields(deploy.DeployArgs) if f.name != "twin_set"]
     assert list(deploy.ARG_RULES) == keys

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from rlmpc_jax import controller as ctl
-from rlmpc_jax import evaluate, intervals
+from rlmpc_jax import deploy, evaluate, intervals
 
 
 def test_zero_policy_equals_baseline_and_actions_matter(tmp_path, constant_policy):
@@ -74,7 +74,7 @@ TROT_CASE = ["robot=a1", "gait=trot", "vx=1.0", "ramp_s=1", "duration=3", "draw=
 
 @pytest.fixture(scope="module")
 def trot_case():
-    return evaluate.evaluate_case(TROT_CASE, num_envs=2)
+    return evaluate.evaluate_case(deploy.DeployArgs(**TROT), num_envs=2)
 
 
 @pytest.fixture(scope="module")
@@ -113,7 +113,8 @@ def test_case_with_baseline_runs_both_controllers_in_one_batch(trot_case):
     """with_baseline: the baseline's half of a policy case's batch is the baseline case run alone
     (same seeds, the zero action), and the policy's half is not (the policy acts)."""
     policy = pathlib.Path(__file__).parents[1] / "policies" / "a1_running.npz"
-    both = evaluate.evaluate_case(TROT_CASE + [f"policy={policy}"], num_envs=2, with_baseline=True)
+    both = evaluate.evaluate_case(deploy.DeployArgs(**TROT, policy=str(policy)), num_envs=2,
+                                  with_baseline=True)
     base, rl = both["baseline"], both["rl"]
     assert base["seeds"] == rl["seeds"] == [0, 1] and base["envs"] == rl["envs"] == 2
     assert "policy=none" in base["argv"] and f"policy={policy}" in rl["argv"]

@@ -164,6 +164,14 @@ def parse_args(argv) -> DeployArgs:
     return args
 
 
+def command_line(args: DeployArgs) -> list[str]:
+    """The key=value arguments of `args`: its fields off their defaults, in field order, then its
+    twin.<field>= values; parse_args(command_line(args)) == args."""
+    items = [f"{name}={cli.format_value(getattr(args, name))}" for name in ARG_RULES
+             if getattr(args, name) != getattr(DeployArgs, name)]
+    return items + [f"twin.{field}={cli.format_value(value)}" for field, value in args.twin_set]
+
+
 def _twin_field(field: str):
     """The TwinConfig field `field` (not its name); else a one-line ValueError."""
     fields = {f.name: f for f in dataclasses.fields(twin_lib.TwinConfig) if f.name != "name"}

@@ -276,7 +276,16 @@ class Case:
         return self.reset_fn()(self.sys_v, self.keys, self.conditions)
 
 
-def build_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, draws=None,
+def case_argv(case) -> list[str]:
+    """A case's deploy arguments as text: a `deploy.DeployArgs`'s command line, or those given."""
+    from rlmpc_jax import deploy
+
+    if isinstance(case, deploy.DeployArgs):
+        return deploy.command_line(case)
+    return [str(a) for a in case]
+
+
+def build_case(deploy_argv, num_envs: int, first_seed: int = 0, draws=None,
                ranges=None, with_baseline: bool = False) -> Case:
     """Parse a deploy case (no seed=) and set up its num_envs MJX envs (see `evaluate_case`).
 
@@ -301,7 +310,7 @@ def build_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, draws
     if (isinstance(first_seed, bool) or not isinstance(first_seed, (int, np.integer)) or first_seed < 0
             or first_seed + num_envs > 2**31):
         raise EvalError(f"seed={first_seed} must be a whole number >= 0 (and seed + envs <= 2^31)")
-    argv = [str(a) for a in deploy_argv]
+    argv = case_argv(deploy_argv)
     for item in argv:
         key = item.split("=", 1)[0]
         if key.startswith("twin."):
@@ -358,11 +367,12 @@ def build_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, draws
     return Case(args, policy, env, seeds, draws, sys_v, in_axes, conds, keys, policy_on)
 
 
-def evaluate_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, chunk: int = 25,
+def evaluate_case(deploy_argv, num_envs: int, first_seed: int = 0, chunk: int = 25,
                   draws=None, ranges=None, with_baseline: bool = False) -> dict:
-    """A CPU-loop case (`deploy` key=value arguments without seed=) in MJX, num_envs at once:
-    env i is `deploy.run` with seed = first_seed + i (its draw with draw=<scenario>, command
-    profile, gait, scene, estimator and policy), run by the env's controller on MJX with ADMM.
+    """A CPU-loop case in MJX, num_envs at once: a `deploy.DeployArgs` (seed 0) or `deploy`'s
+    key=value arguments (without seed=; `case_argv`: the result's "argv"). Env i is
+    `deploy.run` with seed = first_seed + i (its draw with draw=<scenario>, command profile,
+    gait, scene, estimator and policy), run by the env's controller on MJX with ADMM.
 
     Returns per-env numpy arrays under deploy's summary keys where they mean the same:
     survived (bool), time_to_fall_s (nan if survived; the env's fall test after every sim step),
@@ -537,7 +547,7 @@ def evaluate_case(deploy_argv: list[str], num_envs: int, first_seed: int = 0, ch
             "pitch_mean_deg": np.degrees(pitch_mean), "roll_mean_deg": np.degrees(roll_mean),
         }
     result["series_base"] = base
-    facts = {"device": jax.devices()[0].device_kind, "argv": [str(a) for a in deploy_argv],
+    facts = {"device": jax.devices()[0].device_kind, "argv": case_argv(deploy_argv),
              "qp": "admm", "window_start_s": window_start, "env_steps": env_steps,
              "wall_s": time.perf_counter() - t_start}
 
