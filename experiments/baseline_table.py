@@ -48,17 +48,19 @@ def main(argv):
                 qp_name, estimator = variant.split("-")
                 tag = f"{robot}_{name.replace(' ', '_').replace('.', 'p')}_{variant}"
                 argv_run = (f"robot={robot} {spec} duration={duration} ramp_s=1 qp={qp_name} "
-                            f"estimator={estimator} progress=false out={out / (tag + '.json')}").split()
+                            f"estimator={estimator} progress=false "
+                            f"out={out / (tag + '.json')}").split()
                 summary, _ = deploy.run(deploy.parse_args(argv_run))
                 results[variant] = summary
                 print(f"{robot:8s} {name:16s} {variant:12s} fell={summary['fell']!s:5s} "
                       f"vx={summary['mean_vx_body']:+.3f} vy={summary['mean_vy_body']:+.3f} "
                       f"wz={summary['mean_yaw_rate']:+.3f} h={summary['height_mean']:.3f} "
-                      f"rtf={summary['realtime_factor']:.2f} qp={summary['mpc_solve_ms_median']:.2f} ms",
+                      f"rtf={summary['realtime_factor']:.2f} "
+                      f"qp={summary['mpc_solve_ms_median']:.2f} ms",
                       flush=True)
             rows.append((robot, name, results))
-    lines = ["| robot | scenario | variant | fell | vx | vy | yaw rate | height (nominal) | meets criteria | "
-             "Δv to PIQP | QP ms | real-time factor |",
+    lines = ["| robot | scenario | variant | fell | vx | vy | yaw rate | height (nominal) | "
+             "meets criteria | Δv to PIQP | QP ms | real-time factor |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for robot, name, results in rows:
         piqp = results.get("piqp-truth")
@@ -68,10 +70,13 @@ def main(argv):
             if piqp is not None and variant != "piqp-truth":
                 dv = max(abs(s["mean_vx_body"] - piqp["mean_vx_body"]),
                          abs(s["mean_vy_body"] - piqp["mean_vy_body"]))
-                delta = f"{dv:.3f}" + ("" if variant.startswith("piqp") or dv <= 0.05 else " (over 0.05)")
-            lines.append(f"| {robot} | {name} | {variant} | {s['fell']} | {s['mean_vx_body']:+.3f} | "
+                within = variant.startswith("piqp") or dv <= 0.05
+                delta = f"{dv:.3f}" + ("" if within else " (over 0.05)")
+            lines.append(f"| {robot} | {name} | {variant} | {s['fell']} | "
+                         f"{s['mean_vx_body']:+.3f} | "
                          f"{s['mean_vy_body']:+.3f} | {s['mean_yaw_rate']:+.3f} | "
-                         f"{s['height_mean']:.3f} ({s['nominal_height']:.3f}) | {'yes' if ok else 'NO'} | "
+                         f"{s['height_mean']:.3f} ({s['nominal_height']:.3f}) | "
+                         f"{'yes' if ok else 'NO'} | "
                          f"{delta} | {s['mpc_solve_ms_median']:.2f} | {s['realtime_factor']:.2f} |")
     (out / "table.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))

@@ -1,15 +1,16 @@
 """Can the policy's action space climb the 13 cm stairs at all? Constant hand-made actions in MJX.
 
-    python experiments/stairs_constant_actions.py [seconds=20] [draws=4] [out=results/eval/stairs_constant_actions.txt]
+    python experiments/stairs_constant_actions.py [seconds=20] [draws=4]
+        [out=results/eval/stairs_constant_actions.txt]
 
 Runs the `stairs` task (A1, 13 cm flight, swing height 8 cm, 0.3 m/s) for one episode, `draws`
-envs (reset draws, the same for every action) for each constant action (normalised, so ±1 is the task's bound: Δq ±0.3 rad,
-Δa ±2 m/s², Δα_pitch ±10 rad/s²; Δq goes to the swing legs only), once with the controller
-referred to the world floor and once following the ground from its stance feet
-(`ground_from_stance_feet`). Per action, over its envs: mean distance made (trunk x at the end
+envs (reset draws, the same for every action) for each constant action (normalised, so ±1 is the
+task's bound: Δq ±0.3 rad, Δa ±2 m/s², Δα_pitch ±10 rad/s²; Δq goes to the swing legs only), once
+with the controller referred to the world floor and once following the ground from its stance
+feet (`ground_from_stance_feet`). Per action, over its envs: mean distance made (trunk x at the end
 or the fall), the furthest trunk x, survivals, and the highest tread a front / rear foot stood
-on (0 = floor, 4 = landing). A foot more than 5 cm deep inside a step is flagged: MJX then pushes it out through the
-box's bottom and the robot walks inside the stairs (counted up to that moment).
+on (0 = floor, 4 = landing). A foot more than 5 cm deep inside a step is flagged: MJX then pushes
+it out through the box's bottom and the robot walks inside the stairs (counted up to that moment).
 Output of the committed run: results/eval/stairs_constant_actions.txt.
 """
 from __future__ import annotations
@@ -20,7 +21,8 @@ import time
 
 import numpy as np
 
-# Action indices: 0-2 Δα (roll, pitch, yaw), 3-5 Δa (x, y, z), 6-17 Δq (FR, FL, RR, RL: hip, thigh, calf).
+# Action indices: 0-2 Δα (roll, pitch, yaw), 3-5 Δa (x, y, z),
+# 6-17 Δq (FR, FL, RR, RL: hip, thigh, calf).
 VARIANTS = (("zero action", {}),
             ("dq thigh +0.3", {"thigh": 1.0}),
             ("dq thigh +0.3, calf -0.3", {"thigh": 1.0, "calf": -1.0}),
@@ -117,7 +119,8 @@ def summarise(env, x0, x, feet, alive):
                      "survived": bool(alive[:, i].all()),
                      "fell_s": None if alive[:, i].all() else (end + 1) * dt,
                      "x_max": float(x[:max(end_ok, 1), i].max()),
-                     "front_tread": int(on[:, :2].max(initial=0)), "rear_tread": int(on[:, 2:].max(initial=0)),
+                     "front_tread": int(on[:, :2].max(initial=0)),
+                     "rear_tread": int(on[:, 2:].max(initial=0)),
                      "inside_step_s": float((tunnel[0] + 1) * dt) if len(tunnel) else None})
     return rows
 
@@ -126,7 +129,8 @@ def main(argv) -> int:
     args = dict(a.split("=", 1) for a in argv)
     unknown = set(args) - {"seconds", "draws", "out"}
     if unknown:
-        print(f"unknown argument(s) {sorted(unknown)}; allowed: seconds, draws, out", file=sys.stderr)
+        print(f"unknown argument(s) {sorted(unknown)}; allowed: seconds, draws, out",
+              file=sys.stderr)
         return 2
     seconds = float(args.get("seconds", 20.0))
     draws = int(args.get("draws", 4))
@@ -137,7 +141,8 @@ def main(argv) -> int:
     for follow in (False, True):
         rows = summarise(*run(follow, seconds, draws))
         lines.append(f"\nground_from_stance_feet={follow}")
-        lines.append(f"  {'action':26s} {'distance':>8s} {'x max':>6s}  tread F/R  survived  per env")
+        lines.append(f"  {'action':26s} {'distance':>8s} {'x max':>6s}  "
+                     "tread F/R  survived  per env")
         for v, (label, _) in enumerate(VARIANTS):
             group = rows[v * draws:(v + 1) * draws]
             per_env = []

@@ -10,7 +10,8 @@ import pytest  # noqa: E402
 # Many tests compile the same jitted controller and environment functions: a persistent
 # compilation cache (per machine, outside the repository) turns the repeats into loads.
 jax.config.update("jax_compilation_cache_dir",
-                  os.environ.get("RLMPC_JAX_CACHE", os.path.join(tempfile.gettempdir(), "rlmpc_jax_cache")))
+                  os.environ.get("RLMPC_JAX_CACHE",
+                                 os.path.join(tempfile.gettempdir(), "rlmpc_jax_cache")))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 

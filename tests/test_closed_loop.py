@@ -57,7 +57,8 @@ def test_rebuilt_qps_are_the_ones_the_env_solved(recorded):
     assert np.abs(g[0] - g[-1]).max() > 1e-2 * g_scale
     # The env's own solve (its ADMM settings, its recorded warm start) on the rebuilt QPs gives
     # the env's solutions.
-    out = cl.replay(problems, rec.inputs.ctrl.warm_start, env._settings, [], env.controller.mpc.horizon)
+    out = cl.replay(problems, rec.inputs.ctrl.warm_start, env._settings, [],
+                    env.controller.mpc.horizon)
     np.testing.assert_allclose(out["env_replay"], rec.env_solution, rtol=0, atol=1e-3)
 
 
@@ -69,7 +70,8 @@ def test_rebuild_is_sensitive_to_its_inputs(recorded):
     base = cl.build_step_qp(env.robot, env.controller, one)
     np.testing.assert_allclose(base.g, problems.g[1, 0], rtol=0, atol=1e-5 * np.abs(base.g).max())
     no_action = one._replace(action=jax.tree_util.tree_map(jnp.zeros_like, one.action))
-    other_cmd = one._replace(command=one.command._replace(vel_heading=one.command.vel_heading + 0.5))
+    other_cmd = one._replace(
+        command=one.command._replace(vel_heading=one.command.vel_heading + 0.5))
     for changed in (no_action, other_cmd):
         g = cl.build_step_qp(env.robot, env.controller, changed).g
         assert np.abs(np.asarray(g) - np.asarray(base.g)).max() > 1e-3 * np.abs(base.g).max()

@@ -52,21 +52,24 @@ def test_a_push_acts_over_its_own_interval_and_overlaps_add():
     ("pushes", -1, "pushes=-1"),
 ])
 def test_a_bad_range_is_refused_in_one_line(field, value, message):
-    with pytest.raises(conditions.ConditionError, match=message.replace("(", r"\(").replace(")", r"\)")) as err:
+    pattern = message.replace("(", r"\(").replace(")", r"\)")
+    with pytest.raises(conditions.ConditionError, match=pattern) as err:
         dataclasses.replace(conditions.ConditionRanges(), **{field: value})
     assert "\n" not in str(err.value)
 
 
 def test_deploy_applies_and_records_the_draw():
     """seed=k with draw=<scenario> starts where the draw says, records it, and replays exactly."""
-    argv = ["robot=a1", "gait=trot", "vx=0.5", "duration=1.2", "draw=running", "seed=4", "progress=false"]
+    argv = ["robot=a1", "gait=trot", "vx=0.5", "duration=1.2", "draw=running", "seed=4",
+            "progress=false"]
     summary, series = deploy.run(deploy.parse_args(argv))
     d = conditions.draw(conditions.scenario_ranges("running"), 4, 1.2)
     assert summary["conditions"]["friction"] == pytest.approx(d.friction)
     assert summary["friction"] == pytest.approx(d.friction)
     assert summary["conditions"]["joint_offsets"] == pytest.approx(list(d.joint_offsets))
     robot = robots.get("a1")
-    # The log's first sample is after one step: the start pose is within a step's motion of the draw.
+    # The log's first sample is after one step: the start pose is within a step's motion of the
+    # draw.
     np.testing.assert_allclose(series["base_pos"][0, :2], d.base_xy, atol=2e-3)
     assert summary["conditions"]["start_phase"] in [k / 10 for k in range(10)]
     again, again_series = deploy.run(deploy.parse_args(argv))
@@ -94,7 +97,8 @@ def test_a_push_moves_the_trunk_sideways():
 def test_deploy_rejects_an_unknown_scenario_draw():
     with pytest.raises(ValueError, match="draw='jump' unknown; allowed: none, turning"):
         deploy.parse_args(["draw=jump"])
-    with pytest.raises(ValueError, match="friction=0.3 with draw=turning: the draw sets the friction"):
+    with pytest.raises(ValueError,
+                       match="friction=0.3 with draw=turning: the draw sets the friction"):
         deploy.parse_args(["draw=turning", "friction=0.3"])
     with pytest.raises(ValueError, match="seed='1.5' is not a whole number"):
         deploy.parse_args(["seed=1.5"])

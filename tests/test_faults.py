@@ -43,13 +43,15 @@ def test_truncated_policy_file_is_one_line(tmp_path, good_policy):
 
 
 @pytest.mark.parametrize("key, change, message", [
-    ("layer_1_bias", lambda a: np.where(np.arange(a.size) == 3, np.nan, a), "layer_1_bias has 1 non-finite"),
+    ("layer_1_bias", lambda a: np.where(np.arange(a.size) == 3, np.nan, a),
+     "layer_1_bias has 1 non-finite"),
     ("layer_0_kernel", lambda a: a + np.inf, "layer_0_kernel has .* non-finite"),
     ("obs_mean", lambda a: a * np.nan, "obs_mean has .* non-finite"),
     ("obs_std", lambda a: a * np.inf, "obs_std has .* non-finite"),
     ("action_high", lambda a: a * np.nan, "action_high has 18 non-finite"),
     ("action_low", lambda a: -a * 0 + 2.0, r"action bound 0: low 2 >= high 1; need low < high"),
-    ("action_high", lambda a: np.full_like(a, 1e6), r"Δα bound 1e\+06 outside the allowed \[-100, 100\]"),
+    ("action_high", lambda a: np.full_like(a, 1e6),
+     r"Δα bound 1e\+06 outside the allowed \[-100, 100\]"),
 ])
 def test_policy_with_bad_arrays_is_refused(tmp_path, good_policy, key, change, message):
     arrays = _arrays(good_policy)
@@ -117,7 +119,8 @@ def test_unwritable_out_is_refused_before_the_run(tmp_path, capsys):
     bad = blocker / "run.json"  # a folder that is a file
     assert deploy.main(["robot=a1", "duration=0.1", f"out={bad}"]) == 2
     assert f"out={bad}: {blocker} is a file, not a folder" in capsys.readouterr().err
-    assert deploy.main(["robot=a1", "duration=0.1", f"log={tmp_path}/x/run.npz", f"out={tmp_path}"]) == 2
+    assert deploy.main(["robot=a1", "duration=0.1", f"log={tmp_path}/x/run.npz",
+                        f"out={tmp_path}"]) == 2
     assert "expected a .json file" in capsys.readouterr().err
     assert evaluate.main(["policy=none", "task=running", f"out={bad}"]) == 2
     assert f"evaluate: out={bad}: {blocker} is a file" in capsys.readouterr().err
@@ -154,7 +157,8 @@ def test_evaluate_bad_numbers_are_one_line(argv, message, capsys):
     ("ppo.discounting=5", "ppo.discounting=5.0 outside the allowed range (0, 1]"),
     ("ppo.gae_lambda=-0.1", "ppo.gae_lambda=-0.1 outside the allowed range [0, 1]"),
     ("ppo.policy_hidden=[]", "ppo.policy_hidden=[] needs at least one hidden layer"),
-    ("seed=1.5", "config key 'seed': Value '1.5' of type 'float' could not be converted to Integer"),
+    ("seed=1.5",
+     "config key 'seed': Value '1.5' of type 'float' could not be converted to Integer"),
     ("seed=-1", "seed=-1 outside the allowed range"),
 ])
 def test_bad_config_values_are_one_line_and_write_nothing(tmp_path, capsys, override, message):
@@ -200,7 +204,8 @@ def test_nan_action_in_one_mjx_env_of_four():
 
 
 # --- a policy on another robot or gait ------------------------------------------------------------
-def test_policy_mismatch_is_said_and_the_gait_defaults_to_the_policys(good_policy, tmp_path, capsys):
+def test_policy_mismatch_is_said_and_the_gait_defaults_to_the_policys(good_policy, tmp_path,
+                                                                       capsys):
     """An A1 flying-trot policy: on Go1 a note names the transfer; without gait= the run uses the
     policy's gait (not trot); with gait=trot a note names the other gait."""
     import json
@@ -283,8 +288,8 @@ def test_video_ends_without_teardown_tracebacks(tmp_path, backend):
     import sys
 
     env = {**os.environ, "MUJOCO_GL": backend, "JAX_PLATFORMS": "cpu"}
-    proc = subprocess.run([sys.executable, "-m", "rlmpc_jax.deploy", "duration=0.1", "progress=false",
-                           f"video={tmp_path}/run.mp4"], capture_output=True, text=True, env=env,
-                          timeout=300)
+    proc = subprocess.run([sys.executable, "-m", "rlmpc_jax.deploy", "duration=0.1",
+                           "progress=false", f"video={tmp_path}/run.mp4"], capture_output=True,
+                          text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr and "Exception ignored" not in proc.stderr, proc.stderr

@@ -121,8 +121,8 @@ def test_link_coms_and_gravity_torques_match_mujoco(name):
             coms = np.asarray(kinematics.link_com_positions(robot, jnp.asarray(q)))
             for leg in range(4):
                 for part in range(3):
-                    np.testing.assert_allclose(rot @ coms[leg, part], data.xipos[body_ids[leg][part]],
-                                               atol=1e-9)
+                    np.testing.assert_allclose(rot @ coms[leg, part],
+                                               data.xipos[body_ids[leg][part]], atol=1e-9)
             tau = np.asarray(kinematics.leg_gravity_torques(robot, jnp.asarray(q), jnp.asarray(rot),
                                                             gravity=-model.opt.gravity[2]))
             # At rest MuJoCo's bias force is the gravity term: qfrc_bias = ∂V/∂q.

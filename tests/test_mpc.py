@@ -51,7 +51,8 @@ def test_discrete_model_matches_ode_integration():
         for _ in range(5):
             yaw = rng.uniform(-np.pi, np.pi)
             state = mpc.BodyState(jnp.array([0.1, -0.05, yaw]), jnp.array([0.3, -0.2, 0.29]),
-                                  jnp.asarray(rng.normal(0, 1, 3)), jnp.asarray(rng.normal(0, 1, 3)))
+                                  jnp.asarray(rng.normal(0, 1, 3)),
+                                  jnp.asarray(rng.normal(0, 1, 3)))
             feet = feet_under(state.pos, yaw) + rng.normal(0, 0.03, (4, 3))
             forces = rng.uniform(-20, 20, (CONFIG.horizon, 4, 3))
             forces[..., 2] = rng.uniform(0, 80, (CONFIG.horizon, 4))

@@ -93,7 +93,8 @@ def test_ground_friction_is_the_contact_friction():
         np.testing.assert_allclose(c.friction[:2], 0.3)
 
     mx = mjx.put_model(model)
-    dx = mjx.make_data(mx).replace(qpos=jax.numpy.asarray(_standing(model, robot), jax.numpy.float32))
+    dx = mjx.make_data(mx).replace(
+        qpos=jax.numpy.asarray(_standing(model, robot), jax.numpy.float32))
     dx = jax.jit(mjx.forward)(mx, dx)
     con = dx._impl.contact if hasattr(dx, "_impl") else dx.contact  # as QuadrupedEnv reads it
     geom, dist, friction = (np.asarray(v) for v in (con.geom, con.dist, con.friction))

@@ -241,7 +241,8 @@ def test_swing_joint_targets_vmap_matches_single():
     feet = jax.vmap(lambda x: kinematics.foot_positions(robot, x))(q) + 0.01
     v = jnp.asarray(rng.normal(size=(6, 4, 3)), jnp.float32)
     dq = jnp.asarray(rng.uniform(-0.3, 0.3, (6, 12)), jnp.float32)
-    fn = lambda p, vv, qq, d: swing.swing_joint_targets(robot, p, vv, qq, d)
+    def fn(p, vv, qq, d):
+        return swing.swing_joint_targets(robot, p, vv, qq, d)
     batched = jax.jit(jax.vmap(fn))(feet, v, q, dq)
     for i in range(6):
         single = fn(feet[i], v[i], q[i], dq[i])

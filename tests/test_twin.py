@@ -22,7 +22,8 @@ def test_envelope_full_peak_at_stall_and_nothing_at_no_load_speed(name):
     big = jnp.asarray(10 * peak, jnp.float32)
     at_stall = twin.motor_torque(robot, ENVELOPE, big, jnp.zeros(12))
     np.testing.assert_allclose(at_stall, peak, rtol=1e-6)
-    np.testing.assert_allclose(twin.motor_torque(robot, ENVELOPE, -big, jnp.zeros(12)), -peak, rtol=1e-6)
+    np.testing.assert_allclose(twin.motor_torque(robot, ENVELOPE, -big, jnp.zeros(12)), -peak,
+                               rtol=1e-6)
     # Driving at the no-load speed: about nothing; braking there: the full peak.
     at_no_load = twin.motor_torque(robot, ENVELOPE, big, jnp.asarray(no_load, jnp.float32))
     np.testing.assert_allclose(at_no_load, 0.0, atol=1e-4 * peak.max())
@@ -34,7 +35,8 @@ def test_envelope_full_peak_at_stall_and_nothing_at_no_load_speed(name):
     # Beyond the no-load speed the motor cannot drive, nor is it forced to brake.
     beyond = twin.motor_torque(robot, ENVELOPE, big, jnp.asarray(1.5 * no_load, jnp.float32))
     np.testing.assert_allclose(beyond, 0.0, atol=1e-6)
-    small = twin.motor_torque(robot, ENVELOPE, jnp.full(12, 0.1), jnp.asarray(0.2 * no_load, jnp.float32))
+    small = twin.motor_torque(robot, ENVELOPE, jnp.full(12, 0.1),
+                              jnp.asarray(0.2 * no_load, jnp.float32))
     np.testing.assert_allclose(small, 0.1, rtol=1e-6)  # inside the envelope: untouched
 
 
@@ -245,11 +247,12 @@ def test_per_env_body_draws_replay_on_a_mujoco_model():
 
 
 def test_deploy_twin_values_are_typed_and_checked():
-    args = deploy.parse_args(["twin=realistic", "twin.motor_strength=0.9", "twin.compute_delay_steps=6",
-                              "twin.com_shift=0.01,0,0", "twin.drive_train=false"])
+    args = deploy.parse_args(["twin=realistic", "twin.motor_strength=0.9",
+                              "twin.compute_delay_steps=6", "twin.com_shift=0.01,0,0",
+                              "twin.drive_train=false"])
     config = deploy.run_twin(args)
-    assert (config.motor_strength, config.compute_delay_steps, config.com_shift, config.drive_train) == \
-        (0.9, 6, (0.01, 0.0, 0.0), False)
+    assert (config.motor_strength, config.compute_delay_steps, config.com_shift,
+            config.drive_train) == (0.9, 6, (0.01, 0.0, 0.0), False)
     for argv, message in ((["twin.motor_strength=5"], r"twin.motor_strength=5.0 outside"),
                           (["twin.compute_delay_steps=2.5"], "must be a whole number"),
                           (["twin.speed=1"], "twin.speed unknown; allowed: twin.motor_envelope")):
@@ -306,11 +309,14 @@ def test_deploy_takes_the_policys_swing_height_and_names_its_plant(tmp_path):
     path = tmp_path / "p.npz"
     policy.save_npz(path, kernels, biases, np.zeros(sizes[0]), np.ones(sizes[0]), -bounds, bounds,
                     "stairs", "a1", "trot", output="clip", twin="realistic", swing_height=0.11)
-    args, loaded, notes = deploy.with_policy(deploy.parse_args([f"policy={path}", "twin=realistic"]))
-    assert (loaded.twin, loaded.swing_height, args.swing_height, notes) == ("realistic", 0.11, 0.11, [])
+    args, loaded, notes = deploy.with_policy(
+        deploy.parse_args([f"policy={path}", "twin=realistic"]))
+    assert ((loaded.twin, loaded.swing_height, args.swing_height, notes)
+            == ("realistic", 0.11, 0.11, []))
     args, _, notes = deploy.with_policy(deploy.parse_args([f"policy={path}", "swing_height=0.08"]))
     assert args.swing_height == 0.08
-    assert notes == [f"{path} was trained with swing_height=0.11; it runs with swing_height=0.08 here",
+    assert notes == [f"{path} was trained with swing_height=0.11; it runs with "
+                     "swing_height=0.08 here",
                      f"{path} was trained on twin=realistic; it runs on twin=ideal here"]
     # The committed policies record neither: the defaults (0.08 m, ideal), no note.
     args, loaded, notes = deploy.with_policy(deploy.parse_args(

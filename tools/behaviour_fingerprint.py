@@ -48,7 +48,8 @@ ENV_CASES = {
 
 def _digest(value) -> str:
     a = np.ascontiguousarray(np.asarray(value))
-    return hashlib.sha256(a.tobytes() + str(a.dtype).encode() + str(a.shape).encode()).hexdigest()[:16]
+    data = a.tobytes() + str(a.dtype).encode() + str(a.shape).encode()
+    return hashlib.sha256(data).hexdigest()[:16]
 
 
 def deploy_fingerprint() -> dict:

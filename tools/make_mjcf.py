@@ -178,7 +178,8 @@ def build(name: str, facts: dict) -> str:
 
 
 def main(argv: list[str]) -> None:
-    facts_path = pathlib.Path(argv[1] if len(argv) > 1 else str(pathlib.Path(__file__).resolve().parent.parent / "assets" / "robot_facts.json"))
+    default_facts = pathlib.Path(__file__).resolve().parent.parent / "assets" / "robot_facts.json"
+    facts_path = pathlib.Path(argv[1] if len(argv) > 1 else str(default_facts))
     facts = json.loads(facts_path.read_text())
     out_dir = pathlib.Path(__file__).resolve().parent.parent / "assets" / "mjcf"
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -1,6 +1,7 @@
 """Fault probes: how the command-line tools answer bad input.
 
-    python tools/probe_faults.py <checkout dir> [out=results/reliability/probes.json] [only=<substring>]
+    python tools/probe_faults.py <checkout dir> [out=results/reliability/probes.json]
+        [only=<substring>]
 
 Each probe is one CLI call with one bad value (or one bad file, written by its setup into a fresh
 temporary directory). It runs as a subprocess of `sys.executable -m <module> ...` with
@@ -165,8 +166,10 @@ PROBES = [
     ("train unknown key", TRAIN, SMOKE + ["no_such_key=1"], None, {}),
     ("train fresh run into an existing run dir", TRAIN, SMOKE, _existing_run, {}),
     # deploy (duration=0.2 progress=false)
-    ("deploy policy=empty file", DEPLOY, DEP + ["policy={tmp}/empty.npz"], _empty_file("empty.npz"), {}),
-    ("deploy policy=text file", DEPLOY, DEP + ["policy={tmp}/text.npz"], _text_file("text.npz"), {}),
+    ("deploy policy=empty file", DEPLOY, DEP + ["policy={tmp}/empty.npz"],
+     _empty_file("empty.npz"), {}),
+    ("deploy policy=text file", DEPLOY, DEP + ["policy={tmp}/text.npz"], _text_file("text.npz"),
+     {}),
     ("deploy policy=truncated npz", DEPLOY, DEP + ["policy={tmp}/trunc.npz"],
      _truncated_policy("trunc.npz"), {}),
     ("deploy policy=NaN bias", DEPLOY, DEP + ["policy={tmp}/nan.npz"],
@@ -194,18 +197,21 @@ PROBES = [
     ("evaluate episode_s=-2", EVAL, _with(EV, "episode_s=-2"), None, {}),
     # 120 s: an evaluate that accepts this bad out= compiles silently for about a minute before it
     # prints anything, which 45 s would call a hang
-    ("evaluate out= under a regular file", EVAL, EV + ["out={tmp}/afile/eval.json"], _regular_file(),
-     {"timeout": 120}),
-    ("evaluate policy=empty file", EVAL, _with(EV, "policy={tmp}/empty.npz"), _empty_file("empty.npz"), {}),
+    ("evaluate out= under a regular file", EVAL, EV + ["out={tmp}/afile/eval.json"],
+     _regular_file(), {"timeout": 120}),
+    ("evaluate policy=empty file", EVAL, _with(EV, "policy={tmp}/empty.npz"),
+     _empty_file("empty.npz"), {}),
     ("evaluate case= with seed=3 inside", EVAL,
      ["case=robot=a1 duration=0.5 vx=0.5 seed=3", "envs=2"], None, {}),
     # experiments (running quick=true seeds=1 out=<tmp>/exp)
     ("experiments seeds=0", EXP, _with(EXQ, "seeds=0"), None, {}),
     ("experiments jobs=0", EXP, EXQ + ["jobs=0"], None, {}),
-    ("experiments unknown scenario", EXP, ["lava", "quick=true", "seeds=1", "out={tmp}/exp"], None, {}),
+    ("experiments unknown scenario", EXP, ["lava", "quick=true", "seeds=1", "out={tmp}/exp"], None,
+     {}),
     ("experiments draw.friction=-1", EXP, EXQ + ["draw.friction=-1"], None, {}),
     ("experiments draw.friction=-1,-0.5", EXP, EXQ + ["draw.friction=-1,-0.5"], None, {}),
-    ("experiments out= under a regular file", EXP, _with(EXQ, "out={tmp}/afile/exp"), _regular_file(), {}),
+    ("experiments out= under a regular file", EXP, _with(EXQ, "out={tmp}/afile/exp"),
+     _regular_file(), {}),
     ("experiments policies=dir with a corrupt a1_running.npz", EXP, EXQ + ["policies={tmp}/pol"],
      _corrupt_policies_dir, {"timeout": 120, "expect_stdout": "policy file unusable"}),
     # capability
@@ -238,7 +244,8 @@ class _Tail(threading.Thread):
         self.pipe, self.head, self.tail, self.count = pipe, b"", b"", 0
 
     def run(self):
-        while chunk := self.pipe.read1(65536) if hasattr(self.pipe, "read1") else self.pipe.read(65536):
+        read = self.pipe.read1 if hasattr(self.pipe, "read1") else self.pipe.read
+        while chunk := read(65536):
             self.count += len(chunk)
             if len(self.head) < TAIL_BYTES:
                 self.head += chunk[: TAIL_BYTES - len(self.head)]
@@ -326,7 +333,8 @@ def run_probe(root: pathlib.Path, probe, env) -> dict:
             out_lines = _segments(stdout)
             last = ("(stdout) " + out_lines[-1])[:200] if out_lines else ""
         row = {"name": name, "module": module, "argv": argv, "class": cls, "exit_code": code,
-               "timed_out": timed_out, "timeout_s": timeout, "traceback_in_stderr": "Traceback" in stderr,
+               "timed_out": timed_out, "timeout_s": timeout,
+               "traceback_in_stderr": "Traceback" in stderr,
                "last_stderr_line": last,
                "seconds": round(seconds, 1)}
         if opts.get("bench"):
@@ -345,10 +353,12 @@ def main(argv) -> int:
     options = dict(a.split("=", 1) for a in argv[1:] if "=" in a)
     unknown = set(options) - {"out", "only"}
     if unknown or len(options) != len(argv) - 1:
-        print(f"unknown arguments {argv[1:]}; allowed: out=<file.json> only=<substring>", file=sys.stderr)
+        print(f"unknown arguments {argv[1:]}; allowed: out=<file.json> only=<substring>",
+              file=sys.stderr)
         return 2
     if not (root / "src" / "rlmpc_jax").is_dir() or not (root / POLICY).is_file():
-        print(f"{root}: not a checkout of rlmpc_jax (src/rlmpc_jax and {POLICY} needed)", file=sys.stderr)
+        print(f"{root}: not a checkout of rlmpc_jax (src/rlmpc_jax and {POLICY} needed)",
+              file=sys.stderr)
         return 2
     out = pathlib.Path(options.get("out", "results/reliability/probes.json"))
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -373,7 +383,8 @@ def main(argv) -> int:
                               "processor": platform.processor() or platform.machine()},
                   "timeout_s": TIMEOUT_S, "total_s": round(time.perf_counter() - t0, 1),
                   "counts": counts, "probes": rows}
-        out.write_text(json.dumps(result, indent=1) + "\n")  # after every probe: a cut-off run keeps its rows
+        # After every probe: a cut-off run keeps its rows.
+        out.write_text(json.dumps(result, indent=1) + "\n")
     print(f"commit {commit}, {len(rows)} probes, {result['total_s']} s\n")
     print("| class | count |\n|---|---|")
     for c in CLASSES:

@@ -21,7 +21,8 @@ FACTORS = {
     "realistic": ["twin=realistic"],
     "envelope only": ["twin.motor_envelope=true"],
     "drive train only": ["twin.drive_train=true"],
-    "delays only (torque 1, compute 4)": ["twin.torque_delay_steps=1", "twin.compute_delay_steps=4"],
+    "delays only (torque 1, compute 4)": ["twin.torque_delay_steps=1",
+                                          "twin.compute_delay_steps=4"],
     "nominal MPC model only": ["twin.mpc_model=nominal"],
 }
 BASE = ["gait=flying_trot", "vx=3.5", "ramp_s=5.2", "duration=10.0", "robot=a1", "policy=none",

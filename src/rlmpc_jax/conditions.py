@@ -76,7 +76,8 @@ class ConditionRanges:
         if self.base_tilt > 0.3 or self.joint_noise > 0.3 or self.base_xy > 1.0:
             raise ConditionError(f"base_tilt={self.base_tilt}, joint_noise={self.joint_noise} rad, "
                                  f"base_xy={self.base_xy} m: allowed up to 0.3, 0.3 and 1.0")
-        if len(self.payload_box) != 3 or any(not (math.isfinite(v) and v >= 0) for v in self.payload_box):
+        if len(self.payload_box) != 3 or any(not (math.isfinite(v) and v >= 0)
+                                              for v in self.payload_box):
             raise ConditionError(f"payload_box={self.payload_box}: three finite numbers >= 0 (m)")
         if not isinstance(self.pushes, int) or self.pushes < 0:
             raise ConditionError(f"pushes={self.pushes!r}: a whole number >= 0")
@@ -169,8 +170,10 @@ def draw(ranges: ConditionRanges, seed: int, duration_s: float) -> Conditions:
         angle = 2.0 * math.pi * d
         pushes.append(Push(start_s=float(start_lo + (start_hi - start_lo) * a),
                            duration_s=float(ranges.push_duration[0]
-                                            + (ranges.push_duration[1] - ranges.push_duration[0]) * b),
-                           fx=float(magnitude * math.cos(angle)), fy=float(magnitude * math.sin(angle))))
+                                            + (ranges.push_duration[1]
+                                               - ranges.push_duration[0]) * b),
+                           fx=float(magnitude * math.cos(angle)),
+                           fy=float(magnitude * math.sin(angle))))
     return Conditions(
         seed=int(seed), friction=float(friction),
         base_xy=(sym(ranges.base_xy, u[1]), sym(ranges.base_xy, u[2])),

@@ -1,4 +1,5 @@
-"""Confidence intervals of success rates, shared by the CPU-loop experiments and the MJX evaluation."""
+"""Confidence intervals of success rates, shared by the CPU-loop experiments and the MJX
+evaluation."""
 from __future__ import annotations
 
 import math

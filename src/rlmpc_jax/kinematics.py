@@ -1,7 +1,7 @@
 """Leg kinematics of the Unitree-style quadrupeds, in JAX.
 
 Every leg is hip abduction about +x, then thigh and calf about +y (axes not mirrored), with
-  foot = hip_offset + Rx(q_hip) ([0, side*d, 0] + Ry(q_thigh) ([0, 0, -l1] + Ry(q_calf) [0, 0, -l2]))
+  foot = hip_offset + Rx(q_hip)([0, side*d, 0] + Ry(q_thigh)([0, 0, -l1] + Ry(q_calf)[0, 0, -l2]))
 in the trunk frame (d = thigh_offset, side = +1 left / -1 right). All functions are pure,
 jit- and vmap-able, and keep the dtype of their inputs (float32 or float64).
 """
@@ -99,7 +99,8 @@ def leg_ik(robot: RobotConfig, feet_trunk: jax.Array) -> tuple[jax.Array, jax.Ar
     # Reachable distances: the knee's joint range bounds them (calf upper limit = least bent).
     calf_lower = jnp.asarray(robot.joint_lower.reshape(4, 3)[:, 2], dtype)
     calf_upper = jnp.asarray(robot.joint_upper.reshape(4, 3)[:, 2], dtype)
-    knee_dist = lambda q_knee: jnp.sqrt(l1**2 + l2**2 + 2.0 * l1 * l2 * jnp.cos(q_knee))
+    def knee_dist(q_knee):
+        return jnp.sqrt(l1**2 + l2**2 + 2.0 * l1 * l2 * jnp.cos(q_knee))
     d_min = jnp.maximum(knee_dist(calf_lower), abs(l1 - l2) + margin)
     d_max = jnp.minimum(knee_dist(jnp.minimum(calf_upper, -margin)), l1 + l2 - margin)
     ok_length = (dist >= d_min) & (dist <= d_max)

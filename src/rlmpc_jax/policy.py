@@ -103,7 +103,8 @@ def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, 
              config_hash=config_hash, version=__version__, output=output,
              train_steps=np.int64(train_steps),
              ground_from_stance_feet=np.bool_(ground_from_stance_feet), twin=twin,
-             **({} if swing_height is None else {"swing_height": np.float64(swing_height)}), **arrays)
+             **({} if swing_height is None else {"swing_height": np.float64(swing_height)}),
+             **arrays)
 
 
 def load_npz(path) -> NumpyPolicy:
@@ -161,8 +162,10 @@ def _validated(path: pathlib.Path, data) -> NumpyPolicy:
                                   f"{b.shape}; expected ({expected_in}, k) and (k,)")
         expected_in = w.shape[1]
     if expected_in != ACTION_SIZE:
-        raise PolicyFileError(f"{path}: last layer has {expected_in} outputs; expected {ACTION_SIZE}")
-    shapes = {"obs_mean": (observation.OBSERVATION_SIZE,), "obs_std": (observation.OBSERVATION_SIZE,),
+        raise PolicyFileError(f"{path}: last layer has {expected_in} outputs; "
+                              f"expected {ACTION_SIZE}")
+    shapes = {"obs_mean": (observation.OBSERVATION_SIZE,),
+              "obs_std": (observation.OBSERVATION_SIZE,),
               "action_low": (ACTION_SIZE,), "action_high": (ACTION_SIZE,)}
     arrays = {}
     for key, shape in shapes.items():

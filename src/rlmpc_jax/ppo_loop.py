@@ -106,7 +106,8 @@ def fit_state(template: dict, leaves: list[np.ndarray], manifest: dict) -> tuple
     saved = [manifest["leaves"][i] for i in chosen]
     leaves = [leaves[i] for i in chosen]
     if len(saved) != len(paths_leaves):
-        raise StateMismatch(f"the saved state has {len(saved)} arrays, this run's {len(paths_leaves)}")
+        raise StateMismatch(f"the saved state has {len(saved)} arrays, "
+                            f"this run's {len(paths_leaves)}")
     out, resplit = [], False
     for (path, like), meta, leaf in zip(paths_leaves, saved, leaves):
         name = _keystr(path)

@@ -197,7 +197,8 @@ def fixed_draw(twin: TwinConfig) -> TwinDraw:
     f, i = jnp.float32, jnp.int32
     return TwinDraw(jnp.asarray(twin.motor_strength, f), jnp.asarray(twin.kp_scale, f),
                     jnp.asarray(twin.kd_scale, f), jnp.asarray(twin.noise_scale, f),
-                    jnp.asarray(twin.torque_delay_steps, i), jnp.asarray(twin.compute_delay_steps, i))
+                    jnp.asarray(twin.torque_delay_steps, i),
+                    jnp.asarray(twin.compute_delay_steps, i))
 
 
 class PlantState(NamedTuple):
@@ -243,7 +244,8 @@ def hold_estimate(plant: PlantState, estimate, capture):
     compute_delay sim steps before the tick, or at the tick when there is no delay)."""
     import jax
 
-    held = jax.tree_util.tree_map(lambda new, old: jnp.where(capture, new, old), estimate, plant.held)
+    held = jax.tree_util.tree_map(lambda new, old: jnp.where(capture, new, old), estimate,
+                                  plant.held)
     return plant._replace(held=held)
 
 
@@ -299,7 +301,8 @@ class RandomizeConfig:
             pair = getattr(self, name)
             checks.ordered(f"randomize.{name}", pair, 0, 29)
             if any(v != int(v) for v in pair):
-                raise ValueError(f"randomize.{name}={tuple(pair)} must be whole numbers of sim steps")
+                raise ValueError(f"randomize.{name}={tuple(pair)} must be whole numbers of sim "
+                                 "steps")
         checks.ordered("randomize.friction", self.friction, 0.05, 3.0)
         checks.ordered("randomize.trunk_mass_kg", self.trunk_mass_kg, -2.0, 20.0)
         checks.vector("randomize.com_shift", self.com_shift, 3, 0.0, 0.1)
@@ -317,7 +320,8 @@ class RandomizeConfig:
         unknown = sorted(set(value) - names)
         if unknown:
             raise ValueError(f"randomize.{unknown[0]} unknown; allowed: {', '.join(sorted(names))}")
-        return RandomizeConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
+        return RandomizeConfig(**{k: tuple(v) if isinstance(v, list) else v
+                                  for k, v in value.items()})
 
 
 def draw_episode(twin: TwinConfig, randomize: RandomizeConfig, key) -> TwinDraw:
@@ -358,9 +362,10 @@ def corrupt_sensors(twin: TwinConfig, plant: PlantState, vector, noise_std, z_no
                     dt: float):
     """The sensor vector (34,) the filter receives: `vector` (this step's true readings) plus
     the bias walk (advanced by the standard normal draws z_bias (34,)) plus white noise
-    noise_std · draw.noise_scale · z_noise, then delayed (IMU entries 0..9 by imu_delay_steps, encoder entries by
-    encoder_delay_steps) and the joint angles quantised. Returns (vector, plant). Each loop draws
-    its own normals (numpy in the CPU loop, jax.random in MJX); the arithmetic is this."""
+    noise_std · draw.noise_scale · z_noise, then delayed (IMU entries 0..9 by imu_delay_steps,
+    encoder entries by encoder_delay_steps) and the joint angles quantised. Returns (vector,
+    plant). Each loop draws its own normals (numpy in the CPU loop, jax.random in MJX); the
+    arithmetic is this."""
     bias = plant.bias + jnp.asarray(bias_walk_std(twin, dt), vector.dtype) * z_bias
     noise = jnp.asarray(noise_std, vector.dtype) * plant.draw.noise_scale
     noisy = vector + bias + noise * z_noise

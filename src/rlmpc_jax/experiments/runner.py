@@ -31,7 +31,8 @@ def _worker_init():
 
 
 def execute_safely(spec: scenarios.RunSpec):
-    """scenarios.execute, with a failure turned into an error row (one line, the run's argv kept)."""
+    """scenarios.execute, with a failure turned into an error row (one line, the run's argv
+    kept)."""
     try:
         return scenarios.execute(spec)
     except Exception as err:  # noqa: BLE001  one bad run must not lose the others
@@ -61,7 +62,8 @@ class Progress:
             return
         self.next_report = frac + 0.05
         elapsed = time.perf_counter() - self.start
-        eta = elapsed * (self.total_sim - self.done_sim) / self.done_sim if self.done_sim else float("nan")
+        eta = (elapsed * (self.total_sim - self.done_sim) / self.done_sim if self.done_sim
+               else float("nan"))
         bar = "#" * int(30 * frac)
         line = (f"{self.label} [{bar:<30s}] {self.done_runs}/{self.total_runs} runs, "
                 f"{self.done_sim:.0f}/{self.total_sim:.0f} s simulated, {elapsed:.0f} s elapsed, "

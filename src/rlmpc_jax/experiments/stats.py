@@ -1,4 +1,5 @@
-"""Statistics of a scenario cell: success with a Wilson interval, metrics over the runs that stayed up.
+"""Statistics of a scenario cell: success with a Wilson interval, metrics over the runs that
+stayed up.
 
 All numbers come from per-run rows (`scenarios.execute`); a cell is one case × robot × controller
 over its seeds.
@@ -10,6 +11,7 @@ import math
 import numpy as np
 
 from rlmpc_jax.intervals import Z95, wilson  # noqa: F401  (re-exported)
+
 
 def describe_values(values) -> dict | None:
     """{"n", "mean", "std", "p5", "ci95"} of finite values (std with n − 1; ci95: the mean's 95 %
@@ -27,7 +29,8 @@ def describe_values(values) -> dict | None:
     if v.size > 1:
         half = float(scipy_stats.t.ppf(0.975, v.size - 1)) * std / math.sqrt(v.size)
         ci = (mean - half, mean + half)
-    return {"n": int(v.size), "mean": mean, "std": std, "p5": float(np.percentile(v, 5)), "ci95": ci}
+    return {"n": int(v.size), "mean": mean, "std": std, "p5": float(np.percentile(v, 5)),
+            "ci95": ci}
 
 
 def cell(rows: list[dict], metric: str | None = None) -> dict:

@@ -1,4 +1,5 @@
-"""results/paper_table.md: our distributions beside the paper's claims (Sec. III), from the scenario JSONs.
+"""results/paper_table.md: our distributions beside the paper's claims (Sec. III), from the
+scenario JSONs.
 
 Each cell of ours is one case × robot × controller over its seeds: success k/n with a 95 % Wilson
 interval, the scenario's metric (mean ± std, 5th percentile) over the runs that stayed up, and the
@@ -30,7 +31,8 @@ TITLES = {
     "running": "run, command ramp to 3.5 m/s, 10 s (A1)",
     "run_steer": "run 2.5 m/s then steer 0.5 rad/s (A1)",
     "payload": "trot 0.3 m/s for 20 s with the paper's payload at the COM, A1-trained policy",
-    "offset_load": "offset load 10 cm ahead of the trunk origin, 5 cm up (COM within 1 cm of the origin): Go1 5 kg, A1 10 kg, 10 s",
+    "offset_load": "offset load 10 cm ahead of the trunk origin, 5 cm up (COM within 1 cm of the "
+                   "origin): Go1 5 kg, A1 10 kg, 10 s",
     "stairs": "blind stairs 13 cm, swing height 8 cm, 20 s; random blocks (A1)",
     "transfer": "A1 policies zero-shot on Go1 / AlienGo",
     "compute": "compute per call on the CPU that ran the experiments",
@@ -53,7 +55,8 @@ def cells(name: str, rows: list) -> list[dict]:
     keys = list(dict.fromkeys((r["case"], r["robot"], r["controller"]) for r in rows))
     out = []
     for case, robot, controller in keys:
-        members = [r for r in rows if (r["case"], r["robot"], r["controller"]) == (case, robot, controller)]
+        members = [r for r in rows
+                   if (r["case"], r["robot"], r["controller"]) == (case, robot, controller)]
         notes = sorted({r["status"] for r in members if r.get("status") != "ok"})
         out.append({"case": case, "robot": robot, "controller": controller, "notes": notes,
                     **stats.cell(members, CELL_METRIC.get(name))})
@@ -73,7 +76,8 @@ def describe_cell(c: dict) -> str:
     values = c.get("values")
     if values is not None:
         label, unit, _ = METRIC_TEXT[c["metric"]]
-        text += (f"; {label} {values['mean']:.2f} ± {values['std']:.2f} {unit} (p5 {values['p5']:.2f})"
+        text += (f"; {label} {values['mean']:.2f} ± {values['std']:.2f} {unit} "
+                 f"(p5 {values['p5']:.2f})"
                  if values["n"] > 1 else f"; {label} {values['mean']:.2f} {unit} (one run up)")
     if c["falls"]:
         t = c["time_to_fall"]
@@ -147,7 +151,8 @@ def _mjx_text(mjx: dict, rl: dict | None, base: dict | None) -> str:
 
 def paper_table(results_dir, command: str | None = None) -> str:
     results_dir = pathlib.Path(results_dir)
-    lines = ["# The paper's results (Sec. III, hardware) beside ours (simulation, CPU deployment loop, PIQP)", ""]
+    lines = ["# The paper's results (Sec. III, hardware) beside ours (simulation, CPU deployment "
+             "loop, PIQP)", ""]
     results = {name: json.loads((results_dir / f"{name}.json").read_text())
                for name in TITLES if (results_dir / f"{name}.json").is_file()}
     commands = sorted({r.get("command") for r in results.values() if r.get("command")})
@@ -158,7 +163,8 @@ def paper_table(results_dir, command: str | None = None) -> str:
     mjx_runs = [json.loads(path.read_text()) for path in sorted(results_dir.glob("*_mjx.json"))]
     mjx_made = sorted({(m.get("command") or "—", m["envs"], m["device"]) for m in mjx_runs})
     if mjx_made:
-        lines.append("MJX cells: " + "; ".join(f"`{c}` ({n} envs on {d})" for c, n, d in mjx_made) + ".")
+        lines.append("MJX cells: "
+                     + "; ".join(f"`{c}` ({n} envs on {d})" for c, n, d in mjx_made) + ".")
     seeds = sorted({r.get("seeds", 1) for n, r in results.items() if n != "compute"})
     twins = sorted({r.get("twin", "ideal") for n, r in results.items() if n != "compute"})
     plant = ("the ideal plant (`twin=ideal`: the MPC knows the exact mass and inertia, ideal "
@@ -167,16 +173,16 @@ def paper_table(results_dir, command: str | None = None) -> str:
              "envelopes, latency, the MPC's nominal model, sensor model)")
     lines += ["", f"Plant: {plant}.",
               "",
-              "Baseline = the MPC with the zero action; RL-augmented = the A1 policy of the task from "
-              "`policies/`. Each cell: success k/n over the seeds with its 95 % Wilson interval; the "
-              "metric as mean ± std (5th percentile) over the runs that stayed up; falls apart, with "
-              "the time to fall. Success = no fall for the whole run (terrain: and the top reached). "
-              "Each seed draws its friction, start pose, joint noise, gait start phase, a push and the "
-              "payload position (`rlmpc_jax/conditions.py`). Seeds per cell: "
-              f"{', '.join(map(str, seeds)) or '—'}. Verdict: *supported* only where the RL and "
-              "baseline intervals do not overlap. MJX: the same case in the batched MJX env (ADMM), "
-              "env i with seed i's draw: successes, 95 % interval, and the gap of its success rate "
-              "to the CPU loop's (points).",
+              "Baseline = the MPC with the zero action; RL-augmented = the A1 policy of the task "
+              "from `policies/`. Each cell: success k/n over the seeds with its 95 % Wilson "
+              "interval; the metric as mean ± std (5th percentile) over the runs that stayed up; "
+              "falls apart, with the time to fall. Success = no fall for the whole run (terrain: "
+              "and the top reached). Each seed draws its friction, start pose, joint noise, gait "
+              "start phase, a push and the payload position (`rlmpc_jax/conditions.py`). Seeds "
+              f"per cell: {', '.join(map(str, seeds)) or '—'}. Verdict: *supported* only where the "
+              "RL and baseline intervals do not overlap. MJX: the same case in the batched MJX env "
+              "(ADMM), env i with seed i's draw: successes, 95 % interval, and the gap of its "
+              "success rate to the CPU loop's (points).",
               "",
               "| experiment | paper: RL-augmented | paper: baseline | case | ours: RL-augmented | "
               "ours: baseline | MJX | verdict |",
@@ -193,24 +199,27 @@ def paper_table(results_dir, command: str | None = None) -> str:
         mjx = json.loads(mjx_path.read_text()) if mjx_path.is_file() else {}
         if name == "compute":
             lines.append(f"| {title} | {paper_rl} | {paper_base} | — | "
-                         f"{_describe_compute(rows, 'rl')} | {_describe_compute(rows, 'baseline')} | — | — |")
+                         f"{_describe_compute(rows, 'rl')} | "
+                         f"{_describe_compute(rows, 'baseline')} | — | — |")
             continue
         for i, (label, rl, base) in enumerate(scenario_cells(result)):
             first = i == 0
             lines.append(f"| {title if first else ''} | {paper_rl if first else ''} | "
                          f"{paper_base if first else ''} | {label} | "
                          f"{describe_cell(rl) if rl else 'not run'} | "
-                         f"{describe_cell(base) if base else 'not run'} | {_mjx_text(mjx, rl, base)} | "
+                         f"{describe_cell(base) if base else 'not run'} | "
+                         f"{_mjx_text(mjx, rl, base)} | "
                          f"{verdict(rl, base)} |")
         if result.get("quick"):
             notes.append(name)
         files = sorted({r["policy_file"] for r in rows if r.get("policy_file")})
         if files:
             estimator = result.get("estimator", "truth")
-            policy_files.append(f"{name} {', '.join(files)}" + (f" ({estimator})" if estimator != "truth" else ""))
+            policy_files.append(f"{name} {', '.join(files)}"
+                                + (f" ({estimator})" if estimator != "truth" else ""))
     if notes:
         lines += ["", f"Quick (shortened) runs: {', '.join(notes)}; not comparable to the paper."]
     if policy_files:
-        lines += ["", f"Policy files of the RL-augmented rows (state estimate where not the true state): "
-                      f"{'; '.join(policy_files)}."]
+        lines += ["", "Policy files of the RL-augmented rows (state estimate where not the true "
+                      f"state): {'; '.join(policy_files)}."]
     return "\n".join(lines) + "\n"

@@ -7,8 +7,8 @@ carry a leading batch axis. Solvers:
   solve_admm  fixed-iteration OSQP-style ADMM in JAX (jit/vmap, float32 friendly, warm start)
   solve_piqp  PIQP's dense interior-point solver on the CPU (numpy in, numpy out): the reference
 """
-from rlmpc_jax.qp.dense import DenseQP, constraint_violation, objective
 from rlmpc_jax.qp.admm import ADMMInfo, ADMMSettings, ADMMWarmStart, shift_warm_start, solve_admm
+from rlmpc_jax.qp.dense import DenseQP, constraint_violation, objective
 from rlmpc_jax.qp.piqp_backend import PIQPError, solve_piqp, solve_piqp_batch
 
 __all__ = [

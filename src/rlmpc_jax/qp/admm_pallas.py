@@ -48,8 +48,8 @@ from jax.experimental.pallas import triton as plgpu
 from jax.scipy.linalg import cho_solve
 
 from rlmpc_jax.qp.admm import ADMMInfo, ADMMSettings, ADMMWarmStart, scaled_problem, scaled_start
-from rlmpc_jax.qp.friction import friction_matrix
 from rlmpc_jax.qp.dense import DenseQP
+from rlmpc_jax.qp.friction import friction_matrix
 
 COMPONENTS = 3  # force components per foot (fx, fy, fz)
 ROWS = 5        # pyramid rows per foot

@@ -30,7 +30,8 @@ class DenseQP(NamedTuple):
 
 def objective(qp: DenseQP, x):
     """½ xᵀHx + gᵀx. x: (..., n) -> (...)."""
-    return 0.5 * jnp.einsum("...i,...ij,...j->...", x, qp.H, x) + jnp.einsum("...i,...i->...", qp.g, x)
+    return (0.5 * jnp.einsum("...i,...ij,...j->...", x, qp.H, x)
+            + jnp.einsum("...i,...i->...", qp.g, x))
 
 
 def constraint_violation(qp: DenseQP, x):
