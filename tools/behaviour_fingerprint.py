@@ -2,7 +2,7 @@
 
     python tools/behaviour_fingerprint.py deploy OUT.json   # short CPU-loop runs (PIQP), ~3 min
     python tools/behaviour_fingerprint.py env OUT.json      # a few MJX env steps per task, ~6 min
-    python tools/behaviour_fingerprint.py evaluate OUT.json # an MJX case beside its baseline, ~2 min
+    python tools/behaviour_fingerprint.py evaluate OUT.json # an MJX case and its baseline, ~2 min
     python tools/behaviour_fingerprint.py compare A.json B.json
 
 Each entry is the SHA-256 of every logged array (deploy: the time series; env: observations,
