@@ -2,7 +2,7 @@
 
     python tools/behaviour_fingerprint.py deploy OUT.json   # short CPU-loop runs (PIQP), ~3 min
     python tools/behaviour_fingerprint.py env OUT.json      # a few MJX env steps per task, ~6 min
-    python tools/behaviour_fingerprint.py evaluate OUT.json # an MJX case beside its baseline, ~2 min
+    python tools/behaviour_fingerprint.py evaluate OUT.json # an MJX case and its baseline, ~2 min
     python tools/behaviour_fingerprint.py compare A.json B.json
 
 Each entry is the SHA-256 of every logged array (deploy: the time series; env: observations,
@@ -48,7 +48,8 @@ ENV_CASES = {
 
 def _digest(value) -> str:
     a = np.ascontiguousarray(np.asarray(value))
-    return hashlib.sha256(a.tobytes() + str(a.dtype).encode() + str(a.shape).encode()).hexdigest()[:16]
+    data = a.tobytes() + str(a.dtype).encode() + str(a.shape).encode()
+    return hashlib.sha256(data).hexdigest()[:16]
 
 
 def deploy_fingerprint() -> dict:

@@ -9,8 +9,8 @@ carry a leading batch axis. Solvers:
 and, as objects the controller is given (`QPSolver`: init + solve, the solver's own state),
 `admm_solver()` and `piqp_solver()`.
 """
-from rlmpc_jax.qp.dense import DenseQP, constraint_violation, objective
 from rlmpc_jax.qp.admm import ADMMInfo, ADMMSettings, ADMMWarmStart, shift_warm_start, solve_admm
+from rlmpc_jax.qp.dense import DenseQP, constraint_violation, objective
 from rlmpc_jax.qp.piqp_backend import PIQPError, solve_piqp, solve_piqp_batch
 from rlmpc_jax.qp.solvers import PIQPState, QPSolver, admm_solver, piqp_solver
 

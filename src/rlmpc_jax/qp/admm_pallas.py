@@ -49,8 +49,8 @@ from jax.scipy.linalg import cho_solve
 
 from rlmpc_jax.qp._scaling import scaled_problem, scaled_start
 from rlmpc_jax.qp.admm import ADMMInfo, ADMMSettings, ADMMWarmStart
-from rlmpc_jax.qp.friction import friction_matrix
 from rlmpc_jax.qp.dense import DenseQP, objective
+from rlmpc_jax.qp.friction import friction_matrix
 
 COMPONENTS = 3  # force components per foot (fx, fy, fz)
 ROWS = 5        # pyramid rows per foot
