@@ -42,7 +42,7 @@ def main(argv) -> int:
     def run_chunk(state):
         def body(s, _):
             s = jax.vmap(env.step)(s, zero)
-            return s, (s.metrics["survival"], s.info["command"])
+            return s, (s.metrics["survival"], s.info["episode"].command)
         return jax.lax.scan(body, state, None, length=chunk)
 
     t0 = time.perf_counter()

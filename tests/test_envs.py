@@ -1,4 +1,6 @@
 """The MJX environment against the CPU deployment loop, and its tasks."""
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -29,6 +31,8 @@ def test_every_task_traces(task):
     out = jax.eval_shape(env.step, state, jnp.zeros(env.action_size))
     assert out.obs.shape == state.obs.shape and out.reward.shape == ()
     assert set(out.metrics) >= {"vel_error", "energy", "survival"}
+    names = {f"reward/{f.name}" for f in dataclasses.fields(envs.RewardWeights)}
+    assert names <= set(out.metrics) and set(state.metrics) == set(out.metrics)
 
 
 @pytest.fixture(scope="module")
@@ -75,7 +79,7 @@ def test_kalman_mode_mjx_follows_the_cpu_loop():
 
     def rollout(state, _):
         state = env.step(state, jnp.zeros(env.action_size))
-        seen = state.info["estimate"]
+        seen = state.info["episode"].estimate
         true_vel = state.pipeline_state.qvel[:3]
         return state, (state.metrics["vx"], state.done, seen.vel - true_vel, state.obs)
 
@@ -112,12 +116,72 @@ def test_fall_terminates_with_penalty(trot_env):
     out = step(state.replace(pipeline_state=tipped), jnp.zeros(env.action_size))
     assert float(out.done) == 1.0
     assert float(out.reward) < -10.0
+    assert float(out.metrics["reward/termination"]) == env.task.reward.termination
+
+
+def _rpy(quat):
+    """Roll, pitch of a w, x, y, z quaternion (Z-Y-X angles), float64."""
+    w, x, y, z = np.asarray(quat, np.float64)
+    return (np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y)),
+            np.arcsin(np.clip(2 * (w * y - z * x), -1, 1)))
+
+
+def test_reward_terms_are_the_weighted_sum(trot_env):
+    """metrics["reward/<name>"] are RewardWeights' terms times their weights: recomputed here in
+    float64 from the state (trunk height and attitude) and the logged errors, each matches, and
+    they add up to the reward, bit for bit in the env's own float32 order."""
+    from rlmpc_jax.envs import rewards
+
+    env, reset, step = trot_env
+    w = env.task.reward
+    state = reset(jax.random.PRNGKey(4))
+    for _ in range(3):
+        state = step(state, 0.3 * jnp.ones(env.action_size))
+    m = {k: float(v) for k, v in state.metrics.items()}
+    assert rewards.TERMS == ("survival", "velocity", "energy", "height", "orientation",
+                             "termination")
+    qpos = np.asarray(state.pipeline_state.qpos, np.float64)
+    roll, pitch = _rpy(qpos[3:7])
+    fell = 1.0 - m["survival"]
+    expected = {"survival": w.survival,
+                "velocity": w.velocity * (m["vel_error"] + m["yaw_rate_error"]),
+                "energy": w.energy * m["energy"],
+                "height": w.height * (0.02 - abs(qpos[2] - 0.0 - env.robot.nominal_height)),
+                "orientation": w.orientation * (0.1 - abs(roll) - abs(pitch)),
+                "termination": w.termination * fell}
+    for name, value in expected.items():
+        assert m[f"reward/{name}"] == pytest.approx(value, rel=1e-5, abs=1e-6), name
+    assert m["energy"] > 0 and m["vel_error"] > 0 and fell == 0.0
+    assert float(state.reward) == pytest.approx(sum(expected.values()), rel=1e-5, abs=1e-6)
+    total = np.float32(0.0)
+    for name in rewards.TERMS:  # the env's order, float32
+        total = np.float32(total + state.metrics[f"reward/{name}"])
+    assert total == np.float32(state.reward)
+
+
+def test_velocity_term_is_worse_for_a_worse_velocity(trot_env):
+    """The same step under a command 1 m/s further from what the robot does: the velocity term
+    drops by about the weight times 1 m/s; the survival and termination terms do not change."""
+    env, reset, step = trot_env
+    state = reset(jax.random.PRNGKey(5))
+    for _ in range(20):
+        state = step(state, jnp.zeros(env.action_size))
+    tracked = step(state, jnp.zeros(env.action_size))
+    episode = state.info["episode"]
+    faster = state.replace(info={**state.info, "episode": episode._replace(
+        command=episode.command + jnp.array([1.0, 0.0, 0.0]))})
+    lagging = step(faster, jnp.zeros(env.action_size))
+    drop = float(lagging.metrics["reward/velocity"] - tracked.metrics["reward/velocity"])
+    assert drop == pytest.approx(env.task.reward.velocity * 1.0, rel=0.2)
+    for name in ("survival", "termination"):
+        assert float(lagging.metrics[f"reward/{name}"]) == float(tracked.metrics[f"reward/{name}"])
+    assert float(lagging.reward) < float(tracked.reward)
 
 
 def _run(step, state, n, action_size):
     def body(s, _):
         s = step(s, jnp.zeros(action_size))
-        return s, (s.pipeline_state.qvel[:3], s.info["ctrl"].forces[:, 2].sum(), s.done)
+        return s, (s.pipeline_state.qvel[:3], s.info["episode"].ctrl.forces[:, 2].sum(), s.done)
     return jax.lax.scan(body, state, None, length=n)
 
 
@@ -126,10 +190,11 @@ def test_payload_and_disturbance_change_the_dynamics(trot_env):
     sideways; neither is seen by the controller directly."""
     env, reset, step = trot_env
     state = reset(jax.random.PRNGKey(2))
-    loaded = state.replace(info={**state.info, "payload_force": jnp.array([0.0, 0.0, -98.1]),
-                                 "payload_offset": jnp.zeros(3)})
-    pushed = state.replace(info={**state.info,
-                                 "disturbance": jnp.array([0.0, 20.0, 0.0, 0.0, 0.0, 0.0])})
+    episode = state.info["episode"]
+    loaded = state.replace(info={**state.info, "episode": episode._replace(
+        payload_force=jnp.array([0.0, 0.0, -98.1]), payload_offset=jnp.zeros(3))})
+    pushed = state.replace(info={**state.info, "episode": episode._replace(
+        disturbance=jnp.array([0.0, 20.0, 0.0, 0.0, 0.0, 0.0]))})
     n = 80
     _, (vel_free, fz_free, done_free) = _run(step, state, n, env.action_size)
     _, (vel_load, fz_load, done_load) = _run(step, loaded, n, env.action_size)
@@ -154,13 +219,13 @@ def test_auto_reset_under_jit_vmap(trot_env):
     steps = []
     for _ in range(6):
         state = step(state, jnp.zeros((2, env.action_size)))
-        steps.append(np.asarray(state.info["step"]))
+        steps.append(np.asarray(state.info["episode"].step))
         assert np.all(np.isfinite(np.asarray(state.obs)))
     steps = np.stack(steps)
     # The episode counter runs 1, 2, 3, 4 = the episode length: truncated, reset to 0, then 1, 2.
     assert steps[:, 0].tolist() == [1, 2, 3, 0, 1, 2]
     assert np.asarray(state.info["truncation"]).shape == (2,)
-    phase = np.asarray(state.info["ctrl"].phase)
+    phase = np.asarray(state.info["episode"].ctrl.phase)
     assert np.allclose(phase, 2 * 0.03 / 0.3, atol=1e-4)  # the gait phase restarted too
 
 
@@ -179,6 +244,71 @@ def test_terrain_boxes_collide_with_feet_in_mjx():
     contacts = np.asarray(env._foot_contacts(data))
     assert contacts[0] == 1.0  # the FR foot is in the block
     assert contacts[1:].sum() <= 1.0 + 1e-6  # the others hang in the air (or over another block)
+
+
+def _feet_at(model, dist):
+    """qpos of the nominal stance with every foot sphere `dist` (m) above the floor (negative:
+    into it), from MuJoCo's own forward kinematics."""
+    import mujoco
+
+    from rlmpc_jax import robots
+
+    data = mujoco.MjData(model)
+    data.qpos[:] = model.qpos0
+    data.qpos[2] = 0.5
+    data.qpos[7:] = robots.get("a1").nominal_q
+    mujoco.mj_kinematics(model, data)
+    feet = [model.geom(g).id for g in robots.FOOT_GEOMS]
+    lowest = np.min(data.geom_xpos[feet, 2] - model.geom_size[feet, 0])
+    qpos = data.qpos.copy()
+    qpos[2] += dist - lowest
+    return qpos
+
+
+def test_foot_contact_sensors_count_mujocos_active_contacts():
+    """The named contact sensors (robots.FOOT_CONTACT_SENSORS) in MJX: a foot 0.5 mm into the
+    floor is found, one 0.5 mm or 2 mm above it is not; the observation's contact flags (a 1 mm
+    test on MJX's contacts, what the policies were trained with) read 1 at 0.5 mm above, which
+    is why the env keeps them. Each sensor counts the foot's MJX contacts with distance < 0."""
+    from mujoco import mjx
+
+    env = envs.make("running")
+    qpos = np.stack([_feet_at(env.mj_model, d) for d in (-5e-4, 5e-4, 2e-3)]).astype(np.float32)
+
+    def read(q):
+        data = mjx.forward(env.mjx_model, mjx.make_data(env.mjx_model).replace(qpos=q))
+        con = data._impl.contact
+        feet = jnp.asarray(env._foot_ids)
+        mine = (con.geom[:, :1] == feet[None]) | (con.geom[:, 1:2] == feet[None])
+        active = jnp.sum(mine & (con.dist < 0.0)[:, None], axis=0)
+        return env.foot_contact_sensors(data), active, env._foot_contacts(data)
+
+    found, active, flags = (np.asarray(a) for a in jax.jit(jax.vmap(read))(jnp.asarray(qpos)))
+    np.testing.assert_array_equal(found, active)
+    assert np.all(found[0] >= 1) and np.all(found[1:] == 0)
+    np.testing.assert_array_equal(flags, [[1.0] * 4, [1.0] * 4, [0.0] * 4])
+
+
+def test_foot_contact_sensors_are_the_cpu_loops_contacts():
+    """On MuJoCo C, as the CPU loop steps it (deploy's foot contact flags: every contact of a
+    foot MuJoCo keeps), the sensors give the same flags at every sim step of a drop onto the
+    floor, the feet touching down and settling."""
+    import mujoco
+
+    from rlmpc_jax import robots, scene
+
+    model = scene.build_model(robots.get("a1"))
+    data = mujoco.MjData(model)
+    data.qpos[:] = _feet_at(model, 0.01)
+    feet = [model.geom(g).id for g in robots.FOOT_GEOMS]
+    adr = [model.sensor(n).adr[0] for n in robots.FOOT_CONTACT_SENSORS]
+    seen = set()
+    for _ in range(300):
+        mujoco.mj_step(model, data)
+        touching, _ = deploy._foot_contacts(model, data, feet)
+        np.testing.assert_array_equal(data.sensordata[adr] > 0, touching > 0)
+        seen.add(tuple(touching))
+    assert (0.0,) * 4 in seen and (1.0,) * 4 in seen
 
 
 def test_terrain_randomization_gives_each_env_its_step_height():
@@ -269,10 +399,9 @@ def test_forward_ramp_steers_to_a_yaw_target_in_its_range():
         command, target = env._initial_command(jax.random.PRNGKey(seed))
         assert np.all(np.asarray(command) == 0.0)
         assert 1.0 <= float(target[0]) <= 3.5 and -1.0 <= float(target[2]) <= 1.0
-        info = {"command": command, "command_target": target, "step": jnp.int32(0)}
         for _ in range(3):
-            command, target = env._advance_command(info, jax.random.PRNGKey(0))
-            info["command"] = command
+            command, target = env._advance_command(command, target, jnp.int32(0),
+                                                   jax.random.PRNGKey(0))
         expected_yaw = np.sign(float(target[2])) * min(abs(float(target[2])), 3 * env.task.ramp_rate * dt)
         np.testing.assert_allclose(float(command[2]), expected_yaw, rtol=1e-5, atol=1e-7)
         np.testing.assert_allclose(float(command[0]), 3 * env.task.ramp_rate * dt, rtol=1e-5)
@@ -318,7 +447,7 @@ def test_draws_reach_mjx():
         d = conditions.draw(conditions.scenario_ranges("offset_load"), seed, 2.0)
         assert d == case.draws[i]
         np.testing.assert_allclose(qpos[i], _deploy_qpos(env.robot, d), atol=1e-6)
-        assert float(state.info["ctrl"].phase[i]) == pytest.approx(
+        assert float(state.info["episode"].ctrl.phase[i]) == pytest.approx(
             d.gait_phase(gait.get_gait("trot").segments))
         assert float(case.sys_v.geom_friction[i, floor, 0]) == pytest.approx(d.friction, rel=1e-6)
         np.testing.assert_allclose(np.asarray(case.sys_v.body_pos[i, payload]),
@@ -384,8 +513,8 @@ def test_profile_command_is_deploys_ramped_command():
             yaw = min(1.0, max(0.0, (t - yaw_start_s) / 0.5)) if yaw_start_s > 0 else ramp
             expected = np.array([0.3 * ramp, 0.1 * ramp, 7.0 * yaw], np.float32)
             np.testing.assert_array_equal(np.asarray(env._profile_command(k)), expected)
-            command, _ = env._advance_command({"command": jnp.zeros(3), "command_target": jnp.zeros(3),
-                                               "step": jnp.int32(k)}, jax.random.PRNGKey(0))
+            command, _ = env._advance_command(jnp.zeros(3), jnp.zeros(3), jnp.int32(k),
+                                              jax.random.PRNGKey(0))
             np.testing.assert_array_equal(np.asarray(command), expected)
     with pytest.raises(ValueError, match="profile_ramp_s=-1"):
         envs.make("running", profile_ramp_s=-1.0)

@@ -26,6 +26,16 @@ def test_zero_policy_equals_baseline_and_actions_matter(tmp_path, constant_polic
     result = evaluate.evaluate(str(pushed), task="running", num_envs=3, episode_s=0.45, chunk=5)
     assert result["policy_metrics"]["episode_reward"] < result["baseline"]["episode_reward"] - 0.05
     assert "episode_reward" in evaluate.format_table(result)
+    # Per controller, each weighted reward term's mean episode sum: they add up to the episode
+    # reward, and the height term is the one that drops.
+    names = ("survival", "velocity", "energy", "height", "orientation", "termination")
+    for summary in (result["baseline"], result["policy_metrics"]):
+        total = sum(summary[f"reward/{n}"] for n in names)
+        assert total == pytest.approx(summary["episode_reward"], rel=1e-5, abs=1e-5)
+    pol, base = result["policy_metrics"], result["baseline"]
+    assert pol["reward/height"] < base["reward/height"] - 0.05
+    assert pol["reward/survival"] == pytest.approx(base["reward/survival"])
+    assert "| reward/height |" in evaluate.format_table(result)
 
 
 @pytest.mark.parametrize("argv, message", [

@@ -190,9 +190,13 @@ def test_nan_action_in_one_mjx_env_of_four():
     assert np.all(np.isfinite(reward)) and reward[1] == env.task.reward.termination
     assert np.asarray(faulty.done).tolist() == [0.0, 1.0, 0.0, 0.0]
     assert np.asarray(faulty.metrics["nonfinite"]).tolist() == [0.0, 1.0, 0.0, 0.0]
+    # The logged reward terms still add up to the reward: all of it the fall penalty.
+    terms = {n: float(faulty.metrics[f"reward/{n}"][1]) for n in
+             ("survival", "velocity", "energy", "height", "orientation", "termination")}
+    assert terms == {**dict.fromkeys(terms, 0.0), "termination": env.task.reward.termination}
     assert np.all(np.isfinite(np.asarray(faulty.obs)))
     assert np.all(np.isfinite(np.asarray(faulty.pipeline_state.qpos)))  # env 1 restarted
-    assert int(faulty.info["step"][1]) == 0
+    assert int(faulty.info["episode"].step[1]) == 0
     others = [0, 2, 3]
     np.testing.assert_array_equal(reward[others], np.asarray(calm.reward)[others])
     np.testing.assert_array_equal(np.asarray(faulty.pipeline_state.qpos)[others],

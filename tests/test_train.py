@@ -70,6 +70,10 @@ def test_run_directory(smoke_run):
     # Brax's own steps/s of each training epoch is logged beside the evaluation's seconds.
     last = dict(zip(train.PROGRESS_COLUMNS, rows[-1].split(",")))
     assert float(last["train_steps_per_s"]) > 0 and float(last["eval_s"]) > 0
+    # The reward's terms: the evaluation's episode sums add up to its episode reward.
+    terms = [float(last[f"eval_reward_{name}"]) for name in train.REWARD_TERMS]
+    assert terms[0] > 0 and sum(terms) == pytest.approx(float(last["eval_reward"]), rel=1e-4)
+    assert np.isfinite(float(last["train_reward_survival"]))
     assert policy.load_npz(out / "policy.npz").train_steps == 800
 
 
@@ -406,6 +410,56 @@ def test_resume_continues_the_saved_optimizer_state(smoke_run):
     assert not (root / "000000000000" / train.TRAINING_STATE).exists()
     record = json.loads((root / "000000000400" / train.CHECKPOINT_RECORD).read_text())
     assert record["steps"] == 400 and "training_episodes" in record
+
+
+def test_progress_line_shows_the_reward_terms():
+    """The evaluation's reward terms (episode sums) on the progress line, else the training
+    episodes'; train's list of them is the env's."""
+    from rlmpc_jax.envs import rewards
+
+    assert train.REWARD_TERMS == rewards.TERMS
+    terms = dict(zip(train.REWARD_TERMS, (7.5, -2.25, -0.5, 0.75, 0.25, -20.0)))
+    training = {"reward": 1.0, "vel_error": 0.1, "episode_s": 0.6, "nonfinite": 0.0,
+                **{f"reward/{n}": 1.0 for n in train.REWARD_TERMS}}
+    line = train.progress_line(400, 800, 12.0, 5.0, 6.0,
+                               {"reward": -14.25, "reward_std": 2.1, "vel_error": 0.36,
+                                "survival": 1.0, "seconds": 121.0, "terms": terms}, training, 9.0)
+    assert ("reward terms (eval) survival +7.50, velocity -2.25, energy -0.50, height +0.75, "
+            "orientation +0.25, termination -20.00") in line
+    line = train.progress_line(400, 800, 12.0, 5.0, 6.0, None, training, 9.0)
+    assert "reward terms (training episodes) survival +1.00" in line
+    assert train.reward_terms({"episode/reward/energy": 2.0}, "episode/")["energy"] == 2.0
+
+
+def test_resume_of_a_run_from_before_the_nested_controller(tmp_path):
+    """A run's env.json from before TaskConfig nested its controller and disturbance config
+    (task.gait, task.sim_dt, ... flat; no task.disturbance) resumes: the controller group holds
+    those fields, the disturbance is at its defaults."""
+    from rlmpc_jax import envs
+
+    env = envs.make("running")  # flying trot: not ControllerConfig's default gait
+    saved = train.env_settings(env)
+    assert "controller" not in saved["task"] and saved["controller"]["gait"] == "flying_trot"
+    del saved["task"]["disturbance"]
+    saved["task"].update(gait="flying_trot", swing_height=0.08, sim_dt=0.001,
+                         ground_from_stance_feet=False)
+    (tmp_path / "env.json").write_text(json.dumps(saved))
+    train.check_env_settings(tmp_path, env, resuming=True)
+    with pytest.raises(train.ConfigError, match="controller.sim_dt: 0.001 -> 0.002"):
+        train.check_env_settings(tmp_path, envs.make("running", sim_dt=0.002), resuming=True)
+
+
+def test_committed_training_configs_still_build_their_envs():
+    """results/train/*_config.yaml (the committed policies' runs) resolve and build their env."""
+    from omegaconf import OmegaConf
+
+    root = pathlib.Path(__file__).resolve().parents[1]
+    saved = sorted((root / "results" / "train").glob("*_config.yaml"))
+    assert len(saved) >= 4
+    for path in saved:
+        cfg = OmegaConf.merge(OmegaConf.structured(train.TrainConfig), OmegaConf.load(path))
+        env = train.make_env(cfg)
+        assert env.task.name == cfg.task, path
 
 
 def test_progress_output_names_every_field():

@@ -180,9 +180,9 @@ def test_twin_traces_with_the_kalman_filter():
     """estimator=kalman on the twin: the sensor model's delay line and biases ride in the state."""
     env = envs.make("uncertainty", estimator="kalman", twin="realistic")
     state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
-    assert state.info["plant"].sensor_line.shape == (twin.REALISTIC.sensor_delay_steps, 34)
+    assert state.info["episode"].plant.sensor_line.shape == (twin.REALISTIC.sensor_delay_steps, 34)
     out = jax.eval_shape(env.step, state, jnp.zeros(env.action_size))
-    assert out.info["plant"].bias.shape == (34,)
+    assert out.info["episode"].plant.bias.shape == (34,)
 
 
 # --- Domain randomisation (twin.RandomizeConfig, QuadrupedEnv.randomization) ------------------
@@ -275,7 +275,7 @@ def test_a_randomised_draw_replays_in_the_cpu_loop():
     wrapped = wrap_for_training(env, episode_length=steps + 10, randomization_fn=fn)
     step = jax.jit(wrapped.step)
     state = jax.jit(wrapped.reset)(jax.random.PRNGKey(0)[None])
-    assert float(state.info["plant"].draw.compute_delay[0]) == 7
+    assert float(state.info["episode"].plant.draw.compute_delay[0]) == 7
 
     def rollout(state, _):
         state = step(state, jnp.zeros((1, env.action_size)))

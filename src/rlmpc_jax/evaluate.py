@@ -23,6 +23,9 @@ stops counting at the first fall (no auto-reset). Reported, as mean over environ
   late_vx, late_abs_yaw_rate   mean forward speed (heading frame) and |yaw rate| (trunk z) over
                    the last 2 s (alive envs)
   distance_x       forward distance made (m)
+  reward/<name>    the episode's sum of each weighted reward term (envs.rewards.TERMS: survival,
+                   velocity, energy, height, orientation, termination); they add up to
+                   episode_reward
 """
 from __future__ import annotations
 
@@ -63,7 +66,10 @@ def rollout_metrics(env, act_fn, num_envs: int, seed: int, chunk: int = 25, labe
     import jax
     import jax.numpy as jnp
 
+    from rlmpc_jax.envs import rewards
+
     _check_chunk(chunk)
+    term_keys = [f"reward/{name}" for name in rewards.TERMS]  # the env's metrics
     steps = env._episode_steps
     late = max(1, int(round(2.0 / env.controller.mpc.dt)))
     keys = jax.random.split(jax.random.PRNGKey(seed), num_envs)
@@ -73,7 +79,8 @@ def rollout_metrics(env, act_fn, num_envs: int, seed: int, chunk: int = 25, labe
              "vel_error": jnp.zeros(num_envs), "yaw_error": jnp.zeros(num_envs),
              "alive_steps": jnp.zeros(num_envs), "late_vx": jnp.zeros(num_envs),
              "late_yaw": jnp.zeros(num_envs), "late_steps": jnp.zeros(num_envs),
-             "x": x0, "nonfinite": jnp.zeros(num_envs, bool)}
+             "x": x0, "nonfinite": jnp.zeros(num_envs, bool),
+             **{k: jnp.zeros(num_envs) for k in term_keys}}
 
     def body(carry, t):
         state, acc = carry
@@ -93,7 +100,8 @@ def rollout_metrics(env, act_fn, num_envs: int, seed: int, chunk: int = 25, labe
                "late_yaw": acc["late_yaw"] + late_w * jnp.abs(state.pipeline_state.qvel[:, 5]),
                "late_steps": acc["late_steps"] + late_w,
                "x": jnp.where(alive & ~fell & (t < steps), state.pipeline_state.qpos[:, 0], acc["x"]),
-               "nonfinite": acc["nonfinite"] | ((counted > 0) & (state.metrics["nonfinite"] > 0.5))}
+               "nonfinite": acc["nonfinite"] | ((counted > 0) & (state.metrics["nonfinite"] > 0.5)),
+               **{k: acc[k] + counted * state.metrics[k] for k in term_keys}}
         return (state, acc), None
 
     @jax.jit
@@ -121,7 +129,8 @@ def rollout_metrics(env, act_fn, num_envs: int, seed: int, chunk: int = 25, labe
             "yaw_rate_error": acc["yaw_error"] / n, "survived": acc["alive"].astype(float),
             "late_vx": np.where(acc["late_steps"] > 0, acc["late_vx"] / m, np.nan),
             "late_abs_yaw_rate": np.where(acc["late_steps"] > 0, acc["late_yaw"] / m, np.nan),
-            "distance_x": acc["x"] - np.asarray(x0), "nonfinite": acc["nonfinite"]}
+            "distance_x": acc["x"] - np.asarray(x0), "nonfinite": acc["nonfinite"],
+            **{k: acc[k] for k in term_keys}}
 
 
 def summarise(per_env: dict) -> dict:
@@ -180,8 +189,9 @@ def evaluate(policy_path: str, task: str = "", robot: str = "", num_envs: int = 
     if episode_s:
         overrides["episode_s"] = float(episode_s)
     env = envs.make(task, robot=robot or "a1", **overrides)
-    if policy is not None and policy.gait != env.task.gait:
-        print(f"note: policy trained with gait {policy.gait}, task {task} uses {env.task.gait}")
+    if policy is not None and policy.gait != env.controller.gait:
+        print(f"note: policy trained with gait {policy.gait}, task {task} uses "
+              f"{env.controller.gait}")
     result = {"task": task, "robot": env.robot.name, "envs": num_envs, "seed": seed,
               "episode_s": env.task.episode_s, "policy": policy_path or "none",
               "env_overrides": dict(env_overrides or {}),
@@ -206,6 +216,7 @@ def _case_env(args, policy, scenes):
     ground mode, estimator and env 0's scene (terrain, payload body); the action bounds are the
     policy's (the env's own scaling, normalised · bound, is the CPU loop's to_physical for the
     symmetric bounds every export has)."""
+    from rlmpc_jax.controller import ControllerConfig
     from rlmpc_jax.envs import EnvConfig, QuadrupedEnv, TaskConfig
 
     bounds = {}
@@ -218,13 +229,15 @@ def _case_env(args, policy, scenes):
         bounds = dict(alpha_bound=tuple(float(v) for v in high[0:3]),
                       accel_bound=tuple(float(v) for v in high[3:6]), dq_bound=float(high[6]))
     task = TaskConfig(
-        name="case", gait=args.gait, episode_s=args.duration, command_mode="profile",
+        name="case", episode_s=args.duration, command_mode="profile",
         vx_range=(args.vx, args.vx), vy_range=(args.vy, args.vy),
         yaw_range=(args.yaw_rate, args.yaw_rate), profile_ramp_s=args.ramp_s,
         profile_yaw_start_s=args.yaw_start_s, command_height=args.height, disturbances=False,
         payload_max_kg=0.0, terrain=args.terrain,
-        terrain_height_range=(args.step_height, args.step_height), swing_height=args.swing_height,
-        ground_from_stance_feet=args.ground_from_stance_feet, **bounds)
+        terrain_height_range=(args.step_height, args.step_height),
+        controller=ControllerConfig(gait=args.gait, swing_height=args.swing_height,
+                                    ground_from_stance_feet=args.ground_from_stance_feet),
+        **bounds)
     terrain0, payload0 = scenes[0]
     return QuadrupedEnv(task, args.robot, EnvConfig(reset_noise=0.0, estimator=args.estimator,
                                                     twin=args.twin),
@@ -603,6 +616,7 @@ def _jsonable(value):
 def format_table(result: dict) -> str:
     rows = ["episode_reward", "vel_error", "yaw_rate_error", "survival", "late_vx",
             "late_abs_yaw_rate", "distance_x", "nonfinite"]
+    rows += [k for k in result["baseline"] if k.startswith("reward/")]
     lines = [f"{result['task']} on {result['robot']}: {result['envs']} envs, {result['episode_s']} s "
              f"episodes, seed {result['seed']}",
              "| metric | baseline (zero action) | policy |", "|---|---|---|"]

@@ -24,6 +24,17 @@ FOOT_GEOMS = tuple(f"{leg}_foot" for leg in LEGS)
 # +1 for left legs (thigh joint at +y of the hip), -1 for right legs.
 LEG_SIDE = np.array([-1.0, 1.0, -1.0, 1.0])
 
+# Sensor names of every robot's scene. The IMU's are in the MJCF (assets/mjcf, written by
+# tools/make_mjcf.py): orientation (4), angular velocity (3, body frame), acceleration (3).
+IMU_QUAT_SENSOR = "trunk_quat"
+GYRO_SENSOR = "trunk_gyro"
+ACCELEROMETER_SENSOR = "trunk_acc"
+IMU_SENSORS = (IMU_QUAT_SENSOR, GYRO_SENSOR, ACCELEROMETER_SENSOR)
+# One MuJoCo contact sensor per foot (scene.build_spec adds them; FOOT_GEOMS' order): "found"
+# data, the number of the foot geom's active contacts with the ground (floor or terrain boxes,
+# the only geoms a foot collides with), 0 when it touches none.
+FOOT_CONTACT_SENSORS = tuple(f"{geom}_ground_found" for geom in FOOT_GEOMS)
+
 # Nominal stance of every robot: thigh 0.8 rad, calf -1.6 rad, each foot under its thigh joint.
 NOMINAL_LEG_Q = (0.0, 0.8, -1.6)
 

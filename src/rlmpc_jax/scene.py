@@ -1,11 +1,11 @@
 """MuJoCo scenes around a robot model: flat ground, stairs, discrete blocks, payloads.
 
 `build_model(robot, terrain, payload)` compiles a scene with MuJoCo's model editing API
-(`mujoco.MjSpec`): the robot MJCF, a floor plane, terrain boxes and an optional payload welded
-to the trunk. Contact filtering (see assets/mjcf): the floor has contype 1, terrain boxes
-contype 3; feet have conaffinity 1 and shins conaffinity 2, so feet touch floor and terrain,
-shins only terrain, and nothing of the robot touches itself. Boxes, spheres, capsules and
-planes are the collision pairs MJX supports.
+(`mujoco.MjSpec`): the robot MJCF, a floor plane, terrain boxes, a contact sensor per foot
+(robots.FOOT_CONTACT_SENSORS) and an optional payload welded to the trunk. Contact filtering
+(see assets/mjcf): the floor has contype 1, terrain boxes contype 3; feet have conaffinity 1 and
+shins conaffinity 2, so feet touch floor and terrain, shins only terrain, and nothing of the
+robot touches itself. Boxes, spheres, capsules and planes are the collision pairs MJX supports.
 """
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ import dataclasses
 
 import numpy as np
 
-from rlmpc_jax.robots import RobotConfig
+from rlmpc_jax.robots import FOOT_CONTACT_SENSORS, FOOT_GEOMS, RobotConfig
 
 TERRAIN_KINDS = ("flat", "stairs", "blocks")
 # Contact priority of floor and terrain geoms, above the robot's (0): see `build_spec`.
@@ -129,6 +129,7 @@ def build_spec(robot: RobotConfig, terrain: TerrainConfig | None = None,
     for i, (centre, half) in enumerate(terrain_boxes(terrain)):
         world.add_geom(name=f"terrain_{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=centre,
                        size=half, contype=3, conaffinity=0, rgba=[0.6, 0.5, 0.4, 1], **ground)
+    add_foot_contact_sensors(spec)
     if payload is not None and payload.mass > 0.0:
         trunk = spec.body("trunk")
         body = trunk.add_body(name="payload", pos=list(payload.offset))
@@ -140,6 +141,25 @@ def build_spec(robot: RobotConfig, terrain: TerrainConfig | None = None,
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_SPHERE, size=[radius, 0, 0],
                       contype=0, conaffinity=0, group=2, rgba=[0.9, 0.2, 0.2, 1])
     return spec
+
+
+def add_foot_contact_sensors(spec) -> None:
+    """Adds robots.FOOT_CONTACT_SENSORS to a `mujoco.MjSpec`: per foot geom a contact sensor
+    matching every contact of that geom (MJCF `<contact geom1="FR_foot" data="found"
+    reduce="mindist"/>`, as MuJoCo Playground's `{geom}_floor_found`), one value: the count of
+    the foot's active contacts, those whose distance is below the contact's margin (0 in these
+    scenes: penetrating). MJX computes it too (mjx/_src/sensor.py, _sensor_contact: geom
+    matching; no body, subtree or site matching). Sensors only read the state: the dynamics
+    are unchanged."""
+    import mujoco
+
+    for name, geom in zip(FOOT_CONTACT_SENSORS, FOOT_GEOMS):
+        sensor = spec.add_sensor()
+        sensor.name = name
+        sensor.type = mujoco.mjtSensor.mjSENS_CONTACT
+        sensor.objtype = mujoco.mjtObj.mjOBJ_GEOM
+        sensor.objname = geom
+        sensor.intprm = [1, 1, 1]  # data "found" (bit 0), reduce "mindist" (1), num 1
 
 
 def build_model(robot: RobotConfig, terrain: TerrainConfig | None = None,

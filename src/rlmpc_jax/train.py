@@ -330,8 +330,11 @@ def config_hash(cfg) -> str:
 
 
 def env_settings(env) -> dict:
-    """The resolved task and controller of an env (defaults included), as JSON-ready data."""
-    return json.loads(json.dumps({"task": dataclasses.asdict(env.task),
+    """The resolved task and controller of an env (defaults included), as JSON-ready data. The
+    task's controller is recorded once, as "controller" (as before it was nested in the task)."""
+    task = dataclasses.asdict(env.task)
+    task.pop("controller")
+    return json.loads(json.dumps({"task": task,
                                   "env": dataclasses.asdict(env.env_config),
                                   "controller": dataclasses.asdict(env.controller)}))
 
@@ -440,7 +443,7 @@ def export_policy(path, params, env, cfg, train_steps: int = -1) -> None:
         mean, std = np.zeros(env.observation_size), np.ones(env.observation_size)
     bounds = env.action_bounds
     policy_lib.save_npz(path, kernels, biases, mean, std, -bounds, bounds, cfg.task, cfg.robot,
-                        env.task.gait, config_hash(cfg), output=output,
+                        env.controller.gait, config_hash(cfg), output=output,
                         train_steps=train_steps,
                         ground_from_stance_feet=env.controller.ground_from_stance_feet,
                         twin=env.env_config.twin, swing_height=env.controller.swing_height)
@@ -472,9 +475,27 @@ def epoch_schedule(cfg, done_steps: int, first_epoch_steps: int | None = None) -
     return epochs * per_epoch, epochs + 1
 
 
+# The env's reward terms (envs.rewards.TERMS, RewardWeights' fields; not imported here: this
+# module loads before JAX), logged as metrics["reward/<name>"]: their episode sums go to
+# progress.csv as eval_reward_<name> (mean over the evaluation's episodes) and
+# train_reward_<name> (the training rollouts' finished episodes).
+REWARD_TERMS = ("survival", "velocity", "energy", "height", "orientation", "termination")
 PROGRESS_COLUMNS = ["step", "wall_s", "steps_per_s", "eval_reward", "eval_reward_std",
                     "eval_vel_error", "eval_survival", "train_steps_per_s", "eval_s",
-                    "train_reward", "train_vel_error", "train_episode_s", "nonfinite_resets"]
+                    "train_reward", "train_vel_error", "train_episode_s", "nonfinite_resets",
+                    *(f"eval_reward_{name}" for name in REWARD_TERMS),
+                    *(f"train_reward_{name}" for name in REWARD_TERMS)]
+
+
+def reward_terms(metrics: dict, prefix: str) -> dict:
+    """{name: float} of each reward term's episode sum in Brax's progress metrics, nan where
+    absent. prefix: "eval/episode_" (the evaluation's) or "episode/" (the training
+    episodes')."""
+    return {name: float(metrics.get(f"{prefix}reward/{name}", np.nan)) for name in REWARD_TERMS}
+
+
+def _terms_text(terms: dict) -> str:
+    return ", ".join(f"{name} {terms[name]:+.2f}" for name in REWARD_TERMS)
 
 
 def _open_progress_csv(path: pathlib.Path, keep_below: int | None = None):
@@ -594,7 +615,10 @@ def progress_line(global_step: int, total_steps: int, elapsed: float, rate: floa
                   train_sps: float, eval_metrics: dict | None, training: dict, eta: float) -> str:
     """One progress line, every field named; "-" for a value not known yet (the first row has
     no steps/s, the first epoch's ETA comes after it). eval_metrics: {reward, reward_std,
-    vel_error, survival, seconds}, None when no evaluation ran."""
+    vel_error, survival, seconds, and optionally terms: {name: episode sum}}, None when no
+    evaluation ran. training: {reward, vel_error, episode_s, nonfinite, and optionally
+    reward/<name>} of the training episodes. The reward terms shown are the evaluation's, else
+    the training episodes'."""
     parts = [f"[train] step {global_step:,d}/{total_steps:,d} ({100.0 * global_step / total_steps:.1f}%)",
              f"elapsed {_fmt_time(elapsed)}",
              f"steps/s {_known(rate, '.0f')} (training epoch alone {_known(train_sps, '.0f')})"]
@@ -614,6 +638,13 @@ def progress_line(global_step: int, total_steps: int, elapsed: float, rate: floa
         parts.append(text)
     else:
         parts.append("training episodes -")
+    terms = (eval_metrics or {}).get("terms", {})
+    source = "eval"
+    if not all(np.isfinite(terms.get(name, np.nan)) for name in REWARD_TERMS):
+        terms = {name: training.get(f"reward/{name}", np.nan) for name in REWARD_TERMS}
+        source = "training episodes"
+    if all(np.isfinite(terms[name]) for name in REWARD_TERMS):
+        parts.append(f"reward terms ({source}) {_terms_text(terms)}")
     parts.append(f"ETA {_fmt_time(eta) if eta is not None and np.isfinite(eta) else '-'}")
     return "  |  ".join(parts)
 
@@ -708,7 +739,7 @@ def train(cfg) -> dict:
     # nonfinite: the fraction of those episodes that ended on a fault (a NaN/inf action, state or
     # reward: the env resets it as a fall with the fall penalty).
     training_episodes = {"reward": np.nan, "vel_error": np.nan, "episode_s": np.nan,
-                         "nonfinite": np.nan}
+                         "nonfinite": np.nan, **{f"reward/{n}": np.nan for n in REWARD_TERMS}}
     if exact:  # the row of the restored step is written again, with that step's training episodes
         training_episodes.update({k: float(v) for k, v in record.get("training_episodes", {}).items()
                                   if k in training_episodes})
@@ -722,6 +753,8 @@ def train(cfg) -> dict:
                     vel_error=float(metrics.get("episode/vel_error", np.nan)) / length,
                     episode_s=length * env.controller.mpc.dt,
                     nonfinite=float(metrics.get("episode/nonfinite", np.nan)))
+                training_episodes.update({f"reward/{name}": value for name, value
+                                          in reward_terms(metrics, "episode/").items()})
             return
         now = time.perf_counter()
         global_step = int(step)  # the loop counts the run's global steps, a resume's included
@@ -739,13 +772,17 @@ def train(cfg) -> dict:
         wall = wall_before + now - start
         tr = training_episodes
         evaluated = "eval/episode_reward" in metrics
+        eval_terms = reward_terms(metrics, "eval/episode_")
         print(progress_line(global_step, int(cfg.total_steps), wall, rate, train_sps,
                             {"reward": reward, "reward_std": reward_std, "vel_error": vel_error,
-                             "survival": survival, "seconds": eval_s} if evaluated else None,
+                             "survival": survival, "seconds": eval_s,
+                             "terms": eval_terms} if evaluated else None,
                             tr, eta), flush=True)
         writer.writerow([global_step, f"{wall:.1f}", f"{0.0 if first_row else rate:.1f}", reward,
                          reward_std, vel_error, survival, f"{train_sps:.1f}", f"{eval_s:.2f}",
-                         tr["reward"], tr["vel_error"], tr["episode_s"], tr["nonfinite"]])
+                         tr["reward"], tr["vel_error"], tr["episode_s"], tr["nonfinite"],
+                         *(eval_terms[n] for n in REWARD_TERMS),
+                         *(tr[f"reward/{n}"] for n in REWARD_TERMS)])
         csv_file.flush()
         if tb is not None:
             for name, value in (("eval/episode_reward", reward), ("eval/vel_error", vel_error),
@@ -753,7 +790,9 @@ def train(cfg) -> dict:
                                 ("train/epoch_steps_per_s", train_sps), ("eval/seconds", eval_s),
                                 ("train/episode_reward", tr["reward"]),
                                 ("train/vel_error", tr["vel_error"]),
-                                ("train/episode_s", tr["episode_s"])):
+                                ("train/episode_s", tr["episode_s"]),
+                                *((f"eval/reward/{n}", eval_terms[n]) for n in REWARD_TERMS),
+                                *((f"train/reward/{n}", tr[f"reward/{n}"]) for n in REWARD_TERMS)):
                 if np.isfinite(value):
                     tb.add_scalar(name, value, global_step)
             tb.flush()

@@ -110,12 +110,13 @@ def step_recording(env):
 
     def one(state, action):
         data = state.pipeline_state
-        seen = state.info["estimate"] if kalman else estimator.truth(data.qpos, data.qvel)
+        seen = state.info["episode"].estimate if kalman else estimator.truth(data.qpos, data.qvel)
         nxt = env.step(state, action)
-        # The step stores the command its MPC used (info["command"]) and the Action (ctrl.action).
-        inputs = StepInputs(state.info["ctrl"], seen, env._command_struct(nxt.info["command"]),
-                            nxt.info["ctrl"].action)
-        return nxt, inputs, nxt.info["ctrl"].warm_start.x
+        # The step stores the command its MPC used (episode.command) and the Action (ctrl.action).
+        before, after = state.info["episode"], nxt.info["episode"]
+        inputs = StepInputs(before.ctrl, seen, env._command_struct(after.command),
+                            after.ctrl.action)
+        return nxt, inputs, after.ctrl.warm_start.x
 
     return one
 

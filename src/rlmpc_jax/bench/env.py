@@ -73,11 +73,11 @@ def main(argv):
     q_nominal = jnp.asarray(robot.nominal_q, jnp.float32)
     limits = jnp.asarray(robot.torque_limits, jnp.float32)
     result = {"device": dev, "task": task, "robot": robot.name, "substeps": substeps,
-              "sim_dt": env.task.sim_dt, "solver_iterations": env.task.solver_iterations,
+              "sim_dt": env.controller.sim_dt, "solver_iterations": env.task.solver_iterations,
               "ls_iterations": env.task.ls_iterations, "admm_iters": env.env_config.admm_iters,
               "steps_per_call": steps, "repeats": repeats, "rows": []}
-    print(f"device: {dev['device_kind']}; task {task}, {substeps} substeps of {env.task.sim_dt} s",
-          flush=True)
+    print(f"device: {dev['device_kind']}; task {task}, {substeps} substeps of "
+          f"{env.controller.sim_dt} s", flush=True)
 
     def env_rollout(states):
         def body(s, _):
@@ -106,8 +106,8 @@ def main(argv):
         def one(s):
             est = estimator.truth(s.pipeline_state.qpos, s.pipeline_state.qvel)
             act = Action(jnp.zeros(3), jnp.zeros(3), jnp.zeros(12))
-            ctrl = ctl.mpc_update(robot, env.controller, s.info["ctrl"], est,
-                                  env._command_struct(s.info["command"]), act, env._solver)
+            ctrl = ctl.mpc_update(robot, env.controller, s.info["episode"].ctrl, est,
+                                  env._command_struct(s.info["episode"].command), act, env._solver)
             return ctrl.forces
         return jax.vmap(one)(states)
 
@@ -118,7 +118,7 @@ def main(argv):
             def body(c, _):
                 tau, c = ctl.low_level(robot, env.controller, c, est)
                 return c, tau
-            _, taus = jax.lax.scan(body, s.info["ctrl"], None, length=substeps)
+            _, taus = jax.lax.scan(body, s.info["episode"].ctrl, None, length=substeps)
             return taus.sum(0)
         return jax.vmap(one)(states)
 
@@ -174,9 +174,9 @@ def main(argv):
         (out / f"env_{tag}.json").write_text(json.dumps(result, indent=1))
         lines = [f"# MJX environment benchmark: {dev['device_kind']}, task {task}, robot {robot.name}",
                  "",
-                 f"{substeps} substeps of {env.task.sim_dt} s per policy step; MJX solver iterations "
-                 f"{env.task.solver_iterations}, line search {env.task.ls_iterations}; ADMM "
-                 f"{env.env_config.admm_iters} iterations (warm-started); {steps} steps per call, "
+                 f"{substeps} substeps of {env.controller.sim_dt} s per policy step; MJX solver "
+                 f"iterations {env.task.solver_iterations}, line search "
+                 f"{env.task.ls_iterations}; ADMM {env.env_config.admm_iters} iterations (warm-started); {steps} steps per call, "
                  f"median of {repeats} calls, compile apart.",
                  "",
                  "| envs | ours: policy steps/s | ours: physics steps/s | plain MJX + PD: policy steps/s | "

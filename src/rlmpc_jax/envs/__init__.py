@@ -10,18 +10,24 @@ from rlmpc_jax import compat
 
 compat.import_mjx_quietly()  # before brax and the env import mujoco.mjx
 
-from rlmpc_jax.envs.quadruped_env import EnvConfig, EpisodeConditions, QuadrupedEnv  # noqa: E402
-from rlmpc_jax.envs.tasks import TASK_NAMES, TASKS, RewardWeights, TaskConfig, get_task  # noqa: E402
+from rlmpc_jax.envs.quadruped_env import (EnvConfig, EpisodeConditions,  # noqa: E402
+                                          EpisodeState, QuadrupedEnv)
+from rlmpc_jax.envs.tasks import (CONTROLLER_ALIASES, TASK_NAMES, TASKS,  # noqa: E402
+                                  DisturbanceConfig, RewardWeights, TaskConfig, configure,
+                                  get_task)
 from rlmpc_jax.envs.wrappers import wrap_for_training  # noqa: E402
 from rlmpc_jax.robots import ROBOT_NAMES  # noqa: E402
 
 
 def make(task: str, robot: str = "a1", **overrides) -> QuadrupedEnv:
-    """The environment of `task` on `robot`; keyword overrides go to TaskConfig or EnvConfig."""
+    """The environment of `task` on `robot`; keyword overrides go to TaskConfig or EnvConfig
+    (`tasks.configure`: a dict changes the named fields of a nested config, e.g.
+    disturbance={"fz_max": 60.0}; gait=, swing_height=, sim_dt= and ground_from_stance_feet=
+    are the task's controller's)."""
     config = get_task(task)
     if robot not in ROBOT_NAMES:
         raise ValueError(f"unknown robot {robot!r}; valid robots: {', '.join(ROBOT_NAMES)}")
-    task_fields = {f.name for f in dataclasses.fields(TaskConfig)}
+    task_fields = {f.name for f in dataclasses.fields(TaskConfig)} | set(CONTROLLER_ALIASES)
     env_fields = {f.name for f in dataclasses.fields(EnvConfig)}
     unknown = set(overrides) - task_fields - env_fields
     if unknown:
@@ -29,11 +35,12 @@ def make(task: str, robot: str = "a1", **overrides) -> QuadrupedEnv:
                          f"{', '.join(sorted(task_fields | env_fields))}")
     # Lists (from a command line or a config file) as the tuples the config fields hold.
     overrides = {k: tuple(v) if isinstance(v, list) else v for k, v in overrides.items()}
-    config = dataclasses.replace(config, **{k: v for k, v in overrides.items() if k in task_fields})
+    config = configure(config, {k: v for k, v in overrides.items() if k in task_fields})
     env_config = EnvConfig(**{k: v for k, v in overrides.items() if k in env_fields})
     return QuadrupedEnv(config, robot, env_config)
 
 
 __all__ = ["make", "wrap_for_training", "QuadrupedEnv", "EnvConfig", "EpisodeConditions",
-           "TaskConfig", "RewardWeights", "TASKS",
-           "TASK_NAMES", "get_task"]
+           "EpisodeState",
+           "TaskConfig", "RewardWeights", "DisturbanceConfig", "TASKS",
+           "TASK_NAMES", "get_task", "configure"]

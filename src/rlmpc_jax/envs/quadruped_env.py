@@ -5,8 +5,9 @@ task's bounds (Δα, Δa, Δq), the MPC is built and solved with the warm-starte
 leg control and MJX physics run `substeps` times in a `lax.scan`. The controller is the same code
 as the CPU deployment loop (`rlmpc_jax.controller`); only the QP backend differs.
 
-State.info holds everything that is not MJX data: the controller state, the command and its
-schedule, the disturbance and payload, the observation history, the step count and the RNG.
+State.info holds everything that is not MJX data: info["episode"] (an `EpisodeState`: the
+controller state, the command and its schedule, the disturbance and payload, the observation
+history, the step count, the filter and the twin's plant) and info["rng"].
 
 Evaluation of the CPU loop's randomised scenarios (`rlmpc_jax.conditions`,
 `evaluate.evaluate_case`): `reset_with(rng, EpisodeConditions)` starts an episode from a deploy
@@ -31,13 +32,44 @@ from rlmpc_jax import controller as ctl
 from rlmpc_jax import checks, estimator, mpc, observation, qp, robots, scene
 from rlmpc_jax import twin as twin_lib
 from rlmpc_jax import gait as gait_lib
+from rlmpc_jax.envs import rewards
 from rlmpc_jax.envs.tasks import TaskConfig
 
 
-# The keys of State.info that belong to one episode (reset by envs.wrappers.AutoResetWrapper).
-EPISODE_INFO_KEYS = ("ctrl", "command", "command_target", "disturbance", "payload_force",
-                     "payload_offset", "last_action", "history", "step", "kalman", "estimate",
-                     "plant")
+class EpisodeState(NamedTuple):
+    """What one episode carries from env step to env step: State.info["episode"], which
+    envs.wrappers.AutoResetWrapper replaces whole when the episode ends. Leaves are arrays, with
+    a leading env axis when batched.
+
+    ctrl: the controller's state (`controller.ControllerState`: gait phase, MPC warm start,
+      footholds, ground estimate, the last action).
+    command (3,): (vx, vy, yaw rate) the MPC tracked at the last step (m/s, rad/s; heading frame).
+    command_target (3,): where task.command_mode moves the command to (the ramps' tops).
+    disturbance (6,): the held external force (N) and moment (N m) on the trunk (world frame).
+    payload_force (3,): the payload's weight (N, world).  payload_offset (3,): where it acts
+      (m, trunk frame).
+    last_action (18,): the last action, clipped to [-1, 1].
+    history (observation.HISTORY, observation.FRAME_SIZE): the observation frames, newest first.
+    step (): int32, env steps since the reset.
+    kalman: the Kalman filter's state (`estimator.KalmanState`; carried unused with
+      estimator="truth").
+    estimate: what the controller sees at the next step (`controller.Estimate`).
+    plant: the twin's plant state (`twin.PlantState`) with twin="realistic"; None on the ideal
+      robot.
+    """
+
+    ctrl: ctl.ControllerState
+    command: jax.Array
+    command_target: jax.Array
+    disturbance: jax.Array
+    payload_force: jax.Array
+    payload_offset: jax.Array
+    last_action: jax.Array
+    history: jax.Array
+    step: jax.Array
+    kalman: estimator.KalmanState
+    estimate: ctl.Estimate
+    plant: twin_lib.PlantState | None = None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -105,6 +137,7 @@ def body_draws(randomize: twin_lib.RandomizeConfig, batch: int) -> dict:
 class QuadrupedEnv(Env):
     """Brax Env: reset(rng) -> State; step(State, action (18,)) -> State.
 
+    controller: a ControllerConfig instead of task.controller (self.task then holds it).
     terrain, payload: the scene (`scene.build_model`) instead of the task's; None = the task's
     terrain (its top height) and no payload body (the task's payload is a trunk force)."""
 
@@ -113,6 +146,8 @@ class QuadrupedEnv(Env):
                  terrain: scene.TerrainConfig | None = None, payload: scene.Payload | None = None):
         from mujoco import mjx
 
+        if controller is not None:  # instead of the task's
+            task = dataclasses.replace(task, controller=controller)
         self.task = task
         self.env_config = env
         self.robot = robots.get(robot)  # the plant
@@ -120,9 +155,7 @@ class QuadrupedEnv(Env):
         self._twin_on = not twin_lib.is_ideal(self.twin)
         # What the controller (MPC, leg control, filter, observation) knows of the robot.
         self.ctl_robot = twin_lib.controller_robot(self.robot, self.twin)
-        self.controller = controller or ctl.ControllerConfig(
-            gait=task.gait, swing_height=task.swing_height, sim_dt=task.sim_dt,
-            ground_from_stance_feet=task.ground_from_stance_feet)
+        self.controller = task.controller
         self.terrain = terrain if terrain is not None else self._terrain(task, env)
         self.payload = payload
         model = self._build_scene(self.terrain, payload)
@@ -131,6 +164,7 @@ class QuadrupedEnv(Env):
         self._mjx = mjx
         foot_ids = [model.geom(g).id for g in robots.FOOT_GEOMS]
         self._foot_ids = np.array(foot_ids)
+        self._contact_adr = np.array([model.sensor(n).adr[0] for n in robots.FOOT_CONTACT_SENSORS])
         self._trunk_id = model.body("trunk").id
         self._settings = qp.ADMMSettings(iters=env.admm_iters)
         self._solver = ctl.admm_solver(self._settings)
@@ -151,7 +185,7 @@ class QuadrupedEnv(Env):
         model = (scene.build_model(self.robot, terrain) if payload is None
                  else scene.build_model(self.robot, terrain, payload))
         twin_lib.apply_to_model(model, self.robot, self.twin)
-        model.opt.timestep = self.task.sim_dt
+        model.opt.timestep = self.controller.sim_dt
         model.opt.iterations = self.task.solver_iterations
         model.opt.ls_iterations = self.task.ls_iterations
         return model
@@ -378,43 +412,39 @@ class QuadrupedEnv(Env):
         kalman = estimator.kalman_init(ctl_robot, est.pos, est.rot, est.q)
         command, schedule = self._initial_command(k_cmd)
         payload_force, payload_offset = self._payload(k_payload)
-        info = {
-            "ctrl": ctrl,
-            "command": command,
-            "command_target": schedule,
-            "disturbance": jnp.zeros(6, jnp.float32),
-            "payload_force": payload_force,
-            "payload_offset": payload_offset,
-            "last_action": jnp.zeros(ctl.ACTION_SIZE, jnp.float32),
-            "history": jnp.zeros((observation.HISTORY, observation.FRAME_SIZE), jnp.float32),
-            "step": jnp.zeros((), jnp.int32),
-            "kalman": kalman,
-            "estimate": est,  # what the controller sees at the next step (estimator="kalman")
-            "rng": rng,
-        }
+        plant = None
         if self._twin_on:
             imu = estimator.sensors_from_state(data.qpos, data.qvel, data.qacc)
             first = estimator.sensor_vector(estimator.Sensors(imu.quat, imu.gyro, imu.accel,
                                                               data.qpos[7:19], data.qvel[6:18]))
             draw = twin_lib.draw_episode(self.twin, self.env_config.randomize,
                                          jax.random.fold_in(k_payload, 0x7A1))
-            info["plant"] = twin_lib.plant_init(
+            plant = twin_lib.plant_init(
                 self.twin, est, first, draw,
                 twin_lib.longest_torque_delay(self.twin, self.env_config.randomize))
+        last_action = jnp.zeros(ctl.ACTION_SIZE, jnp.float32)
+        frame = self._frame(data, ctrl, command, last_action, est)
+        episode = EpisodeState(
+            ctrl=ctrl, command=command, command_target=schedule,
+            disturbance=jnp.zeros(6, jnp.float32), payload_force=payload_force,
+            payload_offset=payload_offset, last_action=last_action,
+            history=observation.initial_history(frame), step=jnp.zeros((), jnp.int32),
+            kalman=kalman, estimate=est, plant=plant)
+        info = {"episode": episode, "rng": rng}
         if conditions is not None:
             info["conditions"] = jax.tree_util.tree_map(jnp.asarray, conditions)
             info["base_trace"] = jnp.zeros((self.controller.substeps, 13), jnp.float32)
             info["fall_trace"] = jnp.zeros(self.controller.substeps, bool)
-        frame = self._frame(data, ctrl, command, info["last_action"], est)
-        info["history"] = observation.initial_history(frame)
         metrics = {"vel_error": jnp.zeros(()), "yaw_rate_error": jnp.zeros(()),
                    "energy": jnp.zeros(()), "survival": jnp.ones(()), "vx": jnp.zeros(()),
-                   "nonfinite": jnp.zeros(())}
-        return State(data, info["history"].reshape(-1), jnp.zeros(()), jnp.zeros(()), metrics, info)
+                   "nonfinite": jnp.zeros(()), **{f"reward/{name}": jnp.zeros(())
+                                                  for name in rewards.TERMS}}
+        return State(data, episode.history.reshape(-1), jnp.zeros(()), jnp.zeros(()), metrics, info)
 
     def step(self, state: State, action: jax.Array) -> State:
         robot, config, task = self.robot, self.controller, self.task
         info = dict(state.info)
+        episode = info["episode"]
         data = state.pipeline_state
         rng, k_cmd, k_dist = jax.random.split(info["rng"], 3)
         # The sensor noise's key apart from the split, so that truth-mode episodes (commands,
@@ -423,25 +453,28 @@ class QuadrupedEnv(Env):
         normalised = jnp.clip(action, -1.0, 1.0)
         scaled = normalised * jnp.asarray(self.action_bounds)
         act = ctl.Action(scaled[0:3], scaled[3:6], scaled[6:18])
-        command, target = self._advance_command(info, k_cmd)
-        disturbance = self._advance_disturbance(info, k_dist)
+        command, target = self._advance_command(episode.command, episode.command_target,
+                                                episode.step, k_cmd)
+        disturbance = self._advance_disturbance(episode.disturbance, episode.step, k_dist)
         cmd = self._command_struct(command)
         # The command the observation frame of the next step shows: in profile mode the next
         # tick's (the CPU loop's policy reads the command of the tick it acts at), else this one.
-        frame_command = (self._profile_command(info["step"] + 1)
+        frame_command = (self._profile_command(episode.step + 1)
                          if task.command_mode == "profile" else command)
 
         kalman_mode = self.env_config.estimator == "kalman"
-        seen = info["estimate"] if kalman_mode else estimator.truth(data.qpos, data.qvel)
+        seen = episode.estimate if kalman_mode else estimator.truth(data.qpos, data.qvel)
         twin_on, ctl_robot = self._twin_on, self.ctl_robot
-        plant = info.get("plant")
+        plant = episode.plant
         substeps = config.substeps
         if twin_on:  # the MPC (and the policy, below) use the estimate held for this tick
             plant = twin_lib.hold_estimate(plant, seen, twin_lib.captures(plant, 0, substeps))
-            ctrl = ctl.mpc_update(ctl_robot, config, info["ctrl"], plant.held, cmd, act, self._solver)
+            ctrl = ctl.mpc_update(ctl_robot, config, episode.ctrl, plant.held, cmd, act,
+                                  self._solver)
         else:
-            ctrl = ctl.mpc_update(robot, config, info["ctrl"], seen, cmd, act, self._solver)
-        wrench = self._trunk_wrench(data, disturbance, info["payload_force"], info["payload_offset"])
+            ctrl = ctl.mpc_update(robot, config, episode.ctrl, seen, cmd, act, self._solver)
+        wrench = self._trunk_wrench(data, disturbance, episode.payload_force,
+                                    episode.payload_offset)
         conditions = info.get("conditions")  # reset_with's episodes only
         keys = jax.random.split(k_sensors, config.substeps)
 
@@ -478,9 +511,9 @@ class QuadrupedEnv(Env):
 
         xs = {"key": keys, "j": jnp.arange(config.substeps, dtype=jnp.int32)}
         if conditions is not None:
-            xs["sim_step"] = info["step"] * config.substeps + xs["j"]
+            xs["sim_step"] = episode.step * config.substeps + xs["j"]
         (data, ctrl, kalman, seen, plant), outs = jax.lax.scan(
-            substep, (data, ctrl, info["kalman"], info["estimate"], plant), xs)
+            substep, (data, ctrl, episode.kalman, episode.estimate, plant), xs)
         energy, vel_xy, yaw_rate = outs[:3]
         if conditions is not None:
             info["base_trace"], info["fall_trace"] = outs[3], outs[4]
@@ -490,11 +523,7 @@ class QuadrupedEnv(Env):
 
         est = estimator.truth(data.qpos, data.qvel)
         seen = seen if kalman_mode else est
-        info.update(ctrl=ctrl, command=command, command_target=target, disturbance=disturbance,
-                    last_action=normalised, rng=rng, step=info["step"] + 1, kalman=kalman,
-                    estimate=seen)
-        if twin_on:
-            info["plant"] = plant
+        step = episode.step + 1
         # The policy at the next tick sees what the MPC will: the held estimate on a twin with
         # a compute delay.
         policy_sees = seen
@@ -503,7 +532,12 @@ class QuadrupedEnv(Env):
             policy_sees = jax.tree_util.tree_map(lambda now, held: jnp.where(no_delay, now, held),
                                                  seen, plant.held)
         frame = self._frame(data, ctrl, frame_command, normalised, policy_sees)
-        info["history"] = observation.push(info["history"], frame)
+        history = observation.push(episode.history, frame)
+        info["episode"] = episode._replace(
+            ctrl=ctrl, command=command, command_target=target, disturbance=disturbance,
+            last_action=normalised, history=history, step=step, kalman=kalman, estimate=seen,
+            plant=plant)
+        info["rng"] = rng
 
         w = task.reward
         vel_error = jnp.linalg.norm(command[0:2] - vel_xy)
@@ -514,26 +548,30 @@ class QuadrupedEnv(Env):
         height_error = jnp.abs(height - robot.nominal_height)
         tilt = jnp.abs(est.rpy[0]) + jnp.abs(est.rpy[1])
         fallen = self._fallen(data.qpos, est, ctrl.ground_height)
-        reward = (w.survival + w.velocity * (vel_error + yaw_error) + w.energy * energy
-                  + w.height * (0.02 - height_error) + w.orientation * (0.1 - tilt)
-                  + w.termination * fallen)
+        parts = rewards.weighted(w, rewards.terms(vel_error, yaw_error, energy, height_error,
+                                                  tilt, fallen))
+        reward = rewards.total(parts)
         # A fault (a non-finite action, state or reward): the episode ends as a fall with the
         # finite fall penalty, so that no NaN reaches PPO; the auto-reset starts it afresh, and
         # the "nonfinite" metric counts it (train's progress, evaluate).
         nonfinite = ~(jnp.all(jnp.isfinite(action)) & jnp.all(jnp.isfinite(data.qpos))
                       & jnp.all(jnp.isfinite(data.qvel)) & jnp.isfinite(reward))
         reward = jnp.where(nonfinite, w.termination, reward)
+        # The logged terms add up to the reward, a fault's too (all of it the fall penalty).
+        parts = {name: jnp.where(nonfinite, w.termination if name == "termination" else 0.0, v)
+                 for name, v in parts.items()}
         vel_error = jnp.where(nonfinite, 0.0, vel_error)
         yaw_error = jnp.where(nonfinite, 0.0, yaw_error)
         energy = jnp.where(nonfinite, 0.0, energy)
         fallen = fallen | nonfinite
-        done = fallen | (info["step"] >= self._episode_steps)
+        done = fallen | (step >= self._episode_steps)
         # Keep keys wrappers added at reset (Brax's episode wrapper adds "reward").
         metrics = {**state.metrics, "vel_error": vel_error, "yaw_rate_error": yaw_error,
                    "energy": energy, "survival": 1.0 - fallen.astype(jnp.float32),
                    "vx": jnp.where(nonfinite, 0.0, vel_xy[0]),
-                   "nonfinite": nonfinite.astype(jnp.float32)}
-        obs = info["history"].reshape(-1)
+                   "nonfinite": nonfinite.astype(jnp.float32),
+                   **{f"reward/{name}": v.astype(jnp.float32) for name, v in parts.items()}}
+        obs = history.reshape(-1)
         obs = jnp.where(jnp.all(jnp.isfinite(obs)), obs, jnp.zeros_like(obs))
         return state.replace(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32),
                              done=done.astype(jnp.float32), metrics=metrics, info=info)
@@ -606,8 +644,24 @@ class QuadrupedEnv(Env):
         table = self._profile_table()
         return jnp.asarray(table)[jnp.clip(jnp.asarray(step, jnp.int32), 0, table.shape[0] - 1)]
 
+    def foot_contact_sensors(self, data):
+        """(4,) float32 readings of robots.FOOT_CONTACT_SENSORS (MuJoCo's named contact
+        sensors, `scene.add_foot_contact_sensors`) in `data` (the state of its last forward
+        pass): each foot's count of active contacts (distance below the margin, 0 here)."""
+        return data.sensordata[jnp.asarray(self._contact_adr)]
+
     def _foot_contacts(self, data):
-        """(4,) 1 where a foot touches something (MJX contact distance under 1 mm)."""
+        """(4,) 1 where a foot touches something (MJX contact distance under 1 mm): the
+        observation's contact flags, the policies' training input.
+
+        Not from `foot_contact_sensors`: a MuJoCo contact sensor finds a contact where its
+        distance is below the contact's include margin (margin − gap; both 0 in these scenes),
+        the test that also makes the contact's constraint act (mjx/_src/sensor.py
+        _sensor_contact, constraint.py: `dist - includemargin < 0`). So it reads 0 for a foot
+        0-1 mm above the ground, where this test reads 1, and no margin can match the 1 mm
+        without the constraint then acting from 1 mm too (other dynamics). The CPU loop
+        (deploy) counts MuJoCo's contacts, the sensor's test.
+        """
         con = data._impl.contact if hasattr(data, "_impl") else data.contact
         geom = con.geom
         active = con.dist < 1e-3
@@ -639,22 +693,23 @@ class QuadrupedEnv(Env):
         # run_steer
         return jnp.zeros(3, jnp.float32), hi
 
-    def _advance_command(self, info, rng):
+    def _advance_command(self, command, target, step, rng):
+        """(command, target) (3,) each at env step `step` + 1 from those at `step` (int32 ()),
+        as task.command_mode moves them."""
         task, dt = self.task, self.controller.mpc.dt
-        command, target = info["command"], info["command_target"]
         if task.command_mode == "uniform":
             period = max(1, int(round(task.resample_s / dt)))
             k1, k2 = jax.random.split(rng)
             lo = jnp.array([task.vx_range[0], task.vy_range[0], task.yaw_range[0]], jnp.float32)
             hi = jnp.array([task.vx_range[1], task.vy_range[1], task.yaw_range[1]], jnp.float32)
             fresh = jax.random.uniform(k1, (3,), minval=lo, maxval=hi)
-            redraw = ((info["step"] + 1) % period == 0) & jax.random.bernoulli(k2, task.resample_prob)
+            redraw = ((step + 1) % period == 0) & jax.random.bernoulli(k2, task.resample_prob)
             command = jnp.where(redraw, fresh, command)
             return command, command
         if task.command_mode == "constant":
             return command, target
         if task.command_mode == "profile":
-            return self._profile_command(info["step"]), target
+            return self._profile_command(step), target
         step = task.ramp_rate * dt
         if task.command_mode == "run_steer":
             vx = jnp.minimum(command[0] + step, target[0])
@@ -664,21 +719,24 @@ class QuadrupedEnv(Env):
         moved = command + jnp.sign(target - command) * jnp.minimum(jnp.abs(target - command), step)
         return moved, target
 
-    def _advance_disturbance(self, info, rng):
-        """The authors' model: every 0.3 s, w.p. 0.5, a new force/moment; held in between."""
-        current = info["disturbance"]
+    def _advance_disturbance(self, current, step, rng):
+        """(6,) the trunk wrench at env step `step` + 1 from `current` (6,), at `step` (int32
+        ()): the authors' model (task.disturbance, `tasks.DisturbanceConfig`), every period_s,
+        with probability redraw_prob, a new force/moment; held in between."""
         if not self.task.disturbances:
             return current
-        period = max(1, int(round(0.3 / self.controller.mpc.dt)))
+        d = self.task.disturbance
+        period = max(1, int(round(d.period_s / self.controller.mpc.dt)))
         ks = jax.random.split(rng, 8)
-        fz = jnp.where(jax.random.bernoulli(ks[0], 0.3), 0.0, -80.0 * jax.random.uniform(ks[1]))
-        fxy = jax.random.uniform(ks[2], (2,), minval=-20.0, maxval=20.0)
-        tx = (fz * jax.random.uniform(ks[3], minval=-0.1, maxval=0.1)
-              + jax.random.uniform(ks[4], minval=-2.0, maxval=2.0))
-        ty = (fz * jax.random.uniform(ks[5], minval=-0.1, maxval=0.1)
-              + jax.random.uniform(ks[6], minval=-3.0, maxval=3.0))
+        fz = jnp.where(jax.random.bernoulli(ks[0], d.zero_fz_prob), 0.0,
+                       -d.fz_max * jax.random.uniform(ks[1]))
+        fxy = jax.random.uniform(ks[2], (2,), minval=-d.fxy_max, maxval=d.fxy_max)
+        tx = (fz * jax.random.uniform(ks[3], minval=-d.lever_max, maxval=d.lever_max)
+              + jax.random.uniform(ks[4], minval=-d.tx_max, maxval=d.tx_max))
+        ty = (fz * jax.random.uniform(ks[5], minval=-d.lever_max, maxval=d.lever_max)
+              + jax.random.uniform(ks[6], minval=-d.ty_max, maxval=d.ty_max))
         fresh = jnp.array([fxy[0], fxy[1], fz, tx, ty, 0.0], jnp.float32)
-        redraw = ((info["step"] + 1) % period == 0) & jax.random.bernoulli(ks[7], 0.5)
+        redraw = ((step + 1) % period == 0) & jax.random.bernoulli(ks[7], d.redraw_prob)
         return jnp.where(redraw, fresh, current)
 
     def _payload(self, rng):

@@ -8,8 +8,62 @@ from __future__ import annotations
 import dataclasses
 
 from rlmpc_jax import checks, gait, scene
+from rlmpc_jax.controller import ControllerConfig
 
 COMMAND_MODES = ("uniform", "forward_ramp", "yaw_ramp", "run_steer", "constant", "profile")
+# ControllerConfig fields that a task's overrides may name directly (`configure`; envs.make's
+# keywords, env.<name> in a training or evaluation config), as they were named before the
+# controller was nested in TaskConfig: gait=trot is controller.gait=trot.
+CONTROLLER_ALIASES = ("gait", "swing_height", "sim_dt", "ground_from_stance_feet")
+
+
+def check_controller_fields(values: dict, prefix: str = "") -> None:
+    """The task's checks of the controller fields in CONTROLLER_ALIASES that `values` holds
+    ({name: value}), each a one-line ValueError naming prefix + name; run before
+    ControllerConfig sees them (it divides by sim_dt)."""
+    for name, value in values.items():
+        if name == "gait":
+            checks.choice(prefix + name, value, gait.GAIT_NAMES)
+        elif name == "sim_dt":
+            checks.number(prefix + name, value, 0.0, 0.01, lo_open=True)
+        elif name == "swing_height":
+            checks.number(prefix + name, value, 0.0, 0.3)
+        elif name == "ground_from_stance_feet":
+            checks.flag(prefix + name, value)
+
+
+@dataclasses.dataclass(frozen=True)
+class DisturbanceConfig:
+    """The authors' random external force and moment on the trunk (TaskConfig.disturbances).
+
+    Every period_s, with probability redraw_prob, a new wrench is drawn and then held until the
+    next draw (world frame, on the trunk's COM):
+      fz = 0 with probability zero_fz_prob, else −fz_max·U(0, 1) (N; the load model: up to
+        fz_max / g kg pressing down);
+      fx, fy ~ U(−fxy_max, fxy_max) (N);
+      tx = fz·U(−lever_max, lever_max) + U(−tx_max, tx_max), ty likewise with ty_max (N m; the
+        vertical force acting off the COM by up to lever_max m, and a moment of its own);
+      tz = 0.
+    """
+
+    period_s: float = 0.3
+    redraw_prob: float = 0.5
+    zero_fz_prob: float = 0.3
+    fz_max: float = 80.0
+    fxy_max: float = 20.0
+    lever_max: float = 0.1
+    tx_max: float = 2.0
+    ty_max: float = 3.0
+
+    def __post_init__(self):
+        checks.number("disturbance.period_s", self.period_s, 0.0, 600.0, lo_open=True)
+        checks.number("disturbance.redraw_prob", self.redraw_prob, 0.0, 1.0)
+        checks.number("disturbance.zero_fz_prob", self.zero_fz_prob, 0.0, 1.0)
+        checks.number("disturbance.fz_max", self.fz_max, 0.0, 1000.0)
+        checks.number("disturbance.fxy_max", self.fxy_max, 0.0, 1000.0)
+        checks.number("disturbance.lever_max", self.lever_max, 0.0, 1.0)
+        checks.number("disturbance.tx_max", self.tx_max, 0.0, 100.0)
+        checks.number("disturbance.ty_max", self.ty_max, 0.0, 100.0)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -38,7 +92,7 @@ class RewardWeights:
 class TaskConfig:
     """A training set-up.
 
-    gait: controller gait.  episode_s: episode length (s).
+    episode_s: episode length (s).
     alpha_bound, accel_bound (3,), dq_bound: action bounds.
     command_mode: how commands are drawn (COMMAND_MODES):
       uniform: vx, vy, yaw rate uniform in their ranges, redrawn every resample_s w.p. resample_prob;
@@ -54,20 +108,21 @@ class TaskConfig:
         the step count alone (no RNG), read when the CPU loop reads it.
     profile_ramp_s, profile_yaw_start_s: the profile's ramp_s and yaw_start_s (s).
     command_height: the trunk height command (m); None = the robot's nominal height.
-    disturbances: the authors' random external forces and moments on the trunk.
+    disturbances: the authors' random external forces and moments on the trunk, as
+      `disturbance` (DisturbanceConfig) draws them.
     payload_max_kg: random payload (as a trunk force and moment) up to this mass.
     terrain: "flat", "stairs" or "blocks"; the scene is built with step (stairs) or block
       (blocks) height terrain_height_range[1]; in training each env's boxes are scaled down so
       that the heights spread over the range (QuadrupedEnv.terrain_randomization).
-    swing_height: controller swing apex (m).
-    ground_from_stance_feet: the controller's blind terrain following
-      (ControllerConfig.ground_from_stance_feet); the height reward then measures the trunk
-      height above that estimate.
-    sim_dt, solver_iterations, ls_iterations: MJX settings.
+    reward: the reward's weights (`envs.rewards`).
+    controller: the controller the env runs (gait, swing apex, sim_dt: the low-level period and
+      MJX's time step; ground_from_stance_feet: blind terrain following, the height reward then
+      measures the trunk height above that estimate). Overrides may name these four fields
+      directly (CONTROLLER_ALIASES, `configure`).
+    solver_iterations, ls_iterations: MJX settings.
     """
 
     name: str
-    gait: str = "trot"
     episode_s: float = 15.0
     alpha_bound: tuple[float, float, float] = (4.0, 10.0, 2.0)
     accel_bound: tuple[float, float, float] = (4.0, 2.0, 8.0)
@@ -83,18 +138,16 @@ class TaskConfig:
     profile_yaw_start_s: float = 0.0
     command_height: float | None = None
     disturbances: bool = False
+    disturbance: DisturbanceConfig = DisturbanceConfig()
     payload_max_kg: float = 0.0
     terrain: str = "flat"
     terrain_height_range: tuple[float, float] = (0.08, 0.12)
-    swing_height: float = 0.08
-    ground_from_stance_feet: bool = False
     reward: RewardWeights = RewardWeights()
-    sim_dt: float = 0.001
+    controller: ControllerConfig = ControllerConfig()
     solver_iterations: int = 2
     ls_iterations: int = 6
 
     def __post_init__(self):
-        checks.choice("gait", self.gait, gait.GAIT_NAMES)
         checks.choice("command_mode", self.command_mode, COMMAND_MODES)
         checks.choice("terrain", self.terrain, scene.TERRAIN_KINDS)
         checks.number("episode_s", self.episode_s, 0.0, 3600.0, lo_open=True)
@@ -112,13 +165,15 @@ class TaskConfig:
         if self.command_height is not None:
             checks.number("command_height", self.command_height, 0.1, 0.6)
         checks.flag("disturbances", self.disturbances)
+        if not isinstance(self.disturbance, DisturbanceConfig):
+            raise ValueError(f"disturbance={self.disturbance!r} must be a DisturbanceConfig")
         checks.number("payload_max_kg", self.payload_max_kg, 0.0, 50.0)
         checks.ordered("terrain_height_range", self.terrain_height_range, 0.0, 0.3)
-        checks.number("swing_height", self.swing_height, 0.0, 0.3)
-        checks.flag("ground_from_stance_feet", self.ground_from_stance_feet)
         if not isinstance(self.reward, RewardWeights):
             raise ValueError(f"reward={self.reward!r} must be a RewardWeights")
-        checks.number("sim_dt", self.sim_dt, 0.0, 0.01, lo_open=True)
+        if not isinstance(self.controller, ControllerConfig):
+            raise ValueError(f"controller={self.controller!r} must be a ControllerConfig")
+        check_controller_fields({n: getattr(self.controller, n) for n in CONTROLLER_ALIASES})
         checks.whole("solver_iterations", self.solver_iterations, 1, 100)
         checks.whole("ls_iterations", self.ls_iterations, 1, 100)
 
@@ -128,18 +183,20 @@ TASKS = {
     # mild per-episode yaw-rate target: a policy trained straight only turned the wrong way and
     # fell when steered at 2.5 m/s (the paper's run-then-steer, Fig. 5).
     "running": TaskConfig(
-        name="running", gait="flying_trot", episode_s=15.0, alpha_bound=(2.0, 10.0, 2.0),
+        name="running", episode_s=15.0, alpha_bound=(2.0, 10.0, 2.0),
         accel_bound=(4.0, 2.0, 3.0), command_mode="forward_ramp", vx_range=(1.0, 3.5),
         vy_range=(0.0, 0.0), yaw_range=(-1.0, 1.0), ramp_rate=0.67,
         reward=RewardWeights(survival=0.3, velocity=-0.6, energy=-0.002, height=0.5,
-                             orientation=0.1)),
+                             orientation=0.1),
+        controller=ControllerConfig(gait="flying_trot")),
     # Yaw-rate commands up to ±7 rad/s, in place and while running.
     "turning": TaskConfig(
-        name="turning", gait="flying_trot", episode_s=15.0, alpha_bound=(2.0, 10.0, 2.0),
+        name="turning", episode_s=15.0, alpha_bound=(2.0, 10.0, 2.0),
         accel_bound=(4.0, 2.0, 3.0), command_mode="yaw_ramp", vx_range=(0.0, 0.0),
         vy_range=(0.0, 0.0), yaw_range=(2.0, 7.0), ramp_rate=2.0,
         reward=RewardWeights(survival=0.3, velocity=-0.3, energy=-0.002, height=0.5,
-                             orientation=0.1)),
+                             orientation=0.1),
+        controller=ControllerConfig(gait="flying_trot")),
     # Trot, random velocity commands, the authors' random external forces and moments. No payload
     # on top: the paper trains with the random forces and moments alone (its load model is the
     # disturbance's vertical force, 0 or −80·U(0, 1) N, up to 8 kg's weight), and the 10 kg load
@@ -147,7 +204,7 @@ TASKS = {
     # (the task until now: up to 178 N pressing down on a 122 N robot) the zero-action MPC
     # survived 6 % of the 15 s episodes, 38 % without the payload (MJX, 32 envs).
     "uncertainty": TaskConfig(
-        name="uncertainty", gait="trot", episode_s=15.0, alpha_bound=(4.0, 10.0, 2.0),
+        name="uncertainty", episode_s=15.0, alpha_bound=(4.0, 10.0, 2.0),
         accel_bound=(4.0, 2.0, 8.0), command_mode="uniform", disturbances=True,
         payload_max_kg=0.0),
     # Blind stairs, forward walking, swing height fixed at 8 cm. Trained on a 13 cm flight (four
@@ -174,10 +231,11 @@ TASKS = {
     # It is tested on the 13 cm flight it trained on, so the stairs row is not a held-out test.
     # `env.terrain=blocks` trains on the blocks instead.
     "stairs": TaskConfig(
-        name="stairs", gait="trot", episode_s=20.0, alpha_bound=(4.0, 10.0, 2.0),
+        name="stairs", episode_s=20.0, alpha_bound=(4.0, 10.0, 2.0),
         accel_bound=(2.0, 2.0, 2.0), command_mode="constant", vx_range=(0.3, 0.3),
         vy_range=(0.0, 0.0), yaw_range=(0.0, 0.0), terrain="stairs",
-        terrain_height_range=(0.02, 0.13), swing_height=0.08, ground_from_stance_feet=True),
+        terrain_height_range=(0.02, 0.13),
+        controller=ControllerConfig(gait="trot", swing_height=0.08, ground_from_stance_feet=True)),
 }
 TASK_NAMES = tuple(TASKS)
 
@@ -186,3 +244,48 @@ def get_task(name: str) -> TaskConfig:
     if name not in TASKS:
         raise ValueError(f"unknown task {name!r}; valid tasks: {', '.join(TASK_NAMES)}")
     return TASKS[name]
+
+
+def _replace(config, overrides: dict, prefix: str):
+    """`config` (a dataclass) with `overrides` ({field: value}) applied: a dict for a nested
+    dataclass field changes the fields it names, lists become tuples. ValueError names an
+    unknown field with its dotted path and the allowed ones."""
+    fields = [f.name for f in dataclasses.fields(config)]
+    unknown = sorted(set(overrides) - set(fields))
+    if unknown:
+        raise ValueError(f"unknown override(s) {[prefix + k for k in unknown]}; allowed: "
+                         f"{', '.join(prefix + n for n in fields)}")
+    if isinstance(config, ControllerConfig):
+        check_controller_fields(overrides, prefix)
+    changes = {}
+    for name, value in overrides.items():
+        current = getattr(config, name)
+        if isinstance(value, dict) and dataclasses.is_dataclass(current):
+            value = _replace(current, value, f"{prefix}{name}.")
+        elif isinstance(value, list):
+            value = tuple(value)
+        changes[name] = value
+    return dataclasses.replace(config, **changes)
+
+
+def configure(task: TaskConfig, overrides: dict) -> TaskConfig:
+    """`task` with `overrides` ({field: value}, as envs.make's keywords or a config's env.*).
+
+    A dict for a nested config (controller, disturbance, reward; controller.mpc in it) changes
+    only the fields it names; lists become tuples. The CONTROLLER_ALIASES names set the
+    controller's fields (sim_dt=0.002 is controller={"sim_dt": 0.002}); naming a field both
+    ways with different values is a ValueError.
+    """
+    overrides = dict(overrides)
+    aliases = {k: overrides.pop(k) for k in CONTROLLER_ALIASES if k in overrides}
+    check_controller_fields(aliases)  # named as given
+    given = overrides.get("controller", {})
+    stated = ({k: getattr(given, k) for k in aliases} if isinstance(given, ControllerConfig)
+              else given if isinstance(given, dict) else {})
+    for name, value in aliases.items():
+        if name in stated and stated[name] != value:
+            raise ValueError(f"{name}={value!r} and controller.{name}={stated[name]!r} disagree; "
+                             "give one of them")
+    if aliases and isinstance(given, dict):  # (a ControllerConfig given agrees with them all)
+        overrides["controller"] = {**given, **aliases}
+    return _replace(task, overrides, "")

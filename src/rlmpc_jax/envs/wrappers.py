@@ -2,10 +2,11 @@
 
 Brax's `AutoResetWrapper` restores only `pipeline_state` and `obs` of a finished episode (to the
 episode's first state). Our environment keeps the controller state, command, payload, disturbance
-and observation history in `State.info`; left alone they would leak from one episode into the
-next. `AutoResetWrapper` here resets a finished environment with a *fresh* `reset` (new command,
-payload, reset noise) and replaces the pipeline state, the observation and the environment's own
-info keys; Brax's bookkeeping keys (steps, truncation, episode metrics) are left to Brax.
+and observation history in `State.info["episode"]` (`QuadrupedEnv`'s EpisodeState); left alone
+they would leak from one episode into the next. `AutoResetWrapper` here resets a finished
+environment with a *fresh* `reset` (new command, payload, reset noise) and replaces the pipeline
+state, the observation and info["episode"]; the env's RNG runs on, and Brax's bookkeeping keys
+(steps, truncation, episode metrics) are left to Brax.
 
 Pass `wrap_for_training` to `brax.training.agents.ppo.train(..., wrap_env_fn=...)`.
 """
@@ -16,7 +17,6 @@ import jax.numpy as jnp
 from brax.envs.base import Wrapper
 from brax.envs.wrappers import training as brax_training
 
-from rlmpc_jax.envs.quadruped_env import EPISODE_INFO_KEYS
 
 
 class AutoResetWrapper(Wrapper):
@@ -39,8 +39,8 @@ class AutoResetWrapper(Wrapper):
             return jnp.where(done > 0, new, old)
 
         info = dict(state.info)
-        for key in (k for k in EPISODE_INFO_KEYS if k in fresh.info):  # "plant": twins only
-            info[key] = jax.tree_util.tree_map(where_done, fresh.info[key], state.info[key])
+        info["episode"] = jax.tree_util.tree_map(where_done, fresh.info["episode"],
+                                                 state.info["episode"])
         pipeline_state = jax.tree_util.tree_map(where_done, fresh.pipeline_state, state.pipeline_state)
         obs = where_done(fresh.obs, state.obs)
         return state.replace(pipeline_state=pipeline_state, obs=obs, info=info)

@@ -111,7 +111,7 @@ def shared_controller_args(ctx: Context, task: str | None) -> list[str]:
     else:
         from rlmpc_jax import envs
 
-        follow = envs.get_task(task).ground_from_stance_feet
+        follow = envs.get_task(task).controller.ground_from_stance_feet
     return ["ground_from_stance_feet=true"] if follow else []
 
 
