@@ -374,6 +374,47 @@ def test_training_wrappers_with_per_env_terrain():
     assert env.sys is env.mjx_model and env.sys.geom_size.ndim == 2
 
 
+def test_task_overrides_reach_the_nested_configs():
+    """envs.configure: a dict changes the named fields of a nested config; the controller's
+    former top-level names (gait, sim_dt, ...) still set it; a disagreement between the two
+    names, an unknown nested field and a bad alias value are refused in one line."""
+    base = envs.get_task("running")
+    task = envs.configure(base, {"sim_dt": 0.002, "disturbance": {"fz_max": 60.0},
+                                 "controller": {"mpc": {"horizon": 12}}})
+    assert task.controller.sim_dt == 0.002 and task.controller.gait == "flying_trot"
+    assert task.controller.mpc.horizon == 12 and task.disturbance.fz_max == 60.0
+    assert task.disturbance.fxy_max == 20.0 and base.controller.sim_dt == 0.001
+    same = envs.configure(base, {"gait": "trot", "controller": {"gait": "trot"}})
+    assert same.controller.gait == "trot"
+    with pytest.raises(ValueError, match="gait='trot' and controller.gait='flying_trot' disagree"):
+        envs.configure(base, {"gait": "trot", "controller": {"gait": "flying_trot"}})
+    with pytest.raises(ValueError, match=r"unknown override\(s\) \['disturbance.fz'\]"):
+        envs.configure(base, {"disturbance": {"fz": 1.0}})
+    with pytest.raises(ValueError, match=r"^sim_dt=0 outside the allowed range \(0, 0.01\]"):
+        envs.configure(base, {"sim_dt": 0})
+    with pytest.raises(ValueError, match="disturbance.redraw_prob=2"):
+        envs.configure(base, {"disturbance": {"redraw_prob": 2}})
+
+
+def test_disturbance_config_sets_the_draws():
+    """The disturbance model's constants are DisturbanceConfig's (defaults: the authors' values,
+    as the env had them): with redraw probability 1 a new wrench comes at the period's end
+    (0.3 s = 10 steps), none before; with no horizontal force bound fx = fy = 0, and fz within
+    its bound."""
+    d = envs.DisturbanceConfig()
+    assert (d.period_s, d.redraw_prob, d.zero_fz_prob, d.fz_max, d.fxy_max, d.lever_max,
+            d.tx_max, d.ty_max) == (0.3, 0.5, 0.3, 80.0, 20.0, 0.1, 2.0, 3.0)
+    env = envs.make("uncertainty", disturbance={"redraw_prob": 1.0, "zero_fz_prob": 0.0,
+                                                "fxy_max": 0.0, "fz_max": 50.0})
+    held = jnp.full(6, 7.0)
+    for seed in range(4):
+        key = jax.random.PRNGKey(seed)
+        np.testing.assert_array_equal(np.asarray(env._advance_disturbance(held, 8, key)), held)
+        fresh = np.asarray(env._advance_disturbance(held, 9, key))
+        assert fresh[0] == 0.0 and fresh[1] == 0.0 and -50.0 <= fresh[2] < 0.0
+        assert abs(fresh[3]) <= 0.1 * 50.0 + 2.0 and fresh[5] == 0.0
+
+
 def test_stairs_task_follows_the_ground_from_the_stance_feet():
     """Only the stairs task's controller refers heights to the stance feet, not the world floor."""
     assert envs.make("stairs").controller.ground_from_stance_feet
