@@ -28,10 +28,10 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
-from rlmpc_jax import controller as ctl
 from rlmpc_jax import checks, estimator, mpc, observation, qp, robots, scene
-from rlmpc_jax import twin as twin_lib
+from rlmpc_jax import controller as ctl
 from rlmpc_jax import gait as gait_lib
+from rlmpc_jax import twin as twin_lib
 from rlmpc_jax.envs import rewards
 from rlmpc_jax.envs.tasks import TaskConfig
 
@@ -127,7 +127,8 @@ def body_draws(randomize: twin_lib.RandomizeConfig, batch: int) -> dict:
     key = jax.random.fold_in(jax.random.PRNGKey(0x7A1), batch)
     k1, k2, k3 = jax.random.split(key, 3)
     half = jnp.asarray(randomize.com_shift, jnp.float32)
-    return {"friction": np.asarray(jax.random.uniform(k1, (batch,), jnp.float32, *randomize.friction)),
+    return {"friction": np.asarray(jax.random.uniform(k1, (batch,), jnp.float32,
+                                                      *randomize.friction)),
             "trunk_mass_kg": np.asarray(jax.random.uniform(k2, (batch,), jnp.float32,
                                                            *randomize.trunk_mass_kg)),
             "com_shift": np.asarray(jax.random.uniform(k3, (batch, 3), jnp.float32, -half, half))}
@@ -172,7 +173,8 @@ class QuadrupedEnv(Env):
         self._estimator = estimator.make(env.estimator, self.ctl_robot, self.controller.gait,
                                          self.controller.sim_dt)
         if env.estimator == "kalman":
-            estimator.require_flat_ground(task.terrain, f"env.estimator=kalman with task {task.name!r}")
+            estimator.require_flat_ground(task.terrain,
+                                          f"env.estimator=kalman with task {task.name!r}")
         bounds = np.concatenate([task.alpha_bound, task.accel_bound, np.full(12, task.dq_bound)])
         self.action_bounds = bounds.astype(np.float32)
         self._episode_steps = int(round(task.episode_s / self.controller.mpc.dt))
@@ -313,7 +315,8 @@ class QuadrupedEnv(Env):
                 value = np.asarray(getattr(model, n))
                 if n in differing:
                     differing[n].append(value)
-                elif value.shape != base_values[n].shape or not np.array_equal(value, base_values[n]):
+                elif (value.shape != base_values[n].shape
+                      or not np.array_equal(value, base_values[n])):
                     differing[n] = [base_values[n]] * k + [value]
         sys = self.mjx_model
         replace, axes = {}, {}
@@ -397,7 +400,8 @@ class QuadrupedEnv(Env):
             qpos = jnp.asarray(self.mj_model.qpos0, jnp.float32)
             qpos = qpos.at[2].set(robot.nominal_height)
             q = jnp.asarray(robot.nominal_q, jnp.float32)
-            q = q + self.env_config.reset_noise * jax.random.uniform(k_q, (12,), minval=-1, maxval=1)
+            q = q + self.env_config.reset_noise * jax.random.uniform(k_q, (12,), minval=-1,
+                                                                     maxval=1)
             qpos = qpos.at[7:19].set(q)
         else:
             qpos = jnp.asarray(conditions.qpos, jnp.float32)
@@ -443,7 +447,10 @@ class QuadrupedEnv(Env):
         return State(data, episode.history.reshape(-1), jnp.zeros(()), jnp.zeros(()), metrics, info)
 
     def step(self, state: State, action: jax.Array) -> State:
-        robot, config, task = self.robot, self.controller, self.task
+        """One policy step: the action scaled, the command and disturbance advanced, the MPC
+        (`_mpc_tick`), `substeps` sim steps of leg control and physics (`_physics`), then the
+        next observation and the reward (`_reward`)."""
+        task = self.task
         info = dict(state.info)
         episode = info["episode"]
         data = state.pipeline_state
@@ -457,26 +464,74 @@ class QuadrupedEnv(Env):
         command, target = self._advance_command(episode.command, episode.command_target,
                                                 episode.step, k_cmd)
         disturbance = self._advance_disturbance(episode.disturbance, episode.step, k_dist)
-        cmd = self._command_struct(command)
         # The command the observation frame of the next step shows: in profile mode the next
         # tick's (the CPU loop's policy reads the command of the tick it acts at), else this one.
         frame_command = (self._profile_command(episode.step + 1)
                          if task.command_mode == "profile" else command)
-
-        seen = self._estimator.current(episode.estimator, estimator.truth(data.qpos, data.qvel))
-        twin_on, ctl_robot = self._twin_on, self.ctl_robot
-        plant = episode.plant
-        substeps = config.substeps
-        if twin_on:  # the MPC (and the policy, below) use the estimate held for this tick
-            plant = twin_lib.hold_estimate(plant, seen, twin_lib.captures(plant, 0, substeps))
-            ctrl = ctl.mpc_update(ctl_robot, config, episode.ctrl, plant.held, cmd, act,
-                                  self._solver)
-        else:
-            ctrl = ctl.mpc_update(robot, config, episode.ctrl, seen, cmd, act, self._solver)
+        ctrl, plant = self._mpc_tick(episode, data, self._command_struct(command), act)
         wrench = self._trunk_wrench(data, disturbance, episode.payload_force,
                                     episode.payload_offset)
         conditions = info.get("conditions")  # reset_with's episodes only
-        keys = jax.random.split(k_sensors, config.substeps)
+        (data, ctrl, est_state, plant), outs = self._physics(
+            data, ctrl, episode.estimator, plant, wrench, conditions, episode.step, k_sensors)
+        energy, vel_xy, yaw_rate = outs[:3]
+        if conditions is not None:
+            info["base_trace"], info["fall_trace"] = outs[3], outs[4]
+        energy = energy.sum()
+        vel_xy = vel_xy.mean(0)
+        yaw_rate = yaw_rate.mean()
+
+        est = estimator.truth(data.qpos, data.qvel)
+        seen = self._estimator.current(est_state, est)
+        step = episode.step + 1
+        # The policy at the next tick sees what the MPC will: the held estimate on a twin with
+        # a compute delay.
+        policy_sees = seen
+        if self._twin_on:
+            no_delay = plant.draw.compute_delay == 0
+            policy_sees = jax.tree_util.tree_map(lambda now, held: jnp.where(no_delay, now, held),
+                                                 seen, plant.held)
+        frame = self._frame(data, ctrl, frame_command, normalised, policy_sees)
+        history = observation.push(episode.history, frame)
+        info["episode"] = episode._replace(
+            ctrl=ctrl, command=command, command_target=target, disturbance=disturbance,
+            last_action=normalised, history=history, step=step, estimator=est_state,
+            plant=plant)
+        info["rng"] = rng
+        reward, done, metrics = self._reward(state.metrics, action, data, est, ctrl, command,
+                                             vel_xy, yaw_rate, energy, step)
+        obs = history.reshape(-1)
+        obs = jnp.where(jnp.all(jnp.isfinite(obs)), obs, jnp.zeros_like(obs))
+        return state.replace(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32),
+                             done=done.astype(jnp.float32), metrics=metrics, info=info)
+
+    def _mpc_tick(self, episode: EpisodeState, data, cmd: mpc.Command, act: ctl.Action):
+        """The MPC at the policy step's tick, on the estimate now (on a twin: the one held for
+        this tick, captured the compute delay before). Returns (ctrl, plant)."""
+        config = self.controller
+        seen = self._estimator.current(episode.estimator, estimator.truth(data.qpos, data.qvel))
+        plant = episode.plant
+        if self._twin_on:  # the MPC (and the policy, at the step's end) use the held estimate
+            plant = twin_lib.hold_estimate(plant, seen,
+                                           twin_lib.captures(plant, 0, config.substeps))
+            ctrl = ctl.mpc_update(self.ctl_robot, config, episode.ctrl, plant.held, cmd, act,
+                                  self._solver)
+        else:
+            ctrl = ctl.mpc_update(self.robot, config, episode.ctrl, seen, cmd, act, self._solver)
+        return ctrl, plant
+
+    def _physics(self, data, ctrl, est_state, plant, wrench, conditions, step, k_sensors):
+        """`substeps` sim steps (a lax.scan): leg control on the estimate, the drives (on a twin),
+        the trunk's wrench (and a condition's pushes), MJX physics, the estimator's update.
+
+        Returns:
+          (data, ctrl, est_state, plant) after the last sim step.
+          outs: per sim step, (power × dt (J), trunk-frame vx vy (2,), yaw rate), and with
+            conditions the trunk's qpos[0:7], qvel[0:6] (13,) and the fall test after it.
+        """
+        robot, config, ctl_robot = self.robot, self.controller, self.ctl_robot
+        twin_on, substeps = self._twin_on, config.substeps
+        keys = jax.random.split(k_sensors, substeps)
 
         def substep(carry, xs):
             data, ctrl, est_state, plant = carry
@@ -489,7 +544,8 @@ class QuadrupedEnv(Env):
                                                (j > 0) & twin_lib.captures(plant, j, substeps))
                 tau_cmd, ctrl = ctl.low_level(ctl_robot, config, ctrl, seen,
                                               (plant.draw.kp_scale, plant.draw.kd_scale))
-                tau, plant = twin_lib.plant_torque(robot, self.twin, plant, tau_cmd, data.qvel[6:18])
+                tau, plant = twin_lib.plant_torque(robot, self.twin, plant, tau_cmd,
+                                                   data.qvel[6:18])
             else:
                 tau, ctrl = ctl.low_level(robot, config, ctrl, seen)
             if conditions is None:
@@ -504,41 +560,24 @@ class QuadrupedEnv(Env):
             vel_body = e.rot.T @ e.vel
             out = (power, vel_body[:2], e.omega[2])
             if conditions is not None:  # the trunk and the fall test after this sim step
-                fell = self._fallen(data.qpos, estimator.truth(data.qpos, data.qvel), ctrl.ground_height)
+                fell = self._fallen(data.qpos, estimator.truth(data.qpos, data.qvel),
+                                    ctrl.ground_height)
                 out = out + (jnp.concatenate([data.qpos[0:7], data.qvel[0:6]]), fell)
             return (data, ctrl, est_state, plant), out
 
-        xs = {"key": keys, "j": jnp.arange(config.substeps, dtype=jnp.int32)}
+        xs = {"key": keys, "j": jnp.arange(substeps, dtype=jnp.int32)}
         if conditions is not None:
-            xs["sim_step"] = episode.step * config.substeps + xs["j"]
-        (data, ctrl, est_state, plant), outs = jax.lax.scan(
-            substep, (data, ctrl, episode.estimator, plant), xs)
-        energy, vel_xy, yaw_rate = outs[:3]
-        if conditions is not None:
-            info["base_trace"], info["fall_trace"] = outs[3], outs[4]
-        energy = energy.sum()
-        vel_xy = vel_xy.mean(0)
-        yaw_rate = yaw_rate.mean()
+            xs["sim_step"] = step * substeps + xs["j"]
+        return jax.lax.scan(substep, (data, ctrl, est_state, plant), xs)
 
-        est = estimator.truth(data.qpos, data.qvel)
-        seen = self._estimator.current(est_state, est)
-        step = episode.step + 1
-        # The policy at the next tick sees what the MPC will: the held estimate on a twin with
-        # a compute delay.
-        policy_sees = seen
-        if twin_on:
-            no_delay = plant.draw.compute_delay == 0
-            policy_sees = jax.tree_util.tree_map(lambda now, held: jnp.where(no_delay, now, held),
-                                                 seen, plant.held)
-        frame = self._frame(data, ctrl, frame_command, normalised, policy_sees)
-        history = observation.push(episode.history, frame)
-        info["episode"] = episode._replace(
-            ctrl=ctrl, command=command, command_target=target, disturbance=disturbance,
-            last_action=normalised, history=history, step=step, estimator=est_state,
-            plant=plant)
-        info["rng"] = rng
-
-        w = task.reward
+    def _reward(self, metrics, action, data, est, ctrl, command, vel_xy, yaw_rate, energy,
+                step):
+        """(reward, done, metrics) of a policy step from the true state after it (est), the
+        tracked command (3,), the step's mean trunk-frame velocity (2,) and yaw rate and its
+        energy (J). A fault (a non-finite action, state or reward) ends the episode as a fall
+        with the finite fall penalty, so that no NaN reaches PPO; the auto-reset starts it
+        afresh, and the "nonfinite" metric counts it (train's progress, evaluate)."""
+        robot, w = self.robot, self.task.reward
         vel_error = jnp.linalg.norm(command[0:2] - vel_xy)
         yaw_error = jnp.abs(command[2] - yaw_rate)
         # Height above the controller's ground estimate (the world floor unless the task follows
@@ -550,9 +589,6 @@ class QuadrupedEnv(Env):
         parts = rewards.weighted(w, rewards.terms(vel_error, yaw_error, energy, height_error,
                                                   tilt, fallen))
         reward = rewards.total(parts)
-        # A fault (a non-finite action, state or reward): the episode ends as a fall with the
-        # finite fall penalty, so that no NaN reaches PPO; the auto-reset starts it afresh, and
-        # the "nonfinite" metric counts it (train's progress, evaluate).
         nonfinite = ~(jnp.all(jnp.isfinite(action)) & jnp.all(jnp.isfinite(data.qpos))
                       & jnp.all(jnp.isfinite(data.qvel)) & jnp.isfinite(reward))
         reward = jnp.where(nonfinite, w.termination, reward)
@@ -565,15 +601,12 @@ class QuadrupedEnv(Env):
         fallen = fallen | nonfinite
         done = fallen | (step >= self._episode_steps)
         # Keep keys wrappers added at reset (Brax's episode wrapper adds "reward").
-        metrics = {**state.metrics, "vel_error": vel_error, "yaw_rate_error": yaw_error,
+        metrics = {**metrics, "vel_error": vel_error, "yaw_rate_error": yaw_error,
                    "energy": energy, "survival": 1.0 - fallen.astype(jnp.float32),
                    "vx": jnp.where(nonfinite, 0.0, vel_xy[0]),
                    "nonfinite": nonfinite.astype(jnp.float32),
                    **{f"reward/{name}": v.astype(jnp.float32) for name, v in parts.items()}}
-        obs = history.reshape(-1)
-        obs = jnp.where(jnp.all(jnp.isfinite(obs)), obs, jnp.zeros_like(obs))
-        return state.replace(pipeline_state=data, obs=obs, reward=reward.astype(jnp.float32),
-                             done=done.astype(jnp.float32), metrics=metrics, info=info)
+        return reward, done, metrics
 
     # --- pieces ----------------------------------------------------------------------------------
     def _fallen(self, qpos, est, ground_height):
@@ -608,7 +641,8 @@ class QuadrupedEnv(Env):
         after it, white noise of estimator.SENSOR_NOISE_STD (on a twin: its sensor model,
         twin.corrupt_sensors). Returns ((34,) sensor vector, plant)."""
         imu = estimator.sensors_from_state(before.qpos, before.qvel, after.qacc)
-        readings = estimator.Sensors(imu.quat, imu.gyro, imu.accel, after.qpos[7:19], after.qvel[6:18])
+        readings = estimator.Sensors(imu.quat, imu.gyro, imu.accel, after.qpos[7:19],
+                                     after.qvel[6:18])
         if self._twin_on:
             z = jax.random.normal(key, (68,), jnp.float32)
             vector, plant = twin_lib.corrupt_sensors(
