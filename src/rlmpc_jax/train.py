@@ -72,7 +72,7 @@ import pathlib
 import shutil
 import sys
 import time
-from typing import Any, Dict, List
+from typing import Any, Dict, List, NamedTuple
 
 import numpy as np
 
@@ -97,8 +97,9 @@ class PPOConfig:
     reward_scaling: float = 1.0
     max_grad_norm: float = 1.0
     # distribution "normal": Gaussian around an unsquashed mean (clipped to [-1, 1] by the env),
-    # state-independent std (learned in log space) starting at init_noise_std, and the mean layer initialised at
-    # policy_init_scale × LeCun so that the untrained policy is the zero action (the plain MPC).
+    # state-independent std (learned in log space) starting at init_noise_std, and the mean layer
+    # initialised at policy_init_scale × LeCun so that the untrained policy is the zero action
+    # (the plain MPC).
     # "tanh_normal": Brax's default squashed Gaussian (std from the network; init_noise_std unused).
     distribution: str = "normal"
     init_noise_std: float = 0.3
@@ -198,7 +199,8 @@ def load_config(argv: list[str]):
 
     for item in argv:
         if "=" not in item:
-            raise ConfigError(f"argument {item!r} is not key=value (e.g. task=stairs ppo.learning_rate=3e-4)")
+            raise ConfigError(f"argument {item!r} is not key=value "
+                              "(e.g. task=stairs ppo.learning_rate=3e-4)")
     try:
         cli = OmegaConf.from_dotlist(argv)
         schema = OmegaConf.structured(TrainConfig)
@@ -213,10 +215,11 @@ def load_config(argv: list[str]):
                                                 OmegaConf.to_container(cfg))
                        if k not in RESUME_MAY_CHANGE]
             if changed:
+                now = ', '.join(f'{k}={OmegaConf.select(cfg, k)!r}' for k in changed)
+                then = ', '.join(f'{OmegaConf.select(before, k)!r}' for k in changed)
                 raise ConfigError(
-                    f"resume={resume!r}: {', '.join(f'{k}={OmegaConf.select(cfg, k)!r}' for k in changed)} "
-                    f"differs from the run's ({', '.join(f'{OmegaConf.select(before, k)!r}' for k in changed)}); "
-                    f"a resume may change only {', '.join(RESUME_MAY_CHANGE)}; start a fresh run instead")
+                    f"resume={resume!r}: {now} differs from the run's ({then}); a resume may "
+                    f"change only {', '.join(RESUME_MAY_CHANGE)}; start a fresh run instead")
             cfg.out = str(pathlib.Path(resume))
             cfg.resume = str(pathlib.Path(resume))
             return cfg
@@ -249,7 +252,8 @@ def resolve_devices(cfg) -> int:
     except ValueError:
         raise ConfigError(f"devices={cfg.devices!r}; allowed: all or 1..{available}") from None
     if not 1 <= count <= available:
-        raise ConfigError(f"devices={count} outside 1..{available} (local {jax.devices()[0].platform} devices)")
+        raise ConfigError(f"devices={count} outside 1..{available} "
+                          f"(local {jax.devices()[0].platform} devices)")
     return count
 
 
@@ -279,12 +283,14 @@ def validate(cfg, device_count: int) -> None:
                 ("ppo.reward_scaling", p.reward_scaling, 0.0, 1e3, True),
                 ("ppo.max_grad_norm", p.max_grad_norm, 0.0, 1e6, True)):
             checks.number(name, value, lo, hi, lo_open)
-        for name, value in (("ppo.unroll_length", p.unroll_length), ("ppo.batch_size", p.batch_size),
+        for name, value in (("ppo.unroll_length", p.unroll_length),
+                            ("ppo.batch_size", p.batch_size),
                             ("ppo.num_minibatches", p.num_minibatches),
                             ("ppo.num_updates_per_batch", p.num_updates_per_batch),
                             ("ppo.num_eval_envs", p.num_eval_envs)):
             checks.whole(name, value, 1, 1 << 20)
-        for name, sizes in (("ppo.policy_hidden", p.policy_hidden), ("ppo.value_hidden", p.value_hidden)):
+        for name, sizes in (("ppo.policy_hidden", p.policy_hidden),
+                            ("ppo.value_hidden", p.value_hidden)):
             if not len(sizes):
                 raise ValueError(f"{name}=[] needs at least one hidden layer")
             for size in sizes:
@@ -298,33 +304,38 @@ def validate(cfg, device_count: int) -> None:
     if cfg.robot not in robots.ROBOT_NAMES:
         raise ConfigError(f"robot={cfg.robot!r} unknown; allowed: {', '.join(robots.ROBOT_NAMES)}")
     if cfg.num_envs < 1 or cfg.num_envs % device_count:
-        raise ConfigError(f"num_envs={cfg.num_envs} must be a positive multiple of the device count "
-                          f"({device_count})")
+        raise ConfigError(f"num_envs={cfg.num_envs} must be a positive multiple of the device "
+                          f"count ({device_count})")
     if (cfg.ppo.batch_size % device_count) or (cfg.ppo.num_eval_envs % device_count):
         raise ConfigError(f"ppo.batch_size={cfg.ppo.batch_size} and ppo.num_eval_envs="
-                          f"{cfg.ppo.num_eval_envs} must be multiples of the device count ({device_count})")
+                          f"{cfg.ppo.num_eval_envs} must be multiples of the device count "
+                          f"({device_count})")
     if (p.batch_size * p.num_minibatches) % cfg.num_envs:
-        raise ConfigError(f"ppo.batch_size × ppo.num_minibatches = {p.batch_size * p.num_minibatches} "
-                          f"must be a multiple of num_envs={cfg.num_envs} (Brax PPO)")
+        raise ConfigError(f"ppo.batch_size × ppo.num_minibatches = "
+                          f"{p.batch_size * p.num_minibatches} must be a multiple of "
+                          f"num_envs={cfg.num_envs} (Brax PPO)")
     if cfg.total_steps <= 0:
         raise ConfigError(f"total_steps={cfg.total_steps} must be > 0")
     if p.distribution not in DISTRIBUTIONS:
-        raise ConfigError(f"ppo.distribution={p.distribution!r}; allowed: {', '.join(DISTRIBUTIONS)}")
+        raise ConfigError(f"ppo.distribution={p.distribution!r}; allowed: "
+                          f"{', '.join(DISTRIBUTIONS)}")
     if p.init_noise_std <= 0 or p.policy_init_scale <= 0:
         raise ConfigError(f"ppo.init_noise_std={p.init_noise_std} and ppo.policy_init_scale="
                           f"{p.policy_init_scale} must be > 0")
     if cfg.export_every < 0:
-        raise ConfigError(f"export_every={cfg.export_every} must be >= 0 (0: keep only the latest export)")
+        raise ConfigError(f"export_every={cfg.export_every} must be >= 0 "
+                          "(0: keep only the latest export)")
     if p.num_evals < 2:
-        raise ConfigError(f"ppo.num_evals={p.num_evals} must be >= 2 (it sets the epochs; checkpoints are written at every epoch)")
+        raise ConfigError(f"ppo.num_evals={p.num_evals} must be >= 2 (it sets the epochs; "
+                          "checkpoints are written at every epoch)")
 
 
 def config_hash(cfg) -> str:
     from omegaconf import OmegaConf
 
     container = OmegaConf.to_container(cfg, resolve=True)
-    for key in ("out", "resume", "overwrite", "preset", "compilation_cache", "export_every", "devices",
-                "coordinator", "num_processes", "process_id"):
+    for key in ("out", "resume", "overwrite", "preset", "compilation_cache", "export_every",
+                "devices", "coordinator", "num_processes", "process_id"):
         container.pop(key, None)
     return hashlib.sha256(json.dumps(container, sort_keys=True).encode()).hexdigest()[:16]
 
@@ -352,7 +363,8 @@ def _field_defaults(env) -> dict:
                 value = f.default_factory()
             else:
                 continue
-            defaults[f.name] = dataclasses.asdict(value) if dataclasses.is_dataclass(value) else value
+            defaults[f.name] = (dataclasses.asdict(value) if dataclasses.is_dataclass(value)
+                                else value)
         out[group] = json.loads(json.dumps(defaults))
     return out
 
@@ -379,9 +391,9 @@ def check_env_settings(out: pathlib.Path, env, resuming: bool) -> None:
                and not (key not in saved.get(group, {})
                         and added_at_default.get(group, {}).get(key, object()) == value)]
     if changed:
-        raise ConfigError(f"resume={str(out)!r}: the run started with other settings than this code "
-                          f"resolves now ({'; '.join(changed)}); start a fresh run, or pass the "
-                          "saved values as env.* overrides")
+        raise ConfigError(f"resume={str(out)!r}: the run started with other settings than this "
+                          f"code resolves now ({'; '.join(changed)}); start a fresh run, or pass "
+                          "the saved values as env.* overrides")
 
 
 def make_env(cfg):
@@ -454,7 +466,8 @@ def epoch_steps(cfg) -> int:
     p = cfg.ppo
     per_training_step = int(p.batch_size) * int(p.unroll_length) * int(p.num_minibatches)
     evals_after_init = max(int(p.num_evals) - 1, 1)
-    return int(np.ceil(int(cfg.total_steps) / (evals_after_init * per_training_step))) * per_training_step
+    epochs = int(np.ceil(int(cfg.total_steps) / (evals_after_init * per_training_step)))
+    return epochs * per_training_step
 
 
 def epoch_schedule(cfg, done_steps: int, first_epoch_steps: int | None = None) -> tuple[int, int]:
@@ -557,7 +570,8 @@ def save_checkpoint(out: pathlib.Path, step: int, params, ckpt_config, record: d
     (partial / name).replace(final)
     partial.rmdir()
     if save_state is not None:
-        with_state = sorted((p for p in root.glob("*") if p.name.isdigit() and (p / TRAINING_STATE).is_dir()),
+        with_state = sorted((p for p in root.glob("*")
+                             if p.name.isdigit() and (p / TRAINING_STATE).is_dir()),
                             key=lambda p: int(p.name))
         for older in with_state[:-KEEP_TRAINING_STATES]:
             from rlmpc_jax import ppo_loop
@@ -582,8 +596,9 @@ def restorable_checkpoint(out: pathlib.Path, state: dict) -> tuple[pathlib.Path,
         if record_file.is_file():
             record = json.loads(record_file.read_text())
         elif (path / "config.json").is_file():  # a checkpoint from before records
+            same_step = int(state.get("steps", -1)) == int(path.name)
             record = {"steps": int(path.name),
-                      "wall_s": state.get("wall_s") if int(state.get("steps", -1)) == int(path.name) else None}
+                      "wall_s": state.get("wall_s") if same_step else None}
         else:
             print(f"[train] note: checkpoint {path.name} is incomplete (a write that was cut "
                   "off); falling back to the previous one", flush=True)
@@ -619,16 +634,19 @@ def progress_line(global_step: int, total_steps: int, elapsed: float, rate: floa
     evaluation ran. training: {reward, vel_error, episode_s, nonfinite, and optionally
     reward/<name>} of the training episodes. The reward terms shown are the evaluation's, else
     the training episodes'."""
-    parts = [f"[train] step {global_step:,d}/{total_steps:,d} ({100.0 * global_step / total_steps:.1f}%)",
+    parts = [f"[train] step {global_step:,d}/{total_steps:,d} "
+             f"({100.0 * global_step / total_steps:.1f}%)",
              f"elapsed {_fmt_time(elapsed)}",
              f"steps/s {_known(rate, '.0f')} (training epoch alone {_known(train_sps, '.0f')})"]
     if eval_metrics is None:
         parts.append("eval -")
     else:
         e = eval_metrics
-        parts.append(f"eval reward {_known(e['reward'], '.2f')} ± {_known(e['reward_std'], '.2f')}, "
+        parts.append(f"eval reward {_known(e['reward'], '.2f')} ± "
+                     f"{_known(e['reward_std'], '.2f')}, "
                      f"vel err {_known(e['vel_error'], '.3f', ' m/s')}, "
-                     f"survival {_known(e['survival'], '.2f')}, eval time {_known(e['seconds'], '.1f', ' s')}")
+                     f"survival {_known(e['survival'], '.2f')}, "
+                     f"eval time {_known(e['seconds'], '.1f', ' s')}")
     if np.isfinite(training["reward"]):
         text = (f"training episodes reward {training['reward']:.2f}, vel err "
                 f"{_known(training['vel_error'], '.3f', ' m/s')}, length "
@@ -655,112 +673,124 @@ def _has_training_state(checkpoint: pathlib.Path) -> bool:
     return (checkpoint / TRAINING_STATE / ppo_loop.MANIFEST_FILE).is_file()
 
 
-def train(cfg) -> dict:
-    """Run (or resume) a training; returns the final state.json contents."""
-    # The first line before the imports (jax, MuJoCo, Brax: seconds on a loaded machine).
-    print(f"[train] {'resuming' if cfg.resume else 'starting'} {cfg.out}: task {cfg.task}, robot "
-          f"{cfg.robot}; loading JAX and building the environment ...", flush=True)
-    import jax
-    from omegaconf import OmegaConf
+class _Resume(NamedTuple):
+    """Where a run starts: done_steps and wall_before (s) already behind it, the checkpoint
+    directory it restores (None: a fresh start), that checkpoint's record and params-only
+    restore (restore_params), the epoch length of the run's first process (first_epoch_steps)
+    and whether the full training state is restored (exact)."""
 
-    from rlmpc_jax import compat
-    from rlmpc_jax.envs import wrap_for_training
+    done_steps: int
+    wall_before: float
+    restore: pathlib.Path | None
+    record: dict
+    restore_params: object
+    first_epoch_steps: int
+    exact: bool
 
-    compat.install()
-    if cfg.compilation_cache:
-        jax.config.update("jax_compilation_cache_dir", cfg.compilation_cache)
-        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
-    from rlmpc_jax import ppo_loop
 
-    init_distributed(cfg)
-    device_count = resolve_devices(cfg)
-    validate(cfg, device_count * max(int(cfg.num_processes), 1))
-    out = pathlib.Path(cfg.out)
-    env = make_env(cfg)  # the env.* overrides are checked before anything is written
-    if not cfg.resume:
-        prepare_run_dir(out, bool(cfg.overwrite))
-    out.mkdir(parents=True, exist_ok=True)
-    state_file = out / "state.json"
+def _resume_point(cfg, out: pathlib.Path, env) -> _Resume:
+    """The run's starting point (a fresh run, or the newest complete checkpoint of a resumed
+    one, with a note where state.json counts more steps than it holds)."""
     done_steps, wall_before = 0, 0.0
     restore, record, restore_params = None, {}, None
     first_epoch_steps = epoch_steps(cfg)
     if cfg.resume:
+        state_file = out / "state.json"
         state = json.loads(state_file.read_text()) if state_file.is_file() else {}
         restore, record, restore_params = restorable_checkpoint(out, state)
         done_steps = int(record["steps"])
         wall_before = float(record.get("wall_s") or 0.0)
-        first_epoch_steps = int(record.get("epoch_steps") or state.get("epoch_steps") or first_epoch_steps)
+        first_epoch_steps = int(record.get("epoch_steps") or state.get("epoch_steps")
+                                or first_epoch_steps)
         if int(state.get("steps", done_steps)) > done_steps:
             print(f"[train] note: state.json counts {int(state['steps']):,} steps but the newest "
                   f"complete checkpoint is at {done_steps:,}: the steps after it are redone",
                   flush=True)
         check_env_settings(out, env, resuming=True)
-    remaining = int(cfg.total_steps) - done_steps
-    if remaining <= 0:
-        print(f"[train] {out}: {done_steps} of {cfg.total_steps} steps already done; nothing to do")
-        return json.loads(state_file.read_text())
     exact = restore is not None and _has_training_state(restore)
-    if restore is not None:
-        if exact:
-            print(f"[train] resuming exactly from checkpoint {restore.name} (optimizer state, "
-                  "params, normaliser, env states and keys)", flush=True)
-        else:
-            print(f"[train] note: checkpoint {restore.name} has no saved training state (written "
-                  "before exact resume, or older than the newest "
-                  f"{KEEP_TRAINING_STATES}): restoring the normaliser, policy and value parameters "
-                  "only; the optimiser moments, PRNG keys and env states restart", flush=True)
-    (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg))  # what runs (a resume's total_steps)
-    if not cfg.resume:
-        check_env_settings(out, env, resuming=False)
-    eval_env = make_env(cfg)
-    episode_length = int(round(env.task.episode_s / env.controller.mpc.dt))
-    csv_path = out / "progress.csv"
-    # Without evaluations a resumed run writes no row at its first step: the first run's is kept.
-    keep_below = None if restore is None else done_steps + (0 if cfg.ppo.run_evals else 1)
-    csv_file = _open_progress_csv(csv_path, keep_below=keep_below)
-    writer = csv.writer(csv_file)
-    try:
-        from tensorboardX import SummaryWriter
+    return _Resume(done_steps, wall_before, restore, record, restore_params, first_epoch_steps,
+                   exact)
 
-        tb = SummaryWriter(str(out / "tb"))
-    except ImportError:  # TensorBoard logging is optional
-        tb = None
 
-    start = time.perf_counter()
-    last = {"step": done_steps, "time": start, "rows": 0}
-    print(f"[train] task {cfg.task}, robot {cfg.robot}, {cfg.num_envs} envs, "
-          f"{remaining} steps to go (of {cfg.total_steps}), out {out}", flush=True)
+def _announce_restore(resume: _Resume) -> None:
+    if resume.restore is None:
+        return
+    if resume.exact:
+        print(f"[train] resuming exactly from checkpoint {resume.restore.name} (optimizer state, "
+              "params, normaliser, env states and keys)", flush=True)
+    else:
+        print(f"[train] note: checkpoint {resume.restore.name} has no saved training state "
+              "(written before exact resume, or older than the newest "
+              f"{KEEP_TRAINING_STATES}): restoring the normaliser, policy and value parameters "
+              "only; the optimiser moments, PRNG keys and env states restart", flush=True)
 
-    def announce(message: str) -> None:
-        print(f"[train] {message}  (at {_fmt_time(time.perf_counter() - start)})", flush=True)
 
-    # Training-episode metrics arrive between epochs (Brax's episode logger, every training step);
-    # the latest are written with the next epoch's row.
-    # nonfinite: the fraction of those episodes that ended on a fault (a NaN/inf action, state or
-    # reward: the env resets it as a fall with the fall penalty).
-    training_episodes = {"reward": np.nan, "vel_error": np.nan, "episode_s": np.nan,
-                         "nonfinite": np.nan, **{f"reward/{n}": np.nan for n in REWARD_TERMS}}
-    if exact:  # the row of the restored step is written again, with that step's training episodes
-        training_episodes.update({k: float(v) for k, v in record.get("training_episodes", {}).items()
-                                  if k in training_episodes})
+class _RunLog:
+    """The run's outputs while it trains: progress.csv, TensorBoard (if installed), state.json
+    and the progress line. `progress` is Brax's progress_fn."""
 
-    def progress(step, metrics):
+    def __init__(self, cfg, out: pathlib.Path, env, resume: _Resume, episode_length: int):
+        self.cfg, self.out, self.env, self.resume = cfg, out, env, resume
+        self.episode_length = episode_length
+        self.state_file = out / "state.json"
+        # Without evaluations a resumed run writes no row at its first step: the first run's is
+        # kept.
+        keep_below = (None if resume.restore is None
+                      else resume.done_steps + (0 if cfg.ppo.run_evals else 1))
+        self.csv_file = _open_progress_csv(out / "progress.csv", keep_below=keep_below)
+        self.writer = csv.writer(self.csv_file)
+        try:
+            from tensorboardX import SummaryWriter
+
+            self.tb = SummaryWriter(str(out / "tb"))
+        except ImportError:  # TensorBoard logging is optional
+            self.tb = None
+        self.start = time.perf_counter()
+        self.last = {"step": resume.done_steps, "time": self.start, "rows": 0}
+        # Training-episode metrics arrive between epochs (Brax's episode logger, every training
+        # step); the latest are written with the next epoch's row.
+        # nonfinite: the fraction of those episodes that ended on a fault (a NaN/inf action,
+        # state or reward: the env resets it as a fall with the fall penalty).
+        self.training_episodes = {"reward": np.nan, "vel_error": np.nan, "episode_s": np.nan,
+                                  "nonfinite": np.nan,
+                                  **{f"reward/{n}": np.nan for n in REWARD_TERMS}}
+        if resume.exact:  # the restored step's row is written again, with its training episodes
+            self.training_episodes.update(
+                {k: float(v) for k, v in resume.record.get("training_episodes", {}).items()
+                 if k in self.training_episodes})
+
+    def wall(self) -> float:
+        """The run's wall-clock so far (s), the time before a resume included."""
+        return self.resume.wall_before + time.perf_counter() - self.start
+
+    def announce(self, message: str) -> None:
+        print(f"[train] {message}  (at {_fmt_time(time.perf_counter() - self.start)})",
+              flush=True)
+
+    def _training_episodes(self, metrics: dict) -> None:
+        if "episode/sum_reward" in metrics:  # absent until a training episode has finished
+            length = max(float(metrics["episode/length"]), 1e-9)
+            self.training_episodes.update(
+                reward=float(metrics["episode/sum_reward"]),
+                vel_error=float(metrics.get("episode/vel_error", np.nan)) / length,
+                episode_s=length * self.env.controller.mpc.dt,
+                nonfinite=float(metrics.get("episode/nonfinite", np.nan)))
+            self.training_episodes.update({f"reward/{name}": value for name, value
+                                           in reward_terms(metrics, "episode/").items()})
+
+    def progress(self, step, metrics) -> None:
+        """Brax's progress_fn: training-episode metrics are kept for the next row; an epoch's
+        metrics give a progress line, a CSV row, TensorBoard scalars and state.json."""
         if any(k.startswith("episode/") for k in metrics):
-            if "episode/sum_reward" in metrics:  # absent until a training episode has finished
-                length = max(float(metrics["episode/length"]), 1e-9)
-                training_episodes.update(
-                    reward=float(metrics["episode/sum_reward"]),
-                    vel_error=float(metrics.get("episode/vel_error", np.nan)) / length,
-                    episode_s=length * env.controller.mpc.dt,
-                    nonfinite=float(metrics.get("episode/nonfinite", np.nan)))
-                training_episodes.update({f"reward/{name}": value for name, value
-                                          in reward_terms(metrics, "episode/").items()})
+            self._training_episodes(metrics)
             return
+        cfg, last, episode_length = self.cfg, self.last, self.episode_length
         now = time.perf_counter()
         global_step = int(step)  # the loop counts the run's global steps, a resume's included
         first_row = last["rows"] == 0
-        rate = np.nan if first_row else (global_step - last["step"]) / max(now - last["time"], 1e-9)
-        overall = (global_step - done_steps) / max(now - start, 1e-9)
+        rate = (np.nan if first_row
+                else (global_step - last["step"]) / max(now - last["time"], 1e-9))
+        overall = (global_step - self.resume.done_steps) / max(now - self.start, 1e-9)
         eta = (cfg.total_steps - global_step) / overall if overall > 0 else np.nan
         reward = float(metrics.get("eval/episode_reward", np.nan))
         reward_std = float(metrics.get("eval/episode_reward_std", np.nan))
@@ -769,8 +799,8 @@ def train(cfg) -> dict:
         # Where the time goes: the steps/s of the training epoch alone, and the evaluation's s.
         train_sps = float(metrics.get("training/sps", np.nan))
         eval_s = float(metrics.get("eval/epoch_eval_time", np.nan))
-        wall = wall_before + now - start
-        tr = training_episodes
+        wall = self.resume.wall_before + now - self.start
+        tr = self.training_episodes
         evaluated = "eval/episode_reward" in metrics
         eval_terms = reward_terms(metrics, "eval/episode_")
         print(progress_line(global_step, int(cfg.total_steps), wall, rate, train_sps,
@@ -778,65 +808,89 @@ def train(cfg) -> dict:
                              "survival": survival, "seconds": eval_s,
                              "terms": eval_terms} if evaluated else None,
                             tr, eta), flush=True)
-        writer.writerow([global_step, f"{wall:.1f}", f"{0.0 if first_row else rate:.1f}", reward,
-                         reward_std, vel_error, survival, f"{train_sps:.1f}", f"{eval_s:.2f}",
-                         tr["reward"], tr["vel_error"], tr["episode_s"], tr["nonfinite"],
-                         *(eval_terms[n] for n in REWARD_TERMS),
-                         *(tr[f"reward/{n}"] for n in REWARD_TERMS)])
-        csv_file.flush()
-        if tb is not None:
-            for name, value in (("eval/episode_reward", reward), ("eval/vel_error", vel_error),
-                                ("eval/survival", survival), ("train/steps_per_s", rate),
-                                ("train/epoch_steps_per_s", train_sps), ("eval/seconds", eval_s),
-                                ("train/episode_reward", tr["reward"]),
-                                ("train/vel_error", tr["vel_error"]),
-                                ("train/episode_s", tr["episode_s"]),
-                                *((f"eval/reward/{n}", eval_terms[n]) for n in REWARD_TERMS),
-                                *((f"train/reward/{n}", tr[f"reward/{n}"]) for n in REWARD_TERMS)):
+        self.writer.writerow([global_step, f"{wall:.1f}", f"{0.0 if first_row else rate:.1f}",
+                              reward, reward_std, vel_error, survival, f"{train_sps:.1f}",
+                              f"{eval_s:.2f}", tr["reward"], tr["vel_error"], tr["episode_s"],
+                              tr["nonfinite"], *(eval_terms[n] for n in REWARD_TERMS),
+                              *(tr[f"reward/{n}"] for n in REWARD_TERMS)])
+        self.csv_file.flush()
+        if self.tb is not None:
+            scalars = (("eval/episode_reward", reward), ("eval/vel_error", vel_error),
+                       ("eval/survival", survival), ("train/steps_per_s", rate),
+                       ("train/epoch_steps_per_s", train_sps), ("eval/seconds", eval_s),
+                       ("train/episode_reward", tr["reward"]),
+                       ("train/vel_error", tr["vel_error"]),
+                       ("train/episode_s", tr["episode_s"]),
+                       *((f"eval/reward/{n}", eval_terms[n]) for n in REWARD_TERMS),
+                       *((f"train/reward/{n}", tr[f"reward/{n}"]) for n in REWARD_TERMS))
+            for name, value in scalars:
                 if np.isfinite(value):
-                    tb.add_scalar(name, value, global_step)
-            tb.flush()
-        write_state(global_step, wall)
+                    self.tb.add_scalar(name, value, global_step)
+            self.tb.flush()
+        self.write_state(global_step, wall)
         last.update(step=global_step, time=now, rows=last["rows"] + 1)
 
-    def write_state(global_step, wall):
-        state_file.write_text(json.dumps({"steps": global_step, "wall_s": wall,
-                                          "total_steps": int(cfg.total_steps),
-                                          "epoch_steps": first_epoch_steps,
-                                          "device": jax.devices()[0].device_kind}))
+    def write_state(self, global_step: int, wall: float) -> None:
+        import jax
 
-    from brax.training import checkpoint as brax_checkpoint
+        self.state_file.write_text(json.dumps({"steps": global_step, "wall_s": wall,
+                                               "total_steps": int(self.cfg.total_steps),
+                                               "epoch_steps": self.resume.first_epoch_steps,
+                                               "device": jax.devices()[0].device_kind}))
 
-    ckpt_config = brax_checkpoint.network_config(
-        observation_size=env.observation_size, action_size=env.action_size,
-        normalize_observations=cfg.ppo.normalize_observations, network_factory=network_factory(cfg))
+    def close(self) -> None:
+        self.csv_file.close()
+        if self.tb is not None:
+            self.tb.close()
 
-    epochs_seen = 0  # on_params calls in this process (the first one is the initial params)
-    latest = {"checkpoint": restore}
 
-    def on_params(step, make_policy, params, save_state):
-        nonlocal epochs_seen
+class _Checkpointer:
+    """Brax's policy_params_fn: at every epoch a checkpoint (with the exact training state),
+    policy.npz and, every export_every epochs, a copy under exports/."""
+
+    def __init__(self, cfg, out: pathlib.Path, env, resume: _Resume, log: _RunLog):
+        from brax.training import checkpoint as brax_checkpoint
+
+        self.cfg, self.out, self.env, self.resume, self.log = cfg, out, env, resume, log
+        self.ckpt_config = brax_checkpoint.network_config(
+            observation_size=env.observation_size, action_size=env.action_size,
+            normalize_observations=cfg.ppo.normalize_observations,
+            network_factory=network_factory(cfg))
+        self.epochs_seen = 0  # calls in this process (the first one is the initial params)
+        self.latest = resume.restore
+
+    def __call__(self, step, make_policy, params, save_state) -> None:
+        cfg, out, resume = self.cfg, self.out, self.resume
         global_step = int(step)
         # A resume's first call is the checkpoint it restored: left as it is.
-        if not (restore is not None and epochs_seen == 0 and global_step == done_steps):
-            latest["checkpoint"] = save_checkpoint(
-                out, global_step, params, ckpt_config,
-                {"steps": global_step, "wall_s": wall_before + time.perf_counter() - start,
-                 "epoch_steps": first_epoch_steps, "training_episodes": dict(training_episodes)},
+        if not (resume.restore is not None and self.epochs_seen == 0
+                and global_step == resume.done_steps):
+            self.latest = save_checkpoint(
+                out, global_step, params, self.ckpt_config,
+                {"steps": global_step, "wall_s": self.log.wall(),
+                 "epoch_steps": resume.first_epoch_steps,
+                 "training_episodes": dict(self.log.training_episodes)},
                 save_state=save_state)
-        export_policy(out / "policy.npz", params, env, cfg, train_steps=global_step)
-        if cfg.export_every and epochs_seen % cfg.export_every == 0:
+        export_policy(out / "policy.npz", params, self.env, cfg, train_steps=global_step)
+        if cfg.export_every and self.epochs_seen % cfg.export_every == 0:
             (out / "exports").mkdir(exist_ok=True)
             shutil.copyfile(out / "policy.npz", out / "exports" / f"policy_{global_step}.npz")
-        epochs_seen += 1
+        self.epochs_seen += 1
         # The evaluation follows this call: a run stopped during it resumes from here with its
         # wall-clock counted.
-        if epochs_seen > 1:
-            write_state(global_step, wall_before + time.perf_counter() - start)
+        if self.epochs_seen > 1:
+            self.log.write_state(global_step, self.log.wall())
+
+
+def _run_ppo(cfg, env, eval_env, episode_length: int, resume: _Resume, log: _RunLog,
+             checkpointer: _Checkpointer, device_count: int) -> None:
+    """The PPO loop (`ppo_loop.train`) with the run's settings, resumed where `resume` says."""
+    from rlmpc_jax import ppo_loop
+    from rlmpc_jax.envs import wrap_for_training
 
     p = cfg.ppo
-    num_timesteps, num_evals = epoch_schedule(cfg, done_steps if restore is not None else 0,
-                                              first_epoch_steps)
+    num_timesteps, num_evals = epoch_schedule(
+        cfg, resume.done_steps if resume.restore is not None else 0, resume.first_epoch_steps)
     ppo_loop.train(
         env, num_timesteps, eval_env=eval_env, num_envs=cfg.num_envs,
         episode_length=episode_length, learning_rate=p.learning_rate, entropy_cost=p.entropy_cost,
@@ -849,22 +903,70 @@ def train(cfg) -> dict:
         # The run's own seed, a resume's too: its keys come from the checkpoint (exact), or are
         # the seed's folded with the restored step (params-only restore).
         seed=int(cfg.seed),
-        network_factory=network_factory(cfg), progress_fn=progress, policy_params_fn=on_params,
-        max_devices_per_host=device_count, wrap_env_fn=wrap_for_training,
+        network_factory=network_factory(cfg), progress_fn=log.progress,
+        policy_params_fn=checkpointer, max_devices_per_host=device_count,
+        wrap_env_fn=wrap_for_training,
         # Per-env terrain heights (stairs, blocks) across task.terrain_height_range and, with
         # env.randomize on the twin, per-env friction, trunk mass and COM; None when neither.
         randomization_fn=env.randomization(),
-        restore_state=restore / TRAINING_STATE if exact else None,
-        restore_params=restore_params, restore_step=done_steps, announce=announce)
-    # No export here: every epoch's params, the last one's included, went to on_params, so
-    # policy.npz and the latest checkpoint already hold the params the loop returns.
-    csv_file.close()
-    if tb is not None:
-        tb.close()
-    final = json.loads(state_file.read_text())
+        restore_state=resume.restore / TRAINING_STATE if resume.exact else None,
+        restore_params=resume.restore_params, restore_step=resume.done_steps,
+        announce=log.announce)
+
+
+def _setup_jax(cfg) -> None:
+    """JAX's compatibility shims and the persistent compilation cache, before any compile."""
+    import jax
+
+    from rlmpc_jax import compat
+
+    compat.install()
+    if cfg.compilation_cache:
+        jax.config.update("jax_compilation_cache_dir", cfg.compilation_cache)
+        jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
+def train(cfg) -> dict:
+    """Run (or resume) a training; returns the final state.json contents."""
+    # The first line before the imports (jax, MuJoCo, Brax: seconds on a loaded machine).
+    print(f"[train] {'resuming' if cfg.resume else 'starting'} {cfg.out}: task {cfg.task}, robot "
+          f"{cfg.robot}; loading JAX and building the environment ...", flush=True)
+    import jax
+    from omegaconf import OmegaConf
+
+    _setup_jax(cfg)
+    init_distributed(cfg)
+    device_count = resolve_devices(cfg)
+    validate(cfg, device_count * max(int(cfg.num_processes), 1))
+    out = pathlib.Path(cfg.out)
+    env = make_env(cfg)  # the env.* overrides are checked before anything is written
+    if not cfg.resume:
+        prepare_run_dir(out, bool(cfg.overwrite))
+    out.mkdir(parents=True, exist_ok=True)
+    resume = _resume_point(cfg, out, env)
+    remaining = int(cfg.total_steps) - resume.done_steps
+    if remaining <= 0:
+        print(f"[train] {out}: {resume.done_steps} of {cfg.total_steps} steps already done; "
+              "nothing to do")
+        return json.loads((out / "state.json").read_text())
+    _announce_restore(resume)
+    (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg))  # what runs (a resume's total_steps)
+    if not cfg.resume:
+        check_env_settings(out, env, resuming=False)
+    eval_env = make_env(cfg)
+    episode_length = int(round(env.task.episode_s / env.controller.mpc.dt))
+    log = _RunLog(cfg, out, env, resume, episode_length)
+    print(f"[train] task {cfg.task}, robot {cfg.robot}, {cfg.num_envs} envs, "
+          f"{remaining} steps to go (of {cfg.total_steps}), out {out}", flush=True)
+    checkpointer = _Checkpointer(cfg, out, env, resume, log)
+    _run_ppo(cfg, env, eval_env, episode_length, resume, log, checkpointer, device_count)
+    # No export here: every epoch's params, the last one's included, went to the checkpointer,
+    # so policy.npz and the latest checkpoint already hold the params the loop returns.
+    log.close()
+    final = json.loads((out / "state.json").read_text())
     if jax.process_index() == 0:
         print(f"[train] done: {final['steps']:,} steps in {_fmt_time(final['wall_s'])}; run "
-              f"directory {out}, latest checkpoint {latest['checkpoint']}, policy "
+              f"directory {out}, latest checkpoint {checkpointer.latest}, policy "
               f"{out / 'policy.npz'}", flush=True)
     return final
 
