@@ -4,7 +4,8 @@ The same pure functions run vmapped inside MJX training and jitted in the CPU de
 only the QP solver differs and is passed in (`qp.admm_solver()` on the GPU, `qp.piqp_solver()`
 on the CPU). Data flow, once per MPC step (the paper's Sec. II-A and Fig. 2):
 
-    estimate ─► gait plan (N × 4) ─► Raibert footholds ─► mpc.build_qp(…, Δα, Δa) ─► solver ─► forces
+    estimate ─► gait plan (N × 4) ─► Raibert footholds ─► mpc.build_qp(…, Δα, Δa)
+             ─► solver ─► forces
     then `low_level` every sim step: stance τ = Jᵀ(−Rᵀ f) − k_d q̇,
                                      swing  τ = PD(IK(Bézier) + Δq) ;   τ clipped to the limits
 
@@ -63,7 +64,8 @@ class ControllerConfig:
         gait_lib.get_gait(self.gait)  # raises with the valid names
         ratio = self.mpc.dt / self.sim_dt
         if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
-            raise ValueError(f"mpc.dt={self.mpc.dt} must be a whole multiple of sim_dt={self.sim_dt}")
+            raise ValueError(f"mpc.dt={self.mpc.dt} must be a whole multiple of "
+                             f"sim_dt={self.sim_dt}")
         if not 0.0 <= self.swing_height <= 0.3:
             raise ValueError(f"swing_height={self.swing_height} m outside [0, 0.3]")
 
@@ -82,8 +84,8 @@ class ControllerState(NamedTuple):
     """phase () gait phase; stance_prev (4,) planned contact at the previous sim step;
     swing_start (4, 3) lift-off points, world; footholds (4, 3) touchdown targets, world;
     forces (4, 3) MPC ground reaction forces, world; contact_plan (N, 4) last plan;
-    warm_start: the QP solver's own state (`QPSolver.init`; the ADMM's warm start); ref_xy (2,), ref_yaw () integrated reference at the next
-    MPC tick;
+    warm_start: the QP solver's own state (`QPSolver.init`; the ADMM's warm start); ref_xy (2,),
+    ref_yaw () integrated reference at the next MPC tick;
     action: the Action in force; ground_height () estimated ground height under the robot (m,
     world; stays 0 unless ControllerConfig.ground_from_stance_feet)."""
 
@@ -175,7 +177,8 @@ def mpc_update(robot: RobotConfig, config: ControllerConfig, state: ControllerSt
               if config.ground_from_stance_feet else state.ground_height)
     footholds = swing.raibert_footholds(
         robot, estimate.pos, yaw, estimate.vel, v_cmd_world, command.yaw_rate,
-        gait_lib.stance_time(gait, cfg.dt, dtype), gait_lib.swing_time_remaining(gait, state.phase, cfg.dt),
+        gait_lib.stance_time(gait, cfg.dt, dtype),
+        gait_lib.swing_time_remaining(gait, state.phase, cfg.dt),
         k=config.raibert_k, max_offset=config.foothold_max_offset, ground_height=ground)
     # Lever arms: stance feet where they are, swinging feet at their touchdown targets.
     lever_feet = jnp.where(stance_now[:, None], feet, footholds)
@@ -252,5 +255,6 @@ def low_level(robot: RobotConfig, config: ControllerConfig, state: ControllerSta
     torques = jnp.where(stance_joints, tau_stance, tau_swing)
     limits = jnp.asarray(robot.torque_limits, dtype)
     torques = jnp.clip(torques, -limits, limits)
-    phase = gait_lib.advance(gait, gait_lib.GaitState(state.phase), config.sim_dt, config.mpc.dt).phase
+    phase = gait_lib.advance(gait, gait_lib.GaitState(state.phase), config.sim_dt,
+                             config.mpc.dt).phase
     return torques, state._replace(phase=phase, stance_prev=stance, swing_start=swing_start)

@@ -29,11 +29,11 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
+from rlmpc_jax import cli, mpc, observation, qp, robots, scene
 from rlmpc_jax import conditions as cond_lib
 from rlmpc_jax import controller as ctl
 from rlmpc_jax import estimator as est
 from rlmpc_jax import gait as gait_lib
-from rlmpc_jax import cli, mpc, observation, qp, robots, scene
 from rlmpc_jax import twin as twin_lib
 
 QP_BACKENDS = ("piqp", "admm")
@@ -124,7 +124,8 @@ COMMAND_COLUMNS = ("t", "vx", "vy", "yaw_rate")
 def load_command_profile(path) -> tuple[np.ndarray, np.ndarray]:
     """A command profile CSV (header t,vx,vy,yaw_rate; t in s, increasing, from 0) ->
     (times (n,), commands (n, 3)). Each row's command holds until the next row's t (as the MJX
-    environment holds its command for a policy step). Bad files raise ValueError naming the fault."""
+    environment holds its command for a policy step). Bad files raise ValueError naming the
+    fault."""
     path = pathlib.Path(path)
     if not path.is_file():
         raise ValueError(f"commands={str(path)!r} does not exist")
@@ -248,8 +249,9 @@ def with_policy(args: DeployArgs):
     """(args, policy, notes): the run's arguments with the controller the policy was trained
     with (its ground mode; its gait and swing height where gait= / swing_height= were not given),
     the loaded NumpyPolicy (None for policy=none), and one-line notes where the policy was
-    trained on another robot, gait, swing height or twin (transfer is legitimate, but said). A bad file or a contradicting ground mode raises
-    ValueError with one line. deploy.run and evaluate.build_case both use it."""
+    trained on another robot, gait, swing height or twin (transfer is legitimate, but said). A
+    bad file or a contradicting ground mode raises ValueError with one line. deploy.run and
+    evaluate.build_case both use it."""
     gait = args.gait if args.gait is not None else "trot"
     if args.policy == "none":
         swing = DEFAULT_SWING_HEIGHT if args.swing_height is None else args.swing_height
@@ -273,12 +275,13 @@ def with_policy(args: DeployArgs):
         notes.append(f"{args.policy} was trained with swing_height={policy.swing_height:g}; it "
                      f"runs with swing_height={swing:g} here")
     if policy.twin != args.twin:
-        notes.append(f"{args.policy} was trained on twin={policy.twin}; it runs on twin={args.twin} "
-                     "here")
+        notes.append(f"{args.policy} was trained on twin={policy.twin}; it runs on "
+                     f"twin={args.twin} here")
     if policy.gait != gait:
         notes.append(f"{args.policy} was trained with gait {policy.gait} (task {policy.task}); it "
                      f"runs with gait {gait} here")
-    args = dataclasses.replace(args, gait=gait, ground_from_stance_feet=policy.ground_from_stance_feet,
+    args = dataclasses.replace(args, gait=gait,
+                               ground_from_stance_feet=policy.ground_from_stance_feet,
                                swing_height=swing)
     return args, policy, notes
 
@@ -904,7 +907,8 @@ def _video_setup(model, path):
         renderer = mujoco.Renderer(model, 480, 640)
     except Exception as err:  # no GL backend: say so, run without video
         print(f"video={path}: no offscreen OpenGL backend ({type(err).__name__}: {err}); set "
-              f"MUJOCO_GL=egl or MUJOCO_GL=osmesa on a machine that has one. Running without video.",
+              f"MUJOCO_GL=egl or MUJOCO_GL=osmesa on a machine that has one. Running without "
+              f"video.",
               file=sys.stderr)
         renderer = None
     finally:
@@ -951,7 +955,8 @@ def main(argv=None) -> int:
     for note in summary["notes"]:
         print(f"deploy: note: {note}", file=sys.stderr)
     if summary["fault"]:
-        print(f"deploy: fault: {summary['fault']}; summary and log written as asked", file=sys.stderr)
+        print(f"deploy: fault: {summary['fault']}; summary and log written as asked",
+              file=sys.stderr)
         return EXIT_FAULT
     return 0
 

@@ -129,7 +129,8 @@ def require_flat_ground(terrain: str, context: str) -> None:
     against a flat floor (KalmanConfig.ground_height)."""
     if terrain != "flat":
         raise ValueError(f"{context} on terrain {terrain!r}: the Kalman filter measures the stance "
-                         f"feet's heights against a flat floor; allowed: flat ground, or the true state")
+                         f"feet's heights against a flat floor; allowed: flat ground, or the "
+                         f"true state")
 
 
 def contact_trust(stance_progress, window: float = 0.2):

@@ -1,12 +1,16 @@
-"""Evaluate exported policies in batched MJX rollouts of their task, against the baseline (zero action).
+"""Evaluate exported policies in batched MJX rollouts of their task, against the baseline (zero
+action).
 
-    python -m rlmpc_jax.evaluate policy=policies/a1_running.npz [task=<from file>] [robot=<from file>]
-        [envs=256] [episode_s=<task's>] [seed=0] [out=results/eval/a1_running.json]
+    python -m rlmpc_jax.evaluate policy=policies/a1_running.npz [task=<from file>]
+        [robot=<from file>] [envs=256] [episode_s=<task's>] [seed=0]
+        [out=results/eval/a1_running.json]
     python -m rlmpc_jax.evaluate policy=none task=stairs          # the baseline alone
-    python -m rlmpc_jax.evaluate policy=none task=uncertainty env.disturbances=false env.payload_max_kg=0
+    python -m rlmpc_jax.evaluate policy=none task=uncertainty env.disturbances=false
+        env.payload_max_kg=0
 
     python -m rlmpc_jax.evaluate case="robot=a1 gait=flying_trot yaw_rate=7 ramp_s=3.5 duration=10 \
-        draw=turning policy=policies/a1_turning.npz" envs=1024 [seed=0] [out=results/mjx/turning.json]
+        draw=turning policy=policies/a1_turning.npz" envs=1024 [seed=0]
+        [out=results/mjx/turning.json]
         # a CPU-loop case (deploy's key=value arguments, no seed=) in MJX: env i is deploy's run
         # seed=<seed + i> (same draw, command, scene), reported as deploy's summary keys per env and
         # the survival rate with its 95 % Wilson interval (`evaluate_case`)
@@ -99,7 +103,8 @@ def rollout_metrics(env, act_fn, num_envs: int, seed: int, chunk: int = 25, labe
                "late_vx": acc["late_vx"] + late_w * state.metrics["vx"],
                "late_yaw": acc["late_yaw"] + late_w * jnp.abs(state.pipeline_state.qvel[:, 5]),
                "late_steps": acc["late_steps"] + late_w,
-               "x": jnp.where(alive & ~fell & (t < steps), state.pipeline_state.qpos[:, 0], acc["x"]),
+               "x": jnp.where(alive & ~fell & (t < steps), state.pipeline_state.qpos[:, 0],
+                              acc["x"]),
                "nonfinite": acc["nonfinite"] | ((counted > 0) & (state.metrics["nonfinite"] > 0.5)),
                **{k: acc[k] + counted * state.metrics[k] for k in term_keys}}
         return (state, acc), None
@@ -119,8 +124,8 @@ def rollout_metrics(env, act_fn, num_envs: int, seed: int, chunk: int = 25, labe
         frac = min(done, steps) / steps
         bar = "#" * int(30 * frac)
         elapsed = time.perf_counter() - t0
-        print(f"\r  {label:<10s} [{bar:<30s}] {min(done, steps):4d}/{steps} steps  {elapsed:5.0f} s",
-              end="", flush=True)
+        print(f"\r  {label:<10s} [{bar:<30s}] {min(done, steps):4d}/{steps} steps  "
+              f"{elapsed:5.0f} s", end="", flush=True)
     print(flush=True)
     acc = {k: np.asarray(v) for k, v in acc.items()}
     n = np.maximum(acc["alive_steps"], 1.0)
@@ -168,7 +173,8 @@ def evaluate(policy_path: str, task: str = "", robot: str = "", num_envs: int = 
     """Policy (if any) and zero-action baseline on the same environments; a dict of summaries.
 
     env_overrides: TaskConfig / EnvConfig fields to change (an unknown one raises ValueError)."""
-    from rlmpc_jax import envs, policy as policy_lib
+    from rlmpc_jax import envs
+    from rlmpc_jax import policy as policy_lib
 
     policy = None
     if policy_path and policy_path != "none":
@@ -223,7 +229,8 @@ def _case_env(args, policy, scenes):
     if policy is not None:
         low, high = np.asarray(policy.action_low), np.asarray(policy.action_high)
         if not (np.allclose(low, -high) and np.allclose(high[6:], high[6])):
-            raise EvalError(f"policy={args.policy}: action bounds {low.tolist()} .. {high.tolist()} "
+            raise EvalError(f"policy={args.policy}: action bounds {low.tolist()} .. "
+                            f"{high.tolist()} "
                             "are not symmetric with one Δq bound; the MJX env scales actions as "
                             "normalised · bound")
         bounds = dict(alpha_bound=tuple(float(v) for v in high[0:3]),
@@ -321,8 +328,8 @@ def build_case(deploy_argv, num_envs: int, first_seed: int = 0, draws=None,
 
     if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
         raise EvalError(f"envs={num_envs} must be a whole number >= 1")
-    if (isinstance(first_seed, bool) or not isinstance(first_seed, (int, np.integer)) or first_seed < 0
-            or first_seed + num_envs > 2**31):
+    if (isinstance(first_seed, bool) or not isinstance(first_seed, (int, np.integer))
+            or first_seed < 0 or first_seed + num_envs > 2**31):
         raise EvalError(f"seed={first_seed} must be a whole number >= 0 (and seed + envs <= 2^31)")
     argv = case_argv(deploy_argv)
     for item in argv:
@@ -347,7 +354,8 @@ def build_case(deploy_argv, num_envs: int, first_seed: int = 0, draws=None,
     if draws is None:
         if ranges is None and args.draw != "none":
             ranges = cond_lib.scenario_ranges(args.draw)
-        draws = [cond_lib.draw(ranges, s, args.duration) if ranges is not None else None for s in seeds]
+        draws = [cond_lib.draw(ranges, s, args.duration) if ranges is not None else None
+                 for s in seeds]
     elif len(draws) != num_envs:
         raise EvalError(f"draws: {len(draws)} given for {num_envs} envs")
     draws = list(draws)
@@ -682,8 +690,8 @@ def format_table(result: dict) -> str:
     rows = ["episode_reward", "vel_error", "yaw_rate_error", "survival", "late_vx",
             "late_abs_yaw_rate", "distance_x", "nonfinite"]
     rows += [k for k in result["baseline"] if k.startswith("reward/")]
-    lines = [f"{result['task']} on {result['robot']}: {result['envs']} envs, {result['episode_s']} s "
-             f"episodes, seed {result['seed']}",
+    lines = [f"{result['task']} on {result['robot']}: {result['envs']} envs, "
+             f"{result['episode_s']} s episodes, seed {result['seed']}",
              "| metric | baseline (zero action) | policy |", "|---|---|---|"]
     pol = result.get("policy_metrics", {})
     for r in rows:

@@ -277,7 +277,8 @@ def support_forces(robot: RobotConfig, contact_plan, feet_rel_com, d_alpha_world
     dtype = d_accel_world.dtype
     plan = jnp.asarray(contact_plan, dtype)
     gravity = jnp.array([0.0, 0.0, -GRAVITY], dtype)
-    wrench = jnp.concatenate([-robot.mass * (d_accel_world + gravity), -inertia_world @ d_alpha_world])
+    wrench = jnp.concatenate([-robot.mass * (d_accel_world + gravity),
+                              -inertia_world @ d_alpha_world])
     eye = jnp.eye(3, dtype=dtype)
     # Wrench map of the four feet: [[I, I, I, I], [r1×, r2×, r3×, r4×]] (6, 12).
     wrench_map = jnp.concatenate([jnp.concatenate([eye] * NUM_LEGS, axis=1),

@@ -55,9 +55,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rlmpc_jax import controller as ctl
 from rlmpc_jax import cli, mpc, qp
+from rlmpc_jax import controller as ctl
 from rlmpc_jax.bench import cli as bench_cli
+
 MODES = ("cold", "warm", "shifted")
 # bench/qp.py's open-loop accuracy bounds.
 BOUNDS = {"median_rel_err": 1e-3, "p95_rel_err": 1e-2, "max_violation_N": 0.5}
@@ -115,7 +116,8 @@ def make_env(task: str, policies: str = "policies"):
 
     path = pathlib.Path(policies) / f"a1_{task}.npz"
     policy = policy_lib.load_npz(path)
-    env = envs.make(task, robot=policy.robot, ground_from_stance_feet=policy.ground_from_stance_feet)
+    env = envs.make(task, robot=policy.robot,
+                    ground_from_stance_feet=policy.ground_from_stance_feet)
     return env, policy
 
 
@@ -190,7 +192,9 @@ def build_step_qp(robot, config: ctl.ControllerConfig, inputs: StepInputs) -> qp
 def build_qps(env, inputs: StepInputs) -> qp.DenseQP:
     """The QPs of recorded inputs with leading axes (steps, envs): H, g, l, u batched like the
     inputs; C (m, n) once (the friction matrix, the same for every step and robot)."""
-    one = lambda i: build_step_qp(env.robot, env.controller, i)
+    def one(i):
+        return build_step_qp(env.robot, env.controller, i)
+
     problems = jax.jit(jax.vmap(jax.vmap(one)))(inputs)
     C = np.asarray(problems.C)
     flat = C.reshape(-1, *C.shape[-2:])
@@ -238,10 +242,15 @@ def _solve_modes_step(settings: qp.ADMMSettings, horizon: int):
         zero = jax.tree_util.tree_map(jnp.zeros_like, warm)
         starts = jax.tree_util.tree_map(lambda *a: jnp.concatenate(a), zero, warm,
                                         qp.shift_warm_start(shifted, horizon))
-        three = lambda a: jnp.concatenate([a, a, a])
+        def three(a):
+            return jnp.concatenate([a, a, a])
+
         x, info = solve(qp.DenseQP(three(problem.H), three(problem.g), problem.C,
                                    three(problem.l), three(problem.u)), starts)
-        part = lambda a, i: a[i * envs_:(i + 1) * envs_]
+
+        def part(a, i):
+            return a[i * envs_:(i + 1) * envs_]
+
         nxt = [jax.tree_util.tree_map(lambda a, i=i: part(a, i), info.warm_start) for i in (1, 2)]
         return (part(x, 0), part(x, 1), part(x, 2)), nxt[0], nxt[1]
 
@@ -257,9 +266,12 @@ def replay(problems: qp.DenseQP, env_warm: qp.ADMMWarmStart, settings: qp.ADMMSe
     steps, envs_ = problems.g.shape[:2]
     H, g, l, u = (np.asarray(a) for a in (problems.H, problems.g, problems.l, problems.u))
     C = jnp.asarray(problems.C)
-    flat = lambda a: np.reshape(a, (steps * envs_,) + a.shape[2:])
+    def flat(a):
+        return np.reshape(a, (steps * envs_,) + a.shape[2:])
+
     x = _solve_batch(settings, True)(qp.DenseQP(flat(H), flat(g), C, flat(l), flat(u)),
-                                     jax.tree_util.tree_map(lambda a: flat(np.asarray(a)), env_warm))
+                                     jax.tree_util.tree_map(lambda a: flat(np.asarray(a)),
+                                                            env_warm))
     outs = {"env_replay": np.asarray(x).reshape((steps, envs_, -1))}
     n, m = g.shape[-1], l.shape[-1]
     for i, k in enumerate(iters):
@@ -282,7 +294,8 @@ def replay(problems: qp.DenseQP, env_warm: qp.ADMMWarmStart, settings: qp.ADMMSe
 def piqp_reference(problems: qp.DenseQP, counted: np.ndarray, on_progress=None):
     """PIQP's float64 solution of every counted QP: (x (steps, envs, n) NaN where not solved,
     failures (count), per-QP times (s))."""
-    H, g, l, u = (np.asarray(a, np.float64) for a in (problems.H, problems.g, problems.l, problems.u))
+    H, g, l, u = (np.asarray(a, np.float64)
+                  for a in (problems.H, problems.g, problems.l, problems.u))
     C = np.asarray(problems.C, np.float64)
     x = np.full(g.shape, np.nan)
     failures, times = 0, []
@@ -346,7 +359,8 @@ class Progress:
 
     def __call__(self, task_index: int, stage: str, fraction: float, text: str = ""):
         order = list(self.WEIGHTS)
-        within = sum(self.WEIGHTS[s] for s in order[:order.index(stage)]) + self.WEIGHTS[stage] * fraction
+        within = (sum(self.WEIGHTS[s] for s in order[:order.index(stage)])
+                  + self.WEIGHTS[stage] * fraction)
         done = (task_index + within) / len(self.tasks)
         elapsed = time.perf_counter() - self.start
         eta = f"{elapsed / done - elapsed:5.0f} s" if done > 0.02 else "    ?"
@@ -360,7 +374,9 @@ def run_task(task: str, num_envs: int, steps: int, iters, seed: int, policies: s
     """One task: record, rebuild, solve; (result dict, (problems, ADMM outputs, PIQP x, mask))."""
     t0 = time.perf_counter()
     env, policy = make_env(task, policies)
-    note = lambda stage, f, text="": progress and progress(task_index, stage, f, text)
+    def note(stage, f, text=""):
+        return progress and progress(task_index, stage, f, text)
+
     rec = record(env, lambda obs: policy.forward(obs, jnp), num_envs, steps, seed, chunk,
                  lambda d: note("rollout", d / steps, f"{d}/{steps} steps"))
     t_rollout = time.perf_counter() - t0
@@ -379,7 +395,8 @@ def run_task(task: str, num_envs: int, steps: int, iters, seed: int, policies: s
     replay_dev = np.abs(outs["env_replay"][rec.counted] - rec.env_solution[rec.counted])
     result = {
         "task": task, "policy": str(pathlib.Path(policies) / f"a1_{task}.npz"),
-        "gait": env.controller.gait, "ground_from_stance_feet": env.controller.ground_from_stance_feet,
+        "gait": env.controller.gait,
+        "ground_from_stance_feet": env.controller.ground_from_stance_feet,
         "env_admm_iters": settings.iters, "envs": num_envs, "steps": steps,
         "qps_recorded": int(rec.counted.size), "qps_counted": int(mask.sum()),
         "robots_fallen": int(np.sum(~rec.counted[-1])), "piqp_failures": failures,
@@ -420,7 +437,8 @@ def table_lines(stats: dict, iters) -> list[str]:
 def write_report(out: pathlib.Path, tag: str, result: dict) -> None:
     (out / f"closed_loop_{tag}.json").write_text(json.dumps(result, indent=1))
     iters = result["iters"]
-    lines = [f"# ADMM on the closed loop's QPs against PIQP ({result['device']['device_kind']})", "",
+    lines = [f"# ADMM on the closed loop's QPs against PIQP "
+             f"({result['device']['device_kind']})", "",
              (f"`{' '.join(['python -m rlmpc_jax.bench.closed_loop'] + result['argv'])}`"
              f"{'' if result['argv'] else ' (the defaults)'}: {result['envs']} "
              f"robots x {result['steps']} MPC steps per task, the committed policies acting; QPs "

@@ -158,8 +158,8 @@ def main(argv=None) -> int:
                               ("reset", reset_only, keys)):
             t, c = _time(fn, (arg,), repeats)
             parts[name] = {"ms": 1e3 * t, "compile_s": c}
-            print(f"  breakdown at {n_break} envs: {name:24s} {1e3 * t:8.2f} ms  (compile {c:.0f} s)",
-                  flush=True)
+            print(f"  breakdown at {n_break} envs: {name:24s} {1e3 * t:8.2f} ms  "
+                  f"(compile {c:.0f} s)", flush=True)
         result["breakdown"] = {"envs": n_break, "parts": parts}
         (out / f"env_{tag}.json").write_text(json.dumps(result, indent=1))
 
@@ -185,17 +185,22 @@ def main(argv=None) -> int:
         result["rows"].append(row)
         print(f"  {n:5d} envs: ours {row['env_policy_steps_per_s']:9.0f} policy steps/s "
               f"({row['env_physics_steps_per_s'] / 1e6:.2f} M physics/s), plain MJX + PD "
-              f"{row['plain_policy_steps_per_s']:9.0f} ({row['plain_physics_steps_per_s'] / 1e6:.2f} M), "
-              f"ratio {row['overhead_ratio']:.2f}; compile {c_env:.0f} s / {c_plain:.0f} s", flush=True)
+              f"{row['plain_policy_steps_per_s']:9.0f} "
+              f"({row['plain_physics_steps_per_s'] / 1e6:.2f} M), "
+              f"ratio {row['overhead_ratio']:.2f}; compile {c_env:.0f} s / {c_plain:.0f} s",
+              flush=True)
         (out / f"env_{tag}.json").write_text(json.dumps(result, indent=1))
-        lines = [f"# MJX environment benchmark: {dev['device_kind']}, task {task}, robot {robot.name}",
+        lines = [f"# MJX environment benchmark: {dev['device_kind']}, task {task}, "
+                 f"robot {robot.name}",
                  "",
                  f"{substeps} substeps of {env.controller.sim_dt} s per policy step; MJX solver "
                  f"iterations {env.task.solver_iterations}, line search "
-                 f"{env.task.ls_iterations}; ADMM {env.env_config.admm_iters} iterations (warm-started); {steps} steps per call, "
+                 f"{env.task.ls_iterations}; ADMM {env.env_config.admm_iters} iterations "
+                 f"(warm-started); {steps} steps per call, "
                  f"median of {repeats} calls, compile apart.",
                  "",
-                 "| envs | ours: policy steps/s | ours: physics steps/s | plain MJX + PD: policy steps/s | "
+                 "| envs | ours: policy steps/s | ours: physics steps/s | "
+                 "plain MJX + PD: policy steps/s | "
                  "plain: physics steps/s | time ratio ours/plain | compile ours / plain (s) |",
                  "|---|---|---|---|---|---|---|"]
         for r in result["rows"]:
@@ -203,14 +208,18 @@ def main(argv=None) -> int:
                 lines.append(f"| {r['envs']} | skipped ({r['skipped']}) | | | | | |")
                 continue
             lines.append(f"| {r['envs']} | {r['env_policy_steps_per_s']:.0f} | "
-                         f"{r['env_physics_steps_per_s'] / 1e6:.2f} M | {r['plain_policy_steps_per_s']:.0f} | "
-                         f"{r['plain_physics_steps_per_s'] / 1e6:.2f} M | {r['overhead_ratio']:.2f} | "
+                         f"{r['env_physics_steps_per_s'] / 1e6:.2f} M | "
+                         f"{r['plain_policy_steps_per_s']:.0f} | "
+                         f"{r['plain_physics_steps_per_s'] / 1e6:.2f} M | "
+                         f"{r['overhead_ratio']:.2f} | "
                          f"{r['env_compile_s']:.0f} / {r['plain_compile_s']:.0f} |")
         if "breakdown" in result:
             b = result["breakdown"]
-            lines += ["", f"Pieces of one env step at {b['envs']} envs, each jitted alone (ms per call):", "",
+            lines += ["", f"Pieces of one env step at {b['envs']} envs, each jitted alone "
+                          "(ms per call):", "",
                       "| piece | ms | compile (s) |", "|---|---|---|"]
-            lines += [f"| {k} | {v['ms']:.2f} | {v['compile_s']:.0f} |" for k, v in b["parts"].items()]
+            lines += [f"| {k} | {v['ms']:.2f} | {v['compile_s']:.0f} |"
+                      for k, v in b["parts"].items()]
         (out / f"env_{tag}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0

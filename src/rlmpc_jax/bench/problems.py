@@ -55,7 +55,8 @@ def sample(robot: RobotConfig, config: mpc.MPCConfig, batch: int, seed: int = 0,
                       yaw_rate + rng.normal(0, 0.5, batch)], -1)
     # Feet: nominal stance plus a stride-dependent spread, on the ground, rotated by yaw.
     feet_body = np.tile(robot.nominal_feet, (batch, 1, 1)).copy()
-    feet_body[..., 0] += rng.uniform(-0.12, 0.12, (batch, 4)) * np.clip(np.abs(speed), 0.3, 2.0)[:, None]
+    feet_body[..., 0] += (rng.uniform(-0.12, 0.12, (batch, 4))
+                          * np.clip(np.abs(speed), 0.3, 2.0)[:, None])
     feet_body[..., 1] += rng.uniform(-0.04, 0.04, (batch, 4))
     feet_world = np.einsum("bij,bkj->bki", _rot_z(yaw), feet_body)
     feet_world[..., :2] += pos[:, None, :2]
@@ -75,7 +76,8 @@ def sample(robot: RobotConfig, config: mpc.MPCConfig, batch: int, seed: int = 0,
 def _rot_z(yaw):
     c, s = np.cos(yaw), np.sin(yaw)
     z, o = np.zeros_like(yaw), np.ones_like(yaw)
-    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1),
+                     np.stack([z, z, o], -1)], -2)
 
 
 def build_one(robot, config, s: MPCSample, i, dtype):

@@ -89,7 +89,8 @@ def accuracy(robot, config, settings, count, seed=0):
     reference = qp.solve_piqp_batch(qp64)
     x, info = jax.jit(lambda q: qp.solve_admm(q, settings=settings))(qp32)
     x = np.asarray(x, np.float64)
-    err = np.linalg.norm(x - reference, axis=1) / np.maximum(np.linalg.norm(reference, axis=1), 1e-9)
+    err = (np.linalg.norm(x - reference, axis=1)
+           / np.maximum(np.linalg.norm(reference, axis=1), 1e-9))
     viol = np.asarray(qp.constraint_violation(qp64, x))
     # Warm start: the same robots 2 ms later (slowly changing problems).
     drift = samples._replace(pos=samples.pos + samples.vel * 0.002, vel=samples.vel + 0.02,
@@ -138,7 +139,8 @@ def piqp_time_one_core(qp64, repeats=1):
     finally:
         if have_affinity:
             os.sched_setaffinity(0, old)
-    return {"median_ms": 1e3 * float(np.median(times)), "p95_ms": 1e3 * float(np.percentile(times, 95)),
+    return {"median_ms": 1e3 * float(np.median(times)),
+            "p95_ms": 1e3 * float(np.percentile(times, 95)),
             "pinned_to_one_core": have_affinity, "qps_timed": len(times)}
 
 
@@ -200,7 +202,8 @@ def throughput(robot, config, settings, batches, repeats, input_sets=3, deadline
     return rows
 
 
-def _build(robot, config, rpy, pos, omega, vel, vel_cmd, yaw_rate, height, feet, plan, d_alpha, d_accel):
+def _build(robot, config, rpy, pos, omega, vel, vel_cmd, yaw_rate, height, feet, plan, d_alpha,
+           d_accel):
     state = mpc.BodyState(rpy, pos, omega, vel)
     command = mpc.Command(vel_cmd, yaw_rate, height)
     return mpc.build_qp(robot, config, state, command, feet, plan, d_alpha, d_accel)
@@ -224,7 +227,8 @@ def write_report(out, dev, robot, config, iters, repeats, result):
                         for k, v in acc["warm_start"].items()) + "."]
     piqp_t = result.get("piqp_one_core")
     if piqp_t:
-        lines.append(f"PIQP (dense, float64, one CPU core): median {piqp_t['median_ms']:.3f} ms per QP.")
+        lines.append(f"PIQP (dense, float64, one CPU core): median {piqp_t['median_ms']:.3f} "
+                     "ms per QP.")
     lines += ["", "| linear solver | batch | build (ms) | build+solve (ms) | QP/s | compile (s) |",
               "|---|---|---|---|---|---|"]
     for solver, rows in result["throughput"].items():
@@ -265,8 +269,8 @@ def main(argv=None) -> int:
     deadline = start + budget_s
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    print(f"device: {dev['device_kind']} ({dev['platform']}), robot {robot.name}, ADMM iters {iters}",
-          flush=True)
+    print(f"device: {dev['device_kind']} ({dev['platform']}), robot {robot.name}, "
+          f"ADMM iters {iters}", flush=True)
     result = {"device": dev, "robot": robot.name, "n": config.num_variables,
               "m": config.num_constraints, "repeats": repeats, "throughput": {}}
 

@@ -1,6 +1,7 @@
 """Batched MJX environments of the paper's tasks.
 
-    env = envs.make("stairs", robot="a1", admm_iters=20)   # overrides: EnvConfig / TaskConfig fields
+    # overrides: EnvConfig / TaskConfig fields
+    env = envs.make("stairs", robot="a1", admm_iters=20)
 """
 from __future__ import annotations
 
@@ -10,11 +11,17 @@ from rlmpc_jax import compat
 
 compat.import_mjx_quietly()  # before brax and the env import mujoco.mjx
 
-from rlmpc_jax.envs.quadruped_env import (EnvConfig, EpisodeConditions,  # noqa: E402
-                                          EpisodeState, QuadrupedEnv)
-from rlmpc_jax.envs.tasks import (CONTROLLER_ALIASES, TASK_NAMES, TASKS,  # noqa: E402
-                                  DisturbanceConfig, RewardWeights, TaskConfig, configure,
-                                  get_task)
+from rlmpc_jax.envs.quadruped_env import EnvConfig, EpisodeConditions, EpisodeState, QuadrupedEnv  # noqa: E402
+from rlmpc_jax.envs.tasks import (  # noqa: E402
+    CONTROLLER_ALIASES,
+    TASK_NAMES,
+    TASKS,
+    DisturbanceConfig,
+    RewardWeights,
+    TaskConfig,
+    configure,
+    get_task,
+)
 from rlmpc_jax.envs.wrappers import wrap_for_training  # noqa: E402
 from rlmpc_jax.robots import ROBOT_NAMES  # noqa: E402
 

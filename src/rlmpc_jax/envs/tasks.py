@@ -95,7 +95,8 @@ class TaskConfig:
     episode_s: episode length (s).
     alpha_bound, accel_bound (3,), dq_bound: action bounds.
     command_mode: how commands are drawn (COMMAND_MODES):
-      uniform: vx, vy, yaw rate uniform in their ranges, redrawn every resample_s w.p. resample_prob;
+      uniform: vx, vy, yaw rate uniform in their ranges, redrawn every resample_s w.p.
+        resample_prob;
       forward_ramp: vx rises by ramp_rate m/s per s up to a per-episode maximum in vx_range, and
         the yaw rate likewise (rad/s per s) to a per-episode target in yaw_range (running: ±1);
       yaw_ramp: yaw rate rises by ramp_rate rad/s per s up to a per-episode maximum (random sign);

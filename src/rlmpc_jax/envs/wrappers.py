@@ -18,7 +18,6 @@ from brax.envs.base import Wrapper
 from brax.envs.wrappers import training as brax_training
 
 
-
 class AutoResetWrapper(Wrapper):
     """Resets done environments (batched states) with fresh randomisation."""
 
@@ -41,7 +40,8 @@ class AutoResetWrapper(Wrapper):
         info = dict(state.info)
         info["episode"] = jax.tree_util.tree_map(where_done, fresh.info["episode"],
                                                  state.info["episode"])
-        pipeline_state = jax.tree_util.tree_map(where_done, fresh.pipeline_state, state.pipeline_state)
+        pipeline_state = jax.tree_util.tree_map(where_done, fresh.pipeline_state,
+                                                state.pipeline_state)
         obs = where_done(fresh.obs, state.obs)
         return state.replace(pipeline_state=pipeline_state, obs=obs, info=info)
 

@@ -38,9 +38,10 @@ import numpy as np
 
 from rlmpc_jax import cli, conditions
 from rlmpc_jax.experiments import runner
-from rlmpc_jax.twin import TWINS
 from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context, success
 from rlmpc_jax.experiments.table import cells, paper_table
+from rlmpc_jax.twin import TWINS
+
 
 class ExperimentError(ValueError):
     """A bad experiment argument."""
@@ -158,8 +159,9 @@ def parse(argv) -> ExperimentArgs:
     ranges_override(draw_options(args))
     off_flat = [n for n in ("stairs", "transfer") if n in args.names]
     if args.estimator == "kalman" and off_flat:
-        raise ExperimentError(f"estimator=kalman with {', '.join(off_flat)}: the filter assumes flat "
-                              f"ground, and these run stairs and blocks; run them with estimator=truth")
+        raise ExperimentError(f"estimator=kalman with {', '.join(off_flat)}: the filter assumes "
+                              f"flat ground, and these run stairs and blocks; run them with "
+                              f"estimator=truth")
     return args
 
 
@@ -212,7 +214,8 @@ def mjx_tasks(specs: list) -> list[tuple]:
     for b in first:
         if b.controller != "baseline":
             continue
-        rl = next((r for r in first if r.controller == "rl" and (r.case, r.robot) == (b.case, b.robot)
+        rl = next((r for r in first if r.controller == "rl"
+                   and (r.case, r.robot) == (b.case, b.robot)
                    and without_policy(r) == without_policy(b)), None)
         tasks.append((b, rl))
         used.update({id(b), id(rl)})
@@ -258,7 +261,8 @@ def _mjx_cell(spec, per_env: dict) -> dict:
 
     ok = success(spec, per_env["survived"], per_env["max_x"])
     k, n = int(ok.sum()), int(ok.size)
-    print(f"    {spec.controller}: {k}/{n} succeeded ({per_env.get('wall_s', 0):.0f} s)", flush=True)
+    print(f"    {spec.controller}: {k}/{n} succeeded ({per_env.get('wall_s', 0):.0f} s)",
+          flush=True)
     return {"case": spec.case, "robot": spec.robot, "controller": spec.controller, "n": n,
             "success": k, "rate": k / n, "wilson95": stats.wilson(k, n),
             "falls": int(n - np.asarray(per_env["survived"], bool).sum()),
@@ -284,16 +288,16 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
         planned[name] = (specs, missing)
         for m in missing:  # said, not only written into the table
             if "policy file unusable" in str(m.get("status", "")):
-                print(f"experiments: note: {name} {m['case']} {m['robot']} {m['controller']} not run: "
-                      f"{m['status']}", file=sys.stderr)
+                print(f"experiments: note: {name} {m['case']} {m['robot']} {m['controller']} "
+                      f"not run: {m['status']}", file=sys.stderr)
     if not cpu:
         _write_mjx(names, out, planned, mjx_envs, command, ctx, mjx_jobs)
         table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
         table_path.write_text(paper_table(out))
         return {}
     everything = [s for specs, _ in planned.values() for s in specs]
-    print(f"{len(everything)} CPU-loop runs ({sum(s.sim_s for s in everything):.0f} s simulated) in "
-          f"{len(planned)} scenarios, {ctx.seeds if only_seed is None else 1} seed(s) a cell, "
+    print(f"{len(everything)} CPU-loop runs ({sum(s.sim_s for s in everything):.0f} s simulated) "
+          f"in {len(planned)} scenarios, {ctx.seeds if only_seed is None else 1} seed(s) a cell, "
           f"{jobs} job(s)", flush=True)
     results_all = runner.run_specs(everything, jobs, "experiments")
     results, cursor = {}, 0
@@ -304,11 +308,13 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
             wall = time.perf_counter() - t
         else:
             specs, _ = planned[name]
-            rows, series = _assemble(name, ctx, planned[name], results_all[cursor:cursor + len(specs)])
+            rows, series = _assemble(name, ctx, planned[name],
+                                     results_all[cursor:cursor + len(specs)])
             cursor += len(specs)
             wall = None
         errors = [r for r in rows if str(r.get("status", "")).startswith("error")]
-        result = {"scenario": name, "quick": ctx.quick, "seeds": ctx.seeds if only_seed is None else 1,
+        result = {"scenario": name, "quick": ctx.quick,
+                  "seeds": ctx.seeds if only_seed is None else 1,
                   "replayed_seed": only_seed, "estimator": ctx.estimator, "twin": ctx.twin,
                   "command": command,
                   "policies_dir": str(ctx.policies_dir), "jobs": jobs,
@@ -318,7 +324,8 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
         write_series(out / "timeseries" / name, series)
         results[name] = result
         print(f"{name}: {len(rows)} rows, {len(series)} time series"
-              + (f"; {len(errors)} runs failed: {errors[0]['status']}" if errors else ""), flush=True)
+              + (f"; {len(errors)} runs failed: {errors[0]['status']}" if errors else ""),
+              flush=True)
     if mjx_envs:
         _write_mjx(names, out, planned, mjx_envs, command, ctx, mjx_jobs)
     table = paper_table(out, command=command)
@@ -355,7 +362,8 @@ def _write_mjx(names, out, planned, envs, command, ctx, jobs: int = 1) -> None:
         cells_ = sorted(results[name], key=lambda c: (c["case"], c["robot"], c["controller"]))
         (out / f"{name}_mjx.json").write_text(json.dumps(
             {"scenario": name, "envs": envs, "device": device, "command": command, "jobs": jobs,
-             "wall_s": time.perf_counter() - start[name], "cells": cells_}, indent=1, default=float))
+             "wall_s": time.perf_counter() - start[name], "cells": cells_}, indent=1,
+            default=float))
         print(f"  MJX {name}: {len(cells_)} cells -> {out / (name + '_mjx.json')}", flush=True)
 
     t0 = time.perf_counter()
@@ -384,7 +392,8 @@ def _write_mjx(names, out, planned, envs, command, ctx, jobs: int = 1) -> None:
     import multiprocessing
 
     context = multiprocessing.get_context("spawn")  # never fork a process that holds JAX
-    with futures.ProcessPoolExecutor(max_workers=jobs, mp_context=context, initializer=_mjx_worker_init,
+    with futures.ProcessPoolExecutor(max_workers=jobs, mp_context=context,
+                                     initializer=_mjx_worker_init,
                                      initargs=(0.9 / jobs,)) as pool:
         pending = {pool.submit(run_mjx_task, task, envs, ctx.ranges(draws[id(task)])): name
                    for name, task in work}

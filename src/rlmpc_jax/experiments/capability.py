@@ -29,10 +29,18 @@ import re
 import sys
 
 from rlmpc_jax import cli
-from rlmpc_jax.experiments.scenarios import (Context, _stairs_13cm, _stairs_metrics, _survives,
-                                             base_metrics, run_deploy, running_args, stairs_args,
-                                             turning_args)
 from rlmpc_jax.estimator import ESTIMATORS
+from rlmpc_jax.experiments.scenarios import (
+    Context,
+    _stairs_13cm,
+    _stairs_metrics,
+    _survives,
+    base_metrics,
+    run_deploy,
+    running_args,
+    stairs_args,
+    turning_args,
+)
 
 TASKS = ("turning", "running", "uncertainty", "stairs")
 # The full-length scenarios (quick=False), as the committed paper table.
@@ -58,7 +66,8 @@ def parse(argv) -> tuple[pathlib.Path, CapabilityArgs]:
     return pathlib.Path(argv[0]), args
 
 
-def check(task: str, policy, ground_from_stance_feet: bool = False, estimator: str = "truth") -> dict:
+def check(task: str, policy, ground_from_stance_feet: bool = False,
+          estimator: str = "truth") -> dict:
     """{"met": bool, "metric": float, "detail": ...} for one policy file (or "none": the baseline
     MPC) on its task's capability, with the deployment loop's `estimator` (truth | kalman)."""
     ctx = dataclasses.replace(CONTEXT, estimator=estimator)
@@ -81,7 +90,8 @@ def check(task: str, policy, ground_from_stance_feet: bool = False, estimator: s
                 "detail": {"mean_vx_body": m["mean_vx_body"], "fell": m["fell"]}}
     if task == "uncertainty":
         survived, summary = _survives(ctx, "a1", policy, 10.0, 20.0, extra=ground)
-        return {"met": survived, "metric": summary["duration_s"] if survived else summary["time_to_fall_s"],
+        return {"met": survived,
+                "metric": summary["duration_s"] if survived else summary["time_to_fall_s"],
                 "detail": {"fell": not survived, "mean_vx_body": summary["mean_vx_body"]}}
     if task == "stairs":
         terrain, top_x = _stairs_13cm()
@@ -135,7 +145,8 @@ def main(argv=None) -> int:
         files.check_writable(out, "out")
         exports = exports_of(run) if run.is_dir() else []
         if not exports:
-            print(f"{run}: no exports (exports/policy_<step>.npz or policy.npz) found", file=sys.stderr)
+            print(f"{run}: no exports (exports/policy_<step>.npz or policy.npz) found",
+                  file=sys.stderr)
             return 2
         policies = [policy_lib.load_npz(path) for _, path in exports]
     except ValueError as err:  # an unwritable out= or a damaged export: one line, before any run
@@ -144,7 +155,8 @@ def main(argv=None) -> int:
     first = policies[0]
     task = first.task
     if task not in TASKS:
-        print(f"{run}: task {task!r} has no capability check; allowed: {', '.join(TASKS)}", file=sys.stderr)
+        print(f"{run}: task {task!r} has no capability check; allowed: {', '.join(TASKS)}",
+              file=sys.stderr)
         return 2
     walls = wall_clock(run)
     rows, first_met = [], None
@@ -157,8 +169,9 @@ def main(argv=None) -> int:
         wall = f"{row['wall_s']:.0f} s" if row["wall_s"] is not None else "wall-clock unknown"
         print(f"[capability] {task} step {step:>11,} ({wall}): metric {result['metric']:.3f} "
               f"{'MET' if result['met'] else 'not met'}", flush=True)
-    out.write_text(json.dumps({"run": str(run), "task": task, "robot": first.robot, "estimator": estimator,
-                               "first_met": first_met, "rows": rows}, indent=1) + "\n")
+    out.write_text(json.dumps({"run": str(run), "task": task, "robot": first.robot,
+                               "estimator": estimator, "first_met": first_met, "rows": rows},
+                              indent=1) + "\n")
     if first_met is None:
         print(f"[capability] {task}: not reached by step {exports[-1][0]:,}")
     else:

@@ -27,12 +27,19 @@ import pathlib
 import sys
 import time
 
-
 from rlmpc_jax import cli
 from rlmpc_jax.experiments import ExperimentError, choice, runner, stats, whole
+from rlmpc_jax.experiments.scenarios import (
+    POLICY_TASK,
+    Context,
+    _cases,
+    _stairs_13cm,
+    payload_args,
+    running_args,
+    stairs_args,
+    turning_args,
+)
 from rlmpc_jax.twin import TWINS
-from rlmpc_jax.experiments.scenarios import (POLICY_TASK, Context, _cases, _stairs_13cm, payload_args,
-                                             running_args, stairs_args, turning_args)
 
 CURVES = ("yaw", "speed", "payload", "offset", "stairs")
 
@@ -169,10 +176,11 @@ def run_curve(curve: str, ctx: Context, jobs: int = 1) -> dict:
             c = stats.cell(mine)
             notes = sorted({m["status"] for m in missing if m["controller"] == controller})
             out_points.append({"params": p.params, "controller": controller, "n": c["n"],
-                               "success": c["success"], "rate": c["rate"], "wilson95": c["wilson95"],
-                               "falls": c["falls"], "notes": notes})
+                               "success": c["success"], "rate": c["rate"],
+                               "wilson95": c["wilson95"], "falls": c["falls"], "notes": notes})
     return {"curve": curve, "quick": ctx.quick, "seeds": ctx.seeds, "estimator": ctx.estimator,
-            "twin": ctx.twin, "policies_dir": str(ctx.policies_dir), "points": out_points, "rows": rows}
+            "twin": ctx.twin, "policies_dir": str(ctx.policies_dir), "points": out_points,
+            "rows": rows}
 
 
 def main(argv=None) -> int:

@@ -1,4 +1,5 @@
-"""The paper's experiments (Sec. III of the paper) as scripted scenarios in the CPU deployment loop (PIQP).
+"""The paper's experiments (Sec. III of the paper) as scripted scenarios in the CPU deployment
+loop (PIQP).
 
 Each scenario plans its runs (`RunSpec`s): the baseline MPC (policy=none) and the RL-augmented
 MPC (the A1 policy of the task that trained for it, from `policies/`) on the same commands and
@@ -8,13 +9,15 @@ the specs (in parallel with `jobs=N`), `stats` summarises each cell. A controlle
 file is missing is reported as such, never silently replaced.
 
 Metric definitions (all from the deployment loop's own log, SI units):
-  survived / time_to_fall_s   no fall (trunk below the robot's fall height or |roll|,|pitch| > 1 rad)
+  survived / time_to_fall_s   no fall (trunk below the robot's fall height or |roll|,|pitch|
+                              > 1 rad)
   success                     survived, and on terrain the top step reached (`success`)
   peak_* / mean_*             0.3 s moving-average peak over the run; mean over deploy's one window,
                               [min(ramp end + 1 s, half the duration), end of the run]
   steer_vx_mean / steer_vx_min  forward speed while steering (run_steer), mean and 0.3 s-average min
   pitch_mean_deg / roll_mean_deg  trunk attitude averaged over the run after the first second
-  distance_m                  forward distance made; reached_top: the base passed the stairs' top step
+  distance_m                  forward distance made; reached_top: the base passed the stairs'
+                              top step
   trap_events                 planned swings during which the foot stayed on the ground > 50 % of
                               the swing (a foot caught on a riser)
 """
@@ -72,7 +75,8 @@ class Context:
 
     def ranges(self, scenario: str) -> conditions.ConditionRanges:
         """The scenario's condition ranges with this context's overrides (ConditionError if bad)."""
-        return dataclasses.replace(conditions.scenario_ranges(scenario), **dict(self.ranges_override))
+        return dataclasses.replace(conditions.scenario_ranges(scenario),
+                                   **dict(self.ranges_override))
 
 
 def _load_policy(path):
@@ -251,7 +255,8 @@ def _terrain_metrics(summary, series, params):
             "reached_top": bool(x.max() >= top_x)}
 
 
-EXTRA_METRICS = {"steer": _steer_metrics, "attitude": _attitude_metrics, "terrain": _terrain_metrics}
+EXTRA_METRICS = {"steer": _steer_metrics, "attitude": _attitude_metrics,
+                 "terrain": _terrain_metrics}
 
 
 def success(spec: RunSpec, survived, max_x):

@@ -61,7 +61,8 @@ def scaled_problem(qp: DenseQP, s: ADMMSettings):
     n, m = g.shape[0], l.shape[0]
     if H.shape != (n, n) or C.shape != (m, n) or u.shape != (m,) or g.shape != (n,):
         raise ValueError(f"inconsistent QP shapes: H {H.shape}, g {g.shape}, C {C.shape}, "
-                         f"l {l.shape}, u {u.shape} (expected H (n, n), g (n,), C (m, n), l, u (m,))")
+                         f"l {l.shape}, u {u.shape} (expected H (n, n), g (n,), C (m, n), "
+                         f"l, u (m,))")
     if s.scaling_iters > 0:
         D, E, c, Hs, gs = _equilibrate(H, g, C, s.scaling_iters)
     else:
@@ -70,7 +71,8 @@ def scaled_problem(qp: DenseQP, s: ADMMSettings):
     ls, us = E * l, E * u  # ±inf stays ±inf (E > 0)
     is_eq = jnp.isfinite(l) & jnp.isfinite(u) & (l == u)
     is_free = ~jnp.isfinite(l) & ~jnp.isfinite(u)
-    rho = jnp.where(is_eq, s.rho * s.rho_eq_scale, jnp.where(is_free, s.rho_min, s.rho)).astype(dtype)
+    rho = jnp.where(is_eq, s.rho * s.rho_eq_scale,
+                    jnp.where(is_free, s.rho_min, s.rho)).astype(dtype)
     # K = H̄ + σI + C̄ᵀ diag(ρ) C̄, formed and factorised once per solve.
     weighted = (rho * E * E)[:, None] * C
     K = Hs + s.sigma * jnp.eye(n, dtype=dtype) + D[:, None] * (C.T @ weighted) * D[None, :]
