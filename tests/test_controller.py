@@ -64,14 +64,16 @@ def test_kalman_estimator_keeps_the_robot_up():
     late = series["time"] > 1.0
     vel_err = series["estimated_vel"][late] - series["base_vel_world"][late]
     # m/s, against ground truth: 0.032 measured, 0.041 with full trust in every planned stance
-    # (KalmanConfig.suspect_scale=0: the touchdown and lift-off instants count as firmly as mid-stance).
+    # (KalmanConfig.suspect_scale=0: the touchdown and lift-off instants count as firmly as
+    # mid-stance).
     assert np.sqrt(np.mean(vel_err**2)) < 0.036
     pos_err = series["estimated_pos"][late] - series["base_pos"][late]
     assert np.abs(pos_err[:, 2]).max() < 0.03
     # The filter's position and velocity agree: the stance feet's centres roll forward in the
     # prediction (held still, the position advanced 3 % slower than the velocity said at 0.5 m/s).
     t = series["time"][late]
-    pos_rate = (series["estimated_pos"][late][-1, 0] - series["estimated_pos"][late][0, 0]) / (t[-1] - t[0])
+    pos_rate = ((series["estimated_pos"][late][-1, 0] - series["estimated_pos"][late][0, 0])
+                / (t[-1] - t[0]))
     assert abs(pos_rate - series["estimated_vel"][late][:, 0].mean()) < 0.006  # 0.016 without
 
 

@@ -41,7 +41,8 @@ def test_summary_and_log_files(tmp_path):
     n = len(series["time"])
     assert np.all(series["ground_height"] == 0.0)  # the world floor, unless ground_from_stance_feet
     assert series["base_pos"].shape == (n, 3) and series["torques"].shape == (n, 12)
-    assert series["planned_contacts"].shape == (n, 4) and series["contact_forces"].shape == (n, 4, 3)
+    assert (series["planned_contacts"].shape == (n, 4)
+            and series["contact_forces"].shape == (n, 4, 3))
 
 
 def random_policy(path, scale=0.0, bias=None, ground_from_stance_feet=False):

@@ -102,7 +102,8 @@ def test_kalman_mode_mjx_follows_the_cpu_loop():
     # Truth mode from the same reset: same first observation, different ones once the filter runs.
     truth_env = envs.make("uncertainty", **kwargs)
     first = truth_env.reset(jax.random.PRNGKey(0))
-    np.testing.assert_allclose(np.asarray(first.obs), np.asarray(env.reset(jax.random.PRNGKey(0)).obs))
+    np.testing.assert_allclose(np.asarray(first.obs),
+                               np.asarray(env.reset(jax.random.PRNGKey(0)).obs))
     truth_obs = np.asarray(jax.jit(truth_env.step)(first, jnp.zeros(env.action_size)).obs)
     assert np.abs(truth_obs - obs[0]).max() > 1e-4
 
@@ -199,7 +200,8 @@ def test_payload_and_disturbance_change_the_dynamics(trot_env):
     _, (vel_free, fz_free, done_free) = _run(step, state, n, env.action_size)
     _, (vel_load, fz_load, done_load) = _run(step, loaded, n, env.action_size)
     _, (vel_push, _, done_push) = _run(step, pushed, n, env.action_size)
-    assert not (np.asarray(done_free).any() or np.asarray(done_load).any() or np.asarray(done_push).any())
+    assert not (np.asarray(done_free).any() or np.asarray(done_load).any()
+                or np.asarray(done_push).any())
     settled = slice(n - 30, n)  # the last 0.9 s, after the robot has sagged and recovered
     extra = float(np.mean(np.asarray(fz_load)[settled]) - np.mean(np.asarray(fz_free)[settled]))
     assert extra == pytest.approx(98.1, rel=0.2)
@@ -323,7 +325,8 @@ def test_terrain_randomization_gives_each_env_its_step_height():
     assert envs.make("stairs", terrain_height_range=(hi, hi)).terrain_randomization() is None
     model = env.mj_model
     boxes = scene.terrain_geom_ids(model)
-    sys_v, in_axes = env.terrain_randomization()(env.sys, jax.random.split(jax.random.PRNGKey(3), 3))
+    sys_v, in_axes = env.terrain_randomization()(env.sys,
+                                                 jax.random.split(jax.random.PRNGKey(3), 3))
     scales = np.asarray(sys_v.geom_size[:, boxes[0], 2]) / model.geom_size[boxes[0], 2]
     assert np.all((scales >= lo / hi - 1e-6) & (scales <= 1.0 + 1e-6)) and np.ptp(scales) > 0.01
     for k, s in enumerate(scales):
@@ -360,8 +363,9 @@ def test_training_wrappers_with_per_env_terrain():
     and the env's own model is left as it was."""
     env = envs.make("stairs", terrain_height_range=(0.02, 0.13))
     rng = jax.random.split(jax.random.PRNGKey(1), 2)
-    wrapped = envs.wrap_for_training(env, episode_length=3, action_repeat=1,
-                                     randomization_fn=lambda sys: env.terrain_randomization()(sys, rng))
+    wrapped = envs.wrap_for_training(
+        env, episode_length=3, action_repeat=1,
+        randomization_fn=lambda sys: env.terrain_randomization()(sys, rng))
     state = jax.jit(wrapped.reset)(jax.random.split(jax.random.PRNGKey(0), 2))
     step = jax.jit(wrapped.step)
     for _ in range(4):
@@ -424,7 +428,8 @@ def test_stairs_task_follows_the_ground_from_the_stance_feet():
 @pytest.mark.parametrize("task", ["uncertainty", "stairs"])
 def test_survival_weight_outweighs_the_baseline_tracking_penalty(task):
     """At the zero-action MPC's velocity + yaw-rate errors (0.59 on uncertainty, 0.56 on stairs,
-    MJX evaluations) a step alive must pay, or PPO learns to fall early (it did, at survival 0.1)."""
+    MJX evaluations) a step alive must pay, or PPO learns to fall early (it did, at survival
+    0.1)."""
     w = envs.get_task(task).reward
     assert w.survival + w.velocity * 0.6 > 0.1
 
@@ -443,7 +448,8 @@ def test_forward_ramp_steers_to_a_yaw_target_in_its_range():
         for _ in range(3):
             command, target = env._advance_command(command, target, jnp.int32(0),
                                                    jax.random.PRNGKey(0))
-        expected_yaw = np.sign(float(target[2])) * min(abs(float(target[2])), 3 * env.task.ramp_rate * dt)
+        expected_yaw = (np.sign(float(target[2]))
+                        * min(abs(float(target[2])), 3 * env.task.ramp_rate * dt))
         np.testing.assert_allclose(float(command[2]), expected_yaw, rtol=1e-5, atol=1e-7)
         np.testing.assert_allclose(float(command[0]), 3 * env.task.ramp_rate * dt, rtol=1e-5)
         targets.append(float(target[2]))
@@ -495,7 +501,8 @@ def test_draws_reach_mjx():
                                    np.array([0.1, 0.0, 0.05]) + d.payload_shift, atol=1e-7)
         # Everything MuJoCo derives from the payload's place is the CPU loop's scene's.
         cpu = scene.build_model(env.robot, scene.TerrainConfig(friction=d.friction),
-                                scene.Payload(10.0, tuple(np.array([0.1, 0.0, 0.05]) + d.payload_shift)))
+                                scene.Payload(10.0, tuple(np.array([0.1, 0.0, 0.05])
+                                                          + d.payload_shift)))
         np.testing.assert_allclose(np.asarray(case.sys_v.body_invweight0[i]), cpu.body_invweight0,
                                    rtol=1e-5)
         # MJX's foot-floor contacts (the feet a few mm above the floor or touching it) slide at
@@ -503,7 +510,8 @@ def test_draws_reach_mjx():
         contact = state.pipeline_state._impl.contact
         on_floor = np.any(np.asarray(contact.geom[i]) == floor, axis=1)
         assert on_floor.sum() >= 4
-        np.testing.assert_allclose(np.asarray(contact.friction[i, on_floor, 0]), d.friction, rtol=1e-6)
+        np.testing.assert_allclose(np.asarray(contact.friction[i, on_floor, 0]), d.friction,
+                                   rtol=1e-6)
     assert np.abs(qpos[0] - qpos[1]).max() > 1e-3
     frictions = np.asarray(case.sys_v.geom_friction[:, floor, 0])
     assert abs(frictions[0] - frictions[1]) > 1e-3
@@ -523,21 +531,25 @@ def test_scene_batch_gives_each_env_its_block_layout():
     is refused."""
     from rlmpc_jax import scene
 
-    terrains = [scene.TerrainConfig(kind="blocks", seed=s, friction=f) for s, f in ((0, 0.7), (5, 0.9))]
+    terrains = [scene.TerrainConfig(kind="blocks", seed=s, friction=f)
+                for s, f in ((0, 0.7), (5, 0.9))]
     env = envs.QuadrupedEnv(envs.get_task("stairs"), "a1", envs.EnvConfig(), terrain=terrains[0])
     sys_v, in_axes = env.scene_batch(terrains, [None, None])
     boxes = scene.terrain_geom_ids(env.mj_model)
     assert len(boxes) == 80
     for k, terrain in enumerate(terrains):
         centres, halves = zip(*scene.terrain_boxes(terrain))
-        np.testing.assert_allclose(np.asarray(sys_v.geom_pos[k, boxes]), np.stack(centres), atol=1e-6)
-        np.testing.assert_allclose(np.asarray(sys_v.geom_size[k, boxes]), np.stack(halves), atol=1e-6)
+        np.testing.assert_allclose(np.asarray(sys_v.geom_pos[k, boxes]), np.stack(centres),
+                                   atol=1e-6)
+        np.testing.assert_allclose(np.asarray(sys_v.geom_size[k, boxes]), np.stack(halves),
+                                   atol=1e-6)
         assert float(sys_v.geom_friction[k, boxes[0], 0]) == pytest.approx(terrain.friction)
     assert in_axes.geom_pos == 0 and in_axes.body_mass is None
     # Envs that happen to agree keep the batched structure that a probe scene shows.
     same, same_axes = env.scene_batch(terrains[:1] * 2, [None, None], probes=[(terrains[1], None)])
     assert same_axes.geom_friction == 0 and same_axes.geom_pos == 0
-    np.testing.assert_allclose(np.asarray(same.geom_friction[:, boxes[0], 0]), [0.7, 0.7], rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(same.geom_friction[:, boxes[0], 0]), [0.7, 0.7],
+                               rtol=1e-6)
     with pytest.raises(ValueError, match="differs in structure"):
         env.scene_batch([terrains[0], scene.TerrainConfig(kind="stairs")], [None, None])
 
@@ -546,8 +558,9 @@ def test_profile_command_is_deploys_ramped_command():
     """The profile command mode gives, at MPC tick k, deploy's ramped_command(k · 0.03): a linear
     ramp over ramp_s, the yaw rate over 0.5 s from yaw_start_s when that is set."""
     for ramp_s, yaw_start_s in ((3.5, 0.0), (1.0, 5.0), (0.0, 0.0)):
-        env = envs.make("running", command_mode="profile", vx_range=(0.3, 0.3), vy_range=(0.1, 0.1),
-                        yaw_range=(7.0, 7.0), profile_ramp_s=ramp_s, profile_yaw_start_s=yaw_start_s)
+        env = envs.make("running", command_mode="profile", vx_range=(0.3, 0.3),
+                        vy_range=(0.1, 0.1), yaw_range=(7.0, 7.0), profile_ramp_s=ramp_s,
+                        profile_yaw_start_s=yaw_start_s)
         for k in (0, 1, 50, 116, 117, 167, 170, 185, 300, 10**6):
             t = (k * 30) * 0.001  # the CPU loop's clock at the tick
             ramp = 1.0 if ramp_s <= 0 else min(1.0, t / ramp_s)

@@ -104,10 +104,13 @@ def test_case_follows_the_cpu_loop_seed_by_seed(trot_case, trot_cpu):
         assert np.shape(r[key]) == (2,), key
     for i, (summary, series) in enumerate(trot_cpu):
         x_cpu = float(series["base_pos"][:, 0].max())
-        print(f"seed {i}: mean_vx MJX {r['mean_vx_body'][i]:.4f} CPU {summary['mean_vx_body']:.4f}; "
+        print(f"seed {i}: mean_vx MJX {r['mean_vx_body'][i]:.4f} CPU "
+              f"{summary['mean_vx_body']:.4f}; "
               f"peak_vx {r['peak_vx_body'][i]:.4f} / {summary['peak_vx_body']:.4f}; distance "
-              f"{r['distance_m'][i]:.4f} / {summary['distance_m']:.4f}; max_x {r['max_x'][i]:.4f} / "
-              f"{x_cpu:.4f}; yaw rate {r['mean_yaw_rate'][i]:+.4f} / {summary['mean_yaw_rate']:+.4f}")
+              f"{r['distance_m'][i]:.4f} / {summary['distance_m']:.4f}; "
+              f"max_x {r['max_x'][i]:.4f} / "
+              f"{x_cpu:.4f}; yaw rate {r['mean_yaw_rate'][i]:+.4f} / "
+              f"{summary['mean_yaw_rate']:+.4f}")
         assert not summary["fell"] and r["survived"][i] and np.isnan(r["time_to_fall_s"][i])
         assert abs(r["mean_vx_body"][i] - summary["mean_vx_body"]) < 0.05
         assert abs(r["peak_vx_body"][i] - summary["peak_vx_body"]) < 0.08
@@ -172,7 +175,8 @@ def test_case_ranges_override_the_scenarios():
     """ranges= draws the seeds from other ranges (the experiments' draw.<field>= overrides)."""
     from rlmpc_jax import conditions
 
-    ranges = dataclasses.replace(conditions.scenario_ranges("running"), pushes=0, friction=(0.3, 0.3))
+    ranges = dataclasses.replace(conditions.scenario_ranges("running"), pushes=0,
+                                 friction=(0.3, 0.3))
     case = evaluate.build_case(TROT_CASE, 2, first_seed=4, ranges=ranges)
     assert case.draws == [conditions.draw(ranges, s, 3.0) for s in (4, 5)]
     assert all(d.pushes == () and d.friction == 0.3 for d in case.draws)

@@ -31,7 +31,8 @@ def test_attitude_and_body_velocity_from_the_log():
     w2, x2, y2, z2 = qy
     quat = np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
                      w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
-    series = {"base_quat": quat[None], "base_vel_world": np.array([[np.cos(yaw), np.sin(yaw), 0.0]]),
+    series = {"base_quat": quat[None],
+              "base_vel_world": np.array([[np.cos(yaw), np.sin(yaw), 0.0]]),
               "base_omega_body": np.array([[0.0, 0.0, 2.0]])}
     roll, p, y = deploy.trunk_attitude(series)
     np.testing.assert_allclose([roll[0], p[0], y[0]], [0.0, pitch, yaw], atol=1e-9)
@@ -46,7 +47,8 @@ def test_attitude_and_body_velocity_from_the_log():
     (["running", "jobs=x"], "jobs='x'; allowed: a whole number 1 .. 256"),
     (["running", "seed=-1"], "seed='-1'"),
     (["running", "draw.friction=0,1"], "draw.friction=(0, 1): must be > 0"),
-    (["running", "draw.friction=-1"], "draw.friction=-1: give a range lo,hi (e.g. draw.friction=0.6,1.0)"),
+    (["running", "draw.friction=-1"],
+     "draw.friction=-1: give a range lo,hi (e.g. draw.friction=0.6,1.0)"),
     (["running", "draw.push_force=-10,60"], "draw.push_force=(-10, 60): must be >= 0"),
     (["running", "draw.pushes=x"], "draw.pushes='x' is not a number"),
     (["running", "quick=yes"], "quick='yes'"),
@@ -64,8 +66,10 @@ def test_seeds_draw_their_conditions_and_jobs_do_not_change_the_rows(tmp_path):
     rows = {}
     for jobs in (1, 2):
         out = tmp_path / f"jobs{jobs}"
-        experiments.run(["running"], out, {"policies_dir": tmp_path / "none", "quick": True, "seeds": 2},
-                        jobs=jobs, command=f"python -m rlmpc_jax.experiments running quick=true seeds=2 jobs={jobs}")
+        experiments.run(["running"], out,
+                        {"policies_dir": tmp_path / "none", "quick": True, "seeds": 2},
+                        jobs=jobs, command="python -m rlmpc_jax.experiments running quick=true "
+                                           f"seeds=2 jobs={jobs}")
         result = json.loads((out / "running.json").read_text())
         rows[jobs] = [r for r in result["rows"] if r["controller"] == "baseline"]
     one, two = rows[1], rows[2]
@@ -84,8 +88,8 @@ def test_seeds_draw_their_conditions_and_jobs_do_not_change_the_rows(tmp_path):
     assert (tmp_path / "jobs1" / "timeseries" / "running" / "vx3.5_a1_baseline_seed0.csv").is_file()
 
     replay = tmp_path / "replay"
-    experiments.run(["running"], replay, {"policies_dir": tmp_path / "none", "quick": True, "seeds": 2},
-                    only_seed=1)
+    experiments.run(["running"], replay,
+                    {"policies_dir": tmp_path / "none", "quick": True, "seeds": 2}, only_seed=1)
     again = [r for r in json.loads((replay / "running.json").read_text())["rows"]
              if r["controller"] == "baseline"]
     assert len(again) == 1 and again[0]["seed"] == 1
@@ -113,14 +117,16 @@ def test_quick_running_scenario_end_to_end(tmp_path, constant_policy):
     assert "Policy files of the RL-augmented rows" in (out / "paper_table.md").read_text()
     for key in ("peak_vx_body", "mean_vx_body", "height_mean"):
         assert rows["rl"][key] == pytest.approx(rows["baseline"][key], abs=1e-4), key
-    rl_cell = [c for c in json.loads((out / "running.json").read_text())["cells"] if c["controller"] == "rl"][0]
+    rl_cell = [c for c in json.loads((out / "running.json").read_text())["cells"]
+               if c["controller"] == "rl"][0]
     assert table.describe_cell(rl_cell).startswith("1/1 [21–100 %]; peak speed")
 
 
 def test_committed_running_policy_keeps_its_speed_while_steering(tmp_path):
     """The paper's run-then-steer scenario (Fig. 5) with policies/a1_running.npz, full length: it
     holds 2.51 m/s at 0.48 rad/s while steering (results/paper/run_steer.json). A running policy
-    trained without yaw commands turned the wrong way and fell there; the baseline holds 2.03 m/s."""
+    trained without yaw commands turned the wrong way and fell there; the baseline holds 2.03
+    m/s."""
     root = pathlib.Path(__file__).resolve().parents[1]
     out = tmp_path / "results"
     experiments.run(["run_steer"], out, {"policies_dir": root / "policies"})
@@ -160,8 +166,8 @@ def test_mjx_cells_sit_beside_the_cpu_cells(tmp_path, monkeypatch):
 
     monkeypatch.setattr(evaluate, "evaluate_case", fake_case)
     out = tmp_path / "results"
-    experiments.run(["running"], out, {"policies_dir": tmp_path / "none", "quick": True, "seeds": 2},
-                    mjx_envs=4)
+    experiments.run(["running"], out,
+                    {"policies_dir": tmp_path / "none", "quick": True, "seeds": 2}, mjx_envs=4)
     assert len(calls) == 1  # the baseline; the RL controller has no policy file here
     argv, n, ranges = calls[0]
     assert n == 4 and "draw=running" in argv and not any(a.startswith("seed=") for a in argv)
@@ -169,7 +175,8 @@ def test_mjx_cells_sit_beside_the_cpu_cells(tmp_path, monkeypatch):
     mjx = json.loads((out / "running_mjx.json").read_text())
     cell = mjx["cells"][0]
     assert (cell["success"], cell["n"], cell["falls"]) == (3, 4, 1)
-    cpu = [c for c in json.loads((out / "running.json").read_text())["cells"] if c["controller"] == "baseline"][0]
+    cpu = [c for c in json.loads((out / "running.json").read_text())["cells"]
+           if c["controller"] == "baseline"][0]
     gap = round(100 * (0.75 - cpu["rate"]))
     assert f"base 3/4 [30–95 %], gap {gap:+d} pts" in (out / "paper_table.md").read_text()
 
@@ -204,9 +211,9 @@ def test_curve_success_tracks_the_command_within_ten_percent():
 def test_mjx_cells_run_a_rows_pair_in_one_batch(tmp_path, monkeypatch):
     """A row's baseline and RL cells whose cases differ only in policy= go to evaluate_case once,
     with_baseline=True, and each cell takes its own half's results."""
-    from rlmpc_jax import evaluate
-
     import shutil
+
+    from rlmpc_jax import evaluate
 
     shutil.copy(pathlib.Path(__file__).parents[1] / "policies" / "a1_running.npz", tmp_path)
     ctx = experiments.Context(policies_dir=tmp_path, quick=True, seeds=2)
@@ -220,7 +227,8 @@ def test_mjx_cells_run_a_rows_pair_in_one_batch(tmp_path, monkeypatch):
                     "argv": argv} for c, v in half.items()}
 
     monkeypatch.setattr(evaluate, "evaluate_case", fake_case)
-    assert [(b.controller, r.controller) for b, r in experiments.mjx_tasks(specs)] == [("baseline", "rl")]
+    assert ([(b.controller, r.controller) for b, r in experiments.mjx_tasks(specs)]
+            == [("baseline", "rl")])
     cells = experiments.mjx_cells("running", specs, 3, ctx)
     assert len(calls) == 1
     argv, n, with_baseline = calls[0]
@@ -251,9 +259,11 @@ def test_a_failing_mjx_case_is_an_error_cell(tmp_path, monkeypatch):
     ctx = experiments.Context(policies_dir=tmp_path / "none", quick=True, seeds=1)
     specs, _ = experiments.SCENARIOS["running"](ctx)
     (cell,) = experiments.mjx_cells("running", specs, 2, ctx)
-    assert cell["status"] == "error: RuntimeError: out of memory" and cell["controller"] == "baseline"
+    assert (cell["status"] == "error: RuntimeError: out of memory"
+            and cell["controller"] == "baseline")
     assert table._mjx_text({"cells": [cell]}, None, {"case": cell["case"], "robot": cell["robot"],
-                                                     "controller": "baseline", "n": 1, "rate": 1.0}) \
+                                                     "controller": "baseline", "n": 1,
+                                                     "rate": 1.0}) \
         == "base error: RuntimeError: out of memory"
 
 

@@ -112,7 +112,8 @@ def test_training_without_evaluations(tmp_path, capsys):
     assert np.isfinite(float(rows[0]["train_reward"]))
     assert 0.0 < float(rows[0]["train_episode_s"]) <= 0.6 + 1e-6
     assert 0.0 <= float(rows[0]["train_vel_error"]) < 5.0
-    assert sorted(p.name for p in (out / "checkpoints").iterdir()) == ["000000000000", "000000000400"]
+    assert (sorted(p.name for p in (out / "checkpoints").iterdir())
+            == ["000000000000", "000000000400"])
     assert policy.load_npz(out / "policy.npz").train_steps == 400
     # export_every=1: every epoch's export kept, the initial params' included.
     assert sorted(p.name for p in (out / "exports").iterdir()) == ["policy_0.npz", "policy_400.npz"]
@@ -124,8 +125,8 @@ def test_checkpoint_export_and_numpy_inference_match_jax(smoke_run):
     """The checkpoint the resume started from is the first run's policy; the numpy loader gives
     Brax's deterministic JAX inference to 1e-5."""
     from brax.training import checkpoint as brax_checkpoint
-    from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.acme import running_statistics
+    from brax.training.agents.ppo import networks as ppo_networks
 
     out, first_policy = smoke_run
     cfg = train.load_config([f"resume={out}"])
@@ -135,10 +136,12 @@ def test_checkpoint_export_and_numpy_inference_match_jax(smoke_run):
         preprocess_observations_fn=running_statistics.normalize)
     jax_policy = ppo_networks.make_inference_fn(networks)(tuple(params[:2]), deterministic=True)
     numpy_policy = policy.load_npz(first_policy)
-    obs = np.random.default_rng(0).normal(size=(16, observation.OBSERVATION_SIZE)).astype(np.float32)
+    obs = np.random.default_rng(0).normal(
+        size=(16, observation.OBSERVATION_SIZE)).astype(np.float32)
     jax_actions, _ = jax_policy(jnp.asarray(obs), jax.random.PRNGKey(0))
     # The env clips the Gaussian mean to [-1, 1]; the exported policy applies the same clip.
-    np.testing.assert_allclose(numpy_policy(obs), np.clip(np.asarray(jax_actions), -1, 1), atol=1e-5)
+    np.testing.assert_allclose(numpy_policy(obs), np.clip(np.asarray(jax_actions), -1, 1),
+                               atol=1e-5)
     assert numpy_policy.task == "uncertainty" and numpy_policy.robot == "a1"
     assert numpy_policy.output == "clip"
     assert numpy_policy.train_steps == 400
@@ -147,8 +150,8 @@ def test_checkpoint_export_and_numpy_inference_match_jax(smoke_run):
 def test_untrained_policy_is_the_zero_action(smoke_run):
     """The residual policy starts as the plain MPC: the step-0 checkpoint's mean action is ~0."""
     from brax.training import checkpoint as brax_checkpoint
-    from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.acme import running_statistics
+    from brax.training.agents.ppo import networks as ppo_networks
 
     out, _ = smoke_run
     cfg = train.load_config([f"resume={out}"])
@@ -156,7 +159,8 @@ def test_untrained_policy_is_the_zero_action(smoke_run):
     networks = train.network_factory(cfg)(
         observation.OBSERVATION_SIZE, 18, preprocess_observations_fn=running_statistics.normalize)
     jax_policy = ppo_networks.make_inference_fn(networks)(tuple(params[:2]), deterministic=True)
-    obs = np.random.default_rng(1).normal(size=(64, observation.OBSERVATION_SIZE)).astype(np.float32)
+    obs = np.random.default_rng(1).normal(
+        size=(64, observation.OBSERVATION_SIZE)).astype(np.float32)
     actions, _ = jax_policy(jnp.asarray(obs), jax.random.PRNGKey(0))
     assert float(np.abs(np.asarray(actions)).max()) < 0.1
     std = np.exp(np.asarray(params[1]["params"]["std_logparam"]["log_value"]))
@@ -197,7 +201,8 @@ def test_two_device_data_parallel_training(smoke_run, tmp_path):
 
     out_one, _ = smoke_run
     out_two = tmp_path / "two"
-    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2",
+               JAX_PLATFORMS="cpu")
     proc = subprocess.run([sys.executable, "-m", "rlmpc_jax.train", "preset=smoke", "devices=2",
                            f"out={out_two}"], env=env, capture_output=True, text=True, timeout=1500)
     assert proc.returncode == 0, proc.stderr[-2000:]
@@ -238,7 +243,8 @@ def test_training_presets_are_valid_configurations(task, preset, num_envs):
     cfg = train.load_config([f"preset={preset}", f"task={task}"])
     train.validate(cfg, 1)
     assert cfg.num_envs == num_envs and not cfg.ppo.run_evals
-    assert train.epoch_steps(cfg) % (cfg.ppo.batch_size * cfg.ppo.unroll_length * cfg.ppo.num_minibatches) == 0
+    assert train.epoch_steps(cfg) % (cfg.ppo.batch_size * cfg.ppo.unroll_length
+                                     * cfg.ppo.num_minibatches) == 0
 
 
 def test_resume_refuses_changed_task_settings(smoke_run, tmp_path, capsys):
@@ -271,7 +277,8 @@ def test_capability_check_tells_the_running_policy_from_the_baseline(tmp_path):
     run = tmp_path / "run"
     (run / "exports").mkdir(parents=True)
     for step in (2_000_000, 500_000):
-        shutil.copyfile(root / "policies" / "a1_running.npz", run / "exports" / f"policy_{step}.npz")
+        shutil.copyfile(root / "policies" / "a1_running.npz",
+                        run / "exports" / f"policy_{step}.npz")
     (run / "exports" / "policy_notes.npz").write_text("")  # not an export: ignored
     assert [s for s, _ in capability.exports_of(run)] == [500_000, 2_000_000]
     assert capability.main([str(tmp_path / "no_such_dir")]) == 2
@@ -333,7 +340,8 @@ def test_resume_skips_an_incomplete_checkpoint(smoke_run, tmp_path, capsys):
     assert "checkpoint 000000001200 is incomplete" in out and "800 of 800 steps already done" in out
 
 
-def test_resume_after_a_lost_checkpoint_counts_from_the_one_it_restores(smoke_run, tmp_path, capsys):
+def test_resume_after_a_lost_checkpoint_counts_from_the_one_it_restores(smoke_run, tmp_path,
+                                                                        capsys):
     """The newest checkpoint missing (state.json says 800), and the one before without a saved
     training state (as from before exact resume): the resume restores 400's params only and
     says both, trains 400 → 800 again with a fresh optimiser (Adam count 20 after one epoch,
@@ -346,7 +354,8 @@ def test_resume_after_a_lost_checkpoint_counts_from_the_one_it_restores(smoke_ru
     assert "state.json counts 800 steps but the newest complete checkpoint is at 400" in out
     assert "checkpoint 000000000400 has no saved training state" in out
     assert json.loads((run / "state.json").read_text())["steps"] == 800
-    record = json.loads((run / "checkpoints" / "000000000800" / train.CHECKPOINT_RECORD).read_text())
+    record = json.loads(
+        (run / "checkpoints" / "000000000800" / train.CHECKPOINT_RECORD).read_text())
     assert record["steps"] == 800 and record["epoch_steps"] == 400
     assert _adam_count(run / "checkpoints" / "000000000800") == 20
     rows = (run / "progress.csv").read_text().strip().splitlines()

@@ -310,7 +310,8 @@ def test_deploy_takes_the_policys_swing_height_and_names_its_plant(tmp_path):
     policy.save_npz(path, kernels, biases, np.zeros(sizes[0]), np.ones(sizes[0]), -bounds, bounds,
                     "stairs", "a1", "trot", output="clip", twin="realistic", swing_height=0.11)
     args, loaded, notes = deploy.with_policy(deploy.DeployArgs(policy=str(path), twin="realistic"))
-    assert (loaded.twin, loaded.swing_height, args.swing_height, notes) == ("realistic", 0.11, 0.11, [])
+    assert ((loaded.twin, loaded.swing_height, args.swing_height, notes)
+            == ("realistic", 0.11, 0.11, []))
     args, _, notes = deploy.with_policy(deploy.DeployArgs(policy=str(path), swing_height=0.08))
     assert args.swing_height == 0.08
     assert notes == [f"{path} was trained with swing_height=0.11; it runs with "
