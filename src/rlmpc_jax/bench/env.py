@@ -68,32 +68,19 @@ def _time(fn, args, repeats):
     return float(np.median(times)), compile_s
 
 
-def main(argv=None) -> int:
-    """`python -m rlmpc_jax.bench.env key=value ...`; a bad argument: SystemExit, one line."""
-    argv = sys.argv[1:] if argv is None else argv
-    start = time.perf_counter()
-    args = bench_cli.parse(argv, EnvBenchArgs, messages=MESSAGES)
-    task, robot_name, sizes = args.task, args.robot, list(args.envs)
-    steps, repeats = args.steps, args.repeats
-    deadline = start + args.budget_s
-    env = envs.make(task, robot=robot_name)
-    out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    dev = device_description()
-    tag = device_tag(dev)
-    substeps = env.controller.substeps
-    robot = env.robot
-    mjx = env._mjx
-    model = env.mjx_model
+def _programs(env, steps: int) -> dict:
+    """The jittable functions the benchmark times: the env's rollout of `steps` policy steps
+    (zero action), plain MJX with joint PD to the stance for as many physics steps, and the
+    pieces of one env step (MPC update, leg control × substeps, physics × substeps, reset)."""
+    from rlmpc_jax import controller as ctl
+    from rlmpc_jax import estimator
+    from rlmpc_jax.controller import Action
+
+    robot, substeps = env.robot, env.controller.substeps
+    mjx, model = env._mjx, env.mjx_model
     kp, kd = robot.gains.stand_kp, robot.gains.stand_kd
     q_nominal = jnp.asarray(robot.nominal_q, jnp.float32)
     limits = jnp.asarray(robot.torque_limits, jnp.float32)
-    result = {"device": dev, "task": task, "robot": robot.name, "substeps": substeps,
-              "sim_dt": env.controller.sim_dt, "solver_iterations": env.task.solver_iterations,
-              "ls_iterations": env.task.ls_iterations, "admm_iters": env.env_config.admm_iters,
-              "steps_per_call": steps, "repeats": repeats, "rows": []}
-    print(f"device: {dev['device_kind']}; task {task}, {substeps} substeps of "
-          f"{env.controller.sim_dt} s", flush=True)
 
     def env_rollout(states):
         def body(s, _):
@@ -113,10 +100,6 @@ def main(argv=None) -> int:
             d, _ = jax.lax.scan(lambda d, _: (pd_substeps(d), None), d, None, length=steps)
             return d.qpos[2]
         return jax.vmap(one)(datas)
-
-    from rlmpc_jax import controller as ctl
-    from rlmpc_jax import estimator
-    from rlmpc_jax.controller import Action
 
     def mpc_only(states):
         def one(s):
@@ -147,20 +130,110 @@ def main(argv=None) -> int:
     def one_env_step(states):
         return jax.vmap(env.step)(states, jnp.zeros((states.obs.shape[0], env.action_size))).reward
 
-    n_break = args.breakdown
-    if n_break:
-        keys = jax.random.split(jax.random.PRNGKey(0), n_break)
-        states = jax.jit(jax.vmap(env.reset))(keys)
-        parts = {}
-        for name, fn, arg in (("env_step", one_env_step, states), ("mpc_update", mpc_only, states),
-                              ("leg_control_x_substeps", leg_control_only, states),
-                              ("mjx_step_x_substeps", physics_only, states),
-                              ("reset", reset_only, keys)):
-            t, c = _time(fn, (arg,), repeats)
-            parts[name] = {"ms": 1e3 * t, "compile_s": c}
-            print(f"  breakdown at {n_break} envs: {name:24s} {1e3 * t:8.2f} ms  "
-                  f"(compile {c:.0f} s)", flush=True)
-        result["breakdown"] = {"envs": n_break, "parts": parts}
+    return {"env_rollout": env_rollout, "plain_rollout": plain_rollout,
+            "pieces": (("env_step", one_env_step, "states"), ("mpc_update", mpc_only, "states"),
+                       ("leg_control_x_substeps", leg_control_only, "states"),
+                       ("mjx_step_x_substeps", physics_only, "states"),
+                       ("reset", reset_only, "keys"))}
+
+
+def _breakdown(env, programs: dict, n: int, repeats: int) -> dict:
+    """The pieces of one env step at n envs, each jitted and timed alone (ms, compile s)."""
+    keys = jax.random.split(jax.random.PRNGKey(0), n)
+    states = jax.jit(jax.vmap(env.reset))(keys)
+    inputs = {"states": states, "keys": keys}
+    parts = {}
+    for name, fn, arg in programs["pieces"]:
+        t, c = _time(fn, (inputs[arg],), repeats)
+        parts[name] = {"ms": 1e3 * t, "compile_s": c}
+        print(f"  breakdown at {n} envs: {name:24s} {1e3 * t:8.2f} ms  "
+              f"(compile {c:.0f} s)", flush=True)
+    return {"envs": n, "parts": parts}
+
+
+def _size_row(env, programs: dict, n: int, steps: int, repeats: int) -> dict:
+    """One table row: the env's rollout against plain MJX + PD at n envs."""
+    substeps = env.controller.substeps
+    keys = jax.random.split(jax.random.PRNGKey(0), n)
+    states = jax.jit(jax.vmap(env.reset))(keys)
+    t_env, c_env = _time(programs["env_rollout"], (states,), repeats)
+    t_plain, c_plain = _time(programs["plain_rollout"], (states.pipeline_state,), repeats)
+    row = {"envs": n,
+           "env_policy_steps_per_s": n * steps / t_env,
+           "env_physics_steps_per_s": n * steps * substeps / t_env,
+           "env_compile_s": c_env,
+           "plain_policy_steps_per_s": n * steps / t_plain,
+           "plain_physics_steps_per_s": n * steps * substeps / t_plain,
+           "plain_compile_s": c_plain}
+    row["overhead_ratio"] = t_env / t_plain
+    print(f"  {n:5d} envs: ours {row['env_policy_steps_per_s']:9.0f} policy steps/s "
+          f"({row['env_physics_steps_per_s'] / 1e6:.2f} M physics/s), plain MJX + PD "
+          f"{row['plain_policy_steps_per_s']:9.0f} "
+          f"({row['plain_physics_steps_per_s'] / 1e6:.2f} M), "
+          f"ratio {row['overhead_ratio']:.2f}; compile {c_env:.0f} s / {c_plain:.0f} s",
+          flush=True)
+    return row
+
+
+def _markdown(result: dict, env, dev: dict, steps: int, repeats: int) -> list[str]:
+    """The benchmark's table (and breakdown) as markdown lines."""
+    substeps = env.controller.substeps
+    lines = [f"# MJX environment benchmark: {dev['device_kind']}, task {result['task']}, "
+             f"robot {result['robot']}",
+             "",
+             f"{substeps} substeps of {env.controller.sim_dt} s per policy step; MJX solver "
+             f"iterations {env.task.solver_iterations}, line search "
+             f"{env.task.ls_iterations}; ADMM {env.env_config.admm_iters} iterations "
+             f"(warm-started); {steps} steps per call, "
+             f"median of {repeats} calls, compile apart.",
+             "",
+             "| envs | ours: policy steps/s | ours: physics steps/s | "
+             "plain MJX + PD: policy steps/s | "
+             "plain: physics steps/s | time ratio ours/plain | compile ours / plain (s) |",
+             "|---|---|---|---|---|---|---|"]
+    for r in result["rows"]:
+        if "skipped" in r:
+            lines.append(f"| {r['envs']} | skipped ({r['skipped']}) | | | | | |")
+            continue
+        lines.append(f"| {r['envs']} | {r['env_policy_steps_per_s']:.0f} | "
+                     f"{r['env_physics_steps_per_s'] / 1e6:.2f} M | "
+                     f"{r['plain_policy_steps_per_s']:.0f} | "
+                     f"{r['plain_physics_steps_per_s'] / 1e6:.2f} M | "
+                     f"{r['overhead_ratio']:.2f} | "
+                     f"{r['env_compile_s']:.0f} / {r['plain_compile_s']:.0f} |")
+    if "breakdown" in result:
+        b = result["breakdown"]
+        lines += ["", f"Pieces of one env step at {b['envs']} envs, each jitted alone "
+                      "(ms per call):", "",
+                  "| piece | ms | compile (s) |", "|---|---|---|"]
+        lines += [f"| {k} | {v['ms']:.2f} | {v['compile_s']:.0f} |"
+                  for k, v in b["parts"].items()]
+    return lines
+
+
+def main(argv=None) -> int:
+    """`python -m rlmpc_jax.bench.env key=value ...`; a bad argument: SystemExit, one line."""
+    argv = sys.argv[1:] if argv is None else argv
+    start = time.perf_counter()
+    args = bench_cli.parse(argv, EnvBenchArgs, messages=MESSAGES)
+    task, robot_name, sizes = args.task, args.robot, list(args.envs)
+    steps, repeats = args.steps, args.repeats
+    deadline = start + args.budget_s
+    env = envs.make(task, robot=robot_name)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    dev = device_description()
+    tag = device_tag(dev)
+    substeps = env.controller.substeps
+    result = {"device": dev, "task": task, "robot": env.robot.name, "substeps": substeps,
+              "sim_dt": env.controller.sim_dt, "solver_iterations": env.task.solver_iterations,
+              "ls_iterations": env.task.ls_iterations, "admm_iters": env.env_config.admm_iters,
+              "steps_per_call": steps, "repeats": repeats, "rows": []}
+    print(f"device: {dev['device_kind']}; task {task}, {substeps} substeps of "
+          f"{env.controller.sim_dt} s", flush=True)
+    programs = _programs(env, steps)
+    if args.breakdown:
+        result["breakdown"] = _breakdown(env, programs, args.breakdown, repeats)
         (out / f"env_{tag}.json").write_text(json.dumps(result, indent=1))
 
     lines = []
@@ -169,57 +242,9 @@ def main(argv=None) -> int:
             result["rows"].append({"envs": n, "skipped": "time budget"})
             print(f"  {n} envs: skipped (time budget)", flush=True)
             continue
-        keys = jax.random.split(jax.random.PRNGKey(0), n)
-        states = jax.jit(jax.vmap(env.reset))(keys)
-        t_env, c_env = _time(env_rollout, (states,), repeats)
-        datas = states.pipeline_state
-        t_plain, c_plain = _time(plain_rollout, (datas,), repeats)
-        row = {"envs": n,
-               "env_policy_steps_per_s": n * steps / t_env,
-               "env_physics_steps_per_s": n * steps * substeps / t_env,
-               "env_compile_s": c_env,
-               "plain_policy_steps_per_s": n * steps / t_plain,
-               "plain_physics_steps_per_s": n * steps * substeps / t_plain,
-               "plain_compile_s": c_plain}
-        row["overhead_ratio"] = t_env / t_plain
-        result["rows"].append(row)
-        print(f"  {n:5d} envs: ours {row['env_policy_steps_per_s']:9.0f} policy steps/s "
-              f"({row['env_physics_steps_per_s'] / 1e6:.2f} M physics/s), plain MJX + PD "
-              f"{row['plain_policy_steps_per_s']:9.0f} "
-              f"({row['plain_physics_steps_per_s'] / 1e6:.2f} M), "
-              f"ratio {row['overhead_ratio']:.2f}; compile {c_env:.0f} s / {c_plain:.0f} s",
-              flush=True)
+        result["rows"].append(_size_row(env, programs, n, steps, repeats))
         (out / f"env_{tag}.json").write_text(json.dumps(result, indent=1))
-        lines = [f"# MJX environment benchmark: {dev['device_kind']}, task {task}, "
-                 f"robot {robot.name}",
-                 "",
-                 f"{substeps} substeps of {env.controller.sim_dt} s per policy step; MJX solver "
-                 f"iterations {env.task.solver_iterations}, line search "
-                 f"{env.task.ls_iterations}; ADMM {env.env_config.admm_iters} iterations "
-                 f"(warm-started); {steps} steps per call, "
-                 f"median of {repeats} calls, compile apart.",
-                 "",
-                 "| envs | ours: policy steps/s | ours: physics steps/s | "
-                 "plain MJX + PD: policy steps/s | "
-                 "plain: physics steps/s | time ratio ours/plain | compile ours / plain (s) |",
-                 "|---|---|---|---|---|---|---|"]
-        for r in result["rows"]:
-            if "skipped" in r:
-                lines.append(f"| {r['envs']} | skipped ({r['skipped']}) | | | | | |")
-                continue
-            lines.append(f"| {r['envs']} | {r['env_policy_steps_per_s']:.0f} | "
-                         f"{r['env_physics_steps_per_s'] / 1e6:.2f} M | "
-                         f"{r['plain_policy_steps_per_s']:.0f} | "
-                         f"{r['plain_physics_steps_per_s'] / 1e6:.2f} M | "
-                         f"{r['overhead_ratio']:.2f} | "
-                         f"{r['env_compile_s']:.0f} / {r['plain_compile_s']:.0f} |")
-        if "breakdown" in result:
-            b = result["breakdown"]
-            lines += ["", f"Pieces of one env step at {b['envs']} envs, each jitted alone "
-                          "(ms per call):", "",
-                      "| piece | ms | compile (s) |", "|---|---|---|"]
-            lines += [f"| {k} | {v['ms']:.2f} | {v['compile_s']:.0f} |"
-                      for k, v in b["parts"].items()]
+        lines = _markdown(result, env, dev, steps, repeats)
         (out / f"env_{tag}.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
