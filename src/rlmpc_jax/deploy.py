@@ -373,6 +373,9 @@ class _Loop:
         self.twin, self.ideal = twin, twin_lib.is_ideal(twin)
         robot = twin_lib.controller_robot(robot, twin)
         self.robot, self.config = robot, config
+        # The sim step of an MPC period that captures the next tick's estimate (refuses a compute
+        # delay as long as the period).
+        self.capture_at = twin_lib.capture_step(twin, config.substeps)
         self.estimator = est.make(estimator, robot, config.gait, config.sim_dt)
         self.solver = (qp.piqp_solver(timings=qp_times) if qp_backend == "piqp"
                        else qp.admm_solver())
@@ -704,45 +707,38 @@ def _run_conditions(args: DeployArgs, conditions):
     return draw, friction, terrain, payload
 
 
-def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
-    """Run one deployment. Returns (summary dict, time series dict of numpy arrays).
+class _Outcome(NamedTuple):
+    """How a run ended: its Recorder, whether (and when, s) it fell and why (a fault counts as
+    a fall, named), the fault or None, the MPC and policy step times (s) and the wall-clock (s)
+    of the loop."""
 
-    conditions: the run's conditions (rlmpc_jax.conditions); default: drawn from the scenario
-    `args.draw` for `args.seed`, or none (the nominal start, the scene's friction, no push)."""
+    recorder: Recorder
+    fell: bool
+    fall_time: float | None
+    reason: str
+    fault: str | None
+    mpc_times: list
+    policy_times: list
+    wall: float
+
+
+def _simulate(args: DeployArgs, robot, sim: Sim, loop: _Loop, packed, rng, draw, command_xy_yaw,
+              pilot: _PolicyStep | None, renderer, frames: list) -> _Outcome:
+    """The 1 kHz loop: sensors, estimator, at each tick the policy and the MPC, leg control,
+    MuJoCo's step, the log, the fall test; until the duration, a fall or a fault."""
     import mujoco
 
-    robot = robots.get(args.robot)
-    twin = run_twin(args)
-    command_xy_yaw = command_source(args)
-    args, policy, notes = with_policy(args)
-    config = ctl.ControllerConfig(gait=args.gait, swing_height=args.swing_height,
-                                  ground_from_stance_feet=args.ground_from_stance_feet)
-    draw, friction, terrain, payload = _run_conditions(args, conditions)
-    sim = build_sim(robot, twin, terrain, payload, draw)
     model, data = sim.model, sim.data
     height = robot.nominal_height if args.height is None else args.height
-    start_phase = 0.0 if draw is None else draw.gait_phase(gait_lib.get_gait(args.gait).segments)
-
-    loop = _Loop.cached(robot, config, args.estimator, args.qp, data.qpos.astype(np.float32), twin)
-    packed = loop.initial(data.qpos.astype(np.float32), start_phase,
-                          read_sensors(sim).astype(np.float32))
-    rng = np.random.default_rng(draw.sensor_seed if draw is not None else args.seed)
     dt = model.opt.timestep
     steps = int(round(args.duration / dt))
-    substeps = config.substeps
-    capture_at = twin_lib.capture_step(twin, substeps)
-    pilot = _PolicyStep(policy) if policy is not None else None
+    substeps = loop.config.substeps
+    capture_at = loop.capture_at
     no_action = np.zeros(ctl.ACTION_SIZE, np.float32)
-    renderer, frames = _video_setup(model, args.video)
-    loop.warm_up(packed, data.qpos.astype(np.float32), data.qvel.astype(np.float32),
-                 np.array([0, 0, 0, height], np.float32), no_action, policy is not None)
-
     recorder = Recorder()
     mpc_times, policy_times = [], []
     fell, fall_time, why = False, None, ""
     fault = None  # a non-finite value or a solver failure ends the run as a fault (exit code 4)
-    start_pos = data.qpos[:3].copy()
-    start_yaw = draw.base_yaw if draw is not None else 0.0
     wall_start = time.perf_counter()
     progress = _Progress(args.progress, args.duration, dt)
 
@@ -795,13 +791,46 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     progress.close()
     if fault is not None:  # a fault ends the run as a failure: it counts as a fall, named
         fell, fall_time, why = True, len(recorder) * dt, fault
+    return _Outcome(recorder, fell, fall_time, why, fault, mpc_times, policy_times, wall)
 
-    series = recorder.series()
-    summary = summarize(args, robot, series, fell, fall_time, why, start_pos, start_yaw,
-                        wall, mpc_times, policy_times, loop.qp_times)
+
+def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
+    """Run one deployment. Returns (summary dict, time series dict of numpy arrays).
+
+    conditions: the run's conditions (rlmpc_jax.conditions); default: drawn from the scenario
+    `args.draw` for `args.seed`, or none (the nominal start, the scene's friction, no push)."""
+    robot = robots.get(args.robot)
+    twin = run_twin(args)
+    command_xy_yaw = command_source(args)
+    args, policy, notes = with_policy(args)
+    config = ctl.ControllerConfig(gait=args.gait, swing_height=args.swing_height,
+                                  ground_from_stance_feet=args.ground_from_stance_feet)
+    draw, friction, terrain, payload = _run_conditions(args, conditions)
+    sim = build_sim(robot, twin, terrain, payload, draw)
+    data = sim.data
+    height = robot.nominal_height if args.height is None else args.height
+    start_phase = 0.0 if draw is None else draw.gait_phase(gait_lib.get_gait(args.gait).segments)
+
+    loop = _Loop.cached(robot, config, args.estimator, args.qp, data.qpos.astype(np.float32), twin)
+    packed = loop.initial(data.qpos.astype(np.float32), start_phase,
+                          read_sensors(sim).astype(np.float32))
+    rng = np.random.default_rng(draw.sensor_seed if draw is not None else args.seed)
+    pilot = _PolicyStep(policy) if policy is not None else None
+    renderer, frames = _video_setup(sim.model, args.video)
+    loop.warm_up(packed, data.qpos.astype(np.float32), data.qvel.astype(np.float32),
+                 np.array([0, 0, 0, height], np.float32), np.zeros(ctl.ACTION_SIZE, np.float32),
+                 policy is not None)
+    start_pos = data.qpos[:3].copy()
+    start_yaw = draw.base_yaw if draw is not None else 0.0
+    end = _simulate(args, robot, sim, loop, packed, rng, draw, command_xy_yaw, pilot, renderer,
+                    frames)
+
+    series = end.recorder.series()
+    summary = summarize(args, robot, series, end.fell, end.fall_time, end.reason, start_pos,
+                        start_yaw, end.wall, end.mpc_times, end.policy_times, loop.qp_times)
     summary["friction"] = friction
     summary["twin"] = dataclasses.asdict(twin)
-    summary["fault"] = fault
+    summary["fault"] = end.fault
     summary["notes"] = notes
     summary["conditions"] = None if draw is None else {"scenario": args.draw,
                                                        "start_phase": start_phase,
