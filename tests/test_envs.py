@@ -307,7 +307,7 @@ def test_foot_contact_sensors_are_the_cpu_loops_contacts():
     seen = set()
     for _ in range(300):
         mujoco.mj_step(model, data)
-        touching, _ = deploy._foot_contacts(model, data, feet)
+        touching, _ = deploy.foot_contacts(deploy.Sim(model, data, 0, feet, {}))
         np.testing.assert_array_equal(data.sensordata[adr] > 0, touching > 0)
         seen.add(tuple(touching))
     assert (0.0,) * 4 in seen and (1.0,) * 4 in seen
