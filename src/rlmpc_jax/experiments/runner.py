@@ -1,12 +1,15 @@
 """Execute scenario runs (`scenarios.RunSpec`) in this process or in a pool of N processes.
 
-`jobs=N` starts N worker processes (spawned, each JAX on the CPU with one intra-op thread, so N
-workers use about N cores); each compiles the controller once per configuration and runs its share
-of the deployments. The longest runs go first, so that the pool drains evenly. The rows come back
-in the order of the specs whatever the number of jobs: a seed's run does not depend on which
-worker ran it. A run that raises becomes a row with status "error: ..." and the others go on.
-Progress (stderr): runs done, simulated seconds done, elapsed time and the ETA from the simulated
-seconds still to run.
+`jobs=N` starts N worker processes (spawned, JAX on the CPU, one BLAS thread each); each compiles
+the controller once per configuration and runs its share of the deployments. The longest runs go
+first, so that the pool drains evenly. The rows come back in the order of the specs whatever the
+number of jobs, and a seed's run does not depend on which process ran it: the workers keep the
+parent's XLA flags (XLA's CPU matrix products with one intra-op thread round differently from the
+default thread pool, which moved a 10-s run's mean speed by ~1e-3 between jobs=1 and jobs=2), so
+`python -m rlmpc_jax.deploy <a row's argv>` replays a row exactly on the machine that made it.
+A run that raises becomes a row with status "error: ..." and the others go on. Progress (stderr):
+runs done, simulated seconds done, elapsed time and the ETA from the simulated seconds still to
+run.
 """
 from __future__ import annotations
 
@@ -22,10 +25,6 @@ from rlmpc_jax.experiments import scenarios
 
 def _worker_init():
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "intra_op_parallelism_threads" not in flags:
-        os.environ["XLA_FLAGS"] = (flags + " --xla_cpu_multi_thread_eigen=false "
-                                   "intra_op_parallelism_threads=1").strip()
     for key in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(key, "1")
 
