@@ -303,12 +303,13 @@ def test_foot_contact_sensors_are_the_cpu_loops_contacts():
     data = mujoco.MjData(model)
     data.qpos[:] = _feet_at(model, 0.01)
     feet = [model.geom(g).id for g in robots.FOOT_GEOMS]
-    adr = [model.sensor(n).adr[0] for n in robots.FOOT_CONTACT_SENSORS]
+    adr = np.array([model.sensor(n).adr[0] for n in robots.FOOT_CONTACT_SENSORS])
+    sim = deploy.Sim(model, data, 0, feet, {}, adr)
     seen = set()
     for _ in range(300):
         mujoco.mj_step(model, data)
-        touching, _ = deploy.foot_contacts(deploy.Sim(model, data, 0, feet, {}))
-        np.testing.assert_array_equal(data.sensordata[adr] > 0, touching > 0)
+        touching, _ = deploy.foot_contacts(sim)
+        np.testing.assert_array_equal(deploy.read_contact_sensors(sim) > 0, touching > 0)
         seen.add(tuple(touching))
     assert (0.0,) * 4 in seen and (1.0,) * 4 in seen
 

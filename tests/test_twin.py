@@ -193,9 +193,11 @@ def test_twin_mjx_follows_the_cpu_loop():
     assert abs(mjx_mean - summary["mean_vx_body"]) < 0.05, (mjx_mean, summary["mean_vx_body"])
 
 
-def test_twin_traces_with_the_kalman_filter():
-    """estimator=kalman on the twin: the sensor model's delay line and biases ride in the state."""
-    env = envs.make("uncertainty", estimator="kalman", twin="realistic")
+@pytest.mark.parametrize("name", ["kalman", "kalman_uneven"])
+def test_twin_traces_with_the_kalman_filter(name):
+    """estimator=kalman(_uneven) on the twin: the sensor model's delay line and biases ride in
+    the state."""
+    env = envs.make("uncertainty", estimator=name, twin="realistic")
     state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
     assert state.info["episode"].plant.sensor_line.shape == (twin.REALISTIC.sensor_delay_steps, 34)
     out = jax.eval_shape(env.step, state, jnp.zeros(env.action_size))

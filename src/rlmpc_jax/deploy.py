@@ -404,16 +404,16 @@ class _Loop:
         """The ideal robot: one jitted call a sim step (estimator, MPC at a tick, leg control)."""
         unravel, estimator, robot = self._unravel, self.estimator, self.robot
 
-        def step(packed, qpos, qvel, sensors, command, action, run_mpc: bool):
+        def step(packed, qpos, qvel, sensors, found, command, action, run_mpc: bool):
             ctrl, est_state = unravel(packed)
-            est_state = estimator.update(est_state, sensors, ctrl.phase)
+            est_state = estimator.update(est_state, sensors, ctrl.phase, found)
             estimate_now = estimator.current(est_state, est.truth(qpos, qvel))
             tau, ctrl, info = self._control(ctrl, estimate_now, estimate_now, command, action,
                                             run_mpc)
             packed, _ = ravel_pytree((ctrl, est_state))
             return tau, packed, info
 
-        def observe(packed, qpos, qvel, sensors, command, contacts, last_action):
+        def observe(packed, qpos, qvel, sensors, found, command, contacts, last_action):
             ctrl, est_state = unravel(packed)
             seen = estimator.peek(est_state, est.truth(qpos, qvel), sensors)
             cmd = mpc.Command(command[0:2], command[2], command[3])
@@ -433,12 +433,12 @@ class _Loop:
         noise_std, sim_dt = est.SENSOR_NOISE_STD, self.config.sim_dt
         unravel_estimate = ravel_pytree(est.truth(jnp.zeros(19), jnp.zeros(18)))[1]
 
-        def sense(packed, qpos, qvel, sensors, z, capture):
+        def sense(packed, qpos, qvel, sensors, found, z, capture):
             ctrl, est_state, plant = unravel(packed)
             if estimator.uses_sensors:
                 sensors, plant = twin_lib.corrupt_sensors(twin, plant, sensors, noise_std,
                                                           z[:34], z[34:], sim_dt)
-            est_state = estimator.update(est_state, sensors, ctrl.phase)
+            est_state = estimator.update(est_state, sensors, ctrl.phase, found)
             estimate_now = estimator.current(est_state, est.truth(qpos, qvel))
             plant = twin_lib.hold_estimate(plant, estimate_now, capture)
             packed, _ = ravel_pytree((ctrl, est_state, plant))
@@ -478,12 +478,13 @@ class _Loop:
                  else np.zeros(68)).astype(np.float32)
         return sensors.astype(np.float32), z
 
-    def sense(self, packed, qpos, qvel, sensors, z, capture: bool):
+    def sense(self, packed, qpos, qvel, sensors, found, z, capture: bool):
         """(packed, sensed): on a twin the estimator's step now; on the ideal robot the inputs
-        are kept for `act`, whose one call runs it."""
+        are kept for `act`, whose one call runs it. found: (4,) float32 the foot contact
+        sensors' readings (`read_contact_sensors`, exact and undelayed on a twin too)."""
         if self.ideal:
-            return packed, (qpos, qvel, sensors)
-        return self._sense(packed, qpos, qvel, sensors, z, capture)
+            return packed, (qpos, qvel, sensors, found)
+        return self._sense(packed, qpos, qvel, sensors, found, z, capture)
 
     def observe(self, packed, sensed, command, contacts, last_action) -> np.ndarray:
         """(FRAME_SIZE,) the policy's observation frame at a tick."""
@@ -503,7 +504,8 @@ class _Loop:
         """Compile every jitted piece before the clock starts (the results are thrown away)."""
         sensors = np.r_[1.0, np.zeros(33)].astype(np.float32)
         zeros4 = np.zeros(4, np.float32)
-        packed, sensed = self.sense(packed, qpos, qvel, sensors, np.zeros(68, np.float32), True)
+        packed, sensed = self.sense(packed, qpos, qvel, sensors, zeros4, np.zeros(68, np.float32),
+                                    True)
         for run_mpc in (True, False):
             jax.block_until_ready(self.act(packed, sensed, qvel, command, action, run_mpc)[1])
         if with_policy:
@@ -519,6 +521,7 @@ class Sim(NamedTuple):
       trunk_body: the trunk's body id (pushes act on it).
       foot_geoms: (4,) the feet's geom ids, FR FL RR RL.
       sensor_adr: sensordata address of each IMU sensor by name.
+      contact_adr: (4,) sensordata addresses of robots.FOOT_CONTACT_SENSORS, FR FL RR RL.
     """
 
     model: object
@@ -526,6 +529,7 @@ class Sim(NamedTuple):
     trunk_body: int
     foot_geoms: list
     sensor_adr: dict
+    contact_adr: np.ndarray
 
 
 IMU_SENSORS = (("trunk_quat", 4), ("trunk_gyro", 3), ("trunk_acc", 3))
@@ -545,7 +549,8 @@ def build_sim(robot: robots.RobotConfig, twin: twin_lib.TwinConfig, terrain: sce
     foot_geoms = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, g) for g in robots.FOOT_GEOMS]
     sensor_adr = {name: model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, name)]
                   for name, _ in IMU_SENSORS}
-    return Sim(model, data, trunk_body, foot_geoms, sensor_adr)
+    contact_adr = np.array([model.sensor(name).adr[0] for name in robots.FOOT_CONTACT_SENSORS])
+    return Sim(model, data, trunk_body, foot_geoms, sensor_adr, contact_adr)
 
 
 def read_sensors(sim: Sim) -> np.ndarray:
@@ -556,6 +561,12 @@ def read_sensors(sim: Sim) -> np.ndarray:
     imu = [data.sensordata[sim.sensor_adr[name]:sim.sensor_adr[name] + size]
            for name, size in IMU_SENSORS]
     return np.concatenate([*imu, data.qpos[7:], data.qvel[6:]])
+
+
+def read_contact_sensors(sim: Sim) -> np.ndarray:
+    """(4,) float32 the foot contact sensors' readings now (robots.FOOT_CONTACT_SENSORS: each
+    foot's count of contacts, as MuJoCo computed them in the last step, like `read_sensors`)."""
+    return sim.data.sensordata[sim.contact_adr].astype(np.float32)
 
 
 def foot_contacts(sim: Sim):
@@ -747,7 +758,8 @@ def _simulate(args: DeployArgs, robot, sim: Sim, loop: _Loop, packed, rng, draw,
         command = np.array([*command_xy_yaw(t), height], np.float32)
         qpos, qvel = data.qpos.astype(np.float32), data.qvel.astype(np.float32)
         sensors, z = loop.sensor_inputs(read_sensors(sim), rng)
-        packed, sensed = loop.sense(packed, qpos, qvel, sensors, z, i % substeps == capture_at)
+        packed, sensed = loop.sense(packed, qpos, qvel, sensors, read_contact_sensors(sim), z,
+                                    i % substeps == capture_at)
         touching, contact_forces = foot_contacts(sim)
         tick = i % substeps == 0
         if tick and pilot is not None:

@@ -14,6 +14,21 @@ kinematics and its velocity and height measurements are ignored. Measurements ar
 row at a time (the noise is diagonal), which needs no matrix factorisation: XLA's CPU solver
 calls cost more than the whole filter at 1 kHz.
 
+Two configurations (`estimator.make`):
+
+- "kalman" (`KalmanConfig()`): the above, on flat ground only (the height rows measure the
+  stance feet against the floor z = KalmanConfig.ground_height).
+- "kalman_uneven" (`UNEVEN`): for any terrain. No floor: the trunk's height is carried from foot
+  to foot by the kinematics (leg odometry), so it is known relative to the ground the robot
+  stands on and drifts in the world frame. The stances are the feet's contact switches
+  (robots.FOOT_CONTACT_SENSORS, what a robot's foot sensors report) rather than the gait's plan,
+  with no contact-trust ramp and no velocity rows: measured in the CPU loop (docs/estimation.md),
+  a MuJoCo foot sinks about 5 mm into the ground in the first fifth of a stance and comes back
+  up over the rest, which the velocity rows and the trust ramp turn into a bias of the vertical
+  velocity (−5 cm/s at a 0.3 m/s trot) and, without the floor, a drift of the height of the same
+  rate; the stance feet's process noise (0.2, against 0.002) lets their states follow that
+  motion instead of the trunk.
+
 All functions are pure and jittable; the state is a pytree.
 """
 from __future__ import annotations
@@ -32,7 +47,7 @@ from rlmpc_jax.robots import RobotConfig
 from rlmpc_jax.rotations import quat_to_rot, rot_to_rpy
 from rlmpc_jax.types import Estimate
 
-ESTIMATORS = ("truth", "kalman")
+ESTIMATORS = ("truth", "kalman", "kalman_uneven")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -42,7 +57,10 @@ class KalmanConfig:
     implied by a stance foot (m/s), of foot heights (m); `swing_scale` multiplies the noise of
     quantities of swinging feet; `suspect_scale` multiplies (1 − trust) into the process noise,
     velocity and height noise of a stance foot near touchdown and lift-off (MIT Cheetah's contact
-    trust: they grow by up to 1 + suspect_scale where the planned contact is least sure)."""
+    trust: they grow by up to 1 + suspect_scale where the planned contact is least sure).
+    floor: measure the stance feet's heights against the flat floor at ground_height (flat ground
+    only).  foot_velocity: measure the trunk velocity a stance foot implies.  sensed_contact: the
+    stances are the feet's contact sensors, not the gait's plan (and no trust ramp)."""
 
     process_pos: float = 0.02
     process_vel: float = 0.02
@@ -53,6 +71,16 @@ class KalmanConfig:
     swing_scale: float = 1e4
     ground_height: float = 0.0
     suspect_scale: float = 10.0
+    floor: bool = True
+    foot_velocity: bool = True
+    sensed_contact: bool = False
+
+
+# The filter for uneven ground ("kalman_uneven", see the module docstring). process_foot was
+# chosen on flat ground (a 0.3 m/s trot, 10 s, height drift: 0.0002 -> -2.7 cm/s, 0.002 -> -1.8,
+# 0.02 -> -0.8, 0.2 -> -0.6, 2 -> -0.8) and not on the stairs it is tested on.
+UNEVEN = KalmanConfig(process_foot=0.2, suspect_scale=0.0, floor=False, foot_velocity=False,
+                      sensed_contact=True)
 
 
 class KalmanState(NamedTuple):
@@ -125,12 +153,12 @@ def kalman_init(robot: RobotConfig, pos, rot, q) -> KalmanState:
 
 
 def require_flat_ground(terrain: str, context: str) -> None:
-    """Raise ValueError unless `terrain` is "flat": the filter measures the stance feet's heights
-    against a flat floor (KalmanConfig.ground_height)."""
+    """Raise ValueError unless `terrain` is "flat": the "kalman" filter measures the stance feet's
+    heights against a flat floor (KalmanConfig.ground_height)."""
     if terrain != "flat":
         raise ValueError(f"{context} on terrain {terrain!r}: the Kalman filter measures the stance "
-                         f"feet's heights against a flat floor; allowed: flat ground, or the "
-                         f"true state")
+                         f"feet's heights against a flat floor; allowed: flat ground, or "
+                         f"estimator=kalman_uneven, or the true state")
 
 
 def contact_trust(stance_progress, window: float = 0.2):
@@ -164,10 +192,10 @@ def _leg_measurements(robot: RobotConfig, config: KalmanConfig, sensors: Sensors
       rolling: (4, 3) rolling velocity of the foot centres (`_rolling`).
       swing: (4,) bool swinging feet.
       stance_scale: (4,) noise multiplier of a stance foot (contact trust).
-    Returns:
-      H: (28, 18) measurement rows.
-      y: (28,) measured values.
-      r: (28,) measurement noise variances.
+    Returns (M = 12, + 12 with config.foot_velocity, + 4 with config.floor):
+      H: (M, 18) measurement rows.
+      y: (M,) measured values.
+      r: (M,) measurement noise variances.
     """
     dtype = rot.dtype
     omega_body = sensors.gyro
@@ -186,13 +214,13 @@ def _leg_measurements(robot: RobotConfig, config: KalmanConfig, sensors: Sensors
             rows.append(h)
             values.append(feet_rel_world[leg, k])
             noise.append(jnp.asarray(config.meas_foot_pos, dtype))
-    for leg in range(4):
+    for leg in range(4 if config.foot_velocity else 0):
         scale = jnp.where(swing[leg], config.swing_scale, stance_scale[leg])
         for k in range(3):
             rows.append(jnp.zeros(18, dtype).at[3 + k].set(1.0))
             values.append(vel_from_feet[leg, k])
             noise.append(scale * config.meas_foot_vel)
-    for leg in range(4):
+    for leg in range(4 if config.floor else 0):
         scale = jnp.where(swing[leg], config.swing_scale, stance_scale[leg])
         rows.append(jnp.zeros(18, dtype).at[6 + 3 * leg + 2].set(1.0))
         values.append(jnp.asarray(config.ground_height + robot.foot_radius, dtype))
@@ -210,7 +238,8 @@ def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, se
       config: the noise parameters.
       state: the filter's state before the step.
       sensors: this step's readings.
-      stance: (4,) bool planned contacts (the controller's).
+      stance: (4,) bool contacts: the controller's planned ones, or the sensed ones
+        (KalmanConfig.sensed_contact).
       dt: sim period (s).
       stance_progress: (4,) fraction of each stance elapsed, in [0, 1) (`gait.stance_progress`),
         or None to trust every planned stance fully. The trust ramps 0 → 1 over the first 20 % of
@@ -278,11 +307,13 @@ class Estimator(NamedTuple):
     step before), `current` wherever the controller or the policy needs the estimate.
 
     Fields:
-      name: "truth" or "kalman" (ESTIMATORS).
+      name: one of ESTIMATORS.
       uses_sensors: whether `update` reads the sensor vector; the loops only make noisy sensor
         readings for one that does.
       init: (truth0: Estimate) -> the estimator's state (a pytree) for a robot at rest at truth0.
-      update: (state, sensors (34,) in `sensor_vector` order, phase () gait phase) -> state.
+      update: (state, sensors (34,) in `sensor_vector` order, phase () gait phase, contacts (4,)
+        the foot contact sensors' readings, robots.FOOT_CONTACT_SENSORS: > 0 where a foot
+        touches) -> state.
       current: (state, truth_now: Estimate) -> Estimate: the estimate now (the truth: truth_now;
         the filter: its last update's).
       peek: (state, truth_now: Estimate, sensors (34,)) -> Estimate: what it knows before this
@@ -311,25 +342,30 @@ class KalmanEstimatorState(NamedTuple):
 def truth_estimator() -> Estimator:
     """The simulator's own state (the paper's training and its table runs)."""
     return Estimator("truth", False, lambda truth0: TruthState(),
-                     lambda state, sensors, phase: state,
+                     lambda state, sensors, phase, contacts: state,
                      lambda state, truth_now: truth_now,
                      lambda state, truth_now, sensors: truth_now)
 
 
 def kalman_estimator(robot: RobotConfig, gait: gait_lib.Gait, sim_dt: float,
-                     config: KalmanConfig = KalmanConfig()) -> Estimator:
+                     config: KalmanConfig = KalmanConfig(), name: str = "kalman") -> Estimator:
     """The Kalman filter on IMU and leg kinematics (`kalman_step`), trusting the planned stances
-    of `gait` (contact trust from the stance progress at the phase). Before its first update
-    its estimate is the start's (truth0)."""
+    of `gait` (contact trust from the stance progress at the phase), or with
+    config.sensed_contact the feet's contact sensors. Before its first update its estimate is
+    the start's (truth0)."""
 
     def init(truth0: Estimate) -> KalmanEstimatorState:
         return KalmanEstimatorState(kalman_init(robot, truth0.pos, truth0.rot, truth0.q), truth0)
 
-    def update(state: KalmanEstimatorState, sensors, phase) -> KalmanEstimatorState:
+    def update(state: KalmanEstimatorState, sensors, phase, contacts) -> KalmanEstimatorState:
+        if config.sensed_contact:
+            stance, progress = jnp.asarray(contacts) > 0.5, None
+        else:
+            stance = gait_lib.in_stance(gait, phase)
+            progress = gait_lib.stance_progress(gait, phase)
         return KalmanEstimatorState(*kalman_step(robot, config, state.filter,
-                                                 sensors_from_vector(sensors),
-                                                 gait_lib.in_stance(gait, phase), sim_dt,
-                                                 gait_lib.stance_progress(gait, phase)))
+                                                 sensors_from_vector(sensors), stance, sim_dt,
+                                                 progress))
 
     def peek(state: KalmanEstimatorState, truth_now: Estimate, sensors) -> Estimate:
         x = state.filter.x
@@ -337,7 +373,7 @@ def kalman_estimator(robot: RobotConfig, gait: gait_lib.Gait, sim_dt: float,
         return Estimate(x[0:3], rot, rot_to_rpy(rot), x[3:6], rot @ sensors[4:7],
                         sensors[10:22], sensors[22:34])
 
-    return Estimator("kalman", True, init, update, lambda state, truth_now: state.estimate, peek)
+    return Estimator(name, True, init, update, lambda state, truth_now: state.estimate, peek)
 
 
 def make(name: str, robot: RobotConfig, gait: str, sim_dt: float) -> Estimator:
@@ -346,4 +382,6 @@ def make(name: str, robot: RobotConfig, gait: str, sim_dt: float) -> Estimator:
         return truth_estimator()
     if name == "kalman":
         return kalman_estimator(robot, gait_lib.get_gait(gait), sim_dt)
+    if name == "kalman_uneven":
+        return kalman_estimator(robot, gait_lib.get_gait(gait), sim_dt, UNEVEN, name)
     raise ValueError(f"estimator={name!r} unknown; allowed: {', '.join(ESTIMATORS)}")

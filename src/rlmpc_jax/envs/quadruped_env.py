@@ -77,7 +77,8 @@ class EnvConfig:
     reset_noise (joint angle noise at reset, rad), num_terrain_boxes (MJX box count),
     estimator: what the controller and the policy see, "truth" (the simulator's state) or
     "kalman" (the CPU loop's `estimator=kalman`: IMU and encoders with
-    estimator.SENSOR_NOISE_STD noise, the same Kalman filter at every sim step; flat ground only).
+    estimator.SENSOR_NOISE_STD noise, the same Kalman filter at every sim step; flat ground only)
+    or "kalman_uneven" (the filter for any terrain, on the foot contact sensors too).
     Rewards, metrics and the fall test always use the true state.
     twin: the plant, "ideal" or "realistic" (`rlmpc_jax.twin`: drives, latency, the MPC's
     nominal model, the sensor model), as the CPU loop's twin=.
@@ -627,13 +628,15 @@ class QuadrupedEnv(Env):
 
     def _update_estimator(self, est_state, ctrl, before, after, key, plant):
         """The estimator's update after one sim step, as the CPU loop's, on that step's sensor
-        readings (`_sensors`; made only for an estimator that reads them). Returns (estimator
-        state, plant)."""
+        readings (`_sensors`; made only for an estimator that reads them) and foot contact
+        sensors (computed in the step, from `before`, as the CPU loop reads them after
+        mj_step). Returns (estimator state, plant)."""
         if self._estimator.uses_sensors:
             vector, plant = self._sensors(before, after, key, plant)
         else:
             vector = jnp.zeros(34, jnp.float32)
-        return self._estimator.update(est_state, vector, ctrl.phase), plant
+        found = self.foot_contact_sensors(after)
+        return self._estimator.update(est_state, vector, ctrl.phase, found), plant
 
     def _sensors(self, before, after, key, plant):
         """The CPU loop's sensing after one sim step: the IMU as MuJoCo's sensors report it

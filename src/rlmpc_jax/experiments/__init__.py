@@ -2,7 +2,8 @@
 
     python -m rlmpc_jax.experiments <name|all> [out=results/paper] [table=<out>/paper_table.md]
         [quick=false] [seeds=20] [seed=<k>] [jobs=1] [policies=policies]
-        [estimator=truth|kalman] [twin=ideal|realistic] [bars=false] [draw.<field>=<value> ...]
+        [estimator=truth|kalman|kalman_uneven] [twin=ideal|realistic] [bars=false]
+        [draw.<field>=<value> ...]
 
 names: turning, running, run_steer, payload, offset_load, stairs, transfer, compute.
 Every scenario runs the baseline (zero action) and the RL-augmented MPC for `seeds` seeds; each
@@ -37,6 +38,7 @@ import time
 import numpy as np
 
 from rlmpc_jax import cli, conditions
+from rlmpc_jax.estimator import ESTIMATORS
 from rlmpc_jax.experiments import runner
 from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context, success
 from rlmpc_jax.experiments.table import cells, paper_table
@@ -109,7 +111,7 @@ class ExperimentArgs:
     seed: int | None = cli.arg(None, whole(0, 2**31 - 1))  # replay this seed alone
     jobs: int = cli.arg(1, whole(1, 256))
     policies: str = cli.arg("policies", cli.Text())
-    estimator: str = cli.arg("truth", choice(("truth", "kalman")))
+    estimator: str = cli.arg("truth", choice(ESTIMATORS))
     twin: str = cli.arg("ideal", choice(TWINS))
     bars: bool = cli.arg(False, flag())
     mjx: int = cli.arg(0, whole(0, 65536))  # envs a cell in MJX (0: none)
@@ -161,7 +163,7 @@ def parse(argv) -> ExperimentArgs:
     if args.estimator == "kalman" and off_flat:
         raise ExperimentError(f"estimator=kalman with {', '.join(off_flat)}: the filter assumes "
                               f"flat ground, and these run stairs and blocks; run them with "
-                              f"estimator=truth")
+                              f"estimator=kalman_uneven or estimator=truth")
     return args
 
 

@@ -1,8 +1,8 @@
 """Capability curves: success rate against the command, both controllers, over seeds.
 
     python -m rlmpc_jax.experiments.curves <yaw|speed|payload|offset|stairs|all> [seeds=10]
-        [jobs=1] [quick=false] [out=results/curves] [policies=policies] [estimator=truth|kalman]
-        [twin=ideal|realistic]
+        [jobs=1] [quick=false] [out=results/curves] [policies=policies]
+        [estimator=truth|kalman|kalman_uneven] [twin=ideal|realistic]
 
 One point = one command value, run for `seeds` seeds by the baseline (zero action) and the
 RL-augmented MPC, each seed with its scenario's randomised conditions (`rlmpc_jax.conditions`).
@@ -28,6 +28,7 @@ import sys
 import time
 
 from rlmpc_jax import cli
+from rlmpc_jax.estimator import ESTIMATORS
 from rlmpc_jax.experiments import ExperimentError, choice, runner, stats, whole
 from rlmpc_jax.experiments.scenarios import (
     POLICY_TASK,
@@ -53,7 +54,7 @@ class CurvesArgs:
     quick: str = cli.arg("false", cli.Text())  # true or false (checked with estimator=, `parse`)
     out: str = cli.arg("results/curves", cli.Text())
     policies: str = cli.arg("policies", cli.Text())
-    estimator: str = cli.arg("truth", cli.Text())  # truth or kalman
+    estimator: str = cli.arg("truth", cli.Text())  # one of estimator.ESTIMATORS
     twin: str = cli.arg("ideal", choice(TWINS))
     names: tuple = ()  # the curves, in order
 
@@ -80,12 +81,12 @@ def parse(argv) -> CurvesArgs:
     if not values["names"]:
         raise ExperimentError(f"name a curve: {', '.join(CURVES)}, or all")
     args = CurvesArgs(**values)
-    if args.quick not in ("true", "false") or args.estimator not in ("truth", "kalman"):
+    if args.quick not in ("true", "false") or args.estimator not in ESTIMATORS:
         raise ExperimentError(f"quick={args.quick!r} (true, false), estimator={args.estimator!r} "
-                              "(truth, kalman)")
+                              f"({', '.join(ESTIMATORS)})")
     if args.estimator == "kalman" and "stairs" in args.names:
         raise ExperimentError("estimator=kalman with stairs: the filter assumes flat ground; run "
-                              "stairs with estimator=truth")
+                              "stairs with estimator=kalman_uneven or estimator=truth")
     return args
 
 

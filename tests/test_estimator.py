@@ -1,0 +1,122 @@
+"""The estimators (rlmpc_jax.estimator): the filter for uneven ground against the truth."""
+import pathlib
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from rlmpc_jax import deploy, envs, estimator, robots
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+ARGS = dict(robot="a1", gait="trot", vx=0.3, swing_height=0.08, ground_from_stance_feet=True,
+            progress=False)
+
+
+def _errors(series):
+    """(world height RMSE (m), world velocity RMSE (m/s), height error at the end (m))."""
+    dz = series["estimated_pos"][:, 2] - series["base_pos"][:, 2]
+    dv = np.linalg.norm(series["estimated_vel"] - series["base_vel_world"], axis=1)
+    return float(np.sqrt(np.mean(dz ** 2))), float(np.sqrt(np.mean(dv ** 2))), float(dz[-1])
+
+
+def test_the_uneven_filter_reads_the_contact_sensors_and_the_flat_one_the_plan():
+    """kalman_uneven takes its stances from the foot contact sensors (the same readings with the
+    feet found or not give different states); kalman takes them from the gait and ignores the
+    sensors' contacts."""
+    robot = robots.get("a1")
+    start = estimator.truth(jnp.r_[0.0, 0.0, robot.nominal_height, 1.0, 0.0, 0.0, 0.0,
+                                   robot.nominal_q], jnp.zeros(18))
+    sensors = jnp.r_[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 9.81,
+                     robot.nominal_q, jnp.zeros(12)].astype(jnp.float32)
+    phase = jnp.asarray(0.1, jnp.float32)
+    for name, differs in (("kalman_uneven", True), ("kalman", False)):
+        est = estimator.make(name, robot, "trot", 0.001)
+        state = est.init(start)
+        # Let the velocity drift so that a stance foot's row has something to correct.
+        state = state._replace(filter=state.filter._replace(x=state.filter.x.at[3].set(0.2)))
+        on = est.update(state, sensors, phase, jnp.ones(4, jnp.float32))
+        off = est.update(state, sensors, phase, jnp.zeros(4, jnp.float32))
+        gap = float(jnp.abs(on.filter.x - off.filter.x).max())
+        assert (gap > 1e-4) == differs, (name, gap)
+
+
+def test_the_flat_filter_is_refused_off_flat_ground_and_the_uneven_one_is_not():
+    with pytest.raises(ValueError, match="allowed: flat ground, or estimator=kalman_uneven"):
+        deploy.DeployArgs(terrain="stairs", estimator="kalman")
+    with pytest.raises(ValueError, match="estimator=kalman_uneven"):
+        envs.make("stairs", estimator="kalman")
+    deploy.DeployArgs(terrain="stairs", estimator="kalman_uneven")
+    assert envs.make("stairs", estimator="kalman_uneven").env_config.estimator == "kalman_uneven"
+
+
+def test_the_uneven_filter_on_flat_ground_against_the_flat_one():
+    """Trotting 6 s on flat ground in the CPU loop: the uneven filter, with no floor to measure,
+    keeps the velocity closer to the truth than the flat filter (whose velocity rows and contact
+    trust bias v_z by about -5 cm/s) and lets the height drift slowly (measured: flat filter
+    velocity RMSE 0.063 m/s over 20 s, uneven 0.013-0.017 m/s; height drift about -6 mm/s)."""
+    results = {}
+    for name in ("kalman", "kalman_uneven"):
+        summary, series = deploy.run(deploy.DeployArgs(duration=6.0, estimator=name, **ARGS))
+        assert not summary["fell"]
+        results[name] = _errors(series)
+    (flat_z, flat_v, _), (_, v_rmse, z_end) = results["kalman"], results["kalman_uneven"]
+    assert flat_z < 0.01  # the floor pins the height
+    assert v_rmse < 0.03 and v_rmse < 0.6 * flat_v, results
+    assert abs(z_end) < 0.06, results  # 6 s at the measured drift: about 4 cm
+
+
+def test_the_uneven_filter_on_the_13cm_stairs_with_the_policy():
+    """The stairs policy climbs the 13 cm stairs on the uneven filter's estimate (it falls on
+    the planned-contact filter without the floor): it reaches the top step, with the velocity
+    estimate within the 0.1 m/s the terrain issue asks and the height within 10 cm of the truth
+    (leg odometry: the world height is not observable; measured 4.2 cm RMSE over 20 s)."""
+    from rlmpc_jax.experiments import scenarios
+
+    _, top_x = scenarios._stairs_13cm()
+    summary, series = deploy.run(deploy.DeployArgs(
+        duration=12.0, terrain="stairs", step_height=0.13, estimator="kalman_uneven",
+        policy=str(ROOT / "policies/a1_stairs.npz"), **ARGS))
+    assert not summary["fell"]
+    assert series["base_pos"][:, 0].max() >= top_x
+    z_rmse, v_rmse, _ = _errors(series)
+    assert v_rmse < 0.1 and z_rmse < 0.1, (z_rmse, v_rmse)
+
+
+def test_uneven_filter_in_mjx_follows_the_cpu_loop():
+    """env.estimator=kalman_uneven (the contact sensors read in MJX as in the CPU loop): trotting
+    at 1 m/s for 3 s on flat ground, the velocity estimate at the policy's ticks is within
+    3 cm/s of the truth in MJX and in the CPU loop, and the robot keeps the same speed.
+
+    Measured: MJX 0.005 m/s, CPU loop 0.014 m/s (mostly vertical: MuJoCo C's feet sink and come
+    back up more than MJX's); with every foot read as touching, MJX's error is 0.37 m/s. With no
+    foot read as touching it is still 0.005 m/s: over 3 s the exact IMU alone keeps the
+    velocity (the legs carry the height and bound the drift over longer runs, the CPU-loop
+    tests above)."""
+    kwargs = dict(command_mode="constant", vx_range=(1.0, 1.0), vy_range=(0.0, 0.0),
+                  yaw_range=(0.0, 0.0), disturbances=False, payload_max_kg=0.0, reset_noise=0.0)
+    env = envs.make("uncertainty", estimator="kalman_uneven", **kwargs)
+    steps = int(round(3.0 / 0.03))
+
+    def rollout(state, _):
+        state = env.step(state, jnp.zeros(env.action_size))
+        seen = env.estimate(state)
+        return state, (state.metrics["vx"], state.done, seen.vel - state.pipeline_state.qvel[:3])
+
+    run = jax.jit(lambda key: jax.lax.scan(rollout, env.reset(key), None, length=steps)[1])
+    vx, done, vel_err = (np.asarray(a) for a in run(jax.random.PRNGKey(0)))
+    assert not done.any()
+    late = slice(int(1.0 / 0.03), None)
+    mjx_rmse = float(np.sqrt(np.mean(np.sum(vel_err[late] ** 2, axis=1))))
+    summary, series = deploy.run(deploy.DeployArgs(robot="a1", gait="trot", vx=1.0, ramp_s=0.0,
+                                                   duration=3.0, estimator="kalman_uneven",
+                                                   progress=False))
+    t = series["time"]
+    ticks = np.arange(29, len(t), 30)  # the state after each policy step, as MJX's
+    ticks = ticks[t[ticks] > 1.0]
+    cpu_err = series["estimated_vel"][ticks] - series["base_vel_world"][ticks]
+    cpu_rmse = float(np.sqrt(np.mean(np.sum(cpu_err ** 2, axis=1))))
+    assert not summary["fell"]
+    print(f"velocity estimate RMSE: MJX {mjx_rmse:.4f} m/s, CPU loop {cpu_rmse:.4f} m/s")
+    assert mjx_rmse < 0.03 and cpu_rmse < 0.03, (mjx_rmse, cpu_rmse)
+    assert abs(vx[late].mean() - summary["mean_vx_body"]) < 0.06
