@@ -47,7 +47,12 @@ def test_the_flat_filter_is_refused_off_flat_ground_and_the_uneven_one_is_not():
     with pytest.raises(ValueError, match="estimator=kalman_uneven"):
         envs.make("stairs", estimator="kalman")
     deploy.DeployArgs(terrain="stairs", estimator="kalman_uneven")
-    assert envs.make("stairs", estimator="kalman_uneven").env_config.estimator == "kalman_uneven"
+    env = envs.make("stairs", estimator="kalman_uneven")
+    # The stairs task's env steps on it (what `train task=stairs env.estimator=kalman_uneven`
+    # compiles): the filter's state rides in the episode state.
+    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
+    out = jax.eval_shape(env.step, state, jnp.zeros(env.action_size))
+    assert out.info["episode"].estimator.filter.x.shape == (18,)
 
 
 def test_the_uneven_filter_on_flat_ground_against_the_flat_one():
