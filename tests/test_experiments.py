@@ -208,6 +208,30 @@ def test_curve_success_tracks_the_command_within_ten_percent():
     assert curves.point_success(payload, {"success": True}) and payload.track is None
 
 
+def test_heldout_flights_are_the_scenes_the_cpu_loop_builds():
+    """The held-out curve: 3 risers x 3 treads of 6 steps and a curb, x 4 commands; each point's
+    deploy arguments build that flight (scene.terrain_boxes: one box a step) and its success
+    line is one tread onto the top (the top step's front edge plus a tread)."""
+    from rlmpc_jax import scene
+    from rlmpc_jax.experiments import curves
+
+    ctx = scenarios.Context(policies_dir=pathlib.Path("."))
+    points = curves.points("heldout", ctx)
+    assert len(points) == 40
+    flights = {(p.params["riser_m"], p.params["tread_m"], p.params["steps"]) for p in points}
+    assert (0.15, 0.30, 1) in flights and (0.10, 0.25, 6) in flights and len(flights) == 10
+    for p in points:
+        args = deploy.parse_args([f"{k}={v}" for k, v in p.args if k != "duration"])
+        terrain = scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,
+                                      step_length=args.step_length, num_steps=args.num_steps)
+        boxes = scene.terrain_boxes(terrain)
+        assert len(boxes) == p.params["steps"]
+        top_centre, top_half = boxes[-1]
+        assert top_centre[2] + top_half[2] == pytest.approx(p.params["riser_m"] * p.params["steps"])
+        assert (top_centre[0] - top_half[0] + p.params["tread_m"]
+                == pytest.approx(dict(p.extra_params)["top_x"]))
+
+
 def test_mjx_cells_run_a_rows_pair_in_one_batch(tmp_path, monkeypatch):
     """A row's baseline and RL cells whose cases differ only in policy= go to evaluate_case once,
     with_baseline=True, and each cell takes its own half's results."""

@@ -76,6 +76,8 @@ class DeployArgs:
     payload_offset: tuple[float, float, float] = cli.arg((0.0, 0.0, 0.0), cli.Vector(3, 0.5))
     terrain: str = cli.arg("flat", cli.Choice(scene.TERRAIN_KINDS))
     step_height: float = cli.arg(0.13, cli.Number(0.0, 0.3))
+    step_length: float = cli.arg(0.3, cli.Number(0.15, 0.6))  # stairs: tread length (m)
+    num_steps: int = cli.arg(4, cli.Number(1, 10, whole=True))  # stairs: steps up (and down)
     friction: float = cli.arg(DEFAULT_FRICTION, cli.Number(0.05, 3.0))
     seed: int = cli.arg(0, cli.Number(0, 2**31 - 1, whole=True))
     draw: str = cli.arg("none", cli.Choice(("none",) + cond_lib.SCENARIO_NAMES))
@@ -713,6 +715,7 @@ def _run_conditions(args: DeployArgs, conditions):
     offset = (np.asarray(args.payload_offset)
               + (np.asarray(draw.payload_shift) if draw is not None else 0.0))
     terrain = scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,
+                                  step_length=args.step_length, num_steps=args.num_steps,
                                   friction=friction, seed=args.seed)
     payload = scene.Payload(args.payload_kg, tuple(float(v) for v in offset))
     return draw, friction, terrain, payload

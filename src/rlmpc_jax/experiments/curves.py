@@ -1,6 +1,6 @@
 """Capability curves: success rate against the command, both controllers, over seeds.
 
-    python -m rlmpc_jax.experiments.curves <yaw|speed|payload|offset|stairs|all> [seeds=10]
+    python -m rlmpc_jax.experiments.curves <yaw|speed|payload|offset|stairs|heldout|all> [seeds=10]
         [jobs=1] [quick=false] [out=results/curves] [policies=policies]
         [estimator=truth|kalman|kalman_uneven] [twin=ideal|realistic]
 
@@ -16,6 +16,10 @@ Success at a point:
   offset   10 kg (A1) 0 … 10 cm ahead of the trunk origin, 5 cm up (trot 0.3 m/s, 10 s): no fall
   stairs   riser 5 … 15 cm × command 0.2 … 0.5 m/s (trot, 8 cm swing height, 20 s): no fall and
            the top step reached
+  heldout  stairs no policy trained on (the terrain issue's held-out set): riser 10 / 13 / 15 cm
+           × tread 25 / 30 / 35 cm, 6 steps up and 6 down, and a 15 cm curb (one step up onto a
+           60 cm platform and down), × command 0.2 … 0.5 m/s; as stairs. With
+           estimator=kalman_uneven, the zero-shot table on the estimate
 Writes <out>/curve_<name>.json: every run's row (with its draw) and, per point and controller,
 success k/n with a 95 % Wilson interval. `notebooks/capability.ipynb` plots them.
 """
@@ -42,7 +46,7 @@ from rlmpc_jax.experiments.scenarios import (
 )
 from rlmpc_jax.twin import TWINS
 
-CURVES = ("yaw", "speed", "payload", "offset", "stairs")
+CURVES = ("yaw", "speed", "payload", "offset", "stairs", "heldout")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -84,9 +88,11 @@ def parse(argv) -> CurvesArgs:
     if args.quick not in ("true", "false") or args.estimator not in ESTIMATORS:
         raise ExperimentError(f"quick={args.quick!r} (true, false), estimator={args.estimator!r} "
                               f"({', '.join(ESTIMATORS)})")
-    if args.estimator == "kalman" and "stairs" in args.names:
-        raise ExperimentError("estimator=kalman with stairs: the filter assumes flat ground; run "
-                              "stairs with estimator=kalman_uneven or estimator=truth")
+    off_flat = [n for n in ("stairs", "heldout") if n in args.names]
+    if args.estimator == "kalman" and off_flat:
+        raise ExperimentError(f"estimator=kalman with {', '.join(off_flat)}: the filter assumes "
+                              f"flat ground; run them with estimator=kalman_uneven or "
+                              f"estimator=truth")
     return args
 
 
@@ -138,7 +144,31 @@ def points(curve: str, ctx: Context) -> list[Point]:
                                  POLICY_TASK["stairs"], "stairs", extras=("terrain",),
                                  extra_params=(("top_x", top_x),)))
         return out
+    if curve == "heldout":
+        flights = [(riser, tread, 6) for riser in thin([0.10, 0.13, 0.15])
+                   for tread in thin([0.25, 0.30, 0.35])] + [(0.15, 0.30, 1)]  # the curb
+        out = []
+        for riser, tread, steps in flights:
+            top_x = _stairs_top(riser, tread, steps)
+            for vx in thin([0.2, 0.3, 0.4, 0.5]):
+                out.append(Point({"riser_m": riser, "tread_m": tread, "steps": steps, "vx": vx},
+                                 stairs_args(ctx, vx) + [("terrain", "stairs"),
+                                                         ("step_height", riser),
+                                                         ("step_length", tread),
+                                                         ("num_steps", steps)],
+                                 POLICY_TASK["stairs"], "stairs", extras=("terrain",),
+                                 extra_params=(("top_x", top_x),)))
+        return out
     raise ValueError(f"unknown curve {curve!r}; allowed: {', '.join(CURVES)}, all")
+
+
+def _stairs_top(riser: float, tread: float, steps: int) -> float:
+    """The x the top step of a flight begins at (m): the scene builder's layout."""
+    from rlmpc_jax import scene
+
+    terrain = scene.TerrainConfig(kind="stairs", step_height=riser, step_length=tread,
+                                  num_steps=steps)
+    return terrain.start_x + terrain.num_steps * terrain.step_length
 
 
 def point_success(point: Point, row: dict) -> bool:
