@@ -573,3 +573,47 @@ def test_profile_command_is_deploys_ramped_command():
             np.testing.assert_array_equal(np.asarray(command), expected)
     with pytest.raises(ValueError, match="profile_ramp_s=-1"):
         envs.make("running", profile_ramp_s=-1.0)
+
+
+def test_the_blocks_task_draws_a_block_field_at_every_reset_and_mjx_stands_on_it():
+    """Task blocks (terrain "field"): each reset key gives its own field (data.mocap_pos,
+    scene.field_layout; MJX's step leaves mocap_pos alone), and MJX finds a foot pushed 1 mm
+    into a box's top (its contact sensor) and not one 1 mm above it: the mocap boxes collide."""
+    import mujoco
+    from mujoco import mjx
+
+    from rlmpc_jax import robots, scene
+
+    env = envs.make("blocks")
+    assert env.terrain.kind == "field" and env.terrain_randomization() is None
+    keys = jax.random.split(jax.random.PRNGKey(0), 2)
+    states = jax.jit(jax.vmap(env.reset))(keys)
+    fields = np.asarray(states.pipeline_state.mocap_pos)
+    assert fields.shape == (2, env.env_config.num_terrain_boxes, 3)
+    assert np.abs(fields[0] - fields[1]).max() > 0.1
+    for k in range(2):
+        np.testing.assert_allclose(fields[k], np.asarray(scene.field_layout(
+            jax.random.fold_in(jax.random.split(keys[k], 4)[1], 0xF1E1D), env.terrain)),
+            atol=1e-5)
+
+    half = scene.field_half_sizes(env.terrain)
+    box = int(np.argmax(fields[0][:, 2]))
+    top = fields[0][box, 2] + half[box, 2]
+    qpos = []
+    for gap in (-1e-3, 1e-3):
+        q = _feet_at(env.mj_model, 0.0)
+        data = mujoco.MjData(env.mj_model)
+        data.qpos[:] = q
+        mujoco.mj_kinematics(env.mj_model, data)
+        foot = env.mj_model.geom(robots.FOOT_GEOMS[0]).id
+        shift = np.array([fields[0][box, 0], fields[0][box, 1], top + gap
+                          + env.mj_model.geom_size[foot, 0]]) - data.geom_xpos[foot]
+        q[:3] += shift
+        qpos.append(q.astype(np.float32))
+
+    def found(q):
+        data = mjx.make_data(env.mjx_model).replace(qpos=q, mocap_pos=jnp.asarray(fields[0]))
+        return env.foot_contact_sensors(mjx.forward(env.mjx_model, data))
+
+    readings = np.asarray(jax.jit(jax.vmap(found))(jnp.asarray(np.stack(qpos))))
+    assert readings[0, 0] > 0 and readings[1, 0] == 0, readings

@@ -128,3 +128,72 @@ def test_fast_trot_slips_and_falls_on_low_friction():
     assert low["fell"]
     assert high["mean_vx_body"] - low["mean_vx_body"] > 0.1
     assert len(low_series["time"]) < 3000  # stopped at the fall
+
+
+# --- The block field (scene.field_layout: training terrain redrawn at every reset) ------------
+FIELD = scene.TerrainConfig(kind="field")
+
+
+def test_field_layout_is_the_authors_bands_on_the_robots_path():
+    """Each band's boxes lie in the band (x), within ±field_half_width (y), stand 0.07 m to the
+    band's top out of the floor or are sunk 1 cm (flat patches, about flat_fraction of them);
+    another key gives another layout, the same key the same."""
+    import jax
+
+    half = scene.field_half_sizes(FIELD)
+    counts = scene.field_band_counts(FIELD)
+    assert counts == [11, 7, 6] and sum(counts) == FIELD.field_boxes
+    np.testing.assert_array_less(0.05 - 1e-9, half[:, 0])
+    np.testing.assert_array_less(half[:, 0], 0.1 + 1e-9)
+    np.testing.assert_array_less(half[:, 1], 0.25 + 1e-9)
+    sunk = []
+    for seed in range(20):
+        centres = np.asarray(scene.field_layout(jax.random.PRNGKey(seed), FIELD))
+        exposed = centres[:, 2] + half[:, 2]
+        start = 0
+        for (lo, hi), top, n in zip(scene.FIELD_BANDS, FIELD.block_heights, counts):
+            x = centres[start:start + n, 0] - (FIELD.start_x - 1.0)
+            assert np.all((x >= lo) & (x <= hi))
+            e = exposed[start:start + n]
+            up = e > 0
+            assert np.all((e[up] >= 0.07 - 1e-6) & (e[up] <= top + 1e-6))
+            np.testing.assert_allclose(e[~up], -0.01, atol=1e-6)
+            start += n
+        assert np.all(np.abs(centres[:, 1]) <= FIELD.field_half_width)
+        sunk.append(np.mean(exposed < 0))
+    assert 0.03 < np.mean(sunk) < 0.2  # flat_fraction 0.1
+    a, b = (np.asarray(scene.field_layout(jax.random.PRNGKey(k), FIELD)) for k in (0, 1))
+    assert np.abs(a - b).max() > 0.1
+    np.testing.assert_array_equal(a, np.asarray(scene.field_layout(jax.random.PRNGKey(0), FIELD)))
+
+
+def test_the_cpu_loops_field_is_the_seeds_layout_and_feet_stand_on_it():
+    """terrain=field seed=k: the scene's boxes (mocap bodies) at field_layout(PRNGKey(k)) with
+    field_half_sizes; a foot sphere pushed 1 mm into a box's top is found by its contact
+    sensor (terrain contact), one 1 mm above is not."""
+    import jax
+
+    terrain = scene.TerrainConfig(kind="field", seed=3)
+    model = scene.build_model(robots.get("a1"), terrain)
+    data = mujoco.MjData(model)
+    centres = np.asarray(scene.field_layout(jax.random.PRNGKey(3), terrain))
+    np.testing.assert_allclose(data.mocap_pos, centres, atol=1e-6)
+    ids = scene.terrain_geom_ids(model)
+    np.testing.assert_allclose(model.geom_size[ids], scene.field_half_sizes(terrain), atol=1e-6)
+    box = int(np.argmax(centres[:, 2]))  # a box that stands out of the floor
+    top = centres[box, 2] + scene.field_half_sizes(terrain)[box, 2]
+    foot = model.geom(robots.FOOT_GEOMS[0]).id
+    sensor = model.sensor(robots.FOOT_CONTACT_SENSORS[0]).adr[0]
+    found = []
+    for gap in (-1e-3, 1e-3):
+        data.qpos[:] = model.qpos0
+        data.qpos[7:] = robots.get("a1").nominal_q
+        data.qpos[2] = 0.5
+        mujoco.mj_kinematics(model, data)
+        offset = data.geom_xpos[foot] - data.qpos[:3]
+        radius = model.geom_size[foot, 0]
+        data.qpos[:3] = [centres[box, 0] - offset[0], centres[box, 1] - offset[1],
+                         top + radius + gap - offset[2]]
+        mujoco.mj_forward(model, data)
+        found.append(data.sensordata[sensor])
+    assert found[0] > 0 and found[1] == 0, found

@@ -1,5 +1,11 @@
 """MuJoCo scenes around a robot model: flat ground, stairs, discrete blocks, payloads.
 
+Terrain kinds: "flat"; "stairs" (a flight up, a landing and down); "blocks" (the authors' random
+boxes, a fixed layout from the seed, static); "field" (a block field for training: the authors'
+box sizes and heights by distance band, concentrated on the robot's path, the boxes on mocap
+bodies so that MJX moves them at every reset, `field_layout`, and the CPU loop builds the seed's
+layout from the same function).
+
 `build_model(robot, terrain, payload)` compiles a scene with MuJoCo's model editing API
 (`mujoco.MjSpec`): the robot MJCF, a floor plane, terrain boxes, a contact sensor per foot
 (robots.FOOT_CONTACT_SENSORS) and an optional payload welded to the trunk. Contact filtering
@@ -15,7 +21,11 @@ import numpy as np
 
 from rlmpc_jax.robots import FOOT_CONTACT_SENSORS, FOOT_GEOMS, RobotConfig
 
-TERRAIN_KINDS = ("flat", "stairs", "blocks")
+TERRAIN_KINDS = ("flat", "stairs", "blocks", "field")
+# The block field's distance bands (m ahead of the start, relative to start_x - 1 as the blocks'),
+# the authors' first three, the last cut at 8 m (a 20-s episode at 0.3 m/s makes 6 m).
+FIELD_BANDS = ((1.0, 4.0), (4.0, 6.0), (6.0, 8.0))
+FIELD_SIZE_SEED = 0x5EED  # the boxes' footprints: fixed (MJX cannot change a geom's size)
 # Contact priority of floor and terrain geoms, above the robot's (0): see `build_spec`.
 GROUND_PRIORITY = 1
 
@@ -35,7 +45,11 @@ class TerrainConfig:
     num_blocks: number of random blocks.
     friction: sliding friction of floor and terrain, and so of every contact with the robot
       (the ground geoms take priority over the robot's in contact mixing, see `build_spec`).
-    seed: random layout of the blocks.
+    seed: random layout of the blocks (and the field's layout in the CPU loop).
+    field_half_width: the field's boxes lie within |y| <= this (m): 0.96 m puts the authors'
+      density (80 boxes on 9 m x 5 m) in 24 boxes over 7 m, on the robot's path.
+    flat_fraction: share of the field's boxes each layout sinks below the floor (flat patches).
+    field_boxes: the field's box count (the MJX env's env.num_terrain_boxes, 24 by default).
     """
 
     kind: str = "flat"
@@ -47,6 +61,9 @@ class TerrainConfig:
     num_blocks: int = 80
     friction: float = 0.8
     seed: int = 0
+    field_half_width: float = 0.96
+    flat_fraction: float = 0.1
+    field_boxes: int = 24
 
     def __post_init__(self):
         if self.kind not in TERRAIN_KINDS:
@@ -55,6 +72,12 @@ class TerrainConfig:
             raise ValueError(f"step_height={self.step_height} m outside [0, 0.3]")
         if not 0.0 < self.friction <= 3.0:
             raise ValueError(f"friction={self.friction} outside (0, 3]")
+        if not 0.0 <= self.flat_fraction <= 1.0:
+            raise ValueError(f"flat_fraction={self.flat_fraction} outside [0, 1]")
+        if not 1 <= self.field_boxes <= 200:
+            raise ValueError(f"field_boxes={self.field_boxes} outside [1, 200]")
+        if not 0.1 <= self.field_half_width <= 2.5:
+            raise ValueError(f"field_half_width={self.field_half_width} m outside [0.1, 2.5]")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -99,6 +122,51 @@ def terrain_boxes(terrain: TerrainConfig) -> list[tuple[np.ndarray, np.ndarray]]
     return boxes
 
 
+def field_band_counts(terrain: TerrainConfig) -> list[int]:
+    """Boxes per FIELD_BANDS band, in proportion to the band's length (24: 11, 7, 6)."""
+    lengths = np.array([hi - lo for lo, hi in FIELD_BANDS])
+    counts = np.floor(terrain.field_boxes * lengths / lengths.sum()).astype(int)
+    counts[: terrain.field_boxes - counts.sum()] += 1
+    return [int(c) for c in counts]
+
+
+def field_half_sizes(terrain: TerrainConfig) -> np.ndarray:
+    """(N, 3) half sizes of the field's boxes: footprints in the authors' ranges (x 0.1-0.2 m,
+    y 0.1-0.5 m), drawn once (FIELD_SIZE_SEED); all as tall as the highest band, a layout
+    setting each box's exposed height by how far it stands out of the floor."""
+    rng = np.random.default_rng(FIELD_SIZE_SEED)
+    n = terrain.field_boxes
+    return np.stack([rng.uniform(0.1, 0.2, n) / 2, rng.uniform(0.1, 0.5, n) / 2,
+                     np.full(n, max(terrain.block_heights) / 2)], axis=1)
+
+
+def field_layout(key, terrain: TerrainConfig):
+    """(N, 3) float32 centres of the field's boxes for PRNG `key` (jax): in band b, x uniform
+    over the band, y uniform within ±field_half_width, the exposed height uniform in
+    [0.07, block_heights[b]] (the authors'); each box sunk 1 cm below the floor with probability
+    flat_fraction. The MJX env draws one at every reset (data.mocap_pos); the CPU loop's scene
+    is `field_layout(PRNGKey(seed))`."""
+    import jax
+    import jax.numpy as jnp
+
+    counts = field_band_counts(terrain)
+    lo = np.concatenate([np.full(c, FIELD_BANDS[b][0]) for b, c in enumerate(counts)])
+    hi = np.concatenate([np.full(c, FIELD_BANDS[b][1]) for b, c in enumerate(counts)])
+    top = np.concatenate([np.full(c, terrain.block_heights[b]) for b, c in enumerate(counts)])
+    half_z = field_half_sizes(terrain)[:, 2]
+    n = terrain.field_boxes
+    k_x, k_y, k_h, k_flat = jax.random.split(key, 4)
+    u = jax.random.uniform(k_x, (n,))
+    x = terrain.start_x - 1.0 + lo + (hi - lo) * u
+    y = jax.random.uniform(k_y, (n,), minval=-terrain.field_half_width,
+                           maxval=terrain.field_half_width)
+    low = np.minimum(0.07, top)
+    exposed = low + (top - low) * jax.random.uniform(k_h, (n,))
+    flat = jax.random.uniform(k_flat, (n,)) < terrain.flat_fraction
+    exposed = jnp.where(flat, -0.01, exposed)
+    return jnp.stack([x, y, exposed - half_z], axis=1).astype(jnp.float32)
+
+
 def terrain_geom_ids(model) -> list[int]:
     """Geom ids of a compiled scene's terrain boxes (named terrain_<i> by `build_spec`)."""
     return [g for g in range(model.ngeom) if model.geom(g).name.startswith("terrain_")]
@@ -129,6 +197,14 @@ def build_spec(robot: RobotConfig, terrain: TerrainConfig | None = None,
     for i, (centre, half) in enumerate(terrain_boxes(terrain)):
         world.add_geom(name=f"terrain_{i}", type=mujoco.mjtGeom.mjGEOM_BOX, pos=centre,
                        size=half, contype=3, conaffinity=0, rgba=[0.6, 0.5, 0.4, 1], **ground)
+    if terrain.kind == "field":  # one mocap body a box, at the seed's layout
+        import jax
+
+        centres = np.asarray(field_layout(jax.random.PRNGKey(terrain.seed), terrain))
+        for i, (centre, half) in enumerate(zip(centres, field_half_sizes(terrain))):
+            body = world.add_body(name=f"terrain_body_{i}", pos=centre.tolist(), mocap=True)
+            body.add_geom(name=f"terrain_{i}", type=mujoco.mjtGeom.mjGEOM_BOX, size=half,
+                          contype=3, conaffinity=0, rgba=[0.6, 0.5, 0.4, 1], **ground)
     add_foot_contact_sensors(spec)
     if payload is not None and payload.mass > 0.0:
         trunk = spec.body("trunk")

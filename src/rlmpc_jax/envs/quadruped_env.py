@@ -200,6 +200,8 @@ class QuadrupedEnv(Env):
             return scene.TerrainConfig()
         if task.terrain == "stairs":
             return scene.TerrainConfig(kind="stairs", step_height=task.terrain_height_range[1])
+        if task.terrain == "field":  # the authors' band heights; a new layout at every reset
+            return scene.TerrainConfig(kind="field", field_boxes=env.num_terrain_boxes)
         hi = task.terrain_height_range[1]
         return scene.TerrainConfig(kind="blocks", num_blocks=env.num_terrain_boxes,
                                    block_heights=(hi, hi, hi))
@@ -227,8 +229,8 @@ class QuadrupedEnv(Env):
         bounding volumes from the built model stay valid.
         """
         lo, hi = self.task.terrain_height_range
-        if self.task.terrain == "flat" or not lo < hi:
-            return None
+        if self.task.terrain in ("flat", "field") or not lo < hi:
+            return None  # (a field's heights are drawn at every reset: `_reset`)
         box_ids = np.array(scene.terrain_geom_ids(self.mj_model))
 
         def randomize(sys, rng):
@@ -407,6 +409,11 @@ class QuadrupedEnv(Env):
         else:
             qpos = jnp.asarray(conditions.qpos, jnp.float32)
         data = self._mjx.make_data(self.mjx_model).replace(qpos=qpos)
+        if self.terrain.kind == "field" and conditions is None:
+            # A fresh block field (scene.field_layout): the boxes ride on mocap bodies. (A
+            # CPU-loop replay keeps its scene's own layout, the seed's, from the model.)
+            layout = scene.field_layout(jax.random.fold_in(k_q, 0xF1E1D), self.terrain)
+            data = data.replace(mocap_pos=layout)
         data = self._mjx.forward(self.mjx_model, data)
         est = estimator.truth(data.qpos, data.qvel)
         ctl_robot = self.ctl_robot

@@ -112,9 +112,10 @@ class TaskConfig:
     disturbances: the authors' random external forces and moments on the trunk, as
       `disturbance` (DisturbanceConfig) draws them.
     payload_max_kg: random payload (as a trunk force and moment) up to this mass.
-    terrain: "flat", "stairs" or "blocks"; the scene is built with step (stairs) or block
-      (blocks) height terrain_height_range[1]; in training each env's boxes are scaled down so
-      that the heights spread over the range (QuadrupedEnv.terrain_randomization).
+    terrain: "flat", "stairs", "blocks" or "field"; the scene is built with step (stairs) or
+      block (blocks) height terrain_height_range[1]; in training each env's boxes are scaled
+      down so that the heights spread over the range (QuadrupedEnv.terrain_randomization).
+      "field": a new random block field at every reset (scene.field_layout, its own heights).
     reward: the reward's weights (`envs.rewards`).
     controller: the controller the env runs (gait, swing apex, sim_dt: the low-level period and
       MJX's time step; ground_from_stance_feet: blind terrain following, the height reward then
@@ -236,6 +237,16 @@ TASKS = {
         accel_bound=(2.0, 2.0, 2.0), command_mode="constant", vx_range=(0.3, 0.3),
         vy_range=(0.0, 0.0), yaw_range=(0.0, 0.0), terrain="stairs",
         terrain_height_range=(0.02, 0.13),
+        controller=ControllerConfig(gait="trot", swing_height=0.08, ground_from_stance_feet=True)),
+    # The paper's terrain training (Sec. III, foot reaction): random blocks only, no stairs, so
+    # that the stairs are a held-out test. Each episode a new block field (scene.field_layout:
+    # the authors' box sizes, 0.07 m to 10 / 12 / 15 cm by distance band, env.num_terrain_boxes
+    # boxes on the robot's path, 10 % of them sunk for flat patches), a forward command drawn in
+    # 0.2-0.5 m/s, the stairs task's bounds, gait and blind ground following.
+    "blocks": TaskConfig(
+        name="blocks", episode_s=20.0, alpha_bound=(4.0, 10.0, 2.0),
+        accel_bound=(2.0, 2.0, 2.0), command_mode="uniform", vx_range=(0.2, 0.5),
+        vy_range=(0.0, 0.0), yaw_range=(0.0, 0.0), terrain="field",
         controller=ControllerConfig(gait="trot", swing_height=0.08, ground_from_stance_feet=True)),
 }
 TASK_NAMES = tuple(TASKS)
