@@ -43,3 +43,36 @@ def constant_policy():
                         np.ones(observation.OBSERVATION_SIZE), -bounds, bounds, "running", "a1",
                         "flying_trot", output="clip")
     return write
+
+
+@pytest.fixture
+def mjx_trot():
+    """run(estimator, seconds) -> (vx, done, vel_err, obs) per policy step of the uncertainty
+    task's MJX env trotting at a constant 1 m/s on flat ground with the zero action (no
+    disturbance, payload or reset noise: run.kwargs), one jitted scan from PRNGKey(0): the
+    trunk-frame forward speed, done, the estimate's velocity minus the true one (3,) and the
+    observation."""
+    import jax.numpy as jnp
+
+    from rlmpc_jax import envs
+
+    def run(estimator, seconds):
+        env = envs.make("uncertainty", estimator=estimator, **MJX_TROT)
+
+        def rollout(state, _):
+            state = env.step(state, jnp.zeros(env.action_size))
+            seen = env.estimate(state)
+            return state, (state.metrics["vx"], state.done,
+                           seen.vel - state.pipeline_state.qvel[:3], state.obs)
+
+        steps = int(round(seconds / 0.03))
+        scan = jax.jit(lambda key: jax.lax.scan(rollout, env.reset(key), None, length=steps)[1])
+        return tuple(jax.device_get(scan(jax.random.PRNGKey(0))))
+
+    run.kwargs = MJX_TROT
+    return run
+
+
+# The MJX trot of `mjx_trot`: a constant 1 m/s, nothing random.
+MJX_TROT = dict(command_mode="constant", vx_range=(1.0, 1.0), vy_range=(0.0, 0.0),
+                yaw_range=(0.0, 0.0), disturbances=False, payload_max_kg=0.0, reset_noise=0.0)

@@ -67,24 +67,13 @@ def test_zero_action_mjx_follows_the_cpu_loop(trot_env):
     assert abs(mjx_mean - 1.0) < 0.1
 
 
-def test_kalman_mode_mjx_follows_the_cpu_loop():
+def test_kalman_mode_mjx_follows_the_cpu_loop(mjx_trot):
     """env.estimator=kalman: the controller and the policy see the CPU loop's Kalman estimate
     (same filter, same sensor noise model). Trotting at 1 m/s for 4 s, the estimate tracks the
     true velocity as closely as in the CPU loop, the robot keeps the same speed, and the
     observation differs from the truth-mode one (it is the estimate, not the state)."""
-    kwargs = dict(command_mode="constant", vx_range=(1.0, 1.0), vy_range=(0.0, 0.0),
-                  yaw_range=(0.0, 0.0), disturbances=False, payload_max_kg=0.0, reset_noise=0.0)
-    env = envs.make("uncertainty", estimator="kalman", **kwargs)
-    steps = int(round(4.0 / 0.03))
-
-    def rollout(state, _):
-        state = env.step(state, jnp.zeros(env.action_size))
-        seen = env.estimate(state)
-        true_vel = state.pipeline_state.qvel[:3]
-        return state, (state.metrics["vx"], state.done, seen.vel - true_vel, state.obs)
-
-    run = jax.jit(lambda key: jax.lax.scan(rollout, env.reset(key), None, length=steps)[1])
-    vx, done, vel_err, obs = (np.asarray(a) for a in run(jax.random.PRNGKey(0)))
+    vx, done, vel_err, obs = (np.asarray(a) for a in mjx_trot("kalman", 4.0))
+    env = envs.make("uncertainty", estimator="kalman", **mjx_trot.kwargs)
     assert not done.any()
     late = slice(int(1.0 / 0.03), None)
     mjx_rmse = float(np.sqrt(np.mean(vel_err[late] ** 2)))
@@ -100,7 +89,7 @@ def test_kalman_mode_mjx_follows_the_cpu_loop():
     assert 0.7 * cpu_rmse < mjx_rmse < 1.3 * cpu_rmse, (mjx_rmse, cpu_rmse)  # 0.041 both, measured
     assert abs(vx[late].mean() - summary["mean_vx_body"]) < 0.06
     # Truth mode from the same reset: same first observation, different ones once the filter runs.
-    truth_env = envs.make("uncertainty", **kwargs)
+    truth_env = envs.make("uncertainty", **mjx_trot.kwargs)
     first = truth_env.reset(jax.random.PRNGKey(0))
     np.testing.assert_allclose(np.asarray(first.obs),
                                np.asarray(env.reset(jax.random.PRNGKey(0)).obs))

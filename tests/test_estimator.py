@@ -88,7 +88,7 @@ def test_the_uneven_filter_on_the_13cm_stairs_with_the_policy():
     assert v_rmse < 0.1 and z_rmse < 0.1, (z_rmse, v_rmse)
 
 
-def test_uneven_filter_in_mjx_follows_the_cpu_loop():
+def test_uneven_filter_in_mjx_follows_the_cpu_loop(mjx_trot):
     """env.estimator=kalman_uneven (the contact sensors read in MJX as in the CPU loop): trotting
     at 1 m/s for 3 s on flat ground, the velocity estimate at the policy's ticks is within
     3 cm/s of the truth in MJX and in the CPU loop, and the robot keeps the same speed.
@@ -98,18 +98,7 @@ def test_uneven_filter_in_mjx_follows_the_cpu_loop():
     foot read as touching it is still 0.005 m/s: over 3 s the exact IMU alone keeps the
     velocity (the legs carry the height and bound the drift over longer runs, the CPU-loop
     tests above)."""
-    kwargs = dict(command_mode="constant", vx_range=(1.0, 1.0), vy_range=(0.0, 0.0),
-                  yaw_range=(0.0, 0.0), disturbances=False, payload_max_kg=0.0, reset_noise=0.0)
-    env = envs.make("uncertainty", estimator="kalman_uneven", **kwargs)
-    steps = int(round(3.0 / 0.03))
-
-    def rollout(state, _):
-        state = env.step(state, jnp.zeros(env.action_size))
-        seen = env.estimate(state)
-        return state, (state.metrics["vx"], state.done, seen.vel - state.pipeline_state.qvel[:3])
-
-    run = jax.jit(lambda key: jax.lax.scan(rollout, env.reset(key), None, length=steps)[1])
-    vx, done, vel_err = (np.asarray(a) for a in run(jax.random.PRNGKey(0)))
+    vx, done, vel_err, _ = (np.asarray(a) for a in mjx_trot("kalman_uneven", 3.0))
     assert not done.any()
     late = slice(int(1.0 / 0.03), None)
     mjx_rmse = float(np.sqrt(np.mean(np.sum(vel_err[late] ** 2, axis=1))))

@@ -30,7 +30,7 @@ COMMON = ["gait=trot", "vx=0.3", "swing_height=0.08", "duration=20.0", "robot=a1
 TERRAINS = {"flat": ["terrain=flat", "draw=stairs"],
             "stairs13": ["terrain=stairs", "step_height=0.13", "draw=stairs"],
             "blocks": ["terrain=blocks", "draw=blocks"]}
-CONTROLLERS = {"baseline": "policy=none", "rl": f"policy={ROOT / 'policies/a1_stairs.npz'}"}
+CONTROLLERS = {"baseline": "policy=none", "rl": "policy=policies/a1_stairs.npz"}
 
 
 def cases(seeds: int) -> list[dict]:
@@ -119,6 +119,7 @@ def main(argv: list[str]) -> None:
     seeds, jobs = int(options.get("seeds", 5)), int(options.get("jobs", 2))
     if not (1 <= seeds <= 100 and 1 <= jobs <= 64):
         raise SystemExit(f"seeds={seeds} (1-100), jobs={jobs} (1-64)")
+    os.chdir(ROOT)  # the policy path in each row's argv is relative to the repository root
     todo = cases(seeds)
     start, rows = time.perf_counter(), []
     context = multiprocessing.get_context("spawn")
