@@ -78,7 +78,7 @@ def test_the_uneven_filter_on_the_13cm_stairs_with_the_policy():
     (leg odometry: the world height is not observable; measured 4.2 cm RMSE over 20 s)."""
     from rlmpc_jax.experiments import scenarios
 
-    _, top_x = scenarios._stairs_13cm()
+    _, top_x = scenarios.stairs_terrain()
     summary, series = deploy.run(deploy.DeployArgs(
         duration=12.0, terrain="stairs", step_height=0.13, estimator="kalman_uneven",
         policy=str(ROOT / "policies/a1_stairs.npz"), **ARGS))

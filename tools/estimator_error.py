@@ -21,6 +21,7 @@ import os
 import pathlib
 import sys
 import time
+import types
 
 import numpy as np
 
@@ -51,20 +52,12 @@ def cases(seeds: int) -> list[dict]:
 
 def top_x(terrain: str) -> float | None:
     """The x the trunk must reach (as `experiments.scenarios.stairs` tests it), None on flat."""
-    from rlmpc_jax import scene
+    from rlmpc_jax.experiments import scenarios
 
     if terrain == "flat":
         return None
-    stairs = scene.TerrainConfig(kind="stairs", step_height=0.13)
-    if terrain == "stairs13":
-        return stairs.start_x + stairs.num_steps * stairs.step_length
-    return stairs.start_x + 3.0
-
-
-def _init():
-    os.environ.setdefault("JAX_PLATFORMS", "cpu")
-    for key in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
-        os.environ.setdefault(key, "1")
+    stairs, top = scenarios.stairs_terrain()
+    return top if terrain == "stairs13" else stairs.start_x + 3.0
 
 
 def run_case(case: dict) -> dict:
@@ -76,7 +69,7 @@ def run_case(case: dict) -> dict:
     dz = est_pos[:, 2] - pos[:, 2]
     dxy = np.linalg.norm(est_pos[:, :2] - pos[:, :2], axis=1)
     dv = np.linalg.norm(est_vel - vel, axis=1)
-    duration = len(pos) * 0.001
+    duration = float(summary["duration_s"])
     row = {k: v for k, v in case.items() if k != "argv"}
     reached = case["top_x"] is None or bool(pos[:, 0].max() >= case["top_x"])
     row.update(argv=case["argv"], fell=bool(summary["fell"]),
@@ -120,18 +113,19 @@ def main(argv: list[str]) -> None:
     if not (1 <= seeds <= 100 and 1 <= jobs <= 64):
         raise SystemExit(f"seeds={seeds} (1-100), jobs={jobs} (1-64)")
     os.chdir(ROOT)  # the policy path in each row's argv is relative to the repository root
+    from rlmpc_jax.experiments import runner
+
     todo = cases(seeds)
-    start, rows = time.perf_counter(), []
+    start, rows = time.perf_counter(), [None] * len(todo)
+    run_s = types.SimpleNamespace(sim_s=20.0)  # every run simulates 20 s (COMMON)
+    progress = runner.Progress(len(todo), run_s.sim_s * len(todo), "estimator_error")
     context = multiprocessing.get_context("spawn")
-    with futures.ProcessPoolExecutor(jobs, mp_context=context, initializer=_init) as pool:
-        for row in pool.map(run_case, todo):
-            rows.append(row)
-            elapsed = time.perf_counter() - start
-            eta = elapsed * (len(todo) - len(rows)) / len(rows)
-            print(f"{len(rows)}/{len(todo)} runs, {elapsed:.0f} s elapsed, ETA {eta:.0f} s: "
-                  f"{row['terrain']} {row['estimator']} {row['controller']} seed {row['seed']}: "
-                  f"fell={row['fell']} z_rmse={row['z_rmse_m']:.3f} m "
-                  f"vel_rmse={row['vel_rmse_m_s']:.3f} m/s", file=sys.stderr, flush=True)
+    with futures.ProcessPoolExecutor(jobs, mp_context=context,
+                                     initializer=runner.worker_init) as pool:
+        pending = {pool.submit(run_case, case): i for i, case in enumerate(todo)}
+        for future in futures.as_completed(pending):
+            rows[pending[future]] = future.result()
+            progress.update(run_s)
     result = {"command": "python tools/estimator_error.py " + " ".join(argv),
               "wall_s": time.perf_counter() - start, "summary": summarise(rows), "rows": rows}
     out.parent.mkdir(parents=True, exist_ok=True)

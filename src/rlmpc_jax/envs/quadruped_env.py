@@ -517,7 +517,7 @@ class QuadrupedEnv(Env):
         """The MPC at the policy step's tick, on the estimate now (on a twin: the one held for
         this tick, captured the compute delay before). Returns (ctrl, plant)."""
         config = self.controller
-        seen = self._estimator.current(episode.estimator, estimator.truth(data.qpos, data.qvel))
+        seen = self._seen(episode.estimator, data)
         plant = episode.plant
         if self._twin_on:  # the MPC (and the policy, at the step's end) use the held estimate
             plant = twin_lib.hold_estimate(plant, seen,
@@ -629,9 +629,11 @@ class QuadrupedEnv(Env):
     def estimate(self, state: State):
         """The Estimate the controller and the policy see in `state` (its estimator's current
         one: the truth, or the filter's last update)."""
-        data = state.pipeline_state
-        return self._estimator.current(state.info["episode"].estimator,
-                                       estimator.truth(data.qpos, data.qvel))
+        return self._seen(state.info["episode"].estimator, state.pipeline_state)
+
+    def _seen(self, est_state, data):
+        """The estimator's current Estimate with the true state of `data`."""
+        return self._estimator.current(est_state, estimator.truth(data.qpos, data.qvel))
 
     def _update_estimator(self, est_state, ctrl, before, after, key, plant):
         """The estimator's update after one sim step, as the CPU loop's, on that step's sensor

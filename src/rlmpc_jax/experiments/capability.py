@@ -32,13 +32,13 @@ from rlmpc_jax import cli
 from rlmpc_jax.estimator import ESTIMATORS
 from rlmpc_jax.experiments.scenarios import (
     Context,
-    _stairs_13cm,
     _stairs_metrics,
     _survives,
     base_metrics,
     run_deploy,
     running_args,
     stairs_args,
+    stairs_terrain,
     turning_args,
 )
 
@@ -94,7 +94,7 @@ def check(task: str, policy, ground_from_stance_feet: bool = False,
                 "metric": summary["duration_s"] if survived else summary["time_to_fall_s"],
                 "detail": {"fell": not survived, "mean_vx_body": summary["mean_vx_body"]}}
     if task == "stairs":
-        terrain, top_x = _stairs_13cm()
+        terrain, top_x = stairs_terrain()
         summary, series = run_deploy(ctx, stairs_args(ctx) + common +
                                      [("terrain", "stairs"), ("step_height", terrain.step_height)])
         s = _stairs_metrics(top_x)(summary, series)

@@ -38,10 +38,10 @@ from rlmpc_jax.experiments.scenarios import (
     POLICY_TASK,
     Context,
     _cases,
-    _stairs_13cm,
     payload_args,
     running_args,
     stairs_args,
+    stairs_terrain,
     turning_args,
 )
 from rlmpc_jax.twin import TWINS
@@ -136,7 +136,7 @@ def points(curve: str, ctx: Context) -> list[Point]:
     if curve == "stairs":
         out = []
         for riser in thin([0.05, 0.07, 0.09, 0.11, 0.13, 0.15]):
-            top_x = _stairs_13cm(riser)[1]
+            top_x = stairs_terrain(riser)[1]
             for vx in thin([0.2, 0.3, 0.4, 0.5]):
                 out.append(Point({"riser_m": riser, "vx": vx},
                                  stairs_args(ctx, vx) + [("terrain", "stairs"),
@@ -149,7 +149,7 @@ def points(curve: str, ctx: Context) -> list[Point]:
                    for tread in thin([0.25, 0.30, 0.35])] + [(0.15, 0.30, 1)]  # the curb
         out = []
         for riser, tread, steps in flights:
-            top_x = _stairs_top(riser, tread, steps)
+            top_x = stairs_terrain(riser, tread, steps)[1]
             for vx in thin([0.2, 0.3, 0.4, 0.5]):
                 out.append(Point({"riser_m": riser, "tread_m": tread, "steps": steps, "vx": vx},
                                  stairs_args(ctx, vx) + [("terrain", "stairs"),
@@ -160,15 +160,6 @@ def points(curve: str, ctx: Context) -> list[Point]:
                                  extra_params=(("top_x", top_x),)))
         return out
     raise ValueError(f"unknown curve {curve!r}; allowed: {', '.join(CURVES)}, all")
-
-
-def _stairs_top(riser: float, tread: float, steps: int) -> float:
-    """The x the top step of a flight begins at (m): the scene builder's layout."""
-    from rlmpc_jax import scene
-
-    terrain = scene.TerrainConfig(kind="stairs", step_height=riser, step_length=tread,
-                                  num_steps=steps)
-    return terrain.start_x + terrain.num_steps * terrain.step_length
 
 
 def point_success(point: Point, row: dict) -> bool:

@@ -23,7 +23,8 @@ import traceback
 from rlmpc_jax.experiments import scenarios
 
 
-def _worker_init():
+def worker_init():
+    """A worker process's set-up: JAX on the CPU (unless told otherwise), one BLAS thread."""
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
     for key in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(key, "1")
@@ -87,7 +88,7 @@ def run_specs(specs: list, jobs: int = 1, label: str = "runs") -> list:
         return results
     context = multiprocessing.get_context("spawn")  # never fork a process that holds JAX
     with futures.ProcessPoolExecutor(max_workers=jobs, mp_context=context,
-                                     initializer=_worker_init) as pool:
+                                     initializer=worker_init) as pool:
         pending = {pool.submit(execute_safely, specs[i]): i for i in order}
         for future in futures.as_completed(pending):
             i = pending[future]

@@ -421,11 +421,13 @@ def _stairs_metrics(top_x):
     return metrics
 
 
-def _stairs_13cm(step_height: float = 0.13):
-    """The deploy loop's stairs scene and the x its top step begins at (m)."""
+def stairs_terrain(step_height: float = 0.13, step_length: float = 0.3, num_steps: int = 4):
+    """The deploy loop's stairs scene (default: the 13 cm flight of the table) and its success
+    line top_x (m): one tread onto the top, start_x + num_steps · step_length."""
     from rlmpc_jax import scene
 
-    terrain = scene.TerrainConfig(kind="stairs", step_height=step_height)
+    terrain = scene.TerrainConfig(kind="stairs", step_height=step_height, step_length=step_length,
+                                  num_steps=num_steps)
     return terrain, terrain.start_x + terrain.num_steps * terrain.step_length
 
 
@@ -433,7 +435,7 @@ def stairs(ctx: Context):
     """Blind stairs 13 cm with 8 cm swing height, and random blocks (Fig. 7), trot at 0.3 m/s;
     success: no fall and the top step reached (3 m into the blocks). Each seed's blocks are a
     different layout."""
-    terrain, top_x = _stairs_13cm()
+    terrain, top_x = stairs_terrain()
     common = stairs_args(ctx)
     specs, missing = _cases(ctx, "stairs", POLICY_TASK["stairs"], "a1",
                             common + [("terrain", "stairs"), ("step_height", 0.13)], "stairs13cm",
@@ -446,7 +448,7 @@ def stairs(ctx: Context):
 
 def transfer(ctx: Context):
     """The A1 policies zero-shot on Go1 and AlienGo: running, turning and stairs."""
-    top_x = _stairs_13cm()[1]
+    top_x = stairs_terrain()[1]
     cases = (("running", "vx3.5", [("gait", "flying_trot"), ("vx", 3.5), ("ramp_s", 5.2),
                                    ("duration", ctx.duration(8.0, 3.0))], (), ()),
              ("turning", "yaw+7", [("gait", "flying_trot"), ("yaw_rate", 7), ("ramp_s", 3.5),
