@@ -187,6 +187,8 @@ def test_mjx_cells_sit_beside_the_cpu_cells(tmp_path, monkeypatch):
     (["yaw", "seeds=0"], "seeds='0'; allowed: a whole number 1 .. 100"),
     (["yaw", "jobs=x"], "jobs='x'; allowed: a whole number 1 .. 256"),
     (["stairs", "estimator=kalman"], "estimator=kalman with stairs"),
+    (["yaw", "controllers=mpc"], "controllers='mpc'; allowed: baseline,rl, baseline, rl"),
+    (["yaw", "add_to=x.json"], "add_to='x.json' needs one curve and controllers=baseline"),
 ])
 def test_curves_refuse_bad_arguments_in_one_line(argv, message, capsys):
     from rlmpc_jax.experiments import curves
@@ -230,6 +232,45 @@ def test_heldout_flights_are_the_scenes_the_cpu_loop_builds():
         assert top_centre[2] + top_half[2] == pytest.approx(p.params["riser_m"] * p.params["steps"])
         assert (top_centre[0] - top_half[0] + p.params["tread_m"]
                 == pytest.approx(dict(p.extra_params)["top_x"]))
+
+
+def test_a_curve_split_by_controller_merges_into_the_whole(tmp_path, monkeypatch, capsys):
+    """controllers=baseline, then controllers=rl add_to=<that file>: the merged curve has both
+    controllers at every point, the same as one run of both, and each half ran only its own
+    controller; a file of other settings is refused in one line. The runs are stubbed: the
+    success of a row is a function of its controller and seed."""
+    from rlmpc_jax.experiments import curves, runner
+
+    ran = []
+
+    def fake_run(specs, jobs, label):
+        ran.append({s.controller for s in specs})
+        return [({"controller": s.controller, "seed": s.seed, "status": "ok", "survived": True,
+                  "success": (s.seed + (s.controller == "rl")) % 2 == 0}, None) for s in specs]
+
+    monkeypatch.setattr(runner, "run_specs", fake_run)
+    pol = tmp_path / "policies"
+    pol.mkdir()
+    (pol / "a1_blocks.npz").write_bytes(b"")  # stands for the policy (its loading is patched)
+    monkeypatch.setattr(scenarios, "_load_policy",
+                        lambda path: (object(), "") if path.is_file() else (None, "missing"))
+    monkeypatch.setattr(scenarios, "shared_controller_args", lambda ctx, task: [])
+    common = ["heldout", "seeds=3", "quick=true", f"policies={pol}"]
+    assert curves.main(common + [f"out={tmp_path / 'whole'}"]) == 0
+    assert curves.main(common + ["controllers=baseline", f"out={tmp_path / 'a'}"]) == 0
+    assert curves.main(common + ["controllers=rl", f"out={tmp_path / 'b'}",
+                                 f"add_to={tmp_path / 'a' / 'curve_heldout.json'}"]) == 0
+    assert ran[1:] == [{"baseline"}, {"rl"}]
+    whole = json.loads((tmp_path / "whole" / "curve_heldout.json").read_text())
+    merged = json.loads((tmp_path / "b" / "curve_heldout.json").read_text())
+    def strip(points):
+        return [{k: p[k] for k in ("params", "controller", "n", "success")} for p in points]
+
+    assert strip(merged["points"]) == strip(whole["points"])
+    assert len(merged["rows"]) == len(whole["rows"]) and len(merged["parts"]) == 2
+    assert curves.main(["heldout", "seeds=4", "quick=true", "controllers=rl", f"policies={pol}",
+                        f"add_to={tmp_path / 'a' / 'curve_heldout.json'}"]) == 2
+    assert "is another run: seeds=3 (here 4)" in capsys.readouterr().err
 
 
 def test_mjx_cells_run_a_rows_pair_in_one_batch(tmp_path, monkeypatch):

@@ -42,6 +42,26 @@ def test_truncated_policy_file_is_one_line(tmp_path, good_policy):
         policy.load_npz(path)
 
 
+def test_a_policy_write_cut_off_leaves_the_previous_file_whole(tmp_path, constant_policy,
+                                                                monkeypatch):
+    """Training rewrites policy.npz at every epoch; a run stopped while writing (here: the write
+    fails half-way) must leave the last complete file, not a damaged one."""
+    path = tmp_path / "policy.npz"
+    constant_policy(path, np.full(18, 0.25))
+    before = path.read_bytes()
+
+    def half_write(f, **arrays):
+        f.write(b"PK\x03\x04 half an archive")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(np, "savez", half_write)
+    with pytest.raises(KeyboardInterrupt):
+        constant_policy(path, np.full(18, -0.5))
+    assert path.read_bytes() == before
+    monkeypatch.undo()
+    assert policy.load_npz(path).train_steps == -1
+
+
 @pytest.mark.parametrize("key, change, message", [
     ("layer_1_bias", lambda a: np.where(np.arange(a.size) == 3, np.nan, a),
      "layer_1_bias has 1 non-finite"),

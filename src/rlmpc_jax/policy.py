@@ -19,6 +19,7 @@ File keys:
 from __future__ import annotations
 
 import dataclasses
+import os
 import pathlib
 import zipfile
 
@@ -88,23 +89,30 @@ def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, 
              swing_height: float | None = None) -> None:
     """Write a policy file (see module docstring); train_steps: env steps trained (-1: unknown);
     ground_from_stance_feet: the training controller's ground mode; twin: the training plant;
-    swing_height: the training controller's swing apex (m; None: not recorded)."""
+    swing_height: the training controller's swing apex (m; None: not recorded). The file is
+    written beside `path` and renamed into place, so that a run stopped mid-write leaves the
+    previous file whole."""
     if output not in OUTPUTS:
         raise PolicyFileError(f"output={output!r}; allowed: {', '.join(OUTPUTS)}")
     arrays = {}
     for i, (w, b) in enumerate(zip(kernels, biases)):
         arrays[f"layer_{i}_kernel"] = np.asarray(w, np.float32)
         arrays[f"layer_{i}_bias"] = np.asarray(b, np.float32)
-    np.savez(path, activation="tanh", obs_mean=np.asarray(obs_mean, np.float32),
-             obs_std=np.asarray(obs_std, np.float32),
-             action_low=np.asarray(action_low, np.float32),
-             action_high=np.asarray(action_high, np.float32),
-             obs_layout=observation.layout_description(), task=task, robot=robot, gait=gait,
-             config_hash=config_hash, version=__version__, output=output,
-             train_steps=np.int64(train_steps),
-             ground_from_stance_feet=np.bool_(ground_from_stance_feet), twin=twin,
-             **({} if swing_height is None else {"swing_height": np.float64(swing_height)}),
-             **arrays)
+    fields = dict(activation="tanh", obs_mean=np.asarray(obs_mean, np.float32),
+                  obs_std=np.asarray(obs_std, np.float32),
+                  action_low=np.asarray(action_low, np.float32),
+                  action_high=np.asarray(action_high, np.float32),
+                  obs_layout=observation.layout_description(), task=task, robot=robot, gait=gait,
+                  config_hash=config_hash, version=__version__, output=output,
+                  train_steps=np.int64(train_steps),
+                  ground_from_stance_feet=np.bool_(ground_from_stance_feet), twin=twin,
+                  **({} if swing_height is None else {"swing_height": np.float64(swing_height)}),
+                  **arrays)
+    path = pathlib.Path(path)
+    partial = path.with_name(path.name + ".partial")
+    with open(partial, "wb") as f:
+        np.savez(f, **fields)
+    os.replace(partial, path)
 
 
 def load_npz(path) -> NumpyPolicy:

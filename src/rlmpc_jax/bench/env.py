@@ -6,7 +6,9 @@ step of the same model under joint PD (no MPC, no gait), in the same run.
 
 Each timed call is one jitted `lax.scan` of `steps` env steps (each 30 physics substeps) over a
 vmapped batch; medians over `repeats` calls, compile time apart. Writes
-<out>/env_<device>.json and .md after every measurement.
+<out>/env_<device>.json and .md (env_<device>_<task>.* for a task other than uncertainty) after
+every measurement. Terrain against flat ground on one machine, one command:
+`... bench.env task=running envs=4096 && ... bench.env task=blocks envs=4096`.
 
 breakdown=N (0 = off) first times the pieces of one env step at N envs, each alone and jitted:
 the MPC update (build + warm-started ADMM), `substeps` calls of the leg control without physics,
@@ -224,6 +226,8 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     dev = device_description()
     tag = device_tag(dev)
+    if task != EnvBenchArgs.task:
+        tag = f"{tag}_{task}"
     substeps = env.controller.substeps
     result = {"device": dev, "task": task, "robot": env.robot.name, "substeps": substeps,
               "sim_dt": env.controller.sim_dt, "solver_iterations": env.task.solver_iterations,

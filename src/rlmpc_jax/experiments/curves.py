@@ -3,6 +3,7 @@
     python -m rlmpc_jax.experiments.curves <yaw|speed|payload|offset|stairs|heldout|all> [seeds=10]
         [jobs=1] [quick=false] [out=results/curves] [policies=policies]
         [estimator=truth|kalman|kalman_uneven] [twin=ideal|realistic]
+        [controllers=baseline,rl|baseline|rl] [add_to=<curve JSON>]
 
 One point = one command value, run for `seeds` seeds by the baseline (zero action) and the
 RL-augmented MPC, each seed with its scenario's randomised conditions (`rlmpc_jax.conditions`).
@@ -22,6 +23,13 @@ Success at a point:
            estimator=kalman_uneven, the zero-shot table on the estimate
 Writes <out>/curve_<name>.json: every run's row (with its draw) and, per point and controller,
 success k/n with a 95 % Wilson interval. `notebooks/capability.ipynb` plots them.
+
+The held-out stairs run the policy trained on random blocks (`HELDOUT_POLICY_TASK`, task `blocks`):
+no stair flight was in its training. The stairs curve runs the stairs task's policy.
+
+controllers=baseline or controllers=rl runs one controller only, and add_to=<curve JSON> keeps
+the other controller's points and rows from a file of the same curve, seeds, estimator, twin and
+quick setting: a table split over two machines (the baseline does not depend on the policy).
 """
 from __future__ import annotations
 
@@ -47,6 +55,9 @@ from rlmpc_jax.experiments.scenarios import (
 from rlmpc_jax.twin import TWINS
 
 CURVES = ("yaw", "speed", "payload", "offset", "stairs", "heldout")
+# The held-out stairs are for the policy trained on random blocks only (Sec. III: foot reaction).
+HELDOUT_POLICY_TASK = "blocks"
+CONTROLLER_SETS = {"baseline,rl": ("baseline", "rl"), "baseline": ("baseline",), "rl": ("rl",)}
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,6 +71,8 @@ class CurvesArgs:
     policies: str = cli.arg("policies", cli.Text())
     estimator: str = cli.arg("truth", cli.Text())  # one of estimator.ESTIMATORS
     twin: str = cli.arg("ideal", choice(TWINS))
+    controllers: str = cli.arg("baseline,rl", choice(tuple(CONTROLLER_SETS)))
+    add_to: str = cli.arg("", cli.Text())  # a curve JSON whose other controller's points to keep
     names: tuple = ()  # the curves, in order
 
     def __post_init__(self):
@@ -156,7 +169,7 @@ def points(curve: str, ctx: Context) -> list[Point]:
                                                          ("step_height", riser),
                                                          ("step_length", tread),
                                                          ("num_steps", steps)],
-                                 POLICY_TASK["stairs"], "stairs", extras=("terrain",),
+                                 HELDOUT_POLICY_TASK, "stairs", extras=("terrain",),
                                  extra_params=(("top_x", top_x),)))
         return out
     raise ValueError(f"unknown curve {curve!r}; allowed: {', '.join(CURVES)}, all")
@@ -193,7 +206,7 @@ def run_curve(curve: str, ctx: Context, jobs: int = 1) -> dict:
             row["params"] = p.params
             row["success"] = point_success(p, row)
         rows += chunk + [{**m, "params": p.params} for m in missing]
-        for controller in ("baseline", "rl"):
+        for controller in ctx.controllers:
             mine = [r for r in chunk if r["controller"] == controller]
             c = stats.cell(mine)
             notes = sorted({m["status"] for m in missing if m["controller"] == controller})
@@ -203,6 +216,51 @@ def run_curve(curve: str, ctx: Context, jobs: int = 1) -> dict:
     return {"curve": curve, "quick": ctx.quick, "seeds": ctx.seeds, "estimator": ctx.estimator,
             "twin": ctx.twin, "policies_dir": str(ctx.policies_dir), "points": out_points,
             "rows": rows}
+
+
+def _other_half(args: CurvesArgs, ctx: Context) -> dict | None:
+    """The add_to= file's content, checked to be the other controller of the same curve and
+    settings (ExperimentError names what differs); None without add_to=."""
+    if not args.add_to:
+        return None
+    if len(args.names) != 1 or args.controllers == "baseline,rl":
+        raise ExperimentError(f"add_to={args.add_to!r} needs one curve and controllers=baseline "
+                              f"or controllers=rl (got {', '.join(args.names)}, "
+                              f"controllers={args.controllers})")
+    path = pathlib.Path(args.add_to)
+    try:
+        other = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise ExperimentError(f"add_to={args.add_to!r}: not a readable curve JSON "
+                              f"({err})") from None
+    mine = {"curve": args.names[0], "quick": ctx.quick, "seeds": ctx.seeds,
+            "estimator": ctx.estimator, "twin": ctx.twin}
+    differ = [f"{k}={other.get(k)!r} (here {v!r})" for k, v in mine.items() if other.get(k) != v]
+    if differ:
+        raise ExperimentError(f"add_to={args.add_to!r} is another run: {', '.join(differ)}")
+    kept = {p["controller"] for p in other.get("points", [])} - set(ctx.controllers)
+    if not kept:
+        raise ExperimentError(f"add_to={args.add_to!r} holds no controller other than "
+                              f"{args.controllers}")
+    return other
+
+
+def merge(other: dict, result: dict) -> dict:
+    """`result` (one controller's run) with the other controllers' points and rows of `other`,
+    points in `result`'s order of parameters, baseline first; each half's command and wall time
+    kept under "parts"."""
+    ran = {p["controller"] for p in result["points"]}
+    points = result["points"] + [p for p in other["points"] if p["controller"] not in ran]
+    order = {json.dumps(p["params"], sort_keys=True): i for i, p in enumerate(result["points"])}
+    points.sort(key=lambda p: (order.get(json.dumps(p["params"], sort_keys=True), len(order)),
+                               p["controller"] != "baseline"))
+    rows = [r for r in other["rows"] if r.get("controller") not in ran] + result["rows"]
+    parts = other.get("parts") or [{"command": other.get("command"),
+                                    "wall_s": other.get("wall_s")}]
+    parts = parts + [{"command": result["command"], "wall_s": result["wall_s"]}]
+    return {**result, "points": points, "rows": rows, "parts": parts,
+            "policies_dir": result["policies_dir"] if "rl" in ran else other["policies_dir"],
+            "wall_s": sum(p["wall_s"] or 0.0 for p in parts)}
 
 
 def main(argv=None) -> int:
@@ -217,12 +275,20 @@ def main(argv=None) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     ctx = Context(policies_dir=pathlib.Path(args.policies), quick=args.quick == "true",
-                  seeds=args.seeds, estimator=args.estimator, twin=args.twin)
+                  seeds=args.seeds, estimator=args.estimator, twin=args.twin,
+                  controllers=CONTROLLER_SETS[args.controllers])
+    try:
+        other = _other_half(args, ctx)
+    except ExperimentError as err:
+        print(f"curves: {err}", file=sys.stderr)
+        return 2
     for name in dict.fromkeys(names):
         t = time.perf_counter()
         result = run_curve(name, ctx, jobs)
         result["wall_s"] = time.perf_counter() - t
         result["command"] = "python -m rlmpc_jax.experiments.curves " + " ".join(argv)
+        if other is not None:
+            result = merge(other, result)
         path = out / f"curve_{name}.json"
         path.write_text(json.dumps(result, indent=1, default=float))
         for p in result["points"]:

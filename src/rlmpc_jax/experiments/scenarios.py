@@ -55,6 +55,7 @@ class Context:
     # ConditionRanges fields to change in every scenario's ranges (`draw.<field>=` on the CLI).
     ranges_override: tuple = ()
     only_seed: int | None = None  # run this seed alone (a replay of its draw), not 0 .. seeds-1
+    controllers: tuple = ("baseline", "rl")  # the controllers to run (a table split over machines)
     progress: Callable[[str], None] = lambda message: None
 
     def policy_path(self, task: str | None, robot_trained: str = "a1") -> pathlib.Path | None:
@@ -97,10 +98,11 @@ def _load_policy(path):
 def controllers(ctx: Context, task: str | None):
     """[(label, policy argument or None when missing, note)] for baseline and RL-augmented."""
     out = [("baseline", "none", "")]
-    path = ctx.policy_path(task)
-    loaded, why = _load_policy(path)
-    out.append(("rl", str(path), "") if loaded is not None else ("rl", None, why))
-    return out
+    if "rl" in ctx.controllers:
+        path = ctx.policy_path(task)
+        loaded, why = _load_policy(path)
+        out.append(("rl", str(path), "") if loaded is not None else ("rl", None, why))
+    return [c for c in out if c[0] in ctx.controllers]
 
 
 def shared_controller_args(ctx: Context, task: str | None) -> list[tuple]:

@@ -1,0 +1,113 @@
+#!/usr/bin/env bash
+# The terrain work's GPU machine job (blind terrain, paper Sec. III: foot reaction), as one driver
+# that outlives a command, so that consecutive commands on the same warm machine follow it:
+#
+#   tools/gpu_terrain.sh start OUT WAIT_S TRAIN_S   # launch the driver, then follow it WAIT_S s
+#   tools/gpu_terrain.sh follow OUT WAIT_S [TRAIN_LEFT_S]
+#       # follow it WAIT_S s more (or until it is done); TRAIN_LEFT_S: stop the training that
+#       # many seconds from now instead of at TRAIN_S (the policy is the last epoch's export)
+#
+# Every call copies what is ready into OUT (logs, benchmark files, the training's progress and
+# policy exports, the curve files) and prints where each part stands. The driver, in order:
+#   CPU, from the start, beside the GPU work: the held-out stairs table's baseline half
+#     (`experiments.curves heldout controllers=baseline`, 20 seeds, estimator=kalman_uneven,
+#     twin=realistic, 12 jobs): the baseline does not depend on the policy;
+#   GPU: `bench.env` at 4096 envs on flat ground (task running) and on the block field (task
+#     blocks), one after the other on this machine;
+#   GPU: training on the blocks (`train task=blocks preset=gpu env.estimator=kalman_uneven`, the
+#     preset's twin=realistic with randomisation) for TRAIN_S seconds, then stopped (SIGTERM); its
+#     latest export (written at every epoch, renamed into place) becomes <work>/policies/a1_blocks_kalman_uneven.npz;
+#   GPU: the policy's MJX evaluation on its task (256 envs), beside
+#   CPU: the table's RL half (`controllers=rl add_to=<baseline half>`, 15 jobs) once the baseline
+#     half is done.
+# The package (src, assets, experiments) is copied to the work folder at the start, so a later
+# command's working tree does not change the code the driver runs. Needs PYTHONPATH holding the dependencies (the device
+# README's wheel line).
+set -u
+mode=$1; out=$2; wait_s=$3
+W=/tmp/terrain
+export PYTHONUNBUFFERED=1
+
+collect() {
+  mkdir -p "$out"
+  cp -a "$W/logs" "$out/" 2>/dev/null
+  for d in bench heldout_baseline heldout eval; do
+    [ -d "$W/$d" ] && cp -a "$W/$d" "$out/"
+  done
+  if [ -d "$W/run" ]; then
+    mkdir -p "$out/run"
+    for f in progress.csv config.yaml state.json policy.npz exports; do
+      [ -e "$W/run/$f" ] && cp -a "$W/run/$f" "$out/run/"
+    done
+  fi
+  [ -d "$W/policies" ] && cp -a "$W/policies" "$out/"
+}
+
+if [ "$mode" = _drive ]; then
+  train_s=$4
+  cd "$W" || exit 1
+  export PYTHONPATH="$W/src:$PYTHONPATH"
+  cpu() { JAX_PLATFORMS=cpu OPENBLAS_NUM_THREADS=1 python3 "$@"; }
+  # Sizes, all overridable for a dry run on a CPU (tests of this script's plumbing only).
+  common=(heldout seeds="${SEEDS:-20}" quick="${QUICK:-false}" estimator=kalman_uneven
+          twin=realistic)
+  echo "driver: start $(date -u +%T)"
+  ( cpu -m rlmpc_jax.experiments.curves "${common[@]}" controllers=baseline jobs="${JOBS_BASE:-12}" \
+        policies="$W/none" out="$W/heldout_baseline" > logs/heldout_baseline.log 2>&1
+    echo "exit $?" >> logs/heldout_baseline.log; touch "$W/baseline_done" ) &
+  for task in running blocks; do
+    echo "driver: bench.env $task $(date -u +%T)"
+    python3 -m rlmpc_jax.bench.env task=$task envs="${BENCH_ENVS:-4096}" out="$W/bench" > logs/bench_$task.log 2>&1
+  done
+  echo "driver: train ${train_s} s $(date -u +%T)"
+  echo $(( $(date +%s) + train_s )) > train_deadline
+  python3 -m rlmpc_jax.train task=blocks preset="${PRESET:-gpu}" env.estimator=kalman_uneven \
+      total_steps="${TOTAL_STEPS:-40000000}" out="$W/run" > logs/train.log 2>&1 &
+  trainer=$!
+  while kill -0 "$trainer" 2>/dev/null; do  # a later `follow ... TRAIN_LEFT_S` moves the deadline
+    [ "$(date +%s)" -ge "$(cat train_deadline)" ] && kill -TERM "$trainer"
+    sleep 5
+  done
+  wait "$trainer"
+  echo "driver: train exit $? $(date -u +%T)"
+  mkdir -p policies eval
+  cp run/policy.npz policies/a1_blocks_kalman_uneven.npz || { touch "$W/done"; exit 1; }
+  ( timeout 400 python3 -m rlmpc_jax.evaluate policy=policies/a1_blocks_kalman_uneven.npz \
+        envs="${EVAL_ENVS:-256}" env.estimator=kalman_uneven env.twin=realistic \
+        out=eval/a1_blocks_kalman_uneven.json > logs/eval.log 2>&1 ) &
+  while [ ! -f "$W/baseline_done" ]; do sleep 5; done
+  echo "driver: RL half $(date -u +%T)"
+  cpu -m rlmpc_jax.experiments.curves "${common[@]}" controllers=rl jobs="${JOBS_RL:-15}" \
+      policies="$W/policies" add_to="$W/heldout_baseline/curve_heldout.json" \
+      out="$W/heldout" > logs/heldout_rl.log 2>&1
+  echo "driver: RL half exit $? $(date -u +%T)"
+  wait
+  touch "$W/done"
+  echo "driver: done $(date -u +%T)"
+  exit 0
+fi
+
+if [ "$mode" = start ]; then
+  rm -rf "$W"; mkdir -p "$W/logs" "$W/none"
+  cp -a src assets experiments "$W/"
+  cp "$0" "$W/driver.sh"  # bash reads a script as it runs: the driver runs a copy
+  setsid nohup bash "$W/driver.sh" _drive "$out" 0 "$4" > "$W/logs/driver.log" 2>&1 < /dev/null &
+elif [ "$mode" = follow ]; then
+  if [ $# -ge 4 ]; then
+    echo $(( $(date +%s) + $4 )) > "$W/train_deadline"; echo "training stops in $4 s"
+  fi
+else
+  echo "usage: tools/gpu_terrain.sh start OUT WAIT_S TRAIN_S | follow OUT WAIT_S [TRAIN_LEFT_S]" >&2
+  exit 2
+fi
+end=$(( $(date +%s) + wait_s ))
+while [ "$(date +%s)" -lt "$end" ] && [ ! -f "$W/done" ]; do sleep 5; done
+collect
+echo "== driver"; cat "$W/logs/driver.log"
+echo "== train"; grep -E '^\[train\]' "$W/logs/train.log" 2>/dev/null | tail -4
+for f in heldout_baseline heldout_rl; do
+  echo "== $f"
+  [ -f "$W/logs/$f.log" ] && tr '\r' '\n' < "$W/logs/$f.log" | grep -v '^ *$' | tail -2
+done
+echo "== bench"; grep -h -E 'envs|device' "$W"/logs/bench_*.log 2>/dev/null | tail -8
+ls "$out"
