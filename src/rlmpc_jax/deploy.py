@@ -105,8 +105,7 @@ class DeployArgs:
         run_twin(self)  # a twin.<field>= value out of its range: its one-line message now
         if self.draw != "none" and self.friction != DEFAULT_FRICTION:
             _friction_with_draw(self.friction, self.draw)
-        if self.estimator == "kalman":
-            est.require_flat_ground(self.terrain, "estimator=kalman")
+        est.require_terrain(self.estimator, self.terrain, f"estimator={self.estimator}")
 
 
 def _friction_with_draw(friction, draw):

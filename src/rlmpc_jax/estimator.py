@@ -81,6 +81,8 @@ class KalmanConfig:
 # 0.02 -> -0.8, 0.2 -> -0.6, 2 -> -0.8) and not on the stairs it is tested on.
 UNEVEN = KalmanConfig(process_foot=0.2, suspect_scale=0.0, floor=False, foot_velocity=False,
                       sensed_contact=True)
+# The Kalman filters by name (`make`, `flat_ground_only`).
+FILTERS = {"kalman": KalmanConfig(), "kalman_uneven": UNEVEN}
 
 
 class KalmanState(NamedTuple):
@@ -150,6 +152,18 @@ def kalman_init(robot: RobotConfig, pos, rot, q) -> KalmanState:
     x = jnp.concatenate([pos, jnp.zeros(3, dtype), feet.reshape(12)])
     P = jnp.eye(18, dtype=dtype) * 1e-4
     return KalmanState(x, P)
+
+
+def flat_ground_only(name: str) -> bool:
+    """Whether the estimator called `name` measures the stance feet against the flat floor
+    (its KalmanConfig.floor), and so runs on flat ground only."""
+    return name in FILTERS and FILTERS[name].floor
+
+
+def require_terrain(name: str, terrain: str, context: str) -> None:
+    """Raise ValueError (one line) if the estimator called `name` cannot run on `terrain`."""
+    if flat_ground_only(name):
+        require_flat_ground(terrain, context)
 
 
 def require_flat_ground(terrain: str, context: str) -> None:
@@ -380,8 +394,6 @@ def make(name: str, robot: RobotConfig, gait: str, sim_dt: float) -> Estimator:
     """The estimator called `name` (one of ESTIMATORS) for `robot` walking `gait`."""
     if name == "truth":
         return truth_estimator()
-    if name == "kalman":
-        return kalman_estimator(robot, gait_lib.get_gait(gait), sim_dt)
-    if name == "kalman_uneven":
-        return kalman_estimator(robot, gait_lib.get_gait(gait), sim_dt, UNEVEN, name)
+    if name in FILTERS:
+        return kalman_estimator(robot, gait_lib.get_gait(gait), sim_dt, FILTERS[name], name)
     raise ValueError(f"estimator={name!r} unknown; allowed: {', '.join(ESTIMATORS)}")

@@ -173,9 +173,8 @@ class QuadrupedEnv(Env):
         # What the controller and the policy see (estimator.Estimator, as the CPU loop's).
         self._estimator = estimator.make(env.estimator, self.ctl_robot, self.controller.gait,
                                          self.controller.sim_dt)
-        if env.estimator == "kalman":
-            estimator.require_flat_ground(task.terrain,
-                                          f"env.estimator=kalman with task {task.name!r}")
+        estimator.require_terrain(env.estimator, task.terrain,
+                                  f"env.estimator={env.estimator} with task {task.name!r}")
         bounds = np.concatenate([task.alpha_bound, task.accel_bound, np.full(12, task.dq_bound)])
         self.action_bounds = bounds.astype(np.float32)
         self._episode_steps = int(round(task.episode_s / self.controller.mpc.dt))

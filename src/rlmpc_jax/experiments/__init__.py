@@ -38,7 +38,7 @@ import time
 import numpy as np
 
 from rlmpc_jax import cli, conditions
-from rlmpc_jax.estimator import ESTIMATORS
+from rlmpc_jax.estimator import ESTIMATORS, flat_ground_only
 from rlmpc_jax.experiments import runner
 from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context, success
 from rlmpc_jax.experiments.table import cells, paper_table
@@ -160,10 +160,10 @@ def parse(argv) -> ExperimentArgs:
     args = ExperimentArgs(**values)
     ranges_override(draw_options(args))
     off_flat = [n for n in ("stairs", "transfer") if n in args.names]
-    if args.estimator == "kalman" and off_flat:
-        raise ExperimentError(f"estimator=kalman with {', '.join(off_flat)}: the filter assumes "
-                              f"flat ground, and these run stairs and blocks; run them with "
-                              f"estimator=kalman_uneven or estimator=truth")
+    if flat_ground_only(args.estimator) and off_flat:
+        raise ExperimentError(f"estimator={args.estimator} with {', '.join(off_flat)}: the "
+                              f"filter assumes flat ground, and these run stairs and blocks; run "
+                              f"them with estimator=kalman_uneven or estimator=truth")
     return args
 
 

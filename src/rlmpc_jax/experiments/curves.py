@@ -40,7 +40,7 @@ import sys
 import time
 
 from rlmpc_jax import cli
-from rlmpc_jax.estimator import ESTIMATORS
+from rlmpc_jax.estimator import ESTIMATORS, flat_ground_only
 from rlmpc_jax.experiments import ExperimentError, choice, runner, stats, whole
 from rlmpc_jax.experiments.scenarios import (
     POLICY_TASK,
@@ -102,10 +102,10 @@ def parse(argv) -> CurvesArgs:
         raise ExperimentError(f"quick={args.quick!r} (true, false), estimator={args.estimator!r} "
                               f"({', '.join(ESTIMATORS)})")
     off_flat = [n for n in ("stairs", "heldout") if n in args.names]
-    if args.estimator == "kalman" and off_flat:
-        raise ExperimentError(f"estimator=kalman with {', '.join(off_flat)}: the filter assumes "
-                              f"flat ground; run them with estimator=kalman_uneven or "
-                              f"estimator=truth")
+    if flat_ground_only(args.estimator) and off_flat:
+        raise ExperimentError(f"estimator={args.estimator} with {', '.join(off_flat)}: the "
+                              f"filter assumes flat ground; run them with "
+                              f"estimator=kalman_uneven or estimator=truth")
     return args
 
 
