@@ -102,3 +102,25 @@ def test_deploy_rejects_an_unknown_scenario_draw():
         deploy.parse_args(["draw=turning", "friction=0.3"])
     with pytest.raises(ValueError, match="seed='1.5' is not a whole number"):
         deploy.parse_args(["seed=1.5"])
+
+
+def test_command_ramp_is_the_cpu_loops_and_the_envs():
+    """The constant command's ramp (deploy.command_source) and the MJX profile's table read the
+    same function: forward share t / ramp_s up to 1, the yaw rate's over 0.5 s from a later
+    steer, and each a float at a float time."""
+    from rlmpc_jax import envs
+
+    ramp, yaw = conditions.command_ramp(np.array([0.0, 1.0, 2.0, 3.0]), 2.0, 0.0)
+    np.testing.assert_array_equal(ramp, [0.0, 0.5, 1.0, 1.0])
+    np.testing.assert_array_equal(yaw, ramp)
+    ramp, yaw = conditions.command_ramp(np.array([2.9, 3.25, 3.5, 9.0]), 0.0, 3.0)
+    np.testing.assert_array_equal(ramp, [1.0, 1.0, 1.0, 1.0])
+    np.testing.assert_array_equal(yaw, [0.0, 0.5, 1.0, 1.0])
+    args = deploy.DeployArgs(vx=1.0, yaw_rate=2.0, ramp_s=2.0, yaw_start_s=3.0)
+    assert deploy.command_source(args)(3.25) == (1.0, 0.0, 1.0)
+    env = envs.make("running", command_mode="profile", vx_range=(1.0, 1.0), vy_range=(0.0, 0.0),
+                    yaw_range=(2.0, 2.0), profile_ramp_s=2.0, profile_yaw_start_s=3.0)
+    table = env._profile_table()
+    t = np.arange(len(table)) * env.controller.substeps * env.controller.sim_dt
+    for k in (0, 10, 60, 100, len(table) - 1):
+        np.testing.assert_array_equal(table[k], np.float32(deploy.command_source(args)(t[k])))

@@ -8,6 +8,8 @@ replicated inputs. Nothing else of jax is changed.
 `import_mjx_quietly()` imports mujoco.mjx without the "Failed to import warp" lines it prints on
 stdout where warp-lang is not installed (the JAX physics this package uses needs no warp); any
 other output of the import is passed on.
+
+`mjx_contacts(data)` reads an MJX Data's contacts where mujoco-mjx 3.17 keeps them.
 """
 from __future__ import annotations
 
@@ -53,3 +55,10 @@ def install() -> None:
     import_mjx_quietly()
     if not hasattr(jax, "device_put_replicated"):
         jax.device_put_replicated = _device_put_replicated
+
+
+def mjx_contacts(data):
+    """The contacts of an MJX `Data` (fields geom (ncon, 2), dist (ncon,), ...). mujoco-mjx 3.17
+    keeps them in the implementation's part, `data._impl.contact`, and warns on `data.contact`
+    that this is where to read them; older versions keep them on `data` itself."""
+    return data._impl.contact if hasattr(data, "_impl") else data.contact

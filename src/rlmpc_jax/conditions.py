@@ -184,6 +184,23 @@ def draw(ranges: ConditionRanges, seed: int, duration_s: float) -> Conditions:
         sensor_seed=int(seed))
 
 
+# A later steer (deploy yaw_start_s > 0; the env's profile_yaw_start_s) ramps the yaw rate in
+# over this long (s).
+YAW_RAMP_S = 0.5
+
+
+def command_ramp(t, ramp_s: float, yaw_start_s: float):
+    """(ramp, yaw_ramp), each in [0, 1], at time t (s; a float or an array, float64): the share
+    of the forward and lateral command, ramped in over ramp_s from 0 (1 when ramp_s <= 0), and of
+    the yaw rate: over YAW_RAMP_S from yaw_start_s when that is > 0, else the same as the others.
+    The one ramp of the CPU loop's constant command (deploy.command_source) and the MJX env's
+    profile command mode."""
+    t = np.asarray(t, np.float64)
+    ramp = np.ones_like(t) if ramp_s <= 0 else np.minimum(1.0, t / ramp_s)
+    yaw_ramp = np.clip((t - yaw_start_s) / YAW_RAMP_S, 0.0, 1.0) if yaw_start_s > 0 else ramp
+    return ramp, yaw_ramp
+
+
 def start_qpos(draw: Conditions | None, nominal_height: float, nominal_q, qpos0=None) -> np.ndarray:
     """(7 + 12,) float64 start qpos of a run: the trunk at (0, 0, nominal_height), level, the
     joints at nominal_q, moved by the draw (xy, height, roll/pitch/yaw, joint offsets) if any.

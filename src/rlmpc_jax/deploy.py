@@ -663,16 +663,15 @@ class _Progress:
 
 def command_source(args: DeployArgs):
     """t -> (vx, vy, yaw_rate): the command profile's (zero-order hold), or the constant command
-    ramped in over ramp_s (the yaw rate over 0.5 s from yaw_start_s when that is set: steer
-    later)."""
+    ramped in over ramp_s (the yaw rate over conditions.YAW_RAMP_S from yaw_start_s when that is
+    set: steer later; `conditions.command_ramp`)."""
     if args.commands:
         profile = load_command_profile(args.commands)
         return lambda t: command_at(profile, t)
 
     def ramped_command(t):
-        ramp = 1.0 if args.ramp_s <= 0 else min(1.0, t / args.ramp_s)
-        yaw_ramp = (min(1.0, max(0.0, (t - args.yaw_start_s) / 0.5)) if args.yaw_start_s > 0
-                    else ramp)
+        ramp, yaw_ramp = (float(r) for r in cond_lib.command_ramp(t, args.ramp_s,
+                                                                  args.yaw_start_s))
         return args.vx * ramp, args.vy * ramp, args.yaw_rate * yaw_ramp
 
     return ramped_command

@@ -323,8 +323,7 @@ def build_case(deploy_argv, num_envs: int, first_seed: int = 0, draws=None,
     import jax
     import jax.numpy as jnp
 
-    from rlmpc_jax import conditions as cond_lib
-    from rlmpc_jax import deploy, scene
+    from rlmpc_jax import deploy
 
     if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
         raise EvalError(f"envs={num_envs} must be a whole number >= 1")
@@ -332,15 +331,7 @@ def build_case(deploy_argv, num_envs: int, first_seed: int = 0, draws=None,
             or first_seed < 0 or first_seed + num_envs > 2**31):
         raise EvalError(f"seed={first_seed} must be a whole number >= 0 (and seed + envs <= 2^31)")
     argv = case_argv(deploy_argv)
-    for item in argv:
-        key = item.split("=", 1)[0]
-        if key.startswith("twin."):
-            raise EvalError(f"case argument {item!r}: twin.<field>= values are the CPU loop's "
-                            "(one draw replayed); an MJX case runs a named twin (twin=); drop it")
-        if key in CASE_REJECTED:
-            raise EvalError(f"case argument {item!r}: {key}= is not allowed in a case (env i runs "
-                            "seed + i; the CPU loop's output files and command CSVs are not "
-                            "mirrored); drop it")
+    _refuse_case_items(argv)
     args = deploy.parse_args(argv)  # ValueError with deploy's one-line message
     # The policy runs with the controller it was trained with, as deploy.run runs it.
     args, policy, _ = deploy.with_policy(args)
@@ -349,25 +340,8 @@ def build_case(deploy_argv, num_envs: int, first_seed: int = 0, draws=None,
 
     # Each env's draw and scene, as deploy.run makes them for its seed.
     seeds = [int(first_seed) + i for i in range(num_envs)]
-    if draws is not None and ranges is not None:
-        raise EvalError("draws and ranges: give one of the two")
-    if draws is None:
-        if ranges is None and args.draw != "none":
-            ranges = cond_lib.scenario_ranges(args.draw)
-        draws = [cond_lib.draw(ranges, s, args.duration) if ranges is not None else None
-                 for s in seeds]
-    elif len(draws) != num_envs:
-        raise EvalError(f"draws: {len(draws)} given for {num_envs} envs")
-    draws = list(draws)
-    scenes = []
-    for s, d in zip(seeds, draws):
-        friction = d.friction if d is not None else args.friction
-        shift = np.asarray(d.payload_shift) if d is not None else 0.0
-        offset = np.asarray(args.payload_offset) + shift
-        scenes.append((scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,
-                                           friction=friction, seed=s),
-                       scene.Payload(args.payload_kg, tuple(float(v) for v in offset))
-                       if args.payload_kg > 0 else None))
+    draws = _case_draws(args, seeds, draws, ranges)
+    scenes = _case_scenes(args, seeds, draws)
     policy_on = np.full(num_envs, policy is not None)
     if with_baseline:
         seeds, draws, scenes = seeds * 2, draws * 2, scenes * 2
@@ -387,6 +361,54 @@ def build_case(deploy_argv, num_envs: int, first_seed: int = 0, draws=None,
     sensor_seeds = [d.sensor_seed if d is not None else s for s, d in zip(seeds, draws)]
     keys = jnp.stack([jax.random.PRNGKey(k) for k in sensor_seeds])
     return Case(args, policy, env, seeds, draws, sys_v, in_axes, conds, keys, policy_on)
+
+
+def _refuse_case_items(argv) -> None:
+    """EvalError naming the first case argument an MJX case cannot mirror: a twin.<field>= value
+    or a CASE_REJECTED key."""
+    for item in argv:
+        key = item.partition("=")[0]
+        if key.startswith("twin."):
+            raise EvalError(f"case argument {item!r}: twin.<field>= values are the CPU loop's "
+                            "(one draw replayed); an MJX case runs a named twin (twin=); drop it")
+        if key in CASE_REJECTED:
+            raise EvalError(f"case argument {item!r}: {key}= is not allowed in a case (env i runs "
+                            "seed + i; the CPU loop's output files and command CSVs are not "
+                            "mirrored); drop it")
+
+
+def _case_draws(args, seeds: list, draws, ranges) -> list:
+    """Each seed's conditions (`build_case`'s draws / ranges, else the case's draw= scenario;
+    None per env with draw=none)."""
+    from rlmpc_jax import conditions as cond_lib
+
+    if draws is not None and ranges is not None:
+        raise EvalError("draws and ranges: give one of the two")
+    if draws is None:
+        if ranges is None and args.draw != "none":
+            ranges = cond_lib.scenario_ranges(args.draw)
+        return [cond_lib.draw(ranges, s, args.duration) if ranges is not None else None
+                for s in seeds]
+    if len(draws) != len(seeds):
+        raise EvalError(f"draws: {len(draws)} given for {len(seeds)} envs")
+    return list(draws)
+
+
+def _case_scenes(args, seeds: list, draws: list) -> list:
+    """[(scene.TerrainConfig, scene.Payload or None)] per env, as deploy.run builds its scene for
+    that seed and draw (friction and payload shift from the draw, block layout from the seed)."""
+    from rlmpc_jax import scene
+
+    scenes = []
+    for s, d in zip(seeds, draws):
+        friction = d.friction if d is not None else args.friction
+        shift = np.asarray(d.payload_shift) if d is not None else 0.0
+        offset = np.asarray(args.payload_offset) + shift
+        scenes.append((scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,
+                                           friction=friction, seed=s),
+                       scene.Payload(args.payload_kg, tuple(float(v) for v in offset))
+                       if args.payload_kg > 0 else None))
+    return scenes
 
 
 class _Clock(NamedTuple):

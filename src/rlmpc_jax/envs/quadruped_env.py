@@ -28,12 +28,29 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
-from rlmpc_jax import checks, estimator, mpc, observation, qp, robots, scene
+from rlmpc_jax import checks, compat, estimator, mpc, observation, qp, robots, scene
 from rlmpc_jax import controller as ctl
 from rlmpc_jax import gait as gait_lib
 from rlmpc_jax import twin as twin_lib
 from rlmpc_jax.envs import rewards
 from rlmpc_jax.envs.tasks import TaskConfig
+
+
+class SubstepOut(NamedTuple):
+    """What `QuadrupedEnv._physics` reports of each sim step (its scan stacks them: a leading
+    substeps axis).
+
+    power: () |τ · q̇| × dt (J).  vel_xy: (2,) trunk-frame forward and lateral speed (m/s).
+    yaw_rate: () trunk yaw rate (rad/s).
+    base: (13,) the trunk's qpos[0:7] and qvel[0:6] after the step; fell: () the fall test after
+      it. Both None unless the episode runs a drawn condition (`reset_with`).
+    """
+
+    power: jax.Array
+    vel_xy: jax.Array
+    yaw_rate: jax.Array
+    base: jax.Array | None = None
+    fell: jax.Array | None = None
 
 
 class EpisodeState(NamedTuple):
@@ -481,12 +498,11 @@ class QuadrupedEnv(Env):
         conditions = info.get("conditions")  # reset_with's episodes only
         (data, ctrl, est_state, plant), outs = self._physics(
             data, ctrl, episode.estimator, plant, wrench, conditions, episode.step, k_sensors)
-        energy, vel_xy, yaw_rate = outs[:3]
         if conditions is not None:
-            info["base_trace"], info["fall_trace"] = outs[3], outs[4]
-        energy = energy.sum()
-        vel_xy = vel_xy.mean(0)
-        yaw_rate = yaw_rate.mean()
+            info["base_trace"], info["fall_trace"] = outs.base, outs.fell
+        energy = outs.power.sum()
+        vel_xy = outs.vel_xy.mean(0)
+        yaw_rate = outs.yaw_rate.mean()
 
         est = estimator.truth(data.qpos, data.qvel)
         seen = self._estimator.current(est_state, est)
@@ -533,8 +549,7 @@ class QuadrupedEnv(Env):
 
         Returns:
           (data, ctrl, est_state, plant) after the last sim step.
-          outs: per sim step, (power × dt (J), trunk-frame vx vy (2,), yaw rate), and with
-            conditions the trunk's qpos[0:7], qvel[0:6] (13,) and the fall test after it.
+          outs: SubstepOut, one a sim step (stacked).
         """
         robot, config, ctl_robot = self.robot, self.controller, self.ctl_robot
         twin_on, substeps = self._twin_on, config.substeps
@@ -565,11 +580,12 @@ class QuadrupedEnv(Env):
             est_state, plant = self._update_estimator(est_state, ctrl, before, data, key, plant)
             power = jnp.sum(jnp.abs(tau * data.qvel[6:18])) * config.sim_dt
             vel_body = e.rot.T @ e.vel
-            out = (power, vel_body[:2], e.omega[2])
+            out = SubstepOut(power, vel_body[:2], e.omega[2])
             if conditions is not None:  # the trunk and the fall test after this sim step
                 fell = self._fallen(data.qpos, estimator.truth(data.qpos, data.qvel),
                                     ctrl.ground_height)
-                out = out + (jnp.concatenate([data.qpos[0:7], data.qvel[0:6]]), fell)
+                out = out._replace(base=jnp.concatenate([data.qpos[0:7], data.qvel[0:6]]),
+                                   fell=fell)
             return (data, ctrl, est_state, plant), out
 
         xs = {"key": keys, "j": jnp.arange(substeps, dtype=jnp.int32)}
@@ -684,13 +700,13 @@ class QuadrupedEnv(Env):
         """(n, 3) float32 profile command of every MPC tick until the ramps have ended (held
         after): deploy's `ramped_command(t)` in float64 at t = (k · substeps) · sim_dt, its clock
         at tick k, cast to float32 as the CPU loop casts it, so that the commands are its own."""
+        from rlmpc_jax import conditions as cond_lib
+
         task, config = self.task, self.controller
-        ramps_end = max(task.profile_ramp_s, task.profile_yaw_start_s + 0.5)
+        ramps_end = max(task.profile_ramp_s, task.profile_yaw_start_s + cond_lib.YAW_RAMP_S)
         n = int(np.ceil(ramps_end / config.mpc.dt)) + 2
         t = (np.arange(n) * config.substeps) * config.sim_dt
-        ramp = np.ones(n) if task.profile_ramp_s <= 0 else np.minimum(1.0, t / task.profile_ramp_s)
-        yaw_ramp = (np.clip((t - task.profile_yaw_start_s) / 0.5, 0.0, 1.0)
-                    if task.profile_yaw_start_s > 0 else ramp)
+        ramp, yaw_ramp = cond_lib.command_ramp(t, task.profile_ramp_s, task.profile_yaw_start_s)
         return np.stack([task.vx_range[1] * ramp, task.vy_range[1] * ramp,
                          task.yaw_range[1] * yaw_ramp], axis=1).astype(np.float32)
 
@@ -718,7 +734,7 @@ class QuadrupedEnv(Env):
         without the constraint then acting from 1 mm too (other dynamics). The CPU loop
         (deploy) counts MuJoCo's contacts, the sensor's test.
         """
-        con = data._impl.contact if hasattr(data, "_impl") else data.contact
+        con = compat.mjx_contacts(data)
         geom = con.geom
         active = con.dist < 1e-3
         feet = jnp.asarray(self._foot_ids)
@@ -799,8 +815,8 @@ class QuadrupedEnv(Env):
         """Payload as a trunk load: weight m·g at a random offset (trunk frame)."""
         k1, k2 = jax.random.split(rng)
         mass = jax.random.uniform(k1, minval=0.0, maxval=self.task.payload_max_kg)
-        offset = jax.random.uniform(k2, (3,), minval=jnp.array([-0.1, -0.05, 0.0]),
-                                    maxval=jnp.array([0.1, 0.05, 0.05]))
+        offset = jax.random.uniform(k2, (3,), minval=jnp.array(self.task.payload_offset_low),
+                                    maxval=jnp.array(self.task.payload_offset_high))
         return jnp.array([0.0, 0.0, -9.81], jnp.float32) * mass, offset.astype(jnp.float32)
 
     def _trunk_wrench(self, data, disturbance, payload_force, payload_offset):

@@ -112,6 +112,8 @@ class TaskConfig:
     disturbances: the authors' random external forces and moments on the trunk, as
       `disturbance` (DisturbanceConfig) draws them.
     payload_max_kg: random payload (as a trunk force and moment) up to this mass.
+    payload_offset_low, payload_offset_high: (3,) the corners of the box (m, trunk frame) in
+      which the payload's point of action is drawn uniformly.
     terrain: "flat", "stairs", "blocks" or "field"; the scene is built with step (stairs) or
       block (blocks) height terrain_height_range[1]; in training each env's boxes are scaled
       down so that the heights spread over the range (QuadrupedEnv.terrain_randomization).
@@ -142,6 +144,8 @@ class TaskConfig:
     disturbances: bool = False
     disturbance: DisturbanceConfig = DisturbanceConfig()
     payload_max_kg: float = 0.0
+    payload_offset_low: tuple[float, float, float] = (-0.1, -0.05, 0.0)
+    payload_offset_high: tuple[float, float, float] = (0.1, 0.05, 0.05)
     terrain: str = "flat"
     terrain_height_range: tuple[float, float] = (0.08, 0.12)
     reward: RewardWeights = RewardWeights()
@@ -170,6 +174,10 @@ class TaskConfig:
         if not isinstance(self.disturbance, DisturbanceConfig):
             raise ValueError(f"disturbance={self.disturbance!r} must be a DisturbanceConfig")
         checks.number("payload_max_kg", self.payload_max_kg, 0.0, 50.0)
+        checks.vector("payload_offset_low", self.payload_offset_low, 3, -0.5, 0.5)
+        checks.vector("payload_offset_high", self.payload_offset_high, 3, -0.5, 0.5)
+        for axis, lo, hi in zip("xyz", self.payload_offset_low, self.payload_offset_high):
+            checks.ordered(f"payload_offset_low/high ({axis})", (lo, hi), -0.5, 0.5)
         checks.ordered("terrain_height_range", self.terrain_height_range, 0.0, 0.3)
         if not isinstance(self.reward, RewardWeights):
             raise ValueError(f"reward={self.reward!r} must be a RewardWeights")

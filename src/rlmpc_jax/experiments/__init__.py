@@ -201,7 +201,7 @@ def _case_argv(spec) -> list[str]:
 
 def _draw_of(spec) -> str:
     """The scenario whose condition ranges a spec draws from (its draw= argument)."""
-    return next(a.split("=", 1)[1] for a in spec.argv if a.startswith("draw="))
+    return spec.args.draw
 
 
 def mjx_tasks(specs: list) -> list[tuple]:
