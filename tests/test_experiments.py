@@ -189,6 +189,8 @@ def test_mjx_cells_sit_beside_the_cpu_cells(tmp_path, monkeypatch):
     (["stairs", "estimator=kalman"], "estimator=kalman with stairs"),
     (["yaw", "controllers=mpc"], "controllers='mpc'; allowed: baseline,rl, baseline, rl"),
     (["yaw", "add_to=x.json"], "add_to='x.json' needs one curve and controllers=baseline"),
+    (["stairs", "riser=0.13"], "riser=0.13 is for the heldout curve alone (got stairs)"),
+    (["heldout", "riser=0.2"], "riser='0.2'; allowed: all, 0.10, 0.13, 0.15"),
 ])
 def test_curves_refuse_bad_arguments_in_one_line(argv, message, capsys):
     from rlmpc_jax.experiments import curves
@@ -271,6 +273,17 @@ def test_a_curve_split_by_controller_merges_into_the_whole(tmp_path, monkeypatch
     assert curves.main(["heldout", "seeds=4", "quick=true", "controllers=rl", f"policies={pol}",
                         f"add_to={tmp_path / 'a' / 'curve_heldout.json'}"]) == 2
     assert "is another run: seeds=3 (here 4)" in capsys.readouterr().err
+    # The RL half in parts, one riser first, then the others onto that file: the same whole.
+    assert curves.main(common + ["controllers=rl", "riser=0.13", f"out={tmp_path / 'c'}",
+                                 f"add_to={tmp_path / 'a' / 'curve_heldout.json'}"]) == 0
+    part = json.loads((tmp_path / "c" / "curve_heldout.json").read_text())
+    assert {p["params"]["riser_m"] for p in part["points"] if p["controller"] == "rl"} == {0.13}
+    for riser in ("0.10", "0.15"):
+        assert curves.main(common + ["controllers=rl", f"riser={riser}", f"out={tmp_path / 'c'}",
+                                     f"add_to={tmp_path / 'c' / 'curve_heldout.json'}"]) == 0
+    parts = json.loads((tmp_path / "c" / "curve_heldout.json").read_text())
+    assert strip(parts["points"]) == strip(whole["points"]) and len(parts["parts"]) == 4
+    assert len(parts["rows"]) == len(whole["rows"])
 
 
 def test_mjx_cells_run_a_rows_pair_in_one_batch(tmp_path, monkeypatch):

@@ -19,7 +19,8 @@
 #     latest export (written at every epoch, renamed into place) becomes <work>/policies/a1_blocks_kalman_uneven.npz;
 #   GPU: the policy's MJX evaluation on its task (256 envs), beside
 #   CPU: the table's RL half (`controllers=rl add_to=<baseline half>`, 15 jobs) once the baseline
-#     half is done.
+#     half is done, riser by riser (13 cm first, `riser=`), each merged onto the one before:
+#     <work>/heldout_0.15/curve_heldout.json is the whole table.
 # The package (src, assets, experiments) is copied to the work folder at the start, so a later
 # command's working tree does not change the code the driver runs. Needs PYTHONPATH holding the dependencies (the device
 # README's wheel line).
@@ -31,7 +32,7 @@ export PYTHONUNBUFFERED=1
 collect() {
   mkdir -p "$out"
   cp -a "$W/logs" "$out/" 2>/dev/null
-  for d in bench heldout_baseline heldout eval; do
+  for d in bench heldout_baseline heldout_0.13 heldout_0.10 heldout_0.15 eval; do
     [ -d "$W/$d" ] && cp -a "$W/$d" "$out/"
   done
   if [ -d "$W/run" ]; then
@@ -76,11 +77,17 @@ if [ "$mode" = _drive ]; then
         envs="${EVAL_ENVS:-256}" env.estimator=kalman_uneven env.twin=realistic \
         out=eval/a1_blocks_kalman_uneven.json > logs/eval.log 2>&1 ) &
   while [ ! -f "$W/baseline_done" ]; do sleep 5; done
-  echo "driver: RL half $(date -u +%T)"
-  cpu -m rlmpc_jax.experiments.curves "${common[@]}" controllers=rl jobs="${JOBS_RL:-15}" \
-      policies="$W/policies" add_to="$W/heldout_baseline/curve_heldout.json" \
-      out="$W/heldout" > logs/heldout_rl.log 2>&1
-  echo "driver: RL half exit $? $(date -u +%T)"
+  # The RL half riser by riser, 13 cm first, each part merged onto the last: a command cut off
+  # keeps the risers done.
+  onto="$W/heldout_baseline/curve_heldout.json"
+  for riser in 0.13 0.10 0.15; do
+    echo "driver: RL half, riser $riser $(date -u +%T)"
+    cpu -m rlmpc_jax.experiments.curves "${common[@]}" controllers=rl riser=$riser \
+        jobs="${JOBS_RL:-15}" policies="$W/policies" add_to="$onto" out="$W/heldout_$riser" \
+        >> logs/heldout_rl.log 2>&1
+    echo "driver: riser $riser exit $? $(date -u +%T)"
+    onto="$W/heldout_$riser/curve_heldout.json"
+  done
   wait
   touch "$W/done"
   echo "driver: done $(date -u +%T)"

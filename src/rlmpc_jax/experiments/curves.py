@@ -3,7 +3,7 @@
     python -m rlmpc_jax.experiments.curves <yaw|speed|payload|offset|stairs|heldout|all> [seeds=10]
         [jobs=1] [quick=false] [out=results/curves] [policies=policies]
         [estimator=truth|kalman|kalman_uneven] [twin=ideal|realistic]
-        [controllers=baseline,rl|baseline|rl] [add_to=<curve JSON>]
+        [controllers=baseline,rl|baseline|rl] [add_to=<curve JSON>] [riser=all|0.10|0.13|0.15]
 
 One point = one command value, run for `seeds` seeds by the baseline (zero action) and the
 RL-augmented MPC, each seed with its scenario's randomised conditions (`rlmpc_jax.conditions`).
@@ -30,6 +30,7 @@ no stair flight was in its training. The stairs curve runs the stairs task's pol
 controllers=baseline or controllers=rl runs one controller only, and add_to=<curve JSON> keeps
 the other controller's points and rows from a file of the same curve, seeds, estimator, twin and
 quick setting: a table split over two machines (the baseline does not depend on the policy).
+riser= runs the held-out flights of one riser only (with add_to=, a table filled in parts).
 """
 from __future__ import annotations
 
@@ -57,6 +58,7 @@ from rlmpc_jax.twin import TWINS
 CURVES = ("yaw", "speed", "payload", "offset", "stairs", "heldout")
 # The held-out stairs are for the policy trained on random blocks only (Sec. III: foot reaction).
 HELDOUT_POLICY_TASK = "blocks"
+HELDOUT_RISERS = ("all", "0.10", "0.13", "0.15")  # riser=: the flights of one riser (m)
 CONTROLLER_SETS = {"baseline,rl": ("baseline", "rl"), "baseline": ("baseline",), "rl": ("rl",)}
 
 
@@ -73,6 +75,7 @@ class CurvesArgs:
     twin: str = cli.arg("ideal", choice(TWINS))
     controllers: str = cli.arg("baseline,rl", choice(tuple(CONTROLLER_SETS)))
     add_to: str = cli.arg("", cli.Text())  # a curve JSON whose other controller's points to keep
+    riser: str = cli.arg("all", choice(HELDOUT_RISERS))  # heldout: one riser's flights only
     names: tuple = ()  # the curves, in order
 
     def __post_init__(self):
@@ -101,6 +104,9 @@ def parse(argv) -> CurvesArgs:
     if args.quick not in ("true", "false") or args.estimator not in ESTIMATORS:
         raise ExperimentError(f"quick={args.quick!r} (true, false), estimator={args.estimator!r} "
                               f"({', '.join(ESTIMATORS)})")
+    if args.riser != "all" and args.names != ("heldout",):
+        raise ExperimentError(f"riser={args.riser} is for the heldout curve alone "
+                              f"(got {', '.join(args.names)})")
     off_flat = [n for n in ("stairs", "heldout") if n in args.names]
     if flat_ground_only(args.estimator) and off_flat:
         raise ExperimentError(f"estimator={args.estimator} with {', '.join(off_flat)}: the "
@@ -124,8 +130,9 @@ class Point:
     track: tuple | None = None  # (row metric, command): success needs metric within 10 % of it
 
 
-def points(curve: str, ctx: Context) -> list[Point]:
-    """The points of `curve` (quick: the ends and the middle only)."""
+def points(curve: str, ctx: Context, only_riser: str = "all") -> list[Point]:
+    """The points of `curve` (quick: the ends and the middle only); only_riser: the heldout
+    flights of that riser only (one of HELDOUT_RISERS; the curb is a 15 cm riser)."""
     def thin(values):
         return [values[0], values[len(values) // 2], values[-1]] if ctx.quick else values
 
@@ -160,6 +167,8 @@ def points(curve: str, ctx: Context) -> list[Point]:
     if curve == "heldout":
         flights = [(riser, tread, 6) for riser in thin([0.10, 0.13, 0.15])
                    for tread in thin([0.25, 0.30, 0.35])] + [(0.15, 0.30, 1)]  # the curb
+        if only_riser != "all":
+            flights = [f for f in flights if abs(f[0] - float(only_riser)) < 1e-9]
         out = []
         for riser, tread, steps in flights:
             top_x = stairs_terrain(riser, tread, steps)[1]
@@ -185,9 +194,10 @@ def point_success(point: Point, row: dict) -> bool:
     return value is not None and abs(value - command) <= 0.1 * abs(command)
 
 
-def run_curve(curve: str, ctx: Context, jobs: int = 1) -> dict:
-    """Run every point of `curve` for both controllers; the curve's JSON content."""
-    pts = points(curve, ctx)
+def run_curve(curve: str, ctx: Context, jobs: int = 1, riser: str = "all") -> dict:
+    """Run every point of `curve` (of `riser`'s flights) for ctx.controllers; the curve's JSON
+    content."""
+    pts = points(curve, ctx, riser)
     planned = []
     for i, p in enumerate(pts):
         tag = f"{curve}_{i}"
@@ -245,21 +255,27 @@ def _other_half(args: CurvesArgs, ctx: Context) -> dict | None:
     return other
 
 
+def _key(item: dict) -> tuple:
+    return json.dumps(item.get("params"), sort_keys=True), item.get("controller")
+
+
 def merge(other: dict, result: dict) -> dict:
-    """`result` (one controller's run) with the other controllers' points and rows of `other`,
-    points in `result`'s order of parameters, baseline first; each half's command and wall time
-    kept under "parts"."""
-    ran = {p["controller"] for p in result["points"]}
-    points = result["points"] + [p for p in other["points"] if p["controller"] not in ran]
-    order = {json.dumps(p["params"], sort_keys=True): i for i, p in enumerate(result["points"])}
-    points.sort(key=lambda p: (order.get(json.dumps(p["params"], sort_keys=True), len(order)),
-                               p["controller"] != "baseline"))
-    rows = [r for r in other["rows"] if r.get("controller") not in ran] + result["rows"]
+    """`result` (one controller's run, of some or all points) with the points and rows of `other`
+    that it did not run (by point and controller), in the curve's order of points, baseline
+    first; each part's command and wall time kept under "parts"."""
+    ran = {_key(p) for p in result["points"]}
+    points = result["points"] + [p for p in other["points"] if _key(p) not in ran]
+    everything = [json.dumps(p["params"], sort_keys=True) for p in other["points"]]
+    everything += [json.dumps(p["params"], sort_keys=True) for p in result["points"]]
+    order = {k: i for i, k in reversed(list(enumerate(everything)))}
+    points.sort(key=lambda p: (order[_key(p)[0]], p["controller"] != "baseline"))
+    rows = [r for r in other["rows"] if _key(r) not in ran] + result["rows"]
     parts = other.get("parts") or [{"command": other.get("command"),
                                     "wall_s": other.get("wall_s")}]
     parts = parts + [{"command": result["command"], "wall_s": result["wall_s"]}]
     return {**result, "points": points, "rows": rows, "parts": parts,
-            "policies_dir": result["policies_dir"] if "rl" in ran else other["policies_dir"],
+            "policies_dir": (result["policies_dir"] if "rl" in {c for _, c in ran}
+                             else other["policies_dir"]),
             "wall_s": sum(p["wall_s"] or 0.0 for p in parts)}
 
 
@@ -284,7 +300,7 @@ def main(argv=None) -> int:
         return 2
     for name in dict.fromkeys(names):
         t = time.perf_counter()
-        result = run_curve(name, ctx, jobs)
+        result = run_curve(name, ctx, jobs, args.riser)
         result["wall_s"] = time.perf_counter() - t
         result["command"] = "python -m rlmpc_jax.experiments.curves " + " ".join(argv)
         if other is not None:
