@@ -49,11 +49,15 @@ if [ "$mode" = _drive ]; then
   cd "$W" || exit 1
   export PYTHONPATH="$W/src:$PYTHONPATH"
   cpu() { JAX_PLATFORMS=cpu OPENBLAS_NUM_THREADS=1 python3 "$@"; }
-  # Sizes, all overridable for a dry run on a CPU (tests of this script's plumbing only).
+  # Sizes, all overridable (a dry run on a CPU: SEEDS=1 QUICK=true ...; a short GPU lease:
+  # RISER_BASE=0.13 for the baseline half of one riser, RISERS_RL="" to leave the RL half to
+  # another machine: `experiments.curves heldout controllers=rl add_to=<baseline half>`).
   common=(heldout seeds="${SEEDS:-20}" quick="${QUICK:-false}" estimator=kalman_uneven
           twin=realistic)
   echo "driver: start $(date -u +%T)"
-  ( cpu -m rlmpc_jax.experiments.curves "${common[@]}" controllers=baseline jobs="${JOBS_BASE:-12}" \
+  ( cpu -m rlmpc_jax.experiments.curves "${common[@]}" controllers=baseline \
+        riser="${RISER_BASE:-all}" \
+        jobs="${JOBS_BASE:-12}" \
         policies="$W/none" out="$W/heldout_baseline" > logs/heldout_baseline.log 2>&1
     echo "exit $?" >> logs/heldout_baseline.log; touch "$W/baseline_done" ) &
   for task in running blocks; do
@@ -80,7 +84,7 @@ if [ "$mode" = _drive ]; then
   # The RL half riser by riser, 13 cm first, each part merged onto the last: a command cut off
   # keeps the risers done.
   onto="$W/heldout_baseline/curve_heldout.json"
-  for riser in 0.13 0.10 0.15; do
+  for riser in ${RISERS_RL-0.13 0.10 0.15}; do
     echo "driver: RL half, riser $riser $(date -u +%T)"
     cpu -m rlmpc_jax.experiments.curves "${common[@]}" controllers=rl riser=$riser \
         jobs="${JOBS_RL:-15}" policies="$W/policies" add_to="$onto" out="$W/heldout_$riser" \
