@@ -49,17 +49,23 @@ if [ "$mode" = _drive ]; then
   cd "$W" || exit 1
   export PYTHONPATH="$W/src:$PYTHONPATH"
   cpu() { JAX_PLATFORMS=cpu OPENBLAS_NUM_THREADS=1 python3 "$@"; }
-  # Sizes, all overridable (a dry run on a CPU: SEEDS=1 QUICK=true ...; a short GPU lease:
-  # RISER_BASE=0.13 for the baseline half of one riser, RISERS_RL="" to leave the RL half to
-  # another machine: `experiments.curves heldout controllers=rl add_to=<baseline half>`).
+  # Sizes, all overridable (a dry run on a CPU: SEEDS=1 QUICK=true ...). A short GPU lease:
+  # RISERS_BASE="0.13 0.10 0.15" runs the baseline half riser by riser (a cut-off keeps the
+  # risers done), RISERS_RL="" leaves the RL half to another machine (`experiments.curves
+  # heldout controllers=rl add_to=<work>/heldout_baseline/curve_heldout.json`).
   common=(heldout seeds="${SEEDS:-20}" quick="${QUICK:-false}" estimator=kalman_uneven
           twin=realistic)
   echo "driver: start $(date -u +%T)"
-  ( cpu -m rlmpc_jax.experiments.curves "${common[@]}" controllers=baseline \
-        riser="${RISER_BASE:-all}" \
-        jobs="${JOBS_BASE:-12}" \
-        policies="$W/none" out="$W/heldout_baseline" > logs/heldout_baseline.log 2>&1
-    echo "exit $?" >> logs/heldout_baseline.log; touch "$W/baseline_done" ) &
+  ( onto=""
+    for riser in ${RISERS_BASE:-all}; do  # each part merged onto the one before
+      cpu -m rlmpc_jax.experiments.curves "${common[@]}" controllers=baseline riser=$riser \
+          jobs="${JOBS_BASE:-12}" policies="$W/none" ${onto:+add_to=$onto} \
+          out="$W/heldout_baseline_$riser" >> logs/heldout_baseline.log 2>&1
+      echo "riser $riser exit $?" >> logs/heldout_baseline.log
+      onto="$W/heldout_baseline_$riser/curve_heldout.json"
+      rm -rf "$W/heldout_baseline"; cp -a "$W/heldout_baseline_$riser" "$W/heldout_baseline"
+    done
+    touch "$W/baseline_done" ) &
   for task in running blocks; do
     echo "driver: bench.env $task $(date -u +%T)"
     python3 -m rlmpc_jax.bench.env task=$task envs="${BENCH_ENVS:-4096}" out="$W/bench" > logs/bench_$task.log 2>&1

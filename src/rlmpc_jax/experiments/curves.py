@@ -229,8 +229,8 @@ def run_curve(curve: str, ctx: Context, jobs: int = 1, riser: str = "all") -> di
 
 
 def _other_half(args: CurvesArgs, ctx: Context) -> dict | None:
-    """The add_to= file's content, checked to be the other controller of the same curve and
-    settings (ExperimentError names what differs); None without add_to=."""
+    """The add_to= file's content, checked to be a run of the same curve and settings
+    (ExperimentError names what differs); None without add_to=."""
     if not args.add_to:
         return None
     if len(args.names) != 1 or args.controllers == "baseline,rl":
@@ -248,10 +248,6 @@ def _other_half(args: CurvesArgs, ctx: Context) -> dict | None:
     differ = [f"{k}={other.get(k)!r} (here {v!r})" for k, v in mine.items() if other.get(k) != v]
     if differ:
         raise ExperimentError(f"add_to={args.add_to!r} is another run: {', '.join(differ)}")
-    kept = {p["controller"] for p in other.get("points", [])} - set(ctx.controllers)
-    if not kept:
-        raise ExperimentError(f"add_to={args.add_to!r} holds no controller other than "
-                              f"{args.controllers}")
     return other
 
 
