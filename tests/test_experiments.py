@@ -369,7 +369,7 @@ def test_every_planned_run_replays_from_its_recorded_command_line(quick):
     for spec in specs:
         assert deploy.parse_args(list(spec.argv)) == spec.args, spec.argv
         assert spec.sim_s == spec.args.duration
-    # The committed rows' records (written before twin= was recorded), as written.
+    # The committed rows' records, as written (results/paper's before twin= was recorded).
     for name in ("payload", "offset_load", "transfer", "turning", "run_steer", "stairs"):
         path = root / f"results/{'quick' if quick else 'paper'}/{name}.json"
         rows = json.loads(path.read_text())["rows"]
@@ -378,4 +378,5 @@ def test_every_planned_run_replays_from_its_recorded_command_line(quick):
                 continue
             spec = next(s for s in specs if (s.scenario, s.case, s.robot, s.controller, s.seed)
                         == (name, row["case"], row["robot"], "baseline", 0))
-            assert [a for a in spec.argv if a != "twin=ideal"] == row["argv"]
+            ideal = [a for a in spec.argv if a != "twin=ideal"]
+            assert ideal == [a for a in row["argv"] if a != "twin=ideal"]
