@@ -606,3 +606,15 @@ def test_the_blocks_task_draws_a_block_field_at_every_reset_and_mjx_stands_on_it
 
     readings = np.asarray(jax.jit(jax.vmap(found))(jnp.asarray(np.stack(qpos))))
     assert readings[0, 0] > 0 and readings[1, 0] == 0, readings
+
+
+def test_payload_offset_is_drawn_in_the_tasks_box():
+    """The payload's point of action comes from TaskConfig.payload_offset_low/high: a box of one
+    point gives that point, and a box is refused by axis when low > high."""
+    env = envs.make("uncertainty", payload_max_kg=5.0, payload_offset_low=(0.05, -0.02, 0.01),
+                    payload_offset_high=(0.05, -0.02, 0.01))
+    force, offset = env._payload(jax.random.PRNGKey(3))
+    np.testing.assert_allclose(offset, [0.05, -0.02, 0.01], rtol=1e-6)
+    assert -5.0 * 9.81 <= float(force[2]) <= 0.0
+    with pytest.raises(ValueError, match=r"low/high \(y\)=\(0.1, 0.05\): low > high"):
+        envs.make("uncertainty", payload_offset_low=(0.0, 0.1, 0.0))
