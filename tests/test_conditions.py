@@ -105,9 +105,9 @@ def test_deploy_rejects_an_unknown_scenario_draw():
 
 
 def test_command_ramp_is_the_cpu_loops_and_the_envs():
-    """The constant command's ramp (deploy.command_source) and the MJX profile's table read the
+    """The constant command's ramp (deploy.command_table) and the MJX profile's table read the
     same function: forward share t / ramp_s up to 1, the yaw rate's over 0.5 s from a later
-    steer, and each a float at a float time."""
+    steer, at a table of times."""
     from rlmpc_jax import envs
 
     ramp, yaw = conditions.command_ramp(np.array([0.0, 1.0, 2.0, 3.0]), 2.0, 0.0)
@@ -117,10 +117,9 @@ def test_command_ramp_is_the_cpu_loops_and_the_envs():
     np.testing.assert_array_equal(ramp, [1.0, 1.0, 1.0, 1.0])
     np.testing.assert_array_equal(yaw, [0.0, 0.5, 1.0, 1.0])
     args = deploy.DeployArgs(vx=1.0, yaw_rate=2.0, ramp_s=2.0, yaw_start_s=3.0)
-    assert deploy.command_source(args)(3.25) == (1.0, 0.0, 1.0)
+    np.testing.assert_array_equal(deploy.command_table(args, [3.25]), [[1.0, 0.0, 1.0]])
     env = envs.make("running", command_mode="profile", vx_range=(1.0, 1.0), vy_range=(0.0, 0.0),
                     yaw_range=(2.0, 2.0), profile_ramp_s=2.0, profile_yaw_start_s=3.0)
     table = env._profile_table()
     t = np.arange(len(table)) * env.controller.substeps * env.controller.sim_dt
-    for k in (0, 10, 60, 100, len(table) - 1):
-        np.testing.assert_array_equal(table[k], np.float32(deploy.command_source(args)(t[k])))
+    np.testing.assert_array_equal(table, deploy.command_table(args, t).astype(np.float32))

@@ -193,7 +193,7 @@ def command_ramp(t, ramp_s: float, yaw_start_s: float):
     """(ramp, yaw_ramp), each in [0, 1], at time t (s; a float or an array, float64): the share
     of the forward and lateral command, ramped in over ramp_s from 0 (1 when ramp_s <= 0), and of
     the yaw rate: over YAW_RAMP_S from yaw_start_s when that is > 0, else the same as the others.
-    The one ramp of the CPU loop's constant command (deploy.command_source) and the MJX env's
+    The one ramp of the CPU loop's constant command (deploy.command_table) and the MJX env's
     profile command mode."""
     t = np.asarray(t, np.float64)
     ramp = np.ones_like(t) if ramp_s <= 0 else np.minimum(1.0, t / ramp_s)

@@ -661,20 +661,18 @@ class _Progress:
             sys.stderr.write("\n")
 
 
-def command_source(args: DeployArgs):
-    """t -> (vx, vy, yaw_rate): the command profile's (zero-order hold), or the constant command
-    ramped in over ramp_s (the yaw rate over conditions.YAW_RAMP_S from yaw_start_s when that is
-    set: steer later; `conditions.command_ramp`)."""
+def command_table(args: DeployArgs, times, profile=None) -> np.ndarray:
+    """(n, 3) float64 (vx, vy, yaw_rate) at each of `times` (n,) (s), computed once for a run (the
+    loop then reads a row a sim step): the command profile's (zero-order hold), or the constant
+    command ramped in over ramp_s (the yaw rate over conditions.YAW_RAMP_S from yaw_start_s when
+    that is set: steer later; `conditions.command_ramp`). profile: args.commands already loaded
+    (`load_command_profile`), else it is loaded here."""
+    times = np.asarray(times, np.float64)
     if args.commands:
-        profile = load_command_profile(args.commands)
-        return lambda t: command_at(profile, t)
-
-    def ramped_command(t):
-        ramp, yaw_ramp = (float(r) for r in cond_lib.command_ramp(t, args.ramp_s,
-                                                                  args.yaw_start_s))
-        return args.vx * ramp, args.vy * ramp, args.yaw_rate * yaw_ramp
-
-    return ramped_command
+        profile = load_command_profile(args.commands) if profile is None else profile
+        return np.array([command_at(profile, t) for t in times], np.float64).reshape(-1, 3)
+    ramp, yaw_ramp = cond_lib.command_ramp(times, args.ramp_s, args.yaw_start_s)
+    return np.stack([args.vx * ramp, args.vy * ramp, args.yaw_rate * yaw_ramp], axis=1)
 
 
 class _PolicyStep:
@@ -734,7 +732,7 @@ class _Outcome(NamedTuple):
     wall: float
 
 
-def _simulate(args: DeployArgs, robot, sim: Sim, loop: _Loop, packed, rng, draw, command_xy_yaw,
+def _simulate(args: DeployArgs, robot, sim: Sim, loop: _Loop, packed, rng, draw, profile,
               pilot: _PolicyStep | None, renderer, frames: list) -> _Outcome:
     """The 1 kHz loop: sensors, estimator, at each tick the policy and the MPC, leg control,
     MuJoCo's step, the log, the fall test; until the duration, a fall or a fault."""
@@ -754,9 +752,10 @@ def _simulate(args: DeployArgs, robot, sim: Sim, loop: _Loop, packed, rng, draw,
     wall_start = time.perf_counter()
     progress = _Progress(args.progress, args.duration, dt)
 
+    commands = command_table(args, np.arange(steps) * dt, profile)
     for i in range(steps):
         t = i * dt
-        command = np.array([*command_xy_yaw(t), height], np.float32)
+        command = np.array([*commands[i], height], np.float32)
         qpos, qvel = data.qpos.astype(np.float32), data.qvel.astype(np.float32)
         sensors, z = loop.sensor_inputs(read_sensors(sim), rng)
         packed, sensed = loop.sense(packed, qpos, qvel, sensors, read_contact_sensors(sim), z,
@@ -814,7 +813,7 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     `args.draw` for `args.seed`, or none (the nominal start, the scene's friction, no push)."""
     robot = robots.get(args.robot)
     twin = run_twin(args)
-    command_xy_yaw = command_source(args)
+    profile = load_command_profile(args.commands) if args.commands else None  # fails first
     args, policy, notes = with_policy(args)
     config = ctl.ControllerConfig(gait=args.gait, swing_height=args.swing_height,
                                   ground_from_stance_feet=args.ground_from_stance_feet)
@@ -835,8 +834,7 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
                  policy is not None)
     start_pos = data.qpos[:3].copy()
     start_yaw = draw.base_yaw if draw is not None else 0.0
-    end = _simulate(args, robot, sim, loop, packed, rng, draw, command_xy_yaw, pilot, renderer,
-                    frames)
+    end = _simulate(args, robot, sim, loop, packed, rng, draw, profile, pilot, renderer, frames)
 
     series = end.recorder.series()
     summary = summarize(args, robot, series, end.fell, end.fall_time, end.reason, start_pos,

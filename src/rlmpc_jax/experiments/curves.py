@@ -261,9 +261,9 @@ def merge(other: dict, result: dict) -> dict:
     first; each part's command and wall time kept under "parts"."""
     ran = {_key(p) for p in result["points"]}
     points = result["points"] + [p for p in other["points"] if _key(p) not in ran]
-    everything = [json.dumps(p["params"], sort_keys=True) for p in other["points"]]
-    everything += [json.dumps(p["params"], sort_keys=True) for p in result["points"]]
-    order = {k: i for i, k in reversed(list(enumerate(everything)))}
+    order = {}  # each point's first place in the curve
+    for p in other["points"] + result["points"]:
+        order.setdefault(_key(p)[0], len(order))
     points.sort(key=lambda p: (order[_key(p)[0]], p["controller"] != "baseline"))
     rows = [r for r in other["rows"] if _key(r) not in ran] + result["rows"]
     parts = other.get("parts") or [{"command": other.get("command"),
