@@ -235,10 +235,12 @@ TASKS = {
     # to the second in the best of its envs (2/1, 2/0, 2/1 in the others), none sunk, though
     # the Δq actions fell more often with it (2 of 12 envs survived against 4 of 12). The
     # zero-action MPC stops at the riser either way (0.86 m).
-    # The committed policies/a1_stairs.npz (20.3 M steps) was trained on this task as it stands:
-    # the flight with risers spread over 2-13 cm across the envs, the controller following the
-    # ground from its stance feet (its file says so, and evaluate/deploy run it so), 0.3 m/s.
-    # It is tested on the 13 cm flight it trained on, so the stairs row is not a held-out test.
+    # The committed policies/a1_stairs.npz (20.3 M steps) was trained on this task's flight (risers
+    # spread over 2-13 cm across the envs, the controller following the ground from its stance
+    # feet, 0.3 m/s), but by an older controller than today's (before the reference-trajectory
+    # and friction fixes, on the ideal plant): its file carries no controller_fingerprint, so
+    # deploy/evaluate/experiments say it was trained on an older controller. It is tested on the 13 cm flight it trained on, so the
+    # stairs row is not a held-out test.
     # `env.terrain=blocks` trains on the blocks instead.
     "stairs": TaskConfig(
         name="stairs", episode_s=20.0, alpha_bound=(4.0, 10.0, 2.0),
