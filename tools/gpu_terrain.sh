@@ -66,7 +66,7 @@ if [ "$mode" = _drive ]; then
       rm -rf "$W/heldout_baseline"; cp -a "$W/heldout_baseline_$riser" "$W/heldout_baseline"
     done
     touch "$W/baseline_done" ) &
-  for task in running blocks; do
+  for task in ${BENCH_TASKS-running blocks}; do  # BENCH_TASKS="": the whole hold trains
     echo "driver: bench.env $task $(date -u +%T)"
     python3 -m rlmpc_jax.bench.env task=$task envs="${BENCH_ENVS:-4096}" out="$W/bench" > logs/bench_$task.log 2>&1
   done
