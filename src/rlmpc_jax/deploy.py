@@ -982,6 +982,12 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     try:
         args = parse_args(argv)
+        if args.policy != "none":
+            from rlmpc_jax import policy as policy_lib
+
+            stale = policy_lib.controller_mismatch(policy_lib.load_npz(args.policy), args.policy)
+            if stale:
+                print(f"[deploy] {stale}", file=sys.stderr)
         summary, _ = run(args)
     except ValueError as err:  # bad arguments or a bad policy file: one line, no trace
         print(f"deploy: {err}", file=sys.stderr)

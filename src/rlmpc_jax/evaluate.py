@@ -794,12 +794,30 @@ def main_case(args: EvalArgs, given: dict) -> int:
     return 0
 
 
+def _say_stale_policy(args: EvalArgs) -> None:
+    """The one line of `policy.controller_mismatch` for the policy of policy= or of case=."""
+    import shlex
+
+    from rlmpc_jax import policy as policy_lib
+
+    path = args.policy
+    if args.case is not None:
+        path = next((a[len("policy="):] for a in shlex.split(args.case)
+                     if a.startswith("policy=")), None)
+    if path in (None, "", "none"):
+        return
+    stale = policy_lib.controller_mismatch(policy_lib.load_npz(path), path)
+    if stale:
+        print(f"[evaluate] {stale}", file=sys.stderr)
+
+
 def main(argv=None) -> int:
     """`python -m rlmpc_jax.evaluate key=value ...` (`rlmpc-evaluate`): the exit status (0; 2 bad
     arguments or files, one line on stderr)."""
     argv = sys.argv[1:] if argv is None else argv
     try:
         args, given = parse_args(argv)
+        _say_stale_policy(args)
         if args.case is not None:
             if args.env_overrides:
                 raise EvalError("env.<field> overrides do not apply to case= (the case's deploy "

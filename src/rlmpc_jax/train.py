@@ -458,7 +458,25 @@ def export_policy(path, params, env, cfg, train_steps: int = -1) -> None:
                         env.controller.gait, config_hash(cfg), output=output,
                         train_steps=train_steps,
                         ground_from_stance_feet=env.controller.ground_from_stance_feet,
-                        twin=env.env_config.twin, swing_height=env.controller.swing_height)
+                        twin=env.env_config.twin, swing_height=env.controller.swing_height,
+                        **_provenance(cfg, env))
+
+
+@functools.lru_cache(maxsize=4)
+def _provenance_of(robot: str, estimator: str, randomization: str, admm_iters: int) -> tuple:
+    from rlmpc_jax import policy as policy_lib
+
+    return tuple(policy_lib.export_provenance(robot, estimator, json.loads(randomization),
+                                              admm_iters).items())
+
+
+def _provenance(cfg, env) -> dict:
+    """The export's provenance (`policy.export_provenance`: today's controller fingerprint, the
+    estimator, the randomisation, git revision, card), computed once a run: every epoch's export
+    carries the same."""
+    randomize = json.dumps(dataclasses.asdict(env.env_config.randomize), sort_keys=True)
+    return dict(_provenance_of(cfg.robot, env.env_config.estimator, randomize,
+                               env.env_config.admm_iters))
 
 
 def epoch_steps(cfg) -> int:

@@ -41,7 +41,7 @@ from rlmpc_jax import cli, conditions
 from rlmpc_jax.estimator import ESTIMATORS, flat_ground_only
 from rlmpc_jax.experiments import runner
 from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context, success
-from rlmpc_jax.experiments.table import cells, paper_table
+from rlmpc_jax.experiments.table import cells, paper_table, policy_controller
 from rlmpc_jax.twin import TWINS
 
 
@@ -272,6 +272,22 @@ def _mjx_cell(spec, per_env: dict) -> dict:
             "argv": per_env.get("argv", _case_argv(spec))}
 
 
+def _say_stale_policies(planned: dict) -> None:
+    """One line (`policy.controller_mismatch`) for each policy of the planned runs that was
+    trained on an older controller; the table marks their rows."""
+    from rlmpc_jax import policy as policy_lib
+
+    paths = dict.fromkeys(a[len("policy="):] for specs, _ in planned.values() for s in specs
+                          for a in s.argv if a.startswith("policy=") and a != "policy=none")
+    for path in paths:
+        try:
+            stale = policy_lib.controller_mismatch(policy_lib.load_npz(path), path)
+        except policy_lib.PolicyFileError:
+            continue  # its runs fail with the file's own message
+        if stale:
+            print(f"[experiments] {stale}; its rows are marked", file=sys.stderr)
+
+
 def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | None = None,
         jobs: int = 1, only_seed: int | None = None, command: str | None = None,
         mjx_envs: int = 0, cpu: bool = True, mjx_jobs: int = 1) -> dict:
@@ -292,6 +308,7 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
             if "policy file unusable" in str(m.get("status", "")):
                 print(f"experiments: note: {name} {m['case']} {m['robot']} {m['controller']} "
                       f"not run: {m['status']}", file=sys.stderr)
+    _say_stale_policies(planned)
     if not cpu:
         _write_mjx(names, out, planned, mjx_envs, command, ctx, mjx_jobs)
         table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
@@ -312,6 +329,10 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
             specs, _ = planned[name]
             rows, series = _assemble(name, ctx, planned[name],
                                      results_all[cursor:cursor + len(specs)])
+            for row in rows:  # the policy's controller fingerprint: "current", "older", "absent"
+                status = policy_controller(row)
+                if status is not None:
+                    row["policy_controller"] = status
             cursor += len(specs)
             wall = None
         errors = [r for r in rows if str(r.get("status", "")).startswith("error")]

@@ -58,9 +58,36 @@ def cells(name: str, rows: list) -> list[dict]:
         members = [r for r in rows
                    if (r["case"], r["robot"], r["controller"]) == (case, robot, controller)]
         notes = sorted({r["status"] for r in members if r.get("status") != "ok"})
+        older = any(policy_controller(r) in ("older", "absent") for r in members)
         out.append({"case": case, "robot": robot, "controller": controller, "notes": notes,
+                    **({"older_controller": True} if older else {}),
                     **stats.cell(members, CELL_METRIC.get(name))})
     return out
+
+
+_STATUS_OF_FILE: dict = {}
+
+
+def policy_controller(row: dict) -> str | None:
+    """The controller fingerprint status of a row's policy (`policy.controller_status`:
+    "current", "older", "absent"); None for a row without a policy. A row records it
+    ("policy_controller", written by the experiments since the fingerprint exists); a row written
+    before (the field absent) is judged by the policy file its argv names as that file is now,
+    and counts as unmarked (None) where that file is not there."""
+    if "policy_controller" in row:
+        return row["policy_controller"]
+    path = next((a[len("policy="):] for a in row.get("argv", ()) if a.startswith("policy=")),
+                "none")
+    if path == "none":
+        return None
+    if path not in _STATUS_OF_FILE:
+        from rlmpc_jax import policy as policy_lib
+
+        try:
+            _STATUS_OF_FILE[path] = policy_lib.controller_status(policy_lib.load_npz(path))
+        except policy_lib.PolicyFileError:
+            _STATUS_OF_FILE[path] = None
+    return _STATUS_OF_FILE[path]
 
 
 def _pct(interval) -> str:
@@ -68,8 +95,19 @@ def _pct(interval) -> str:
     return f"[{100 * lo:.0f}–{100 * hi:.0f} %]"
 
 
+OLDER_MARK = "†"
+OLDER_NOTE = (f"{OLDER_MARK} policy trained on an older controller (its controller fingerprint "
+              "is absent or differs from today's: `policy.controller_mismatch`).")
+
+
 def describe_cell(c: dict) -> str:
-    """'<case> <robot>: 18/20 [70–97 %]; peak speed 3.25 ± 0.04 m/s (p5 3.19); 2 falls at …'."""
+    """'<case> <robot>: 18/20 [70–97 %]; peak speed 3.25 ± 0.04 m/s (p5 3.19); 2 falls at …',
+    with OLDER_MARK after it where the cell's policy was trained on an older controller."""
+    text = _describe(c)
+    return f"{text} {OLDER_MARK}" if c.get("older_controller") else text
+
+
+def _describe(c: dict) -> str:
     if c["n"] == 0:
         return f"not run: {'; '.join(c['notes'])}" if c["notes"] else "not run"
     text = f"{c['success']}/{c['n']} {_pct(c['wilson95'])}"
@@ -187,7 +225,7 @@ def paper_table(results_dir, command: str | None = None) -> str:
               "| experiment | paper: RL-augmented | paper: baseline | case | ours: RL-augmented | "
               "ours: baseline | MJX | verdict |",
               "|---|---|---|---|---|---|---|---|"]
-    notes, policy_files = [], []
+    notes, policy_files, older = [], [], False
     for name, title in TITLES.items():
         paper_rl, paper_base = PAPER[name]
         if name not in results:
@@ -204,6 +242,7 @@ def paper_table(results_dir, command: str | None = None) -> str:
             continue
         for i, (label, rl, base) in enumerate(scenario_cells(result)):
             first = i == 0
+            older = older or bool(rl and rl.get("older_controller"))
             lines.append(f"| {title if first else ''} | {paper_rl if first else ''} | "
                          f"{paper_base if first else ''} | {label} | "
                          f"{describe_cell(rl) if rl else 'not run'} | "
@@ -217,6 +256,8 @@ def paper_table(results_dir, command: str | None = None) -> str:
             estimator = result.get("estimator", "truth")
             policy_files.append(f"{name} {', '.join(files)}"
                                 + (f" ({estimator})" if estimator != "truth" else ""))
+    if older:
+        lines += ["", OLDER_NOTE]
     if notes:
         lines += ["", f"Quick (shortened) runs: {', '.join(notes)}; not comparable to the paper."]
     if policy_files:
