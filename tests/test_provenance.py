@@ -73,10 +73,15 @@ def test_old_policy_files_load_with_unknown_provenance():
 def test_fingerprint_is_stable_across_processes_and_follows_behaviour():
     """Two processes agree; a changed controller gain or one ADMM iteration more changes it, an
     explicit value equal to the default (the same behaviour, another config object) does not."""
+    import jax
+
     today = policy.controller_fingerprint()
     env = dict(os.environ, PYTHONPATH=str(ROOT / "src"), JAX_PLATFORMS="cpu")
-    other = subprocess.run([sys.executable, "-c", "from rlmpc_jax import policy; "
-                            "print(policy.controller_fingerprint())"], env=env, check=True,
+    # The other process reads this one's compilation from the tests' persistent cache.
+    code = ("import jax; jax.config.update('jax_compilation_cache_dir', "
+            f"{jax.config.jax_compilation_cache_dir!r}); "
+            "from rlmpc_jax import policy; print(policy.controller_fingerprint())")
+    other = subprocess.run([sys.executable, "-c", code], env=env, check=True,
                            capture_output=True, text=True, timeout=600).stdout.strip()
     assert other == today and len(today) == 16
     assert policy.controller_fingerprint(config=ctl.ControllerConfig(raibert_k=0.033)) != today
@@ -97,3 +102,31 @@ def test_training_solver_is_the_envs():
 def test_save_npz_refuses_an_unknown_provenance_key(tmp_path):
     with pytest.raises(policy.PolicyFileError, match="unknown provenance keys"):
         policy.save_npz(tmp_path / "p.npz", [], [], [], [], [], [], "t", "a1", "trot", seed=1)
+
+
+def test_table_marks_rl_cells_of_older_controller_policies(tmp_path, monkeypatch):
+    """The committed running.json (written before the field) renders with its RL cell marked: the
+    policy file its rows name has no fingerprint. A recorded "current" is unmarked, and so is a
+    row whose policy file is not there; the baseline is never marked."""
+    from rlmpc_jax.experiments import table
+
+    monkeypatch.chdir(ROOT)
+    result = json.loads((ROOT / "results" / "paper" / "running.json").read_text())
+    assert not any("policy_controller" in r for r in result["rows"])
+
+    def rendered(rows):
+        (tmp_path / "running.json").write_text(json.dumps({**result, "rows": rows}))
+        text = table.paper_table(tmp_path)
+        line = next(x for x in text.splitlines() if x.startswith("| run, command ramp"))
+        return text, line.split(" | ")
+
+    text, cols = rendered(result["rows"])
+    assert cols[4].endswith(table.OLDER_MARK) and not cols[5].endswith(table.OLDER_MARK)
+    assert table.OLDER_NOTE in text and "policy trained on an older controller" in text
+    current = [dict(r, policy_controller="current") if r["controller"] == "rl" else r
+               for r in result["rows"]]
+    text, cols = rendered(current)
+    assert table.OLDER_MARK not in cols[4] and table.OLDER_NOTE not in text
+    moved = [dict(r, argv=[a.replace("policies/", "no_such_dir/") for a in r["argv"]])
+             for r in result["rows"]]
+    assert table.OLDER_NOTE not in rendered(moved)[0]

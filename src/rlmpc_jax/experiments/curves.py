@@ -53,6 +53,7 @@ from rlmpc_jax.experiments.scenarios import (
     stairs_terrain,
     turning_args,
 )
+from rlmpc_jax.experiments.table import policy_controller
 from rlmpc_jax.twin import TWINS
 
 CURVES = ("yaw", "speed", "payload", "offset", "stairs", "heldout")
@@ -215,14 +216,19 @@ def run_curve(curve: str, ctx: Context, jobs: int = 1, riser: str = "all") -> di
         for row in chunk:
             row["params"] = p.params
             row["success"] = point_success(p, row)
+            status = policy_controller(row)  # the policy's fingerprint, as the paper table's
+            if status is not None:
+                row["policy_controller"] = status
         rows += chunk + [{**m, "params": p.params} for m in missing]
         for controller in ctx.controllers:
             mine = [r for r in chunk if r["controller"] == controller]
             c = stats.cell(mine)
             notes = sorted({m["status"] for m in missing if m["controller"] == controller})
+            older = any(r.get("policy_controller") in ("older", "absent") for r in mine)
             out_points.append({"params": p.params, "controller": controller, "n": c["n"],
                                "success": c["success"], "rate": c["rate"],
-                               "wilson95": c["wilson95"], "falls": c["falls"], "notes": notes})
+                               "wilson95": c["wilson95"], "falls": c["falls"], "notes": notes,
+                               **({"older_controller": True} if older else {})})
     return {"curve": curve, "quick": ctx.quick, "seeds": ctx.seeds, "estimator": ctx.estimator,
             "twin": ctx.twin, "policies_dir": str(ctx.policies_dir), "points": out_points,
             "rows": rows}

@@ -80,14 +80,19 @@ def policy_controller(row: dict) -> str | None:
                 "none")
     if path == "none":
         return None
-    if path not in _STATUS_OF_FILE:
+    try:
+        stat = pathlib.Path(path).stat()
+    except OSError:
+        return None
+    key = (path, stat.st_mtime_ns, stat.st_size)  # a rewritten file is read again
+    if key not in _STATUS_OF_FILE:
         from rlmpc_jax import policy as policy_lib
 
         try:
-            _STATUS_OF_FILE[path] = policy_lib.controller_status(policy_lib.load_npz(path))
+            _STATUS_OF_FILE[key] = policy_lib.controller_status(policy_lib.load_npz(path))
         except policy_lib.PolicyFileError:
-            _STATUS_OF_FILE[path] = None
-    return _STATUS_OF_FILE[path]
+            _STATUS_OF_FILE[key] = None
+    return _STATUS_OF_FILE[key]
 
 
 def _pct(interval) -> str:
