@@ -245,9 +245,11 @@ def test_policy_mismatch_is_said_and_the_gait_defaults_to_the_policys(good_polic
     out = tmp_path / "go1.json"
     assert deploy.main(["robot=go1", f"policy={good_policy}", "duration=0.1", "progress=false",
                         f"out={out}"]) == 0
-    err = capsys.readouterr().err
-    assert err.strip() == (f"deploy: note: {good_policy} was trained on a1 (task running); it runs "
-                           "on go1 here (zero-shot transfer)")
+    provenance, note = capsys.readouterr().err.strip().splitlines()
+    assert provenance.startswith(f"[deploy] policy {good_policy}: trained on an older controller "
+                                 "(fingerprint absent; today's ")
+    assert note == (f"deploy: note: {good_policy} was trained on a1 (task running); it runs "
+                    "on go1 here (zero-shot transfer)")
     summary = json.loads(out.read_text())
     assert summary["gait"] == "flying_trot" and len(summary["notes"]) == 1
 

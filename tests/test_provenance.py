@@ -130,3 +130,21 @@ def test_table_marks_rl_cells_of_older_controller_policies(tmp_path, monkeypatch
     moved = [dict(r, argv=[a.replace("policies/", "no_such_dir/") for a in r["argv"]])
              for r in result["rows"]]
     assert table.OLDER_NOTE not in rendered(moved)[0]
+
+
+def test_evaluate_and_experiments_say_it_once(capsys, monkeypatch):
+    """The same check in evaluate (policy= or case=) and the experiments (one line a policy
+    file, whatever the number of its runs), for the committed turning policy."""
+    from rlmpc_jax import evaluate, experiments
+    from rlmpc_jax.experiments import scenarios
+
+    monkeypatch.chdir(ROOT)
+    line = policy.controller_mismatch(policy.load_npz("policies/a1_turning.npz"),
+                                      "policies/a1_turning.npz")
+    capsys.readouterr()
+    args, _ = evaluate.parse_args(["case=policy=policies/a1_turning.npz yaw_rate=3", "envs=1"])
+    evaluate._say_stale_policy(args)
+    assert capsys.readouterr().err == f"[evaluate] {line}\n"
+    ctx = scenarios.Context(policies_dir=pathlib.Path("policies"), quick=True, seeds=3)
+    experiments._say_stale_policies({"turning": scenarios.SCENARIOS["turning"](ctx)})
+    assert capsys.readouterr().err == f"[experiments] {line}; its rows are marked\n"

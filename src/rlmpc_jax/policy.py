@@ -249,8 +249,8 @@ TRAINING_ADMM_ITERS = 20
 # footholds to 0.1 mm and the rest of the observation to 1e-3 in its own units
 # (`fingerprint_quanta`; `controller_fingerprint` says why).
 FINGERPRINT_QUANTUM = 1e-2
-# Canonical normalised action bounds of the fingerprint (the default task's: Δα, Δa, Δq).
-_CANONICAL_BOUND = np.array([4.0, 10.0, 2.0, 10.0, 10.0, 10.0] + [0.3] * 12)
+# The fingerprint's action bounds, ± (envs.TaskConfig's defaults: Δα, Δa, Δq).
+_CANONICAL_BOUND = np.array([4.0, 10.0, 2.0, 4.0, 2.0, 8.0] + [0.3] * 12)
 _FINGERPRINTS: dict = {}
 
 
@@ -270,7 +270,7 @@ def canonical_cases(robot) -> dict:
     off their nominal angles and moving, slight roll and pitch), "yawing" (yawed 1.2 rad, turning
     at 2 rad/s under a 3 rad/s command) and "action" (the trotting state with a nonzero action).
     The next estimate is the state one MPC period later (constant velocity), for the second MPC
-    step, which starts from the first one's warm start."""
+    step, which starts from the first one's warm start (0.03 s later: the default MPC period)."""
     dt = 0.03
     q0 = np.asarray(robot.nominal_q, np.float64)
     wiggle = 0.05 * np.sin(np.arange(12) * 1.3)
@@ -396,7 +396,8 @@ def controller_fingerprint(robot: str = "a1", config=None, admm=None) -> str:
 
     robot: name in robots.ROBOTS.  config: a ControllerConfig (default ControllerConfig()).
     admm: qp.ADMMSettings (default: the env's, TRAINING_ADMM_ITERS iterations). Cached per
-    process (seconds on a CPU: one compilation)."""
+    process: one compilation, ~10 s of CPU time on the 2-core development machine (a persistent
+    compilation cache turns it into a load)."""
     import hashlib
 
     import jax
