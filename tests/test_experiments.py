@@ -115,6 +115,10 @@ def test_quick_running_scenario_end_to_end(tmp_path, constant_policy):
     rows = {r["controller"]: r for r in json.loads((out / "running.json").read_text())["rows"]}
     assert rows["rl"]["status"] == "ok" and rows["rl"]["policy_file"] == "a1_running.npz"
     assert "Policy files of the RL-augmented rows" in (out / "paper_table.md").read_text()
+    # Its file has no controller fingerprint: recorded, and the table marks the RL cell.
+    assert rows["rl"]["policy_controller"] == "absent"
+    assert "policy_controller" not in rows["baseline"]
+    assert table.OLDER_NOTE in (out / "paper_table.md").read_text()
     for key in ("peak_vx_body", "mean_vx_body", "height_mean"):
         assert rows["rl"][key] == pytest.approx(rows["baseline"][key], abs=1e-4), key
     rl_cell = [c for c in json.loads((out / "running.json").read_text())["cells"]
