@@ -54,6 +54,56 @@ def test_motor_strength_scales_the_peak():
     np.testing.assert_allclose(out, 0.8 * 33.5, rtol=1e-6)
 
 
+def test_motor_strength_acts_at_stall_in_mujoco_c_and_mjx():
+    """At stall a command far above the rated torque, and one at it (the leg controller's clip),
+    gives the actuators strength × the rated stall torque in MuJoCo C (deploy's scene) and in MJX
+    (the env's): nothing clips after the twin's envelope. The ideal plant keeps the MJCF's clip
+    at the rated torque, and robot.torque_limits stays the rated one."""
+    import dataclasses
+
+    import mujoco
+    from mujoco import mjx
+
+    robot = robots.get("a1")
+    rated = np.asarray(robot.motor.peak_torque)
+    np.testing.assert_array_equal(robot.torque_limits, 33.5)
+    env = envs.make("running", twin="realistic")
+    acts = [mujoco.mj_name2id(env.mj_model, mujoco.mjtObj.mjOBJ_ACTUATOR, j)
+            for j in robots.JOINT_NAMES]
+    mjx_forward = jax.jit(mjx.forward)
+
+    def forces_c(plant, ctrl):
+        sim = deploy.build_sim(robot, plant, scene.TerrainConfig(), None, None)
+        sim.data.ctrl[acts] = ctrl
+        mujoco.mj_forward(sim.model, sim.data)
+        assert not sim.data.qvel.any()  # stall
+        return sim.data.actuator_force[acts]
+
+    def forces_mjx(ctrl):
+        data = mjx.make_data(env.mjx_model)
+        data = data.replace(qpos=jnp.asarray(env.mj_model.qpos0, jnp.float32),
+                            ctrl=data.ctrl.at[np.array(acts)].set(ctrl))
+        return np.asarray(mjx_forward(env.mjx_model, data).actuator_force)[acts]
+
+    for strength in (1.0, 1.2):
+        plant = dataclasses.replace(twin.REALISTIC, motor_strength=strength)
+        for command in (10.0 * rated, rated):
+            tau = twin.motor_torque(robot, plant, jnp.asarray(command, jnp.float32),
+                                    jnp.zeros(12))
+            # The env's twin runs a drawn strength (randomisation): plant_torque's path.
+            plant_state = twin.plant_init(twin.REALISTIC, None, draw=twin.fixed_draw(plant))
+            for _ in range(2):  # through the one-step torque delay
+                drawn, plant_state = twin.plant_torque(robot, twin.REALISTIC, plant_state,
+                                                       jnp.asarray(command, jnp.float32),
+                                                       jnp.zeros(12))
+            np.testing.assert_allclose(drawn, tau)
+            np.testing.assert_allclose(forces_c(plant, np.asarray(tau)), strength * rated,
+                                       rtol=1e-6)
+            np.testing.assert_allclose(forces_mjx(drawn), strength * rated, rtol=1e-6)
+    ideal = forces_c(twin.TwinConfig(), 10.0 * rated)
+    np.testing.assert_allclose(ideal, rated, rtol=1e-12)
+
+
 @pytest.mark.parametrize("k", [0, 1, 3])
 def test_torque_delay_shifts_the_applied_torque_by_exactly_k_steps(k):
     robot = robots.get("a1")
@@ -240,27 +290,69 @@ def test_episode_draws_are_reproducible_and_in_range():
     assert float(fixed.motor_strength) == 1.0 and int(fixed.compute_delay) == 4
 
 
-def test_per_env_body_draws_replay_on_a_mujoco_model():
-    """Env k's friction, trunk mass and COM in the batched MJX model are what twin.apply_body_draw
-    and the ground friction make of the CPU loop's model; they depend on the batch size only."""
-    from rlmpc_jax import scene
-    from rlmpc_jax.envs.quadruped_env import body_draws
-
+@functools.lru_cache(maxsize=None)
+def _randomised_env():
     r = twin.RandomizeConfig(enabled=True)
     env = envs.make("uncertainty", twin="realistic", randomize=r)
-    sys_v, axes = env.randomization()(env.sys, jax.random.split(jax.random.PRNGKey(0), 4))
-    again, _ = env.randomization()(env.sys, jax.random.split(jax.random.PRNGKey(9), 4))
-    np.testing.assert_array_equal(sys_v.body_mass, again.body_mass)
-    assert axes.body_mass == 0 and axes.geom_friction == 0
-    draws = body_draws(r, 4)
-    assert len(set(draws["friction"])) == 4
-    for k in (0, 3):
-        model = env._build_scene(scene.TerrainConfig(friction=float(draws["friction"][k])), None)
-        twin.apply_body_draw(model, float(draws["trunk_mass_kg"][k]), draws["com_shift"][k])
-        np.testing.assert_allclose(sys_v.body_mass[k], model.body_mass, rtol=1e-6)
-        np.testing.assert_allclose(sys_v.body_ipos[k], model.body_ipos, atol=1e-7)
-        np.testing.assert_allclose(sys_v.body_subtreemass[k], model.body_subtreemass, rtol=1e-6)
-        np.testing.assert_allclose(sys_v.geom_friction[k], model.geom_friction, rtol=1e-6)
+    return env, jax.jit(jax.vmap(env.reset))
+
+
+def _reset_bodies(keys):
+    """(friction (B,), trunk_mass_kg (B,), com_shift (B, 3)) the reset of the keys (B, 2) drew."""
+    body = _randomised_env()[1](keys).info["episode"].plant.body
+    return tuple(np.asarray(v) for v in body)
+
+
+def test_body_draws_follow_the_seed_and_the_env_index_and_change_at_each_reset():
+    """The episode's friction, trunk mass and COM come from the env's reset key: training's
+    keys (ppo_loop.env_keys) give env i the same key whatever the device count (devices=1 and
+    devices=2 draw the same per global env index), other seeds other keys; a reset with a new
+    key draws anew, and an env's draw does not depend on its place in the batch."""
+    from rlmpc_jax import ppo_loop
+
+    n = 4
+    key_env = ppo_loop.seed_keys(0)[2]
+    one, two = ppo_loop.env_keys(key_env, n, 1), ppo_loop.env_keys(key_env, n, 2)
+    assert one.shape == (1, n, 2) and two.shape == (2, n // 2, 2)
+    np.testing.assert_array_equal(one.reshape(n, 2), two.reshape(n, 2))
+    other_seed = ppo_loop.env_keys(ppo_loop.seed_keys(1)[2], n, 1).reshape(n, 2)
+    keys = one.reshape(n, 2)
+    drawn = _reset_bodies(keys)
+    r = twin.RandomizeConfig(enabled=True)
+    assert len(set(drawn[0])) == n and len(set(drawn[1])) == n
+    assert r.friction[0] <= drawn[0].min() and drawn[0].max() <= r.friction[1]
+    assert r.trunk_mass_kg[0] <= drawn[1].min() and drawn[1].max() <= r.trunk_mass_kg[1]
+    assert np.all(np.abs(drawn[2]) <= np.asarray(r.com_shift))
+    # The second device's half of the batch, alone in the batch's first places: the same draws.
+    halves = np.concatenate([two[1], two[0]])
+    swapped = _reset_bodies(halves)
+    for a, b in zip(drawn, swapped):
+        np.testing.assert_array_equal(np.concatenate([a[n // 2:], a[:n // 2]]), b)
+    # Another seed, and the keys the auto-reset hands a finished episode: other draws.
+    for fresh in (other_seed, jax.vmap(lambda k: jax.random.split(k)[1])(keys)):
+        again = _reset_bodies(fresh)
+        assert not np.any(again[0] == drawn[0]) and not np.any(again[1] == drawn[1])
+
+
+def test_an_episode_model_is_the_cpu_loops_replay_of_its_draw():
+    """The MJX model an episode steps (`QuadrupedEnv.episode_model`) has the friction, trunk
+    mass and COM that deploy's friction= and twin.apply_body_draw give the CPU loop's model."""
+    from rlmpc_jax import scene
+
+    env = _randomised_env()[0]
+    assert env.randomization() is None  # nothing batched in the model (flat ground)
+    assert env.episode_model(None) is env.sys
+    friction, mass, com = _reset_bodies(jax.random.split(jax.random.PRNGKey(5), 2))
+    for k in range(2):
+        model = env.episode_model(twin.BodyDraw(*(jnp.asarray(v[k]) for v in (friction, mass,
+                                                                                com))))
+        cpu = env._build_scene(scene.TerrainConfig(friction=float(friction[k])), None)
+        twin.apply_body_draw(cpu, float(mass[k]), com[k])
+        np.testing.assert_allclose(model.body_mass, cpu.body_mass, rtol=1e-6)
+        np.testing.assert_allclose(model.body_ipos, cpu.body_ipos, atol=1e-7)
+        np.testing.assert_allclose(model.body_subtreemass, cpu.body_subtreemass, rtol=1e-6)
+        np.testing.assert_allclose(model.geom_friction, cpu.geom_friction, rtol=1e-6)
+        assert not np.allclose(model.body_mass, env.sys.body_mass)
 
 
 def test_deploy_twin_values_are_typed_and_checked():
@@ -290,9 +382,8 @@ def test_a_randomised_draw_replays_in_the_cpu_loop():
                     vy_range=(0.0, 0.0), yaw_range=(0.0, 0.0), disturbances=False,
                     payload_max_kg=0.0, reset_noise=0.0, twin="realistic", randomize=r)
     steps = int(round(5.0 / 0.03))
-    # As Brax's PPO hands it over: the rng bound, one env.
-    fn = functools.partial(env.randomization(), rng=jax.random.split(jax.random.PRNGKey(1), 1))
-    wrapped = wrap_for_training(env, episode_length=steps + 10, randomization_fn=fn)
+    assert env.randomization() is None  # the draws are the episode's (flat ground)
+    wrapped = wrap_for_training(env, episode_length=steps + 10)
     step = jax.jit(wrapped.step)
     state = jax.jit(wrapped.reset)(jax.random.PRNGKey(0)[None])
     assert float(state.info["episode"].plant.draw.compute_delay[0]) == 7

@@ -77,8 +77,8 @@ def env_fingerprint() -> dict:
         env = envs.make(case.pop("task"), **case)
         batch = 2
         # Episodes of 3 steps: the 4th step runs on an auto-reset episode (the wrappers' reset).
-        # The randomisation gets its rng as Brax's PPO binds it (its draws depend on the batch
-        # size alone, not on the keys).
+        # The randomisation (per-env terrain) gets its rng as Brax's PPO binds it; the twin's
+        # randomised draws come from the reset keys.
         randomize = env.randomization()
         if randomize is not None:
             randomize = functools.partial(randomize,

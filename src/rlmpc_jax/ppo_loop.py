@@ -178,6 +178,31 @@ def _episode_logger_class():
     return EpisodeMetricsLogger
 
 
+def seed_keys(seed: int, process_id: int = 0):
+    """`train`'s first keys from the run's seed, split as Brax's `ppo.train` splits them:
+    (global_key, local_key, key_env, eval_key), the last three the process's."""
+    import jax
+
+    key = jax.random.PRNGKey(seed)
+    global_key, local_key = jax.random.split(key)
+    local_key = jax.random.fold_in(local_key, process_id)
+    local_key, key_env, eval_key = jax.random.split(local_key, 3)
+    return global_key, local_key, key_env, eval_key
+
+
+def env_keys(key_env, num_envs: int, devices: int):
+    """(devices, num_envs / devices, 2) the reset keys of a process's `num_envs` training envs
+    (Brax's split of key_env): env i of the process gets the i-th key of one split, whatever the
+    device count, so that everything its episodes draw at their resets (commands, the twin's
+    `draw_episode` and `draw_body`; the auto-reset's keys follow from the env's own) is a
+    function of the run's seed and the env's index alone: devices=1 and devices=2 draw the
+    same, and a resume that changes devices keeps each env's."""
+    import jax
+
+    keys = jax.random.split(key_env, num_envs)
+    return keys.reshape((devices, -1) + keys.shape[1:])
+
+
 # Long on purpose: Brax's `ppo.train` line for line, in its order of key splits (a fresh run must
 # give Brax's parameters bit for bit); splitting it would hide that correspondence.
 def train(environment, num_timesteps: int, *, eval_env=None, num_envs: int, episode_length: int,
@@ -228,17 +253,13 @@ def train(environment, num_timesteps: int, *, eval_env=None, num_envs: int, epis
         num_timesteps / (num_evals_after_init * env_step_per_training_step)))
 
     # The keys, split as Brax splits them.
-    key = jax.random.PRNGKey(seed)
-    global_key, local_key = jax.random.split(key)
-    local_key = jax.random.fold_in(local_key, process_id)
-    local_key, key_env, eval_key = jax.random.split(local_key, 3)
+    global_key, local_key, key_env, eval_key = seed_keys(seed, process_id)
     key_policy, key_value = jax.random.split(global_key)
     assert num_envs % device_count == 0
 
     env = brax_ppo._maybe_wrap_env(environment, True, num_envs, episode_length, action_repeat,
                                    device_count, key_env, wrap_env_fn, randomization_fn)
-    key_envs = jax.random.split(key_env, num_envs // process_count)
-    key_envs = jnp.reshape(key_envs, (local_devices_to_use, -1) + key_envs.shape[1:])
+    key_envs = env_keys(key_env, num_envs // process_count, local_devices_to_use)
     announce(f"resetting {num_envs} training environments (compiling the reset) ...")
     env_state = jax.pmap(env.reset, axis_name=PMAP_AXIS_NAME)(key_envs)
     obs_shape = jax.tree_util.tree_map(lambda x: x.shape[2:], env_state.obs)

@@ -8,8 +8,9 @@ motor gives its peak torque at any speed, commands act at once and the sensors a
 
 - the drives (`robots.MotorModel`): each joint's torque-speed envelope (the DC-motor line from
   the peak torque at stall to zero at the no-load speed, for the driving quadrant; braking gets
-  the peak), a motor-strength scale, and in the scene the rotor armature, viscous damping and
-  Coulomb friction (`apply_to_model`);
+  the peak), a motor-strength scale (of the delivered torque and of the envelope), and in the
+  scene the rotor armature, viscous damping and Coulomb friction (`apply_to_model`); the
+  envelope is the only torque clip (the scene's ctrlrange is widened past it);
 - latency: the torque command takes effect `torque_delay_steps` sim steps late; the MPC and the
   policy at a tick use the estimate of `compute_delay_steps` sim steps before it (their output
   acts that long after the state it was computed from); with `estimator=kalman` the IMU and the
@@ -19,8 +20,8 @@ motor gives its peak torque at any speed, commands act at once and the sensors a
 - sensors (with `estimator=kalman`): gyro and accelerometer bias random walks and encoder
   quantisation on top of the white noise the filter already meets;
 - domain randomisation in training (`RandomizeConfig`, env.randomize.*): per episode the motor
-  strength, gain scales, delays and noise scale (`TwinDraw`), per env the ground friction and
-  the trunk's mass and COM; deploy's twin.<field>= replays one draw in the CPU loop.
+  strength, gain scales, delays and noise scale (`TwinDraw`) and the ground friction and the
+  trunk's mass and COM (`BodyDraw`); deploy's twin.<field>= replays one draw in the CPU loop.
 
 Defaults and why: compute delay 4 ms = the paper's compute times on the robot's computer (policy
 ≈ 1 ms + MPC ≈ 3 ms, Raspberry Pi 4, Sec. III); one 1 kHz cycle of torque delay (the command
@@ -37,9 +38,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from rlmpc_jax import checks
-from rlmpc_jax.robots import MPC_MODELS, RobotConfig
+from rlmpc_jax.robots import JOINT_NAMES, MPC_MODELS, RobotConfig
 
 TWINS = ("ideal", "realistic")
+# The largest motor strength a twin or a randomisation may give: the scenes' ctrlrange is set to
+# ±peak × this (`apply_to_model`), so that `motor_torque` is the only clip of the torque.
+MAX_MOTOR_STRENGTH = 2.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -49,16 +53,16 @@ class TwinConfig:
     name: "ideal", "realistic" or a label of the caller's.  motor_envelope: limit each joint's
     torque by its torque-speed envelope.  drive_train: the scene's armature, damping and Coulomb
     friction from robot.motor (else the MJCF's shared 0.01 / 0.1 / none).  motor_strength: scale
-    of every motor's torque and envelope.  torque_delay_steps, compute_delay_steps,
+    of every motor's torque and envelope (`motor_torque`).  torque_delay_steps, compute_delay_steps,
     imu_delay_steps, encoder_delay_steps: latencies in sim steps (1 ms each at 1 kHz).
     mpc_model: "exact" or "nominal".  gyro_bias_walk (rad/s/√s), accel_bias_walk (m/s²/√s):
     bias random walks.  encoder_resolution: quantisation step of the joint angles (rad, 0: none).
     kp_scale, kd_scale: scales of the leg controller's joint gains (swing Kp; swing and stance
     Kd).  noise_scale: scale of the sensors' white noise (estimator=kalman).  trunk_mass_kg,
     com_shift (3,): mass added to the trunk body and the shift of its COM (m), in the scene.
-    motor_strength, the two delays, the gain scales and noise_scale are what `RandomizeConfig`
-    draws per episode in MJX, and friction, trunk_mass_kg and com_shift what it draws per env; a
-    draw replays in the CPU loop as deploy's twin.<field>= values (and friction=).
+    motor_strength, the two delays, the gain scales and noise_scale (`TwinDraw`), and friction,
+    trunk_mass_kg and com_shift (`BodyDraw`) are what `RandomizeConfig` draws per episode in MJX;
+    a draw replays in the CPU loop as deploy's twin.<field>= values (and friction=).
     """
 
     name: str = "ideal"
@@ -82,7 +86,7 @@ class TwinConfig:
     def __post_init__(self):
         checks.number("twin.trunk_mass_kg", self.trunk_mass_kg, -2.0, 20.0)
         checks.vector("twin.com_shift", self.com_shift, 3, -0.1, 0.1)
-        checks.number("twin.motor_strength", self.motor_strength, 0.1, 2.0)
+        checks.number("twin.motor_strength", self.motor_strength, 0.1, MAX_MOTOR_STRENGTH)
         for name in ("kp_scale", "kd_scale"):
             checks.number(f"twin.{name}", getattr(self, name), 0.1, 3.0)
         checks.number("twin.noise_scale", self.noise_scale, 0.0, 10.0)
@@ -129,7 +133,18 @@ def apply_to_model(model, robot: RobotConfig, twin: TwinConfig):
     """The twin's scene, in place on the `mujoco.MjModel` (returned): with twin.drive_train the
     joints' armature, damping and Coulomb friction (MuJoCo's frictionloss, a constraint in MuJoCo
     C and MJX alike) from robot.motor (the robot's 12 joints are the dofs 6..17); the trunk's
-    extra mass and COM shift (`apply_body_draw`)."""
+    extra mass and COM shift (`apply_body_draw`). Off the ideal plant the actuators' ctrlrange
+    is ±peak × MAX_MOTOR_STRENGTH, beyond any torque `motor_torque` delivers, so that the
+    twin's envelope (strength included) is the only clip in MuJoCo C and MJX alike; the ideal
+    plant keeps the MJCF's ±rated limit (robot.torque_limits, read from the MJCF file, stays
+    the robot's rated limit either way)."""
+    if not is_ideal(twin):
+        import mujoco
+
+        for j, name in enumerate(JOINT_NAMES):
+            act = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_ACTUATOR, name)
+            bound = float(robot.motor.peak_torque[j]) * MAX_MOTOR_STRENGTH
+            model.actuator_ctrlrange[act] = (-bound, bound)
     if twin.drive_train:
         motor = robot.motor
         model.dof_armature[6:18] = motor.armature
@@ -142,8 +157,8 @@ def apply_to_model(model, robot: RobotConfig, twin: TwinConfig):
 
 def apply_body_draw(model, trunk_mass_kg: float, com_shift):
     """Add `trunk_mass_kg` to the trunk body's mass and shift its COM by `com_shift` (3,) (m,
-    trunk frame), in place on a `mujoco.MjModel`: one env's per-env randomisation draw
-    (`QuadrupedEnv.randomization` does the same on the MJX model's fields)."""
+    trunk frame), in place on a `mujoco.MjModel`: the CPU loop's replay of an episode's
+    `BodyDraw` (`QuadrupedEnv.episode_model` does the same on the MJX model's fields)."""
     import mujoco
 
     trunk = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "trunk")
@@ -158,13 +173,17 @@ def apply_body_draw(model, trunk_mass_kg: float, com_shift):
 
 def motor_torque(robot: RobotConfig, twin: TwinConfig, tau, qd, strength=None):
     """(12,) the torque the motors deliver for the command `tau` (12,) at joint speeds `qd` (12,):
-    within ±peak·strength, and, with twin.motor_envelope, within the DC-motor envelope: driving
-    (τ·ω > 0) at most τ_sat·strength·(1 − |ω|/ω_nl) (zero beyond the no-load speed), braking up to
-    the peak. `strength` (scalar or (12,), may be traced): the motors' strength, default
-    twin.motor_strength."""
+    strength·τ (a motor `strength` times as strong gives that much more torque for the same
+    command, as a larger torque constant behind the same driver current), within ±peak·strength,
+    and, with twin.motor_envelope, within the DC-motor envelope: driving (τ·ω > 0) at most
+    τ_sat·strength·(1 − |ω|/ω_nl) (zero beyond the no-load speed), braking up to the peak.
+    So a command at the rated limit (the leg controller's clip, robot.torque_limits) delivers
+    strength × the rated torque at stall. `strength` (scalar or (12,), may be traced): the
+    motors' strength, default twin.motor_strength; nothing clips after this (`apply_to_model`)."""
     motor = robot.motor
     scale = twin.motor_strength if strength is None else strength
     peak = jnp.asarray(motor.peak_torque, tau.dtype) * scale
+    tau = tau * scale
     if not twin.motor_envelope:
         return jnp.clip(tau, -peak, peak)
     sat = jnp.asarray(motor.saturation_torque, tau.dtype) * scale
@@ -206,27 +225,30 @@ class PlantState(NamedTuple):
     oldest first (L = the largest torque delay + 1); sensor_line (sensor_delay_steps, 34) the
     last sensor vectors, oldest first; bias (34,) the sensors' random-walk biases (the gyro's and
     the accelerometer's entries move); held: the estimate the next MPC tick uses (compute
-    delay); draw: the episode's TwinDraw."""
+    delay); draw: the episode's TwinDraw; body: the episode's BodyDraw (MJX with randomisation;
+    else None: the scene's own friction, mass and COM)."""
 
     torque_line: jnp.ndarray
     sensor_line: jnp.ndarray
     bias: jnp.ndarray
     held: object
     draw: TwinDraw
+    body: BodyDraw | None = None
 
 
 def plant_init(twin: TwinConfig, estimate, sensor_vector0=None, draw: TwinDraw | None = None,
-               max_torque_delay: int | None = None, dtype=jnp.float32) -> PlantState:
+               max_torque_delay: int | None = None, dtype=jnp.float32,
+               body: BodyDraw | None = None) -> PlantState:
     """The twin's state at rest: no torque pending, the sensor line full of the first sensor
     vector (34,) (zeros when None), no bias, `estimate` held, the episode's `draw` (default the
-    twin's own values). max_torque_delay: the largest torque delay a draw may hold (default the
-    twin's)."""
+    twin's own values) and `body` draw. max_torque_delay: the largest torque delay a draw may
+    hold (default the twin's)."""
     sensors = jnp.zeros(34, dtype) if sensor_vector0 is None else jnp.asarray(sensor_vector0, dtype)
     longest = twin.torque_delay_steps if max_torque_delay is None else int(max_torque_delay)
     line = jnp.zeros((longest + 1, 12), dtype)
     sensor_line = jnp.broadcast_to(sensors, (twin.sensor_delay_steps, 34))
     return PlantState(line, sensor_line, jnp.zeros(34, dtype), estimate,
-                      fixed_draw(twin) if draw is None else draw)
+                      fixed_draw(twin) if draw is None else draw, body)
 
 
 def plant_torque(robot: RobotConfig, twin: TwinConfig, plant: PlantState, tau, qd):
@@ -272,12 +294,13 @@ class RandomizeConfig:
     """Domain randomisation of the MJX env on the twin (`env.randomize.*`): each field a
     (low, high) range, drawn uniformly (delays: whole steps, both ends included).
 
-    Per episode (at every reset): motor_strength, kp_scale, kd_scale, noise_scale,
-    torque_delay_steps, compute_delay_steps. Per env, once (`QuadrupedEnv.randomization`, as
-    Brax's and Playground's domain randomisation do it): friction (the ground's), trunk_mass_kg
-    (added to the trunk body), com_shift (half-widths (x, y, z) of the box the trunk COM moves
-    in, m). Pushes and payloads are the tasks' own (TaskConfig.disturbances, payload_max_kg).
-    enabled: draw at all (False: the twin's own values everywhere).
+    Per episode (at every reset, from the reset's key): motor_strength, kp_scale, kd_scale,
+    noise_scale, torque_delay_steps, compute_delay_steps (`draw_episode`), and friction (the
+    ground's), trunk_mass_kg (added to the trunk body), com_shift (half-widths (x, y, z) of the
+    box the trunk COM moves in, m) (`draw_body`; the MJX env sets them on each episode's model,
+    `QuadrupedEnv.episode_model`). Pushes and payloads are the tasks' own
+    (TaskConfig.disturbances, payload_max_kg). enabled: draw at all (False: the twin's own
+    values everywhere).
     """
 
     enabled: bool = False
@@ -293,7 +316,7 @@ class RandomizeConfig:
 
     def __post_init__(self):
         checks.flag("randomize.enabled", self.enabled)
-        checks.ordered("randomize.motor_strength", self.motor_strength, 0.1, 2.0)
+        checks.ordered("randomize.motor_strength", self.motor_strength, 0.1, MAX_MOTOR_STRENGTH)
         checks.ordered("randomize.kp_scale", self.kp_scale, 0.1, 3.0)
         checks.ordered("randomize.kd_scale", self.kd_scale, 0.1, 3.0)
         checks.ordered("randomize.noise_scale", self.noise_scale, 0.0, 10.0)
@@ -342,6 +365,30 @@ def draw_episode(twin: TwinConfig, randomize: RandomizeConfig, key) -> TwinDraw:
                     uniform(ks[2], randomize.kd_scale), uniform(ks[3], randomize.noise_scale),
                     steps(ks[4], randomize.torque_delay_steps),
                     steps(ks[5], randomize.compute_delay_steps))
+
+
+class BodyDraw(NamedTuple):
+    """One episode's scene draw (scalars, arrays under vmap; float32): friction () of the ground
+    (the floor's and the terrain's geoms), trunk_mass_kg () added to the trunk body, com_shift
+    (3,) of the trunk's COM (m, trunk frame). The CPU loop replays it as deploy's friction= and
+    twin.trunk_mass_kg= / twin.com_shift= (`apply_body_draw`)."""
+
+    friction: jnp.ndarray
+    trunk_mass_kg: jnp.ndarray
+    com_shift: jnp.ndarray
+
+
+def draw_body(randomize: RandomizeConfig, key) -> BodyDraw:
+    """One episode's BodyDraw, uniform in `randomize`'s friction and trunk_mass_kg ranges and the
+    com_shift box, from `key` (the episode's reset key: in training a function of the run's seed
+    and the global env index, `ppo_loop.env_keys`)."""
+    import jax
+
+    ks = jax.random.split(key, 3)
+    half = jnp.asarray(randomize.com_shift, jnp.float32)
+    return BodyDraw(jax.random.uniform(ks[0], (), jnp.float32, *randomize.friction),
+                    jax.random.uniform(ks[1], (), jnp.float32, *randomize.trunk_mass_kg),
+                    jax.random.uniform(ks[2], (3,), jnp.float32, -half, half))
 
 
 def longest_torque_delay(twin: TwinConfig, randomize: RandomizeConfig) -> int:

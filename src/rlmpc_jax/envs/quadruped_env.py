@@ -100,8 +100,9 @@ class EnvConfig:
     twin: the plant, "ideal" or "realistic" (`rlmpc_jax.twin`: drives, latency, the MPC's
     nominal model, the sensor model), as the CPU loop's twin=.
     randomize: domain randomisation on the twin (`twin.RandomizeConfig`, env.randomize.* in a
-    training config; a dict is accepted): per-episode motor strength, gain scales, delays and
-    noise scale, per-env ground friction, trunk mass and COM (`QuadrupedEnv.randomization`)."""
+    training config; a dict is accepted): per episode (at every reset) the motor strength, gain
+    scales, delays and noise scale, the ground friction, trunk mass and COM
+    (`QuadrupedEnv.episode_model`)."""
 
     admm_iters: int = 20
     reset_noise: float = 0.05
@@ -139,19 +140,6 @@ class EpisodeConditions(NamedTuple):
     push_force: jax.Array
 
 
-def body_draws(randomize: twin_lib.RandomizeConfig, batch: int) -> dict:
-    """Each of `batch` envs' per-env draw (`QuadrupedEnv.randomization`), numpy: friction (B,),
-    trunk_mass_kg (B,), com_shift (B, 3); from a fixed key and the batch size."""
-    key = jax.random.fold_in(jax.random.PRNGKey(0x7A1), batch)
-    k1, k2, k3 = jax.random.split(key, 3)
-    half = jnp.asarray(randomize.com_shift, jnp.float32)
-    return {"friction": np.asarray(jax.random.uniform(k1, (batch,), jnp.float32,
-                                                      *randomize.friction)),
-            "trunk_mass_kg": np.asarray(jax.random.uniform(k2, (batch,), jnp.float32,
-                                                           *randomize.trunk_mass_kg)),
-            "com_shift": np.asarray(jax.random.uniform(k3, (batch, 3), jnp.float32, -half, half))}
-
-
 class QuadrupedEnv(Env):
     """Brax Env: reset(rng) -> State; step(State, action (18,)) -> State.
 
@@ -184,6 +172,7 @@ class QuadrupedEnv(Env):
         self._foot_ids = np.array(foot_ids)
         self._contact_adr = np.array([model.sensor(n).adr[0] for n in robots.FOOT_CONTACT_SENSORS])
         self._trunk_id = model.body("trunk").id
+        self._ground_ids = np.flatnonzero(model.geom_priority == scene.GROUND_PRIORITY)
         self._settings = qp.ADMMSettings(iters=env.admm_iters)
         self._solver = qp.admm_solver(self._settings)
         self._gait = gait_lib.get_gait(self.controller.gait)
@@ -263,43 +252,31 @@ class QuadrupedEnv(Env):
         return randomize
 
     def randomization(self):
-        """Brax `randomization_fn` of training: `terrain_randomization`'s per-env terrain and,
-        with env.randomize enabled on the twin, each env's ground friction (the floor's and the
-        terrain's: they set the contact's, see scene.build_spec), trunk mass (added) and trunk
-        COM (shifted in a box), uniform in env.randomize's ranges. The draws come from a fixed
-        key and the batch size, not from `rng`, for terrain_randomization's reason (the batched
-        model is a constant of the compiled step; a resume must not change it). None when
-        there is nothing to vary. `twin.apply_body_draw` replays env k's draw on a MuJoCo model
-        (the CPU loop: deploy's friction= and twin.trunk_mass_kg= / twin.com_shift=)."""
-        terrain = self.terrain_randomization()
-        r = self.env_config.randomize
-        if not (self._twin_on and r.enabled):
-            return terrain
-        model = self.mj_model
-        ground = np.flatnonzero(model.geom_priority == scene.GROUND_PRIORITY)
-        trunk = self._trunk_id
+        """Brax `randomization_fn` of training: `terrain_randomization`'s per-env terrain (None
+        when there is none). The twin's randomised ground friction, trunk mass and COM are not
+        in it: they are drawn at every reset from the reset's key (`twin.draw_body`, kept in
+        the episode's plant state) and set on the episode's model (`episode_model`), so that they
+        vary with the run's seed and the env's index and between episodes (a batched model here
+        is a constant of the compiled step, the same on every device)."""
+        return self.terrain_randomization()
 
-        def randomize(sys, rng):
-            batch = rng.shape[0]
-            sys_v, in_axes = (terrain(sys, rng) if terrain is not None
-                              else (sys, jax.tree_util.tree_map(lambda _: None, sys)))
-            draws = body_draws(r, batch)
-            friction = jnp.broadcast_to(sys.geom_friction, (batch,) + sys.geom_friction.shape)
-            friction = friction.at[:, ground, 0].set(draws["friction"][:, None])
-            mass = jnp.broadcast_to(sys.body_mass, (batch,) + sys.body_mass.shape)
-            mass = mass.at[:, trunk].add(draws["trunk_mass_kg"])
-            ipos = jnp.broadcast_to(sys.body_ipos, (batch,) + sys.body_ipos.shape)
-            ipos = ipos.at[:, trunk].add(draws["com_shift"])
-            # The trunk's subtree and the world's hold the extra mass too (mj_setConst's).
-            subtree = jnp.broadcast_to(sys.body_subtreemass, (batch,) + sys.body_subtreemass.shape)
-            subtree = subtree.at[:, jnp.array([0, trunk])].add(draws["trunk_mass_kg"][:, None])
-            fields = {"geom_friction": friction, "body_mass": mass, "body_ipos": ipos,
-                      "body_subtreemass": subtree}
-            sys_v = sys_v.tree_replace(fields)
-            in_axes = in_axes.tree_replace({k: 0 for k in fields})
-            return sys_v, in_axes
-
-        return randomize
+    def episode_model(self, body: twin_lib.BodyDraw | None):
+        """The MJX model an episode steps: the env's (`sys`; one env's slice under a per-env
+        terrain) with the episode's BodyDraw set, None: the env's as it is. The ground geoms'
+        friction (the floor's and the terrain's: they set the contact's, see scene.build_spec),
+        the trunk's mass (added; its subtree's and the world's with it, as mj_setConst adds
+        them) and COM (shifted): what `twin.apply_body_draw` and deploy's friction= make of the
+        CPU loop's model. Traced per env: the same cost as a batched model."""
+        sys = self.mjx_model
+        if body is None:
+            return sys
+        trunk, ground = self._trunk_id, self._ground_ids
+        subtree = sys.body_subtreemass.at[np.array([0, trunk])].add(body.trunk_mass_kg)
+        return sys.tree_replace({
+            "geom_friction": sys.geom_friction.at[ground, 0].set(body.friction),
+            "body_mass": sys.body_mass.at[trunk].add(body.trunk_mass_kg),
+            "body_ipos": sys.body_ipos.at[trunk].add(body.com_shift),
+            "body_subtreemass": subtree})
 
     # --- Per-env scenes and conditions (evaluation of the CPU loop's scenarios) --------------
     def scene_batch(self, terrains, payloads, probes=()):
@@ -424,13 +401,17 @@ class QuadrupedEnv(Env):
             qpos = qpos.at[7:19].set(q)
         else:
             qpos = jnp.asarray(conditions.qpos, jnp.float32)
+        body = None  # the episode's friction, trunk mass and COM (randomisation on the twin)
+        if self._twin_on and self.env_config.randomize.enabled:
+            body = twin_lib.draw_body(self.env_config.randomize,
+                                      jax.random.fold_in(k_payload, 0xB0D7))
         data = self._mjx.make_data(self.mjx_model).replace(qpos=qpos)
         if self.terrain.kind == "field" and conditions is None:
             # A fresh block field (scene.field_layout): the boxes ride on mocap bodies. (A
             # CPU-loop replay keeps its scene's own layout, the seed's, from the model.)
             layout = scene.field_layout(jax.random.fold_in(k_q, 0xF1E1D), self.terrain)
             data = data.replace(mocap_pos=layout)
-        data = self._mjx.forward(self.mjx_model, data)
+        data = self._mjx.forward(self.episode_model(body), data)
         est = estimator.truth(data.qpos, data.qvel)
         ctl_robot = self.ctl_robot
         if conditions is None:
@@ -450,7 +431,7 @@ class QuadrupedEnv(Env):
                                          jax.random.fold_in(k_payload, 0x7A1))
             plant = twin_lib.plant_init(
                 self.twin, est, first, draw,
-                twin_lib.longest_torque_delay(self.twin, self.env_config.randomize))
+                twin_lib.longest_torque_delay(self.twin, self.env_config.randomize), body=body)
         last_action = jnp.zeros(ctl.ACTION_SIZE, jnp.float32)
         frame = self._frame(data, ctrl, command, last_action, est)
         episode = EpisodeState(
@@ -554,6 +535,7 @@ class QuadrupedEnv(Env):
         robot, config, ctl_robot = self.robot, self.controller, self.ctl_robot
         twin_on, substeps = self._twin_on, config.substeps
         keys = jax.random.split(k_sensors, substeps)
+        model = self.episode_model(None if plant is None else plant.body)
 
         def substep(carry, xs):
             data, ctrl, est_state, plant = carry
@@ -576,7 +558,7 @@ class QuadrupedEnv(Env):
                 push = self._push_wrench(conditions, xs["sim_step"])
                 xfrc = data.xfrc_applied.at[self._trunk_id].set(wrench + push)
             before = data
-            data = self._mjx.step(self.mjx_model, data.replace(ctrl=tau, xfrc_applied=xfrc))
+            data = self._mjx.step(model, data.replace(ctrl=tau, xfrc_applied=xfrc))
             est_state, plant = self._update_estimator(est_state, ctrl, before, data, key, plant)
             power = jnp.sum(jnp.abs(tau * data.qvel[6:18])) * config.sim_dt
             vel_body = e.rot.T @ e.vel
