@@ -530,3 +530,159 @@ def test_resume_accepts_fields_added_since_at_their_defaults(tmp_path):
     twin_env = envs.make("uncertainty", twin="realistic")
     with pytest.raises(train.ConfigError, match="env.twin: None -> 'realistic'"):
         train.check_env_settings(tmp_path, twin_env, resuming=True)
+
+
+def test_fine_tuning_starts_from_the_policy_and_evaluates_as_it(tmp_path, jax_cache, monkeypatch):
+    """init_policy=: the step-0 export is the file's network and normaliser (float32, bit for
+    bit), the run records the file, and the step-0 evaluation (ppo.deterministic_eval) is the
+    file's own: the numpy loader's forward pass (policy.NumpyPolicy, not Brax's network) run by a
+    second Brax Evaluator on the same eval env and key gives the same episode reward, terms and
+    survival."""
+    from brax.training import acting
+
+    source = "policies/a1_uncertainty.npz"  # the smoke preset's task (its compilations shared)
+    numpy_policy = policy.load_npz(source)
+    evaluators = []
+
+    class WithNumpyTwin(acting.Evaluator):
+        def __init__(self, eval_env, eval_policy_fn, **kwargs):
+            super().__init__(eval_env, eval_policy_fn, **kwargs)
+            self.numpy_twin = acting.Evaluator(
+                eval_env, lambda _: (lambda obs, key: (numpy_policy.forward(obs, jnp), {})),
+                **kwargs)
+            evaluators.append(self)
+
+    monkeypatch.setattr(acting, "Evaluator", WithNumpyTwin)
+    out = tmp_path / "init"
+    assert train.main(["preset=smoke", f"init_policy={source}", "ppo.deterministic_eval=true",
+                       "export_every=1", f"out={out}", f"compilation_cache={jax_cache}"]) == 0
+    start, first = np.load(source), np.load(out / "exports" / "policy_0.npz")
+    for key in start.files:
+        if key.startswith("layer_") or key in ("obs_mean", "obs_std", "action_low",
+                                               "action_high", "output", "obs_layout"):
+            np.testing.assert_array_equal(first[key], start[key], err_msg=key)
+    provenance = str(first["init_policy"])
+    assert provenance.startswith(f"{source} sha256=") and len(provenance.split("=")[-1]) == 16
+    assert str(np.load(out / "policy.npz")["init_policy"]) == provenance
+    assert json.loads((out / "state.json").read_text())["init_policy"] == provenance
+    assert train.load_config([f"resume={out}"]).init_policy == source
+    (evaluator,) = evaluators
+    truth = evaluator.numpy_twin.run_evaluation(jnp.zeros(()), training_metrics={})
+    row = dict(zip(train.PROGRESS_COLUMNS,
+                   (out / "progress.csv").read_text().splitlines()[1].split(",")))
+    assert row["step"] == "0"
+    episode_steps = round(0.6 / 0.03)
+    names = {"eval_reward": "eval/episode_reward",
+             **{f"eval_reward_{n}": f"eval/episode_reward/{n}" for n in train.REWARD_TERMS}}
+    for column, key in names.items():
+        # float32 matmuls of the same weights in two orders (Brax's network, the numpy loader's
+        # jnp forward pass): the episode sums agree to float32 rounding, ~1e-6 relative
+        assert float(row[column]) == pytest.approx(float(truth[key]), rel=1e-4, abs=1e-4), column
+    assert float(row["eval_survival"]) == pytest.approx(
+        float(truth["eval/episode_survival"]) / episode_steps, abs=1e-6)
+
+
+def test_policy_params_from_a_file_export_back_to_it(tmp_path):
+    """train.policy_params_from is export_policy's inverse, bit for bit, for both distributions
+    (tanh_normal: the last layer's scale half and normal's log-std stay as initialised); the
+    normaliser starts at the file's mean and std with its train_steps as the count."""
+    from brax.training.acme import running_statistics, specs
+
+    from rlmpc_jax import envs
+
+    source = pathlib.Path("policies/a1_turning.npz")
+    env = envs.make("turning")
+    obs_spec = specs.Array((observation.OBSERVATION_SIZE,), jnp.dtype("float32"))
+    for distribution in ("normal", "tanh_normal"):
+        cfg = train.load_config(["task=turning", f"ppo.distribution={distribution}"])
+        if distribution == "tanh_normal":  # a file of that output: the turning one's weights
+            path = tmp_path / "tanh.npz"
+            policy.save_npz(path, *_layers(source), *_normaliser(source), *_bounds(source),
+                            "turning", "a1", "flying_trot", output="tanh", train_steps=5)
+        else:
+            path = source
+        cfg.init_policy = str(path)
+        start = train.load_init_policy(cfg, env)
+        assert start.obs_count == (19005440 if distribution == "normal" else 5)
+        networks = train.network_factory(cfg)(
+            observation.OBSERVATION_SIZE, 18,
+            preprocess_observations_fn=running_statistics.normalize)
+        fresh = networks.policy_network.init(jax.random.PRNGKey(0))
+        params, normaliser = train.initial_params(start)(
+            fresh, running_statistics.init_state(obs_spec))
+        np.testing.assert_array_equal(np.asarray(normaliser.mean), np.load(path)["obs_mean"])
+        np.testing.assert_array_equal(np.asarray(normaliser.std), np.load(path)["obs_std"])
+        assert int(normaliser.count) == start.obs_count
+        cfg.init_policy = ""
+        train.export_policy(tmp_path / "back.npz", (normaliser, params), env, cfg)
+        back, original = np.load(tmp_path / "back.npz"), np.load(path)
+        for key in original.files:
+            if key.startswith("layer_"):
+                np.testing.assert_array_equal(back[key], original[key], err_msg=key)
+        if distribution == "normal":  # the log-std as initialised
+            kept = [(fresh["params"]["std_logparam"]["log_value"],
+                     params["params"]["std_logparam"]["log_value"])]
+        else:  # the scale half of the last layer as initialised
+            kept = [(fresh["params"]["hidden_3"][k][..., 18:],
+                     params["params"]["hidden_3"][k][..., 18:]) for k in ("kernel", "bias")]
+        for before, after in kept:
+            np.testing.assert_array_equal(np.asarray(before), np.asarray(after))
+
+
+def _layers(path):
+    data = np.load(path)
+    count = sum(1 for k in data.files if k.endswith("_kernel"))
+    return ([data[f"layer_{i}_kernel"] for i in range(count)],
+            [data[f"layer_{i}_bias"] for i in range(count)])
+
+
+def _normaliser(path):
+    data = np.load(path)
+    return data["obs_mean"], data["obs_std"]
+
+
+def _bounds(path):
+    data = np.load(path)
+    return data["action_low"], data["action_high"]
+
+
+def test_init_policy_that_does_not_fit_is_refused_in_one_line(tmp_path, capsys):
+    """Other action bounds, hidden layers, output mode, observation layout or normaliser
+    setting, and init_policy= with resume=: exit 2, one line naming the value and what was
+    expected, nothing written."""
+    source = "policies/a1_turning.npz"
+    layout = tmp_path / "layout.npz"
+    data = dict(np.load(source))
+    data["obs_layout"] = np.asarray("history=4;" + str(data["obs_layout"]))
+    np.savez(layout, **data)
+    cases = [(["task=uncertainty"],
+              "action bound 0 (Δα) is [-2, 2]; task uncertainty's is [-4, 4]"),
+             (["ppo.policy_hidden=[64,64]"], "hidden layers [256, 32, 256]; "
+                                             "ppo.policy_hidden=[64, 64]"),
+             (["ppo.distribution=tanh_normal"], "output 'clip'; ppo.distribution='tanh_normal' "
+                                                "exports 'tanh' (pass ppo.distribution=normal)"),
+             (["ppo.normalize_observations=false"], "ppo.normalize_observations=false"),
+             ([f"init_policy={layout}"], "observation layout 'history=4;"),
+             (["init_policy=policies/none.npz"], "'policies/none.npz' does not exist")]
+    for extra, message in cases:
+        out = tmp_path / "run"
+        argv = ["preset=smoke", "task=turning", f"init_policy={source}", f"out={out}", *extra]
+        assert train.main(argv) == 2, extra
+        err = capsys.readouterr().err
+        assert message in err and len(err.strip().splitlines()) == 1, (extra, err)
+        assert not out.exists(), extra
+    (tmp_path / "old").mkdir()
+    (tmp_path / "old" / "config.yaml").write_text("task: turning\n")
+    assert train.main([f"resume={tmp_path / 'old'}", f"init_policy={source}"]) == 2
+    err = capsys.readouterr().err
+    assert "resume=" in err and "init_policy=" in err and len(err.strip().splitlines()) == 1
+    # The config hash (in every export) of a run without init_policy is the one of before the
+    # keys init_policy and ppo.deterministic_eval existed; with init_policy it is another.
+    from omegaconf import OmegaConf
+
+    cfg = train.load_config(["preset=smoke"])
+    before = OmegaConf.to_container(cfg)
+    del before["init_policy"], before["ppo"]["deterministic_eval"]
+    assert train.config_hash(cfg) == train.config_hash(OmegaConf.create(before))
+    assert train.config_hash(cfg) != train.config_hash(
+        train.load_config(["preset=smoke", f"init_policy={source}"]))

@@ -15,6 +15,9 @@ File keys:
   swing_height    the training controller's swing apex (m; absent: unknown, deploy uses 0.08)
   twin            the plant it was trained on (rlmpc_jax.twin: "ideal" or "realistic"; absent:
                   "ideal", every policy trained before the twin)
+  init_policy     the policy file its training started from ("<path> sha256=<16 hex>", the
+                  path as given to train's init_policy= and the first 16 hex digits of that
+                  file's SHA-256; absent: trained from scratch)
 """
 from __future__ import annotations
 
@@ -86,10 +89,11 @@ class NumpyPolicy:
 def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, task, robot, gait,
              config_hash: str = "", output: str = "tanh", train_steps: int = -1,
              ground_from_stance_feet: bool = False, twin: str = "ideal",
-             swing_height: float | None = None) -> None:
+             swing_height: float | None = None, init_policy: str = "") -> None:
     """Write a policy file (see module docstring); train_steps: env steps trained (-1: unknown);
     ground_from_stance_feet: the training controller's ground mode; twin: the training plant;
-    swing_height: the training controller's swing apex (m; None: not recorded). The file is
+    swing_height: the training controller's swing apex (m; None: not recorded); init_policy:
+    the policy file the training started from ("": from scratch, no key written). The file is
     written beside `path` and renamed into place, so that a run stopped mid-write leaves the
     previous file whole."""
     if output not in OUTPUTS:
@@ -107,6 +111,7 @@ def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, 
                   train_steps=np.int64(train_steps),
                   ground_from_stance_feet=np.bool_(ground_from_stance_feet), twin=twin,
                   **({} if swing_height is None else {"swing_height": np.float64(swing_height)}),
+                  **({"init_policy": init_policy} if init_policy else {}),
                   **arrays)
     path = pathlib.Path(path)
     partial = path.with_name(path.name + ".partial")

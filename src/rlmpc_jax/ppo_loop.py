@@ -190,10 +190,11 @@ def train(environment, num_timesteps: int, *, eval_env=None, num_envs: int, epis
           policy_params_fn: Callable[..., None] = lambda *a: None,
           max_devices_per_host: int | None = None, wrap_env_fn=None, randomization_fn=None,
           restore_state: pathlib.Path | None = None, restore_params: Any = None,
-          restore_step: int = 0, announce: Callable[[str], None] = lambda msg: None):
+          restore_step: int = 0, announce: Callable[[str], None] = lambda msg: None,
+          deterministic_eval: bool = False, initial_params: Callable | None = None):
     """Brax 0.14.2 `ppo.train(...)` with these arguments (and its defaults for the rest:
-    action_repeat 1, normalize_advantage, vf_loss_coefficient 0.5, deterministic_eval False,
-    use_pmap_on_reset, welford normaliser); returns (make_policy, params, metrics) as it does.
+    action_repeat 1, normalize_advantage, vf_loss_coefficient 0.5, use_pmap_on_reset, welford
+    normaliser); returns (make_policy, params, metrics) as it does.
 
     restore_state: a directory written by save_state (policy_params_fn's fourth argument): the
     run continues from it exactly. restore_params: (normaliser, policy, value) as Brax's
@@ -201,6 +202,12 @@ def train(environment, num_timesteps: int, *, eval_env=None, num_envs: int, epis
     run (a note says why), with the local key folded with restore_step so that the resumed
     run does not replay the first one's random numbers. announce: one-line messages on what is
     being done (resetting, compiling), for the progress output.
+
+    deterministic_eval: the evaluations run the policy's mode (the mean, as the exported policy
+    acts) instead of sampling (Brax's deterministic_eval). initial_params: (policy params,
+    normaliser state) -> (policy params, normaliser state), applied to the fresh ones before
+    the optimiser is initialised (the start of a fine-tuning: train.py's init_policy=); the key
+    splits are unchanged, the value network stays as initialised. Both left out: Brax's run.
     """
     import jax
     import jax.numpy as jnp
@@ -358,17 +365,21 @@ def train(environment, num_timesteps: int, *, eval_env=None, num_envs: int, epis
                                               value=ppo_network.value_network.init(key_value))
     obs_spec = jax.tree_util.tree_map(lambda x: specs.Array(x.shape[-1:], jnp.dtype("float32")),
                                       env_state.obs)
+    normalizer_params = running_statistics.init_state(brax_ppo._remove_pixels(obs_spec))
+    if initial_params is not None:
+        policy_params, normalizer_params = initial_params(init_params.policy, normalizer_params)
+        init_params = init_params.replace(policy=policy_params)
     training_state = brax_ppo.TrainingState(
         optimizer_state=optimizer.init(init_params), params=init_params,
-        normalizer_params=running_statistics.init_state(brax_ppo._remove_pixels(obs_spec)),
-        env_steps=types.UInt64(hi=0, lo=0))
+        normalizer_params=normalizer_params, env_steps=types.UInt64(hi=0, lo=0))
 
     evaluator = None
     if run_evals:
         eval_env = brax_ppo._maybe_wrap_env(eval_env or environment, True, num_eval_envs,
                                             episode_length, action_repeat, 1, eval_key,
                                             wrap_env_fn, randomization_fn)
-        evaluator = acting.Evaluator(eval_env, functools.partial(make_policy, deterministic=False),
+        evaluator = acting.Evaluator(eval_env, functools.partial(make_policy,
+                                                                 deterministic=deterministic_eval),
                                      num_eval_envs=num_eval_envs, episode_length=episode_length,
                                      action_repeat=action_repeat, key=eval_key)
 

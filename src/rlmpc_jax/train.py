@@ -5,6 +5,7 @@
     python -m rlmpc_jax.train preset=smoke                 # a few iterations on the CPU
     python -m rlmpc_jax.train resume=runs/stairs           # continue from the last checkpoint
     python -m rlmpc_jax.train task=running devices=all     # data-parallel over the local GPUs
+    python -m rlmpc_jax.train task=turning init_policy=policies/a1_turning.npz  # fine-tune
     # several hosts: one process per host, the same command with
     #   coordinator=<host0:port> num_processes=<N> process_id=<0..N-1>
 
@@ -56,6 +57,24 @@ skipped with a note), counts its steps from that checkpoint's own record, drops 
 from that step on (the resumed run evaluates that step again, with the same key: the same
 numbers), and trains for the remaining steps. A resume may change only total_steps and where it
 runs (RESUME_MAY_CHANGE); any other changed key is refused by name.
+
+Fine-tuning (init_policy=<exported policy .npz>): a fresh run whose policy mean network and
+observation normaliser start as the file's (`load_init_policy`, `initial_params`); everything
+else is a fresh run's (the same key splits): the value network and, with ppo.distribution
+"normal", the action noise (ppo.init_noise_std) start as initialised, since a policy file holds
+neither. The normaliser's running statistics start from the file's obs_mean and obs_std with
+the count of observations they averaged in the file's training (its train_steps: Brax counts
+one observation per env step), so that they go on moving as the original run's would; a file
+without train_steps counts one epoch of this run. Refused with one line, before anything is
+written: a file whose observation layout, action size, hidden layer sizes (ppo.policy_hidden),
+output mode (ppo.distribution: "normal" exports "clip", "tanh_normal" "tanh") or action bounds
+(the task's) differ from this run's (other bounds would give the same normalised action another
+physical meaning; they are not rescaled), and init_policy= with resume= (a resume continues
+from its checkpoint; config.yaml keeps the run's init_policy). Another task, robot, gait or
+plant than the file's is allowed, with a note. The file (path and SHA-256) is recorded in
+state.json, every checkpoint's record and every exported policy (the key init_policy).
+ppo.deterministic_eval=true evaluates the policy's mean (as deploy runs it): with it, the step-0
+evaluation of a fine-tuning is the file's own (tests/test_train.py).
 
 Output: a first line at once, then what is being compiled (the reset, the evaluation, the
 training epoch: minutes on a CPU), one line per evaluation with every value named ("-" where
@@ -112,6 +131,9 @@ class PPOConfig:
     # evaluate the exports with `python -m rlmpc_jax.evaluate`). An evaluation is one episode of
     # sequential policy steps, latency-bound on a GPU whatever num_eval_envs is.
     run_evals: bool = True
+    # True: the evaluations run the policy's mean (what the exported policy does) instead of
+    # sampling its Gaussian (Brax's deterministic_eval; false as before).
+    deterministic_eval: bool = False
     # Brax's metrics of the episodes that finished in the training rollouts (mean of the last 100):
     # train_reward, train_vel_error, train_episode_s in progress.csv, printed beside the evaluation.
     # The training curve when run_evals is false. train_vel_error is per step lived (episodes end
@@ -136,6 +158,8 @@ class TrainConfig:
     # >0: also keep every export_every-th epoch's export as exports/policy_<step>.npz, so that a
     # run's learning can be read afterwards in the CPU loop (when a capability was reached).
     export_every: int = 0
+    # An exported policy (.npz) to start from (fine-tuning; the module docstring): "" from scratch.
+    init_policy: str = ""
     devices: str = "1"
     coordinator: str = ""
     num_processes: int = 1
@@ -205,6 +229,11 @@ def load_config(argv: list[str]):
         cli = OmegaConf.from_dotlist(argv)
         schema = OmegaConf.structured(TrainConfig)
         resume = cli.get("resume", "")
+        if resume and cli.get("init_policy", ""):
+            raise ConfigError(f"resume={resume!r} with init_policy={cli.init_policy!r}: a resume "
+                              "continues from its own checkpoint (its config.yaml keeps the "
+                              "run's init_policy); start a fresh run (a new out=) to begin from "
+                              "a policy")
         if resume:
             saved = pathlib.Path(resume) / "config.yaml"
             if not saved.is_file():
@@ -337,6 +366,11 @@ def config_hash(cfg) -> str:
     for key in ("out", "resume", "overwrite", "preset", "compilation_cache", "export_every",
                 "devices", "coordinator", "num_processes", "process_id"):
         container.pop(key, None)
+    # Keys added since the committed policies, left out at their defaults: the same hash as before.
+    if not container.get("init_policy"):
+        container.pop("init_policy", None)
+    if not container.get("ppo", {}).get("deterministic_eval", False):
+        container.get("ppo", {}).pop("deterministic_eval", None)
     return hashlib.sha256(json.dumps(container, sort_keys=True).encode()).hexdigest()[:16]
 
 
@@ -426,8 +460,9 @@ def network_factory(cfg):
     return functools.partial(ppo_networks.make_ppo_networks, **kwargs)
 
 
-def export_policy(path, params, env, cfg, train_steps: int = -1) -> None:
-    """Write the policy mean network and normaliser of Brax PPO params to a .npz (policy.py)."""
+def export_policy(path, params, env, cfg, train_steps: int = -1, init_policy: str = "") -> None:
+    """Write the policy mean network and normaliser of Brax PPO params to a .npz (policy.py);
+    init_policy: the provenance of the policy the run started from ("": from scratch)."""
     from rlmpc_jax import policy as policy_lib
 
     normalizer, policy_params = params[0], params[1]
@@ -458,7 +493,123 @@ def export_policy(path, params, env, cfg, train_steps: int = -1) -> None:
                         env.controller.gait, config_hash(cfg), output=output,
                         train_steps=train_steps,
                         ground_from_stance_feet=env.controller.ground_from_stance_feet,
-                        twin=env.env_config.twin, swing_height=env.controller.swing_height)
+                        twin=env.env_config.twin, swing_height=env.controller.swing_height,
+                        init_policy=init_policy)
+
+
+class InitPolicy(NamedTuple):
+    """The policy a fine-tuning starts from: the file's NumpyPolicy, its provenance ("<path>
+    sha256=<16 hex>", policy.py's init_policy key) and the observation count given to its
+    normaliser's statistics."""
+
+    policy: Any
+    provenance: str
+    obs_count: int
+
+
+def load_init_policy(cfg, env) -> InitPolicy:
+    """cfg.init_policy loaded and checked against this run (module docstring: what is refused,
+    each with one ConfigError line naming the value and what was expected); a note names a
+    task, robot, gait or plant other than the file's."""
+    from rlmpc_jax import policy as policy_lib
+
+    path = str(cfg.init_policy)
+    name = f"init_policy={path!r}"
+    try:
+        initial = policy_lib.load_npz(path)
+    except policy_lib.PolicyFileError as err:  # layout, shapes, finiteness, bounds' ranges
+        raise ConfigError(f"init_policy: {err}") from None
+    p = cfg.ppo
+    if not p.normalize_observations:
+        raise ConfigError(f"{name} comes with its observation normaliser, which "
+                          "ppo.normalize_observations=false would drop; leave it true")
+    if initial.obs_mean.shape != (env.observation_size,):
+        raise ConfigError(f"{name}: {initial.obs_mean.shape[0]} observations; the env gives "
+                          f"{env.observation_size}")
+    actions = int(initial.kernels[-1].shape[1])
+    if actions != env.action_size:
+        raise ConfigError(f"{name}: {actions} actions; the env takes {env.action_size}")
+    hidden = [int(w.shape[1]) for w in initial.kernels[:-1]]
+    if hidden != [int(h) for h in p.policy_hidden]:
+        raise ConfigError(f"{name}: hidden layers {hidden}; ppo.policy_hidden="
+                          f"{[int(h) for h in p.policy_hidden]} (pass ppo.policy_hidden={hidden})")
+    output = {"normal": "clip", "tanh_normal": "tanh"}[p.distribution]
+    if initial.output != output:
+        other = {"clip": "normal", "tanh": "tanh_normal"}[initial.output]
+        raise ConfigError(f"{name}: output {initial.output!r}; ppo.distribution="
+                          f"{p.distribution!r} exports {output!r} (pass ppo.distribution={other})")
+    bounds = np.asarray(env.action_bounds, np.float32)
+    low = initial.action_low.astype(np.float32)
+    high = initial.action_high.astype(np.float32)
+    differ = np.flatnonzero((low != -bounds) | (high != bounds))
+    if differ.size:
+        i = int(differ[0])
+        group = next(g for g, rows, _ in policy_lib.BOUND_LIMITS if rows.start <= i < rows.stop)
+        raise ConfigError(f"{name}: action bound {i} ({group}) is [{low[i]:g}, {high[i]:g}]; "
+                          f"task {cfg.task}'s is [{-bounds[i]:g}, {bounds[i]:g}] ({differ.size} "
+                          "of the bounds differ; a normalised action would act otherwise, so "
+                          "they are not reconciled: start from a policy of these bounds)")
+    theirs = {"task": initial.task, "robot": initial.robot, "gait": initial.gait,
+              "twin": initial.twin, "ground_from_stance_feet": initial.ground_from_stance_feet}
+    ours = {"task": cfg.task, "robot": cfg.robot, "gait": env.controller.gait,
+            "twin": env.env_config.twin,
+            "ground_from_stance_feet": env.controller.ground_from_stance_feet}
+    changed = [f"{k} {theirs[k]} -> {ours[k]}" for k in theirs if theirs[k] != ours[k]]
+    if changed:
+        print(f"[train] note: {name} was trained otherwise than this run ({', '.join(changed)})",
+              flush=True)
+    digest = hashlib.sha256(pathlib.Path(path).read_bytes()).hexdigest()[:16]
+    count = initial.train_steps if initial.train_steps > 0 else epoch_steps(cfg)
+    return InitPolicy(initial, f"{path} sha256={digest}", int(count))
+
+
+def policy_params_from(fresh, kernels, biases):
+    """Brax PPO policy params of the structure of `fresh` (as initialised) with the mean
+    network's layers set to an exported policy's kernels (in, out) and biases (out,): the
+    inverse of export_policy. The "normal" distribution's log-std and the "tanh_normal" last
+    layer's scale half (the columns past the action size) stay as in `fresh`."""
+    import jax.numpy as jnp
+
+    layers = dict(fresh["params"])
+    if "MLP_0" in layers:
+        hidden = dict(layers["MLP_0"])
+        names = sorted(hidden, key=lambda k: int(k.split("_")[-1]))
+        slots = [(hidden, n) for n in names] + [(layers, "Dense_0")]
+        layers["MLP_0"] = hidden
+    else:
+        names = sorted(layers, key=lambda k: int(k.split("_")[-1]))
+        slots = [(layers, n) for n in names]
+    if len(slots) != len(kernels):
+        raise ConfigError(f"the policy file has {len(kernels)} layers; this run's network "
+                          f"{len(slots)}")
+    for (owner, key), w, b in zip(slots, kernels, biases):
+        kernel, bias = np.array(owner[key]["kernel"]), np.array(owner[key]["bias"])
+        if kernel.shape[0] != w.shape[0] or kernel.shape[1] < w.shape[1]:
+            raise ConfigError(f"layer {key}: the file's kernel {w.shape}, the network's "
+                              f"{kernel.shape}")
+        kernel[:, :w.shape[1]], bias[:w.shape[1]] = w, b
+        owner[key] = {**owner[key], "kernel": jnp.asarray(kernel), "bias": jnp.asarray(bias)}
+    return {**fresh, "params": layers}
+
+
+def initial_params(start: InitPolicy):
+    """ppo_loop.train's initial_params: the fresh (policy params, normaliser) -> the file's
+    mean network (`policy_params_from`) and its normaliser, mean obs_mean, std obs_std and
+    summed variance count × std², at count start.obs_count (Brax's Welford state)."""
+    def apply(policy_params, normalizer):
+        import jax.numpy as jnp
+        from brax.training import types as brax_types
+
+        dtype = normalizer.mean.dtype
+        std = np.asarray(start.policy.obs_std, dtype)
+        count = int(start.obs_count)
+        return (policy_params_from(policy_params, start.policy.kernels, start.policy.biases),
+                normalizer.replace(
+                    count=brax_types.UInt64(hi=count >> 32, lo=count & 0xFFFFFFFF),
+                    mean=jnp.asarray(start.policy.obs_mean, dtype), std=jnp.asarray(std),
+                    summed_variance=jnp.asarray(np.float64(count) * np.square(std.astype(
+                        np.float64)), dtype)))
+    return apply
 
 
 def epoch_steps(cfg) -> int:
@@ -729,9 +880,11 @@ class _RunLog:
     """The run's outputs while it trains: progress.csv, TensorBoard (if installed), state.json
     and the progress line. `progress` is Brax's progress_fn."""
 
-    def __init__(self, cfg, out: pathlib.Path, env, resume: _Resume, episode_length: int):
+    def __init__(self, cfg, out: pathlib.Path, env, resume: _Resume, episode_length: int,
+                 init_policy: str = ""):
         self.cfg, self.out, self.env, self.resume = cfg, out, env, resume
         self.episode_length = episode_length
+        self.init_policy = init_policy  # the provenance of the policy started from, or ""
         self.state_file = out / "state.json"
         # Without evaluations a resumed run writes no row at its first step: the first run's is
         # kept.
@@ -836,7 +989,9 @@ class _RunLog:
         self.state_file.write_text(json.dumps({"steps": global_step, "wall_s": wall,
                                                "total_steps": int(self.cfg.total_steps),
                                                "epoch_steps": self.resume.first_epoch_steps,
-                                               "device": jax.devices()[0].device_kind}))
+                                               "device": jax.devices()[0].device_kind,
+                                               **({"init_policy": self.init_policy}
+                                                  if self.init_policy else {})}))
 
     def close(self) -> None:
         self.csv_file.close()
@@ -869,9 +1024,11 @@ class _Checkpointer:
                 out, global_step, params, self.ckpt_config,
                 {"steps": global_step, "wall_s": self.log.wall(),
                  "epoch_steps": resume.first_epoch_steps,
-                 "training_episodes": dict(self.log.training_episodes)},
+                 "training_episodes": dict(self.log.training_episodes),
+                 **({"init_policy": self.log.init_policy} if self.log.init_policy else {})},
                 save_state=save_state)
-        export_policy(out / "policy.npz", params, self.env, cfg, train_steps=global_step)
+        export_policy(out / "policy.npz", params, self.env, cfg, train_steps=global_step,
+                      init_policy=self.log.init_policy)
         if cfg.export_every and self.epochs_seen % cfg.export_every == 0:
             (out / "exports").mkdir(exist_ok=True)
             shutil.copyfile(out / "policy.npz", out / "exports" / f"policy_{global_step}.npz")
@@ -883,8 +1040,10 @@ class _Checkpointer:
 
 
 def _run_ppo(cfg, env, eval_env, episode_length: int, resume: _Resume, log: _RunLog,
-             checkpointer: _Checkpointer, device_count: int) -> None:
-    """The PPO loop (`ppo_loop.train`) with the run's settings, resumed where `resume` says."""
+             checkpointer: _Checkpointer, device_count: int,
+             start: InitPolicy | None = None) -> None:
+    """The PPO loop (`ppo_loop.train`) with the run's settings, resumed where `resume` says,
+    or started from the policy `start` (init_policy=)."""
     from rlmpc_jax import ppo_loop
     from rlmpc_jax.envs import wrap_for_training
 
@@ -911,7 +1070,8 @@ def _run_ppo(cfg, env, eval_env, episode_length: int, resume: _Resume, log: _Run
         randomization_fn=env.randomization(),
         restore_state=resume.restore / TRAINING_STATE if resume.exact else None,
         restore_params=resume.restore_params, restore_step=resume.done_steps,
-        announce=log.announce)
+        announce=log.announce, deterministic_eval=bool(p.deterministic_eval),
+        initial_params=None if start is None else initial_params(start))
 
 
 def _setup_jax(cfg) -> None:
@@ -940,6 +1100,8 @@ def train(cfg) -> dict:
     validate(cfg, device_count * max(int(cfg.num_processes), 1))
     out = pathlib.Path(cfg.out)
     env = make_env(cfg)  # the env.* overrides are checked before anything is written
+    # The policy to start from, checked before anything is written (a resume has its own).
+    start = load_init_policy(cfg, env) if cfg.init_policy and not cfg.resume else None
     if not cfg.resume:
         prepare_run_dir(out, bool(cfg.overwrite))
     out.mkdir(parents=True, exist_ok=True)
@@ -950,16 +1112,27 @@ def train(cfg) -> dict:
               "nothing to do")
         return json.loads((out / "state.json").read_text())
     _announce_restore(resume)
+    if start is not None:
+        noise = (f", the action noise (std {float(cfg.ppo.init_noise_std):g})"
+                 if cfg.ppo.distribution == "normal" else "")
+        print(f"[train] starting from {start.provenance}: its policy network and observation "
+              f"normaliser (statistics counted as {start.obs_count:,} observations, its "
+              f"training's); the value network{noise} and the optimiser start fresh",
+              flush=True)
+    # The provenance of a resumed fine-tuning: its checkpoint's record.
+    provenance = (start.provenance if start is not None
+                  else str(resume.record.get("init_policy", cfg.init_policy)))
     (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg))  # what runs (a resume's total_steps)
     if not cfg.resume:
         check_env_settings(out, env, resuming=False)
     eval_env = make_env(cfg)
     episode_length = int(round(env.task.episode_s / env.controller.mpc.dt))
-    log = _RunLog(cfg, out, env, resume, episode_length)
+    log = _RunLog(cfg, out, env, resume, episode_length, init_policy=provenance)
     print(f"[train] task {cfg.task}, robot {cfg.robot}, {cfg.num_envs} envs, "
           f"{remaining} steps to go (of {cfg.total_steps}), out {out}", flush=True)
     checkpointer = _Checkpointer(cfg, out, env, resume, log)
-    _run_ppo(cfg, env, eval_env, episode_length, resume, log, checkpointer, device_count)
+    _run_ppo(cfg, env, eval_env, episode_length, resume, log, checkpointer, device_count,
+             start)
     # No export here: every epoch's params, the last one's included, went to the checkpointer,
     # so policy.npz and the latest checkpoint already hold the params the loop returns.
     log.close()
