@@ -544,10 +544,12 @@ def test_fine_tuning_starts_from_the_policy_and_evaluates_as_it(tmp_path, jax_ca
     numpy_policy = policy.load_npz(source)
     evaluators = []
 
-    class WithNumpyTwin(acting.Evaluator):
+    brax_evaluator = acting.Evaluator
+
+    class WithNumpyTwin(brax_evaluator):
         def __init__(self, eval_env, eval_policy_fn, **kwargs):
             super().__init__(eval_env, eval_policy_fn, **kwargs)
-            self.numpy_twin = acting.Evaluator(
+            self.numpy_twin = brax_evaluator(
                 eval_env, lambda _: (lambda obs, key: (numpy_policy.forward(obs, jnp), {})),
                 **kwargs)
             evaluators.append(self)
@@ -686,3 +688,65 @@ def test_init_policy_that_does_not_fit_is_refused_in_one_line(tmp_path, capsys):
     assert train.config_hash(cfg) == train.config_hash(OmegaConf.create(before))
     assert train.config_hash(cfg) != train.config_hash(
         train.load_config(["preset=smoke", f"init_policy={source}"]))
+
+
+def test_initial_params_are_the_step_0_policy(monkeypatch):
+    """ppo_loop.train(initial_params=, deterministic_eval=True) on Brax's tiny 'fast' env: the
+    step-0 evaluation is that of the given mean network and normaliser, as a plain jnp forward
+    pass of those weights (not Brax's network) gives it on a second Evaluator of the same env
+    and key; the fresh network's evaluation differs."""
+    import functools
+
+    from brax import envs
+    from brax.training import acting
+    from brax.training.agents.ppo import networks as ppo_networks
+
+    from rlmpc_jax import compat, ppo_loop
+
+    compat.install()
+    rng = np.random.default_rng(0)
+    kernels = [rng.normal(size=(2, 8)).astype(np.float32),
+               rng.normal(size=(8, 1)).astype(np.float32)]
+    biases = [rng.normal(size=8).astype(np.float32), np.float32([1.5])]  # moves at the start
+    mean, std = np.float32([0.5, -0.2]), np.float32([2.0, 0.5])
+
+    def forward(obs, key):
+        x = jnp.tanh((obs - mean) / std @ kernels[0] + biases[0])
+        return jnp.clip(x @ kernels[1] + biases[1], -1.0, 1.0), {}
+
+    def start(policy_params, normalizer):
+        return (train.policy_params_from(policy_params, kernels, biases),
+                normalizer.replace(mean=jnp.asarray(mean), std=jnp.asarray(std)))
+
+    evaluators = []
+
+    brax_evaluator = acting.Evaluator
+
+    class WithTwin(brax_evaluator):
+        def __init__(self, eval_env, eval_policy_fn, **kwargs):
+            super().__init__(eval_env, eval_policy_fn, **kwargs)
+            self.twin = brax_evaluator(eval_env, lambda _: forward, **kwargs)
+            evaluators.append(self)
+
+    monkeypatch.setattr(acting, "Evaluator", WithTwin)
+    kwargs = {"num_envs": 4, "episode_length": 30, "learning_rate": 3e-4, "entropy_cost": 1e-3,
+              "discounting": 0.97, "gae_lambda": 0.95, "clipping_epsilon": 0.2,
+              "unroll_length": 5, "batch_size": 4, "num_minibatches": 2,
+              "num_updates_per_batch": 1, "reward_scaling": 1.0, "max_grad_norm": 1.0,
+              "normalize_observations": True, "num_eval_envs": 4, "run_evals": True,
+              "log_training_metrics": False, "seed": 3, "num_evals": 2,
+              "deterministic_eval": True,
+              "network_factory": functools.partial(
+                  ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=(8,),
+                  value_hidden_layer_sizes=(8,), distribution_type="normal",
+                  noise_std_type="log", activation=jax.nn.tanh)}
+    rewards = {}
+    for name, initial in (("file", start), ("fresh", None)):
+        seen = []
+        ppo_loop.train(envs.get_environment("fast"), 40, initial_params=initial,
+                       progress_fn=lambda step, m, seen=seen: seen.append((step, m)), **kwargs)
+        rewards[name] = float(seen[0][1]["eval/episode_reward"])
+        assert seen[0][0] == 0
+    truth = evaluators[0].twin.run_evaluation(jnp.zeros(()), training_metrics={})
+    assert rewards["file"] == pytest.approx(float(truth["eval/episode_reward"]), rel=1e-5)
+    assert abs(rewards["fresh"] - rewards["file"]) > 1e-3
