@@ -25,6 +25,9 @@ File keys:
                   it, "unknown" without git (absent: "unknown")
   card            the device that trained it (jax device_kind, e.g. "NVIDIA H100 80GB HBM3",
                   "cpu"; absent: "unknown")
+  init_policy     the policy file its training started from ("<path> sha256=<16 hex>", the
+                  path as given to train's init_policy= and the first 16 hex digits of that
+                  file's SHA-256; absent: trained from scratch)
 train.export_policy writes them all (`export_provenance`); the per-epoch exports are its copies.
 """
 from __future__ import annotations
@@ -104,10 +107,11 @@ class NumpyPolicy:
 def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, task, robot, gait,
              config_hash: str = "", output: str = "tanh", train_steps: int = -1,
              ground_from_stance_feet: bool = False, twin: str = "ideal",
-             swing_height: float | None = None, **provenance) -> None:
+             swing_height: float | None = None, init_policy: str = "", **provenance) -> None:
     """Write a policy file (see module docstring); train_steps: env steps trained (-1: unknown);
     ground_from_stance_feet: the training controller's ground mode; twin: the training plant;
-    swing_height: the training controller's swing apex (m; None: not recorded); provenance: the
+    swing_height: the training controller's swing apex (m; None: not recorded); init_policy:
+    the policy file the training started from ("": from scratch, no key written); provenance: the
     PROVENANCE_KEYS as strings (`export_provenance`; a key not given or None is not written). The
     file is written beside `path` and renamed into place, so that a run stopped mid-write leaves
     the previous file whole."""
@@ -131,6 +135,7 @@ def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, 
                   ground_from_stance_feet=np.bool_(ground_from_stance_feet), twin=twin,
                   **({} if swing_height is None else {"swing_height": np.float64(swing_height)}),
                   **{k: str(v) for k, v in provenance.items() if v is not None},
+                  **({"init_policy": init_policy} if init_policy else {}),
                   **arrays)
     path = pathlib.Path(path)
     partial = path.with_name(path.name + ".partial")

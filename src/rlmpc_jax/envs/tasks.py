@@ -239,8 +239,8 @@ TASKS = {
     # spread over 2-13 cm across the envs, the controller following the ground from its stance
     # feet, 0.3 m/s), but by an older controller than today's (before the reference-trajectory
     # and friction fixes, on the ideal plant): its file carries no controller_fingerprint, so
-    # deploy/evaluate/experiments say it was trained on an older controller. It is tested on the 13 cm flight it trained on, so the
-    # stairs row is not a held-out test.
+    # deploy/evaluate/experiments say it was trained on an older controller. It is tested on the
+    # 13 cm flight it trained on, so the stairs row is not a held-out test.
     # `env.terrain=blocks` trains on the blocks instead.
     "stairs": TaskConfig(
         name="stairs", episode_s=20.0, alpha_bound=(4.0, 10.0, 2.0),
