@@ -55,10 +55,11 @@ def test_rebuilt_qps_are_the_ones_the_env_solved(recorded):
         np.testing.assert_array_equal(u[i], u_env)
     # Distinct QPs: a rebuild that returned one QP for all would match by chance otherwise.
     assert np.abs(g[0] - g[-1]).max() > 1e-2 * g_scale
-    # The env's own solve (its ADMM settings, its recorded warm start) on the rebuilt QPs gives
-    # the env's solutions.
-    out = cl.replay(problems, rec.inputs.ctrl.warm_start, env._settings, [],
-                    env.controller.mpc.horizon)
+    # The env's own solve (its ADMM settings, its recorded warm start shifted by one MPC step as
+    # its solver does) on the rebuilt QPs gives the env's solutions.
+    horizon = env.controller.mpc.horizon
+    out = cl.replay(problems, qp.shift_warm_start(rec.inputs.ctrl.warm_start, horizon),
+                    env._settings, [], horizon)
     np.testing.assert_allclose(out["env_replay"], rec.env_solution, rtol=0, atol=1e-3)
 
 

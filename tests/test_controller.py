@@ -262,3 +262,80 @@ def test_mpc_reference_starts_one_period_ahead_of_the_measurement():
     dt = config.mpc.dt
     np.testing.assert_allclose(after.ref_xy, com[:2] + dt * np.array([1.0, 0.3]), atol=1e-6)
     np.testing.assert_allclose(after.ref_yaw, est.rpy[2] + 0.8 * dt, atol=1e-6)
+
+
+@pytest.fixture(scope="module")
+def uncertainty_env():
+    from rlmpc_jax import envs
+
+    return envs.make("uncertainty")
+
+
+def test_training_and_the_cpu_loop_run_one_admm_setting(uncertainty_env):
+    """The MJX env (training) and the CPU loop's qp=admm solve with the same ADMM, from one
+    constant (controller.MPC_ADMM), and both shift the warm start by one MPC step."""
+    robot = robots.get("a1")
+    env = uncertainty_env
+    assert env.env_config.admm_iters == ctl.MPC_ADMM.iters
+    assert env._solver.settings is ctl.MPC_ADMM
+    qpos0 = np.concatenate([[0.0, 0.0, robot.nominal_height, 1.0, 0.0, 0.0, 0.0],
+                            robot.nominal_q]).astype(np.float32)
+    loop = deploy._Loop(robot, ctl.ControllerConfig(), "truth", "admm", qpos0, [])
+    assert loop.solver.settings is ctl.MPC_ADMM
+    assert loop.solver.shift is env._solver.shift is qp.shift_warm_start
+
+
+def test_mpc_update_starts_the_admm_from_its_last_solution_shifted():
+    """mpc_update hands the ADMM its previous solution shifted by one MPC step: its solution is
+    solve_admm's from the shifted start, not the unshifted one's (told apart at 10 iterations,
+    where the start still shows), and with MPC_ADMM it is within the open-loop bounds of PIQP's
+    (float64) on the same QP (relative error <= 1e-2, violation <= 0.5 N)."""
+    import dataclasses
+
+    robot = robots.get("a1")
+    config = ctl.ControllerConfig(gait="trot")
+    est = _standing_estimate(robot, 0.0)._replace(vel=jnp.array([0.4, 0.0, 0.0], jnp.float32))
+    command = mpc.Command(jnp.array([0.5, 0.0]), jnp.array(0.3), jnp.array(robot.nominal_height))
+    solver = qp.admm_solver(ctl.MPC_ADMM)
+    state = ctl.init_state(robot, config, est, solver)
+    state = ctl.mpc_update(robot, config, state, est, command, ctl.Action.zeros(), solver)
+    leg_control = jax.jit(lambda s: ctl.low_level(robot, config, s, est)[1])
+    for _ in range(config.substeps):  # one MPC period: the next segment of the gait
+        state = leg_control(state)
+    seen = {}
+
+    def capture(problem, warm):
+        seen["qp"] = problem
+        return jnp.zeros_like(problem.g), warm
+
+    ctl.mpc_update(robot, config, state, est, command, ctl.Action.zeros(),
+                   qp.QPSolver("capture", solver.init, capture))
+    problem = seen["qp"]
+    few = dataclasses.replace(ctl.MPC_ADMM, iters=10)
+    x_few = np.asarray(ctl.mpc_update(robot, config, state, est, command, ctl.Action.zeros(),
+                                      qp.admm_solver(few)).warm_start.x)
+    shifted, _ = qp.solve_admm(problem, settings=few, warm_start=qp.shift_warm_start(
+        state.warm_start, config.mpc.horizon))
+    unshifted, _ = qp.solve_admm(problem, warm_start=state.warm_start, settings=few)
+    np.testing.assert_allclose(x_few, shifted, rtol=0, atol=1e-3)
+    assert np.abs(x_few - np.asarray(unshifted)).max() > 0.1  # N
+    after = ctl.mpc_update(robot, config, state, est, command, ctl.Action.zeros(), solver)
+    x = np.asarray(after.warm_start.x)
+    ref = qp.solve_piqp(qp.DenseQP(*(np.asarray(a, np.float64) for a in problem)))
+    assert np.linalg.norm(x - ref) / np.linalg.norm(ref) < 1e-2
+    assert float(qp.constraint_violation(problem, jnp.asarray(x))) < 0.5
+
+
+def test_mjx_physics_step_is_full_float32(uncertainty_env):
+    """The MJX env's physics step traces its matrix products at HIGHEST, as the controller (JAX's
+    default would run them in TensorFloat32 on an H100/H200, MuJoCo C runs float64)."""
+    from mujoco import mjx
+
+    env = uncertainty_env
+    data = mjx.make_data(env.mjx_model)
+    precisions = _dot_precisions(jax.make_jaxpr(env._mjx_step)(env.mjx_model, data).jaxpr)
+    assert len(precisions) > 10
+    highest = (jax.lax.Precision.HIGHEST, jax.lax.Precision.HIGHEST)
+    assert all(p == highest for p in precisions), set(map(str, precisions))
+    plain = _dot_precisions(jax.make_jaxpr(mjx.step)(env.mjx_model, data).jaxpr)
+    assert highest not in plain  # the switch is what makes the difference

@@ -525,7 +525,7 @@ def test_resume_accepts_fields_added_since_at_their_defaults(tmp_path):
     train.check_env_settings(tmp_path, env, resuming=True)
     saved["env"]["admm_iters"] = 40
     (tmp_path / "env.json").write_text(json.dumps(saved))
-    with pytest.raises(train.ConfigError, match="env.admm_iters: 40 -> 20"):
+    with pytest.raises(train.ConfigError, match="env.admm_iters: 40 -> 80"):
         train.check_env_settings(tmp_path, env, resuming=True)
     twin_env = envs.make("uncertainty", twin="realistic")
     with pytest.raises(train.ConfigError, match="env.twin: None -> 'realistic'"):

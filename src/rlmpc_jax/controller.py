@@ -1,8 +1,9 @@
 """The locomotion controller: MPC and policy hook at 33 Hz, leg control at 1 kHz.
 
 The same pure functions run vmapped inside MJX training and jitted in the CPU deployment loop;
-only the QP solver differs and is passed in (`qp.admm_solver()` on the GPU, `qp.piqp_solver()`
-on the CPU). Data flow, once per MPC step (the paper's Sec. II-A and Fig. 2):
+only the QP solver differs and is passed in (`qp.admm_solver(MPC_ADMM)` in training and in the
+CPU loop's qp=admm, `qp.piqp_solver()` on the CPU). Data flow, once per MPC step (the paper's
+Sec. II-A and Fig. 2):
 
     estimate ─► gait plan (N × 4) ─► Raibert footholds ─► mpc.build_qp(…, Δα, Δa)
              ─► solver ─► forces
@@ -23,12 +24,19 @@ import jax.numpy as jnp
 from rlmpc_jax import gait as gait_lib
 from rlmpc_jax import kinematics, mpc, swing
 from rlmpc_jax.precision import full_float32
-from rlmpc_jax.qp import QPSolver
+from rlmpc_jax.qp import ADMMSettings, QPSolver
 from rlmpc_jax.robots import RobotConfig
 from rlmpc_jax.rotations import wrap_angle
 from rlmpc_jax.types import Action, Command, Estimate  # noqa: F401 (part of its interface)
 
 ACTION_SIZE = 18  # Δα (3), Δa (3), Δq (12)
+
+# The MPC's ADMM, in training (the MJX env, EnvConfig.admm_iters) and in the CPU loop's qp=admm:
+# 80 iterations a step from the previous solution shifted by one MPC step (`mpc_update`, the
+# solver's `shift`). 80 shifted is the least count within the open-loop accuracy bounds against
+# PIQP on every task's closed-loop QPs, the running task over its whole 15 s episode included
+# (docs/solver_accuracy.md; 40 suffice for turning, uncertainty and stairs).
+MPC_ADMM = ADMMSettings(iters=80)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -160,7 +168,9 @@ def mpc_update(robot: RobotConfig, config: ControllerConfig, state: ControllerSt
     Args:
       command: Command (heading-frame velocity, yaw rate, trunk height).
       action: the policy's Action for this step (Action.zeros() for the baseline).
-      solver: a QPSolver, `qp.admm_solver()` or `qp.piqp_solver()`.
+      solver: a QPSolver, `qp.admm_solver(MPC_ADMM)` or `qp.piqp_solver()`; its solve starts
+        from its state moved on by one MPC step (`solver.shift`: the ADMM's last solution
+        shifted by one step, `qp.shift_warm_start`).
     """
     dtype = estimate.pos.dtype
     gait = gait_lib.get_gait(config.gait)
@@ -197,7 +207,7 @@ def mpc_update(robot: RobotConfig, config: ControllerConfig, state: ControllerSt
     com_command = command._replace(height=command.height + robot.com_offset[2] + ground)
     problem = mpc.build_qp(robot, cfg, body, com_command, lever_feet, plan, action.d_alpha,
                            action.d_accel, ref_xy0=ref_xy, ref_yaw0=ref_yaw)
-    solution, warm = solver.solve(problem, state.warm_start)
+    solution, warm = solver.solve(problem, solver.shift(state.warm_start, cfg.horizon))
     forces = mpc.first_forces(solution) * stance_now[:, None]
     return state._replace(footholds=footholds, forces=forces, contact_plan=plan, warm_start=warm,
                           ref_xy=ref_xy + v_cmd_world[:2] * cfg.dt,

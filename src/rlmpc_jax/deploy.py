@@ -379,7 +379,7 @@ class _Loop:
         self.capture_at = twin_lib.capture_step(twin, config.substeps)
         self.estimator = est.make(estimator, robot, config.gait, config.sim_dt)
         self.solver = (qp.piqp_solver(timings=qp_times) if qp_backend == "piqp"
-                       else qp.admm_solver())
+                       else qp.admm_solver(ctl.MPC_ADMM))
         self.qp_times = qp_times
         self.initial(qpos0, 0.0)  # the state's layout: sets the unravel the jitted steps use
         if self.ideal:

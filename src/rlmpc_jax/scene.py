@@ -28,6 +28,12 @@ FIELD_BANDS = ((1.0, 4.0), (4.0, 6.0), (6.0, 8.0))
 FIELD_SIZE_SEED = 0x5EED  # the boxes' footprints: fixed (MJX cannot change a geom's size)
 # Contact priority of floor and terrain geoms, above the robot's (0): see `build_spec`.
 GROUND_PRIORITY = 1
+# MuJoCo's constraint solver (Newton) in both loops: its iterations and line-search iterations
+# a step. `build_spec` sets them on every scene (the CPU loop's MuJoCo C) and the MJX env's
+# TaskConfig defaults to them; chosen by a convergence check (docs/env.md, "Plant solver",
+# tools/plant_settings.py, results/bench/plant_settings_cpu.md).
+SOLVER_ITERATIONS = 4
+LS_ITERATIONS = 8
 
 
 @dataclasses.dataclass(frozen=True)
@@ -179,6 +185,8 @@ def build_spec(robot: RobotConfig, terrain: TerrainConfig | None = None,
 
     terrain = terrain or TerrainConfig()
     spec = mujoco.MjSpec.from_file(robot.mjcf_path)
+    spec.option.iterations = SOLVER_ITERATIONS
+    spec.option.ls_iterations = LS_ITERATIONS
     world = spec.worldbody
     world.add_light(pos=[0, 0, 3], dir=[0, 0, -1])
     # The ground's friction is the contact's. MuJoCo mixes two geoms' contact parameters by

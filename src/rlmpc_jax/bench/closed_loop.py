@@ -12,20 +12,23 @@ Method, per task:
      before the step (its `warm_start` is the env's warm start), the estimate the controller sees,
      the command and the scaled Action (the last two read from the state after the step, which
      stores both); also the env's own solution (the next state's warm_start.x). Nothing in the env
-     is changed: the env solves with its own ADMM (EnvConfig.admm_iters) as in training.
+     is changed: the env solves with its own ADMM (EnvConfig.admm_iters, from the recorded warm
+     start shifted by one MPC step) as in training.
   2. Rebuild. The QP of each step is rebuilt outside the env by the controller's own
      `mpc_update` on the recorded inputs, with a solver that only captures the problem it is
      handed (`build_step_qp`). As a check that this is what the env solved, the env's ADMM
-     (same settings, same recorded warm start) is re-run on the rebuilt QP and its solution
-     compared with the env's: `env_replay_max_abs_N` (tests/test_closed_loop.py also compares the
-     rebuilt QP with the one captured inside env.step).
+     (same settings, same recorded warm start, shifted as the env's solver does) is re-run on
+     the rebuilt QP and its solution compared with the env's: `env_replay_max_abs_N`
+     (tests/test_closed_loop.py also compares the rebuilt QP with the one captured inside
+     env.step).
   3. Solve. On exactly those QPs: PIQP (float64, `qp.solve_piqp`) is the reference; ADMM (float32,
      `qp.solve_admm`, the env's settings but the iteration count) for each count in `iters`:
        cold     from zeros;
        warm     from the previous step's solution of the same setting, unshifted (what the env
-                does: ControllerState.warm_start; zeros at the episode's first step);
+                did before issue 32; zeros at the episode's first step);
        shifted  from the previous step's solution shifted by one MPC step: the horizon's first
-                step dropped, its last repeated (x by 12, z and y by 20 rows).
+                step dropped, its last repeated (x by 12, z and y by 20 rows); what the env
+                does (`controller.mpc_update`, `qp.shift_warm_start`).
      The warm chains follow each setting's own solutions along the recorded trajectory (which the
      env produced with its own count): what an env with that count would carry, on these QPs.
   4. Errors (bench/qp.py's): relative error ‖x − x*‖ / max(‖x*‖, 1e-9) over the whole horizon,
@@ -261,7 +264,8 @@ def replay(problems: qp.DenseQP, env_warm: qp.ADMMWarmStart, settings: qp.ADMMSe
            horizon: int, on_progress=None) -> dict:
     """ADMM on the recorded QPs (leading (steps, envs), C unbatched), one computation at a time:
     {"cold_k", "warm_k", "shifted_k": x (steps, envs, n)} for k in iters, and "env_replay": the
-    env's own solve (its settings, its recorded warm start) of each QP. The warm chains start
+    env's own solve (its settings, from env_warm: the warm start its solve started from) of each
+    QP. The warm chains start
     from zeros, the controller's initial warm start."""
     steps, envs_ = problems.g.shape[:2]
     H, g, l, u = (np.asarray(a) for a in (problems.H, problems.g, problems.l, problems.u))
@@ -383,8 +387,10 @@ def run_task(task: str, num_envs: int, steps: int, iters, seed: int, policies: s
     note("replay", 0.0, "building QPs")
     problems = build_qps(env, rec.inputs)
     settings = env._settings  # the env's ADMMSettings (admm_iters)
-    outs = replay(problems, rec.inputs.ctrl.warm_start, settings, iters,
-                  env.controller.mpc.horizon,
+    horizon = env.controller.mpc.horizon
+    # What the env's solve started from: the recorded warm start moved on by its solver's shift.
+    env_warm = env._solver.shift(rec.inputs.ctrl.warm_start, horizon)
+    outs = replay(problems, env_warm, settings, iters, horizon,
                   lambda f: note("replay", f, f"{int(f * 100)} % of ADMM runs"))
     t_replay = time.perf_counter() - t0 - t_rollout
     ref, failures, piqp_times = piqp_reference(
@@ -504,7 +510,7 @@ def main(argv=None) -> int:
         r, part = run_task(task, num_envs, steps, iters, seed, policies, chunk, progress, i)
         parts.append(part)
         result["per_task"][task] = r
-        env_key = f"warm_{r['env_admm_iters']}"
+        env_key = f"shifted_{r['env_admm_iters']}"
         shown = r["settings"].get(env_key)
         print(f"\n  {task}: {r['qps_counted']} QPs, {r['time_s']['total']:.0f} s"
               + (f"; env setting ({env_key}) median {shown['median_rel_err']:.1e}, p95 "

@@ -79,7 +79,7 @@ def _programs(env, steps: int) -> dict:
     from rlmpc_jax.controller import Action
 
     robot, substeps = env.robot, env.controller.substeps
-    mjx, model = env._mjx, env.mjx_model
+    model = env.mjx_model
     kp, kd = robot.gains.stand_kp, robot.gains.stand_kd
     q_nominal = jnp.asarray(robot.nominal_q, jnp.float32)
     limits = jnp.asarray(robot.torque_limits, jnp.float32)
@@ -94,7 +94,7 @@ def _programs(env, steps: int) -> dict:
         """`substeps` plain MJX steps of one robot under joint PD to the nominal stance."""
         def physics(d, _):
             tau = jnp.clip(kp * (q_nominal - d.qpos[7:19]) - kd * d.qvel[6:18], -limits, limits)
-            return mjx.step(model, d.replace(ctrl=tau)), None
+            return env._mjx_step(model, d.replace(ctrl=tau)), None  # as the env: full float32
         return jax.lax.scan(physics, d, None, length=substeps)[0]
 
     def plain_rollout(datas):

@@ -34,6 +34,7 @@ from rlmpc_jax import gait as gait_lib
 from rlmpc_jax import twin as twin_lib
 from rlmpc_jax.envs import rewards
 from rlmpc_jax.envs.tasks import TaskConfig
+from rlmpc_jax.precision import full_float32
 
 
 class SubstepOut(NamedTuple):
@@ -90,7 +91,8 @@ class EpisodeState(NamedTuple):
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
-    """Environment parameters beyond the task: admm_iters (warm-started, per MPC step),
+    """Environment parameters beyond the task: admm_iters (the MPC's ADMM iterations a step,
+    from the shifted warm start; default `controller.MPC_ADMM`'s, as the CPU loop's qp=admm),
     reset_noise (joint angle noise at reset, rad), num_terrain_boxes (MJX box count),
     estimator: what the controller and the policy see, "truth" (the simulator's state) or
     "kalman" (the CPU loop's `estimator=kalman`: IMU and encoders with
@@ -103,7 +105,7 @@ class EnvConfig:
     training config; a dict is accepted): per-episode motor strength, gain scales, delays and
     noise scale, per-env ground friction, trunk mass and COM (`QuadrupedEnv.randomization`)."""
 
-    admm_iters: int = 20
+    admm_iters: int = ctl.MPC_ADMM.iters
     reset_noise: float = 0.05
     num_terrain_boxes: int = 24
     estimator: str = "truth"
@@ -180,11 +182,15 @@ class QuadrupedEnv(Env):
         self.mj_model = model
         self.mjx_model = mjx.put_model(model)
         self._mjx = mjx
+        # MJX's step at full float32 as the controller (rlmpc_jax.precision): JAX's default is
+        # TensorFloat32 on H100/H200, while MuJoCo C (the CPU loop) computes in float64.
+        self._mjx_step = full_float32(mjx.step)
         foot_ids = [model.geom(g).id for g in robots.FOOT_GEOMS]
         self._foot_ids = np.array(foot_ids)
         self._contact_adr = np.array([model.sensor(n).adr[0] for n in robots.FOOT_CONTACT_SENSORS])
         self._trunk_id = model.body("trunk").id
-        self._settings = qp.ADMMSettings(iters=env.admm_iters)
+        self._settings = (ctl.MPC_ADMM if env.admm_iters == ctl.MPC_ADMM.iters
+                          else dataclasses.replace(ctl.MPC_ADMM, iters=env.admm_iters))
         self._solver = qp.admm_solver(self._settings)
         self._gait = gait_lib.get_gait(self.controller.gait)
         # What the controller and the policy see (estimator.Estimator, as the CPU loop's).
@@ -430,7 +436,7 @@ class QuadrupedEnv(Env):
             # CPU-loop replay keeps its scene's own layout, the seed's, from the model.)
             layout = scene.field_layout(jax.random.fold_in(k_q, 0xF1E1D), self.terrain)
             data = data.replace(mocap_pos=layout)
-        data = self._mjx.forward(self.mjx_model, data)
+        data = full_float32(self._mjx.forward)(self.mjx_model, data)
         est = estimator.truth(data.qpos, data.qvel)
         ctl_robot = self.ctl_robot
         if conditions is None:
@@ -576,7 +582,7 @@ class QuadrupedEnv(Env):
                 push = self._push_wrench(conditions, xs["sim_step"])
                 xfrc = data.xfrc_applied.at[self._trunk_id].set(wrench + push)
             before = data
-            data = self._mjx.step(self.mjx_model, data.replace(ctrl=tau, xfrc_applied=xfrc))
+            data = self._mjx_step(self.mjx_model, data.replace(ctrl=tau, xfrc_applied=xfrc))
             est_state, plant = self._update_estimator(est_state, ctrl, before, data, key, plant)
             power = jnp.sum(jnp.abs(tau * data.qvel[6:18])) * config.sim_dt
             vel_body = e.rot.T @ e.vel

@@ -4,7 +4,9 @@ A solver has its own state, carried by the caller between MPC steps (the ADMM's 
 nothing for PIQP), and two functions:
 
     state = solver.init(num_variables, num_constraints, dtype)
-    x, state = solver.solve(problem, state)          # jittable; x (n,)
+    x, state = solver.solve(problem, solver.shift(state, horizon))   # jittable; x (n,)
+
+`shift` moves the state on by one MPC step before the next solve (`controller.mpc_update`).
 
 `admm_solver()` is the batched GPU back end of training, `piqp_solver()` the CPU loop's reference.
 """
@@ -17,9 +19,13 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rlmpc_jax.qp.admm import ADMMSettings, ADMMWarmStart, solve_admm
+from rlmpc_jax.qp.admm import ADMMSettings, ADMMWarmStart, shift_warm_start, solve_admm
 from rlmpc_jax.qp.dense import DenseQP
 from rlmpc_jax.qp.piqp_backend import solve_piqp
+
+
+def _unchanged(state, horizon: int):
+    return state
 
 
 class QPSolver(NamedTuple):
@@ -29,11 +35,16 @@ class QPSolver(NamedTuple):
       name: "admm" or "piqp".
       init: (num_variables, num_constraints, dtype) -> the solver's initial state (a pytree).
       solve: (DenseQP, state) -> ((n,) solution, next state); traceable under jit and vmap.
+      shift: (state, horizon) -> the state moved on by one MPC step, what the next step's solve
+        starts from (ADMM: `shift_warm_start`; default: unchanged).
+      settings: the back end's settings (ADMM: its ADMMSettings), or None.
     """
 
     name: str
     init: Callable[[int, int, Any], Any]
     solve: Callable[[DenseQP, Any], tuple[jax.Array, Any]]
+    shift: Callable[[Any, int], Any] = _unchanged
+    settings: Any = None
 
 
 class PIQPState(NamedTuple):
@@ -42,7 +53,8 @@ class PIQPState(NamedTuple):
 
 def admm_solver(settings: ADMMSettings | None = None) -> QPSolver:
     """The batched GPU back end: fixed-iteration ADMM warm-started from the last solution
-    (its state: ADMMWarmStart, zeros at the start)."""
+    shifted by one MPC step (its state: ADMMWarmStart, zeros at the start). settings: None =
+    ADMMSettings() (the MPC's own is `controller.MPC_ADMM`)."""
 
     def init(n: int, m: int, dtype) -> ADMMWarmStart:
         return ADMMWarmStart(jnp.zeros(n, dtype), jnp.zeros(m, dtype), jnp.zeros(m, dtype))
@@ -51,7 +63,7 @@ def admm_solver(settings: ADMMSettings | None = None) -> QPSolver:
         x, info = solve_admm(problem, warm_start=warm, settings=settings)
         return x, info.warm_start
 
-    return QPSolver("admm", init, solve)
+    return QPSolver("admm", init, solve, shift_warm_start, settings or ADMMSettings())
 
 
 def piqp_solver(timings: list | None = None) -> QPSolver:
