@@ -1,6 +1,7 @@
 """Convergence check of MuJoCo's constraint solver settings, in both loops (issue 32, item 10).
 
-    python tools/plant_settings.py [mujoco|mjx|all] [OUT_DIR]   # default: all, results/bench
+    python tools/plant_settings.py [mujoco|mjx|all|report] [OUT_DIR]   # all, results/bench
+    (report: the .md again from the .json)
 
 MuJoCo C (the CPU loop, `deploy.run`, PIQP): the same 3 s runs (the baseline trot at 0.8 m/s and
 the turning policy at 5 rad/s) with the solver's (iterations, ls_iterations) at 2/6, 4/8 and a
@@ -153,9 +154,9 @@ def report(result: dict) -> str:
                   head[1] + "---|---|---|"]
         for name, rows in m["deviations"].items():
             for key, d in rows.items():
-                lines.append(f"| {name} | {key} | {d['max_xy_dev_m']:.4f} | "
-                             f"{d['final_xy_dev_m']:.4f} | {d['max_yaw_dev_rad']:.4f} | "
-                             f"{1e3 * d['height_rms_dev_m']:.2f} | {d['fell']} | "
+                lines.append(f"| {name} | {key} | {d['max_xy_dev_m']:.1e} | "
+                             f"{d['final_xy_dev_m']:.1e} | {d['max_yaw_dev_rad']:.1e} | "
+                             f"{1e3 * d['height_rms_dev_m']:.1e} | {d['fell']} | "
                              f"{_num(d['mean_vx_body'])} | {_num(d['mean_yaw_rate'])} |")
         lines += ["", "mj_step (µs, the robot under zero torque): "
                   + ", ".join(f"{k}: {v:.0f}" for k, v in m["mj_step_us"].items()), ""]
@@ -165,9 +166,9 @@ def report(result: dict) -> str:
                   f"{x['steps']} MPC steps", "",
                   head[0] + "survived | env step (ms, median) |", head[1] + "---|---|"]
         for key, d in x["deviations"].items():
-            lines.append(f"| {x['task']} | {key} | {d['max_xy_dev_m']:.4f} | "
-                         f"{d['final_xy_dev_m']:.4f} | {d['max_yaw_dev_rad']:.4f} | "
-                         f"{1e3 * d['height_rms_dev_m']:.2f} | {d['survived']}/{x['envs']} | "
+            lines.append(f"| {x['task']} | {key} | {d['max_xy_dev_m']:.1e} | "
+                         f"{d['final_xy_dev_m']:.1e} | {d['max_yaw_dev_rad']:.1e} | "
+                         f"{1e3 * d['height_rms_dev_m']:.1e} | {d['survived']}/{x['envs']} | "
                          f"{x['env_step_ms'][key]:.0f} |")
         lines.append("")
     return "\n".join(lines) + "\n"
@@ -177,7 +178,7 @@ def main(argv) -> int:
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     part = argv[0] if argv else "all"
     out = pathlib.Path(argv[1] if len(argv) > 1 else "results/bench")
-    if part not in ("mujoco", "mjx", "all"):
+    if part not in ("mujoco", "mjx", "all", "report"):
         print(__doc__, file=sys.stderr)
         return 2
     path = out / "plant_settings_cpu.json"
@@ -188,6 +189,8 @@ def main(argv) -> int:
             out.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps(result, indent=1))
             (out / "plant_settings_cpu.md").write_text(report(result))
+    if part == "report":
+        (out / "plant_settings_cpu.md").write_text(report(result))
     print(report(result))
     return 0
 

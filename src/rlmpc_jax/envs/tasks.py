@@ -123,7 +123,8 @@ class TaskConfig:
       MJX's time step; ground_from_stance_feet: blind terrain following, the height reward then
       measures the trunk height above that estimate). Overrides may name these four fields
       directly (CONTROLLER_ALIASES, `configure`).
-    solver_iterations, ls_iterations: MJX settings.
+    solver_iterations, ls_iterations: MuJoCo's constraint solver in MJX; by default the CPU
+      loop's (scene.SOLVER_ITERATIONS, LS_ITERATIONS: docs/env.md, "Plant solver").
     """
 
     name: str
@@ -150,8 +151,8 @@ class TaskConfig:
     terrain_height_range: tuple[float, float] = (0.08, 0.12)
     reward: RewardWeights = RewardWeights()
     controller: ControllerConfig = ControllerConfig()
-    solver_iterations: int = 2
-    ls_iterations: int = 6
+    solver_iterations: int = scene.SOLVER_ITERATIONS
+    ls_iterations: int = scene.LS_ITERATIONS
 
     def __post_init__(self):
         checks.choice("command_mode", self.command_mode, COMMAND_MODES)
