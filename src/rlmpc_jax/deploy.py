@@ -11,8 +11,8 @@
 
 Every sim step: sensors -> estimator -> leg control (jitted JAX, the same code MJX training
 vmaps). Every 30th step, first: observation -> policy (numpy) -> Δα, Δa, Δq, and the MPC with the
-chosen QP backend (PIQP, or the ADMM of training). The payload is welded to the trunk in the
-simulation only; the controller knows nothing of it.
+chosen QP backend (PIQP, or the ADMM of training, `controller.MPC_ADMM`). The payload is
+welded to the trunk in the simulation only; the controller knows nothing of it.
 """
 from __future__ import annotations
 

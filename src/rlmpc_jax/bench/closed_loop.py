@@ -265,8 +265,7 @@ def replay(problems: qp.DenseQP, env_warm: qp.ADMMWarmStart, settings: qp.ADMMSe
     """ADMM on the recorded QPs (leading (steps, envs), C unbatched), one computation at a time:
     {"cold_k", "warm_k", "shifted_k": x (steps, envs, n)} for k in iters, and "env_replay": the
     env's own solve (its settings, from env_warm: the warm start its solve started from) of each
-    QP. The warm chains start
-    from zeros, the controller's initial warm start."""
+    QP. The warm chains start from zeros, the controller's initial warm start."""
     steps, envs_ = problems.g.shape[:2]
     H, g, l, u = (np.asarray(a) for a in (problems.H, problems.g, problems.l, problems.u))
     C = jnp.asarray(problems.C)
