@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from rlmpc_jax import controller as ctl
-from rlmpc_jax import deploy, estimator, mpc, observation, qp, robots, scene
+from rlmpc_jax import deploy, estimator, mpc, observation, qp, robots, scene, twin
 
 
 def run(**fields):
@@ -339,3 +339,19 @@ def test_mjx_physics_step_is_full_float32(uncertainty_env):
     assert all(p == highest for p in precisions), set(map(str, precisions))
     plain = _dot_precisions(jax.make_jaxpr(mjx.step)(env.mjx_model, data).jaxpr)
     assert highest not in plain  # the switch is what makes the difference
+
+
+def test_both_loops_step_with_one_plant_solver(uncertainty_env):
+    """MuJoCo C (the CPU loop's scene) and MJX (the env) run MuJoCo's solver at the same
+    iterations and line-search iterations, scene.SOLVER_ITERATIONS / LS_ITERATIONS (before,
+    the MJCF's 4/8 against the env's 2/6)."""
+    robot = robots.get("a1")
+    sim = deploy.build_sim(robot, twin.get("ideal"), scene.TerrainConfig(),
+                           scene.Payload(), None)
+    cpu = (sim.model.opt.iterations, sim.model.opt.ls_iterations)
+    mjx_model = uncertainty_env.mjx_model
+    assert cpu == (scene.SOLVER_ITERATIONS, scene.LS_ITERATIONS)
+    assert (int(mjx_model.opt.iterations), int(mjx_model.opt.ls_iterations)) == cpu
+    # stairs, payload: every scene alike
+    stairs = scene.build_model(robot, scene.TerrainConfig(kind="stairs"), scene.Payload(mass=2.0))
+    assert (stairs.opt.iterations, stairs.opt.ls_iterations) == cpu
