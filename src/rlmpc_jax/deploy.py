@@ -11,8 +11,8 @@
 
 Every sim step: sensors -> estimator -> leg control (jitted JAX, the same code MJX training
 vmaps). Every 30th step, first: observation -> policy (numpy) -> Δα, Δa, Δq, and the MPC with the
-chosen QP backend (PIQP, or the ADMM of training). The payload is welded to the trunk in the
-simulation only; the controller knows nothing of it.
+chosen QP backend (PIQP, or the ADMM of training, `controller.MPC_ADMM`). The payload is
+welded to the trunk in the simulation only; the controller knows nothing of it.
 """
 from __future__ import annotations
 
@@ -379,7 +379,7 @@ class _Loop:
         self.capture_at = twin_lib.capture_step(twin, config.substeps)
         self.estimator = est.make(estimator, robot, config.gait, config.sim_dt)
         self.solver = (qp.piqp_solver(timings=qp_times) if qp_backend == "piqp"
-                       else qp.admm_solver())
+                       else qp.admm_solver(ctl.MPC_ADMM))
         self.qp_times = qp_times
         self.initial(qpos0, 0.0)  # the state's layout: sets the unravel the jitted steps use
         if self.ideal:
