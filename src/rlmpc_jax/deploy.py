@@ -590,15 +590,16 @@ def foot_contacts(sim: Sim):
     return touching, forces
 
 
-def fall_reason(data, ground_height: float, fall_height: float) -> str | None:
-    """Why the robot has fallen, or None: the trunk below `fall_height` above the controller's
-    ground (the world floor unless it follows the ground from its stance feet, as in the MJX
-    env), or |roll| or |pitch| above 1 rad."""
+def fall_reason(data, boxes, fall_height: float) -> str | None:
+    """Why the robot has fallen, or None (`scene.fall_test`, the MJX env's rule): the true trunk
+    below `fall_height` above the true ground under its x-y (boxes: the scene's terrain boxes,
+    `scene.scene_boxes`), or |roll| or |pitch| above 1 rad."""
     rot = data.xmat[1].reshape(3, 3)
     roll, pitch = math.atan2(rot[2, 1], rot[2, 2]), -math.asin(max(-1.0, min(1.0, rot[2, 0])))
-    if data.qpos[2] - ground_height < fall_height:
+    too_low, tipped = scene.fall_test(data.qpos[:3], roll, pitch, *boxes, fall_height)
+    if too_low:
         return "trunk too low"
-    if abs(roll) > 1.0 or abs(pitch) > 1.0:
+    if tipped:
         return "tipped over"
     return None
 
@@ -710,9 +711,8 @@ def _run_conditions(args: DeployArgs, conditions):
     friction = draw.friction if draw is not None else args.friction
     offset = (np.asarray(args.payload_offset)
               + (np.asarray(draw.payload_shift) if draw is not None else 0.0))
-    terrain = scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,
-                                  step_length=args.step_length, num_steps=args.num_steps,
-                                  friction=friction, seed=args.seed)
+    terrain = scene.scene_terrain(args.terrain, args.step_height, args.step_length,
+                                  args.num_steps, friction, args.seed)
     payload = scene.Payload(args.payload_kg, tuple(float(v) for v in offset))
     return draw, friction, terrain, payload
 
@@ -753,6 +753,7 @@ def _simulate(args: DeployArgs, robot, sim: Sim, loop: _Loop, packed, rng, draw,
     progress = _Progress(args.progress, args.duration, dt)
 
     commands = command_table(args, np.arange(steps) * dt, profile)
+    boxes = scene.scene_boxes(model, data, scene.terrain_geom_ids(model))  # fixed in a run
     for i in range(steps):
         t = i * dt
         command = np.array([*commands[i], height], np.float32)
@@ -791,7 +792,7 @@ def _simulate(args: DeployArgs, robot, sim: Sim, loop: _Loop, packed, rng, draw,
         if renderer is not None and i % int(round(1.0 / (30 * dt))) == 0:
             renderer.update_scene(data, camera=-1)
             frames.append(renderer.render())
-        reason = fall_reason(data, float(info.ground), robot.fall_height)
+        reason = fall_reason(data, boxes, robot.fall_height)
         if reason is not None:
             fell, fall_time, why = True, t + dt, reason
             break

@@ -242,6 +242,7 @@ def _case_env(args, policy, scenes):
         profile_yaw_start_s=args.yaw_start_s, command_height=args.height, disturbances=False,
         payload_max_kg=0.0, terrain=args.terrain,
         terrain_height_range=(args.step_height, args.step_height),
+        step_length=args.step_length, num_steps=args.num_steps,
         controller=ControllerConfig(gait=args.gait, swing_height=args.swing_height,
                                     ground_from_stance_feet=args.ground_from_stance_feet),
         **bounds)
@@ -396,7 +397,8 @@ def _case_draws(args, seeds: list, draws, ranges) -> list:
 
 def _case_scenes(args, seeds: list, draws: list) -> list:
     """[(scene.TerrainConfig, scene.Payload or None)] per env, as deploy.run builds its scene for
-    that seed and draw (friction and payload shift from the draw, block layout from the seed)."""
+    that seed and draw (friction and payload shift from the draw, block layout from the seed;
+    the terrain from `scene.scene_terrain`, deploy's)."""
     from rlmpc_jax import scene
 
     scenes = []
@@ -404,8 +406,8 @@ def _case_scenes(args, seeds: list, draws: list) -> list:
         friction = d.friction if d is not None else args.friction
         shift = np.asarray(d.payload_shift) if d is not None else 0.0
         offset = np.asarray(args.payload_offset) + shift
-        scenes.append((scene.TerrainConfig(kind=args.terrain, step_height=args.step_height,
-                                           friction=friction, seed=s),
+        scenes.append((scene.scene_terrain(args.terrain, args.step_height, args.step_length,
+                                           args.num_steps, friction, s),
                        scene.Payload(args.payload_kg, tuple(float(v) for v in offset))
                        if args.payload_kg > 0 else None))
     return scenes

@@ -167,6 +167,78 @@ def field_layout(key, terrain: TerrainConfig):
     return jnp.stack([x, y, exposed - half_z], axis=1).astype(jnp.float32)
 
 
+def scene_terrain(kind: str = "flat", step_height: float = 0.13, step_length: float = 0.3,
+                  num_steps: int = 4, friction: float = 0.8, seed: int = 0,
+                  env_boxes: int | None = None) -> TerrainConfig:
+    """The one TerrainConfig of a scene description, for every loop: the CPU loop's run
+    (`deploy._run_conditions`), an MJX case of it (`evaluate._case_scenes`) and the MJX env's own
+    scene (`QuadrupedEnv._terrain`, from its task), so that a held-out flight (riser, tread,
+    steps) is the same flight in all three.
+
+    kind: TERRAIN_KINDS; step_height, step_length, num_steps: the stairs' riser (m), tread (m)
+    and steps up; friction: the ground's; seed: the blocks' (and the CPU loop's field) layout.
+    env_boxes: None for the CPU loop's scenes (the authors' 80 static "blocks"; a field of 24
+    boxes); the MJX env's box count (EnvConfig.num_terrain_boxes) for its training scene:
+    "blocks" is then that many boxes, each up to step_height (the task's top height), and the
+    field has that many boxes."""
+    common = dict(kind=kind, step_height=step_height, friction=friction, seed=seed)
+    if env_boxes is None:
+        return TerrainConfig(step_length=step_length, num_steps=num_steps, **common)
+    if kind == "blocks":
+        return TerrainConfig(num_blocks=env_boxes, block_heights=(step_height,) * 3, **common)
+    return TerrainConfig(step_length=step_length, num_steps=num_steps, field_boxes=env_boxes,
+                         **common)
+
+
+def ground_height(xy, centres, half_sizes, xp=np):
+    """The true ground's height (m) under world point(s) xy (..., 2): the top of the highest
+    terrain box whose footprint holds the point, the floor (0) where none does (a box sunk below
+    the floor, as a field's flat patches, leaves the floor). The boxes are the scene's, axis-
+    aligned as `build_spec` makes them: centres (N, 3) world (the geoms' xpos: a field's at its
+    layout, an MJX env's at its own scale), half_sizes (N, 3). xp: numpy or jax.numpy (the CPU
+    loop and the MJX env use the same function)."""
+    xy = xp.asarray(xy)
+    if centres.shape[0] == 0:
+        return xp.zeros(xy.shape[:-1], xy.dtype)
+    offset = xp.abs(xy[..., None, :] - centres[:, :2])  # (..., N, 2)
+    inside = xp.all(offset <= half_sizes[:, :2], axis=-1)
+    tops = centres[:, 2] + half_sizes[:, 2]
+    return xp.maximum(xp.max(xp.where(inside, tops, -xp.inf), axis=-1), 0.0).astype(xy.dtype)
+
+
+def terrain_height(terrain: TerrainConfig, xy) -> np.ndarray:
+    """`ground_height` of a TerrainConfig's own boxes (the field's at the seed's layout), numpy
+    float64: the ground a CPU-loop scene of `terrain` has under world point(s) xy (..., 2)."""
+    if terrain.kind == "field":
+        import jax
+
+        centres = np.asarray(field_layout(jax.random.PRNGKey(terrain.seed), terrain), np.float64)
+        half_sizes = field_half_sizes(terrain)
+    else:
+        boxes = terrain_boxes(terrain)
+        centres = np.array([c for c, _ in boxes]).reshape(-1, 3)
+        half_sizes = np.array([h for _, h in boxes]).reshape(-1, 3)
+    return ground_height(np.asarray(xy, np.float64), centres, half_sizes)
+
+
+def scene_boxes(model, data, box_ids):
+    """(centres (N, 3), half_sizes (N, 3)) of a scene's terrain boxes `box_ids`
+    (`terrain_geom_ids`) in a MuJoCo or an MJX model and data, for `ground_height`: the geoms'
+    world positions (geom_xpos, so mocap boxes at their layout) and sizes (an MJX env's own,
+    scaled by its terrain randomisation)."""
+    return data.geom_xpos[box_ids], model.geom_size[box_ids]
+
+
+def fall_test(trunk_pos, roll, pitch, centres, half_sizes, fall_height: float, xp=np):
+    """The fall rule of both loops (`deploy.fall_reason`, the MJX env's `_fallen`), from the
+    true state: (too_low, tipped), too_low when the trunk (trunk_pos (3,), world) is less than
+    fall_height above the true ground under its x-y (`ground_height` of the scene's boxes, not
+    the controller's estimate of the ground), tipped when |roll| or |pitch| exceeds 1 rad."""
+    too_low = trunk_pos[2] - ground_height(trunk_pos[:2], centres, half_sizes, xp) < fall_height
+    tipped = (xp.abs(roll) > 1.0) | (xp.abs(pitch) > 1.0)
+    return too_low, tipped
+
+
 def terrain_geom_ids(model) -> list[int]:
     """Geom ids of a compiled scene's terrain boxes (named terrain_<i> by `build_spec`)."""
     return [g for g in range(model.ngeom) if model.geom(g).name.startswith("terrain_")]

@@ -184,6 +184,7 @@ class QuadrupedEnv(Env):
         self._foot_ids = np.array(foot_ids)
         self._contact_adr = np.array([model.sensor(n).adr[0] for n in robots.FOOT_CONTACT_SENSORS])
         self._trunk_id = model.body("trunk").id
+        self._box_ids = np.array(scene.terrain_geom_ids(model), np.int32)  # the fall test's ground
         self._settings = qp.ADMMSettings(iters=env.admm_iters)
         self._solver = qp.admm_solver(self._settings)
         self._gait = gait_lib.get_gait(self.controller.gait)
@@ -212,15 +213,10 @@ class QuadrupedEnv(Env):
 
     @staticmethod
     def _terrain(task: TaskConfig, env: EnvConfig) -> scene.TerrainConfig:
-        if task.terrain == "flat":
-            return scene.TerrainConfig()
-        if task.terrain == "stairs":
-            return scene.TerrainConfig(kind="stairs", step_height=task.terrain_height_range[1])
-        if task.terrain == "field":  # the authors' band heights; a new layout at every reset
-            return scene.TerrainConfig(kind="field", field_boxes=env.num_terrain_boxes)
-        hi = task.terrain_height_range[1]
-        return scene.TerrainConfig(kind="blocks", num_blocks=env.num_terrain_boxes,
-                                   block_heights=(hi, hi, hi))
+        """The task's scene (`scene.scene_terrain`, the CPU loop's description): stairs of the
+        task's riser (terrain_height_range[1]), tread and steps; env.num_terrain_boxes boxes."""
+        return scene.scene_terrain(task.terrain, task.terrain_height_range[1], task.step_length,
+                                   task.num_steps, env_boxes=env.num_terrain_boxes)
 
     # --- Terrain randomisation ----------------------------------------------------------------
     @property
@@ -582,8 +578,7 @@ class QuadrupedEnv(Env):
             vel_body = e.rot.T @ e.vel
             out = SubstepOut(power, vel_body[:2], e.omega[2])
             if conditions is not None:  # the trunk and the fall test after this sim step
-                fell = self._fallen(data.qpos, estimator.truth(data.qpos, data.qvel),
-                                    ctrl.ground_height)
+                fell = self._fallen(data)
                 out = out._replace(base=jnp.concatenate([data.qpos[0:7], data.qvel[0:6]]),
                                    fell=fell)
             return (data, ctrl, est_state, plant), out
@@ -608,7 +603,7 @@ class QuadrupedEnv(Env):
         height = est.pos[2] - ctrl.ground_height
         height_error = jnp.abs(height - robot.nominal_height)
         tilt = jnp.abs(est.rpy[0]) + jnp.abs(est.rpy[1])
-        fallen = self._fallen(data.qpos, est, ctrl.ground_height)
+        fallen = self._fallen(data)
         parts = rewards.weighted(w, rewards.terms(vel_error, yaw_error, energy, height_error,
                                                   tilt, fallen))
         reward = rewards.total(parts)
@@ -632,14 +627,16 @@ class QuadrupedEnv(Env):
         return reward, done, metrics
 
     # --- pieces ----------------------------------------------------------------------------------
-    def _fallen(self, qpos, est, ground_height):
-        """The fall test (the CPU loop's): the trunk below robot.fall_height above the controller's
-        ground estimate (the world floor unless ControllerConfig.ground_from_stance_feet), |roll|
-        or |pitch| above 1 rad, or a non-finite state."""
-        height = est.pos[2] - ground_height
-        fallen = ((height < self.robot.fall_height) | (jnp.abs(est.rpy[0]) > 1.0)
-                  | (jnp.abs(est.rpy[1]) > 1.0))
-        return fallen | ~jnp.all(jnp.isfinite(qpos))
+    def _fallen(self, data):
+        """The fall test of `data`'s true state (`scene.fall_test`, the CPU loop's rule): the
+        trunk below robot.fall_height above the true ground under its x-y (this env's terrain
+        boxes: its own scale and field layout, `scene.scene_boxes`), |roll| or |pitch| above
+        1 rad, or a non-finite state."""
+        est = estimator.truth(data.qpos, data.qvel)
+        boxes = scene.scene_boxes(self.mjx_model, data, self._box_ids)
+        too_low, tipped = scene.fall_test(est.pos, est.rpy[0], est.rpy[1], *boxes,
+                                          self.robot.fall_height, jnp)
+        return too_low | tipped | ~jnp.all(jnp.isfinite(data.qpos))
 
     def estimate(self, state: State):
         """The Estimate the controller and the policy see in `state` (its estimator's current

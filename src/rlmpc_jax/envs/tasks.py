@@ -118,6 +118,8 @@ class TaskConfig:
       block (blocks) height terrain_height_range[1]; in training each env's boxes are scaled
       down so that the heights spread over the range (QuadrupedEnv.terrain_randomization).
       "field": a new random block field at every reset (scene.field_layout, its own heights).
+    step_length, num_steps: the stairs' tread (m) and steps up (deploy's step_length=,
+      num_steps=; `scene.scene_terrain` builds every loop's scene from them).
     reward: the reward's weights (`envs.rewards`).
     controller: the controller the env runs (gait, swing apex, sim_dt: the low-level period and
       MJX's time step; ground_from_stance_feet: blind terrain following, the height reward then
@@ -148,6 +150,8 @@ class TaskConfig:
     payload_offset_high: tuple[float, float, float] = (0.1, 0.05, 0.05)
     terrain: str = "flat"
     terrain_height_range: tuple[float, float] = (0.08, 0.12)
+    step_length: float = 0.3
+    num_steps: int = 4
     reward: RewardWeights = RewardWeights()
     controller: ControllerConfig = ControllerConfig()
     solver_iterations: int = 2
@@ -179,6 +183,8 @@ class TaskConfig:
         for axis, lo, hi in zip("xyz", self.payload_offset_low, self.payload_offset_high):
             checks.ordered(f"payload_offset_low/high ({axis})", (lo, hi), -0.5, 0.5)
         checks.ordered("terrain_height_range", self.terrain_height_range, 0.0, 0.3)
+        checks.number("step_length", self.step_length, 0.15, 0.6)
+        checks.whole("num_steps", self.num_steps, 1, 10)
         if not isinstance(self.reward, RewardWeights):
             raise ValueError(f"reward={self.reward!r} must be a RewardWeights")
         if not isinstance(self.controller, ControllerConfig):
