@@ -109,6 +109,41 @@ def test_fall_terminates_with_penalty(trot_env):
     assert float(out.metrics["reward/termination"]) == env.task.reward.termination
 
 
+def test_both_loops_fall_on_the_true_terrain_not_the_estimate():
+    """The fall test of the CPU loop (deploy.fall_reason) and of the MJX env (_fallen) on
+    constructed states of the stairs task's 13 cm flight: the true trunk over the third tread
+    (0.39 m) 0.20 m above it stands, though a ground estimate drifted 10 cm up (the rule that
+    subtracted the controller's estimate) would have read 0.10 m, below the A1's 0.12 m; 0.08 m
+    above it falls, though an estimate 10 cm low (or the world floor) would have read 0.18 m;
+    before the flight the floor counts; a roll of 1.2 rad tips over. Both loops agree on each."""
+    import mujoco
+    from mujoco import mjx
+
+    from rlmpc_jax import conditions as cond_lib
+    from rlmpc_jax import scene
+
+    env = envs.make("stairs")
+    model, robot = env.mj_model, env.robot
+    assert robot.fall_height == 0.12
+    terrain = env.terrain
+    tread_x = terrain.start_x + 2.5 * terrain.step_length
+    tread = 3 * terrain.step_height
+    level, rolled = [1.0, 0.0, 0.0, 0.0], cond_lib.rpy_to_quat(1.2, 0.0, 0.0)
+    cases = [((tread_x, tread + 0.20), level, None),
+             ((tread_x, tread + 0.08), level, "trunk too low"),
+             ((0.5, 0.10), level, "trunk too low"),
+             ((0.5, 0.20), level, None),
+             ((tread_x, tread + 0.25), rolled, "tipped over")]
+    data = mujoco.MjData(model)
+    for (x, z), quat, expected in cases:
+        data.qpos[:] = model.qpos0
+        data.qpos[:3], data.qpos[3:7], data.qpos[7:] = [x, 0.0, z], quat, robot.nominal_q
+        mujoco.mj_forward(model, data)
+        boxes = scene.scene_boxes(model, data, scene.terrain_geom_ids(model))
+        assert deploy.fall_reason(data, boxes, robot.fall_height) == expected, (x, z)
+        assert bool(env._fallen(mjx.put_data(model, data))) == (expected is not None), (x, z)
+
+
 def _rpy(quat):
     """Roll, pitch of a w, x, y, z quaternion (Z-Y-X angles), float64."""
     w, x, y, z = np.asarray(quat, np.float64)

@@ -213,3 +213,43 @@ def test_case_command_line_errors(argv, message, capsys):
     assert message in err and err.count("\n") == 1
 
 
+
+
+def test_a_heldout_flight_is_the_same_scene_in_every_loop():
+    """A held-out flight (riser 0.15 m, tread 0.35 m, 6 steps) built through the CPU loop's path
+    (deploy._run_conditions), an MJX case of it (evaluate.build_case: the env's scene and the
+    batched model) and the MJX env's own path from a task (QuadrupedEnv._terrain): the same
+    terrain boxes, 6 of them, the top at 0.90 m, and the success line's top_x (one tread onto the
+    top) at the top step's front edge plus a tread in each."""
+    from rlmpc_jax import scene
+    from rlmpc_jax.envs import EnvConfig, QuadrupedEnv, TaskConfig
+    from rlmpc_jax.experiments import scenarios
+
+    argv = ["terrain=stairs", "step_height=0.15", "step_length=0.35", "num_steps=6", "vx=0.3",
+            "duration=0.5"]
+    _, _, cpu_terrain, _ = deploy._run_conditions(deploy.parse_args(argv), None)
+    case = evaluate.build_case(argv, 2)
+    task = TaskConfig(name="heldout", terrain="stairs", terrain_height_range=(0.15, 0.15),
+                      step_length=0.35, num_steps=6)
+    env_terrain = QuadrupedEnv._terrain(task, EnvConfig())
+    _, top_x = scenarios.stairs_terrain(0.15, 0.35, 6)
+    assert top_x == pytest.approx(1.0 + 6 * 0.35)
+
+    def geometry(model, named):  # named: the MuJoCo model that names model's geoms
+        ids = scene.terrain_geom_ids(named)
+        return np.asarray(model.geom_pos)[..., ids, :], np.asarray(model.geom_size)[..., ids, :]
+
+    robot = case.env.robot
+    cpu_model = scene.build_model(robot, cpu_terrain)
+    cpu_pos, cpu_size = geometry(cpu_model, cpu_model)
+    assert len(cpu_pos) == 6
+    assert cpu_pos[-1, 2] + cpu_size[-1, 2] == pytest.approx(0.90)
+    assert cpu_pos[-1, 0] - cpu_size[-1, 0] + 0.35 == pytest.approx(top_x)
+    env_model = scene.build_model(robot, env_terrain)
+    for model, named in ((case.env.mj_model, case.env.mj_model),
+                         (case.sys_v, case.env.mj_model), (env_model, env_model)):
+        pos, size = geometry(model, named)
+        np.testing.assert_allclose(np.broadcast_to(pos, (2,) + cpu_pos.shape)[-1], cpu_pos,
+                                   atol=1e-6)
+        np.testing.assert_allclose(np.broadcast_to(size, (2,) + cpu_size.shape)[-1], cpu_size,
+                                   atol=1e-6)

@@ -197,3 +197,63 @@ def test_the_cpu_loops_field_is_the_seeds_layout_and_feet_stand_on_it():
         mujoco.mj_forward(model, data)
         found.append(data.sensordata[sensor])
     assert found[0] > 0 and found[1] == 0, found
+
+
+HEIGHT_SCENES = [scene.TerrainConfig(kind="stairs"),
+                 scene.TerrainConfig(kind="stairs", step_height=0.15, step_length=0.35,
+                                     num_steps=6),
+                 scene.TerrainConfig(kind="blocks", seed=3),
+                 scene.TerrainConfig(kind="field", seed=5)]
+
+
+@pytest.mark.parametrize("terrain", HEIGHT_SCENES, ids=lambda t: t.kind)
+def test_ground_height_is_mujocos_ray_down_onto_the_scene(terrain):
+    """scene.ground_height of the compiled scene's boxes (and scene.terrain_height of the
+    TerrainConfig) against mj_ray cast straight down from 2 m onto the floor and terrain geoms
+    at 600 random points ahead of the robot (x >= 0.7 m, clear of it), in numpy and jax.numpy."""
+    import jax.numpy as jnp
+
+    model = scene.build_model(robots.get("a1"), terrain)
+    data = mujoco.MjData(model)
+    mujoco.mj_forward(model, data)
+    centres, half_sizes = scene.scene_boxes(model, data, scene.terrain_geom_ids(model))
+    rng = np.random.default_rng(1)
+    points = np.stack([rng.uniform(0.7, 9.0, 600), rng.uniform(-2.0, 2.0, 600)], axis=1)
+    geom = np.zeros(1, np.int32)
+    ray = np.array([2.0 - mujoco.mj_ray(model, data, np.array([x, y, 2.0]),
+                                        np.array([0.0, 0.0, -1.0]), None, 1, -1, geom)
+                    for x, y in points])
+    assert np.mean(ray > 0.0) > 0.02  # the points meet the terrain, not just the floor
+    np.testing.assert_allclose(scene.ground_height(points, centres, half_sizes), ray, atol=1e-9)
+    np.testing.assert_allclose(scene.terrain_height(terrain, points), ray, atol=1e-6)
+    as_f32 = scene.ground_height(jnp.asarray(points, jnp.float32),
+                                 jnp.asarray(centres, jnp.float32),
+                                 jnp.asarray(half_sizes, jnp.float32), jnp)
+    inside = np.abs(np.asarray(as_f32) - ray) < 1e-5
+    assert inside.mean() > 0.99  # float32 may flip a point within 1e-7 m of an edge
+
+
+def test_ground_height_of_a_flight_by_hand():
+    """The 13 cm flight of 4 treads of 0.3 m from x = 1 m (hand-computed): the floor before it,
+    tread k at 0.13·k, the landing at 0.52 m, the way down, the floor after it and beside it."""
+    terrain = scene.TerrainConfig(kind="stairs")
+    x = np.array([0.9, 1.15, 1.45, 1.75, 2.05, 2.35, 2.65, 2.95, 3.25, 3.55, 3.65, 2.0])
+    y = np.array([0.0] * 11 + [1.6])
+    expected = [0.0, 0.13, 0.26, 0.39, 0.52, 0.52, 0.39, 0.26, 0.13, 0.0, 0.0, 0.0]
+    np.testing.assert_allclose(scene.terrain_height(terrain, np.stack([x, y], 1)), expected,
+                               atol=1e-12)
+    assert scene.terrain_height(scene.TerrainConfig(), [[3.0, 0.0]]) == 0.0
+
+
+def test_one_scene_description_for_the_mjx_training_scene():
+    """scene.scene_terrain with the MJX env's box count: its blocks are that many boxes up to
+    the task's top height; the CPU loop's are the authors' 80 in three height bands."""
+    env_blocks = scene.scene_terrain("blocks", 0.11, env_boxes=24)
+    assert env_blocks.num_blocks == 24 and env_blocks.block_heights == (0.11, 0.11, 0.11)
+    cpu_blocks = scene.scene_terrain("blocks", 0.11, seed=4)
+    assert cpu_blocks.num_blocks == 80 and cpu_blocks.block_heights == (0.10, 0.12, 0.15)
+    assert len(scene.terrain_boxes(cpu_blocks)) == 80 and cpu_blocks.seed == 4
+    assert scene.scene_terrain("field", env_boxes=30).field_boxes == 30
+    flight = scene.scene_terrain("stairs", 0.15, 0.35, 6, friction=0.6)
+    assert (flight.step_height, flight.step_length, flight.num_steps, flight.friction) == (
+        0.15, 0.35, 6, 0.6)
