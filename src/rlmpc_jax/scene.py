@@ -12,6 +12,9 @@ layout from the same function).
 (see assets/mjcf): the floor has contype 1, terrain boxes contype 3; feet have conaffinity 1 and
 shins conaffinity 2, so feet touch floor and terrain, shins only terrain, and nothing of the
 robot touches itself. Boxes, spheres, capsules and planes are the collision pairs MJX supports.
+
+`scene_terrain` builds every loop's TerrainConfig from one description; `ground_height` is the
+true ground under a point (numpy or jax.numpy), on which both loops' `fall_test` stands.
 """
 from __future__ import annotations
 
