@@ -428,8 +428,7 @@ def stairs_terrain(step_height: float = 0.13, step_length: float = 0.3, num_step
     line top_x (m): one tread onto the top, start_x + num_steps · step_length."""
     from rlmpc_jax import scene
 
-    terrain = scene.TerrainConfig(kind="stairs", step_height=step_height, step_length=step_length,
-                                  num_steps=num_steps)
+    terrain = scene.scene_terrain("stairs", step_height, step_length, num_steps)
     return terrain, terrain.start_x + terrain.num_steps * terrain.step_length
 
 
