@@ -427,8 +427,14 @@ def controller_fingerprint(robot: str = "a1", config=None, admm=None) -> str:
 
 def git_revision() -> str:
     """The package's git revision: short sha, "+dirty" when tracked files differ from it;
-    "unknown" where there is no git or no repository."""
+    "unknown" where there is no git or no repository. A copy of the tree without its repository
+    (a GPU machine's, tools/gpu_terrain.sh) names it in RLMPC_GIT_REVISION, which takes
+    precedence."""
     import subprocess
+
+    given = os.environ.get("RLMPC_GIT_REVISION", "").strip()
+    if given:
+        return given
 
     here = pathlib.Path(__file__).resolve().parent
 
