@@ -39,7 +39,19 @@ Entry points (each a library call with a thin command line)
 """
 from __future__ import annotations
 
+import os
 import pathlib
+
+# XLA's CPU client runs on one intra-op thread, in every process that imports the package
+# (entry points, library use, experiment workers: docs/solver_accuracy.md, "A CPU hang"). jaxlib
+# 0.10's batched LAPACK kernels (the Cholesky factorisation of `qp.solve_admm` under vmap) split
+# their batch over that pool and block until the pieces are done; with a pool of 2 threads (the
+# 2-core development machine) two such calls running at once, as XLA runs independent operations
+# of one computation, each hold a thread and wait for the other: a jit of several independent
+# solves never returns, whatever OPENBLAS_NUM_THREADS is. With one thread the kernels run inline.
+# XLA reads NPROC when it creates the CPU client (jax's first computation), so this must come
+# first; an NPROC already set is kept (above 1 the hang is back).
+os.environ.setdefault("NPROC", "1")
 
 __version__ = "0.1.0"
 # The package's own names only: the modules above are imported by name (`from rlmpc_jax import

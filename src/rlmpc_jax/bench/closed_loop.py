@@ -209,10 +209,10 @@ def setting_names(iters) -> list[str]:
 
 
 # One ADMM solve per jitted computation. XLA on the CPU runs independent operations of one
-# computation on parallel threads, and two independent solves (their Cholesky factorisations,
-# LAPACK through OpenBLAS) running at once deadlock OpenBLAS's thread pool (reproduced with
-# OpenBLAS 0.3.30: a jit of two unrelated `solve_admm` calls never returns unless
-# OPENBLAS_NUM_THREADS=1). The env has one solve per step and is not affected.
+# computation on parallel threads, and two independent batched solves running at once (their
+# Cholesky factorisations, jaxlib's LAPACK kernels, each waiting on XLA's intra-op pool for its
+# batch) deadlock that pool when it has 2 threads: the package runs it on one
+# (rlmpc_jax/__init__.py, NPROC; docs/solver_accuracy.md, "A CPU hang").
 _AXES = qp.DenseQP(0, 0, None, 0, 0)  # C shared by the batch, as in the env's vmapped step
 
 
@@ -474,8 +474,8 @@ def main(argv=None) -> int:
 
     # Before the first computation loads LAPACK (scipy's OpenBLAS): one BLAS thread. With
     # OpenBLAS's own threads on top of XLA's, a small Cholesky runs 5-20x slower on a loaded
-    # 2-core machine (0.7 against 3-17 ms per ADMM solve of a batch of 8 QPs), and concurrent
-    # calls can deadlock (see _AXES above). An explicit OPENBLAS_NUM_THREADS is kept.
+    # 2-core machine (0.7 against 3-17 ms per ADMM solve of a batch of 8 QPs). An explicit
+    # OPENBLAS_NUM_THREADS is kept.
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     start = time.perf_counter()
     args = parse(argv)

@@ -1,0 +1,73 @@
+"""The CPU hang of independent ADMM solves in one jit (rlmpc_jax/__init__.py: XLA's CPU client on
+one intra-op thread; docs/solver_accuracy.md, "A CPU hang")."""
+import concurrent.futures as futures
+import multiprocessing
+import os
+import subprocess
+import sys
+
+from rlmpc_jax.experiments import runner
+
+# Three independent batched solves of QPs of 60 variables in one jit, called 10 times: with
+# XLA's CPU pool at 2 threads (NPROC=2, the default on the 2-core development machine before the
+# package set it) this never returned (measured: killed after 100 s, every time; a single call
+# takes ~0.1 s); with QPs of 12-24 variables the LAPACK kernel runs inline and it returns.
+HANG_CASE = """
+import numpy as np, jax, jax.numpy as jnp
+from rlmpc_jax import qp
+rng = np.random.default_rng(0)
+def make(batch=4, n=60, m=68):
+    a = rng.normal(size=(batch, n, n))
+    return qp.DenseQP(jnp.asarray(a @ a.transpose(0, 2, 1) / n + np.eye(n), jnp.float32),
+                      jnp.asarray(rng.normal(size=(batch, n)), jnp.float32),
+                      jnp.asarray(rng.normal(size=(m, n)), jnp.float32),
+                      -jnp.ones((batch, m), jnp.float32), jnp.ones((batch, m), jnp.float32))
+qps = [make() for _ in range(3)]
+solve = jax.jit(lambda qps: [qp.solve_admm(q, iters=5)[0] for q in qps])
+for _ in range(10):
+    out = jax.block_until_ready(solve(qps))
+print("returned", all(bool(np.isfinite(np.asarray(x)).all()) for x in out))
+"""
+
+# The XLA CPU pool's threads in a fresh process, after a batched Cholesky.
+POOL_THREADS = """
+import os, jax, jax.numpy as jnp
+jax.jit(jnp.linalg.cholesky)(jnp.eye(3)[None].repeat(4, 0)).block_until_ready()
+names = [open(f"/proc/self/task/{t}/comm").read().strip() for t in os.listdir("/proc/self/task")]
+print(os.environ.get("NPROC"), names.count("tf_XLAEigen"))
+"""
+
+
+def _clean_env():
+    """This process's environment without the thread settings a fresh shell would not have."""
+    return {k: v for k, v in os.environ.items()
+            if k not in ("NPROC", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+
+
+def _python(code: str, timeout: float) -> str:
+    try:
+        done = subprocess.run([sys.executable, "-c", code], env=_clean_env(), timeout=timeout,
+                              capture_output=True, text=True)
+    except subprocess.TimeoutExpired:
+        raise AssertionError(f"no answer in {timeout:.0f} s: the CPU hang is back") from None
+    assert done.returncode == 0, done.stderr[-2000:]
+    return done.stdout.strip().splitlines()[-1]
+
+
+def test_a_jit_of_independent_admm_solves_returns():
+    """The case that hung returns, in a process without NPROC or OPENBLAS_NUM_THREADS set."""
+    assert _python("import rlmpc_jax\n" + HANG_CASE, timeout=400) == "returned True"
+
+
+def test_one_xla_cpu_thread_in_entry_points_and_workers(monkeypatch):
+    """A fresh process that imports an entry point (as `python -m rlmpc_jax.deploy` does) and an
+    experiment worker (runner.worker_init, spawned) run XLA's CPU client on one thread; a
+    process that never imports the package has the machine's count (2 here)."""
+    assert _python("import rlmpc_jax.deploy\n" + POOL_THREADS, timeout=200) == "1 1"
+    monkeypatch.delenv("NPROC", raising=False)  # the worker gets it from the package, not us
+    context = multiprocessing.get_context("spawn")
+    with futures.ProcessPoolExecutor(1, mp_context=context,
+                                     initializer=runner.worker_init) as pool:
+        assert pool.submit(os.getenv, "NPROC").result(timeout=200) == "1"
+    bare = _python(POOL_THREADS, timeout=200).split()
+    assert bare[0] == "None" and int(bare[1]) == min(os.cpu_count(), len(os.sched_getaffinity(0)))
