@@ -8,23 +8,25 @@ import sys
 
 from rlmpc_jax.experiments import runner
 
-# Three independent batched solves of QPs of 60 variables in one jit, called 10 times: with
-# XLA's CPU pool at 2 threads (NPROC=2, the default on the 2-core development machine before the
-# package set it) this never returned (measured: killed after 100 s, every time; a single call
-# takes ~0.1 s); with QPs of 12-24 variables the LAPACK kernel runs inline and it returns.
+# Four independent batched solves of 8 QPs of 120 variables (the MPC's size) in one jit, called
+# 30 times: with XLA's CPU pool at its default 2 threads on the 2-core development machine (the
+# package before NPROC=1) this never returned (5 runs of 5: stuck at the first or second call,
+# both pool threads waiting in jaxlib's batched Cholesky; a call takes ~0.1 s). Smaller cases
+# hang rarely (3 solves of 4 QPs of 60 variables returned once, hung once; 12-24 variables never:
+# the kernel runs inline).
 HANG_CASE = """
 import numpy as np, jax, jax.numpy as jnp
 from rlmpc_jax import qp
 rng = np.random.default_rng(0)
-def make(batch=4, n=60, m=68):
+def make(batch=8, n=120, m=140):
     a = rng.normal(size=(batch, n, n))
     return qp.DenseQP(jnp.asarray(a @ a.transpose(0, 2, 1) / n + np.eye(n), jnp.float32),
                       jnp.asarray(rng.normal(size=(batch, n)), jnp.float32),
                       jnp.asarray(rng.normal(size=(m, n)), jnp.float32),
                       -jnp.ones((batch, m), jnp.float32), jnp.ones((batch, m), jnp.float32))
-qps = [make() for _ in range(3)]
+qps = [make() for _ in range(4)]
 solve = jax.jit(lambda qps: [qp.solve_admm(q, iters=5)[0] for q in qps])
-for _ in range(10):
+for _ in range(30):
     out = jax.block_until_ready(solve(qps))
 print("returned", all(bool(np.isfinite(np.asarray(x)).all()) for x in out))
 """
