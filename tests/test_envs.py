@@ -86,7 +86,8 @@ def test_kalman_mode_mjx_follows_the_cpu_loop(mjx_trot):
     assert not summary["fell"]
     print(f"velocity estimate RMSE: MJX {mjx_rmse:.4f} m/s, CPU loop {cpu_rmse:.4f} m/s; "
           f"mean vx MJX {vx[late].mean():.3f}, CPU {summary['mean_vx_body']:.3f}")
-    assert 0.7 * cpu_rmse < mjx_rmse < 1.3 * cpu_rmse, (mjx_rmse, cpu_rmse)  # 0.041 both, measured
+    # Measured 0.009 MJX, 0.010 CPU loop (0.041 both with the flat filter's old velocity rows).
+    assert 0.7 * cpu_rmse < mjx_rmse < 1.3 * cpu_rmse, (mjx_rmse, cpu_rmse)
     assert abs(vx[late].mean() - summary["mean_vx_body"]) < 0.06
     # Truth mode from the same reset: same first observation, different ones once the filter runs.
     truth_env = envs.make("uncertainty", **mjx_trot.kwargs)

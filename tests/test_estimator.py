@@ -55,19 +55,25 @@ def test_the_flat_filter_is_refused_off_flat_ground_and_the_uneven_one_is_not():
     assert out.info["episode"].estimator.filter.x.shape == (18,)
 
 
-def test_the_uneven_filter_on_flat_ground_against_the_flat_one():
-    """Trotting 6 s on flat ground in the CPU loop: the uneven filter, with no floor to measure,
-    keeps the velocity closer to the truth than the flat filter (whose velocity rows and contact
-    trust bias v_z by about -5 cm/s) and lets the height drift slowly (measured: flat filter
-    velocity RMSE 0.063 m/s over 20 s, uneven 0.013-0.017 m/s; height drift about -6 mm/s)."""
-    results = {}
+def test_the_flat_filters_on_flat_ground():
+    """Trotting 6 s on flat ground in the CPU loop. The flat filter: no vertical-velocity bias
+    (its old velocity rows, a stance foot held still while MuJoCo's foot sinks and comes back up,
+    gave -5 cm/s: mean v_z error -0.050 m/s, velocity RMSE 0.066 m/s over 10 s; without them
+    -0.001 and 0.009) and the height pinned by the floor. The uneven filter, with no floor to
+    measure, keeps the velocity within 3 cm/s and lets the height drift slowly (measured: 0.013-
+    0.017 m/s over 20 s; height drift about -6 mm/s)."""
+    results, vz_bias = {}, {}
     for name in ("kalman", "kalman_uneven"):
         summary, series = deploy.run(deploy.DeployArgs(duration=6.0, estimator=name, **ARGS))
         assert not summary["fell"]
         results[name] = _errors(series)
+        late = series["time"] > 1.0
+        vz_bias[name] = float(np.mean(series["estimated_vel"][late, 2]
+                                      - series["base_vel_world"][late, 2]))
     (flat_z, flat_v, _), (_, v_rmse, z_end) = results["kalman"], results["kalman_uneven"]
     assert flat_z < 0.01  # the floor pins the height
-    assert v_rmse < 0.03 and v_rmse < 0.6 * flat_v, results
+    assert abs(vz_bias["kalman"]) < 0.01 and flat_v < 0.03, (vz_bias, results)
+    assert v_rmse < 0.03, results
     assert abs(z_end) < 0.06, results  # 6 s at the measured drift: about 4 cm
 
 

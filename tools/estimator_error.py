@@ -1,6 +1,6 @@
 """How far each estimator's estimate is from the truth in CPU-loop runs (docs/estimation.md).
 
-    python tools/estimator_error.py OUT.json [seeds=5] [jobs=2]
+    python tools/estimator_error.py OUT.json [seeds=5] [jobs=2] [only=TERRAIN:ESTIMATOR]
 
 Runs the A1 trotting at 0.3 m/s for 20 s (the stairs scenario's command and swing height), on
 flat ground, the 13 cm stairs and the random blocks (each seed its own layout), baseline (zero
@@ -10,7 +10,8 @@ joint noise, push). Per run: whether it fell or reached the top (the experiments
 step's x, 3 m into the blocks), the RMSE of the trunk's world height (z) and of its world
 velocity against the truth over the run, the height error at the end over the run's duration
 (the drift rate), and the same in the horizontal plane. Writes the rows and a per-case summary
-(mean, min and max over the seeds) to OUT.json and prints the summary.
+(mean, min and max over the seeds) to OUT.json and prints the summary. only=flat:kalman runs
+that terrain and estimator alone (both controllers).
 """
 from __future__ import annotations
 
@@ -34,12 +35,14 @@ TERRAINS = {"flat": ["terrain=flat", "draw=stairs"],
 CONTROLLERS = {"baseline": "policy=none", "rl": "policy=policies/a1_stairs.npz"}
 
 
-def cases(seeds: int) -> list[dict]:
+def cases(seeds: int, only: str | None = None) -> list[dict]:
     out = []
     for terrain, extra in TERRAINS.items():
         for estimator in ("kalman", "kalman_uneven"):
             if estimator == "kalman" and terrain != "flat":
                 continue  # refused: it measures the feet against a flat floor
+            if only is not None and only != f"{terrain}:{estimator}":
+                continue
             for controller, policy in CONTROLLERS.items():
                 for seed in range(seeds):
                     out.append({"terrain": terrain, "estimator": estimator,
@@ -103,19 +106,25 @@ def summarise(rows: list[dict]) -> list[dict]:
 
 def main(argv: list[str]) -> None:
     if not argv or "=" in argv[0]:
-        raise SystemExit("usage: python tools/estimator_error.py OUT.json [seeds=5] [jobs=2]")
+        raise SystemExit("usage: python tools/estimator_error.py OUT.json [seeds=5] [jobs=2] "
+                         "[only=TERRAIN:ESTIMATOR]")
     out = pathlib.Path(argv[0])
     options = dict(a.split("=", 1) for a in argv[1:])
-    unknown = set(options) - {"seeds", "jobs"}
+    unknown = set(options) - {"seeds", "jobs", "only"}
     if unknown:
-        raise SystemExit(f"unknown options {sorted(unknown)}; allowed: seeds=, jobs=")
+        raise SystemExit(f"unknown options {sorted(unknown)}; allowed: seeds=, jobs=, only=")
     seeds, jobs = int(options.get("seeds", 5)), int(options.get("jobs", 2))
     if not (1 <= seeds <= 100 and 1 <= jobs <= 64):
         raise SystemExit(f"seeds={seeds} (1-100), jobs={jobs} (1-64)")
+    only = options.get("only")
+    allowed = [f"{t}:{e}" for t in TERRAINS for e in ("kalman", "kalman_uneven")
+               if e != "kalman" or t == "flat"]
+    if only is not None and only not in allowed:
+        raise SystemExit(f"only={only}; allowed: {', '.join(allowed)}")
     os.chdir(ROOT)  # the policy path in each row's argv is relative to the repository root
     from rlmpc_jax.experiments import runner
 
-    todo = cases(seeds)
+    todo = cases(seeds, only)
     start, rows = time.perf_counter(), [None] * len(todo)
     run_s = types.SimpleNamespace(sim_s=20.0)  # every run simulates 20 s (COMMON)
     progress = runner.Progress(len(todo), run_s.sim_s * len(todo), "estimator_error")

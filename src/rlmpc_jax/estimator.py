@@ -16,8 +16,14 @@ calls cost more than the whole filter at 1 kHz.
 
 Two configurations (`estimator.make`):
 
-- "kalman" (`KalmanConfig()`): the above, on flat ground only (the height rows measure the
-  stance feet against the floor z = KalmanConfig.ground_height).
+- "kalman" (`KalmanConfig()`): the above without the velocity rows, on flat ground only (the
+  height rows measure the stance feet against the floor z = KalmanConfig.ground_height). The
+  velocity rows hold a stance foot's centre still, and a MuJoCo foot is not: it sinks about 5 mm
+  at touchdown and comes back up over the stance (+0.11, +0.05, +0.02, +0.01 m/s in the second
+  to fifth fifths), which the contact trust weights into a -6 cm/s error of the vertical rows
+  and a -5 cm/s bias of v_z (docs/estimation.md). Without them the velocity comes from the IMU
+  and the positions (the floor, the kinematics): mean v_z error -0.001 m/s, velocity RMSE 0.009
+  against 0.066 m/s (CPU loop, 0.3 m/s trot, 10 s, seed 0).
 - "kalman_uneven" (`UNEVEN`): for any terrain. No floor: the trunk's height is carried from foot
   to foot by the kinematics (leg odometry), so it is known relative to the ground the robot
   stands on and drifts in the world frame. The stances are the feet's contact switches
@@ -59,7 +65,8 @@ class KalmanConfig:
     velocity and height noise of a stance foot near touchdown and lift-off (MIT Cheetah's contact
     trust: they grow by up to 1 + suspect_scale where the planned contact is least sure).
     floor: measure the stance feet's heights against the flat floor at ground_height (flat ground
-    only).  foot_velocity: measure the trunk velocity a stance foot implies.  sensed_contact: the
+    only).  foot_velocity: measure the trunk velocity a stance foot implies (off in both filters: a
+    MuJoCo stance foot sinks and rises, see the module docstring).  sensed_contact: the
     stances are the feet's contact sensors, not the gait's plan (and no trust ramp)."""
 
     process_pos: float = 0.02
@@ -72,7 +79,7 @@ class KalmanConfig:
     ground_height: float = 0.0
     suspect_scale: float = 10.0
     floor: bool = True
-    foot_velocity: bool = True
+    foot_velocity: bool = False
     sensed_contact: bool = False
 
 
