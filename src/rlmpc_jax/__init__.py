@@ -50,8 +50,13 @@ import pathlib
 # of one computation, each hold a thread and wait for the other: a jit of several independent
 # solves never returns, whatever OPENBLAS_NUM_THREADS is. With one thread the kernels run inline.
 # XLA reads NPROC when it creates the CPU client (jax's first computation), so this must come
-# first; an NPROC already set is kept (above 1 the hang is back).
-os.environ.setdefault("NPROC", "1")
+# first; an NPROC already set is kept (above 1 the hang is back). On a machine with an NVIDIA GPU
+# it is left alone unless JAX_PLATFORMS=cpu: XLA's GPU client sizes its own host thread pool from
+# NPROC too, and the hang needs the batched kernels on the CPU.
+_CPU_ONLY = (os.environ.get("JAX_PLATFORMS", "").strip().lower() == "cpu"
+             or not os.path.exists("/dev/nvidiactl"))
+if _CPU_ONLY:
+    os.environ.setdefault("NPROC", "1")
 
 __version__ = "0.1.0"
 # The package's own names only: the modules above are imported by name (`from rlmpc_jax import
