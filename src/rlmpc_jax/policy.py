@@ -40,7 +40,7 @@ import zipfile
 import numpy as np
 
 from rlmpc_jax import __version__, observation
-from rlmpc_jax.controller import ACTION_SIZE, Action
+from rlmpc_jax.controller import ACTION_SIZE, MPC_ADMM, Action
 
 REQUIRED_KEYS = ("activation", "obs_mean", "obs_std", "action_low", "action_high", "obs_layout",
                  "task", "robot", "gait", "config_hash", "version")
@@ -246,9 +246,9 @@ def _validated(path: pathlib.Path, data) -> NumpyPolicy:
 # ---------------------------------------------------------------------------------------------
 # The controller fingerprint: what a policy was trained with, from behaviour.
 
-# The env's ADMM iterations per MPC step (`envs.EnvConfig.admm_iters`' default; the env sits above
-# this module, tests/test_provenance.py checks that the two agree): the solver of training.
-TRAINING_ADMM_ITERS = 20
+# The ADMM of training and of the CPU loop's qp=admm (controller.MPC_ADMM, which
+# `envs.EnvConfig.admm_iters` defaults to; tests/test_provenance.py checks that they agree).
+TRAINING_ADMM_ITERS = MPC_ADMM.iters
 # The quantum each fingerprinted output is rounded to, as a fraction of its scale (forces: the
 # robot's weight; torques: its largest torque limit; the MPC accelerations of the observation: g);
 # footholds to 0.1 mm and the rest of the observation to 1e-3 in its own units
@@ -313,7 +313,7 @@ def controller_outputs(robot: str = "a1", config=None, admm=None, dtype=np.float
     (`observation.frame`). Outputs: "forces" (4, 2, 4, 3) N of both MPC steps, "footholds"
     (4, 2, 4, 3) m, "torques" (4, 3, 12) N m at the period's first, middle and last sim step,
     "frame" (4, FRAME_SIZE). config: a ControllerConfig (default: ControllerConfig()); admm: the
-    qp.ADMMSettings (default: TRAINING_ADMM_ITERS iterations); dtype: float32 (as every loop
+    qp.ADMMSettings (default: controller.MPC_ADMM, training's); dtype: float32 (as every loop
     runs it) or float64 (with jax x64 enabled: the float32 rounding error's reference)."""
     import jax
     import jax.numpy as jnp
@@ -323,7 +323,7 @@ def controller_outputs(robot: str = "a1", config=None, admm=None, dtype=np.float
 
     rb = robots.get(robot)
     config = ctl.ControllerConfig() if config is None else config
-    admm = qp.ADMMSettings(iters=TRAINING_ADMM_ITERS) if admm is None else admm
+    admm = MPC_ADMM if admm is None else admm
     solver = qp.admm_solver(admm)
     cases = canonical_cases(rb)
     bounds = NumpyPolicy((), (), np.zeros(0), np.ones(0), -_CANONICAL_BOUND, _CANONICAL_BOUND,
@@ -400,7 +400,7 @@ def controller_fingerprint(robot: str = "a1", config=None, admm=None) -> str:
     by percent (measured on A1, tests/test_provenance.py).
 
     robot: name in robots.ROBOTS.  config: a ControllerConfig (default ControllerConfig()).
-    admm: qp.ADMMSettings (default: the env's, TRAINING_ADMM_ITERS iterations). Cached per
+    admm: qp.ADMMSettings (default: the env's, controller.MPC_ADMM). Cached per
     process: one compilation, ~10 s of CPU time on the 2-core development machine (a persistent
     compilation cache turns it into a load)."""
     import hashlib
@@ -465,9 +465,8 @@ def export_provenance(robot: str, estimator: str, randomization, admm_iters: int
     sorted JSON), git_revision() and device_card()."""
     import json
 
-    from rlmpc_jax import qp
-
-    admm = None if admm_iters in (None, TRAINING_ADMM_ITERS) else qp.ADMMSettings(iters=admm_iters)
+    admm = (None if admm_iters in (None, MPC_ADMM.iters)
+            else dataclasses.replace(MPC_ADMM, iters=admm_iters))
     if dataclasses.is_dataclass(randomization):
         randomization = dataclasses.asdict(randomization)
     return {"controller_fingerprint": controller_fingerprint(robot, config, admm),
