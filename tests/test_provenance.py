@@ -96,7 +96,8 @@ def test_training_solver_is_the_envs():
     """The fingerprint's ADMM is the env's (envs.EnvConfig.admm_iters' default)."""
     from rlmpc_jax import envs
 
-    assert envs.EnvConfig().admm_iters == policy.TRAINING_ADMM_ITERS
+    assert envs.EnvConfig().admm_iters == ctl.MPC_ADMM.iters  # the fingerprint's default
+    assert policy.controller_fingerprint() == policy.controller_fingerprint(admm=ctl.MPC_ADMM)
 
 
 def test_save_npz_refuses_an_unknown_provenance_key(tmp_path):

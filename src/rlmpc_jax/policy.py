@@ -246,9 +246,6 @@ def _validated(path: pathlib.Path, data) -> NumpyPolicy:
 # ---------------------------------------------------------------------------------------------
 # The controller fingerprint: what a policy was trained with, from behaviour.
 
-# The ADMM of training and of the CPU loop's qp=admm (controller.MPC_ADMM, which
-# `envs.EnvConfig.admm_iters` defaults to; tests/test_provenance.py checks that they agree).
-TRAINING_ADMM_ITERS = MPC_ADMM.iters
 # The quantum each fingerprinted output is rounded to, as a fraction of its scale (forces: the
 # robot's weight; torques: its largest torque limit; the MPC accelerations of the observation: g);
 # footholds to 0.1 mm and the rest of the observation to 1e-3 in its own units
