@@ -199,6 +199,77 @@ def test_the_cpu_loops_field_is_the_seeds_layout_and_feet_stand_on_it():
     assert found[0] > 0 and found[1] == 0, found
 
 
+def _foot_on_box(model, data, centres, half, box: int, gap: float, foot_index: int = 0):
+    """Puts the robot (nominal joints) so that foot `foot_index` is `gap` m above box `box`'s top
+    (negative: into it)."""
+    foot = model.geom(robots.FOOT_GEOMS[foot_index]).id
+    data.qpos[:] = model.qpos0
+    data.qpos[7:] = robots.get("a1").nominal_q
+    data.qpos[2] = 0.5
+    mujoco.mj_kinematics(model, data)
+    offset = data.geom_xpos[foot] - data.qpos[:3]
+    radius = model.geom_size[foot, 0]
+    top = centres[box, 2] + half[box, 2]
+    data.qpos[:3] = [centres[box, 0] - offset[0], centres[box, 1] - offset[1],
+                     top + radius + gap - offset[2]]
+
+
+def test_mjx_broad_phase_keeps_every_active_contact():
+    """MJX's collision limits on the field (scene.add_mjx_broad_phase) cut its contact slots
+    from 292 to MJX_MAX_CONTACT_POINTS, flat ground keeps its 4, MuJoCo C is unchanged (it
+    ignores them), and on states with feet pushed into boxes, the limited MJX model finds the
+    same active contacts (distance < 0) as the full one and as MuJoCo C."""
+    import jax
+    from mujoco import mjx
+    from mujoco.mjx._src import collision_driver as cd
+
+    a1 = robots.get("a1")
+    terrain = scene.TerrainConfig(kind="field", seed=3)
+    full = scene.build_model(a1, terrain)
+    limited = scene.build_model(a1, terrain, mjx_broad_phase=True)
+    flat = scene.build_model(a1, scene.TerrainConfig(), mjx_broad_phase=True)
+    assert len(cd.make_condim(full)) == 292
+    assert len(cd.make_condim(limited)) == scene.MJX_MAX_CONTACT_POINTS
+    assert len(cd.make_condim(flat)) == 4 and flat.nnumeric == 0
+    centres = np.asarray(scene.field_layout(jax.random.PRNGKey(3), terrain))
+    half = scene.field_half_sizes(terrain)
+    order = np.argsort(-centres[:, 2])  # the boxes standing highest out of the floor
+    states = []
+    data = mujoco.MjData(full)
+    for box, gap, foot in ((order[0], -1e-3, 0), (order[1], -4e-3, 2), (order[2], 2e-3, 1)):
+        _foot_on_box(full, data, centres, half, int(box), gap, foot)
+        states.append(data.qpos.copy())
+    qpos = np.stack(states)
+
+    def active_c(model):
+        d = mujoco.MjData(model)
+        out = []
+        for q in qpos:
+            d.qpos[:] = q
+            mujoco.mj_forward(model, d)
+            c = [(d.contact.geom[i].tolist(), d.contact.dist[i]) for i in range(d.ncon)
+                 if d.contact.dist[i] < 0]
+            out.append(sorted((tuple(g), round(float(x), 6)) for g, x in c))
+        return out
+
+    def active_mjx(model):
+        m = mjx.put_model(model)
+        d = jax.vmap(lambda q: mjx.forward(m, mjx.make_data(m).replace(qpos=q)))(qpos)
+        geom, dist = np.asarray(d._impl.contact.geom), np.asarray(d._impl.contact.dist)
+        return [sorted((tuple(sorted(g.tolist())), round(float(x), 6))
+                       for g, x in zip(geom[k], dist[k]) if x < 0) for k in range(len(qpos))]
+
+    truth = [[(tuple(sorted(g)), x) for g, x in row] for row in active_c(full)]
+    assert active_c(limited) == active_c(full)
+    assert truth[0] and truth[1] and len(truth[2]) < len(truth[0]) + len(truth[1])
+    for got in (active_mjx(full), active_mjx(limited)):
+        assert [[g for g, _ in row] for row in got] == [sorted(g for g, _ in row)
+                                                        for row in truth]
+        for row_got, row_truth in zip(got, truth):
+            np.testing.assert_allclose([x for _, x in row_got],
+                                       [x for _, x in sorted(row_truth)], atol=2e-5)
+
+
 HEIGHT_SCENES = [scene.TerrainConfig(kind="stairs"),
                  scene.TerrainConfig(kind="stairs", step_height=0.15, step_length=0.35,
                                      num_steps=6),

@@ -13,7 +13,9 @@
 #     (`experiments.curves heldout controllers=baseline`, 20 seeds, estimator=kalman_uneven,
 #     twin=realistic, 12 jobs): the baseline does not depend on the policy;
 #   GPU: `bench.env` at 4096 envs on flat ground (task running) and on the block field (task
-#     blocks), one after the other on this machine;
+#     blocks), one after the other on this machine (BENCH_TASKS); then, with BENCH_VARIANTS set,
+#     `bench.env task=blocks variants=$BENCH_VARIANTS` (the block field's env with one change
+#     undone at a time, cut off after BENCH_BUDGET_S s);
 #   GPU: training on the blocks (`train task=blocks preset=gpu env.estimator=kalman_uneven`, the
 #     preset's twin=realistic with randomisation) for TRAIN_S seconds, then stopped (SIGTERM); its
 #     latest export (written at every epoch, renamed into place) becomes <work>/policies/a1_blocks_kalman_uneven.npz;
@@ -56,7 +58,8 @@ if [ "$mode" = _drive ]; then
   common=(heldout seeds="${SEEDS:-20}" quick="${QUICK:-false}" estimator=kalman_uneven
           twin=realistic)
   echo "driver: start $(date -u +%T)"
-  ( onto=""
+  # BASE_ADD_TO (copied at start): a baseline half already made, the risers added to it.
+  ( onto=""; [ -f "$W/base_add_to.json" ] && onto="$W/base_add_to.json"
     for riser in ${RISERS_BASE:-all}; do  # each part merged onto the one before
       cpu -m rlmpc_jax.experiments.curves "${common[@]}" controllers=baseline riser=$riser \
           jobs="${JOBS_BASE:-12}" policies="$W/none" ${onto:+add_to=$onto} \
@@ -70,6 +73,12 @@ if [ "$mode" = _drive ]; then
     echo "driver: bench.env $task $(date -u +%T)"
     python3 -m rlmpc_jax.bench.env task=$task envs="${BENCH_ENVS:-4096}" out="$W/bench" > logs/bench_$task.log 2>&1
   done
+  if [ -n "${BENCH_VARIANTS:-}" ]; then  # the block field's env, one change undone at a time
+    echo "driver: bench.env variants $BENCH_VARIANTS $(date -u +%T)"
+    python3 -m rlmpc_jax.bench.env task=blocks envs="${BENCH_ENVS:-4096}" steps=5 repeats=3 \
+        variants="$BENCH_VARIANTS" budget_s="${BENCH_BUDGET_S:-400}" out="$W/bench" \
+        > logs/bench_variants.log 2>&1
+  fi
   echo "driver: train ${train_s} s $(date -u +%T)"
   echo $(( $(date +%s) + train_s )) > train_deadline
   python3 -m rlmpc_jax.train task=blocks preset="${PRESET:-gpu}" env.estimator=kalman_uneven \
@@ -107,6 +116,7 @@ fi
 if [ "$mode" = start ]; then
   rm -rf "$W"; mkdir -p "$W/logs" "$W/none"
   cp -a src assets experiments "$W/"
+  [ -n "${BASE_ADD_TO:-}" ] && cp "$BASE_ADD_TO" "$W/base_add_to.json"
   cp "$0" "$W/driver.sh"  # bash reads a script as it runs: the driver runs a copy
   setsid nohup bash "$W/driver.sh" _drive "$out" 0 "$4" > "$W/logs/driver.log" 2>&1 < /dev/null &
 elif [ "$mode" = follow ]; then

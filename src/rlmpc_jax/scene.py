@@ -37,6 +37,15 @@ GROUND_PRIORITY = 1
 # tools/plant_settings.py, results/bench/plant_settings_cpu.md).
 SOLVER_ITERATIONS = 4
 LS_ITERATIONS = 8
+# MJX's broad phase on terrain boxes (MuJoCo C has its own and ignores these): per geom-type
+# group, only the MJX_MAX_GEOM_PAIRS pairs whose bounding spheres are closest are collided, and
+# of their contacts the MJX_MAX_CONTACT_POINTS most penetrating are kept. Exact while no more
+# pairs overlap and no more contacts are active than that. Measured on the block field
+# (tools/field_contacts.py, results/bench/field_contacts_cpu.json: 48 robots x 250 policy
+# steps, fallen ones included): at most 8 overlapping pairs in a group (p99 3) and 6 active
+# contacts (p99 4), so 2x and 4x those.
+MJX_MAX_GEOM_PAIRS = 16
+MJX_MAX_CONTACT_POINTS = 24
 
 
 @dataclasses.dataclass(frozen=True)
@@ -321,7 +330,19 @@ def add_foot_contact_sensors(spec) -> None:
         sensor.intprm = [1, 1, 1]  # data "found" (bit 0), reduce "mindist" (1), num 1
 
 
+def add_mjx_broad_phase(spec) -> None:
+    """Adds MJX's collision limits (MJX_MAX_GEOM_PAIRS, MJX_MAX_CONTACT_POINTS) to a
+    `mujoco.MjSpec` as the custom numerics MJX reads (mujoco/mjx/_src/collision_driver.py);
+    MuJoCo C ignores them."""
+    spec.add_numeric(name="max_geom_pairs", data=[float(MJX_MAX_GEOM_PAIRS)])
+    spec.add_numeric(name="max_contact_points", data=[float(MJX_MAX_CONTACT_POINTS)])
+
+
 def build_model(robot: RobotConfig, terrain: TerrainConfig | None = None,
-                payload: Payload | None = None):
-    """A compiled `mujoco.MjModel` of the scene (see `build_spec`)."""
-    return build_spec(robot, terrain, payload).compile()
+                payload: Payload | None = None, mjx_broad_phase: bool = False):
+    """A compiled `mujoco.MjModel` of the scene (see `build_spec`); mjx_broad_phase: with MJX's
+    collision limits on a scene with terrain boxes (`add_mjx_broad_phase`)."""
+    spec = build_spec(robot, terrain, payload)
+    if mjx_broad_phase and terrain is not None and terrain.kind != "flat":
+        add_mjx_broad_phase(spec)
+    return spec.compile()

@@ -3,6 +3,7 @@ step of the same model under joint PD (no MPC, no gait), in the same run.
 
     python -m rlmpc_jax.bench.env [task=uncertainty] [robot=a1] [envs=1024,2048,4096,8192]
         [steps=10] [repeats=5] [budget_s=400] [out=results/bench] [breakdown=4096]
+        [variants=trained,trained_admm20,...]
 
 Each timed call is one jitted `lax.scan` of `steps` env steps (each 30 physics substeps) over a
 vmapped batch; medians over `repeats` calls, compile time apart. Writes
@@ -14,6 +15,12 @@ breakdown=N (0 = off) first times the pieces of one env step at N envs, each alo
 the MPC update (build + warm-started ADMM), `substeps` calls of the leg control without physics,
 `substeps` MJX steps under joint PD, and the fresh reset that the training auto-reset runs every
 step. Their sum against the whole env step says what bounds it.
+
+variants=a,b,... (empty = off) times the env's rollout at each size for each named variant of
+the env instead of the task's own (VARIANTS: the terrain training's env, then that env with one
+change undone at a time), and plain MJX + PD once per distinct plant (terrain, MuJoCo solver
+iterations, physics precision), all in one run, so that a slowdown is traced to its cause on one
+card. Writes <out>/env_<device>_<task>_variants.json and .md after every measurement.
 """
 from __future__ import annotations
 
@@ -44,9 +51,42 @@ class EnvBenchArgs:
     budget_s: float = cli.arg(400.0, bench_cli.positive())
     out: str = cli.arg("results/bench", cli.Text())
     breakdown: int = cli.arg(0, bench_cli.whole(0, 1 << 20))  # 0: off
+    variants: str = cli.arg("", cli.Text(lambda name, text: _check_variants(name, text)))
+
+    def variant_names(self) -> tuple[str, ...]:
+        return tuple(v for v in self.variants.split(",") if v)
 
     def __post_init__(self):
         cli.check_fields(self)
+
+
+# The env a terrain policy trains in (`train task=blocks preset=gpu env.estimator=kalman_uneven`):
+# the twin with randomisation and the terrain estimator.
+TRAINED = {"twin": "realistic", "randomize": {"enabled": True}, "estimator": "kalman_uneven"}
+
+# name -> (envs.make overrides, physics at full float32?). Each "trained_*" undoes one change of
+# issue 32 (or the terrain, or MJX's broad phase on the terrain boxes) from TRAINED; "pre32" is
+# the env the committed policies trained in (ideal plant, true state, 20 ADMM iterations, MJX
+# 2/6, physics in the card's default matmul precision, every box collided) on this task's
+# terrain. The ADMM's shifted start is not undone: it is a copy.
+VARIANTS = {
+    "task": ({}, True),
+    "trained": (TRAINED, True),
+    "trained_admm20": ({**TRAINED, "admm_iters": 20}, True),
+    "trained_mjx2_6": ({**TRAINED, "solver_iterations": 2, "ls_iterations": 6}, True),
+    "trained_flat": ({**TRAINED, "terrain": "flat"}, True),
+    "trained_default_precision": (TRAINED, False),
+    "trained_truth": ({**TRAINED, "estimator": "truth"}, True),
+    "trained_no_broad_phase": ({**TRAINED, "mjx_broad_phase": False}, True),
+    "pre32": ({"admm_iters": 20, "solver_iterations": 2, "ls_iterations": 6,
+               "mjx_broad_phase": False}, False),
+}
+
+
+def _check_variants(name: str, text: str) -> None:
+    for v in (v for v in text.split(",") if v):
+        if v not in VARIANTS:
+            raise ValueError(f"{name}: unknown variant {v!r}; allowed: {', '.join(VARIANTS)}")
 
 
 # This CLI's own wording: every malformed argument is a "bad argument".
@@ -213,6 +253,87 @@ def _markdown(result: dict, env, dev: dict, steps: int, repeats: int) -> list[st
     return lines
 
 
+def _variant_env(task: str, robot: str, name: str):
+    """The env of variant `name` (VARIANTS) and its plant's key (what plain MJX + PD depends on)."""
+    overrides, full_precision = VARIANTS[name]
+    env = envs.make(task, robot=robot, **overrides)
+    if not full_precision:  # physics at the card's default matmul precision (TF32 on H100/H200)
+        from mujoco import mjx
+        env._mjx_step = mjx.step
+    plant = (env.task.terrain, env.task.solver_iterations, env.task.ls_iterations,
+             full_precision)
+    return env, plant
+
+
+def _variant_markdown(result: dict, dev: dict) -> list[str]:
+    lines = [f"# MJX environment benchmark by variant: {dev['device_kind']}, task "
+             f"{result['task']}, robot {result['robot']}", "",
+             f"Each row: the env's rollout of {result['steps_per_call']} policy steps (zero "
+             f"action, auto-reset off), median of {result['repeats']} calls, compile apart; "
+             "plain MJX + PD on the same plant, measured once per plant. Variants: "
+             "`rlmpc_jax.bench.env.VARIANTS`.", "",
+             "| variant | envs | terrain | MJX iters | ADMM iters | twin | estimator | "
+             "physics precision | ours: policy steps/s | plain MJX + PD: policy steps/s | "
+             "ratio ours/plain | compile ours / plain (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in result["rows"]:
+        if "skipped" in r:
+            lines.append(f"| {r['variant']} | {r['envs']} | skipped ({r['skipped']}) "
+                         "| | | | | | | | | |")
+            continue
+        plain = r.get("plain_policy_steps_per_s")
+        lines.append(
+            f"| {r['variant']} | {r['envs']} | {r['terrain']} | {r['mjx_iters']} | "
+            f"{r['admm_iters']} | {r['twin']} | {r['estimator']} | {r['precision']} | "
+            f"{r['env_policy_steps_per_s']:.0f} | {plain:.0f} | "
+            f"{r['env_time_s'] / r['plain_time_s']:.2f} | {r['env_compile_s']:.0f} / "
+            f"{r['plain_compile_s']:.0f} |")
+    return lines
+
+
+def _run_variants(args, out: pathlib.Path, dev: dict, tag: str, deadline: float) -> int:
+    """variants=: each variant's env rollout at each size, plain MJX + PD once per plant."""
+    result = {"device": dev, "task": args.task, "robot": args.robot,
+              "steps_per_call": args.steps, "repeats": args.repeats, "rows": []}
+    plain_cache: dict = {}
+    stem = out / f"env_{tag}_{args.task}_variants"
+    lines: list[str] = []
+    for name in args.variant_names():
+        env, plant = _variant_env(args.task, args.robot, name)
+        programs = _programs(env, args.steps)
+        for n in args.envs:
+            row = {"variant": name, "envs": n}
+            if time.perf_counter() > deadline:
+                row["skipped"] = "time budget"
+                print(f"  {name} at {n} envs: skipped (time budget)", flush=True)
+                result["rows"].append(row)
+                continue
+            keys = jax.random.split(jax.random.PRNGKey(0), n)
+            states = jax.jit(jax.vmap(env.reset))(keys)
+            t_env, c_env = _time(programs["env_rollout"], (states,), args.repeats)
+            if (plant, n) not in plain_cache:
+                plain_cache[plant, n] = _time(programs["plain_rollout"],
+                                              (states.pipeline_state,), args.repeats)
+            t_plain, c_plain = plain_cache[plant, n]
+            row.update(terrain=plant[0], mjx_iters=f"{plant[1]}/{plant[2]}",
+                       admm_iters=env.env_config.admm_iters, twin=env.env_config.twin,
+                       estimator=env.env_config.estimator,
+                       precision="float32" if plant[3] else "default",
+                       env_time_s=t_env, env_compile_s=c_env,
+                       env_policy_steps_per_s=n * args.steps / t_env,
+                       plain_time_s=t_plain, plain_compile_s=c_plain,
+                       plain_policy_steps_per_s=n * args.steps / t_plain)
+            result["rows"].append(row)
+            print(f"  {name:26s} {n:5d} envs: ours {row['env_policy_steps_per_s']:9.0f} policy "
+                  f"steps/s, plain MJX + PD {row['plain_policy_steps_per_s']:9.0f}, "
+                  f"compile {c_env:.0f} s / {c_plain:.0f} s", flush=True)
+            stem.with_suffix(".json").write_text(json.dumps(result, indent=1))
+            lines = _variant_markdown(result, dev)
+            stem.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    print("\n".join(lines))
+    return 0
+
+
 def main(argv=None) -> int:
     """`python -m rlmpc_jax.bench.env key=value ...`; a bad argument: SystemExit, one line."""
     argv = sys.argv[1:] if argv is None else argv
@@ -221,11 +342,13 @@ def main(argv=None) -> int:
     task, robot_name, sizes = args.task, args.robot, list(args.envs)
     steps, repeats = args.steps, args.repeats
     deadline = start + args.budget_s
-    env = envs.make(task, robot=robot_name)
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     dev = device_description()
     tag = device_tag(dev)
+    if args.variant_names():
+        return _run_variants(args, out, dev, tag, deadline)
+    env = envs.make(task, robot=robot_name)
     if task != EnvBenchArgs.task:
         tag = f"{tag}_{task}"
     substeps = env.controller.substeps

@@ -104,7 +104,9 @@ class EnvConfig:
     randomize: domain randomisation on the twin (`twin.RandomizeConfig`, env.randomize.* in a
     training config; a dict is accepted): per episode (at every reset) the motor strength, gain
     scales, delays and noise scale, the ground friction, trunk mass and COM
-    (`QuadrupedEnv.episode_model`)."""
+    (`QuadrupedEnv.episode_model`).
+    mjx_broad_phase: MJX collides only the nearest terrain boxes (`scene.add_mjx_broad_phase`;
+    exact within the measured contact counts); false: every foot and shin against every box."""
 
     admm_iters: int = ctl.MPC_ADMM.iters
     reset_noise: float = 0.05
@@ -112,6 +114,7 @@ class EnvConfig:
     estimator: str = "truth"
     twin: str = "ideal"
     randomize: twin_lib.RandomizeConfig = twin_lib.RandomizeConfig()
+    mjx_broad_phase: bool = True
 
     def __post_init__(self):
         object.__setattr__(self, "randomize", twin_lib.RandomizeConfig.from_value(self.randomize))
@@ -120,6 +123,7 @@ class EnvConfig:
         checks.whole("num_terrain_boxes", self.num_terrain_boxes, 1, 256)
         checks.choice("estimator", self.estimator, estimator.ESTIMATORS)
         checks.choice("twin", self.twin, twin_lib.TWINS)
+        checks.flag("mjx_broad_phase", self.mjx_broad_phase)
         if self.randomize.enabled and self.twin == "ideal":
             raise ValueError("randomize.enabled=true with twin=ideal: randomisation varies the "
                              "twin's parameters; allowed: twin=realistic")
@@ -198,8 +202,8 @@ class QuadrupedEnv(Env):
                              f"the largest must be below the MPC period's {substeps} sim steps")
 
     def _build_scene(self, terrain: scene.TerrainConfig, payload: scene.Payload | None):
-        model = (scene.build_model(self.robot, terrain) if payload is None
-                 else scene.build_model(self.robot, terrain, payload))
+        model = scene.build_model(self.robot, terrain, payload,
+                                  mjx_broad_phase=self.env_config.mjx_broad_phase)
         twin_lib.apply_to_model(model, self.robot, self.twin)
         model.opt.timestep = self.controller.sim_dt
         model.opt.iterations = self.task.solver_iterations
