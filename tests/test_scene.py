@@ -317,11 +317,11 @@ def test_ground_height_of_a_flight_by_hand():
 
 
 def test_one_scene_description_for_the_mjx_training_scene():
-    """scene.scene_terrain with the MJX env's box count: its blocks are that many boxes up to
-    the task's top height; the CPU loop's are the authors' 80 in three height bands."""
-    env_blocks = scene.scene_terrain("blocks", 0.11, env_boxes=24)
-    assert env_blocks.num_blocks == 24 and env_blocks.block_heights == (0.11, 0.11, 0.11)
+    """scene.scene_terrain with the MJX env's box count: it sets the field's count only; the
+    blocks are the authors' 80 in three height bands in every loop (one meaning of "blocks")."""
+    env_blocks = scene.scene_terrain("blocks", 0.11, seed=4, env_boxes=24)
     cpu_blocks = scene.scene_terrain("blocks", 0.11, seed=4)
+    assert env_blocks == cpu_blocks
     assert cpu_blocks.num_blocks == 80 and cpu_blocks.block_heights == (0.10, 0.12, 0.15)
     assert len(scene.terrain_boxes(cpu_blocks)) == 80 and cpu_blocks.seed == 4
     assert scene.scene_terrain("field", env_boxes=30).field_boxes == 30

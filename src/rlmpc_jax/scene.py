@@ -52,8 +52,10 @@ MJX_MAX_CONTACT_POINTS = 24
 class TerrainConfig:
     """Parameters of the ground.
 
-    kind: "flat", "stairs" (a flight up, a landing and a flight down, ahead of the start) or
-      "blocks" (random discrete boxes in bands ahead of the start, the authors' layout).
+    kind: "flat", "stairs" (a flight up, a landing and a flight down, ahead of the start),
+      "blocks" (random discrete boxes in bands ahead of the start, the authors' layout, one
+      static draw per seed, the same in every loop) or "field" (the training block field,
+      `field_layout`; the task `blocks` trains on it).
     step_height: riser height of stairs (m).
     step_length: tread length of stairs (m).
     num_steps: steps up (and as many down). Four, as the MJX training scene has them (13 cm risers:
@@ -195,17 +197,16 @@ def scene_terrain(kind: str = "flat", step_height: float = 0.13, step_length: fl
 
     kind: TERRAIN_KINDS; step_height, step_length, num_steps: the stairs' riser (m), tread (m)
     and steps up; friction: the ground's; seed: the blocks' (and the CPU loop's field) layout.
-    env_boxes: None for the CPU loop's scenes (the authors' 80 static "blocks"; a field of 24
-    boxes); the MJX env's box count (EnvConfig.num_terrain_boxes) for its training scene:
-    "blocks" is then that many boxes, each up to step_height (the task's top height), and the
-    field has that many boxes."""
-    common = dict(kind=kind, step_height=step_height, friction=friction, seed=seed)
-    if env_boxes is None:
-        return TerrainConfig(step_length=step_length, num_steps=num_steps, **common)
-    if kind == "blocks":
-        return TerrainConfig(num_blocks=env_boxes, block_heights=(step_height,) * 3, **common)
-    return TerrainConfig(step_length=step_length, num_steps=num_steps, field_boxes=env_boxes,
-                         **common)
+    env_boxes: the field's box count in the MJX env (EnvConfig.num_terrain_boxes), None for the
+    CPU loop's 24 (TerrainConfig.field_boxes). Every other kind is the same scene in every loop:
+    "blocks" is always the authors' static layout of the seed (80 boxes in three height bands,
+    the paper table's blocks row), in MJX too; the random field that the task `blocks` trains
+    on is the kind "field"."""
+    common = dict(kind=kind, step_height=step_height, friction=friction, seed=seed,
+                  step_length=step_length, num_steps=num_steps)
+    if env_boxes is None or kind != "field":
+        return TerrainConfig(**common)
+    return TerrainConfig(field_boxes=env_boxes, **common)
 
 
 def ground_height(xy, centres, half_sizes, xp=np):

@@ -19,7 +19,7 @@ step. Their sum against the whole env step says what bounds it.
 variants=a,b,... (empty = off) times the env's rollout at each size for each named variant of
 the env instead of the task's own (VARIANTS: the terrain training's env, then that env with one
 change undone at a time), and plain MJX + PD once per distinct plant (terrain, MuJoCo solver
-iterations, physics precision), all in one run, so that a slowdown is traced to its cause on one
+iterations, physics precision, MJX's broad phase), all in one run, so that a slowdown is traced to its cause on one
 card. Writes <out>/env_<device>_<task>_variants.json and .md after every measurement.
 """
 from __future__ import annotations
@@ -261,7 +261,7 @@ def _variant_env(task: str, robot: str, name: str):
         from mujoco import mjx
         env._mjx_step = mjx.step
     plant = (env.task.terrain, env.task.solver_iterations, env.task.ls_iterations,
-             full_precision)
+             full_precision, env.env_config.mjx_broad_phase)
     return env, plant
 
 
@@ -272,18 +272,19 @@ def _variant_markdown(result: dict, dev: dict) -> list[str]:
              f"action, auto-reset off), median of {result['repeats']} calls, compile apart; "
              "plain MJX + PD on the same plant, measured once per plant. Variants: "
              "`rlmpc_jax.bench.env.VARIANTS`.", "",
-             "| variant | envs | terrain | MJX iters | ADMM iters | twin | estimator | "
-             "physics precision | ours: policy steps/s | plain MJX + PD: policy steps/s | "
-             "ratio ours/plain | compile ours / plain (s) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| variant | envs | terrain | broad phase | MJX iters | ADMM iters | twin | "
+             "estimator | physics precision | ours: policy steps/s | "
+             "plain MJX + PD: policy steps/s | ratio ours/plain | compile ours / plain (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         if "skipped" in r:
             lines.append(f"| {r['variant']} | {r['envs']} | skipped ({r['skipped']}) "
-                         "| | | | | | | | | |")
+                         "| | | | | | | | | | |")
             continue
         plain = r.get("plain_policy_steps_per_s")
         lines.append(
-            f"| {r['variant']} | {r['envs']} | {r['terrain']} | {r['mjx_iters']} | "
+            f"| {r['variant']} | {r['envs']} | {r['terrain']} | {r['broad_phase']} | "
+            f"{r['mjx_iters']} | "
             f"{r['admm_iters']} | {r['twin']} | {r['estimator']} | {r['precision']} | "
             f"{r['env_policy_steps_per_s']:.0f} | {plain:.0f} | "
             f"{r['env_time_s'] / r['plain_time_s']:.2f} | {r['env_compile_s']:.0f} / "
@@ -316,6 +317,7 @@ def _run_variants(args, out: pathlib.Path, dev: dict, tag: str, deadline: float)
                                               (states.pipeline_state,), args.repeats)
             t_plain, c_plain = plain_cache[plant, n]
             row.update(terrain=plant[0], mjx_iters=f"{plant[1]}/{plant[2]}",
+                       broad_phase="on" if plant[4] else "off",
                        admm_iters=env.env_config.admm_iters, twin=env.env_config.twin,
                        estimator=env.env_config.estimator,
                        precision="float32" if plant[3] else "default",

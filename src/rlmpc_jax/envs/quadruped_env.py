@@ -93,7 +93,8 @@ class EpisodeState(NamedTuple):
 class EnvConfig:
     """Environment parameters beyond the task: admm_iters (the MPC's ADMM iterations a step,
     from the shifted warm start; default `controller.MPC_ADMM`'s, as the CPU loop's qp=admm),
-    reset_noise (joint angle noise at reset, rad), num_terrain_boxes (MJX box count),
+    reset_noise (joint angle noise at reset, rad), num_terrain_boxes (the block field's box
+    count; terrain "blocks" is the authors' static layout, as in the CPU loop),
     estimator: what the controller and the policy see, "truth" (the simulator's state) or
     "kalman" (the CPU loop's `estimator=kalman`: IMU and encoders with
     estimator.SENSOR_NOISE_STD noise, the same Kalman filter at every sim step; flat ground only)
@@ -213,7 +214,8 @@ class QuadrupedEnv(Env):
     @staticmethod
     def _terrain(task: TaskConfig, env: EnvConfig) -> scene.TerrainConfig:
         """The task's scene (`scene.scene_terrain`, the CPU loop's description): stairs of the
-        task's riser (terrain_height_range[1]), tread and steps; env.num_terrain_boxes boxes."""
+        task's riser (terrain_height_range[1]), tread and steps; env.num_terrain_boxes boxes in a
+        field."""
         return scene.scene_terrain(task.terrain, task.terrain_height_range[1], task.step_length,
                                    task.num_steps, env_boxes=env.num_terrain_boxes)
 

@@ -114,10 +114,11 @@ class TaskConfig:
     payload_max_kg: random payload (as a trunk force and moment) up to this mass.
     payload_offset_low, payload_offset_high: (3,) the corners of the box (m, trunk frame) in
       which the payload's point of action is drawn uniformly.
-    terrain: "flat", "stairs", "blocks" or "field"; the scene is built with step (stairs) or
-      block (blocks) height terrain_height_range[1]; in training each env's boxes are scaled
-      down so that the heights spread over the range (QuadrupedEnv.terrain_randomization).
-      "field": a new random block field at every reset (scene.field_layout, its own heights).
+    terrain: "flat", "stairs", "blocks" or "field"; stairs are built with risers of
+      terrain_height_range[1]; "blocks" is the authors' static layout (the CPU loop's and the
+      paper table's, its own heights); in training each env's boxes are scaled down so that the
+      heights spread over the range (QuadrupedEnv.terrain_randomization). "field": a new random
+      block field at every reset (scene.field_layout, its own heights): the task `blocks`.
     step_length, num_steps: the stairs' tread (m) and steps up (deploy's step_length=,
       num_steps=; `scene.scene_terrain` builds every loop's scene from them).
     reward: the reward's weights (`envs.rewards`).
@@ -248,7 +249,8 @@ TASKS = {
     # and friction fixes, on the ideal plant): its file carries no controller_fingerprint, so
     # deploy/evaluate/experiments say it was trained on an older controller. It is tested on the
     # 13 cm flight it trained on, so the stairs row is not a held-out test.
-    # `env.terrain=blocks` trains on the blocks instead.
+    # `env.terrain=blocks` trains on the authors' static blocks (scene kind "blocks", the
+    # paper table's layout) instead; the task `blocks` trains on the random block field.
     "stairs": TaskConfig(
         name="stairs", episode_s=20.0, alpha_bound=(4.0, 10.0, 2.0),
         accel_bound=(2.0, 2.0, 2.0), command_mode="constant", vx_range=(0.3, 0.3),
