@@ -1,4 +1,5 @@
 """The experiments CLI: scenario metrics, the paper table, and a real (quick) scenario run."""
+import dataclasses
 import json
 import pathlib
 
@@ -249,7 +250,7 @@ def test_a_curve_split_by_controller_merges_into_the_whole(tmp_path, monkeypatch
 
     ran = []
 
-    def fake_run(specs, jobs, label):
+    def fake_run(specs, jobs, label, journal=None):
         ran.append({s.controller for s in specs})
         return [({"controller": s.controller, "seed": s.seed, "status": "ok", "survived": True,
                   "success": (s.seed + (s.controller == "rl")) % 2 == 0}, None) for s in specs]
@@ -384,3 +385,55 @@ def test_every_planned_run_replays_from_its_recorded_command_line(quick):
                         == (name, row["case"], row["robot"], "baseline", 0))
             ideal = [a for a in spec.argv if a != "twin=ideal"]
             assert ideal == [a for a in row["argv"] if a != "twin=ideal"]
+
+
+def test_a_killed_run_keeps_its_finished_runs_and_the_same_command_runs_only_the_rest(
+        tmp_path, monkeypatch):
+    """runner.run_specs with a Journal: a run killed after 3 of 6 specs (KeyboardInterrupt in the
+    4th) leaves 3 rows on disk; the same specs again execute only the other 3 and return the
+    same rows in the specs' order; a line cut off by the kill is skipped; a journal of another
+    code revision is not reused; a failed run and a run that keeps its time series are run
+    again."""
+    from rlmpc_jax.experiments import runner, scenarios
+
+    specs = [scenarios.RunSpec(scenario="s", case="c", robot="a1", controller="baseline", seed=k,
+                               settings=(("robot", "a1"), ("seed", k), ("duration", 1.0 + k)))
+             for k in range(6)]
+    executed = []
+    kill_after = [3]
+
+    def fake_execute(spec):
+        if len(executed) == kill_after[0]:
+            raise KeyboardInterrupt
+        executed.append(spec.seed)
+        status = "error: boom" if spec.seed == 5 else "ok"
+        return {"seed": spec.seed, "status": status, "value": 10 * spec.seed}, None
+
+    monkeypatch.setattr(runner, "execute_safely", fake_execute)
+    path = tmp_path / ".runs.jsonl"
+    with pytest.raises(KeyboardInterrupt):
+        runner.run_specs(specs, 1, "t", journal=runner.Journal(path, "rev1"))
+    first = list(executed)
+    assert len(first) == 3 and len(path.read_text().splitlines()) == 4  # header + 3 rows
+    with open(path, "a") as f:
+        f.write('{"key": "cut off by the ki')  # a kill mid-line
+    executed.clear()
+    kill_after[0] = 99
+    journal = runner.Journal(path, "rev1")
+    rows = [r for r, _ in runner.run_specs(specs, 1, "t", journal=journal)]
+    assert 5 in first  # the longest runs go first: the failed one is among them, run again
+    assert sorted(executed) == sorted((set(range(6)) - set(first)) | {5})
+    assert [r["seed"] for r in rows] == list(range(6))
+    assert [r["value"] for r in rows] == [10 * k for k in range(6)]
+    executed.clear()  # all done: only the failed run (seed 5) is run again
+    runner.run_specs(specs, 1, "t", journal=runner.Journal(path, "rev1"))
+    assert executed == [5]
+    executed.clear()
+    kept = [dataclasses.replace(s, keep_series=True) if s.seed == 0 else s for s in specs]
+    runner.run_specs(kept, 1, "t", journal=runner.Journal(path, "rev1"))
+    assert sorted(executed) == [0, 5]
+    executed.clear()
+    runner.run_specs(specs, 1, "t", journal=runner.Journal(path, "rev2"))
+    assert sorted(executed) == list(range(6))
+    runner.Journal(path, "rev2").remove()
+    assert not path.exists()

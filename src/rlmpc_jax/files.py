@@ -1,4 +1,5 @@
-"""Output paths checked before any work starts (numpy-free, lowest layer)."""
+"""Output paths checked before any work starts, files written so that a kill never leaves half a
+file (numpy-free, lowest layer)."""
 from __future__ import annotations
 
 import os
@@ -35,4 +36,22 @@ def check_writable_dir(path, key: str = "out") -> pathlib.Path:
     if path.exists() and not path.is_dir():
         raise ValueError(f"{key}={path}: is a file, not a folder")
     _check_can_make(path, path.absolute(), key)
+    return path
+
+
+def write_atomic(path, text: str) -> pathlib.Path:
+    """Writes `text` to `path` so that a reader (or a kill) sees the old file or the whole new
+    one, never a part: a temporary file in the same folder, flushed to disk, renamed into place."""
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "w") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
     return path

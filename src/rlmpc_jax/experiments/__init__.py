@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 
-from rlmpc_jax import cli, conditions
+from rlmpc_jax import cli, conditions, files
 from rlmpc_jax.estimator import ESTIMATORS, flat_ground_only
 from rlmpc_jax.experiments import runner
 from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context, success
@@ -318,7 +318,11 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
     print(f"{len(everything)} CPU-loop runs ({sum(s.sim_s for s in everything):.0f} s simulated) "
           f"in {len(planned)} scenarios, {ctx.seeds if only_seed is None else 1} seed(s) a cell, "
           f"{jobs} job(s)", flush=True)
-    results_all = runner.run_specs(everything, jobs, "experiments")
+    # A kill keeps the finished runs: the same command again runs only the rest.
+    from rlmpc_jax.policy import git_revision
+
+    journal = runner.Journal(out / ".experiments_runs.jsonl", git_revision())
+    results_all = runner.run_specs(everything, jobs, "experiments", journal=journal)
     results, cursor = {}, 0
     for name in names:
         t = time.perf_counter()
@@ -343,7 +347,7 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
                   "policies_dir": str(ctx.policies_dir), "jobs": jobs,
                   "wall_s": wall if wall is not None else time.perf_counter() - start,
                   "cells": cells(name, rows) if name != "compute" else [], "rows": rows}
-        (out / f"{name}.json").write_text(json.dumps(result, indent=1, default=float))
+        files.write_atomic(out / f"{name}.json", json.dumps(result, indent=1, default=float))
         write_series(out / "timeseries" / name, series)
         results[name] = result
         print(f"{name}: {len(rows)} rows, {len(series)} time series"
@@ -353,8 +357,8 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
         _write_mjx(names, out, planned, mjx_envs, command, ctx, mjx_jobs)
     table = paper_table(out, command=command)
     table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
-    table_path.parent.mkdir(parents=True, exist_ok=True)
-    table_path.write_text(table)
+    files.write_atomic(table_path, table)
+    journal.remove()
     print(table)
     print(f"wrote {out}/<scenario>.json and {table_path} ({time.perf_counter() - start:.0f} s)")
     return results

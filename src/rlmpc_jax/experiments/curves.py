@@ -40,7 +40,7 @@ import pathlib
 import sys
 import time
 
-from rlmpc_jax import cli
+from rlmpc_jax import cli, files
 from rlmpc_jax.estimator import ESTIMATORS, flat_ground_only
 from rlmpc_jax.experiments import ExperimentError, choice, runner, stats, whole
 from rlmpc_jax.experiments.scenarios import (
@@ -54,6 +54,7 @@ from rlmpc_jax.experiments.scenarios import (
     turning_args,
 )
 from rlmpc_jax.experiments.table import policy_controller
+from rlmpc_jax.policy import git_revision
 from rlmpc_jax.twin import TWINS
 
 CURVES = ("yaw", "speed", "payload", "offset", "stairs", "heldout")
@@ -195,9 +196,10 @@ def point_success(point: Point, row: dict) -> bool:
     return value is not None and abs(value - command) <= 0.1 * abs(command)
 
 
-def run_curve(curve: str, ctx: Context, jobs: int = 1, riser: str = "all") -> dict:
+def run_curve(curve: str, ctx: Context, jobs: int = 1, riser: str = "all",
+              journal: runner.Journal | None = None) -> dict:
     """Run every point of `curve` (of `riser`'s flights) for ctx.controllers; the curve's JSON
-    content."""
+    content. journal: finished runs kept (and reused) as they come (`runner.Journal`)."""
     pts = points(curve, ctx, riser)
     planned = []
     for i, p in enumerate(pts):
@@ -208,7 +210,7 @@ def run_curve(curve: str, ctx: Context, jobs: int = 1, riser: str = "all") -> di
     everything = [s for _, specs, _ in planned for s in specs]
     print(f"curve {curve}: {len(pts)} points, {len(everything)} runs "
           f"({sum(s.sim_s for s in everything):.0f} s simulated), {jobs} job(s)", flush=True)
-    results = runner.run_specs(everything, jobs, f"curve {curve}")
+    results = runner.run_specs(everything, jobs, f"curve {curve}", journal=journal)
     out_points, rows, cursor = [], [], 0
     for p, specs, missing in planned:
         chunk = [row for row, _ in results[cursor:cursor + len(specs)]]
@@ -302,13 +304,16 @@ def main(argv=None) -> int:
         return 2
     for name in dict.fromkeys(names):
         t = time.perf_counter()
-        result = run_curve(name, ctx, jobs, args.riser)
+        # A kill keeps the finished runs: the same command again runs only the rest.
+        journal = runner.Journal(out / f".curve_{name}_runs.jsonl", git_revision())
+        result = run_curve(name, ctx, jobs, args.riser, journal)
         result["wall_s"] = time.perf_counter() - t
         result["command"] = "python -m rlmpc_jax.experiments.curves " + " ".join(argv)
         if other is not None:
             result = merge(other, result)
-        path = out / f"curve_{name}.json"
-        path.write_text(json.dumps(result, indent=1, default=float))
+        path = files.write_atomic(out / f"curve_{name}.json",
+                                  json.dumps(result, indent=1, default=float))
+        journal.remove()
         for p in result["points"]:
             print(f"  {p['controller']:>8s} {p['params']}: {p['success']}/{p['n']} "
                   f"[{100 * p['wilson95'][0]:.0f}–{100 * p['wilson95'][1]:.0f} %]", flush=True)

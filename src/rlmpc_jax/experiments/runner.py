@@ -10,12 +10,20 @@ default thread pool, which moved a 10-s run's mean speed by ~1e-3 between jobs=1
 A run that raises becomes a row with status "error: ..." and the others go on. Progress (stderr):
 runs done, simulated seconds done, elapsed time and the ETA from the simulated seconds still to
 run.
+
+A journal (`run_specs(..., journal=path)`, a JSON-lines file beside the outputs) keeps every
+finished run's row as it comes, flushed to disk: a run killed at 95 % keeps its 95 %, and the
+same command run again takes the journal's rows (same argv, same case, same code revision) and
+runs only the rest. Runs that keep their time series, and runs that failed, are always run
+again (the journal holds rows only). The caller removes the journal once its results are written.
 """
 from __future__ import annotations
 
 import concurrent.futures as futures
+import json
 import multiprocessing
 import os
+import pathlib
 import sys
 import time
 import traceback
@@ -74,24 +82,90 @@ class Progress:
         self.stream.flush()
 
 
-def run_specs(specs: list, jobs: int = 1, label: str = "runs") -> list:
-    """[(row, series or None)] for `specs`, in their order; jobs > 1 runs them in a process pool."""
+def _spec_key(spec) -> str:
+    return json.dumps([spec.scenario, spec.case, spec.controller, spec.robot, spec.seed,
+                       list(spec.argv)])
+
+
+class Journal:
+    """The finished runs of one command, one JSON line each, after a header line naming the
+    code revision; rows of another revision are not reused (the file is started afresh)."""
+
+    def __init__(self, path, revision: str):
+        self.path, self.revision = pathlib.Path(path), revision
+        self.rows: dict = {}
+        lines = []
+        if self.path.exists():
+            lines = self.path.read_text(errors="replace").splitlines()
+        header = _json_line(lines[0]) if lines else None
+        if header is not None and header.get("revision") == revision:
+            for line in lines[1:]:
+                item = _json_line(line)  # a line cut off by a kill is skipped
+                if item is not None and "key" in item and "row" in item:
+                    self.rows[item["key"]] = item["row"]
+            return
+        if lines:
+            print(f"note: {self.path} is of another code revision "
+                  f"({(header or {}).get('revision')!r}, here {revision!r}): not reused",
+                  file=sys.stderr)
+        self._write("w", {"revision": revision})
+
+    def _write(self, mode: str, item: dict) -> None:
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        with open(self.path, mode) as f:
+            f.write(json.dumps(item, default=float) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+    def add(self, spec, row: dict) -> None:
+        self._write("a", {"key": _spec_key(spec), "row": row})
+
+    def remove(self) -> None:
+        self.path.unlink(missing_ok=True)
+
+
+def _json_line(line: str):
+    try:
+        item = json.loads(line)
+    except ValueError:
+        return None
+    return item if isinstance(item, dict) else None
+
+
+def run_specs(specs: list, jobs: int = 1, label: str = "runs", journal: Journal | None = None) -> list:
+    """[(row, series or None)] for `specs`, in their order; jobs > 1 runs them in a process pool.
+    journal: rows already in it are taken from it, every new one is added as it finishes."""
     if not specs:
         return []
-    progress = Progress(len(specs), sum(s.sim_s for s in specs), label)
-    order = sorted(range(len(specs)), key=lambda i: -specs[i].sim_s)
     results = [None] * len(specs)
+    todo = list(range(len(specs)))
+    if journal is not None:
+        for i, spec in enumerate(specs):
+            row = journal.rows.get(_spec_key(spec))  # an error row is run again
+            if (row is not None and not spec.keep_series
+                    and not str(row.get("status", "")).startswith("error")):
+                results[i] = (row, None)
+        todo = [i for i in todo if results[i] is None]
+        if len(todo) < len(specs):
+            print(f"{label}: {len(specs) - len(todo)} of {len(specs)} runs taken from "
+                  f"{journal.path}", file=sys.stderr, flush=True)
+    progress = Progress(len(todo), sum(specs[i].sim_s for i in todo), label)
+    order = sorted(todo, key=lambda i: -specs[i].sim_s)
+
+    def finished(i, result):
+        results[i] = result
+        if journal is not None:
+            journal.add(specs[i], result[0])
+        progress.update(specs[i])
+
     if jobs <= 1:
         for i in order:
-            results[i] = execute_safely(specs[i])
-            progress.update(specs[i])
+            finished(i, execute_safely(specs[i]))
         return results
     context = multiprocessing.get_context("spawn")  # never fork a process that holds JAX
     with futures.ProcessPoolExecutor(max_workers=jobs, mp_context=context,
                                      initializer=worker_init) as pool:
         pending = {pool.submit(execute_safely, specs[i]): i for i in order}
         for future in futures.as_completed(pending):
-            i = pending[future]
-            results[i] = future.result()
-            progress.update(specs[i])
+            finished(pending[future], future.result())
     return results
