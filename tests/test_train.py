@@ -313,6 +313,28 @@ def test_fresh_run_refuses_an_existing_run_directory(smoke_run, tmp_path, capsys
     assert {p.name: p.stat().st_mtime_ns for p in run.iterdir()} == before  # nothing touched
 
 
+def test_overwrite_deletes_every_file_of_a_real_run(smoke_run, tmp_path):
+    run = _copy_run(smoke_run, tmp_path)
+    assert train._foreign(run) == []
+    train.prepare_run_dir(run, True)
+    assert not any((run / n).exists() for n in train.RUN_FILES)
+
+
+def test_overwrite_refuses_to_delete_files_no_run_wrote(tmp_path, capsys):
+    """overwrite=true deletes a run's own files only: a hand-written config.yaml and a foreign
+    checkpoint file in checkpoints/ make it refuse in one line, with nothing deleted."""
+    out = tmp_path / "mine"
+    (out / "checkpoints" / "000000001200").mkdir(parents=True)
+    (out / "checkpoints" / "model_epoch_99.pt").write_bytes(b"weights")
+    (out / "config.yaml").write_text("learning_rate: 0.1\n")
+    before = sorted(str(p) for p in out.rglob("*"))
+    assert train.main(["preset=smoke", f"out={out}", "overwrite=true"]) == 2
+    err = capsys.readouterr().err
+    assert "checkpoints/model_epoch_99.pt" in err and "config.yaml (not a training config)" in err
+    assert "nothing deleted" in err and err.count("\n") == 1
+    assert sorted(str(p) for p in out.rglob("*")) == before
+
+
 def test_rejected_override_writes_nothing(tmp_path, capsys):
     out = tmp_path / "new"
     assert train.main(["preset=smoke", f"out={out}", "env.speed=3"]) == 2

@@ -195,15 +195,45 @@ def _changed_keys(a: dict, b: dict, prefix: str = "") -> list[str]:
     return keys
 
 
+def _foreign(out: pathlib.Path) -> list[str]:
+    """Paths in `out`'s run folders (RUN_FILES) that a run of this trainer does not write:
+    overwrite=true must not delete a user's own files that share a name with ours."""
+    import re
+
+    ours = {"checkpoints": re.compile(r"^(\d{12}|\.partial)$"),
+            "exports": re.compile(r"^policy_\d+\.npz$"),
+            "tb": re.compile(r"^events\.out\.tfevents\..*")}
+    found = []
+    for name, pattern in ours.items():
+        folder = out / name
+        if folder.is_dir():
+            found += [f"{name}/{p.name}" for p in sorted(folder.iterdir())
+                      if not pattern.match(p.name)]
+        elif folder.exists():
+            found.append(name)
+    config = out / "config.yaml"
+    if config.is_file():
+        text = config.read_text(errors="replace")
+        if not all(re.search(rf"^{key}:", text, re.M) for key in ("task", "num_envs", "ppo")):
+            found.append("config.yaml (not a training config)")
+    return found
+
+
 def prepare_run_dir(out: pathlib.Path, overwrite: bool) -> None:
     """A fresh run's directory: refused if it holds a run (naming resume= and overwrite=true);
-    with overwrite, that run's files are deleted first."""
+    with overwrite, that run's files are deleted first, and refused (nothing deleted) if the
+    folder also holds files a run does not write, under the run's names (`_foreign`)."""
     found = [n for n in RUN_FILES if (out / n).exists()]
     if not found:
         return
     if not overwrite:
         raise ConfigError(f"out={str(out)!r} already holds a run ({', '.join(found)}); continue it "
                           f"with resume={out}, or start over with overwrite=true (deletes it)")
+    foreign = _foreign(out)
+    if foreign:
+        raise ConfigError(f"overwrite=true: out={str(out)!r} holds files a training run does not "
+                          f"write ({', '.join(foreign[:5])}{', ...' if len(foreign) > 5 else ''})"
+                          f"; nothing deleted: move them or choose another out=")
     for name in found:
         path = out / name
         shutil.rmtree(path) if path.is_dir() else path.unlink()
