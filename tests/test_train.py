@@ -1,4 +1,5 @@
 """The main job on the CPU: the smoke preset trains, checkpoints, resumes, exports, deploys."""
+import csv
 import json
 import os
 import pathlib
@@ -311,6 +312,23 @@ def test_fresh_run_refuses_an_existing_run_directory(smoke_run, tmp_path, capsys
     assert f"out='{run}' already holds a run (config.yaml" in err
     assert f"resume={run}" in err and "overwrite=true" in err and err.count("\n") == 1
     assert {p.name: p.stat().st_mtime_ns for p in run.iterdir()} == before  # nothing touched
+
+
+@pytest.mark.parametrize("tail", [b"2400,1", b"\0\0\0\0", b"2400,17.5,9\0\0"])
+def test_progress_csv_cut_off_by_a_kill_gets_whole_rows_only(tmp_path, tail):
+    """A progress.csv whose last row a kill cut off (or left as NUL bytes): the resumed run's
+    next row starts on its own line, and the cut-off row is gone."""
+    path = tmp_path / "progress.csv"
+    row = ["1200"] + [""] * (len(train.PROGRESS_COLUMNS) - 1)
+    path.write_bytes((",".join(train.PROGRESS_COLUMNS) + "\n" + ",".join(row) + "\n").encode()
+                     + tail)
+    with train._open_progress_csv(path) as f:
+        csv.writer(f).writerow(["3600"] + [""] * (len(train.PROGRESS_COLUMNS) - 1))
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    assert rows[0] == list(train.PROGRESS_COLUMNS)
+    assert [r[0] for r in rows[1:]] == ["1200", "3600"]
+    assert all(len(r) == len(train.PROGRESS_COLUMNS) for r in rows)
 
 
 def test_overwrite_deletes_every_file_of_a_real_run(smoke_run, tmp_path):

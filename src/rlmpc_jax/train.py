@@ -713,11 +713,19 @@ def _open_progress_csv(path: pathlib.Path, keep_below: int | None = None):
     """progress.csv for appending, its header always written (and flushed) first. A file from an
     older version (fewer columns) is rewritten with today's header, its rows padded with empty
     fields. keep_below (a resume from the checkpoint at that step): rows from that step on are
-    dropped (the resumed run writes them again), so that no step has two rows."""
-    rows = []
+    dropped (the resumed run writes them again), so that no step has two rows. A file that a
+    kill left without its last newline (a cut-off row, a NUL tail) is rewritten from its whole
+    rows, so the next row never lands on a damaged line."""
+    rows, damaged = [], False
     if path.is_file():
-        with path.open(newline="") as f:
-            rows = [r for r in csv.reader(f) if r]
+        raw = path.read_bytes()
+        text = raw.replace(b"\0", b"")
+        clean_end = not text or text.endswith(b"\n")
+        damaged = text != raw or not clean_end
+        lines = text.decode("utf-8", errors="replace").splitlines(keepends=True)
+        if not clean_end and lines:
+            lines = lines[:-1]  # the cut-off row
+        rows = [r for r in csv.reader(lines) if r]
     header = rows[0] if rows and rows[0] and rows[0][0] == "step" else PROGRESS_COLUMNS
     body = rows[1:] if rows and rows[0] is header else rows
     kept = []
@@ -729,7 +737,7 @@ def _open_progress_csv(path: pathlib.Path, keep_below: int | None = None):
             continue  # a row cut off by a kill
         if keep_below is None or step < keep_below:
             kept.append([by_name.get(c, "") for c in PROGRESS_COLUMNS])
-    if not rows or header != PROGRESS_COLUMNS or len(kept) != len(body):
+    if not rows or header != PROGRESS_COLUMNS or len(kept) != len(body) or damaged:
         tmp = path.with_suffix(".csv.tmp")
         with tmp.open("w", newline="") as f:
             writer = csv.writer(f)
