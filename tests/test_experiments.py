@@ -278,6 +278,13 @@ def test_a_curve_split_by_controller_merges_into_the_whole(tmp_path, monkeypatch
     assert curves.main(["heldout", "seeds=4", "quick=true", "controllers=rl", f"policies={pol}",
                         f"add_to={tmp_path / 'a' / 'curve_heldout.json'}"]) == 2
     assert "is another run: seeds=3 (here 4)" in capsys.readouterr().err
+    runs_before = len(ran)
+    for bad in ({"curve": "heldout", "quick": True, "seeds": 3}, [1, 2]):  # no points; a list
+        (tmp_path / "bad.json").write_text(json.dumps(bad))
+        assert curves.main(common + ["controllers=rl", f"add_to={tmp_path / 'bad.json'}",
+                                     f"out={tmp_path / 'd'}"]) == 2
+        assert "not a curve file" in capsys.readouterr().err
+    assert len(ran) == runs_before  # refused before any run
     # The RL half in parts, one riser first, then the others onto that file: the same whole.
     assert curves.main(common + ["controllers=rl", "riser=0.13", f"out={tmp_path / 'c'}",
                                  f"add_to={tmp_path / 'a' / 'curve_heldout.json'}"]) == 0

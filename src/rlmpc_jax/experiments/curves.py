@@ -251,6 +251,10 @@ def _other_half(args: CurvesArgs, ctx: Context) -> dict | None:
     except (OSError, ValueError) as err:
         raise ExperimentError(f"add_to={args.add_to!r}: not a readable curve JSON "
                               f"({err})") from None
+    if (not isinstance(other, dict) or not isinstance(other.get("points"), list)
+            or not isinstance(other.get("rows"), list)):
+        raise ExperimentError(f"add_to={args.add_to!r}: not a curve file (it needs the lists "
+                              f"'points' and 'rows' that experiments.curves writes)")
     mine = {"curve": args.names[0], "quick": ctx.quick, "seeds": ctx.seeds,
             "estimator": ctx.estimator, "twin": ctx.twin}
     differ = [f"{k}={other.get(k)!r} (here {v!r})" for k, v in mine.items() if other.get(k) != v]
