@@ -444,3 +444,25 @@ def test_a_killed_run_keeps_its_finished_runs_and_the_same_command_runs_only_the
     assert sorted(executed) == list(range(6))
     runner.Journal(path, "rev2").remove()
     assert not path.exists()
+
+
+def test_a_corrupt_or_foreign_results_file_costs_its_cells_not_the_table(tmp_path, capsys):
+    """paper_table over a copy of results/paper with turning.json cut off and running_mjx.json
+    replaced by a foreign JSON: the other rows are as in the intact table, the two files are
+    named as not read (in the table and on stderr), and nothing raises."""
+    import shutil
+
+    src = pathlib.Path(__file__).resolve().parents[1] / "results" / "paper"
+    for f in src.glob("*.json"):
+        shutil.copy(f, tmp_path / f.name)
+    intact = table.paper_table(tmp_path).splitlines()
+    text = (tmp_path / "turning.json").read_text()
+    (tmp_path / "turning.json").write_text(text[: len(text) // 2])
+    (tmp_path / "running_mjx.json").write_text(json.dumps({"hello": 1}))
+    damaged = table.paper_table(tmp_path).splitlines()
+    note = [line for line in damaged if line.startswith("Not read")]
+    assert note and "turning.json (unreadable" in note[0] and "running_mjx.json (not a" in note[0]
+    assert "not read: turning.json" in capsys.readouterr().err
+    run_steer = [line for line in intact if line.startswith("| run 2.5 m/s then steer")]
+    assert run_steer and all(line in damaged for line in run_steer)
+    assert any(line.startswith("| turn in place") and "not run" in line for line in damaged)
