@@ -17,7 +17,10 @@ ValueError naming the key, the value and what is allowed:
     cli.parse(["vx=0.5"], Args) == Args(vx=0.5)
 
 Prefix groups (`twin.<field>=`, `env.<field>=`, `draw.<field>=`) and positional words
-(experiment names) are declared per call. The message templates are `str.format` strings over
+(experiment names) are declared per call. `--help` / `-h` (and the bare word `help` where
+positional words are taken) print a text generated from the same schema (`help_text`: every
+key, what its rule allows (`Rule.describe`), its default and its one-line meaning
+(`arg(..., help=)`), every group's keys under its heading) and exit with status 0. The message templates are `str.format` strings over
 the names listed in each rule; every entry point keeps its own wording. Lowest layer: the
 standard library and `rlmpc_jax.files` only.
 """
@@ -32,12 +35,26 @@ from typing import Any, Callable, NamedTuple
 from rlmpc_jax import files
 
 RULE = "rlmpc_jax.cli"  # the dataclasses.field metadata key holding a field's rule
+HELP = "rlmpc_jax.cli.help"  # the metadata key holding a field's one-line meaning (--help)
+HELP_FLAGS = ("--help", "-h")  # answered by every parser; the bare word help too with positionals
 
 
-def arg(default, rule, **field_kwargs):
+def arg(default, rule, help: str = "", **field_kwargs):
     """A dataclass field that is a command-line key checked by `rule` (default: its value when
-    the key is not given; a field defaulting to None accepts None in Python)."""
-    return dataclasses.field(default=default, metadata={RULE: rule}, **field_kwargs)
+    the key is not given; a field defaulting to None accepts None in Python); `help`: its
+    one-line meaning, listed by --help."""
+    return dataclasses.field(default=default, metadata={RULE: rule, HELP: help}, **field_kwargs)
+
+
+def meaning(help: str, **field_kwargs):
+    """A dataclass field with a one-line meaning for --help and no rule, for the schemas checked
+    elsewhere (OmegaConf's TrainConfig, TwinConfig's own `__post_init__`)."""
+    return dataclasses.field(metadata={HELP: help}, **field_kwargs)
+
+
+def _number(x) -> str:
+    """A bound as a person writes it: 4 for 4.0, 0.03, 2147483647."""
+    return str(int(x)) if float(x).is_integer() else f"{x:g}"
 
 
 def _fill(template: str, **names) -> str:
@@ -74,6 +91,11 @@ class Number:
             raise ValueError(self._say(self.outside, name, text, value))
         return value
 
+    def describe(self) -> str:
+        kind = "whole number" if self.whole else "number"
+        lo = f"> {_number(self.lo)}" if self.lo_open else _number(self.lo)
+        return f"{kind} in {lo} .. {_number(self.hi)}"
+
     def parse(self, name: str, text: str, default=None):
         try:
             value = (int if self.whole else float)(text)
@@ -100,6 +122,9 @@ class Choice:
         raise ValueError(_fill(self.message, name=name, text=text,
                                options=", ".join(self.options)))
 
+    def describe(self) -> str:
+        return "one of " + ", ".join(self.options)
+
     def parse(self, name: str, text: str, default=None):
         if text not in self.options:
             self._refuse(name, text)
@@ -116,6 +141,9 @@ class Flag(Choice):
     """true or false on the command line, a bool in Python."""
 
     options: tuple = ("true", "false")
+
+    def describe(self) -> str:
+        return "true|false"
 
     def parse(self, name: str, text: str, default=None):
         return super().parse(name, text) == "true"
@@ -134,6 +162,10 @@ class Vector:
     size: int
     bound: float
     message: str = "{name}={text!r} must be x,y,z in metres, each within ±{bound}"
+
+    def describe(self) -> str:
+        parts = "x,y,z" if self.size == 3 else f"{self.size} comma-separated numbers"
+        return f"{parts}, each within ±{_number(self.bound)}"
 
     def parse(self, name: str, text: str, default=None):
         try:
@@ -167,6 +199,9 @@ class Wholes:
     bad: str = "{name}={text!r}: {part!r} is not a whole number; give e.g. {name}={default}"
     outside: str = "{name}={text!r}: {part} outside the allowed range {lo} .. {hi}"
 
+    def describe(self) -> str:
+        return f"comma-separated whole numbers, each in {self.lo} .. {self.hi}"
+
     def parse(self, name: str, text: str, default=None):
         values = []
         for part in text.split(","):
@@ -196,6 +231,9 @@ class Path:
     output: bool = False
     message: str = "{name}: expected a {suffix} file, got {text!r}"
 
+    def describe(self) -> str:
+        return f"a {self.suffix} file" + (" (written)" if self.output else "")
+
     def parse(self, name: str, text: str, default=None):
         if not text.endswith(self.suffix):
             raise ValueError(_fill(self.message, name=name, text=text, suffix=self.suffix))
@@ -210,9 +248,14 @@ class Path:
 
 @dataclasses.dataclass(frozen=True)
 class Text:
-    """Any text; `test(name, text)` (optional) raises ValueError with one line if it is bad."""
+    """Any text; `test(name, text)` (optional) raises ValueError with one line if it is bad;
+    `about`: what it accepts, in words (--help)."""
 
     test: Callable[[str, str], None] | None = None
+    about: str = "text"
+
+    def describe(self) -> str:
+        return self.about
 
     def parse(self, name: str, text: str, default=None):
         if self.test is not None:
@@ -246,18 +289,38 @@ class Messages(NamedTuple):
 
 class Group(NamedTuple):
     """`<prefix><name>=<text>` arguments gathered into the tuple field `field` as the
-    (name, value) pairs that `item(name, text)` returns (it raises ValueError if bad)."""
+    (name, value) pairs that `item(name, text)` returns (it raises ValueError if bad).
+
+    For --help: schema, the group's own schema (a dataclass, listed by `keys`, or a function
+    returning its [Key], called only for --help: it may import what the group needs); help, the
+    group's one-line meaning."""
 
     field: str
     item: Callable[[str, str], tuple]
+    schema: Any = None
+    help: str = ""
 
 
 class Positional(NamedTuple):
     """Bare words gathered into the tuple field `field`: `item(word)` returns the values a word
-    adds (it raises ValueError for a word it does not know)."""
+    adds (it raises ValueError for a word it does not know). For --help: words, the words
+    allowed; metavar, the usage line's name for one; help, their one-line meaning."""
 
     field: str
     item: Callable[[str], tuple]
+    words: tuple = ()
+    metavar: str = "name"
+    help: str = ""
+
+
+class Key(NamedTuple):
+    """One key as --help lists it: name, what it accepts (a rule's `describe()`), default (as
+    command-line text, "" for none) and its one-line meaning."""
+
+    name: str
+    kind: str
+    default: str = ""
+    help: str = ""
 
 
 def rules(config) -> dict[str, Any]:
@@ -280,14 +343,145 @@ def check_fields(instance) -> None:
             object.__setattr__(instance, f.name, normal)
 
 
+def _default_of(f: dataclasses.Field):
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None
+
+
+def describe_value(value) -> str:
+    """What a field without a rule accepts, from its default's type (the type OmegaConf or the
+    dataclass's own checks hold it to)."""
+    if isinstance(value, bool):
+        return "true|false"
+    if isinstance(value, numbers.Integral):
+        return "whole number"
+    if isinstance(value, numbers.Real):
+        return "number"
+    if isinstance(value, (tuple, list)):
+        return f"{len(value)} comma-separated values" if value else "comma-separated values"
+    if dataclasses.is_dataclass(value):
+        fields = ", ".join(f.name for f in dataclasses.fields(value))
+        return f"a dict of {type(value).__name__} fields ({fields})"
+    return "text"
+
+
+def _nested(value) -> bool:
+    """A field that is a group of its own (a nested dataclass or a dict), not a key."""
+    return isinstance(value, dict) or (dataclasses.is_dataclass(value)
+                                       and not isinstance(value, type))
+
+
+def keys(config, defaults: dict | None = None) -> list[Key]:
+    """The [Key] of a config dataclass, in field order: its ruled fields (`arg`), described by
+    their rules; a dataclass without rules (a schema checked elsewhere): every field that is not
+    a nested dataclass or dict, described by its default's type. defaults: the keys' defaults
+    where they are not the dataclass's."""
+    defaults, ruled = defaults or {}, rules(config)
+    out = []
+    for f in dataclasses.fields(config):
+        value = defaults.get(f.name, _default_of(f))
+        if ruled and f.name not in ruled or not ruled and (_nested(value) or not f.init):
+            continue
+        kind = ruled[f.name].describe() if ruled else describe_value(value)
+        default = "" if value is None else format_value(value)
+        out.append(Key(f.name, kind, default, f.metadata.get(HELP, "")))
+    return out
+
+
+def program(config) -> str:
+    """How the command whose config is `config` is started: `python -m <module>` for a module
+    of the package (run as __main__ too), `python <folder>/<file>.py` for a script."""
+    import sys
+
+    module = sys.modules.get(config.__module__)
+    spec = getattr(module, "__spec__", None)
+    name = spec.name if spec is not None else config.__module__
+    if name.startswith("rlmpc_jax"):
+        return f"python -m {name.removesuffix('.__main__')}"
+    path = getattr(module, "__file__", None) or name
+    parts = os.path.normpath(path).split(os.sep)
+    return "python " + "/".join(parts[-2:])
+
+
+def _summary(config) -> str:
+    """The first line of the config's module docstring (what the command does)."""
+    import sys
+
+    doc = getattr(sys.modules.get(config.__module__), "__doc__", None) or ""
+    return doc.strip().splitlines()[0] if doc.strip() else ""
+
+
+def _key_lines(key: Key, prefix: str = "") -> list[str]:
+    default = f" (default {key.default})" if key.default else ""
+    lines = [f"  {prefix}{key.name:<{max(24 - len(prefix), 1)}} {key.kind}{default}"]
+    return lines + ([f"{'':27}{key.help}"] if key.help else [])
+
+
+def _group_keys(group: Group) -> list[Key]:
+    schema = group.schema
+    if schema is None:
+        return []
+    return keys(schema) if dataclasses.is_dataclass(schema) else list(schema())
+
+
+def help_text(config, groups: dict | None = None, positional: Positional | None = None,
+              defaults: dict | None = None, usage: str | None = None) -> str:
+    """The --help text of a command, from the schema that parses it: a first line
+    `usage: <program> key=value ...`, what the command does, then every key (name, what it
+    accepts, default, meaning) and every group's keys under its heading."""
+    groups = groups or {}
+    if usage is None:
+        words = f"<{positional.metavar}> ... " if positional is not None else ""
+        usage = words + "key=value ..."
+    lines = [f"usage: {program(config)} {usage}"]
+    summary = _summary(config)
+    if summary:
+        lines.append(summary)
+    if positional is not None:
+        lines += ["", f"<{positional.metavar}>: {positional.help}".rstrip(": ")]
+        if positional.words:
+            lines.append("  one or more of " + ", ".join(positional.words))
+    top = keys(config, defaults)
+    if top:
+        lines += ["", "keys:"] + [line for k in top for line in _key_lines(k)]
+    for prefix, group in groups.items():
+        lines += ["", f"{prefix}<field>=<value>: {group.help}".rstrip(": ")]
+        lines += [line for k in _group_keys(group) for line in _key_lines(k, prefix)]
+    lines += ["", "--help, -h" + (", help" if positional is not None else "") + ": this text"]
+    return "\n".join(lines) + "\n"
+
+
+def wants_help(argv, words: bool = False) -> bool:
+    """Whether the command line asks for --help (-h; with words, the bare word help too)."""
+    return any(item in HELP_FLAGS or (words and item == "help") for item in argv)
+
+
+def answer_help(argv, config, groups: dict | None = None, positional: Positional | None = None,
+                defaults: dict | None = None, usage: str | None = None,
+                words: bool | None = None) -> None:
+    """If the command line asks for help: print `help_text` to stdout and exit with status 0
+    (SystemExit(0)); else nothing. words: whether the bare word help asks (default: when the
+    command takes positional words)."""
+    if wants_help(argv, positional is not None if words is None else words):
+        print(help_text(config, groups, positional, defaults, usage), end="", flush=True)
+        raise SystemExit(0)
+
+
 def parse_values(argv, config, messages: Messages = Messages(), groups: dict | None = None,
-                 positional: Positional | None = None, defaults: dict | None = None) -> dict:
+                 positional: Positional | None = None, defaults: dict | None = None,
+                 usage: str | None = None) -> dict:
     """key=value arguments -> {field: value} of a config dataclass, each by its field's rule, in
-    the order given (a later key wins); raises ValueError with one line.
+    the order given (a later key wins); raises ValueError with one line. --help or -h (the bare
+    word help with positional words) anywhere: the help text, then SystemExit(0) (`answer_help`).
 
     groups: {prefix: Group}; positional: the bare words' handler (else a bare word is refused);
     defaults: the keys' defaults where they are not the dataclass's (e.g. the device's), for
-    the messages that name a default."""
+    the messages that name a default; usage: the help's usage line after the program, when not
+    `[<name> ...] key=value ...`."""
+    answer_help(argv, config, groups, positional, defaults, usage)
     table, groups, defaults = rules(config), groups or {}, defaults or {}
     keys = ", ".join(table)
     names = {"keys": keys, "sorted_keys": str(sorted(table))}
@@ -320,9 +514,10 @@ def _field_default(config, key):
 
 
 def parse(argv, config, messages: Messages = Messages(), groups: dict | None = None,
-          positional: Positional | None = None, defaults: dict | None = None):
-    """key=value arguments -> an instance of the config dataclass (see `parse_values`; the
-    dataclass's own checks, in its `__post_init__`, run last)."""
-    values = parse_values(argv, config, messages, groups, positional, defaults)
+          positional: Positional | None = None, defaults: dict | None = None,
+          usage: str | None = None):
+    """key=value arguments -> an instance of the config dataclass (see `parse_values`, which
+    answers --help; the dataclass's own checks, in its `__post_init__`, run last)."""
+    values = parse_values(argv, config, messages, groups, positional, defaults, usage)
     unset = {k: v for k, v in (defaults or {}).items() if k not in values}
     return config(**unset, **values)
