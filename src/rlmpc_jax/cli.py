@@ -20,8 +20,9 @@ Prefix groups (`twin.<field>=`, `env.<field>=`, `draw.<field>=`) and positional 
 (experiment names) are declared per call. `--help` / `-h` (and the bare word `help` where
 positional words are taken) print a text generated from the same schema (`help_text`: every
 key, what its rule allows (`Rule.describe`), its default and its one-line meaning
-(`arg(..., help=)`), every group's keys under its heading) and exit with status 0. The message templates are `str.format` strings over
-the names listed in each rule; every entry point keeps its own wording. Lowest layer: the
+(`arg(..., help=)`), every group's keys under its heading) and exit with status 0. The message
+templates are `str.format` strings over the names listed in each rule; every entry point keeps
+its own wording. Lowest layer: the
 standard library and `rlmpc_jax.files` only.
 """
 from __future__ import annotations

@@ -56,41 +56,77 @@ class DeployArgs:
     same one-line ValueError whether it comes from the command line or from Python. SI units
     (m, s, m/s, rad/s, kg)."""
 
-    robot: str = cli.arg("a1", cli.Choice(robots.ROBOT_NAMES))
-    policy: str = cli.arg("none", cli.Text(_policy))  # none or a .npz of rlmpc_jax.train
-    # None: the policy's own gait (trot with policy=none)
-    gait: str | None = cli.arg(None, cli.Choice(gait_lib.GAIT_NAMES))
-    vx: float = cli.arg(0.0, cli.Number(-4.0, 4.0))
-    vy: float = cli.arg(0.0, cli.Number(-2.0, 2.0))
-    yaw_rate: float = cli.arg(0.0, cli.Number(-10.0, 10.0))
-    ramp_s: float = cli.arg(1.0, cli.Number(0.0, 120.0))
-    yaw_start_s: float = cli.arg(0.0, cli.Number(0.0, 3600.0))
-    # A command profile (load_command_profile) instead of vx/vy/yaw_rate and their ramp
-    commands: str | None = cli.arg(None, cli.Path(".csv"))
-    duration: float = cli.arg(10.0, cli.Number(0.03, 3600.0))
-    height: float | None = cli.arg(None, cli.Number(0.15, 0.6))  # None: the robot's nominal
-    # None: the policy's own (0.08 m without one)
-    swing_height: float | None = cli.arg(None, cli.Number(0.0, 0.3))
-    ground_from_stance_feet: bool = cli.arg(False, cli.Flag())
-    payload_kg: float = cli.arg(0.0, cli.Number(0.0, 30.0))
-    payload_offset: tuple[float, float, float] = cli.arg((0.0, 0.0, 0.0), cli.Vector(3, 0.5))
-    terrain: str = cli.arg("flat", cli.Choice(scene.TERRAIN_KINDS))
-    step_height: float = cli.arg(0.13, cli.Number(0.0, 0.3))
-    step_length: float = cli.arg(0.3, cli.Number(0.15, 0.6))  # stairs: tread length (m)
-    num_steps: int = cli.arg(4, cli.Number(1, 10, whole=True))  # stairs: steps up (and down)
-    friction: float = cli.arg(DEFAULT_FRICTION, cli.Number(0.05, 3.0))
-    seed: int = cli.arg(0, cli.Number(0, 2**31 - 1, whole=True))
-    draw: str = cli.arg("none", cli.Choice(("none",) + cond_lib.SCENARIO_NAMES))
-    estimator: str = cli.arg("truth", cli.Choice(est.ESTIMATORS))
-    qp: str = cli.arg("piqp", cli.Choice(QP_BACKENDS))
-    twin: str = cli.arg("ideal", cli.Choice(twin_lib.TWINS))
+    robot: str = cli.arg("a1", cli.Choice(robots.ROBOT_NAMES),
+                         help="the robot model")
+    policy: str = cli.arg("none", cli.Text(_policy, about="none or a .npz file"),
+                          help="the residual policy exported by rlmpc_jax.train (none: the plain"
+                               " MPC)")
+    gait: str | None = cli.arg(None, cli.Choice(gait_lib.GAIT_NAMES),
+                               help="the gait (unset: the policy's own; trot with policy=none)")
+    vx: float = cli.arg(0.0, cli.Number(-4.0, 4.0),
+                        help="forward speed command (m/s, heading frame)")
+    vy: float = cli.arg(0.0, cli.Number(-2.0, 2.0),
+                        help="sideways speed command (m/s)")
+    yaw_rate: float = cli.arg(0.0, cli.Number(-10.0, 10.0),
+                              help="yaw-rate command (rad/s)")
+    ramp_s: float = cli.arg(1.0, cli.Number(0.0, 120.0),
+                            help="time over which the commands ramp up from zero (s)")
+    yaw_start_s: float = cli.arg(0.0, cli.Number(0.0, 3600.0),
+                                 help="time the yaw-rate command starts (s; 0: with the speed"
+                                      " ramp)")
+    commands: str | None = cli.arg(None, cli.Path(".csv"),
+                                   help="a command profile CSV t,vx,vy,yaw_rate instead of"
+                                        " vx/vy/yaw_rate and their ramp")
+    duration: float = cli.arg(10.0, cli.Number(0.03, 3600.0),
+                              help="simulated time (s)")
+    height: float | None = cli.arg(None, cli.Number(0.15, 0.6),
+                                   help="trunk height command (m; unset: the robot's nominal)")
+    swing_height: float | None = cli.arg(None, cli.Number(0.0, 0.3),
+                                         help="swing foot apex height (m; unset: the policy's own,"
+                                              " 0.08 without one)")
+    ground_from_stance_feet: bool = cli.arg(False, cli.Flag(),
+                                            help="blind terrain following: the ground height from"
+                                                 " the stance feet")
+    payload_kg: float = cli.arg(0.0, cli.Number(0.0, 30.0),
+                                help="payload mass welded to the trunk in the simulation only (kg)")
+    payload_offset: tuple[float, float, float] = cli.arg((0.0, 0.0, 0.0), cli.Vector(3, 0.5),
+                                                         help="the payload's offset from the trunk"
+                                                              " origin (m, trunk frame)")
+    terrain: str = cli.arg("flat", cli.Choice(scene.TERRAIN_KINDS),
+                           help="the ground (stairs: step_height, step_length, num_steps)")
+    step_height: float = cli.arg(0.13, cli.Number(0.0, 0.3),
+                                 help="stairs: riser height (m)")
+    step_length: float = cli.arg(0.3, cli.Number(0.15, 0.6),
+                                 help="stairs: tread length (m)")
+    num_steps: int = cli.arg(4, cli.Number(1, 10, whole=True),
+                             help="stairs: steps up (and as many down)")
+    friction: float = cli.arg(DEFAULT_FRICTION, cli.Number(0.05, 3.0),
+                              help="ground friction coefficient (a draw sets its own)")
+    seed: int = cli.arg(0, cli.Number(0, 2**31 - 1, whole=True),
+                        help="seed of the run's noise and, with draw=, of its randomised"
+                             " conditions")
+    draw: str = cli.arg("none", cli.Choice(("none",) + cond_lib.SCENARIO_NAMES),
+                        help="the scenario whose randomised conditions (friction, start pose,"
+                             " pushes) seed draws")
+    estimator: str = cli.arg("truth", cli.Choice(est.ESTIMATORS),
+                             help="the state the controller runs on: the true state or a filter's"
+                                  " estimate")
+    qp: str = cli.arg("piqp", cli.Choice(QP_BACKENDS),
+                      help="the MPC's QP solver: PIQP, or the ADMM of training")
+    twin: str = cli.arg("ideal", cli.Choice(twin_lib.TWINS),
+                        help="the plant: the ideal robot, or the realistic twin (motor limits,"
+                             " delays, biases)")
     # (field, value) pairs (twin.<field>=<value> on the command line): the twin's values changed
     # (e.g. one MJX randomisation draw).
     twin_set: tuple = ()
-    out: str | None = cli.arg(None, cli.Path(".json", output=True))  # the summary's JSON
-    log: str | None = cli.arg(None, cli.Path(".npz", output=True))  # the time series
-    video: str | None = cli.arg(None, cli.Path(".mp4", output=True))
-    progress: bool = cli.arg(True, cli.Flag())  # the progress bar on stderr
+    out: str | None = cli.arg(None, cli.Path(".json", output=True),
+                              help="write the run's summary here")
+    log: str | None = cli.arg(None, cli.Path(".npz", output=True),
+                              help="write the time series here")
+    video: str | None = cli.arg(None, cli.Path(".mp4", output=True),
+                                help="render a video of the run here")
+    progress: bool = cli.arg(True, cli.Flag(),
+                             help="show the progress bar on stderr")
 
     def __post_init__(self):
         cli.check_fields(self)
@@ -159,8 +195,7 @@ def command_at(profile, t: float) -> np.ndarray:
 def parse_args(argv) -> DeployArgs:
     """key=value arguments (`python -m rlmpc_jax.deploy`) -> DeployArgs; raises ValueError with
     a one-line message (the same as DeployArgs(...) gives for the same value)."""
-    groups = {"twin.": cli.Group("twin_set", _twin_value)}
-    values = cli.parse_values(argv, DeployArgs, MESSAGES, groups)
+    values = cli.parse_values(argv, DeployArgs, MESSAGES, GROUPS)
     args = DeployArgs(**values)
     if args.draw != "none" and "friction" in values:  # given, even at its default
         _friction_with_draw(values["friction"], args.draw)
@@ -173,6 +208,11 @@ def command_line(args: DeployArgs) -> list[str]:
     items = [f"{name}={cli.format_value(getattr(args, name))}" for name in ARG_RULES
              if getattr(args, name) != getattr(DeployArgs, name)]
     return items + [f"twin.{field}={cli.format_value(value)}" for field, value in args.twin_set]
+
+
+def twin_keys() -> list:
+    """The twin.<field>= keys (--help): TwinConfig's fields but its name."""
+    return [k for k in cli.keys(twin_lib.TwinConfig) if k.name != "name"]
 
 
 def _twin_field(field: str):
@@ -203,6 +243,10 @@ def _twin_value(field: str, text: str):
         kinds = {bool: "true or false", int: "a whole number", float: "a number",
                  tuple: "comma-separated numbers", str: "text"}
         raise ValueError(f"twin.{field}={text!r} must be {kinds[type(default)]}") from None
+
+
+GROUPS = {"twin.": cli.Group("twin_set", _twin_value, twin_keys,
+                             "a value of the twin= plant changed (e.g. one MJX draw)")}
 
 
 def run_twin(args: DeployArgs) -> twin_lib.TwinConfig:

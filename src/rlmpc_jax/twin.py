@@ -37,7 +37,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 import numpy as np
 
-from rlmpc_jax import checks
+from rlmpc_jax import checks, cli
 from rlmpc_jax.robots import JOINT_NAMES, MPC_MODELS, RobotConfig
 
 TWINS = ("ideal", "realistic")
@@ -66,22 +66,26 @@ class TwinConfig:
     """
 
     name: str = "ideal"
-    motor_envelope: bool = False
-    drive_train: bool = False
-    motor_strength: float = 1.0
-    torque_delay_steps: int = 0
-    compute_delay_steps: int = 0
-    imu_delay_steps: int = 0
-    encoder_delay_steps: int = 0
-    mpc_model: str = "exact"
-    gyro_bias_walk: float = 0.0
-    accel_bias_walk: float = 0.0
-    encoder_resolution: float = 0.0
-    kp_scale: float = 1.0
-    kd_scale: float = 1.0
-    noise_scale: float = 1.0
-    trunk_mass_kg: float = 0.0
-    com_shift: tuple = (0.0, 0.0, 0.0)
+    motor_envelope: bool = cli.meaning("limit each joint's torque by its torque-speed envelope",
+                                       default=False)
+    drive_train: bool = cli.meaning("the robot's armature, damping and Coulomb friction",
+                                    default=False)
+    motor_strength: float = cli.meaning("scale of every motor's torque and envelope", default=1.0)
+    torque_delay_steps: int = cli.meaning("torque latency (sim steps, 1 ms each)", default=0)
+    compute_delay_steps: int = cli.meaning("controller compute latency (sim steps)", default=0)
+    imu_delay_steps: int = cli.meaning("IMU latency (sim steps)", default=0)
+    encoder_delay_steps: int = cli.meaning("joint encoder latency (sim steps)", default=0)
+    mpc_model: str = cli.meaning("the MPC's body model: exact or nominal", default="exact")
+    gyro_bias_walk: float = cli.meaning("gyro bias random walk (rad/s/√s)", default=0.0)
+    accel_bias_walk: float = cli.meaning("accelerometer bias random walk (m/s²/√s)", default=0.0)
+    encoder_resolution: float = cli.meaning("joint angle quantisation step (rad, 0: none)",
+                                          default=0.0)
+    kp_scale: float = cli.meaning("scale of the swing legs' joint Kp", default=1.0)
+    kd_scale: float = cli.meaning("scale of the legs' joint Kd (swing and stance)", default=1.0)
+    noise_scale: float = cli.meaning("scale of the sensors' white noise (estimator=kalman)",
+                                   default=1.0)
+    trunk_mass_kg: float = cli.meaning("mass added to the trunk body (kg)", default=0.0)
+    com_shift: tuple = cli.meaning("shift of the trunk's COM (m)", default=(0.0, 0.0, 0.0))
 
     def __post_init__(self):
         checks.number("twin.trunk_mass_kg", self.trunk_mass_kg, -2.0, 20.0)
