@@ -233,7 +233,8 @@ class Path:
     message: str = "{name}: expected a {suffix} file, got {text!r}"
 
     def describe(self) -> str:
-        return f"a {self.suffix} file" + (" (written)" if self.output else "")
+        kind = f"a {self.suffix} file" if self.suffix else "a file name"
+        return kind + (" (written)" if self.output else "")
 
     def parse(self, name: str, text: str, default=None):
         if not text.endswith(self.suffix):
@@ -365,7 +366,7 @@ def describe_value(value) -> str:
         return f"{len(value)} comma-separated values" if value else "comma-separated values"
     if dataclasses.is_dataclass(value):
         fields = ", ".join(f.name for f in dataclasses.fields(value))
-        return f"a dict of {type(value).__name__} fields ({fields})"
+        return f"a dict of {type(value).__name__} fields: {fields}"
     return "text"
 
 
@@ -375,19 +376,20 @@ def _nested(value) -> bool:
                                        and not isinstance(value, type))
 
 
-def keys(config, defaults: dict | None = None) -> list[Key]:
+def keys(config, defaults: dict | None = None, nested: bool = False) -> list[Key]:
     """The [Key] of a config dataclass, in field order: its ruled fields (`arg`), described by
-    their rules; a dataclass without rules (a schema checked elsewhere): every field that is not
-    a nested dataclass or dict, described by its default's type. defaults: the keys' defaults
-    where they are not the dataclass's."""
+    their rules; a dataclass without rules (a schema checked elsewhere): every field, described
+    by its default's type, but (unless nested) a nested dataclass or dict (a group of its own).
+    defaults: the keys' defaults where they are not the dataclass's."""
     defaults, ruled = defaults or {}, rules(config)
     out = []
     for f in dataclasses.fields(config):
         value = defaults.get(f.name, _default_of(f))
-        if ruled and f.name not in ruled or not ruled and (_nested(value) or not f.init):
+        if (ruled and f.name not in ruled
+                or not ruled and (not f.init or _nested(value) and not nested)):
             continue
         kind = ruled[f.name].describe() if ruled else describe_value(value)
-        default = "" if value is None else format_value(value)
+        default = "" if value is None or _nested(value) else format_value(value)
         out.append(Key(f.name, kind, default, f.metadata.get(HELP, "")))
     return out
 
@@ -408,11 +410,17 @@ def program(config) -> str:
 
 
 def _summary(config) -> str:
-    """The first line of the config's module docstring (what the command does)."""
+    """The first sentence lines of the config's module docstring (what the command does): up to
+    a blank or indented line."""
     import sys
 
     doc = getattr(sys.modules.get(config.__module__), "__doc__", None) or ""
-    return doc.strip().splitlines()[0] if doc.strip() else ""
+    lines = []
+    for line in doc.strip().splitlines():
+        if not line.strip() or line.startswith(" "):
+            break
+        lines.append(line.strip())
+    return " ".join(lines)
 
 
 def _key_lines(key: Key, prefix: str = "") -> list[str]:

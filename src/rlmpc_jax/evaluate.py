@@ -740,17 +740,22 @@ class EvalArgs:
     """`python -m rlmpc_jax.evaluate` arguments: a policy on its task (policy=, task=, robot=,
     episode_s=, env.<field>=), or a CPU-loop case in MJX (case=, `evaluate_case`)."""
 
-    policy: str | None = cli.arg(None, cli.Text())  # a .npz or none; required without case=
-    task: str = cli.arg("", cli.Text())  # "": the policy file's
-    robot: str = cli.arg("", cli.Text())  # "": the policy file's
-    envs: int = cli.arg(256, _whole(1, 65536))
+    policy: str | None = cli.arg(None, cli.Text(about="a .npz file or none"),
+                                 help="the exported policy (none: the baseline alone); required "
+                                      "without case=")
+    task: str = cli.arg("", cli.Text(), help="the task (unset: the policy file's)")
+    robot: str = cli.arg("", cli.Text(), help="the robot (unset: the policy file's)")
+    envs: int = cli.arg(256, _whole(1, 65536), help="environments rolled out in parallel")
     episode_s: float = cli.arg(0.0, cli.Number(
         0.0, 600.0, bad="{name}={text!r} is not a number",
-        outside="{name}={value:g} outside the allowed range [0, 600] (0: the task's)"))  # 0: task's
-    seed: int = cli.arg(0, _whole())
-    out: str | None = cli.arg(None, cli.Path("", output=True))  # checked before the rollouts
-    chunk: int = cli.arg(25, _whole(1, 10000))
-    case: str | None = cli.arg(None, cli.Text())  # deploy's key=value arguments, no seed=
+        outside="{name}={value:g} outside the allowed range [0, 600] (0: the task's)"),
+        help="episode length (s; 0: the task's)")
+    seed: int = cli.arg(0, _whole(), help="seed of the reset keys (with case=: env i is seed + i)")
+    out: str | None = cli.arg(None, cli.Path("", output=True),
+                              help="write the results here (JSON; checked before the rollouts)")
+    chunk: int = cli.arg(25, _whole(1, 10000), help="policy steps per compiled rollout chunk")
+    case: str | None = cli.arg(None, cli.Text(about="deploy's key=value arguments, no seed="),
+                               help="a CPU-loop case (python -m rlmpc_jax.deploy) run in MJX")
     env_overrides: tuple = ()  # (field, value) pairs of env.<field>=<value>
 
     def __post_init__(self):
@@ -769,10 +774,19 @@ def _env_item(field: str, text: str) -> tuple:
     return field, parse_env_value(text)
 
 
+def _env_keys() -> list:
+    from rlmpc_jax import envs
+
+    return envs.override_keys()
+
+
+GROUPS = {"env.": cli.Group("env_overrides", _env_item, _env_keys,
+                            "a field of the task's TaskConfig / EnvConfig (a Python literal)")}
+
+
 def parse_args(argv) -> tuple[EvalArgs, dict]:
     """key=value arguments -> (EvalArgs, the {key: value} given); ValueError with one line."""
-    groups = {"env.": cli.Group("env_overrides", _env_item)}
-    given = cli.parse_values(argv, EvalArgs, MESSAGES, groups)
+    given = cli.parse_values(argv, EvalArgs, MESSAGES, GROUPS)
     return EvalArgs(**given), {k: v for k, v in given.items() if k != "env_overrides"}
 
 

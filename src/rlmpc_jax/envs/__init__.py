@@ -47,6 +47,20 @@ def make(task: str, robot: str = "a1", **overrides) -> QuadrupedEnv:
     return QuadrupedEnv(config, robot, env_config)
 
 
+def override_keys() -> list:
+    """The env.<field>= keys (--help of train and evaluate), as `make` accepts them: TaskConfig's
+    fields (the defaults shown are TaskConfig's; each task sets its own), the controller fields
+    named directly (CONTROLLER_ALIASES), EnvConfig's."""
+    from rlmpc_jax import cli
+    from rlmpc_jax.controller import ControllerConfig
+
+    controller = ControllerConfig()
+    aliases = [cli.Key(name, cli.describe_value(getattr(controller, name)),
+                       cli.format_value(getattr(controller, name)), f"the controller's {name}")
+               for name in CONTROLLER_ALIASES]
+    return cli.keys(TaskConfig, nested=True) + aliases + cli.keys(EnvConfig, nested=True)
+
+
 __all__ = ["make", "wrap_for_training", "QuadrupedEnv", "EnvConfig", "EpisodeConditions",
            "EpisodeState",
            "TaskConfig", "RewardWeights", "DisturbanceConfig", "TASKS",
