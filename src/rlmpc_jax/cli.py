@@ -423,10 +423,11 @@ def _summary(config) -> str:
     return " ".join(lines)
 
 
-def _key_lines(key: Key, prefix: str = "") -> list[str]:
+def _key_lines(key: Key, prefix: str, width: int) -> list[str]:
+    """A key's lines: name, what it accepts and its default; its meaning below, indented."""
     default = f" (default {key.default})" if key.default else ""
-    lines = [f"  {prefix}{key.name:<{max(24 - len(prefix), 1)}} {key.kind}{default}"]
-    return lines + ([f"{'':27}{key.help}"] if key.help else [])
+    lines = [f"  {prefix + key.name:<{width}} {key.kind}{default}"]
+    return lines + ([f"{'':{width + 3}}{key.help}"] if key.help else [])
 
 
 def _group_keys(group: Group) -> list[Key]:
@@ -453,12 +454,13 @@ def help_text(config, groups: dict | None = None, positional: Positional | None 
         lines += ["", f"<{positional.metavar}>: {positional.help}".rstrip(": ")]
         if positional.words:
             lines.append("  one or more of " + ", ".join(positional.words))
-    top = keys(config, defaults)
-    if top:
-        lines += ["", "keys:"] + [line for k in top for line in _key_lines(k)]
-    for prefix, group in groups.items():
+    listed = [("", keys(config, defaults))] + [(p, _group_keys(g)) for p, g in groups.items()]
+    width = max([len(p + k.name) for p, ks in listed for k in ks] + [8])
+    if listed[0][1]:
+        lines += ["", "keys:"] + [line for k in listed[0][1] for line in _key_lines(k, "", width)]
+    for (prefix, group), (_, group_keys) in zip(groups.items(), listed[1:]):
         lines += ["", f"{prefix}<field>=<value>: {group.help}".rstrip(": ")]
-        lines += [line for k in _group_keys(group) for line in _key_lines(k, prefix)]
+        lines += [line for k in group_keys for line in _key_lines(k, prefix, width)]
     lines += ["", "--help, -h" + (", help" if positional is not None else "") + ": this text"]
     return "\n".join(lines) + "\n"
 

@@ -95,7 +95,7 @@ from typing import Any, Dict, List, NamedTuple
 
 import numpy as np
 
-from rlmpc_jax import ASSETS_DIR
+from rlmpc_jax import ASSETS_DIR, cli
 
 CONFIG_DIR = ASSETS_DIR.parent / "experiments" / "train"
 
@@ -104,71 +104,98 @@ CONFIG_DIR = ASSETS_DIR.parent / "experiments" / "train"
 class PPOConfig:
     """Brax PPO hyper-parameters (authors: lr 1e-4, clip 0.2, λ 0.95, γ 0.99)."""
 
-    learning_rate: float = 1e-4
-    entropy_cost: float = 1e-3
-    discounting: float = 0.99
-    gae_lambda: float = 0.95
-    clipping_epsilon: float = 0.2
-    unroll_length: int = 20
-    batch_size: int = 256
-    num_minibatches: int = 8
-    num_updates_per_batch: int = 4
-    reward_scaling: float = 1.0
-    max_grad_norm: float = 1.0
+    learning_rate: float = cli.meaning("Adam learning rate", default=1e-4)
+    entropy_cost: float = cli.meaning("weight of the policy entropy bonus", default=1e-3)
+    discounting: float = cli.meaning("reward discount γ", default=0.99)
+    gae_lambda: float = cli.meaning("GAE λ", default=0.95)
+    clipping_epsilon: float = cli.meaning("PPO ratio clip ε", default=0.2)
+    unroll_length: int = cli.meaning("policy steps per env per rollout", default=20)
+    batch_size: int = cli.meaning("minibatch size (in unrolls)", default=256)
+    num_minibatches: int = cli.meaning("minibatches per update epoch", default=8)
+    num_updates_per_batch: int = cli.meaning("update epochs per batch of rollouts", default=4)
+    reward_scaling: float = cli.meaning("scale of the reward in the loss", default=1.0)
+    max_grad_norm: float = cli.meaning("gradient clip (global norm)", default=1.0)
     # distribution "normal": Gaussian around an unsquashed mean (clipped to [-1, 1] by the env),
     # state-independent std (learned in log space) starting at init_noise_std, and the mean layer
     # initialised at policy_init_scale × LeCun so that the untrained policy is the zero action
     # (the plain MPC).
     # "tanh_normal": Brax's default squashed Gaussian (std from the network; init_noise_std unused).
-    distribution: str = "normal"
-    init_noise_std: float = 0.3
-    policy_init_scale: float = 0.01
-    policy_hidden: List[int] = dataclasses.field(default_factory=lambda: [256, 32, 256])
-    value_hidden: List[int] = dataclasses.field(default_factory=lambda: [256, 256, 256])
-    num_evals: int = 10
-    num_eval_envs: int = 128
+    distribution: str = cli.meaning(
+        "normal (unsquashed mean, learned std) or tanh_normal (Brax's squashed Gaussian)",
+        default="normal")
+    init_noise_std: float = cli.meaning("the normal distribution's starting action std",
+                                        default=0.3)
+    policy_init_scale: float = cli.meaning(
+        "scale of the mean layer's initialisation (small: start as the plain MPC)", default=0.01)
+    policy_hidden: List[int] = cli.meaning("the policy network's hidden layer sizes",
+                                           default_factory=lambda: [256, 32, 256])
+    value_hidden: List[int] = cli.meaning("the value network's hidden layer sizes",
+                                          default_factory=lambda: [256, 256, 256])
+    num_evals: int = cli.meaning("evaluations (and checkpoints) over the run", default=10)
+    num_eval_envs: int = cli.meaning("environments per evaluation", default=128)
     # False: no evaluation rollouts during training (checkpoints and exports still at every epoch;
     # evaluate the exports with `python -m rlmpc_jax.evaluate`). An evaluation is one episode of
     # sequential policy steps, latency-bound on a GPU whatever num_eval_envs is.
-    run_evals: bool = True
+    run_evals: bool = cli.meaning("run evaluation rollouts (false: checkpoints and exports only)",
+                                  default=True)
     # True: the evaluations run the policy's mean (what the exported policy does) instead of
     # sampling its Gaussian (Brax's deterministic_eval; false as before).
-    deterministic_eval: bool = False
+    deterministic_eval: bool = cli.meaning(
+        "evaluate the policy's mean (as deploy runs it) instead of sampling", default=False)
     # Brax's metrics of the episodes that finished in the training rollouts (mean of the last 100):
     # train_reward, train_vel_error, train_episode_s in progress.csv, printed beside the evaluation.
     # The training curve when run_evals is false. train_vel_error is per step lived (episodes end
     # at falls), eval_vel_error per step of the full episode length (a fall counts as zero error).
-    log_training_metrics: bool = True
-    normalize_observations: bool = True
+    log_training_metrics: bool = cli.meaning(
+        "log the training episodes' reward, velocity error and length", default=True)
+    normalize_observations: bool = cli.meaning("keep a running observation normaliser",
+                                               default=True)
 
 
 @dataclasses.dataclass
 class TrainConfig:
-    task: str = "uncertainty"
-    robot: str = "a1"
-    num_envs: int = 2048
-    total_steps: int = 20_000_000
-    seed: int = 0
-    out: str = "runs/default"
-    preset: str = ""
-    resume: str = ""
+    task: str = cli.meaning("the training task (experiments/train/<task>.yaml)",
+                            default="uncertainty")
+    robot: str = cli.meaning("the robot model", default="a1")
+    num_envs: int = cli.meaning("parallel MJX environments", default=2048)
+    total_steps: int = cli.meaning("environment steps to train for", default=20_000_000)
+    seed: int = cli.meaning("the run's seed", default=0)
+    out: str = cli.meaning("the run directory", default="runs/default")
+    preset: str = cli.meaning("a preset file experiments/train/presets/<preset>.yaml (e.g. smoke)",
+                              default="")
+    resume: str = cli.meaning("continue the run in this directory from its last checkpoint",
+                              default="")
     # A fresh run refuses an out= that already holds a run; overwrite=true deletes that run first.
-    overwrite: bool = False
-    compilation_cache: str = ""
+    overwrite: bool = cli.meaning("delete a run already in out= first", default=False)
+    compilation_cache: str = cli.meaning("JAX's persistent compilation cache directory", default="")
     # >0: also keep every export_every-th epoch's export as exports/policy_<step>.npz, so that a
     # run's learning can be read afterwards in the CPU loop (when a capability was reached).
-    export_every: int = 0
+    export_every: int = cli.meaning("also keep every N-th epoch's export in exports/ (0: none)",
+                                    default=0)
     # An exported policy (.npz) to start from (fine-tuning; the module docstring): "" from scratch.
-    init_policy: str = ""
-    devices: str = "1"
-    coordinator: str = ""
-    num_processes: int = 1
-    process_id: int = 0
+    init_policy: str = cli.meaning("an exported policy .npz to fine-tune from", default="")
+    devices: str = cli.meaning("local devices to train on: all or a number", default="1")
+    coordinator: str = cli.meaning("several hosts: process 0's host:port", default="")
+    num_processes: int = cli.meaning("several hosts: the number of processes (one per host)",
+                                     default=1)
+    process_id: int = cli.meaning("several hosts: this process's number", default=0)
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     env: Dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
 DISTRIBUTIONS = ("normal", "tanh_normal")
+
+
+def _env_keys() -> list:
+    from rlmpc_jax import envs
+
+    return envs.override_keys()
+
+
+# The dotted groups (for --help; OmegaConf parses them): PPOConfig's fields and the env overrides.
+GROUPS = {"ppo.": cli.Group("ppo", None, PPOConfig, "Brax PPO hyper-parameters"),
+          "env.": cli.Group("env", None, _env_keys,
+                            "a field of the task's TaskConfig / EnvConfig (rlmpc_jax.envs)")}
 
 
 class ConfigError(ValueError):
@@ -217,20 +244,22 @@ def _yaml(path: pathlib.Path):
 
 
 def load_config(argv: list[str]):
-    """Resolve defaults, task file, preset file and command line into a TrainConfig (DictConfig)."""
+    """Resolve defaults, task file, preset file and command line into a TrainConfig (DictConfig);
+    --help or -h: the keys (TrainConfig, ppo., env.), then SystemExit(0)."""
     from omegaconf import OmegaConf
     from omegaconf.errors import OmegaConfBaseException
 
+    cli.answer_help(argv, TrainConfig, GROUPS)
     for item in argv:
         if "=" not in item:
             raise ConfigError(f"argument {item!r} is not key=value "
                               "(e.g. task=stairs ppo.learning_rate=3e-4)")
     try:
-        cli = OmegaConf.from_dotlist(argv)
+        given = OmegaConf.from_dotlist(argv)
         schema = OmegaConf.structured(TrainConfig)
-        resume = cli.get("resume", "")
-        if resume and cli.get("init_policy", ""):
-            raise ConfigError(f"resume={resume!r} with init_policy={cli.init_policy!r}: a resume "
+        resume = given.get("resume", "")
+        if resume and given.get("init_policy", ""):
+            raise ConfigError(f"resume={resume!r} with init_policy={given.init_policy!r}: a resume "
                               "continues from its own checkpoint (its config.yaml keeps the "
                               "run's init_policy); start a fresh run (a new out=) to begin from "
                               "a policy")
@@ -239,7 +268,7 @@ def load_config(argv: list[str]):
             if not saved.is_file():
                 raise ConfigError(f"resume={resume!r}: no config.yaml there (not a run directory)")
             before = OmegaConf.merge(schema, OmegaConf.load(saved))
-            cfg = OmegaConf.merge(before, cli)
+            cfg = OmegaConf.merge(before, given)
             changed = [k for k in _changed_keys(OmegaConf.to_container(before),
                                                 OmegaConf.to_container(cfg))
                        if k not in RESUME_MAY_CHANGE]
@@ -252,8 +281,8 @@ def load_config(argv: list[str]):
             cfg.out = str(pathlib.Path(resume))
             cfg.resume = str(pathlib.Path(resume))
             return cfg
-        task = cli.get("task", schema.task)
-        preset = cli.get("preset", "")
+        task = given.get("task", schema.task)
+        preset = given.get("preset", "")
         layers = [schema, _yaml(CONFIG_DIR / f"{task}.yaml")]
         if preset:
             preset_file = CONFIG_DIR / "presets" / f"{preset}.yaml"
@@ -261,7 +290,7 @@ def load_config(argv: list[str]):
                 names = sorted(p.stem for p in (CONFIG_DIR / "presets").glob("*.yaml"))
                 raise ConfigError(f"preset={preset!r} unknown; allowed: {', '.join(names)}")
             layers.append(_yaml(preset_file))
-        layers.append(cli)
+        layers.append(given)
         return OmegaConf.merge(*layers)
     except OmegaConfBaseException as err:
         key = getattr(err, "full_key", None)
