@@ -29,6 +29,8 @@ import math
 
 import numpy as np
 
+from rlmpc_jax import cli
+
 
 class ConditionError(ValueError):
     """A condition range that is empty or unphysical."""
@@ -52,18 +54,20 @@ class ConditionRanges:
     longest push. Every range is checked: friction > 0, nothing negative, lo <= hi.
     """
 
-    friction: tuple[float, float] = (0.6, 1.0)
-    base_xy: float = 0.02
-    base_yaw: float = 0.1
-    base_tilt: float = 0.02
-    base_dz: float = 0.01
-    joint_noise: float = 0.05
-    gait_start: bool = True
-    payload_box: tuple[float, float, float] = (0.02, 0.02, 0.01)
-    pushes: int = 1
-    push_window: tuple[float, float | None] = (1.0, None)
-    push_force: tuple[float, float] = (20.0, 60.0)
-    push_duration: tuple[float, float] = (0.1, 0.2)
+    friction: tuple[float, float] = cli.meaning("ground friction range", default=(0.6, 1.0))
+    base_xy: float = cli.meaning("start position noise (m)", default=0.02)
+    base_yaw: float = cli.meaning("start yaw noise (rad)", default=0.1)
+    base_tilt: float = cli.meaning("start roll and pitch noise (rad)", default=0.02)
+    base_dz: float = cli.meaning("start height noise (m)", default=0.01)
+    joint_noise: float = cli.meaning("start joint angle noise (rad)", default=0.05)
+    gait_start: bool = cli.meaning("draw the gait's start phase", default=True)
+    payload_box: tuple[float, float, float] = cli.meaning(
+        "payload position noise box (m)", default=(0.02, 0.02, 0.01))
+    pushes: int = cli.meaning("pushes on the trunk per run", default=1)
+    push_window: tuple[float, float | None] = cli.meaning(
+        "(start, end) of the push start times (s; end None: the run's end)", default=(1.0, None))
+    push_force: tuple[float, float] = cli.meaning("push force range (N)", default=(20.0, 60.0))
+    push_duration: tuple[float, float] = cli.meaning("push duration range (s)", default=(0.1, 0.2))
 
     def __post_init__(self):
         _range("friction", self.friction, strictly_positive=True)

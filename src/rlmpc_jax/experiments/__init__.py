@@ -104,19 +104,25 @@ def choice(options) -> cli.Choice:
 class ExperimentArgs:
     """`python -m rlmpc_jax.experiments <name|all> ... key=value ...` (see the module's doc)."""
 
-    out: str | None = cli.arg(None, cli.Text())  # None: results/paper (a replay: replay_seed<k>)
-    table: str | None = cli.arg(None, cli.Text())  # None: <out>/paper_table.md
-    quick: bool = cli.arg(False, flag())
-    seeds: int = cli.arg(20, whole(1, 100))
-    seed: int | None = cli.arg(None, whole(0, 2**31 - 1))  # replay this seed alone
-    jobs: int = cli.arg(1, whole(1, 256))
-    policies: str = cli.arg("policies", cli.Text())
-    estimator: str = cli.arg("truth", choice(ESTIMATORS))
-    twin: str = cli.arg("ideal", choice(TWINS))
-    bars: bool = cli.arg(False, flag())
-    mjx: int = cli.arg(0, whole(0, 65536))  # envs a cell in MJX (0: none)
-    mjx_jobs: int = cli.arg(1, whole(1, 16))
-    cpu: bool = cli.arg(True, flag())
+    out: str | None = cli.arg(None, cli.Text(),
+        help="results folder (unset: results/paper; a replay: results/replay_seed<k>)")
+    table: str | None = cli.arg(None, cli.Text(),
+                                help="write the paper table here (unset: <out>/paper_table.md)")
+    quick: bool = cli.arg(False, flag(), help="short runs (a smoke test, not the table's numbers)")
+    seeds: int = cli.arg(20, whole(1, 100), help="seeds (randomised draws) per cell")
+    seed: int | None = cli.arg(None, whole(0, 2**31 - 1), help="replay this seed alone")
+    jobs: int = cli.arg(1, whole(1, 256), help="CPU-loop runs in parallel processes")
+    policies: str = cli.arg("policies", cli.Text(),
+                            help="the folder of the exported policies (<robot>_<task>.npz)")
+    estimator: str = cli.arg("truth", choice(ESTIMATORS),
+        help="the state the controller runs on: the true state or a filter's estimate")
+    twin: str = cli.arg("ideal", choice(TWINS),
+                        help="the plant: the ideal robot or the realistic twin")
+    bars: bool = cli.arg(False, flag(), help="also write the bar-chart series")
+    mjx: int = cli.arg(0, whole(0, 65536),
+                       help="also run each cell in MJX with this many envs (0: none)")
+    mjx_jobs: int = cli.arg(1, whole(1, 16), help="MJX cells in parallel processes")
+    cpu: bool = cli.arg(True, flag(), help="run the CPU-loop cells (false: MJX only)")
     names: tuple = ()  # the experiments, in order, once each
     ranges: tuple = ()  # (field, text) of draw.<field>=<text>, unchecked (`ranges_override`)
 
@@ -142,15 +148,22 @@ def _range_item(field: str, text: str) -> tuple:
     return field, text
 
 
+GROUPS = {"draw.": cli.Group("ranges", _range_item, conditions.ConditionRanges,
+                             "a range of every scenario's randomised conditions (defaults shown "
+                             "are ConditionRanges'; each scenario sets its own)")}
+POSITIONAL = cli.Positional("names", _names, SCENARIO_NAMES + ("all",), "experiment",
+                            "the paper scenarios to run, in order")
+
+
 def parse(argv) -> ExperimentArgs:
-    """The command line -> ExperimentArgs; ExperimentError with one line."""
+    """The command line -> ExperimentArgs; ExperimentError with one line (--help, -h or help:
+    the help text, SystemExit(0))."""
     none = f"name the experiment: one of {', '.join(SCENARIO_NAMES)}, or all"
     if not argv:
         raise ExperimentError(none)
     try:
-        values = cli.parse_values(argv, ExperimentArgs, MESSAGES,
-                                  groups={"draw.": cli.Group("ranges", _range_item)},
-                                  positional=cli.Positional("names", _names))
+        values = cli.parse_values(argv, ExperimentArgs, MESSAGES, groups=GROUPS,
+                                  positional=POSITIONAL)
     except ValueError as err:
         raise ExperimentError(str(err)) from None
     values["names"] = tuple(dict.fromkeys(values["names"]))
