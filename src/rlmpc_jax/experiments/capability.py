@@ -53,12 +53,16 @@ USAGE = ("python -m rlmpc_jax.experiments.capability <run dir> [out=<file>] "
 class CapabilityArgs:
     """`python -m rlmpc_jax.experiments.capability <run dir> [out=<file>] [estimator=...]`."""
 
-    out: str | None = cli.arg(None, cli.Text())  # None: <run dir>/capability.json
-    estimator: str = cli.arg("truth", cli.Choice(ESTIMATORS))
+    out: str | None = cli.arg(None, cli.Text(),
+                              help="write the JSON here (unset: <run dir>/capability.json)")
+    estimator: str = cli.arg("truth", cli.Choice(ESTIMATORS),
+        help="the state the loop runs on (kalman: for a run trained with env.estimator=kalman)")
 
 
 def parse(argv) -> tuple[pathlib.Path, CapabilityArgs]:
-    """(run dir, CapabilityArgs) of the command line; ValueError with one line."""
+    """(run dir, CapabilityArgs) of the command line; ValueError with one line (--help or -h
+    anywhere, before the run dir is read: the help text, SystemExit(0))."""
+    cli.answer_help(argv, CapabilityArgs, usage="<run dir> key=value ...")
     if not argv or "=" in argv[0]:
         raise ValueError(f"usage: {USAGE}")
     unknown = f"unknown arguments {argv[1:]}; usage: {USAGE}".replace("{", "{{").replace("}", "}}")

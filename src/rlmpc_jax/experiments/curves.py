@@ -68,16 +68,23 @@ CONTROLLER_SETS = {"baseline,rl": ("baseline", "rl"), "baseline": ("baseline",),
 class CurvesArgs:
     """`python -m rlmpc_jax.experiments.curves <curve|all> ... key=value ...`."""
 
-    seeds: int = cli.arg(10, whole(1, 100))
-    jobs: int = cli.arg(1, whole(1, 256))
-    quick: str = cli.arg("false", cli.Text())  # true or false (checked with estimator=, `parse`)
-    out: str = cli.arg("results/curves", cli.Text())
-    policies: str = cli.arg("policies", cli.Text())
-    estimator: str = cli.arg("truth", cli.Text())  # one of estimator.ESTIMATORS
-    twin: str = cli.arg("ideal", choice(TWINS))
-    controllers: str = cli.arg("baseline,rl", choice(tuple(CONTROLLER_SETS)))
-    add_to: str = cli.arg("", cli.Text())  # a curve JSON whose other controller's points to keep
-    riser: str = cli.arg("all", choice(HELDOUT_RISERS))  # heldout: one riser's flights only
+    seeds: int = cli.arg(10, whole(1, 100),
+                         help="seeds (randomised draws) per point and controller")
+    jobs: int = cli.arg(1, whole(1, 256), help="runs in parallel processes")
+    quick: str = cli.arg("false", cli.Text(about="true|false"),
+                         help="true: short runs (a smoke test); false: the full scenarios")
+    out: str = cli.arg("results/curves", cli.Text(), help="results folder (curve_<name>.json)")
+    policies: str = cli.arg("policies", cli.Text(), help="the folder of the exported policies")
+    estimator: str = cli.arg("truth", cli.Text(about="one of " + ", ".join(ESTIMATORS)),
+        help="the state the controller runs on: the true state or a filter's estimate")
+    twin: str = cli.arg("ideal", choice(TWINS),
+                        help="the plant: the ideal robot or the realistic twin")
+    controllers: str = cli.arg("baseline,rl", choice(tuple(CONTROLLER_SETS)),
+        help="the controllers to run (one alone: with add_to=, a table in two halves)")
+    add_to: str = cli.arg("", cli.Text(),
+                          help="a curve JSON whose other controller's points and rows to keep")
+    riser: str = cli.arg("all", choice(HELDOUT_RISERS),
+                         help="heldout: the flights of one riser only (m)")
     names: tuple = ()  # the curves, in order
 
     def __post_init__(self):
@@ -92,12 +99,16 @@ def _names(word: str) -> tuple:
     raise ExperimentError(f"unknown curve {word!r}; allowed: {', '.join(CURVES)}, all")
 
 
+POSITIONAL = cli.Positional("names", _names, CURVES + ("all",), "curve",
+                            "the capability curves to run, in order")
+
+
 def parse(argv) -> CurvesArgs:
     """The command line -> CurvesArgs; ExperimentError with one line."""
     try:
         values = cli.parse_values(argv, CurvesArgs,
                                   cli.Messages(unknown="unknown option {key!r}; allowed: {keys}"),
-                                  positional=cli.Positional("names", _names))
+                                  positional=POSITIONAL)
     except ValueError as err:
         raise ExperimentError(str(err)) from None
     if not values["names"]:

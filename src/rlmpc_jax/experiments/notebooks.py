@@ -50,9 +50,12 @@ def execute(results, figures, inplace: bool = False, names=None) -> list[pathlib
 class NotebooksArgs:
     """`python -m rlmpc_jax.experiments.notebooks` arguments."""
 
-    results: str = cli.arg("results/paper", cli.Text())
-    figures: str = cli.arg("results/figures", cli.Text())
-    inplace: str = cli.arg("false", cli.Text())  # true: save the executed notebooks
+    results: str = cli.arg("results/paper", cli.Text(),
+                           help="the results folder the notebooks read")
+    figures: str = cli.arg("results/figures", cli.Text(),
+                           help="the folder the figures (PNG) are written to")
+    inplace: str = cli.arg("false", cli.Text(about="true|false"),
+        help="true: save the executed notebooks (with outputs) back to notebooks/")
 
 
 _BAD = "bad argument {item!r}; allowed: {keys}"
