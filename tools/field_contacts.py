@@ -39,11 +39,13 @@ from rlmpc_jax.bench import cli as bench_cli
 
 @dataclasses.dataclass(frozen=True)
 class Args:
-    task: str = cli.arg("blocks", bench_cli.choice(envs.TASK_NAMES))
-    envs: int = cli.arg(32, bench_cli.whole(1, 4096))
-    steps: int = cli.arg(300, bench_cli.whole(1, 100000))
-    seeds: int = cli.arg(2, bench_cli.whole(1, 100))
-    out: str = cli.arg("results/bench/field_contacts_cpu.json", cli.Text())
+    task: str = cli.arg("blocks", bench_cli.choice(envs.TASK_NAMES),
+                        help="the task whose scene's contacts are counted")
+    envs: int = cli.arg(32, bench_cli.whole(1, 4096), help="parallel environments")
+    steps: int = cli.arg(300, bench_cli.whole(1, 100000), help="sim steps per rollout")
+    seeds: int = cli.arg(2, bench_cli.whole(1, 100), help="rollouts with different seeds")
+    out: str = cli.arg("results/bench/field_contacts_cpu.json", cli.Text(),
+                       help="write the result here (JSON)")
 
     def __post_init__(self):
         cli.check_fields(self)

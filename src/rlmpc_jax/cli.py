@@ -251,13 +251,14 @@ class Path:
 @dataclasses.dataclass(frozen=True)
 class Text:
     """Any text; `test(name, text)` (optional) raises ValueError with one line if it is bad;
-    `about`: what it accepts, in words (--help)."""
+    `about`: what it accepts, in words (--help; or a function giving them, for names defined
+    after the dataclass)."""
 
     test: Callable[[str, str], None] | None = None
-    about: str = "text"
+    about: str | Callable[[], str] = "text"
 
     def describe(self) -> str:
-        return self.about
+        return self.about() if callable(self.about) else self.about
 
     def parse(self, name: str, text: str, default=None):
         if self.test is not None:

@@ -93,14 +93,19 @@ class Recording(NamedTuple):
 class ClosedLoopArgs:
     """`python -m rlmpc_jax.bench.closed_loop` arguments."""
 
-    tasks: str = cli.arg("running,turning,uncertainty,stairs", cli.Text())  # comma-separated
-    envs: int = cli.arg(8, bench_cli.whole(1, 4096))
-    steps: int = cli.arg(150, bench_cli.whole(1, 100000))
-    iters: tuple[int, ...] = cli.arg((5, 10, 20, 40, 60), bench_cli.wholes(1, 1000))
-    seed: int = cli.arg(0, bench_cli.whole(0, 2**31 - 1))
-    policies: str = cli.arg("policies", cli.Text())  # the folder of a1_<task>.npz
-    chunk: int = cli.arg(25, bench_cli.whole(1, 100000))
-    out: str = cli.arg("results/bench", cli.Text())
+    tasks: str = cli.arg("running,turning,uncertainty,stairs",
+                         cli.Text(about="comma-separated task names"),
+                         help="the tasks whose closed loop is run")
+    envs: int = cli.arg(8, bench_cli.whole(1, 4096), help="parallel environments per task")
+    steps: int = cli.arg(150, bench_cli.whole(1, 100000), help="policy steps per episode")
+    iters: tuple[int, ...] = cli.arg((5, 10, 20, 40, 60), bench_cli.wholes(1, 1000),
+                                     help="ADMM iteration counts compared with PIQP")
+    seed: int = cli.arg(0, bench_cli.whole(0, 2**31 - 1), help="seed of the environments' resets")
+    policies: str = cli.arg("policies", cli.Text(),
+                            help="the folder of the exported policies (a1_<task>.npz)")
+    chunk: int = cli.arg(25, bench_cli.whole(1, 100000),
+                         help="policy steps per compiled rollout chunk")
+    out: str = cli.arg("results/bench", cli.Text(), help="results folder")
 
     def __post_init__(self):
         cli.check_fields(self)

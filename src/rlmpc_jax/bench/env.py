@@ -43,15 +43,23 @@ from rlmpc_jax.bench.qp import device_description, device_tag
 class EnvBenchArgs:
     """`python -m rlmpc_jax.bench.env` arguments."""
 
-    task: str = cli.arg("uncertainty", bench_cli.choice(envs.TASK_NAMES))
-    robot: str = cli.arg("a1", bench_cli.choice(robots.ROBOT_NAMES))
-    envs: tuple[int, ...] = cli.arg((1024, 2048, 4096, 8192), bench_cli.wholes())
-    steps: int = cli.arg(10, bench_cli.whole(1, 100000))
-    repeats: int = cli.arg(5, bench_cli.whole(1, 10000))
-    budget_s: float = cli.arg(400.0, bench_cli.positive())
-    out: str = cli.arg("results/bench", cli.Text())
-    breakdown: int = cli.arg(0, bench_cli.whole(0, 1 << 20))  # 0: off
-    variants: str = cli.arg("", cli.Text(lambda name, text: _check_variants(name, text)))
+    task: str = cli.arg("uncertainty", bench_cli.choice(envs.TASK_NAMES),
+                        help="the task whose environment is stepped")
+    robot: str = cli.arg("a1", bench_cli.choice(robots.ROBOT_NAMES), help="the robot model")
+    envs: tuple[int, ...] = cli.arg((1024, 2048, 4096, 8192), bench_cli.wholes(),
+                                    help="batch sizes (parallel environments) to time")
+    steps: int = cli.arg(10, bench_cli.whole(1, 100000), help="policy steps per timed rollout")
+    repeats: int = cli.arg(5, bench_cli.whole(1, 10000),
+                           help="timed rollouts per batch size (the median is reported)")
+    budget_s: float = cli.arg(400.0, bench_cli.positive(),
+                              help="skip the measurements that would start after this many seconds")
+    out: str = cli.arg("results/bench", cli.Text(),
+                       help="results folder (env_<device>_<task>.json and .md)")
+    breakdown: int = cli.arg(0, bench_cli.whole(0, 1 << 20),
+                             help="also time the env step's parts at this batch size (0: off)")
+    variants: str = cli.arg("", cli.Text(lambda name, text: _check_variants(name, text),
+                                         about=lambda: "comma-separated of " + ", ".join(VARIANTS)),
+                            help="time these env variants instead of the task's own")
 
     def variant_names(self) -> tuple[str, ...]:
         return tuple(v for v in self.variants.split(",") if v)

@@ -41,17 +41,28 @@ from rlmpc_jax.qp.admm_pallas import solve_admm_pallas
 class QPBenchArgs:
     """`python -m rlmpc_jax.bench.qp` arguments; defaults: a CPU's (`device_defaults`: a GPU's)."""
 
-    robot: str = cli.arg("a1", bench_cli.choice(robots.ROBOT_NAMES))
-    batches: tuple[int, ...] = cli.arg((1, 16, 256, 1024), bench_cli.wholes())
-    repeats: int = cli.arg(20, bench_cli.whole(1, 10000))
-    iters: int = cli.arg(qp.ADMMSettings().iters, bench_cli.whole(1, 10000))
-    accuracy_qps: int = cli.arg(200, bench_cli.whole(1, 1 << 20))
-    solvers: str = cli.arg("inverse,cholesky", cli.Text())  # of inverse, cholesky, pallas
-    out: str = cli.arg("results/bench", cli.Text())
-    input_sets: int = cli.arg(3, bench_cli.whole(1, 1000))
-    cholesky_batches: tuple[int, ...] = cli.arg((1, 256), bench_cli.wholes())
-    budget_s: float = cli.arg(420.0, bench_cli.positive())
-    precisions: str = cli.arg("highest", cli.Text())  # of highest, default
+    robot: str = cli.arg("a1", bench_cli.choice(robots.ROBOT_NAMES),
+                         help="the robot whose MPC QPs are solved")
+    batches: tuple[int, ...] = cli.arg((1, 16, 256, 1024), bench_cli.wholes(),
+                                       help="QP batch sizes to time")
+    repeats: int = cli.arg(20, bench_cli.whole(1, 10000),
+                           help="timed calls per batch size (the median is reported)")
+    iters: int = cli.arg(qp.ADMMSettings().iters, bench_cli.whole(1, 10000), help="ADMM iterations")
+    accuracy_qps: int = cli.arg(200, bench_cli.whole(1, 1 << 20),
+                                help="QPs compared with PIQP for the ADMM's accuracy")
+    solvers: str = cli.arg("inverse,cholesky",
+                           cli.Text(about="comma-separated of inverse, cholesky, pallas"),
+                           help="the ADMM's linear solvers to run")
+    out: str = cli.arg("results/bench", cli.Text(),
+                       help="results folder (qp_<device>.json and .md)")
+    input_sets: int = cli.arg(3, bench_cli.whole(1, 1000),
+                              help="input sets rotated between timed calls")
+    cholesky_batches: tuple[int, ...] = cli.arg((1, 256), bench_cli.wholes(),
+                                                help="batch sizes of the Cholesky solver's rows")
+    budget_s: float = cli.arg(420.0, bench_cli.positive(),
+                              help="skip the stages that would start after this many seconds")
+    precisions: str = cli.arg("highest", cli.Text(about="comma-separated of highest, default"),
+                              help="the ADMM's matrix-product precisions to run side by side")
 
     def __post_init__(self):
         cli.check_fields(self)
