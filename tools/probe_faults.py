@@ -346,6 +346,9 @@ def run_probe(root: pathlib.Path, probe, env) -> dict:
 
 
 def main(argv) -> int:
+    from rlmpc_jax import cli  # light: the standard library only
+
+    cli.answer_doc_help(argv, __doc__, words=False)
     if not argv or "=" in argv[0]:
         print(__doc__.split("\n\n")[1], file=sys.stderr)
         return 2

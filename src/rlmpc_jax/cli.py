@@ -31,6 +31,7 @@ import dataclasses
 import math
 import numbers
 import os
+import textwrap
 from typing import Any, Callable, NamedTuple
 
 from rlmpc_jax import files
@@ -421,7 +422,7 @@ def _summary(config) -> str:
         if not line.strip() or line.startswith(" "):
             break
         lines.append(line.strip())
-    return " ".join(lines)
+    return "\n".join(textwrap.wrap(" ".join(lines), 100))
 
 
 def _key_lines(key: Key, prefix: str, width: int) -> list[str]:
@@ -479,6 +480,39 @@ def answer_help(argv, config, groups: dict | None = None, positional: Positional
     command takes positional words)."""
     if wants_help(argv, positional is not None if words is None else words):
         print(help_text(config, groups, positional, defaults, usage), end="", flush=True)
+        raise SystemExit(0)
+
+
+def doc_usage(doc: str) -> list[str]:
+    """The command lines of a script's docstring: its lines that start with `python ` (less a
+    trailing # comment), each with its more indented continuation lines."""
+    out, indent = [], None
+    for line in doc.splitlines():
+        text = line.split("  #")[0].rstrip()
+        depth = len(line) - len(line.lstrip())
+        if text.strip().startswith("python "):
+            out.append(text.strip())
+            indent = depth
+        elif out and indent is not None and depth > indent and text.strip():
+            out[-1] += " " + text.strip()
+        else:
+            indent = None
+    return out
+
+
+def doc_help_text(doc: str) -> str:
+    """The --help text of a script without a key=value schema: `usage: <its first command
+    line>`, its other command lines, then its docstring."""
+    commands = doc_usage(doc) or ["python <script>"]
+    lines = [f"usage: {commands[0]}"] + [f"       {c}" for c in commands[1:]]
+    return "\n".join(lines + ["", doc.strip(), ""])
+
+
+def answer_doc_help(argv, doc: str, words: bool = True) -> None:
+    """If the command line asks for help (--help, -h; with words, the bare word help): print
+    `doc_help_text(doc)` to stdout and exit with status 0; else nothing."""
+    if wants_help(argv, words):
+        print(doc_help_text(doc), end="", flush=True)
         raise SystemExit(0)
 
 
