@@ -180,9 +180,9 @@ def build(name: str, facts: dict) -> str:
 def main(argv: list[str]) -> None:
     from rlmpc_jax import cli  # light: the standard library only
 
-    cli.answer_doc_help(argv[1:], __doc__, words=False)
+    cli.answer_doc_help(argv, __doc__, words=False)
     default_facts = pathlib.Path(__file__).resolve().parent.parent / "assets" / "robot_facts.json"
-    facts_path = pathlib.Path(argv[1] if len(argv) > 1 else str(default_facts))
+    facts_path = pathlib.Path(argv[0] if argv else str(default_facts))
     facts = json.loads(facts_path.read_text())
     out_dir = pathlib.Path(__file__).resolve().parent.parent / "assets" / "mjcf"
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -192,4 +192,4 @@ def main(argv: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv)
+    main(sys.argv[1:])

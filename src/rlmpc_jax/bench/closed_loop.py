@@ -479,6 +479,7 @@ def write_report(out: pathlib.Path, tag: str, result: dict) -> None:
 def main(argv=None) -> int:
     """`python -m rlmpc_jax.bench.closed_loop key=value ...`; a bad argument: SystemExit."""
     argv = sys.argv[1:] if argv is None else argv
+    args = parse(argv)  # a bad argument (or --help) before any import or work
     from rlmpc_jax import envs
     from rlmpc_jax.bench.qp import device_description
 
@@ -488,7 +489,6 @@ def main(argv=None) -> int:
     # OPENBLAS_NUM_THREADS is kept.
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     start = time.perf_counter()
-    args = parse(argv)
     tasks = args.tasks.split(",")
     for task in tasks:
         if task not in envs.TASK_NAMES:
