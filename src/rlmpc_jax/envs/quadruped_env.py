@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
-from rlmpc_jax import checks, compat, estimator, mpc, observation, qp, robots, scene
+from rlmpc_jax import checks, cli, compat, estimator, mpc, observation, qp, robots, scene
 from rlmpc_jax import controller as ctl
 from rlmpc_jax import gait as gait_lib
 from rlmpc_jax import twin as twin_lib
@@ -109,13 +109,17 @@ class EnvConfig:
     mjx_broad_phase: MJX collides only the nearest terrain boxes (`scene.add_mjx_broad_phase`;
     exact within the measured contact counts); false: every foot and shin against every box."""
 
-    admm_iters: int = ctl.MPC_ADMM.iters
-    reset_noise: float = 0.05
-    num_terrain_boxes: int = 24
-    estimator: str = "truth"
-    twin: str = "ideal"
-    randomize: twin_lib.RandomizeConfig = twin_lib.RandomizeConfig()
-    mjx_broad_phase: bool = True
+    admm_iters: int = cli.meaning("the MPC's ADMM iterations a step (warm started)",
+                                  default=ctl.MPC_ADMM.iters)
+    reset_noise: float = cli.meaning("joint angle noise at reset (rad)", default=0.05)
+    num_terrain_boxes: int = cli.meaning("the block field's box count", default=24)
+    estimator: str = cli.meaning(
+        "the state the controller and policy see: truth, kalman or kalman_uneven", default="truth")
+    twin: str = cli.meaning("the plant: ideal or realistic", default="ideal")
+    randomize: twin_lib.RandomizeConfig = cli.meaning(
+        "domain randomisation of the twin per episode", default=twin_lib.RandomizeConfig())
+    mjx_broad_phase: bool = cli.meaning("collide only the nearest terrain boxes (false: every box)",
+                                        default=True)
 
     def __post_init__(self):
         object.__setattr__(self, "randomize", twin_lib.RandomizeConfig.from_value(self.randomize))

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 
-from rlmpc_jax import checks, gait, scene
+from rlmpc_jax import checks, cli, gait, scene
 from rlmpc_jax.controller import ControllerConfig
 
 COMMAND_MODES = ("uniform", "forward_ramp", "yaw_ramp", "run_steer", "constant", "profile")
@@ -130,34 +130,53 @@ class TaskConfig:
       loop's (scene.SOLVER_ITERATIONS, LS_ITERATIONS: docs/env.md, "Plant solver").
     """
 
-    name: str
-    episode_s: float = 15.0
-    alpha_bound: tuple[float, float, float] = (4.0, 10.0, 2.0)
-    accel_bound: tuple[float, float, float] = (4.0, 2.0, 8.0)
-    dq_bound: float = 0.3
-    command_mode: str = "uniform"
-    vx_range: tuple[float, float] = (-1.0, 1.0)
-    vy_range: tuple[float, float] = (-0.5, 0.5)
-    yaw_range: tuple[float, float] = (-2.0, 2.0)
-    resample_s: float = 1.5
-    resample_prob: float = 0.2
-    ramp_rate: float = 0.67
-    profile_ramp_s: float = 1.0
-    profile_yaw_start_s: float = 0.0
-    command_height: float | None = None
-    disturbances: bool = False
-    disturbance: DisturbanceConfig = DisturbanceConfig()
-    payload_max_kg: float = 0.0
-    payload_offset_low: tuple[float, float, float] = (-0.1, -0.05, 0.0)
-    payload_offset_high: tuple[float, float, float] = (0.1, 0.05, 0.05)
-    terrain: str = "flat"
-    terrain_height_range: tuple[float, float] = (0.08, 0.12)
-    step_length: float = 0.3
-    num_steps: int = 4
-    reward: RewardWeights = RewardWeights()
-    controller: ControllerConfig = ControllerConfig()
-    solver_iterations: int = scene.SOLVER_ITERATIONS
-    ls_iterations: int = scene.LS_ITERATIONS
+    name: str = cli.meaning("the task's name")
+    episode_s: float = cli.meaning("episode length (s)", default=15.0)
+    alpha_bound: tuple[float, float, float] = cli.meaning(
+        "action bound of the MPC weight changes Δα", default=(4.0, 10.0, 2.0))
+    accel_bound: tuple[float, float, float] = cli.meaning(
+        "action bound of the added trunk accelerations Δa", default=(4.0, 2.0, 8.0))
+    dq_bound: float = cli.meaning("action bound of the joint angle changes Δq (rad)", default=0.3)
+    command_mode: str = cli.meaning(
+        "how commands are drawn: uniform, forward_ramp, yaw_ramp, run_steer, constant, profile",
+        default="uniform")
+    vx_range: tuple[float, float] = cli.meaning("forward speed command range (m/s)",
+                                                default=(-1.0, 1.0))
+    vy_range: tuple[float, float] = cli.meaning("sideways speed command range (m/s)",
+                                                default=(-0.5, 0.5))
+    yaw_range: tuple[float, float] = cli.meaning("yaw-rate command range (rad/s)",
+                                                 default=(-2.0, 2.0))
+    resample_s: float = cli.meaning("uniform: period of the command redraws (s)", default=1.5)
+    resample_prob: float = cli.meaning("uniform: probability of a redraw each period", default=0.2)
+    ramp_rate: float = cli.meaning("ramp modes: command rise per second", default=0.67)
+    profile_ramp_s: float = cli.meaning("profile: ramp time of the speed commands (s)", default=1.0)
+    profile_yaw_start_s: float = cli.meaning("profile: time the yaw-rate command starts (s)",
+                                             default=0.0)
+    command_height: float | None = cli.meaning(
+        "trunk height command (m; unset: the robot's nominal)", default=None)
+    disturbances: bool = cli.meaning("random external forces and moments on the trunk",
+                                     default=False)
+    disturbance: DisturbanceConfig = cli.meaning("how the disturbances are drawn",
+                                                 default=DisturbanceConfig())
+    payload_max_kg: float = cli.meaning("random payload up to this mass (kg)", default=0.0)
+    payload_offset_low: tuple[float, float, float] = cli.meaning(
+        "lower corner of the payload's point of action (m, trunk frame)",
+        default=(-0.1, -0.05, 0.0))
+    payload_offset_high: tuple[float, float, float] = cli.meaning(
+        "upper corner of the payload's point of action (m, trunk frame)",
+        default=(0.1, 0.05, 0.05))
+    terrain: str = cli.meaning("the ground: flat, stairs, blocks or field", default="flat")
+    terrain_height_range: tuple[float, float] = cli.meaning(
+        "terrain heights (m; stairs: risers of the upper end)", default=(0.08, 0.12))
+    step_length: float = cli.meaning("stairs: tread length (m)", default=0.3)
+    num_steps: int = cli.meaning("stairs: steps up (and as many down)", default=4)
+    reward: RewardWeights = cli.meaning("the reward's weights", default=RewardWeights())
+    controller: ControllerConfig = cli.meaning("the controller the env runs",
+                                               default=ControllerConfig())
+    solver_iterations: int = cli.meaning("MuJoCo constraint solver iterations in MJX",
+                                         default=scene.SOLVER_ITERATIONS)
+    ls_iterations: int = cli.meaning("MuJoCo line-search iterations in MJX",
+                                     default=scene.LS_ITERATIONS)
 
     def __post_init__(self):
         checks.choice("command_mode", self.command_mode, COMMAND_MODES)
