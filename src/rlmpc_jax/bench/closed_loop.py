@@ -93,14 +93,19 @@ class Recording(NamedTuple):
 class ClosedLoopArgs:
     """`python -m rlmpc_jax.bench.closed_loop` arguments."""
 
-    tasks: str = cli.arg("running,turning,uncertainty,stairs", cli.Text())  # comma-separated
-    envs: int = cli.arg(8, bench_cli.whole(1, 4096))
-    steps: int = cli.arg(150, bench_cli.whole(1, 100000))
-    iters: tuple[int, ...] = cli.arg((5, 10, 20, 40, 60), bench_cli.wholes(1, 1000))
-    seed: int = cli.arg(0, bench_cli.whole(0, 2**31 - 1))
-    policies: str = cli.arg("policies", cli.Text())  # the folder of a1_<task>.npz
-    chunk: int = cli.arg(25, bench_cli.whole(1, 100000))
-    out: str = cli.arg("results/bench", cli.Text())
+    tasks: str = cli.arg("running,turning,uncertainty,stairs",
+                         cli.Text(about="comma-separated task names"),
+                         help="the tasks whose closed loop is run")
+    envs: int = cli.arg(8, bench_cli.whole(1, 4096), help="parallel environments per task")
+    steps: int = cli.arg(150, bench_cli.whole(1, 100000), help="policy steps per episode")
+    iters: tuple[int, ...] = cli.arg((5, 10, 20, 40, 60), bench_cli.wholes(1, 1000),
+                                     help="ADMM iteration counts compared with PIQP")
+    seed: int = cli.arg(0, bench_cli.whole(0, 2**31 - 1), help="seed of the environments' resets")
+    policies: str = cli.arg("policies", cli.Text(),
+                            help="the folder of the exported policies (a1_<task>.npz)")
+    chunk: int = cli.arg(25, bench_cli.whole(1, 100000),
+                         help="policy steps per compiled rollout chunk")
+    out: str = cli.arg("results/bench", cli.Text(), help="results folder")
 
     def __post_init__(self):
         cli.check_fields(self)
@@ -474,6 +479,7 @@ def write_report(out: pathlib.Path, tag: str, result: dict) -> None:
 def main(argv=None) -> int:
     """`python -m rlmpc_jax.bench.closed_loop key=value ...`; a bad argument: SystemExit."""
     argv = sys.argv[1:] if argv is None else argv
+    args = parse(argv)  # a bad argument (or --help) before any import or work
     from rlmpc_jax import envs
     from rlmpc_jax.bench.qp import device_description
 
@@ -483,7 +489,6 @@ def main(argv=None) -> int:
     # OPENBLAS_NUM_THREADS is kept.
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     start = time.perf_counter()
-    args = parse(argv)
     tasks = args.tasks.split(",")
     for task in tasks:
         if task not in envs.TASK_NAMES:
