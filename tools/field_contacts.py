@@ -97,10 +97,6 @@ def _outcome(qpos, done) -> dict:
     return {"falls": int(fell.sum()), "robots": int(len(fell)), "distance_m": x.tolist()}
 
 
-    states = jax.vmap(env.reset)(keys)
-    return jax.lax.scan(body, states, None, length=steps)[1]
-
-
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     args = bench_cli.parse(argv, Args)
