@@ -43,6 +43,10 @@ def test_every_rule_parses_its_text_to_the_typed_value():
     (["mode=c"], dict(mode="c"), "mode='c' unknown; allowed: a, b"),
     (["fast=1"], dict(fast="1"), "fast='1' unknown; allowed: true, false"),
     (["at=2,0,0"], dict(at=(2, 0, 0)), "at='2,0,0' must be x,y,z in metres, each within ±1.0"),
+    (["at=nan,0,0"], dict(at=(float("nan"), 0, 0)),
+     "at='nan,0,0' must be x,y,z in metres, each within ±1.0"),
+    (["at=0,inf,0"], dict(at=(0, float("inf"), 0)),
+     "at='0,inf,0' must be x,y,z in metres, each within ±1.0"),
     (["sizes=1,0"], dict(sizes=(1, 0)), "sizes='1,0': 0 outside the allowed range 1 .. 100"),
     (["out=r.txt"], dict(out="r.txt"), "out: expected a .json file, got 'r.txt'"),
 ])

@@ -174,7 +174,7 @@ class Vector:
             values = tuple(float(p) for p in text.split(","))
         except ValueError:
             values = ()
-        if len(values) != self.size or any(abs(v) > self.bound for v in values):
+        if len(values) != self.size or any(not abs(v) <= self.bound for v in values):  # NaN too
             raise ValueError(_fill(self.message, name=name, text=text, size=self.size,
                                    bound=self.bound))
         return values
@@ -182,7 +182,7 @@ class Vector:
     def check(self, name: str, value):
         real = isinstance(value, (tuple, list)) and all(
             isinstance(v, numbers.Real) and not isinstance(v, bool) for v in value)
-        if not real or len(value) != self.size or any(abs(v) > self.bound for v in value):
+        if not real or len(value) != self.size or any(not abs(v) <= self.bound for v in value):
             text = ",".join(str(v) for v in value) if real else _text(value)
             raise ValueError(_fill(self.message, name=name, text=text, size=self.size,
                                    bound=self.bound))
