@@ -271,6 +271,14 @@ class Text:
         return self.parse(name, text)
 
 
+def folder() -> Text:
+    """An output folder: checked before any work to be (or be able to become) a writable
+    folder (`files.check_writable_dir`: not a file, not under one, not read-only); creates
+    nothing."""
+    return Text(test=lambda name, text: files.check_writable_dir(text, name) and None,
+                about="folder (made if missing; checked writable first)")
+
+
 def format_value(value) -> str:
     """A value as command-line text: true/false, numbers as Python writes them, sequences
     comma-separated."""

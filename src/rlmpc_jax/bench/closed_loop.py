@@ -105,7 +105,7 @@ class ClosedLoopArgs:
                             help="the folder of the exported policies (a1_<task>.npz)")
     chunk: int = cli.arg(25, bench_cli.whole(1, 100000),
                          help="policy steps per compiled rollout chunk")
-    out: str = cli.arg("results/bench", cli.Text(), help="results folder")
+    out: str = cli.arg("results/bench", cli.folder(), help="results folder")
 
     def __post_init__(self):
         cli.check_fields(self)

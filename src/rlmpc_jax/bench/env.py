@@ -53,7 +53,7 @@ class EnvBenchArgs:
                            help="timed rollouts per batch size (the median is reported)")
     budget_s: float = cli.arg(400.0, bench_cli.positive(),
                               help="skip the measurements that would start after this many seconds")
-    out: str = cli.arg("results/bench", cli.Text(),
+    out: str = cli.arg("results/bench", cli.folder(),
                        help="results folder (env_<device>_<task>.json and .md)")
     breakdown: int = cli.arg(0, bench_cli.whole(0, 1 << 20),
                              help="also time the env step's parts at this batch size (0: off)")

@@ -53,7 +53,7 @@ class QPBenchArgs:
     solvers: str = cli.arg("inverse,cholesky",
                            cli.Text(about="comma-separated of inverse, cholesky, pallas"),
                            help="the ADMM's linear solvers to run")
-    out: str = cli.arg("results/bench", cli.Text(),
+    out: str = cli.arg("results/bench", cli.folder(),
                        help="results folder (qp_<device>.json and .md)")
     input_sets: int = cli.arg(3, bench_cli.whole(1, 1000),
                               help="input sets rotated between timed calls")

@@ -73,7 +73,7 @@ class CurvesArgs:
     jobs: int = cli.arg(1, whole(1, 256), help="runs in parallel processes")
     quick: str = cli.arg("false", cli.Text(about="true|false"),
                          help="true: short runs (a smoke test); false: the full scenarios")
-    out: str = cli.arg("results/curves", cli.Text(), help="results folder (curve_<name>.json)")
+    out: str = cli.arg("results/curves", cli.folder(), help="results folder (curve_<name>.json)")
     policies: str = cli.arg("policies", cli.Text(), help="the folder of the exported policies")
     estimator: str = cli.arg("truth", cli.Text(about="one of " + ", ".join(ESTIMATORS)),
         help="the state the controller runs on: the true state or a filter's estimate")

@@ -52,7 +52,7 @@ class NotebooksArgs:
 
     results: str = cli.arg("results/paper", cli.Text(),
                            help="the results folder the notebooks read")
-    figures: str = cli.arg("results/figures", cli.Text(),
+    figures: str = cli.arg("results/figures", cli.folder(),
                            help="the folder the figures (PNG) are written to")
     inplace: str = cli.arg("false", cli.Text(about="true|false"),
         help="true: save the executed notebooks (with outputs) back to notebooks/")
