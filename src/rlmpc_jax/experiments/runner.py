@@ -132,7 +132,8 @@ def _json_line(line: str):
     return item if isinstance(item, dict) else None
 
 
-def run_specs(specs: list, jobs: int = 1, label: str = "runs", journal: Journal | None = None) -> list:
+def run_specs(specs: list, jobs: int = 1, label: str = "runs",
+              journal: Journal | None = None) -> list:
     """[(row, series or None)] for `specs`, in their order; jobs > 1 runs them in a process pool.
     journal: rows already in it are taken from it, every new one is added as it finishes."""
     if not specs:
