@@ -20,7 +20,8 @@ variants=a,b,... (empty = off) times the env's rollout at each size for each nam
 the env instead of the task's own (VARIANTS: the terrain training's env, then that env with one
 change undone at a time), and plain MJX + PD once per distinct plant (terrain, MuJoCo solver
 iterations, physics precision, MJX's broad phase), all in one run, so that a slowdown is traced
-to its cause on one card. Writes <out>/env_<device>_<task>_variants.json and .md after every measurement.
+to its cause on one card. Writes <out>/env_<device>_<task>_variants.json and .md after every
+measurement.
 """
 from __future__ import annotations
 
