@@ -26,10 +26,12 @@ def test_bad_arguments_give_one_line(argv, message, capsys):
 
 
 def test_summary_and_log_files(tmp_path):
-    out, log = tmp_path / "s.json", tmp_path / "t.npz"
+    out, log, plot = tmp_path / "s.json", tmp_path / "t.npz", tmp_path / "run.png"
     code = deploy.main(["robot=aliengo", "gait=stand", "duration=0.6", "payload_kg=3",
-                        "payload_offset=0.1,0,0.05", f"out={out}", f"log={log}", "progress=false"])
+                        "payload_offset=0.1,0,0.05", f"out={out}", f"log={log}", f"plot={plot}",
+                        "progress=false"])
     assert code == 0
+    assert plot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and plot.stat().st_size > 20_000
     summary = json.loads(out.read_text())
     for key in ("robot", "policy", "duration_s", "fell", "time_to_fall_s", "mean_vx_body",
                 "mean_vy_body", "mean_yaw_rate", "peak_vx_body", "peak_yaw_rate", "distance_m",
@@ -43,6 +45,7 @@ def test_summary_and_log_files(tmp_path):
     assert series["base_pos"].shape == (n, 3) and series["torques"].shape == (n, 12)
     assert (series["planned_contacts"].shape == (n, 4)
             and series["contact_forces"].shape == (n, 4, 3))
+    assert series["action"].shape == (n, 18) and np.all(series["action"] == 0.0)  # baseline
 
 
 def random_policy(path, scale=0.0, bias=None, ground_from_stance_feet=False):
@@ -130,6 +133,22 @@ def test_policy_carries_its_controller_ground_mode(tmp_path):
     # A world-floor policy cannot be run on the terrain-following controller.
     assert deploy.main(["robot=a1", "duration=0.1", f"policy={tmp_path / 'old.npz'}",
                         "ground_from_stance_feet=true", "progress=false"]) == 2
+
+
+def test_the_log_holds_the_policys_physical_action(tmp_path):
+    """A policy whose output is a constant (zero weights, a bias): the logged action is, at
+    every step, the policy's physical action [Δα, Δa, Δq] for that output."""
+    path = tmp_path / "bias.npz"
+    bias = np.linspace(-0.5, 0.5, ctl.ACTION_SIZE)
+    random_policy(path, bias=bias, ground_from_stance_feet=True)
+    loaded = policy.load_npz(path)
+    phys = loaded.to_physical(loaded(np.zeros(observation.OBSERVATION_SIZE)))
+    expected = np.concatenate([phys.d_alpha, phys.d_accel, phys.dq])
+    _, series = deploy.run(deploy.DeployArgs(robot="a1", gait="stand", duration=0.1,
+                                             policy=str(path), progress=False))
+    assert np.abs(expected).max() > 0.1
+    np.testing.assert_allclose(series["action"], np.broadcast_to(expected, series["action"].shape),
+                               atol=1e-5)
 
 
 def test_command_profile_is_held_row_by_row(tmp_path):

@@ -24,6 +24,8 @@ LAYERS = (
     ("observation",),
     # policies (numpy inference, export), the PPO loop
     ("policy", "ppo_loop"),
+    # a picture of a run's time series (numpy and matplotlib only)
+    ("plots",),
     # the two loops that run the controller: MJX env and the CPU deployment loop
     ("envs", "deploy"),
     # what runs the loops: evaluation, training, benchmarks

@@ -125,6 +125,9 @@ class DeployArgs:
                               help="write the time series here")
     video: str | None = cli.arg(None, cli.Path(".mp4", output=True),
                                 help="render a video of the run here")
+    plot: str | None = cli.arg(None, cli.Path(".png", output=True),
+                               help="draw the run's figure here (velocities, height, attitude, "
+                                    "foot forces, action, MPC time; needs matplotlib)")
     progress: bool = cli.arg(True, cli.Flag(),
                              help="show the progress bar on stderr")
 
@@ -336,7 +339,7 @@ LOG_SHAPES = {"time": (), "base_pos": (3,), "base_quat": (4,), "base_vel_world":
               "base_omega_body": (3,), "command": (4,), "planned_contacts": (4,),
               "actual_contacts": (4,), "mpc_forces": (4, 3), "contact_forces": (4, 3),
               "torques": (12,), "estimated_pos": (3,), "estimated_vel": (3,), "foot_pos": (4, 3),
-              "ground_height": ()}
+              "ground_height": (), "action": (18,)}
 
 
 _LOOPS: dict = {}
@@ -657,9 +660,11 @@ class Recorder:
     def __len__(self) -> int:
         return len(self.log["time"])
 
-    def append(self, t: float, data, command, info: StepInfo, touching, contact_forces, tau):
+    def append(self, t: float, data, command, info: StepInfo, touching, contact_forces, tau,
+               action):
         """One sim step: the plant's state after it (data), the command and the controller's
-        StepInfo of it, the measured foot contacts and the applied torques."""
+        StepInfo of it, the measured foot contacts, the applied torques and the policy's
+        physical action held in the step ([Δα, Δa, Δq], zeros for the baseline)."""
         log = self.log
         log["time"].append(t)
         log["base_pos"].append(data.qpos[:3].copy())
@@ -676,6 +681,7 @@ class Recorder:
         log["estimated_vel"].append(info.est_vel)
         log["foot_pos"].append(info.feet)
         log["ground_height"].append(info.ground)
+        log["action"].append(action)
 
     def series(self) -> dict:
         """{name: (T, ...) float32 array} of every series."""
@@ -832,7 +838,7 @@ def _simulate(args: DeployArgs, robot, sim: Sim, loop: _Loop, packed, rng, draw,
             data.xfrc_applied[sim.trunk_body, :2] = draw.push_force_at(t)
         mujoco.mj_step(model, data)
 
-        recorder.append(t, data, command, info, touching, contact_forces, tau)
+        recorder.append(t, data, command, info, touching, contact_forces, tau, action)
         if renderer is not None and i % int(round(1.0 / (30 * dt))) == 0:
             renderer.update_scene(data, camera=-1)
             frames.append(renderer.render())
@@ -894,8 +900,28 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     if renderer is not None:  # closed here, not at interpreter exit (where its GL context is gone)
         renderer.close()
     _video_write(args.video, frames, summary)
+    _plot_write(args, summary, series, end.mpc_times)
     _write_outputs(args, summary, series)
     return summary, series
+
+
+def _plot_write(args: DeployArgs, summary: dict, series: dict, mpc_times: list):
+    """plot=: the run's figure (`rlmpc_jax.plots`); without matplotlib, one line and no figure."""
+    if not args.plot:
+        return
+    try:
+        import matplotlib  # noqa: F401
+    except ImportError:
+        print(f"plot={args.plot}: matplotlib is not installed (pip install -e '.[dev]'); no "
+              f"figure", file=sys.stderr)
+        return
+    from rlmpc_jax import plots
+
+    what = (f"policy {pathlib.Path(args.policy).name}" if args.policy else "baseline MPC")
+    title = (f"{args.robot}, {what}, gait {args.gait}, twin {summary['twin'].get('name', '')}, "
+             f"estimator {args.estimator}, seed {args.seed}")
+    plots.rollout_figure(series, summary, args.plot, mpc_times, title=title)
+    summary["plot"] = args.plot
 
 
 def _write_outputs(args: DeployArgs, summary: dict, series: dict):

@@ -1,0 +1,131 @@
+"""A picture of one CPU-loop run (`deploy ... plot=run.png`): what a researcher looks at before
+reading the JSON.
+
+Six panels over the run's time, the fall marked on each: the commanded and measured body
+velocity (vx, vy) and yaw rate; trunk height (true and estimated) over the controller's ground;
+roll and pitch; the four feet's measured normal forces with their planned stance shaded; the
+policy's compensation accelerations (Δα, Δa; zero for the baseline); the MPC's solve time per
+tick. Reads the series `deploy.run` returns (`deploy.LOG_SHAPES`) and its summary; needs
+matplotlib (the dev or notebooks extra). Upper layer: numpy and matplotlib only, no controller.
+"""
+from __future__ import annotations
+
+import math
+import pathlib
+
+import numpy as np
+
+FOOT_NAMES = ("FR", "FL", "RR", "RL")
+
+
+def _attitude(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(roll, pitch, yaw) (T,) from (T, 4) wxyz quaternions."""
+    w, x, y, z = quat.astype(np.float64).T
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def _body_velocity(series: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Heading-frame vx, vy (T,) and the world yaw rate (T,) of the trunk."""
+    roll, pitch, yaw = _attitude(series["base_quat"])
+    vel = series["base_vel_world"].astype(np.float64)
+    c, s = np.cos(yaw), np.sin(yaw)
+    vx, vy = c * vel[:, 0] + s * vel[:, 1], -s * vel[:, 0] + c * vel[:, 1]
+    omega = series["base_omega_body"].astype(np.float64)
+    yaw_rate = (-np.sin(pitch) * omega[:, 0] + np.sin(roll) * np.cos(pitch) * omega[:, 1]
+                + np.cos(roll) * np.cos(pitch) * omega[:, 2])
+    return vx, vy, yaw_rate
+
+
+def rollout_figure(series: dict, summary: dict, path, mpc_times_s=None, title: str = ""):
+    """Writes the run's figure to `path` (.png); returns the path. mpc_times_s: the MPC's
+    solve time (s) per tick, in tick order (None: the panel says it was not recorded)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t = series["time"].astype(np.float64)
+    fall = summary.get("time_to_fall_s") if summary.get("fell") else None
+    fig, axes = plt.subplots(6, 1, figsize=(10, 15), sharex=True)
+    vx, vy, yaw_rate = _body_velocity(series)
+    cmd = series["command"].astype(np.float64)
+
+    ax = axes[0]
+    ax.plot(t, cmd[:, 0], "C0--", lw=1, label="vx command")
+    ax.plot(t, vx, "C0", lw=1, label="vx")
+    ax.plot(t, cmd[:, 1], "C1--", lw=1, label="vy command")
+    ax.plot(t, vy, "C1", lw=1, label="vy")
+    ax.plot(t, cmd[:, 2], "C2--", lw=1, label="yaw rate command")
+    ax.plot(t, yaw_rate, "C2", lw=1, label="yaw rate")
+    ax.set_ylabel("m/s, rad/s")
+    ax.set_title("body velocity and yaw rate")
+
+    ax = axes[1]
+    ground = series["ground_height"].astype(np.float64)
+    ax.plot(t, series["base_pos"][:, 2], "C0", lw=1, label="trunk z (true)")
+    ax.plot(t, series["estimated_pos"][:, 2], "C1", lw=1, label="trunk z (estimate)")
+    ax.plot(t, ground, "C7", lw=1, label="controller's ground")
+    ax.plot(t, cmd[:, 3] + ground, "C0--", lw=1, label="height command over it")
+    ax.set_ylabel("m")
+    ax.set_title("trunk height")
+
+    ax = axes[2]
+    roll, pitch, _ = _attitude(series["base_quat"])
+    ax.plot(t, np.degrees(roll), "C0", lw=1, label="roll")
+    ax.plot(t, np.degrees(pitch), "C1", lw=1, label="pitch")
+    ax.set_ylabel("deg")
+    ax.set_title("attitude")
+
+    ax = axes[3]
+    forces = series["contact_forces"].astype(np.float64)
+    planned = series["planned_contacts"].astype(np.float64)
+    top = max(float(forces[:, :, 2].max(initial=0.0)), 1.0)
+    for k, name in enumerate(FOOT_NAMES):
+        offset = k * 1.1 * top
+        ax.fill_between(t, offset, offset + planned[:, k] * top, color=f"C{k}", alpha=0.15,
+                        lw=0)
+        ax.plot(t, offset + forces[:, k, 2], f"C{k}", lw=0.8, label=f"{name} normal force")
+    ax.set_ylabel("N (stacked)")
+    ax.set_title("feet: measured normal force, planned stance shaded")
+
+    ax = axes[4]
+    action = series.get("action")
+    if action is not None and len(action):
+        for k, name in enumerate(("Δα x", "Δα y", "Δα z")):
+            ax.plot(t, action[:, k], f"C{k}", lw=1, label=name + " (rad/s²)")
+        for k, name in enumerate(("Δa x", "Δa y", "Δa z")):
+            ax.plot(t, action[:, 3 + k], f"C{k}--", lw=1, label=name + " (m/s²)")
+    else:
+        ax.text(0.5, 0.5, "no action recorded", ha="center", transform=ax.transAxes)
+    ax.set_title("the policy's compensation accelerations (zero: the baseline)")
+
+    ax = axes[5]
+    if mpc_times_s is not None and len(mpc_times_s):
+        ticks = np.asarray(mpc_times_s, np.float64) * 1e3
+        tick_t = t[:: max(1, int(math.ceil(len(t) / len(ticks))))][: len(ticks)]
+        ax.plot(tick_t, ticks[: len(tick_t)], "C0.", ms=2, label="MPC step (build + solve)")
+    else:
+        ax.text(0.5, 0.5, "not recorded", ha="center", transform=ax.transAxes)
+    ax.set_ylabel("ms")
+    ax.set_xlabel("time (s)")
+    ax.set_title("MPC time per tick")
+
+    for ax in axes:
+        if fall is not None:
+            ax.axvline(fall, color="r", lw=1.5, label=f"fall at {fall:.2f} s")
+        ax.grid(alpha=0.3)
+        handles, labels = ax.get_legend_handles_labels()
+        if handles:
+            ax.legend(loc="upper left", fontsize=7, ncol=4)
+    status = (f"fell at {fall:.2f} s ({summary.get('fall_reason')})" if fall is not None
+              else "no fall")
+    fig.suptitle((title + "\n" if title else "") + status, fontsize=10)
+    fig.tight_layout()
+    path = pathlib.Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
