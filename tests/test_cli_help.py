@@ -72,7 +72,8 @@ def _accepted(entry: str) -> list[str] | None:
     configs = {"rlmpc_jax.experiments.capability": "CapabilityArgs",
                "rlmpc_jax.experiments.notebooks": "NotebooksArgs",
                "rlmpc_jax.bench.qp": "QPBenchArgs", "rlmpc_jax.bench.env": "EnvBenchArgs",
-               "rlmpc_jax.bench.closed_loop": "ClosedLoopArgs", "tools/field_contacts.py": "Args"}
+               "rlmpc_jax.bench.closed_loop": "ClosedLoopArgs", "tools/field_contacts.py": "Args",
+               "rlmpc_jax.export": "ExportArgs"}
     if entry not in configs:
         return None
     module = (sys.modules[pathlib.Path(entry).stem] if entry.endswith(".py")

@@ -29,7 +29,7 @@ LAYERS = (
     # the two loops that run the controller: MJX env and the CPU deployment loop
     ("envs", "deploy"),
     # what runs the loops: evaluation, training, benchmarks
-    ("evaluate", "train", "bench"),
+    ("evaluate", "train", "bench", "export"),
     ("experiments",),
 )
 

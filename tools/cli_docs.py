@@ -22,7 +22,7 @@ COMMAND = "python tools/cli_docs.py"
 MODULES = ("rlmpc_jax.train", "rlmpc_jax.deploy", "rlmpc_jax.evaluate", "rlmpc_jax.experiments",
            "rlmpc_jax.experiments.curves", "rlmpc_jax.experiments.capability",
            "rlmpc_jax.experiments.notebooks", "rlmpc_jax.bench.qp", "rlmpc_jax.bench.env",
-           "rlmpc_jax.bench.closed_loop")
+           "rlmpc_jax.bench.closed_loop", "rlmpc_jax.export")
 
 
 def scripts() -> tuple[str, ...]:
