@@ -2,7 +2,7 @@
 broad-phase limits (`scene.MJX_MAX_GEOM_PAIRS`, `scene.MJX_MAX_CONTACT_POINTS`) can cut them
 without changing the physics.
 
-    python tools/field_contacts.py [task=blocks] [envs=32] [steps=300] [seeds=2]
+    python tools/field_contacts.py [task=blocks] [terrain=] [envs=32] [steps=300] [seeds=2]
         [out=results/bench/field_contacts_cpu.json]
 
 MJX collides every candidate pair of a scene at every sim step (no broad phase unless the model
@@ -41,6 +41,9 @@ from rlmpc_jax.bench import cli as bench_cli
 class Args:
     task: str = cli.arg("blocks", bench_cli.choice(envs.TASK_NAMES),
                         help="the task whose scene's contacts are counted")
+    terrain: str = cli.arg("", cli.Text(about="a terrain kind, or empty for the task's"),
+                           help="the scene instead of the task's (e.g. blocks: the authors' "
+                                "static layout)")
     envs: int = cli.arg(32, bench_cli.whole(1, 4096), help="parallel environments")
     steps: int = cli.arg(300, bench_cli.whole(1, 100000), help="sim steps per rollout")
     seeds: int = cli.arg(2, bench_cli.whole(1, 100), help="rollouts with different seeds")
@@ -104,9 +107,11 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     from mujoco.mjx._src import collision_driver as cd
 
-    env_plain = envs.make(args.task, mjx_broad_phase=False)
-    limited = envs.make(args.task, mjx_broad_phase=True)
-    result = {"task": args.task, "envs": args.envs, "steps": args.steps, "seeds": args.seeds,
+    scene_kw = {"terrain": args.terrain} if args.terrain else {}
+    env_plain = envs.make(args.task, mjx_broad_phase=False, **scene_kw)
+    limited = envs.make(args.task, mjx_broad_phase=True, **scene_kw)
+    result = {"task": args.task, "terrain": limited.task.terrain,
+              "envs": args.envs, "steps": args.steps, "seeds": args.seeds,
               "limits": {"max_geom_pairs": scene.MJX_MAX_GEOM_PAIRS,
                          "max_contact_points": scene.MJX_MAX_CONTACT_POINTS},
               "contacts_without_limits": len(cd.make_condim(env_plain.mjx_model)),
