@@ -215,37 +215,57 @@ def _foot_on_box(model, data, centres, half, box: int, gap: float, foot_index: i
 
 
 def test_mjx_broad_phase_keeps_every_active_contact():
-    """MJX's collision limits on the field (scene.add_mjx_broad_phase) cut its contact slots
-    from 292 to MJX_MAX_CONTACT_POINTS, flat ground keeps its 4, MuJoCo C is unchanged (it
-    ignores them), and on states with feet pushed into boxes, the limited MJX model finds the
-    same active contacts (distance < 0) as the full one and as MuJoCo C."""
+    """MJX's collision limits on a field (scene.add_mjx_broad_phase) cut its contact slots
+    (4 feet on the floor + per box 4 feet and 4 shins of 2 contacts: 100 for the 8 boxes here,
+    292 for the training's 24) to MJX_MAX_CONTACT_POINTS, flat ground keeps its 4, MuJoCo C is
+    unchanged (it ignores them), and on states with feet pushed into boxes, the limited MJX
+    model finds the same active contacts (distance < 0) as the full one and as MuJoCo C. (8
+    boxes, not 24, so that the full model compiles in a third of the time; both groups, 32 pairs
+    each, are still culled to 16.)"""
     import jax
     from mujoco import mjx
     from mujoco.mjx._src import collision_driver as cd
 
     a1 = robots.get("a1")
-    terrain = scene.TerrainConfig(kind="field", seed=3)
+    terrain = scene.TerrainConfig(kind="field", seed=3, field_boxes=8)
     full = scene.build_model(a1, terrain)
     limited = scene.build_model(a1, terrain, mjx_broad_phase=True)
     flat = scene.build_model(a1, scene.TerrainConfig(), mjx_broad_phase=True)
-    assert len(cd.make_condim(full)) == 292
+    assert len(cd.make_condim(full)) == 4 + 12 * 8
+    assert len(cd.make_condim(scene.build_model(a1, scene.TerrainConfig(kind="field")))) == 292
+    assert 2 * 8 * 4 // 2 > scene.MJX_MAX_GEOM_PAIRS  # each group has more pairs than kept
     assert len(cd.make_condim(limited)) == scene.MJX_MAX_CONTACT_POINTS
     assert len(cd.make_condim(flat)) == 4 and flat.nnumeric == 0
     centres = np.asarray(scene.field_layout(jax.random.PRNGKey(3), terrain))
     half = scene.field_half_sizes(terrain)
     order = np.argsort(-centres[:, 2])  # the boxes standing highest out of the floor
-    states = []
+    states, mocaps = [], []
     data = mujoco.MjData(full)
     for box, gap, foot in ((order[0], -1e-3, 0), (order[1], -4e-3, 2), (order[2], 2e-3, 1)):
         _foot_on_box(full, data, centres, half, int(box), gap, foot)
         states.append(data.qpos.copy())
-    qpos = np.stack(states)
+        mocaps.append(centres.copy())
+    # Every foot 1-4 mm into a box of its own (four boxes moved under the feet, the mocap bodies
+    # as the MJX env moves them): four sphere-box contacts at once, in one group.
+    data.qpos[:] = full.qpos0
+    data.qpos[7:] = a1.nominal_q
+    data.qpos[2] = a1.nominal_height + 0.12
+    mujoco.mj_kinematics(full, data)
+    moved = centres.copy()
+    for k, name in enumerate(robots.FOOT_GEOMS):
+        foot = full.geom(name).id
+        bottom = data.geom_xpos[foot, 2] - full.geom_size[foot, 0]
+        moved[k] = [data.geom_xpos[foot, 0], data.geom_xpos[foot, 1],
+                    bottom + 1e-3 * (k + 1) - half[k, 2]]
+    states.append(data.qpos.copy())
+    mocaps.append(moved)
+    qpos, mocap = np.stack(states), np.stack(mocaps).astype(np.float32)
 
     def active_c(model):
         d = mujoco.MjData(model)
         out = []
-        for q in qpos:
-            d.qpos[:] = q
+        for q, b in zip(qpos, mocap):
+            d.qpos[:], d.mocap_pos[:] = q, b
             mujoco.mj_forward(model, d)
             c = [(d.contact.geom[i].tolist(), d.contact.dist[i]) for i in range(d.ncon)
                  if d.contact.dist[i] < 0]
@@ -254,7 +274,12 @@ def test_mjx_broad_phase_keeps_every_active_contact():
 
     def active_mjx(model):
         m = mjx.put_model(model)
-        d = jax.vmap(lambda q: mjx.forward(m, mjx.make_data(m).replace(qpos=q)))(qpos)
+
+        def contacts(q, b):  # kinematics then collision: what the contacts depend on
+            d = mjx.kinematics(m, mjx.make_data(m).replace(qpos=q, mocap_pos=b))
+            return mjx.collision(m, d)
+
+        d = jax.jit(jax.vmap(contacts))(qpos, mocap)
         geom, dist = np.asarray(d._impl.contact.geom), np.asarray(d._impl.contact.dist)
         return [sorted((tuple(sorted(g.tolist())), round(float(x), 6))
                        for g, x in zip(geom[k], dist[k]) if x < 0) for k in range(len(qpos))]
@@ -262,6 +287,7 @@ def test_mjx_broad_phase_keeps_every_active_contact():
     truth = [[(tuple(sorted(g)), x) for g, x in row] for row in active_c(full)]
     assert active_c(limited) == active_c(full)
     assert truth[0] and truth[1] and len(truth[2]) < len(truth[0]) + len(truth[1])
+    assert len(truth[3]) == 4  # the four feet, each in its box
     for got in (active_mjx(full), active_mjx(limited)):
         assert [[g for g, _ in row] for row in got] == [sorted(g for g, _ in row)
                                                         for row in truth]
