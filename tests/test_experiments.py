@@ -431,6 +431,8 @@ def test_a_killed_run_keeps_its_finished_runs_and_the_same_command_runs_only_the
     assert 5 in first  # the longest runs go first: the failed one is among them, run again
     assert sorted(executed) == sorted((set(range(6)) - set(first)) | {5})
     assert [r["seed"] for r in rows] == list(range(6))
+    for line in path.read_text().splitlines():  # the new rows did not land on the cut-off line
+        json.loads(line)
     assert [r["value"] for r in rows] == [10 * k for k in range(6)]
     executed.clear()  # all done: only the failed run (seed 5) is run again
     runner.run_specs(specs, 1, "t", journal=runner.Journal(path, "rev1"))

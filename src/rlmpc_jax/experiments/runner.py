@@ -94,15 +94,20 @@ class Journal:
     def __init__(self, path, revision: str):
         self.path, self.revision = pathlib.Path(path), revision
         self.rows: dict = {}
-        lines = []
+        lines, text = [], ""
         if self.path.exists():
-            lines = self.path.read_text(errors="replace").splitlines()
+            text = self.path.read_text(errors="replace")
+            lines = text.splitlines()
         header = _json_line(lines[0]) if lines else None
         if header is not None and header.get("revision") == revision:
             for line in lines[1:]:
                 item = _json_line(line)  # a line cut off by a kill is skipped
                 if item is not None and "key" in item and "row" in item:
                     self.rows[item["key"]] = item["row"]
+            if not text.endswith("\n"):  # a cut-off last line: rewritten without it
+                self._write("w", header)
+                for key, row in self.rows.items():
+                    self._write("a", {"key": key, "row": row})
             return
         if lines:
             print(f"note: {self.path} is of another code revision "
