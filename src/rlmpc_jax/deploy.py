@@ -900,13 +900,14 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     if renderer is not None:  # closed here, not at interpreter exit (where its GL context is gone)
         renderer.close()
     _video_write(args.video, frames, summary)
-    _plot_write(args, summary, series, end.mpc_times)
+    _plot_write(args, summary, series, end.mpc_times, config.substeps)
     _write_outputs(args, summary, series)
     return summary, series
 
 
-def _plot_write(args: DeployArgs, summary: dict, series: dict, mpc_times: list):
-    """plot=: the run's figure (`rlmpc_jax.plots`); without matplotlib, one line and no figure."""
+def _plot_write(args: DeployArgs, summary: dict, series: dict, mpc_times: list, substeps: int):
+    """plot=: the run's figure (`rlmpc_jax.plots`); without matplotlib, one line and no figure.
+    mpc_times: the MPC's time per tick, one tick every `substeps` sim steps."""
     if not args.plot:
         return
     try:
@@ -920,7 +921,9 @@ def _plot_write(args: DeployArgs, summary: dict, series: dict, mpc_times: list):
     what = (f"policy {pathlib.Path(args.policy).name}" if args.policy else "baseline MPC")
     title = (f"{args.robot}, {what}, gait {args.gait}, twin {summary['twin'].get('name', '')}, "
              f"estimator {args.estimator}, seed {args.seed}")
-    plots.rollout_figure(series, summary, args.plot, mpc_times, title=title)
+    attitude = trunk_attitude(series)
+    plots.rollout_figure(series, summary, args.plot, attitude, heading_velocity(series, attitude),
+                         mpc_times, substeps, title=title)
     summary["plot"] = args.plot
 
 

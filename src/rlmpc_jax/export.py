@@ -117,18 +117,7 @@ def export(policy_path, out) -> pathlib.Path:
     """Loads `policy_path` (PolicyFileError if refused) and writes its ONNX graph to `out`."""
     pol = policy.load_npz(policy_path)
     model = to_onnx(pol, source=pathlib.Path(policy_path).name)
-    out = pathlib.Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = out.with_name(f".{out.name}.tmp")
-    tmp.write_bytes(model.SerializeToString())
-    tmp.replace(out)
-    return out
-
-
-def _check_out(name: str, text: str) -> None:
-    """out= is empty (the default) or a writable .onnx file name; ValueError in one line."""
-    if text:
-        cli.Path(".onnx", output=True).parse(name, text)
+    return files.write_atomic(out, model.SerializeToString())
 
 
 @dataclasses.dataclass(frozen=True)
@@ -137,9 +126,9 @@ class ExportArgs:
 
     policy: str = cli.arg("policies/a1_turning.npz", cli.Path(".npz"),
                           help="the exported policy (.npz) to convert")
-    out: str = cli.arg("", cli.Text(test=lambda name, text: _check_out(name, text),
-                                    about="a .onnx file (checked writable first)"),
-                       help="where to write the ONNX graph (default: the policy's path, .onnx)")
+    out: str | None = cli.arg(None, cli.Path(".onnx", output=True),
+                              help="where to write the ONNX graph (default: the policy's path, "
+                                   ".onnx)")
 
     def __post_init__(self):
         cli.check_fields(self)
@@ -161,7 +150,7 @@ def main(argv=None) -> int:
         return 2
     out = args.out or str(pathlib.Path(args.policy).with_suffix(".onnx"))
     try:
-        files.check_writable(out, "out")
+        files.check_writable(out, "out")  # the default's folder (a given out= is checked above)
         written = export(args.policy, out)
     except (policy.PolicyFileError, ValueError) as err:
         print(f"export: {err}", file=sys.stderr)

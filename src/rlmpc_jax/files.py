@@ -39,14 +39,15 @@ def check_writable_dir(path, key: str = "out") -> pathlib.Path:
     return path
 
 
-def write_atomic(path, text: str) -> pathlib.Path:
-    """Writes `text` to `path` so that a reader (or a kill) sees the old file or the whole new
-    one, never a part: a temporary file in the same folder, flushed to disk, renamed into place."""
+def write_atomic(path, text: str | bytes) -> pathlib.Path:
+    """Writes `text` (str, or bytes) to `path` so that a reader (or a kill) sees the old file or
+    the whole new one, never a part: a temporary file in the same folder, flushed to disk,
+    renamed into place."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
-        with open(tmp, "w") as f:
+        with open(tmp, "wb" if isinstance(text, bytes) else "w") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())

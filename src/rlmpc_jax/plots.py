@@ -5,12 +5,12 @@ Six panels over the run's time, the fall marked on each: the commanded and measu
 velocity (vx, vy) and yaw rate; trunk height (true and estimated) over the controller's ground;
 roll and pitch; the four feet's measured normal forces with their planned stance shaded; the
 policy's compensation accelerations (Δα, Δa; zero for the baseline); the MPC's solve time per
-tick. Reads the series `deploy.run` returns (`deploy.LOG_SHAPES`) and its summary; needs
-matplotlib (the dev or notebooks extra). Upper layer: numpy and matplotlib only, no controller.
+tick. Reads the series `deploy.run` returns (`deploy.LOG_SHAPES`), its summary and the
+attitude and heading velocity deploy derived from them; needs matplotlib (the dev or notebooks
+extra). Numpy and matplotlib only: no controller, no loop.
 """
 from __future__ import annotations
 
-import math
 import pathlib
 
 import numpy as np
@@ -18,30 +18,15 @@ import numpy as np
 FOOT_NAMES = ("FR", "FL", "RR", "RL")
 
 
-def _attitude(quat: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(roll, pitch, yaw) (T,) from (T, 4) wxyz quaternions."""
-    w, x, y, z = quat.astype(np.float64).T
-    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
-    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
-    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
-    return roll, pitch, yaw
+def rollout_figure(series: dict, summary: dict, path, attitude, heading, mpc_times_s=None,
+                   tick_every: int = 1, title: str = ""):
+    """Writes the run's figure to `path` (.png); returns the path.
 
-
-def _body_velocity(series: dict) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Heading-frame vx, vy (T,) and the world yaw rate (T,) of the trunk."""
-    roll, pitch, yaw = _attitude(series["base_quat"])
-    vel = series["base_vel_world"].astype(np.float64)
-    c, s = np.cos(yaw), np.sin(yaw)
-    vx, vy = c * vel[:, 0] + s * vel[:, 1], -s * vel[:, 0] + c * vel[:, 1]
-    omega = series["base_omega_body"].astype(np.float64)
-    yaw_rate = (-np.sin(pitch) * omega[:, 0] + np.sin(roll) * np.cos(pitch) * omega[:, 1]
-                + np.cos(roll) * np.cos(pitch) * omega[:, 2])
-    return vx, vy, yaw_rate
-
-
-def rollout_figure(series: dict, summary: dict, path, mpc_times_s=None, title: str = ""):
-    """Writes the run's figure to `path` (.png); returns the path. mpc_times_s: the MPC's
-    solve time (s) per tick, in tick order (None: the panel says it was not recorded)."""
+    attitude: (roll, pitch, yaw) (T,) each and heading: (vx, vy, yaw_rate) (T,) each, as the
+    run's summary computed them (`deploy.trunk_attitude`, `deploy.heading_velocity`), so that
+    the picture and the numbers agree. mpc_times_s: the MPC's time (s) per tick, in tick order,
+    one tick every `tick_every` sim steps from step 0 (None: the panel says it was not
+    recorded)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -50,7 +35,7 @@ def rollout_figure(series: dict, summary: dict, path, mpc_times_s=None, title: s
     t = series["time"].astype(np.float64)
     fall = summary.get("time_to_fall_s") if summary.get("fell") else None
     fig, axes = plt.subplots(6, 1, figsize=(10, 15), sharex=True)
-    vx, vy, yaw_rate = _body_velocity(series)
+    vx, vy, yaw_rate = heading
     cmd = series["command"].astype(np.float64)
 
     ax = axes[0]
@@ -73,7 +58,7 @@ def rollout_figure(series: dict, summary: dict, path, mpc_times_s=None, title: s
     ax.set_title("trunk height")
 
     ax = axes[2]
-    roll, pitch, _ = _attitude(series["base_quat"])
+    roll, pitch, _ = attitude
     ax.plot(t, np.degrees(roll), "C0", lw=1, label="roll")
     ax.plot(t, np.degrees(pitch), "C1", lw=1, label="pitch")
     ax.set_ylabel("deg")
@@ -105,7 +90,7 @@ def rollout_figure(series: dict, summary: dict, path, mpc_times_s=None, title: s
     ax = axes[5]
     if mpc_times_s is not None and len(mpc_times_s):
         ticks = np.asarray(mpc_times_s, np.float64) * 1e3
-        tick_t = t[:: max(1, int(math.ceil(len(t) / len(ticks))))][: len(ticks)]
+        tick_t = t[::tick_every][: len(ticks)]
         ax.plot(tick_t, ticks[: len(tick_t)], "C0.", ms=2, label="MPC step (build + solve)")
     else:
         ax.text(0.5, 0.5, "not recorded", ha="center", transform=ax.transAxes)

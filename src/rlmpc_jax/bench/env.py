@@ -202,13 +202,24 @@ def _breakdown(env, programs: dict, n: int, repeats: int) -> dict:
     return {"envs": n, "parts": parts}
 
 
-def _size_row(env, programs: dict, n: int, steps: int, repeats: int) -> dict:
-    """One table row: the env's rollout against plain MJX + PD at n envs."""
-    substeps = env.controller.substeps
+def _time_rollouts(env, programs: dict, n: int, repeats: int, plain_cache: dict | None = None,
+                   plant=None) -> tuple[float, float, float, float]:
+    """(env s, env compile s, plain s, plain compile s): the env's rollout and plain MJX + PD at
+    n envs from the same reset; plain_cache: timings of plain MJX + PD by (plant, n), reused
+    (filled when missing)."""
     keys = jax.random.split(jax.random.PRNGKey(0), n)
     states = jax.jit(jax.vmap(env.reset))(keys)
     t_env, c_env = _time(programs["env_rollout"], (states,), repeats)
-    t_plain, c_plain = _time(programs["plain_rollout"], (states.pipeline_state,), repeats)
+    cache = {} if plain_cache is None else plain_cache
+    if (plant, n) not in cache:
+        cache[plant, n] = _time(programs["plain_rollout"], (states.pipeline_state,), repeats)
+    return (t_env, c_env) + cache[plant, n]
+
+
+def _size_row(env, programs: dict, n: int, steps: int, repeats: int) -> dict:
+    """One table row: the env's rollout against plain MJX + PD at n envs."""
+    substeps = env.controller.substeps
+    t_env, c_env, t_plain, c_plain = _time_rollouts(env, programs, n, repeats)
     row = {"envs": n,
            "env_policy_steps_per_s": n * steps / t_env,
            "env_physics_steps_per_s": n * steps * substeps / t_env,
@@ -318,13 +329,8 @@ def _run_variants(args, out: pathlib.Path, dev: dict, tag: str, deadline: float)
                 print(f"  {name} at {n} envs: skipped (time budget)", flush=True)
                 result["rows"].append(row)
                 continue
-            keys = jax.random.split(jax.random.PRNGKey(0), n)
-            states = jax.jit(jax.vmap(env.reset))(keys)
-            t_env, c_env = _time(programs["env_rollout"], (states,), args.repeats)
-            if (plant, n) not in plain_cache:
-                plain_cache[plant, n] = _time(programs["plain_rollout"],
-                                              (states.pipeline_state,), args.repeats)
-            t_plain, c_plain = plain_cache[plant, n]
+            t_env, c_env, t_plain, c_plain = _time_rollouts(env, programs, n, args.repeats,
+                                                            plain_cache, plant)
             row.update(terrain=plant[0], mjx_iters=f"{plant[1]}/{plant[2]}",
                        broad_phase="on" if plant[4] else "off",
                        admm_iters=env.env_config.admm_iters, twin=env.env_config.twin,

@@ -28,6 +28,7 @@ import sys
 import time
 import traceback
 
+from rlmpc_jax import files
 from rlmpc_jax.experiments import scenarios
 
 
@@ -105,9 +106,9 @@ class Journal:
                 if item is not None and "key" in item and "row" in item:
                     self.rows[item["key"]] = item["row"]
             if not text.endswith("\n"):  # a cut-off last line: rewritten without it
-                self._write("w", header)
-                for key, row in self.rows.items():
-                    self._write("a", {"key": key, "row": row})
+                items = [header] + [{"key": k, "row": r} for k, r in self.rows.items()]
+                files.write_atomic(self.path, "".join(json.dumps(item, default=float) + "\n"
+                                                      for item in items))
             return
         if lines:
             print(f"note: {self.path} is of another code revision "
