@@ -15,7 +15,73 @@ jax.config.update("jax_compilation_cache_dir",
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 
+# The quick tier (`pytest -m quick`, README.md): one small case of each layer, named here rather
+# than marked in each file so that the tier reads in one place. Keys are the package's units (the
+# layers of tests/test_layering.py); tests/test_quick_tier.py checks that every unit has a case
+# here, that every case exists, and that each case's file imports its unit.
+QUICK_TIER = {
+    "qp": ("tests/test_qp.py::test_cold_float32_admm_matches_piqp",  # the ADMM against PIQP
+           "tests/test_qp.py::test_piqp_known_solution",
+           "tests/test_admm_pallas.py::test_cold_start_matches_solve_admm"),
+    "mpc": ("tests/test_mpc.py::test_condensed_prediction_matches_rollout",
+            "tests/test_mpc.py::test_hover_forces_carry_the_weight"),
+    "gait": ("tests/test_gait.py::test_trot_plan_by_hand",),
+    "swing": ("tests/test_swing.py::test_swing_ends_and_apex",
+              "tests/test_swing.py::test_foothold_at_rest_is_under_the_hip"),
+    "kinematics": ("tests/test_kinematics.py::test_fk_and_jacobian_match_mujoco",),
+    "rotations": ("tests/test_rotations.py::test_quat_to_rot_matches_mujoco_and_rpy_round_trips",),
+    "robots": ("tests/test_robots.py::test_total_mass_matches_facts",),
+    "scene": ("tests/test_scene.py::test_ground_height_of_a_flight_by_hand",),
+    "controller": ("tests/test_controller.py::test_admm_backend_matches_piqp",),
+    "estimator": ("tests/test_estimator.py::"
+                  "test_the_flat_filter_is_refused_off_flat_ground_and_the_uneven_one_is_not",),
+    "conditions": ("tests/test_conditions.py::test_draws_stay_inside_their_ranges",),
+    "twin": ("tests/test_twin.py::test_sensor_delays_and_quantisation",
+             "tests/test_twin.py::test_envelope_full_peak_at_stall_and_nothing_at_no_load_speed"),
+    "envs": ("tests/test_envs.py::test_fall_terminates_with_penalty",  # MJX env steps
+             "tests/test_envs.py::test_make_rejects_unknown_names"),
+    "deploy": ("tests/test_deploy.py::test_summary_and_log_files",  # 0.6 s of the CPU loop
+               "tests/test_deploy.py::test_policy_file_round_trip_and_rejection"),
+    "plots": ("tests/test_deploy.py::test_summary_and_log_files",),
+    "observation": ("tests/test_deploy.py::test_policy_file_round_trip_and_rejection",),
+    "policy": ("tests/test_provenance.py::test_old_policy_files_load_with_unknown_provenance",
+               "tests/test_deploy.py::test_policy_file_round_trip_and_rejection"),
+    "evaluate": ("tests/test_evaluate.py::test_bad_arguments_give_one_line",),
+    "experiments": ("tests/test_experiments.py::test_bad_arguments_give_one_line",
+                    "tests/test_experiments.py::test_attitude_and_body_velocity_from_the_log",
+                    "tests/test_stats.py::test_wilson_interval_against_known_values",
+                    # every entry point's parser: capability, curves, notebooks, bench
+                    "tests/test_readme.py::test_every_readme_command_is_known_and_parses"),
+    "cli": ("tests/test_cli.py::test_every_rule_parses_its_text_to_the_typed_value",),
+    "train": ("tests/test_train.py::test_bad_config_is_rejected",
+              "tests/test_train.py::test_training_presets_are_valid_configurations"),
+    "ppo_loop": ("tests/test_train.py::test_training_loop_is_brax_ppo",),
+    "export": ("tests/test_export.py::test_a_refused_policy_file_gets_the_loaders_one_line",),
+    "bench": ("tests/test_closed_loop.py::test_shift_drops_the_first_step_and_repeats_the_last",
+              "tests/test_readme.py::test_every_readme_command_is_known_and_parses"),
+    "rlmpc_jax": ("tests/test_layering.py::test_no_module_imports_its_own_layer_or_a_higher_one",
+                  "tests/test_citations.py::"
+                  "test_no_file_cites_the_brief_or_a_path_outside_the_repository",
+                  "tests/test_quick_tier.py::"
+                  "test_every_unit_has_a_quick_case_that_exists_and_imports_it"),
+}
+QUICK_CASES = frozenset(case for cases in QUICK_TIER.values() for case in cases)
+
+
+def quick_case(nodeid: str) -> str:
+    """A test id without its parameters: 'tests/a.py::t[a1]' -> 'tests/a.py::t'."""
+    return nodeid.split("[", 1)[0]
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "quick: the quick tier (tests/conftest.py QUICK_TIER)")
+
+
 def pytest_collection_modifyitems(config, items):
+    quick = pytest.mark.quick
+    for item in items:
+        if quick_case(item.nodeid) in QUICK_CASES:
+            item.add_marker(quick)
     has_gpu = any(d.platform == "gpu" for d in jax.devices())
     if has_gpu:
         return

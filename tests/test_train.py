@@ -191,6 +191,34 @@ def test_bad_config_is_rejected(capsys):
     assert "export_every=-1 must be >= 0" in capsys.readouterr().err
 
 
+def test_misspelt_names_are_refused_before_jax_loads():
+    """task= and robot= are checked on the names alone: the process never imports JAX (11-20 s
+    on a laptop before the refusal came, when the names were checked after the imports)."""
+    import subprocess
+    import sys
+
+    from rlmpc_jax import envs
+
+    assert train.TASK_NAMES == envs.TASK_NAMES
+    probe = ("import sys; from rlmpc_jax import train; code = train.main(sys.argv[1:]); "
+             "print('jax' in sys.modules); sys.exit(code)")
+    for arg, message in (("task=stair", "task='stair' unknown; allowed: running, turning"),
+                         ("robot=spot", "robot='spot' unknown; allowed: a1, go1, aliengo")):
+        proc = subprocess.run([sys.executable, "-c", probe, arg], capture_output=True, text=True,
+                              timeout=120)
+        assert proc.returncode == 2 and message in proc.stderr, proc.stderr
+        assert proc.stdout.strip() == "False"
+
+
+def test_a_gpu_sized_run_on_a_cpu_names_the_cpu_presets(capsys):
+    cfg = train.load_config([])  # the defaults: 2048 envs
+    train._warn_gpu_size_on_cpu(cfg, "cpu")
+    assert "preset=cpu" in capsys.readouterr().out
+    train._warn_gpu_size_on_cpu(cfg, "gpu")
+    train._warn_gpu_size_on_cpu(train.load_config(["preset=cpu"]), "cpu")
+    assert capsys.readouterr().out == ""
+
+
 @pytest.mark.skipif(not os.environ.get("RLMPC_MULTIDEVICE_TEST"),
                     reason="set RLMPC_MULTIDEVICE_TEST=1: on a 2-core CI machine the two-device "
                            "run did not finish its first training epoch in 14 minutes")

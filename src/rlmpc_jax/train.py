@@ -273,6 +273,21 @@ def _yaml(path: pathlib.Path):
     return OmegaConf.load(path) if path.is_file() else OmegaConf.create({})
 
 
+# The task registry's names (envs.TASK_NAMES; tests/test_train.py keeps them equal), known here
+# so that a misspelt task is refused before JAX loads (seconds on a laptop).
+TASK_NAMES = ("running", "turning", "uncertainty", "stairs", "blocks")
+
+
+def _check_names(cfg) -> None:
+    """task= and robot= against their names, before any JAX import (robots imports numpy only)."""
+    from rlmpc_jax import robots
+
+    if cfg.task not in TASK_NAMES:
+        raise ConfigError(f"task={cfg.task!r} unknown; allowed: {', '.join(TASK_NAMES)}")
+    if cfg.robot not in robots.ROBOT_NAMES:
+        raise ConfigError(f"robot={cfg.robot!r} unknown; allowed: {', '.join(robots.ROBOT_NAMES)}")
+
+
 def load_config(argv: list[str]):
     """Resolve defaults, task file, preset file and command line into a TrainConfig (DictConfig);
     --help or -h: the keys (TrainConfig, ppo., env.), then SystemExit(0)."""
@@ -321,7 +336,9 @@ def load_config(argv: list[str]):
                 raise ConfigError(f"preset={preset!r} unknown; allowed: {', '.join(names)}")
             layers.append(_yaml(preset_file))
         layers.append(given)
-        return OmegaConf.merge(*layers)
+        cfg = OmegaConf.merge(*layers)
+        _check_names(cfg)
+        return cfg
     except OmegaConfBaseException as err:
         key = getattr(err, "full_key", None)
         first = str(err).splitlines()[0]
@@ -358,7 +375,7 @@ def init_distributed(cfg) -> None:
 
 
 def validate(cfg, device_count: int) -> None:
-    from rlmpc_jax import checks, envs, robots
+    from rlmpc_jax import checks
 
     p = cfg.ppo
     try:  # the values below the first layer: one line each, naming key, value and range
@@ -387,10 +404,7 @@ def validate(cfg, device_count: int) -> None:
     except ValueError as err:
         raise ConfigError(str(err)) from None
 
-    if cfg.task not in envs.TASK_NAMES:
-        raise ConfigError(f"task={cfg.task!r} unknown; allowed: {', '.join(envs.TASK_NAMES)}")
-    if cfg.robot not in robots.ROBOT_NAMES:
-        raise ConfigError(f"robot={cfg.robot!r} unknown; allowed: {', '.join(robots.ROBOT_NAMES)}")
+    _check_names(cfg)
     if cfg.num_envs < 1 or cfg.num_envs % device_count:
         raise ConfigError(f"num_envs={cfg.num_envs} must be a positive multiple of the device "
                           f"count ({device_count})")
@@ -1170,6 +1184,19 @@ def _setup_jax(cfg) -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+# Above this many environments a CPU run gets a note naming the CPU presets.
+CPU_ENVS_NOTE = 512
+
+
+def _warn_gpu_size_on_cpu(cfg, backend: str) -> None:
+    """One line when a GPU-sized training (the defaults: 2048 envs, 20 M steps) starts on a CPU."""
+    if backend == "cpu" and int(cfg.num_envs) > CPU_ENVS_NOTE:
+        print(f"[train] note: {cfg.num_envs} envs and {int(cfg.total_steps):,} steps on a CPU "
+              "(JAX found no GPU) is a GPU machine's size and takes days here; preset=cpu "
+              "(128 envs, 3 M steps: about 2 h on 2 cores) or preset=smoke (a few minutes) is "
+              "sized for a CPU", flush=True)
+
+
 def train(cfg) -> dict:
     """Run (or resume) a training; returns the final state.json contents."""
     # The first line before the imports (jax, MuJoCo, Brax: seconds on a loaded machine).
@@ -1182,6 +1209,7 @@ def train(cfg) -> dict:
     init_distributed(cfg)
     device_count = resolve_devices(cfg)
     validate(cfg, device_count * max(int(cfg.num_processes), 1))
+    _warn_gpu_size_on_cpu(cfg, jax.default_backend())
     out = pathlib.Path(cfg.out)
     env = make_env(cfg)  # the env.* overrides are checked before anything is written
     # The policy to start from, checked before anything is written (a resume has its own).
