@@ -1,4 +1,5 @@
-"""The Pallas ADMM kernel (interpreted on the CPU) against qp.solve_admm on realistic MPC QPs."""
+"""The Pallas ADMM kernels (interpreted on the CPU) against qp.solve_admm on realistic MPC QPs,
+and the several-robot kernel's block sizes."""
 import dataclasses
 
 import jax
@@ -6,9 +7,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rlmpc_jax import mpc, qp, robots
+from rlmpc_jax import controller as ctl
+from rlmpc_jax import deploy, mpc, qp, robots
 from rlmpc_jax.bench import problems
-from rlmpc_jax.qp.admm_pallas import friction_matrix, solve_admm_pallas
+from rlmpc_jax.qp import admm_pallas_multi as multi
+from rlmpc_jax.qp.admm_pallas import friction_matrix, k_values, solve_admm_pallas
 
 CONFIG = mpc.MPCConfig()  # horizon 10: 40 feet, padded to 64 lanes in the kernel
 ROBOT = robots.get("a1")
@@ -115,3 +118,173 @@ def test_rejects_a_C_that_is_not_the_friction_matrix(mpc_qps):
                      jnp.ones((1, 3)))
     with pytest.raises(ValueError, match="expected n = 3·feet variables and m = 5·feet"):
         solve_admm_pallas(box, CONFIG.mu, interpret=True)
+
+
+# ---- several robots a program (qp.admm_pallas_multi) ----
+
+H100_LIMITS = multi.H100.limits()
+
+
+def within_budget(sizes, limits=H100_LIMITS):
+    threads = 32 * sizes.num_warps
+    return (sizes.bytes_on_chip <= limits["shared_memory_per_block"]
+            and sizes.registers_per_thread <= min(limits["max_registers_per_thread"],
+                                                  limits["registers_per_sm"] // threads))
+
+
+def test_block_sizes_of_the_h100_at_horizon_10():
+    sizes = multi.block_sizes(10, 4)
+    assert sizes == multi.BlockSizes(robots_per_program=4, lanes=(32, 8), num_warps=8,
+                                     bytes_on_chip=232320, registers_per_thread=235,
+                                     programs_per_sm=1)
+    assert within_budget(sizes)
+    # Its K⁻¹ tiles are K⁻¹ itself (no lane padding): 14 400 values a robot, 57.6 KB.
+    assert k_values(sizes.lanes, False) == 120 * 120
+    assert sizes.bytes_on_chip == 4 * (120 * 120 + 3 * 40) * 4
+    # Maximal: twice the robots is over the budget.
+    assert multi._fit(8, sizes.lanes, 4, False, H100_LIMITS)[0] is None
+
+
+def test_block_sizes_follow_the_horizon_and_the_budget():
+    previous = None
+    for horizon in range(1, 21):
+        for symmetric in (False, True):
+            sizes = multi.block_sizes(horizon, symmetric=symmetric)
+            assert sizes.robots_per_program >= 1 and within_budget(sizes), (horizon, sizes)
+            assert sum(sizes.lanes) == 4 * horizon
+            assert multi._fit(2 * sizes.robots_per_program, sizes.lanes, 4, symmetric,
+                              H100_LIMITS)[0] is None
+        r = multi.block_sizes(horizon).robots_per_program
+        assert previous is None or r <= previous  # a longer horizon never gets more robots
+        previous = r
+    assert multi.block_sizes(3).robots_per_program == 32
+    assert multi.block_sizes(20).robots_per_program == 1
+    # Less shared memory, fewer registers or wider values: fewer robots; more memory: more.
+    base = multi.block_sizes(5).robots_per_program
+    smaller = {"shared_memory_per_block": 64 * 1024, "registers_per_sm": 16 * 1024}
+    for name, value in smaller.items():
+        limits = {**H100_LIMITS, name: value}
+        sizes = multi.block_sizes(5, **limits)
+        assert 1 <= sizes.robots_per_program < base and within_budget(sizes, limits), name
+    assert multi.block_sizes(5, 8).robots_per_program < base
+    bigger = {**H100_LIMITS, "shared_memory_per_block": 4 * H100_LIMITS["shared_memory_per_block"],
+              "registers_per_sm": 4 * H100_LIMITS["registers_per_sm"]}
+    assert multi.block_sizes(5, **bigger).robots_per_program > base
+
+
+def test_block_sizes_refuse_what_does_not_fit_in_one_line():
+    cases = [(dict(horizon=21), r"horizon=21 does not fit one robot on chip \(255024 B .* "
+                                r"allowed: horizon 1\.\.20 "),
+             (dict(horizon=10, registers_per_sm=8192), r"registers a thread .*allowed: horizon "
+                                                       r"1\.\.7 "),
+             (dict(horizon=1, shared_memory_per_block=512), "allowed: no horizon"),
+             (dict(horizon=0), r"horizon=0 must be an integer >= 1"),
+             (dict(horizon=10, dtype_bytes=3), "dtype_bytes=3 must be one of 2, 4, 8")]
+    for kwargs, message in cases:
+        with pytest.raises(ValueError, match=message) as err:
+            multi.block_sizes(**kwargs)
+        assert "\n" not in str(err.value)
+    # The solver refuses the same way, before compiling anything.
+    feet = 4 * 21
+    long = qp.DenseQP(jnp.eye(3 * feet)[None], jnp.zeros((1, 3 * feet)),
+                      friction_matrix(feet, CONFIG.mu), jnp.zeros((1, 5 * feet)),
+                      jnp.ones((1, 5 * feet)))
+    with pytest.raises(ValueError, match="horizon=21 does not fit one robot"):
+        multi.solve_admm_pallas_multi(long, CONFIG.mu, interpret=True)
+
+
+def test_device_budget_off_a_gpu_and_when_the_query_fails(monkeypatch):
+    budget = multi.device_budget()  # the CPU here
+    assert budget.limits() == H100_LIMITS and "H100 defaults" in budget.source
+
+    def no_driver(name):
+        raise OSError(f"{name}: cannot open shared object file")
+
+    monkeypatch.setattr(multi.ctypes, "CDLL", no_driver)
+    failed = multi._device_budget.__wrapped__("gpu", 0, "some GPU")
+    assert failed.limits() == H100_LIMITS and "device query failed: libcuda" in failed.source
+
+
+def test_lane_groups_are_the_binary_digits_of_the_feet():
+    assert multi.lane_groups(40) == (32, 8) and multi.lane_groups(32) == (32,)
+    for feet in range(1, 90):
+        lanes = multi.lane_groups(feet)
+        assert sum(lanes) == feet and all(g & (g - 1) == 0 for g in lanes)
+        assert k_values(lanes, False) == 9 * feet * feet
+        # Symmetric: the six upper 3×3 blocks, the diagonal ones' group pairs p ≤ q only.
+        diagonal = sum(a * b for i, a in enumerate(lanes) for b in lanes[i:])
+        assert k_values(lanes, True) == 3 * feet * feet + 3 * diagonal
+
+
+def random_friction_qps(batch, seed):
+    """Friction QPs of the MPC's shape (horizon 10: n = 120, m = 200) with its bounds (swing feet
+    as equality rows), a random SPD H of its scale and a random g."""
+    rng = np.random.default_rng(seed)
+    n = 12 * CONFIG.horizon
+    H, l, u = [], [], []
+    for _ in range(batch):
+        A = rng.normal(size=(n, n)) / np.sqrt(n)
+        H.append(1e-3 * (A @ A.T) + np.diag(rng.uniform(1e-5, 1e-3, n)))
+        plan = rng.uniform(size=(CONFIG.horizon, 4)) < 0.7
+        C, lo, hi = mpc.friction_constraints(CONFIG, ROBOT, plan)
+        l.append(lo)
+        u.append(hi)
+    g = rng.normal(0.0, 0.1, (batch, n))
+    return qp.DenseQP(*(jnp.asarray(np.asarray(a), jnp.float32)
+                        for a in (np.stack(H), g, np.broadcast_to(C, (batch,) + C.shape),
+                                  np.stack(l), np.stack(u))))
+
+
+@pytest.mark.parametrize("variant", [dict(), dict(symmetric=True, robots_per_program=2)])
+def test_several_robots_a_program_match_solve_admm_on_random_qps(variant):
+    """5 QPs, cold, 40 iterations: with R = 4 (block_sizes' at horizon 10) three idle robots pad
+    the last program, with R = 2 one."""
+    problems_ = random_friction_qps(5, seed=11)
+    settings = qp.ADMMSettings(iters=40)
+    reference = jax.jit(qp.solve_admm, static_argnames="settings")(problems_, settings=settings)
+    assert_matches(multi.solve_admm_pallas_multi(problems_, CONFIG.mu, settings, interpret=True,
+                                                 **variant), reference)
+
+
+@pytest.fixture(scope="module")
+def recorded_qps():
+    """The QPs and warm starts the ADMM met in the MuJoCo control loop (deploy, A1 trotting at
+    0.5 m/s, MPC_ADMM), captured from inside its jitted MPC step: (DenseQP (B, ...), the
+    shifted warm starts it was handed (B, ...), the loop's solutions (B, n))."""
+    captured = []
+    solver_of = qp.admm_solver
+
+    def spying(settings=None):
+        solver = solver_of(settings)
+
+        def solve(problem, warm):
+            x, state = solver.solve(problem, warm)
+            jax.debug.callback(lambda *a: captured.append([np.asarray(v) for v in a]),
+                               *problem, *warm, x)
+            return x, state
+
+        return solver._replace(solve=solve)
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(qp, "admm_solver", spying)
+        patch.setattr(deploy, "_LOOPS", {})  # a loop of its own, built with the spy
+        summary, _ = deploy.run(deploy.DeployArgs(robot="a1", gait="trot", vx=0.5, ramp_s=0.1,
+                                                  duration=0.2, qp="admm", estimator="truth",
+                                                  progress=False))
+        jax.effects_barrier()
+    assert not summary["fell"] and len(captured) >= 7
+    arrays = [jnp.asarray(np.stack(a)) for a in zip(*captured[-7:])]  # 7: not a multiple of R
+    return qp.DenseQP(*arrays[:5]), qp.ADMMWarmStart(*arrays[5:8]), arrays[8]
+
+
+def test_several_robots_a_program_match_solve_admm_on_recorded_qps(recorded_qps):
+    problems_, warm, loop_x = recorded_qps
+    settings = ctl.MPC_ADMM
+    reference = jax.jit(qp.solve_admm, static_argnames="settings")(
+        problems_, warm_start=warm, settings=settings)
+    # The replay is the loop's own solve (same QPs, warm starts and settings).
+    np.testing.assert_allclose(reference[0], loop_x, rtol=0, atol=1e-3)
+    result = multi.solve_admm_pallas_multi(problems_, CONFIG.mu, settings, warm, interpret=True)
+    assert_matches(result, reference)
+    # Distinct QPs: the batch is not one QP seven times (stance and swing plans both in it).
+    assert np.abs(np.asarray(problems_.g[0] - problems_.g[-1])).max() > 1e-2

@@ -116,7 +116,8 @@ def test_qp_package_does_not_import_the_mpc():
     import subprocess
     import sys
 
-    code = ("import sys, rlmpc_jax.qp, rlmpc_jax.qp.admm_pallas, rlmpc_jax.qp.friction; "
+    code = ("import sys, rlmpc_jax.qp, rlmpc_jax.qp.admm_pallas, rlmpc_jax.qp.admm_pallas_multi, "
+            "rlmpc_jax.qp.friction; "
             "print(sorted(m for m in sys.modules if m.startswith('rlmpc_jax.')))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**__import__("os").environ, "JAX_PLATFORMS": "cpu"}).stdout

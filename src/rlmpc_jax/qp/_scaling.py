@@ -1,5 +1,5 @@
 """The equilibrated problem the ADMM iterates on, shared by its back ends (`admm.py`, the
-Pallas kernel `admm_pallas.py`); internal to the qp package.
+Pallas kernel `admm_pallas.py`, which `admm_pallas_multi.py` runs too); internal to the qp package.
 """
 from __future__ import annotations
 
