@@ -2,7 +2,7 @@
 against PIQP on the same QPs, and PIQP's own time per QP on one CPU core, all in one run.
 
     python -m rlmpc_jax.bench.qp [robot=a1] [batches=1,64,1024,4096,16384] [repeats=20]
-        [iters=60] [accuracy_qps=200] [solvers=inverse,cholesky(,pallas on GPU)]
+        [iters=60] [accuracy_qps=200] [solvers=inverse,cholesky(,pallas,pallas_multi on GPU)]
         [cholesky_batches=1,4096] [precisions=highest(,default)]
         [budget_s=420] [out=results/bench]
 
@@ -10,8 +10,10 @@ Writes <out>/qp_<device>.json and .md, rewritten after every stage so that a run
 keeps what it measured. Times are medians over `repeats` calls of a jitted, vmapped build+solve
 on rotating input sets (device synchronised); compile time is reported apart. Stages that would
 start after `budget_s` seconds are skipped and listed as such. Solver "pallas" is the ADMM with
-its iterations in one Pallas/Triton kernel (`qp.admm_pallas`, GPU only); its rows also report the
-largest deviation of its forces from the XLA ADMM's on the same QPs. `precisions` lists the ADMM's
+its iterations in one Pallas/Triton kernel, one robot a program (`qp.admm_pallas`, GPU only), and
+"pallas_multi" the same kernel with several robots a program (`qp.admm_pallas_multi`, GPU only;
+the report gives its block sizes); their rows also report the largest deviation of their forces
+from the XLA ADMM's on the same QPs. `precisions` lists the ADMM's
 matrix-product precisions to run side by side (ADMMSettings.matmul_precision): "highest", the
 controller's (true float32), and "default", JAX's (TensorFloat32 on recent NVIDIA GPUs, the same as
 "highest" on the CPU); each gets its throughput rows and its accuracy against PIQP.
@@ -34,7 +36,12 @@ from rlmpc_jax import cli, mpc, qp, robots
 from rlmpc_jax.bench import cli as bench_cli
 from rlmpc_jax.bench import problems
 from rlmpc_jax.precision import check_precision
+from rlmpc_jax.qp import admm_pallas_multi
 from rlmpc_jax.qp.admm_pallas import solve_admm_pallas
+
+# The Pallas kernels (GPU only), by solver name: (QP batch, mu, settings) -> (x, info).
+KERNELS = {"pallas": solve_admm_pallas, "pallas_multi": admm_pallas_multi.solve_admm_pallas_multi}
+SOLVERS = ("inverse", "cholesky", *KERNELS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -51,7 +58,7 @@ class QPBenchArgs:
     accuracy_qps: int = cli.arg(200, bench_cli.whole(1, 1 << 20),
                                 help="QPs compared with PIQP for the ADMM's accuracy")
     solvers: str = cli.arg("inverse,cholesky",
-                           cli.Text(about="comma-separated of inverse, cholesky, pallas"),
+                           cli.Text(about="comma-separated of " + ", ".join(SOLVERS)),
                            help="the ADMM's linear solvers to run")
     out: str = cli.arg("results/bench", cli.folder(),
                        help="results folder (qp_<device>.json and .md)")
@@ -73,7 +80,7 @@ def device_defaults(on_gpu: bool) -> dict:
     if not on_gpu:
         return {}
     return {"batches": (1, 64, 1024, 4096, 16384), "cholesky_batches": (1, 4096),
-            "solvers": "inverse,cholesky,pallas"}
+            "solvers": ",".join(SOLVERS)}
 
 
 def parse(argv, on_gpu: bool = False) -> QPBenchArgs:
@@ -156,9 +163,10 @@ def piqp_time_one_core(qp64, repeats=1):
 
 
 def throughput(robot, config, settings, batches, repeats, input_sets=3, deadline=None,
-               on_row=None, pallas=False):
-    """Build+solve timings per batch size; pallas=True solves with `admm_pallas` (GPU only), and
-    each row then also carries the kernel's largest deviation from `solve_admm` on its batch."""
+               on_row=None, kernel=None):
+    """Build+solve timings per batch size; kernel: None (the XLA ADMM) or a `KERNELS` name (GPU
+    only), whose rows then also carry the kernel's largest deviation from `solve_admm` on their
+    batch."""
     def build_only(*a):
         return jax.vmap(lambda *x: _build(robot, config, *x).H[0, 0])(*a)
 
@@ -169,12 +177,12 @@ def throughput(robot, config, settings, batches, repeats, input_sets=3, deadline
             return mpc.first_forces(sol)
         return jax.vmap(one)(*a)
 
-    def build_and_solve_pallas(*a):  # the batch built under vmap, its iterations in one kernel
+    def build_and_solve_kernel(*a):  # the batch built under vmap, its iterations in one kernel
         problems_batch = jax.vmap(lambda *x: _build(robot, config, *x))(*a)
-        sol, _ = solve_admm_pallas(problems_batch, config.mu, settings=settings)
+        sol, _ = KERNELS[kernel](problems_batch, config.mu, settings=settings)
         return jax.vmap(mpc.first_forces)(sol)
 
-    build_and_solve = build_and_solve_pallas if pallas else build_and_solve_xla
+    build_and_solve = build_and_solve_xla if kernel is None else build_and_solve_kernel
 
     rows = []
     for batch in batches:
@@ -198,7 +206,7 @@ def throughput(robot, config, settings, batches, repeats, input_sets=3, deadline
                 times.append(time.perf_counter() - t)
             row[f"{name}_ms"] = 1e3 * float(np.median(times))
         row["qps_per_s"] = batch / (row["build_solve_ms"] / 1e3)
-        if pallas:
+        if kernel is not None:
             reference = jax.jit(build_and_solve_xla)(*sets[0])
             kernel = compiled(*sets[0])
             scale = jnp.maximum(jnp.max(jnp.abs(reference), axis=-1), 1.0)
@@ -236,6 +244,10 @@ def write_report(out, dev, robot, config, iters, repeats, result):
             "Warm start (same robots 2 ms later), median rel. error cold -> warm: "
             + ", ".join(f"{k} it {v['cold_median_rel_err']:.1e} -> {v['warm_median_rel_err']:.1e}"
                         for k, v in acc["warm_start"].items()) + "."]
+    sizes = result.get("pallas_multi_block_sizes")
+    if sizes:
+        lines.append(f"pallas_multi block sizes (horizon {config.horizon}, float32): "
+                     + ", ".join(f"{k} {v}" for k, v in sizes.items()) + ".")
     piqp_t = result.get("piqp_one_core")
     if piqp_t:
         lines.append(f"PIQP (dense, float64, one CPU core): median {piqp_t['median_ms']:.3f} "
@@ -269,10 +281,10 @@ def main(argv=None) -> int:
     repeats, iters, budget_s = args.repeats, args.iters, args.budget_s
     solvers = args.solvers.split(",")
     for solver in solvers:
-        if solver not in ("inverse", "cholesky", "pallas"):
-            raise SystemExit(f"unknown solver {solver!r}; allowed: inverse, cholesky, pallas")
-        if solver == "pallas" and not on_gpu:
-            raise SystemExit("solver 'pallas' needs a GPU (the kernel lowers through Triton)")
+        if solver not in SOLVERS:
+            raise SystemExit(f"unknown solver {solver!r}; allowed: {', '.join(SOLVERS)}")
+        if solver in KERNELS and not on_gpu:
+            raise SystemExit(f"solver {solver!r} needs a GPU (the kernel lowers through Triton)")
     try:
         precisions = [check_precision(p) for p in args.precisions.split(",")]
     except ValueError as err:
@@ -287,6 +299,14 @@ def main(argv=None) -> int:
 
     def report():
         return write_report(out, dev, robot, config, iters, repeats, result)
+
+    if "pallas_multi" in solvers:  # what the kernel will choose on this card
+        budget = admm_pallas_multi.device_budget()
+        try:
+            sizes = admm_pallas_multi.block_sizes(config.horizon, 4, **budget.limits())._asdict()
+        except ValueError as err:
+            sizes = {"refused": str(err)}
+        result["pallas_multi_block_sizes"] = {**sizes, "budget": budget.source}
 
     settings = qp.ADMMSettings(iters=iters)
     runs = [(solver, precision) for precision in precisions for solver in solvers]
@@ -303,12 +323,12 @@ def main(argv=None) -> int:
 
         try:
             throughput(robot, config, s, sizes, repeats, args.input_sets, deadline,
-                       on_row, pallas=solver == "pallas")
+                       on_row, kernel=solver if solver in KERNELS else None)
         except Exception as err:  # noqa: BLE001 -- a kernel that fails to lower must not cost the rest
-            if solver != "pallas":
+            if solver not in KERNELS:
                 raise
             reason = f"failed: {type(err).__name__}: {str(err).splitlines()[0][:300]}"
-            print(f"  pallas {reason}", flush=True)
+            print(f"  {solver} {reason}", flush=True)
             done = result["throughput"].get(key, [])
             result["throughput"][key] = done + [
                 {"batch": b, "skipped": reason} for b in sizes[len(done):]]
