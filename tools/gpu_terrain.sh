@@ -23,6 +23,8 @@
 #   CPU: the table's RL half (`controllers=rl add_to=<baseline half>`, 15 jobs) once the baseline
 #     half is done, riser by riser (13 cm first, `riser=`), each merged onto the one before:
 #     <work>/heldout_0.15/curve_heldout.json is the whole table.
+# POLICY_IN=<blocks policy> (copied at start) skips the training and its evaluation: the RL half
+# runs that policy, so the GPU is free for another job in the same hold (docs/training.md).
 # The package (src, assets, experiments) is copied to the work folder at the start, so a later
 # command's working tree does not change the code the driver runs. Needs PYTHONPATH holding the dependencies (the device
 # README's wheel line).
@@ -60,7 +62,7 @@ if [ "$mode" = _drive ]; then
   echo "driver: start $(date -u +%T)"
   # BASE_ADD_TO (copied at start): a baseline half already made, the risers added to it.
   ( onto=""; [ -f "$W/base_add_to.json" ] && onto="$W/base_add_to.json"
-    for riser in ${RISERS_BASE:-all}; do  # each part merged onto the one before
+    for riser in ${RISERS_BASE-all}; do  # each part merged onto the one before
       cpu -m rlmpc_jax.experiments.curves "${common[@]}" controllers=baseline riser=$riser \
           jobs="${JOBS_BASE:-12}" policies="$W/none" ${onto:+add_to=$onto} \
           out="$W/heldout_baseline_$riser" >> logs/heldout_baseline.log 2>&1
@@ -79,26 +81,32 @@ if [ "$mode" = _drive ]; then
         variants="$BENCH_VARIANTS" budget_s="${BENCH_BUDGET_S:-400}" out="$W/bench" \
         > logs/bench_variants.log 2>&1
   fi
-  echo "driver: train ${train_s} s $(date -u +%T)"
-  echo $(( $(date +%s) + train_s )) > train_deadline
-  python3 -m rlmpc_jax.train task=blocks preset="${PRESET:-gpu}" env.estimator=kalman_uneven \
-      total_steps="${TOTAL_STEPS:-40000000}" out="$W/run" > logs/train.log 2>&1 &
-  trainer=$!
-  while kill -0 "$trainer" 2>/dev/null; do  # a later `follow ... TRAIN_LEFT_S` moves the deadline
-    [ "$(date +%s)" -ge "$(cat train_deadline)" ] && kill -TERM "$trainer"
-    sleep 5
-  done
-  wait "$trainer"
-  echo "driver: train exit $? $(date -u +%T)"
   mkdir -p policies eval
-  cp run/policy.npz policies/a1_blocks_kalman_uneven.npz || { touch "$W/done"; exit 1; }
-  ( timeout 400 python3 -m rlmpc_jax.evaluate policy=policies/a1_blocks_kalman_uneven.npz \
-        envs="${EVAL_ENVS:-256}" env.estimator=kalman_uneven env.twin=realistic \
-        out=eval/a1_blocks_kalman_uneven.json > logs/eval.log 2>&1 ) &
+  if [ -f "$W/policy_in.npz" ]; then  # POLICY_IN: a blocks policy made before, no training
+    echo "driver: no training, the policy of POLICY_IN $(date -u +%T)"
+    cp "$W/policy_in.npz" policies/a1_blocks_kalman_uneven.npz
+  else
+    echo "driver: train ${train_s} s $(date -u +%T)"
+    echo $(( $(date +%s) + train_s )) > train_deadline
+    python3 -m rlmpc_jax.train task=blocks preset="${PRESET:-gpu}" env.estimator=kalman_uneven \
+        total_steps="${TOTAL_STEPS:-40000000}" out="$W/run" > logs/train.log 2>&1 &
+    trainer=$!
+    while kill -0 "$trainer" 2>/dev/null; do  # `follow ... TRAIN_LEFT_S` moves the deadline
+      [ "$(date +%s)" -ge "$(cat train_deadline)" ] && kill -TERM "$trainer"
+      sleep 5
+    done
+    wait "$trainer"
+    echo "driver: train exit $? $(date -u +%T)"
+    cp run/policy.npz policies/a1_blocks_kalman_uneven.npz || { touch "$W/done"; exit 1; }
+    ( timeout 400 python3 -m rlmpc_jax.evaluate policy=policies/a1_blocks_kalman_uneven.npz \
+          envs="${EVAL_ENVS:-256}" env.estimator=kalman_uneven env.twin=realistic \
+          out=eval/a1_blocks_kalman_uneven.json > logs/eval.log 2>&1 ) &
+  fi
   while [ ! -f "$W/baseline_done" ]; do sleep 5; done
   # The RL half riser by riser, 13 cm first, each part merged onto the last: a command cut off
-  # keeps the risers done.
+  # keeps the risers done. With RISERS_BASE="" the baseline half is BASE_ADD_TO's.
   onto="$W/heldout_baseline/curve_heldout.json"
+  [ -f "$onto" ] || onto="$W/base_add_to.json"
   for riser in ${RISERS_RL-0.13 0.10 0.15}; do
     echo "driver: RL half, riser $riser $(date -u +%T)"
     cpu -m rlmpc_jax.experiments.curves "${common[@]}" controllers=rl riser=$riser \
@@ -117,6 +125,7 @@ if [ "$mode" = start ]; then
   rm -rf "$W"; mkdir -p "$W/logs" "$W/none"
   cp -a src assets experiments "$W/"
   [ -n "${BASE_ADD_TO:-}" ] && cp "$BASE_ADD_TO" "$W/base_add_to.json"
+  [ -n "${POLICY_IN:-}" ] && cp "$POLICY_IN" "$W/policy_in.npz"
   cp "$0" "$W/driver.sh"  # bash reads a script as it runs: the driver runs a copy
   setsid nohup bash "$W/driver.sh" _drive "$out" 0 "$4" > "$W/logs/driver.log" 2>&1 < /dev/null &
 elif [ "$mode" = follow ]; then
