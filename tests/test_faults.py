@@ -270,8 +270,9 @@ def test_bench_arguments_are_checked_before_any_result(tmp_path, module, argv, m
     import re
 
     bench = importlib.import_module(f"rlmpc_jax.bench.{module}")
-    with pytest.raises(SystemExit, match=re.escape(message)):
+    with pytest.raises(SystemExit, match=re.escape(message)) as refused:
         bench.main(argv + [f"out={tmp_path}/bench"])
+    assert refused.value.code == 2  # as every other command's bad argument
     assert not (tmp_path / "bench").exists()
 
 
@@ -319,3 +320,20 @@ def test_video_ends_without_teardown_tracebacks(tmp_path, backend):
                           text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "Traceback" not in proc.stderr and "Exception ignored" not in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize("text, message", [
+    ("task: [unclosed\n", "is not readable YAML at line 2"),
+    ("- a\n- b\n", "is not a mapping of key: value lines"),
+    ("", "its config.yaml is empty"),
+])
+def test_resume_of_a_damaged_config_yaml_is_one_line(tmp_path, capsys, text, message):
+    from rlmpc_jax import train
+
+    (tmp_path / "config.yaml").write_text(text)
+    assert train.main([f"resume={tmp_path}"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and len(err.strip().splitlines()) == 1 and "Traceback" not in err
+    (tmp_path / "config.yaml").write_bytes(b"\x00\xff\xfe")
+    assert train.main([f"resume={tmp_path}"]) == 2
+    assert "is not readable YAML" in capsys.readouterr().err

@@ -267,10 +267,27 @@ def prepare_run_dir(out: pathlib.Path, overwrite: bool) -> None:
     print(f"[train] overwrite=true: deleted the run in {out} ({', '.join(found)})", flush=True)
 
 
-def _yaml(path: pathlib.Path):
-    from omegaconf import OmegaConf
+def _yaml(path: pathlib.Path, role: str = "", required: bool = False):
+    """The YAML mapping in `path` (empty where the file is absent and not required); a file that
+    is not a readable YAML mapping is a ConfigError of one line naming it and `role` (e.g.
+    "resume=runs/x: its config.yaml")."""
+    import yaml
+    from omegaconf import DictConfig, OmegaConf
 
-    return OmegaConf.load(path) if path.is_file() else OmegaConf.create({})
+    if not path.is_file():
+        if required:
+            raise ConfigError(f"{role or path}: not found")
+        return OmegaConf.create({})
+    try:
+        loaded = OmegaConf.load(path)
+    except (yaml.YAMLError, UnicodeDecodeError, OSError) as err:
+        where = getattr(err, "problem_mark", None)
+        at = f" at line {where.line + 1}" if where is not None else ""
+        raise ConfigError(f"{role or path}: {path} is not readable YAML{at} "
+                          f"({str(err).splitlines()[0]})") from None
+    if not isinstance(loaded, DictConfig):
+        raise ConfigError(f"{role or path}: {path} is not a mapping of key: value lines")
+    return loaded
 
 
 # The task registry's names (envs.TASK_NAMES; tests/test_train.py keeps them equal), known here
@@ -312,7 +329,11 @@ def load_config(argv: list[str]):
             saved = pathlib.Path(resume) / "config.yaml"
             if not saved.is_file():
                 raise ConfigError(f"resume={resume!r}: no config.yaml there (not a run directory)")
-            before = OmegaConf.merge(schema, OmegaConf.load(saved))
+            saved_cfg = _yaml(saved, f"resume={resume!r}: its config.yaml")
+            if not len(saved_cfg):
+                raise ConfigError(f"resume={resume!r}: its config.yaml is empty (the run's "
+                                  "settings are lost; start a fresh run with a new out=)")
+            before = OmegaConf.merge(schema, saved_cfg)
             cfg = OmegaConf.merge(before, given)
             changed = [k for k in _changed_keys(OmegaConf.to_container(before),
                                                 OmegaConf.to_container(cfg))
@@ -334,7 +355,7 @@ def load_config(argv: list[str]):
             if not preset_file.is_file():
                 names = sorted(p.stem for p in (CONFIG_DIR / "presets").glob("*.yaml"))
                 raise ConfigError(f"preset={preset!r} unknown; allowed: {', '.join(names)}")
-            layers.append(_yaml(preset_file))
+            layers.append(_yaml(preset_file, f"preset={preset!r}"))
         layers.append(given)
         cfg = OmegaConf.merge(*layers)
         _check_names(cfg)

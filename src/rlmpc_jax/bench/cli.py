@@ -3,6 +3,8 @@ ends the run with one line naming the key, the value and the allowed range, befo
 (and so before any result is written)."""
 from __future__ import annotations
 
+import sys
+
 from rlmpc_jax import cli
 
 MESSAGES = cli.Messages(
@@ -10,13 +12,26 @@ MESSAGES = cli.Messages(
     unknown="unknown argument {key!r}; allowed: {sorted_keys}")
 
 
+class Refusal(SystemExit):
+    """A bad argument: exit status 2, as every other command's (the message, one line, is
+    printed to stderr when raised and is the exception's text)."""
+
+    def __init__(self, message: str):
+        super().__init__(2)
+        self.message = message
+        print(f"bench: {message}", file=sys.stderr)
+
+    def __str__(self) -> str:
+        return self.message
+
+
 def parse(argv, config, defaults: dict | None = None, messages: cli.Messages = MESSAGES):
-    """key=value arguments -> a config dataclass instance; a bad one ends the run (SystemExit
-    with its one-line message). defaults: the keys' defaults where they are the device's."""
+    """key=value arguments -> a config dataclass instance; a bad one ends the run (Refusal:
+    its one-line message, exit 2). defaults: the keys' defaults where they are the device's."""
     try:
         return cli.parse(argv, config, messages, defaults=defaults)
     except ValueError as err:
-        raise SystemExit(str(err)) from None
+        raise Refusal(str(err)) from None
 
 
 def whole(lo: int = 1, hi: int = 1 << 20) -> cli.Number:

@@ -477,7 +477,8 @@ def write_report(out: pathlib.Path, tag: str, result: dict) -> None:
 
 
 def main(argv=None) -> int:
-    """`python -m rlmpc_jax.bench.closed_loop key=value ...`; a bad argument: SystemExit."""
+    """`python -m rlmpc_jax.bench.closed_loop key=value ...`;
+    a bad argument: bench.cli.Refusal (exit 2)."""
     argv = sys.argv[1:] if argv is None else argv
     args = parse(argv)  # a bad argument (or --help) before any import or work
     from rlmpc_jax import envs
@@ -492,13 +493,14 @@ def main(argv=None) -> int:
     tasks = args.tasks.split(",")
     for task in tasks:
         if task not in envs.TASK_NAMES:
-            raise SystemExit(f"tasks: unknown task {task!r}; allowed: {', '.join(envs.TASK_NAMES)}")
+            raise bench_cli.Refusal(f"tasks: unknown task {task!r}; "
+                                    f"allowed: {', '.join(envs.TASK_NAMES)}")
     num_envs, steps, iters = args.envs, args.steps, list(args.iters)
     seed, chunk = args.seed, args.chunk
     policies = args.policies
     for task in tasks:
         if not (pathlib.Path(policies) / f"a1_{task}.npz").is_file():
-            raise SystemExit(f"policies={policies}: no a1_{task}.npz there")
+            raise bench_cli.Refusal(f"policies={policies}: no a1_{task}.npz there")
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     dev = device_description()

@@ -352,7 +352,8 @@ def _run_variants(args, out: pathlib.Path, dev: dict, tag: str, deadline: float)
 
 
 def main(argv=None) -> int:
-    """`python -m rlmpc_jax.bench.env key=value ...`; a bad argument: SystemExit, one line."""
+    """`python -m rlmpc_jax.bench.env key=value ...`;
+    a bad argument: bench.cli.Refusal (exit 2, one line)."""
     argv = sys.argv[1:] if argv is None else argv
     start = time.perf_counter()
     args = bench_cli.parse(argv, EnvBenchArgs, messages=MESSAGES)

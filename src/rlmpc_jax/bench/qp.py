@@ -269,7 +269,8 @@ def write_report(out, dev, robot, config, iters, repeats, result):
 
 
 def main(argv=None) -> int:
-    """`python -m rlmpc_jax.bench.qp key=value ...`; a bad argument: SystemExit, one line."""
+    """`python -m rlmpc_jax.bench.qp key=value ...`;
+    a bad argument: bench.cli.Refusal (exit 2, one line)."""
     argv = sys.argv[1:] if argv is None else argv
     start = time.perf_counter()
     dev = device_description()
@@ -282,13 +283,14 @@ def main(argv=None) -> int:
     solvers = args.solvers.split(",")
     for solver in solvers:
         if solver not in SOLVERS:
-            raise SystemExit(f"unknown solver {solver!r}; allowed: {', '.join(SOLVERS)}")
+            raise bench_cli.Refusal(f"unknown solver {solver!r}; allowed: {', '.join(SOLVERS)}")
         if solver in KERNELS and not on_gpu:
-            raise SystemExit(f"solver {solver!r} needs a GPU (the kernel lowers through Triton)")
+            raise bench_cli.Refusal(f"solver {solver!r} needs a GPU "
+                                    "(the kernel lowers through Triton)")
     try:
         precisions = [check_precision(p) for p in args.precisions.split(",")]
     except ValueError as err:
-        raise SystemExit(f"precisions: {err}") from None
+        raise bench_cli.Refusal(f"precisions: {err}") from None
     deadline = start + budget_s
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
