@@ -107,3 +107,14 @@ def test_the_check_catches_an_upward_import(tmp_path, monkeypatch):
     found = violations()
     assert any(v.startswith("rlmpc_jax.gait:1 imports rlmpc_jax.controller") for v in found)
     assert any("unknown_module: not in the declared layers" in v for v in found)
+
+
+def test_the_design_documents_layer_table_is_this_order():
+    """docs/design.md's table of layers (its modules column, top to bottom) is LAYERS."""
+    import re
+
+    text = (PACKAGE.parents[1] / "docs" / "design.md").read_text()
+    table = text[text.index("| layer | modules |"):].split("\n\n", 1)[0]
+    rows = [line for line in table.splitlines()[2:] if line.startswith("|")]
+    documented = [tuple(re.findall(r"`([a-z_]+)/?`", row.split("|")[2])) for row in rows]
+    assert documented == [tuple(u for u in layer if u != "rlmpc_jax") for layer in LAYERS]
