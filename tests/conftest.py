@@ -47,17 +47,17 @@ def constant_policy():
 
 @pytest.fixture
 def mjx_trot():
-    """run(estimator, seconds) -> (vx, done, vel_err, obs) per policy step of the uncertainty
-    task's MJX env trotting at a constant 1 m/s on flat ground with the zero action (no
-    disturbance, payload or reset noise: run.kwargs), one jitted scan from PRNGKey(0): the
-    trunk-frame forward speed, done, the estimate's velocity minus the true one (3,) and the
-    observation."""
+    """run(estimator, seconds, **overrides) -> (vx, done, vel_err, obs) per policy step of the
+    uncertainty task's MJX env trotting at a constant 1 m/s on flat ground with the zero action
+    (no disturbance, payload or reset noise: run.kwargs; overrides: more EnvConfig fields), one
+    jitted scan from PRNGKey(0): the trunk-frame forward speed, done, the estimate's velocity
+    minus the true one (3,) and the observation."""
     import jax.numpy as jnp
 
     from rlmpc_jax import envs
 
-    def run(estimator, seconds):
-        env = envs.make("uncertainty", estimator=estimator, **MJX_TROT)
+    def run(estimator, seconds, **overrides):
+        env = envs.make("uncertainty", estimator=estimator, **MJX_TROT, **overrides)
 
         def rollout(state, _):
             state = env.step(state, jnp.zeros(env.action_size))

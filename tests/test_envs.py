@@ -22,6 +22,68 @@ def test_make_rejects_unknown_names():
         envs.make("stairs", estimator="kalman")
 
 
+def test_physics_refuses_an_unknown_value(capsys):
+    """env.physics=foo: one line naming the value and the allowed ones, from the env and from the
+    training and evaluation command lines (exit status 2)."""
+    with pytest.raises(ValueError, match=r"^physics='foo' unknown; allowed: jax, warp$"):
+        envs.make("running", physics="foo")
+    from rlmpc_jax import evaluate, train
+
+    for main, argv in ((train.main, ["env.physics=foo"]),
+                       (evaluate.main, ["policy=none", "task=running", "env.physics=foo"])):
+        assert main(argv) == 2
+        err = capsys.readouterr().err
+        assert "physics='foo' unknown; allowed: jax, warp" in err and err.count("\n") == 1, err
+
+
+def test_physics_warp_without_warp_says_what_to_install(monkeypatch, capsys):
+    """env.physics=warp where MJX finds no warp-lang (mujoco.mjx.warp.WARP_INSTALLED false, as
+    its import leaves it without the package): one line saying what to install, from the env,
+    evaluate and the env benchmark; training refuses MJX-Warp (its auto-reset merges per env)."""
+    import mujoco.mjx.warp as mjxw
+
+    from rlmpc_jax import evaluate, train
+    from rlmpc_jax.bench import env as bench_env
+
+    monkeypatch.setattr(mjxw, "WARP_INSTALLED", False)
+    install = 'install it with pip install -e ".[warp]"'
+    with pytest.raises(ValueError, match="^env.physics=warp: warp-lang is not installed") as err:
+        envs.make("running", physics="warp")
+    assert str(err.value).endswith(install) and "\n" not in str(err.value)
+    assert evaluate.main(["policy=none", "task=running", "env.physics=warp"]) == 2
+    out = capsys.readouterr().err
+    assert out.startswith("evaluate: env.physics=warp: warp-lang is not installed")
+    assert out.endswith(install + "\n") and out.count("\n") == 1, out
+    with pytest.raises(SystemExit, match="variant task_warp runs env.physics=warp: warp-lang is "
+                                         "not installed") as exit_:
+        bench_env.main(["variants=task,task_warp"])
+    assert str(exit_.value).endswith(install)
+    assert train.main(["env.physics=warp"]) == 2
+    out = capsys.readouterr().err
+    assert "env.physics=warp: training runs on MJX-JAX only" in out and out.count("\n") == 1
+
+
+@pytest.mark.slow
+def test_warp_physics_trots_as_the_jax_physics(mjx_trot):
+    """env.physics=warp (MJX-Warp; on this machine's CPU where it has no CUDA GPU: Warp compiles
+    its kernels for the CPU) against the default MJX-JAX: the baseline MPC (zero action) trotting
+    at 1 m/s for 5 s keeps the same mean forward speed after the first second, within 0.05 m/s.
+    Skipped where MJX cannot import Warp (warp-lang not installed)."""
+    from rlmpc_jax import compat
+
+    missing = compat.warp_missing()
+    if missing:
+        pytest.skip(f"env.physics=warp cannot run here: {missing}")
+    late = slice(int(1.0 / 0.03), None)
+    vx_jax, done_jax, _, _ = mjx_trot("truth", 5.0)
+    vx_warp, done_warp, _, obs_warp = mjx_trot("truth", 5.0, physics="warp")
+    print(f"mean vx after 1 s: MJX-JAX {vx_jax[late].mean():.4f}, MJX-Warp "
+          f"{vx_warp[late].mean():.4f} m/s")
+    assert not done_jax.any() and not done_warp.any()
+    assert np.all(np.isfinite(obs_warp))
+    assert abs(vx_warp[late].mean() - vx_jax[late].mean()) < 0.05
+
+
 @pytest.mark.parametrize("task", envs.TASK_NAMES)
 def test_every_task_traces(task):
     """Shapes of reset/step for every task (traced, not compiled: cheap on CI)."""

@@ -6,8 +6,9 @@ device, and placed with a `NamedSharding` over those devices, which is what `jax
 replicated inputs. Nothing else of jax is changed.
 
 `import_mjx_quietly()` imports mujoco.mjx without the "Failed to import warp" lines it prints on
-stdout where warp-lang is not installed (the JAX physics this package uses needs no warp); any
-other output of the import is passed on.
+stdout where warp-lang is not installed (the JAX physics this package uses by default needs no
+warp); any other output of the import is passed on. `warp_missing()` says, from that import, why
+MJX's Warp implementation (env.physics=warp) cannot be used here, or None where it can.
 
 `mjx_contacts(data)` reads an MJX Data's contacts where mujoco-mjx 3.17 keeps them.
 """
@@ -35,6 +36,10 @@ def _device_put_replicated(x, devices):
 
 
 WARP_IMPORT_NOISE = ("Failed to import warp", "Failed to import mujoco_warp")
+# What makes MJX's Warp implementation importable: pyproject.toml's `warp` extra (warp-lang at the
+# version mujoco-mjx 3.17's own `warp` extra pins).
+WARP_INSTALL = 'pip install -e ".[warp]"'
+_warp_import_messages: list[str] = []  # the warp import messages import_mjx_quietly dropped
 
 
 def import_mjx_quietly() -> None:
@@ -45,8 +50,25 @@ def import_mjx_quietly() -> None:
     with contextlib.redirect_stdout(buffer):
         import mujoco.mjx  # noqa: F401
     for line in buffer.getvalue().splitlines():
-        if not line.startswith(WARP_IMPORT_NOISE):
+        if line.startswith(WARP_IMPORT_NOISE):
+            _warp_import_messages.append(line)
+        else:
             print(line)
+
+
+def warp_missing() -> str | None:
+    """None where MJX's Warp implementation can run (mujoco.mjx.warp imported warp-lang and the
+    MuJoCo Warp that mujoco-mjx carries); else one line saying what failed and what to install.
+    (MJX itself runs Warp on a CUDA GPU or, with Warp's CPU kernels, on the CPU.)"""
+    import_mjx_quietly()
+    import mujoco.mjx.warp as mjxw
+
+    if mjxw.WARP_INSTALLED and mjxw.mujoco_warp is not None:
+        return None
+    what = ("warp-lang is not installed" if not mjxw.WARP_INSTALLED
+            else "MJX's MuJoCo Warp did not import with the installed warp-lang")
+    seen = "; ".join(_warp_import_messages)
+    return f"{what}{f' ({seen})' if seen else ''}; install it with {WARP_INSTALL}"
 
 
 def install() -> None:

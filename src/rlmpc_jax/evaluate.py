@@ -194,6 +194,8 @@ def evaluate(policy_path: str, task: str = "", robot: str = "", num_envs: int = 
                             f"but {policy_path} was trained with {trained}; allowed: {trained}")
     if episode_s:
         overrides["episode_s"] = float(episode_s)
+    if overrides.get("physics") == "warp":  # MJX-Warp's contact pool: the whole batch's
+        overrides.setdefault("warp_batch", num_envs)
     env = envs.make(task, robot=robot or "a1", **overrides)
     if policy is not None and policy.gait != env.controller.gait:
         print(f"note: policy trained with gait {policy.gait}, task {task} uses "

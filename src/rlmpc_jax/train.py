@@ -496,6 +496,12 @@ def make_env(cfg):
 
     # Plain containers: an OmegaConf ListConfig would reach the env's JSON record (env.json).
     overrides = OmegaConf.to_container(cfg.env, resolve=True)
+    if overrides.get("physics") == "warp":
+        # Brax's batched training merges every Data field per env (envs.wrappers.AutoResetWrapper)
+        # and sizes no contact pool; MJX-Warp's contacts are one pool for the whole batch.
+        raise ConfigError("env.physics=warp: training runs on MJX-JAX only (the auto-reset's "
+                          "merge is per env, MJX-Warp pools the batch's contacts); allowed: "
+                          "env.physics=jax")
     try:
         return envs.make(cfg.task, robot=cfg.robot, **overrides)
     except TypeError as err:

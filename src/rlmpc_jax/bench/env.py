@@ -19,9 +19,10 @@ step. Their sum against the whole env step says what bounds it.
 variants=a,b,... (empty = off) times the env's rollout at each size for each named variant of
 the env instead of the task's own (VARIANTS: the terrain training's env, then that env with one
 change undone at a time), and plain MJX + PD once per distinct plant (terrain, MuJoCo solver
-iterations, physics precision, MJX's broad phase), all in one run, so that a slowdown is traced
-to its cause on one card. Writes <out>/env_<device>_<task>_variants.json and .md after every
-measurement.
+iterations, physics precision, MJX's broad phase, MJX's implementation), all in one run, so that
+a slowdown is traced to its cause on one card. Writes <out>/env_<device>_<task>_variants.json and
+.md after every measurement. MJX-JAX against MJX-Warp (env.physics=warp; pip install -e
+".[warp]") on one card: variants=task,task_warp (or trained,trained_warp).
 """
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rlmpc_jax import cli, envs, robots
+from rlmpc_jax import cli, compat, envs, robots
 from rlmpc_jax.bench import cli as bench_cli
 from rlmpc_jax.bench.qp import device_description, device_tag
 
@@ -77,7 +78,8 @@ TRAINED = {"twin": "realistic", "randomize": {"enabled": True}, "estimator": "ka
 # issue 32 (or the terrain, or MJX's broad phase on the terrain boxes) from TRAINED; "pre32" is
 # the env the committed policies trained in (ideal plant, true state, 20 ADMM iterations, MJX
 # 2/6, physics in the card's default matmul precision, every box collided) on this task's
-# terrain. The ADMM's shifted start is not undone: it is a copy.
+# terrain. The ADMM's shifted start is not undone: it is a copy. "*_warp": the same env on
+# MJX-Warp (env.physics=warp, its contact pool made for the row's batch).
 VARIANTS = {
     "task": ({}, True),
     "trained": (TRAINED, True),
@@ -87,6 +89,8 @@ VARIANTS = {
     "trained_default_precision": (TRAINED, False),
     "trained_truth": ({**TRAINED, "estimator": "truth"}, True),
     "trained_no_broad_phase": ({**TRAINED, "mjx_broad_phase": False}, True),
+    "task_warp": ({"physics": "warp"}, True),
+    "trained_warp": ({**TRAINED, "physics": "warp"}, True),
     "pre32": ({"admm_iters": 20, "solver_iterations": 2, "ls_iterations": 6,
                "mjx_broad_phase": False}, False),
 }
@@ -96,6 +100,8 @@ def _check_variants(name: str, text: str) -> None:
     for v in (v for v in text.split(",") if v):
         if v not in VARIANTS:
             raise ValueError(f"{name}: unknown variant {v!r}; allowed: {', '.join(VARIANTS)}")
+        if VARIANTS[v][0].get("physics") == "warp" and (missing := compat.warp_missing()):
+            raise ValueError(f"{name}: variant {v} runs env.physics=warp: {missing}")
 
 
 # This CLI's own wording: every malformed argument is a "bad argument".
@@ -273,15 +279,18 @@ def _markdown(result: dict, env, dev: dict, steps: int, repeats: int) -> list[st
     return lines
 
 
-def _variant_env(task: str, robot: str, name: str):
-    """The env of variant `name` (VARIANTS) and its plant's key (what plain MJX + PD depends on)."""
+def _variant_env(task: str, robot: str, name: str, n: int):
+    """The env of variant `name` (VARIANTS) for a batch of n envs and its plant's key (what plain
+    MJX + PD depends on)."""
     overrides, full_precision = VARIANTS[name]
+    if overrides.get("physics") == "warp":  # MJX-Warp's contact pool is the batch's
+        overrides = {**overrides, "warp_batch": n}
     env = envs.make(task, robot=robot, **overrides)
     if not full_precision:  # physics at the card's default matmul precision (TF32 on H100/H200)
         from mujoco import mjx
         env._mjx_step = mjx.step
     plant = (env.task.terrain, env.task.solver_iterations, env.task.ls_iterations,
-             full_precision, env.env_config.mjx_broad_phase)
+             full_precision, env.env_config.mjx_broad_phase, env.env_config.physics)
     return env, plant
 
 
@@ -292,19 +301,19 @@ def _variant_markdown(result: dict, dev: dict) -> list[str]:
              f"action, auto-reset off), median of {result['repeats']} calls, compile apart; "
              "plain MJX + PD on the same plant, measured once per plant. Variants: "
              "`rlmpc_jax.bench.env.VARIANTS`.", "",
-             "| variant | envs | terrain | broad phase | MJX iters | ADMM iters | twin | "
-             "estimator | physics precision | ours: policy steps/s | "
+             "| variant | envs | physics | terrain | broad phase | MJX iters | ADMM iters | "
+             "twin | estimator | physics precision | ours: policy steps/s | "
              "plain MJX + PD: policy steps/s | ratio ours/plain | compile ours / plain (s) |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in result["rows"]:
         if "skipped" in r:
             lines.append(f"| {r['variant']} | {r['envs']} | skipped ({r['skipped']}) "
-                         "| | | | | | | | | | |")
+                         "| | | | | | | | | | | |")
             continue
         plain = r.get("plain_policy_steps_per_s")
         lines.append(
-            f"| {r['variant']} | {r['envs']} | {r['terrain']} | {r['broad_phase']} | "
-            f"{r['mjx_iters']} | "
+            f"| {r['variant']} | {r['envs']} | {r['physics']} | {r['terrain']} | "
+            f"{r['broad_phase']} | {r['mjx_iters']} | "
             f"{r['admm_iters']} | {r['twin']} | {r['estimator']} | {r['precision']} | "
             f"{r['env_policy_steps_per_s']:.0f} | {plain:.0f} | "
             f"{r['env_time_s'] / r['plain_time_s']:.2f} | {r['env_compile_s']:.0f} / "
@@ -320,8 +329,6 @@ def _run_variants(args, out: pathlib.Path, dev: dict, tag: str, deadline: float)
     stem = out / f"env_{tag}_{args.task}_variants"
     lines: list[str] = []
     for name in args.variant_names():
-        env, plant = _variant_env(args.task, args.robot, name)
-        programs = _programs(env, args.steps)
         for n in args.envs:
             row = {"variant": name, "envs": n}
             if time.perf_counter() > deadline:
@@ -329,9 +336,11 @@ def _run_variants(args, out: pathlib.Path, dev: dict, tag: str, deadline: float)
                 print(f"  {name} at {n} envs: skipped (time budget)", flush=True)
                 result["rows"].append(row)
                 continue
+            env, plant = _variant_env(args.task, args.robot, name, n)
+            programs = _programs(env, args.steps)
             t_env, c_env, t_plain, c_plain = _time_rollouts(env, programs, n, args.repeats,
                                                             plain_cache, plant)
-            row.update(terrain=plant[0], mjx_iters=f"{plant[1]}/{plant[2]}",
+            row.update(physics=plant[5], terrain=plant[0], mjx_iters=f"{plant[1]}/{plant[2]}",
                        broad_phase="on" if plant[4] else "off",
                        admm_iters=env.env_config.admm_iters, twin=env.env_config.twin,
                        estimator=env.env_config.estimator,

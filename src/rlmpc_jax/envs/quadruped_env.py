@@ -89,6 +89,10 @@ class EpisodeState(NamedTuple):
     plant: twin_lib.PlantState | None = None
 
 
+# EnvConfig.physics: MJX's implementations (mjx.put_model's impl=) the env can step.
+PHYSICS = ("jax", "warp")
+
+
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
     """Environment parameters beyond the task: admm_iters (the MPC's ADMM iterations a step,
@@ -107,7 +111,13 @@ class EnvConfig:
     scales, delays and noise scale, the ground friction, trunk mass and COM
     (`QuadrupedEnv.episode_model`).
     mjx_broad_phase: MJX collides only the nearest terrain boxes (`scene.add_mjx_broad_phase`;
-    exact within the measured contact counts); false: every foot and shin against every box."""
+    exact within the measured contact counts); false: every foot and shin against every box.
+    physics: MJX's implementation that steps the plant, "jax" (MJX-JAX, the default) or "warp"
+    (MJX-Warp: MuJoCo Warp through JAX's FFI, on a CUDA GPU or Warp's CPU kernels; needs
+    pyproject.toml's `warp` extra, `compat.warp_missing`). docs/env.md says what was verified.
+    warp_batch: with physics=warp, how many envs one vmap steps together: MJX-Warp keeps the
+    contacts of all of them in one pool, made for this many envs (MuJoCo Warp's default per env
+    each); a larger batch overflows it (MuJoCo Warp warns, and drops contacts)."""
 
     admm_iters: int = cli.meaning("the MPC's ADMM iterations a step (warm started)",
                                   default=ctl.MPC_ADMM.iters)
@@ -120,6 +130,14 @@ class EnvConfig:
         "domain randomisation of the twin per episode", default=twin_lib.RandomizeConfig())
     mjx_broad_phase: bool = cli.meaning("collide only the nearest terrain boxes (false: every box)",
                                         default=True)
+    physics: str = cli.meaning(
+        "MJX's physics implementation: jax, or warp (MuJoCo Warp, pip install -e \".[warp]\"; "
+        "not for training)",
+        default="jax")
+    warp_batch: int = cli.meaning(
+        "physics=warp: the envs one vmap steps together (sizes their shared contact pool; "
+        "evaluate sets its envs)",
+        default=1)
 
     def __post_init__(self):
         object.__setattr__(self, "randomize", twin_lib.RandomizeConfig.from_value(self.randomize))
@@ -129,6 +147,8 @@ class EnvConfig:
         checks.choice("estimator", self.estimator, estimator.ESTIMATORS)
         checks.choice("twin", self.twin, twin_lib.TWINS)
         checks.flag("mjx_broad_phase", self.mjx_broad_phase)
+        checks.choice("physics", self.physics, PHYSICS)
+        checks.whole("warp_batch", self.warp_batch, 1, 1 << 20)
         if self.randomize.enabled and self.twin == "ideal":
             raise ValueError("randomize.enabled=true with twin=ideal: randomisation varies the "
                              "twin's parameters; allowed: twin=realistic")
@@ -177,8 +197,13 @@ class QuadrupedEnv(Env):
         self.payload = payload
         model = self._build_scene(self.terrain, payload)
         self.mj_model = model
-        self.mjx_model = mjx.put_model(model)
+        self._warp = env.physics == "warp"
+        if self._warp and (missing := compat.warp_missing()):
+            raise ValueError(f"env.physics=warp: {missing}")
+        self.mjx_model = mjx.put_model(model, impl=env.physics)
         self._mjx = mjx
+        if self._warp:  # MuJoCo Warp's default contact buffer of one world, for this model
+            self._warp_contacts = mjx.make_data(model, impl="warp")._impl.naconmax
         # MJX's step at full float32 as the controller (rlmpc_jax.precision): JAX's default is
         # TensorFloat32 on H100/H200, while MuJoCo C (the CPU loop) computes in float64.
         self._mjx_step = full_float32(mjx.step)
@@ -417,7 +442,7 @@ class QuadrupedEnv(Env):
         if self._twin_on and self.env_config.randomize.enabled:
             body = twin_lib.draw_body(self.env_config.randomize,
                                       jax.random.fold_in(k_payload, 0xB0D7))
-        data = self._mjx.make_data(self.mjx_model).replace(qpos=qpos)
+        data = self._make_data(qpos)
         if self.terrain.kind == "field" and conditions is None:
             # A fresh block field (scene.field_layout): the boxes ride on mocap bodies. (A
             # CPU-loop replay keeps its scene's own layout, the seed's, from the model.)
@@ -625,6 +650,17 @@ class QuadrupedEnv(Env):
         return reward, done, metrics
 
     # --- pieces ----------------------------------------------------------------------------------
+    def _make_data(self, qpos):
+        """A fresh MJX Data of the env's model at `qpos`, in env.physics's implementation.
+
+        MJX-Warp's is made from the MjModel (its make_data wants it). Its contacts are one pool
+        for all the envs a vmap steps together (mujoco.mjx.warp.types.DATA_NON_VMAP): it holds
+        env.warp_batch × MuJoCo Warp's default contacts of one env (`_warp_contacts`)."""
+        if not self._warp:
+            return self._mjx.make_data(self.mjx_model, impl="jax").replace(qpos=qpos)
+        pool = self.env_config.warp_batch * self._warp_contacts
+        return self._mjx.make_data(self.mj_model, impl="warp", naconmax=pool).replace(qpos=qpos)
+
     def _fallen(self, data):
         """The fall test of `data`'s true state (`scene.fall_test`, the CPU loop's rule): the
         trunk below robot.fall_height above the true ground under its x-y (this env's terrain
@@ -729,6 +765,11 @@ class QuadrupedEnv(Env):
         without the constraint then acting from 1 mm too (other dynamics). The CPU loop
         (deploy) counts MuJoCo's contacts, the sensor's test.
         """
+        if self._warp:
+            # MJX-Warp pools the contacts of a batch's worlds (data._impl.contact__*, with their
+            # world ids): an env under vmap cannot pick out its own. Its contact sensors are
+            # computed per world: the flag is theirs (distance below 0, not 1 mm).
+            return (self.foot_contact_sensors(data) > 0).astype(jnp.float32)
         con = compat.mjx_contacts(data)
         geom = con.geom
         active = con.dist < 1e-3
