@@ -1,5 +1,7 @@
 """Fault injection: bad, damaged and diverged files and values give one clear line, the right
 exit code, and lose nothing (reliability: docs/reliability.md lists every probe)."""
+import json
+
 import numpy as np
 import pytest
 
@@ -337,3 +339,93 @@ def test_resume_of_a_damaged_config_yaml_is_one_line(tmp_path, capsys, text, mes
     (tmp_path / "config.yaml").write_bytes(b"\x00\xff\xfe")
     assert train.main([f"resume={tmp_path}"]) == 2
     assert "is not readable YAML" in capsys.readouterr().err
+
+
+# --- signals ----------------------------------------------------------------------------------
+def test_a_signal_inside_interruptible_is_one_exception_and_the_handler_comes_back():
+    import os
+    import signal
+
+    from rlmpc_jax import signals
+
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(signals.Interrupted) as caught:
+        with signals.interruptible():
+            os.kill(os.getpid(), signal.SIGTERM)
+            for _ in range(10 ** 6):  # the handler runs at the next bytecode
+                pass
+    assert caught.value.name == "SIGTERM" and caught.value.exit_code == 143
+    assert signal.getsignal(signal.SIGTERM) is before
+    assert not issubclass(signals.Interrupted, Exception)  # no `except Exception` swallows it
+
+
+def test_deploy_stopped_by_sigterm_writes_the_part_it_simulated(tmp_path, monkeypatch, capsys):
+    import os
+    import signal
+
+    from rlmpc_jax import deploy
+
+    update = deploy._Progress.update
+
+    def update_then_signal(self, i, steps):  # SIGTERM at 0.3 s of simulated time
+        if i == 300:
+            os.kill(os.getpid(), signal.SIGTERM)
+        update(self, i, steps)
+
+    monkeypatch.setattr(deploy._Progress, "update", update_then_signal)
+    out, log = tmp_path / "s.json", tmp_path / "t.npz"
+    code = deploy.main(["duration=0.8", f"out={out}", f"log={log}", "progress=false"])
+    err = capsys.readouterr().err
+    assert code == 143 and "deploy: SIGTERM: stopped; the summary of the 0.3" in err, err
+    assert "Traceback" not in err
+    summary = json.loads(out.read_text())
+    assert summary["interrupted"] == "SIGTERM"
+    assert summary["duration_s"] == pytest.approx(0.3, abs=3e-3)
+    assert len(np.load(log)["time"]) == 301
+
+
+def test_a_stopped_training_says_what_is_kept_and_how_to_resume(tmp_path):
+    import types
+
+    from rlmpc_jax import signals, train
+
+    sig = signals.Interrupted(2)
+    assert "nothing to resume" in train.interrupted_note(sig, None)
+    cfg = types.SimpleNamespace(out=str(tmp_path))
+    (tmp_path / "config.yaml").write_text("task: running\n")
+    (tmp_path / "state.json").write_text('{"steps": 4096}')
+    note = train.interrupted_note(sig, cfg)
+    assert note.startswith("SIGINT: stopped at 4,096 steps") and f"resume={tmp_path}" in note
+    (tmp_path / "state.json").write_text('{"ste')  # cut off by the kill: no traceback
+    assert train.interrupted_note(sig, cfg).startswith("SIGINT: stopped (each finished")
+
+
+def _sleep(seconds):
+    import time
+
+    time.sleep(seconds)
+
+
+def _no_init():
+    pass
+
+
+def test_a_signal_in_the_parent_leaves_no_worker_running():
+    """experiments/curves with jobs=N: SIGTERM (here the exception it raises) in the parent ends
+    the pool's workers at once (they lived on for minutes, holding ~600 MB each)."""
+    import time
+
+    from rlmpc_jax import signals
+    from rlmpc_jax.experiments import runner
+
+    with pytest.raises(signals.Interrupted):
+        with runner.worker_pool(2, _no_init) as pool:
+            futures = [pool.submit(_sleep, 60) for _ in range(4)]
+            futures[0].running() or time.sleep(2)
+            workers = list(pool._processes.values())
+            assert workers
+            raise signals.Interrupted(15)
+    deadline = time.time() + 10
+    while any(w.is_alive() for w in workers) and time.time() < deadline:
+        time.sleep(0.1)
+    assert not any(w.is_alive() for w in workers)

@@ -11,7 +11,8 @@ PACKAGE = pathlib.Path(rlmpc_jax.__file__).resolve().parent
 # (qp.admm may import qp.dense); a module of the same layer or a higher one is a violation.
 LAYERS = (
     # foundations: no robot, no controller
-    ("rlmpc_jax", "precision", "checks", "files", "compat", "intervals", "rotations", "types"),
+    ("rlmpc_jax", "precision", "checks", "files", "compat", "intervals", "rotations", "types",
+     "signals"),
     # the one key=value parser of the entry points (checks output paths with `files`)
     ("cli",),
     # robot facts, the QP solvers, gait clocks, the scenarios' random draws

@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from rlmpc_jax import cli, mpc, observation, qp, robots, scene
+from rlmpc_jax import cli, mpc, observation, qp, robots, scene, signals
 from rlmpc_jax import conditions as cond_lib
 from rlmpc_jax import controller as ctl
 from rlmpc_jax import estimator as est
@@ -769,8 +769,8 @@ def _run_conditions(args: DeployArgs, conditions):
 
 class _Outcome(NamedTuple):
     """How a run ended: its Recorder, whether (and when, s) it fell and why (a fault counts as
-    a fall, named), the fault or None, the MPC and policy step times (s) and the wall-clock (s)
-    of the loop."""
+    a fall, named), the fault or None, the MPC and policy step times (s), the wall-clock (s)
+    of the loop, and the signal that stopped it early or None."""
 
     recorder: Recorder
     fell: bool
@@ -780,6 +780,7 @@ class _Outcome(NamedTuple):
     mpc_times: list
     policy_times: list
     wall: float
+    interrupted: object = None  # signals.Interrupted when SIGINT/SIGTERM cut the run short
 
 
 def _simulate(args: DeployArgs, robot, sim: Sim, loop: _Loop, packed, rng, draw, profile,
@@ -804,57 +805,62 @@ def _simulate(args: DeployArgs, robot, sim: Sim, loop: _Loop, packed, rng, draw,
 
     commands = command_table(args, np.arange(steps) * dt, profile)
     boxes = scene.scene_boxes(model, data, scene.terrain_geom_ids(model))  # fixed in a run
-    for i in range(steps):
-        t = i * dt
-        command = np.array([*commands[i], height], np.float32)
-        qpos, qvel = data.qpos.astype(np.float32), data.qvel.astype(np.float32)
-        sensors, z = loop.sensor_inputs(read_sensors(sim), rng)
-        packed, sensed = loop.sense(packed, qpos, qvel, sensors, read_contact_sensors(sim), z,
-                                    i % substeps == capture_at)
-        touching, contact_forces = foot_contacts(sim)
-        tick = i % substeps == 0
-        if tick and pilot is not None:
+    interrupted = None  # SIGINT/SIGTERM (inside signals.interruptible): the part simulated
+    try:
+        for i in range(steps):
+            t = i * dt
+            command = np.array([*commands[i], height], np.float32)
+            qpos, qvel = data.qpos.astype(np.float32), data.qvel.astype(np.float32)
+            sensors, z = loop.sensor_inputs(read_sensors(sim), rng)
+            packed, sensed = loop.sense(packed, qpos, qvel, sensors, read_contact_sensors(sim), z,
+                                        i % substeps == capture_at)
+            touching, contact_forces = foot_contacts(sim)
+            tick = i % substeps == 0
+            if tick and pilot is not None:
+                t0 = time.perf_counter()
+                frame_now = loop.observe(packed, sensed, command, touching.astype(np.float32),
+                                         pilot.last_normalised)
+                if not pilot(frame_now):
+                    fault = f"non-finite action at t = {t:.3f} s (the policy's output)"
+                    break
+                policy_times.append(time.perf_counter() - t0)
+            action = pilot.action if pilot is not None else no_action
             t0 = time.perf_counter()
-            frame_now = loop.observe(packed, sensed, command, touching.astype(np.float32),
-                                     pilot.last_normalised)
-            if not pilot(frame_now):
-                fault = f"non-finite action at t = {t:.3f} s (the policy's output)"
+            try:
+                tau, packed, info = loop.act(packed, sensed, qvel, command, action, tick)
+            except (qp.PIQPError, RuntimeError) as err:  # PIQP raises inside a jax callback
+                fault = f"solver failure at t = {t:.3f} s ({_first_line(err)[:160]})"
                 break
-            policy_times.append(time.perf_counter() - t0)
-        action = pilot.action if pilot is not None else no_action
-        t0 = time.perf_counter()
-        try:
-            tau, packed, info = loop.act(packed, sensed, qvel, command, action, tick)
-        except (qp.PIQPError, RuntimeError) as err:  # PIQP raises inside a jax callback
-            fault = f"solver failure at t = {t:.3f} s ({_first_line(err)[:160]})"
-            break
-        if tick:
-            mpc_times.append(time.perf_counter() - t0)
-        if not np.all(np.isfinite(tau)):
-            fault = f"non-finite solver output (joint torques) at t = {t:.3f} s"
-            break
-        data.ctrl[:] = tau
-        if draw is not None and draw.pushes:
-            data.xfrc_applied[sim.trunk_body, :2] = draw.push_force_at(t)
-        mujoco.mj_step(model, data)
+            if tick:
+                mpc_times.append(time.perf_counter() - t0)
+            if not np.all(np.isfinite(tau)):
+                fault = f"non-finite solver output (joint torques) at t = {t:.3f} s"
+                break
+            data.ctrl[:] = tau
+            if draw is not None and draw.pushes:
+                data.xfrc_applied[sim.trunk_body, :2] = draw.push_force_at(t)
+            mujoco.mj_step(model, data)
 
-        recorder.append(t, data, command, info, touching, contact_forces, tau, action)
-        if renderer is not None and i % int(round(1.0 / (30 * dt))) == 0:
-            renderer.update_scene(data, camera=-1)
-            frames.append(renderer.render())
-        reason = fall_reason(data, boxes, robot.fall_height)
-        if reason is not None:
-            fell, fall_time, why = True, t + dt, reason
-            break
-        if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
-            fault = f"non-finite state at t = {t + dt:.3f} s (the simulation diverged)"
-            break
-        progress.update(i, steps)
+            recorder.append(t, data, command, info, touching, contact_forces, tau, action)
+            if renderer is not None and i % int(round(1.0 / (30 * dt))) == 0:
+                renderer.update_scene(data, camera=-1)
+                frames.append(renderer.render())
+            reason = fall_reason(data, boxes, robot.fall_height)
+            if reason is not None:
+                fell, fall_time, why = True, t + dt, reason
+                break
+            if not (np.all(np.isfinite(data.qpos)) and np.all(np.isfinite(data.qvel))):
+                fault = f"non-finite state at t = {t + dt:.3f} s (the simulation diverged)"
+                break
+            progress.update(i, steps)
+    except signals.Interrupted as sig:
+        interrupted = sig
     wall = time.perf_counter() - wall_start
     progress.close()
     if fault is not None:  # a fault ends the run as a failure: it counts as a fall, named
         fell, fall_time, why = True, len(recorder) * dt, fault
-    return _Outcome(recorder, fell, fall_time, why, fault, mpc_times, policy_times, wall)
+    return _Outcome(recorder, fell, fall_time, why, fault, mpc_times, policy_times, wall,
+                    interrupted)
 
 
 def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
@@ -886,6 +892,8 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     start_pos = data.qpos[:3].copy()
     start_yaw = draw.base_yaw if draw is not None else 0.0
     end = _simulate(args, robot, sim, loop, packed, rng, draw, profile, pilot, renderer, frames)
+    if end.interrupted is not None and not len(end.recorder):
+        raise end.interrupted  # nothing simulated: nothing to write
 
     series = end.recorder.series()
     summary = summarize(args, robot, series, end.fell, end.fall_time, end.reason, start_pos,
@@ -897,11 +905,16 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     summary["conditions"] = None if draw is None else {"scenario": args.draw,
                                                        "start_phase": start_phase,
                                                        **draw.to_json()}
+    if end.interrupted is not None:
+        summary["interrupted"] = end.interrupted.name  # the run is the part before the signal
     if renderer is not None:  # closed here, not at interpreter exit (where its GL context is gone)
         renderer.close()
     _video_write(args.video, frames, summary)
     _plot_write(args, summary, series, end.mpc_times, config.substeps)
     _write_outputs(args, summary, series)
+    if end.interrupted is not None:  # never returned as if the run had finished
+        end.interrupted.summary = summary
+        raise end.interrupted
     return summary, series
 
 
@@ -1055,14 +1068,22 @@ def main(argv=None) -> int:
     main keys on stdout; the exit status (0, 2 bad arguments or files, 3 QP failure, 4 fault)."""
     argv = sys.argv[1:] if argv is None else argv
     try:
-        args = parse_args(argv)
-        if args.policy != "none":
-            from rlmpc_jax import policy as policy_lib
+        with signals.interruptible():
+            args = parse_args(argv)
+            if args.policy != "none":
+                from rlmpc_jax import policy as policy_lib
 
-            stale = policy_lib.controller_mismatch(policy_lib.load_npz(args.policy), args.policy)
-            if stale:
-                print(f"[deploy] {stale}", file=sys.stderr)
-        summary, _ = run(args)
+                stale = policy_lib.controller_mismatch(policy_lib.load_npz(args.policy),
+                                                       args.policy)
+                if stale:
+                    print(f"[deploy] {stale}", file=sys.stderr)
+            summary, _ = run(args)
+    except signals.Interrupted as sig:
+        part = getattr(sig, "summary", None)
+        kept = (f"the summary of the {part['duration_s']:.2f} s simulated (marked interrupted) "
+                f"is written where out=/log= asked" if part is not None else "nothing written")
+        print(f"deploy: {sig.name}: stopped; {kept}", file=sys.stderr)
+        return sig.exit_code
     except ValueError as err:  # bad arguments or a bad policy file: one line, no trace
         print(f"deploy: {err}", file=sys.stderr)
         return 2

@@ -1285,17 +1285,38 @@ def train(cfg) -> dict:
 
 def main(argv=None) -> int:
     """`python -m rlmpc_jax.train key=value ...` (`rlmpc-train`): exit status 2 on a bad config."""
+    from rlmpc_jax import signals
+
     argv = sys.argv[1:] if argv is None else argv
+    cfg = None
     try:
-        cfg = load_config(argv)
-        train(cfg)
+        with signals.interruptible():
+            cfg = load_config(argv)
+            train(cfg)
     except ConfigError as err:
         print(f"train: {err}", file=sys.stderr)
         return 2
     except ValueError as err:  # e.g. an env override the task does not have
         print(f"train: {err}", file=sys.stderr)
         return 2
+    except signals.Interrupted as sig:
+        print(f"train: {interrupted_note(sig, cfg)}", file=sys.stderr)
+        return sig.exit_code
     return 0
+
+
+def interrupted_note(sig, cfg) -> str:
+    """The line a training stopped by SIGINT/SIGTERM ends with: what is kept, how to go on."""
+    out = pathlib.Path(str(cfg.out)) if cfg is not None else None
+    if out is None or not (out / "config.yaml").is_file():
+        return f"{sig.name}: stopped before the run directory was written; nothing to resume"
+    try:
+        done = f"at {int(json.loads((out / 'state.json').read_text())['steps']):,} steps "
+    except (OSError, ValueError, KeyError, TypeError):  # no epoch finished yet, or unreadable
+        done = ""
+    return (f"{sig.name}: stopped {done}(each finished epoch's checkpoint, policy.npz "
+            f"and progress.csv row are kept; the epoch in flight is lost); go on with: python -m "
+            f"rlmpc_jax.train resume={out}")
 
 
 if __name__ == "__main__":

@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 
-from rlmpc_jax import cli, conditions, files
+from rlmpc_jax import cli, conditions, files, signals
 from rlmpc_jax.estimator import ESTIMATORS, flat_ground_only
 from rlmpc_jax.experiments import runner
 from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context, success
@@ -429,18 +429,15 @@ def _write_mjx(names, out, planned, envs, command, ctx, jobs: int = 1) -> None:
             done_one(name, run_mjx_task(task, envs, ctx.ranges(draws[id(task)])), k)
         return
     import concurrent.futures as futures
-    import multiprocessing
 
-    context = multiprocessing.get_context("spawn")  # never fork a process that holds JAX
-    with futures.ProcessPoolExecutor(max_workers=jobs, mp_context=context,
-                                     initializer=_mjx_worker_init,
-                                     initargs=(0.9 / jobs,)) as pool:
+    with runner.worker_pool(jobs, _mjx_worker_init, (0.9 / jobs,)) as pool:
         pending = {pool.submit(run_mjx_task, task, envs, ctx.ranges(draws[id(task)])): name
                    for name, task in work}
         for k, future in enumerate(futures.as_completed(pending), 1):
             done_one(pending[future], future.result(), k)
 
 
+@signals.stops_cleanly("experiments", runner.KEPT_ON_SIGNAL)
 def main(argv=None) -> int:
     """`python -m rlmpc_jax.experiments ...` (`rlmpc-experiments`): the exit status (0; 2 bad
     arguments, one line on stderr)."""

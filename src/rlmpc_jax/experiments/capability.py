@@ -28,7 +28,7 @@ import pathlib
 import re
 import sys
 
-from rlmpc_jax import cli
+from rlmpc_jax import cli, signals
 from rlmpc_jax.estimator import ESTIMATORS
 from rlmpc_jax.experiments.scenarios import (
     Context,
@@ -131,6 +131,8 @@ def wall_clock(run: pathlib.Path) -> dict[int, float]:
         return {int(float(r["step"])): float(r["wall_s"]) for r in csv.DictReader(f)}
 
 
+@signals.stops_cleanly("capability",
+                       "the exports checked so far are printed above; no file written")
 def main(argv=None) -> int:
     """`python -m rlmpc_jax.experiments.capability ...`: the exit status (0; 2 bad arguments)."""
     from rlmpc_jax import policy as policy_lib

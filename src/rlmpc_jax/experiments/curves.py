@@ -40,7 +40,7 @@ import pathlib
 import sys
 import time
 
-from rlmpc_jax import cli, files
+from rlmpc_jax import cli, files, signals
 from rlmpc_jax.estimator import ESTIMATORS, flat_ground_only
 from rlmpc_jax.experiments import ExperimentError, choice, runner, stats, whole
 from rlmpc_jax.experiments.scenarios import (
@@ -298,6 +298,7 @@ def merge(other: dict, result: dict) -> dict:
             "wall_s": sum(p["wall_s"] or 0.0 for p in parts)}
 
 
+@signals.stops_cleanly("curves", runner.KEPT_ON_SIGNAL)
 def main(argv=None) -> int:
     """`python -m rlmpc_jax.experiments.curves ...`: the exit status (0; 2 bad arguments)."""
     argv = sys.argv[1:] if argv is None else argv

@@ -20,6 +20,7 @@ again (the journal holds rows only). The caller removes the journal once its res
 from __future__ import annotations
 
 import concurrent.futures as futures
+import contextlib
 import json
 import multiprocessing
 import os
@@ -30,6 +31,28 @@ import traceback
 
 from rlmpc_jax import files
 from rlmpc_jax.experiments import scenarios
+
+# What a signal leaves of a command that runs its runs here (signals.stops_cleanly).
+KEPT_ON_SIGNAL = ("every finished run is kept in the runs journal beside out= (no worker left "
+                  "running); the same command runs only the rest")
+
+
+@contextlib.contextmanager
+def worker_pool(jobs: int, initializer, initargs=()):
+    """A spawn-context process pool (never fork a process that holds JAX) whose workers do not
+    outlive the block: a signal (signals.Interrupted) or any error in the parent terminates them
+    and cancels what has not started, instead of leaving them running for minutes."""
+    context = multiprocessing.get_context("spawn")
+    pool = futures.ProcessPoolExecutor(max_workers=jobs, mp_context=context,
+                                       initializer=initializer, initargs=initargs)
+    try:
+        yield pool
+    except BaseException:
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)
 
 
 def worker_init():
@@ -169,9 +192,7 @@ def run_specs(specs: list, jobs: int = 1, label: str = "runs",
         for i in order:
             finished(i, execute_safely(specs[i]))
         return results
-    context = multiprocessing.get_context("spawn")  # never fork a process that holds JAX
-    with futures.ProcessPoolExecutor(max_workers=jobs, mp_context=context,
-                                     initializer=worker_init) as pool:
+    with worker_pool(jobs, worker_init) as pool:
         pending = {pool.submit(execute_safely, specs[i]): i for i in order}
         for future in futures.as_completed(pending):
             finished(pending[future], future.result())
