@@ -55,6 +55,8 @@ def test_attitude_and_body_velocity_from_the_log():
     (["running", "quick=yes"], "quick='yes'"),
     (["running", "speed=2"], "unknown option 'speed'"),
     (["all", "estimator=kalman"], "estimator=kalman with stairs, transfer"),
+    (["running", "out="], "out='' is empty"),  # it wrote into the current folder
+    (["running", "policies=/nonexistent"], "policies='/nonexistent' is not a folder"),  # silent
 ])
 def test_bad_arguments_give_one_line(argv, message, capsys):
     assert experiments.main(argv) == 2

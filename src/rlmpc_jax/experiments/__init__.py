@@ -447,6 +447,14 @@ def main(argv=None) -> int:
     except ExperimentError as err:
         print(f"experiments: {err}", file=sys.stderr)
         return 2
+    if args.out is not None and not args.out.strip():
+        print("experiments: out='' is empty; give a folder (default results/paper)",
+              file=sys.stderr)
+        return 2
+    if not pathlib.Path(args.policies).is_dir():
+        print(f"experiments: policies={args.policies!r} is not a folder (it holds the RL half's "
+              f"<robot>_<task>.npz; default policies)", file=sys.stderr)
+        return 2
     # A replay of one seed goes beside the full results by default, never over them.
     default_out = f"results/replay_seed{args.seed}" if args.seed is not None else "results/paper"
     out = pathlib.Path(args.out if args.out is not None else default_out)
