@@ -57,7 +57,8 @@ def test_physics_warp_without_warp_says_what_to_install(monkeypatch, capsys):
     with pytest.raises(SystemExit, match="variant task_warp runs env.physics=warp: warp-lang is "
                                          "not installed") as exit_:
         bench_env.main(["variants=task,task_warp"])
-    assert str(exit_.value).endswith(install)
+    assert str(exit_.value).endswith(install) and exit_.value.code == 2
+    assert capsys.readouterr().err == f"bench: {exit_.value}\n"  # one line, as the others
     assert train.main(["env.physics=warp"]) == 2
     out = capsys.readouterr().err
     assert "env.physics=warp: training runs on MJX-JAX only" in out and out.count("\n") == 1
