@@ -31,7 +31,10 @@ def _check_can_make(path: pathlib.Path, folder: pathlib.Path, key: str) -> None:
 
 
 def check_writable_dir(path, key: str = "out") -> pathlib.Path:
-    """`path` as a Path if it is (or can be made) a writable folder; else ValueError naming it."""
+    """`path` as a Path if it is (or can be made) a writable folder; else ValueError naming it
+    (an empty name too: it would mean the current folder)."""
+    if not str(path).strip():
+        raise ValueError(f"{key}={str(path)!r} is empty; give a folder")
     path = pathlib.Path(path)
     if path.exists() and not path.is_dir():
         raise ValueError(f"{key}={path}: is a file, not a folder")

@@ -95,7 +95,7 @@ from typing import Any, Dict, List, NamedTuple
 
 import numpy as np
 
-from rlmpc_jax import ASSETS_DIR, cli
+from rlmpc_jax import ASSETS_DIR, cli, signals
 
 CONFIG_DIR = ASSETS_DIR.parent / "experiments" / "train"
 
@@ -267,16 +267,14 @@ def prepare_run_dir(out: pathlib.Path, overwrite: bool) -> None:
     print(f"[train] overwrite=true: deleted the run in {out} ({', '.join(found)})", flush=True)
 
 
-def _yaml(path: pathlib.Path, role: str = "", required: bool = False):
-    """The YAML mapping in `path` (empty where the file is absent and not required); a file that
-    is not a readable YAML mapping is a ConfigError of one line naming it and `role` (e.g.
-    "resume=runs/x: its config.yaml")."""
+def _yaml(path: pathlib.Path, role: str = ""):
+    """The YAML mapping in `path` (empty where the file is absent); a file that is not a readable
+    YAML mapping is a ConfigError of one line naming it and `role` (e.g. "resume=runs/x: its
+    config.yaml")."""
     import yaml
     from omegaconf import DictConfig, OmegaConf
 
     if not path.is_file():
-        if required:
-            raise ConfigError(f"{role or path}: not found")
         return OmegaConf.create({})
     try:
         loaded = OmegaConf.load(path)
@@ -1284,9 +1282,8 @@ def train(cfg) -> dict:
 
 
 def main(argv=None) -> int:
-    """`python -m rlmpc_jax.train key=value ...` (`rlmpc-train`): exit status 2 on a bad config."""
-    from rlmpc_jax import signals
-
+    """`python -m rlmpc_jax.train key=value ...` (`rlmpc-train`): exit status 2 on a bad config,
+    130/143 when SIGINT/SIGTERM stops it."""
     argv = sys.argv[1:] if argv is None else argv
     cfg = None
     try:

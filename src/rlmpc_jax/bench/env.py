@@ -328,6 +328,7 @@ def _run_variants(args, out: pathlib.Path, dev: dict, tag: str, deadline: float)
     plain_cache: dict = {}
     stem = out / f"env_{tag}_{args.task}_variants"
     lines: list[str] = []
+    built_for, built = None, None  # the env and programs of the last (variant, Warp pool size)
     for name in args.variant_names():
         for n in args.envs:
             row = {"variant": name, "envs": n}
@@ -336,8 +337,12 @@ def _run_variants(args, out: pathlib.Path, dev: dict, tag: str, deadline: float)
                 print(f"  {name} at {n} envs: skipped (time budget)", flush=True)
                 result["rows"].append(row)
                 continue
-            env, plant = _variant_env(args.task, args.robot, name, n)
-            programs = _programs(env, args.steps)
+            # One env a variant; MJX-Warp's env is made for its batch (its contact pool).
+            key = (name, n if VARIANTS[name][0].get("physics") == "warp" else None)
+            if key != built_for:
+                env, plant = _variant_env(args.task, args.robot, name, n)
+                built_for, built = key, (env, plant, _programs(env, args.steps))
+            env, plant, programs = built
             t_env, c_env, t_plain, c_plain = _time_rollouts(env, programs, n, args.repeats,
                                                             plain_cache, plant)
             row.update(physics=plant[5], terrain=plant[0], mjx_iters=f"{plant[1]}/{plant[2]}",

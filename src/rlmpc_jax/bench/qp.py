@@ -208,9 +208,9 @@ def throughput(robot, config, settings, batches, repeats, input_sets=3, deadline
         row["qps_per_s"] = batch / (row["build_solve_ms"] / 1e3)
         if kernel is not None:
             reference = jax.jit(build_and_solve_xla)(*sets[0])
-            kernel = compiled(*sets[0])
+            forces = compiled(*sets[0])
             scale = jnp.maximum(jnp.max(jnp.abs(reference), axis=-1), 1.0)
-            row["max_rel_dev_from_xla"] = float(jnp.max(jnp.max(jnp.abs(kernel - reference), -1)
+            row["max_rel_dev_from_xla"] = float(jnp.max(jnp.max(jnp.abs(forces - reference), -1)
                                                         / scale))
         rows.append(row)
         print(f"  batch {batch:6d}: build {row['build_ms']:8.3f} ms, build+solve "

@@ -104,7 +104,7 @@ def choice(options) -> cli.Choice:
 class ExperimentArgs:
     """`python -m rlmpc_jax.experiments <name|all> ... key=value ...` (see the module's doc)."""
 
-    out: str | None = cli.arg(None, cli.Text(),
+    out: str | None = cli.arg(None, cli.folder(),
         help="results folder (unset: results/paper; a replay: results/replay_seed<k>)")
     table: str | None = cli.arg(None, cli.Text(),
                                 help="write the paper table here (unset: <out>/paper_table.md)")
@@ -446,10 +446,6 @@ def main(argv=None) -> int:
         args = parse(argv)
     except ExperimentError as err:
         print(f"experiments: {err}", file=sys.stderr)
-        return 2
-    if args.out is not None and not args.out.strip():
-        print("experiments: out='' is empty; give a folder (default results/paper)",
-              file=sys.stderr)
         return 2
     if not pathlib.Path(args.policies).is_dir():
         print(f"experiments: policies={args.policies!r} is not a folder (it holds the RL half's "
