@@ -17,14 +17,22 @@
 #     `bench.env task=blocks variants=$BENCH_VARIANTS` (the block field's env with one change
 #     undone at a time, cut off after BENCH_BUDGET_S s);
 #   GPU: training on the blocks (`train task=blocks preset=gpu env.estimator=kalman_uneven`, the
-#     preset's twin=realistic with randomisation) for TRAIN_S seconds, then stopped (SIGTERM); its
-#     latest export (written at every epoch, renamed into place) becomes <work>/policies/a1_blocks_kalman_uneven.npz;
-#   GPU: the policy's MJX evaluation on its task (256 envs), beside
+#     preset's twin=realistic with randomisation; from the committed blocks policy when there is
+#     one, INIT=none: from scratch) for TRAIN_S seconds, then stopped (SIGTERM); its latest export
+#     (written at every epoch, renamed into place) becomes <work>/policies/a1_blocks_kalman_uneven.npz;
+#   GPU: the policy's MJX evaluation on its task (EVAL_ENVS envs, 1024), beside
 #   CPU: the table's RL half (`controllers=rl add_to=<baseline half>`, 15 jobs) once the baseline
 #     half is done, riser by riser (13 cm first, `riser=`), each merged onto the one before:
 #     <work>/heldout_0.15/curve_heldout.json is the whole table.
-# POLICY_IN=<blocks policy> (copied at start) skips the training and its evaluation: the RL half
-# runs that policy, so the GPU is free for another job in the same hold (docs/training.md).
+# POLICY_IN=<blocks policy> (copied at start) skips the blocks training: the RL half runs that
+# policy, and the GPU trains TRAIN instead (default: nothing), the GPU queue's step 2 in the same
+# hold: TRAIN="running:400 turning:700" trains each name for its seconds (SIGTERM at the end of
+# its share; `follow ... TRAIN_LEFT_S` moves the current one's), one after the other, from its
+# committed file (`init_policy=policies/a1_<name>.npz`; INIT=none: from scratch), then evaluates
+# it in MJX at EVAL_ENVS envs beside the next training. Names: running, turning, uncertainty,
+# turning_kalman (task turning on env.estimator=kalman), blocks (the blocks recipe above). Each
+# name's run is <work>/runs/<name>, its policy <work>/trained/a1_<name>.npz, its evaluation
+# <work>/eval/a1_<name>.json (docs/training.md).
 # The package (src, assets, experiments) is copied to the work folder at the start, so a later
 # command's working tree does not change the code the driver runs. Needs PYTHONPATH holding the dependencies (the device
 # README's wheel line).
@@ -39,13 +47,14 @@ collect() {
   for d in bench heldout_baseline heldout_0.13 heldout_0.10 heldout_0.15 eval; do
     [ -d "$W/$d" ] && cp -a "$W/$d" "$out/"
   done
-  if [ -d "$W/run" ]; then
-    mkdir -p "$out/run"
+  for run in "$W"/runs/*/; do
+    [ -d "$run" ] || continue
+    mkdir -p "$out/runs/$(basename "$run")"
     for f in progress.csv config.yaml state.json policy.npz exports; do
-      [ -e "$W/run/$f" ] && cp -a "$W/run/$f" "$out/run/"
+      [ -e "$run/$f" ] && cp -a "$run/$f" "$out/runs/$(basename "$run")/"
     done
-  fi
-  [ -d "$W/policies" ] && cp -a "$W/policies" "$out/"
+  done
+  [ -d "$W/trained" ] && cp -a "$W/trained" "$out/"
 }
 
 if [ "$mode" = _drive ]; then
@@ -81,27 +90,59 @@ if [ "$mode" = _drive ]; then
         variants="$BENCH_VARIANTS" budget_s="${BENCH_BUDGET_S:-400}" out="$W/bench" \
         > logs/bench_variants.log 2>&1
   fi
-  mkdir -p policies eval
-  if [ -f "$W/policy_in.npz" ]; then  # POLICY_IN: a blocks policy made before, no training
-    echo "driver: no training, the policy of POLICY_IN $(date -u +%T)"
-    cp "$W/policy_in.npz" policies/a1_blocks_kalman_uneven.npz
-  else
-    echo "driver: train ${train_s} s $(date -u +%T)"
-    echo $(( $(date +%s) + train_s )) > train_deadline
-    python3 -m rlmpc_jax.train task=blocks preset="${PRESET:-gpu}" env.estimator=kalman_uneven \
-        total_steps="${TOTAL_STEPS:-40000000}" out="$W/run" > logs/train.log 2>&1 &
-    trainer=$!
+  mkdir -p policies eval trained runs
+  # train_one NAME SECONDS TASK ARGS...: one training stopped at its share, its latest export
+  # (written at every epoch, renamed into place) kept, then its MJX evaluation in the background.
+  train_one() {
+    local name=$1 secs=$2 task=$3; shift 3
+    local init=(); [ "${INIT:-policies}" != none ] && [ -f "policies_init/a1_$name.npz" ] &&
+      init=(init_policy="policies_init/a1_$name.npz")
+    echo "driver: train $name ${secs} s ${init[*]} $(date -u +%T)"
+    echo $(( $(date +%s) + secs )) > train_deadline
+    python3 -m rlmpc_jax.train task=$task preset="${PRESET:-gpu}" "$@" "${init[@]}" \
+        total_steps="${TOTAL_STEPS:-40000000}" compilation_cache=/tmp/jaxcache \
+        out="$W/runs/$name" > logs/train_$name.log 2>&1 &
+    local trainer=$!
     while kill -0 "$trainer" 2>/dev/null; do  # `follow ... TRAIN_LEFT_S` moves the deadline
       [ "$(date +%s)" -ge "$(cat train_deadline)" ] && kill -TERM "$trainer"
       sleep 5
     done
     wait "$trainer"
-    echo "driver: train exit $? $(date -u +%T)"
-    cp run/policy.npz policies/a1_blocks_kalman_uneven.npz || { touch "$W/done"; exit 1; }
-    ( timeout 400 python3 -m rlmpc_jax.evaluate policy=policies/a1_blocks_kalman_uneven.npz \
-          envs="${EVAL_ENVS:-256}" env.estimator=kalman_uneven env.twin=realistic \
-          out=eval/a1_blocks_kalman_uneven.json > logs/eval.log 2>&1 ) &
+    echo "driver: train $name exit $? $(date -u +%T)"
+    cp "runs/$name/policy.npz" "trained/a1_$name.npz" || return 1
+    local est=(); for a in "$@"; do case $a in env.estimator=*) est=("$a");; esac; done
+    ( timeout 400 python3 -m rlmpc_jax.evaluate policy="trained/a1_$name.npz" \
+          envs="${EVAL_ENVS:-1024}" "${est[@]}" env.twin=realistic \
+          out="eval/a1_$name.json" > "logs/eval_$name.log" 2>&1
+      echo "driver: eval $name exit $? $(date -u +%T)" ) &
+  }
+  spec() {  # NAME -> its task and arguments
+    case $1 in
+      running|turning|uncertainty) echo "$1";;
+      turning_kalman) echo "turning env.estimator=kalman";;
+      blocks|blocks_kalman_uneven) echo "blocks env.estimator=kalman_uneven";;
+      *) echo "driver: unknown TRAIN name $1" >&2; return 1;;
+    esac
+  }
+  if [ -f "$W/policy_in.npz" ]; then  # POLICY_IN: a blocks policy made before
+    echo "driver: the RL half runs the policy of POLICY_IN $(date -u +%T)"
+    cp "$W/policy_in.npz" policies/a1_blocks_kalman_uneven.npz
+    train=${TRAIN:-}
+  else
+    train=${TRAIN:-blocks_kalman_uneven:$train_s}
   fi
+  ( for item in $train; do  # the GPU's list, beside the table on the CPU cores
+      name=${item%%:*}; secs=${item#*:}
+      args=$(spec "$name") || continue
+      train_one "$name" "$secs" $args
+    done
+    wait
+    [ -f trained/a1_blocks_kalman_uneven.npz ] && [ ! -f "$W/policy_in.npz" ] &&
+      cp trained/a1_blocks_kalman_uneven.npz policies/
+    touch "$W/gpu_done" ) &
+  gpu=$!
+  # Without POLICY_IN the RL half needs the blocks policy trained above.
+  [ -f "$W/policy_in.npz" ] || wait "$gpu"
   while [ ! -f "$W/baseline_done" ]; do sleep 5; done
   # The RL half riser by riser, 13 cm first, each part merged onto the last: a command cut off
   # keeps the risers done. With RISERS_BASE="" the baseline half is BASE_ADD_TO's.
@@ -116,6 +157,7 @@ if [ "$mode" = _drive ]; then
     onto="$W/heldout_$riser/curve_heldout.json"
   done
   wait
+  while [ ! -f "$W/gpu_done" ]; do sleep 5; done
   touch "$W/done"
   echo "driver: done $(date -u +%T)"
   exit 0
@@ -124,6 +166,7 @@ fi
 if [ "$mode" = start ]; then
   rm -rf "$W"; mkdir -p "$W/logs" "$W/none"
   cp -a src assets experiments "$W/"
+  cp -a policies "$W/policies_init"  # TRAIN's starting points
   [ -n "${BASE_ADD_TO:-}" ] && cp "$BASE_ADD_TO" "$W/base_add_to.json"
   [ -n "${POLICY_IN:-}" ] && cp "$POLICY_IN" "$W/policy_in.npz"
   cp "$0" "$W/driver.sh"  # bash reads a script as it runs: the driver runs a copy
@@ -140,7 +183,9 @@ end=$(( $(date +%s) + wait_s ))
 while [ "$(date +%s)" -lt "$end" ] && [ ! -f "$W/done" ]; do sleep 5; done
 collect
 echo "== driver"; cat "$W/logs/driver.log"
-echo "== train"; grep -E '^\[train\]' "$W/logs/train.log" 2>/dev/null | tail -4
+for f in "$W"/logs/train_*.log; do
+  [ -f "$f" ] && { echo "== $(basename "$f" .log)"; grep -E '^\[train\]' "$f" | tail -3; }
+done
 for f in heldout_baseline heldout_rl; do
   echo "== $f"
   [ -f "$W/logs/$f.log" ] && tr '\r' '\n' < "$W/logs/$f.log" | grep -v '^ *$' | tail -2
