@@ -429,3 +429,120 @@ def test_a_signal_in_the_parent_leaves_no_worker_running():
     while any(w.is_alive() for w in workers) and time.time() < deadline:
         time.sleep(0.1)
     assert not any(w.is_alive() for w in workers)
+
+
+# --- writes: atomic, one line when the system refuses -------------------------------------------
+def test_a_write_the_disk_refuses_is_one_line_and_keeps_the_old_file(tmp_path, monkeypatch):
+    """ENOSPC in the middle of a write (os.fsync refused, as a full disk does): WriteError naming
+    the file and the reason, the old file byte for byte, no temporary file left beside it."""
+    import errno
+    import os
+
+    from rlmpc_jax import files
+
+    path = tmp_path / "summary.json"
+    path.write_text('{"old": 1}')
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(files.WriteError, match=r"cannot write .*summary\.json: No space left"):
+        files.write_atomic(path, '{"new": 2}')
+    assert path.read_text() == '{"old": 1}'
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
+
+
+@pytest.mark.parametrize("where, message", [
+    ("/proc/rlmpc_out/s.json", r"cannot write in /proc"),
+    ("{tmp}/" + "n" * 300 + "/s.json", r"is 300 bytes long; at most 255"),
+])
+def test_an_output_nobody_can_write_is_refused_before_the_work(tmp_path, where, message):
+    """Probed by writing (root passes os.access on /proc), names longer than the file system's
+    limit named by their start: one line, nothing created."""
+    from rlmpc_jax import files
+
+    path = where.replace("{tmp}", str(tmp_path))
+    with pytest.raises(ValueError, match=message) as err:
+        files.check_writable(path)
+    assert "\n" not in str(err.value) and len(str(err.value)) < 200
+    with pytest.raises(ValueError, match=message):
+        files.check_writable_dir(path.rsplit("/", 1)[0])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_npz_and_figures_go_through_the_atomic_write(tmp_path):
+    from rlmpc_jax import files
+
+    files.write_npz(tmp_path / "a.npz", compressed=True, x=np.arange(3))
+    assert _arrays(tmp_path / "a.npz")["x"].tolist() == [0, 1, 2]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig = plt.figure()
+    files.write_figure(tmp_path / "f.png", fig, dpi=20)
+    plt.close(fig)
+    assert (tmp_path / "f.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.npz", "f.png"]
+
+
+# --- a run folder: one training at a time --------------------------------------------------------
+def test_a_second_training_on_a_locked_run_folder_stops_before_any_file(tmp_path):
+    from rlmpc_jax import train
+
+    run = tmp_path / "run"
+    with train.run_dir_lock(run):
+        with pytest.raises(train.ConfigError, match=r"another training is running in this "
+                           r"folder \(process \d+\)"):
+            with train.run_dir_lock(run):
+                pass
+    with train.run_dir_lock(run):  # released at the end of the block
+        pass
+    assert [p.name for p in run.iterdir()] == [train.LOCK_FILE]
+
+
+def test_an_argument_of_100k_characters_is_one_short_line():
+    from rlmpc_jax import cli, deploy
+
+    with pytest.raises(ValueError, match=r"an argument of 100,006 characters \('robot=xxx") as err:
+        deploy.parse_args(["robot=" + "x" * 100_000])
+    assert len(str(err.value)) < 120
+    cli.check_lengths(["robot=" + "x" * (cli.MAX_ARGUMENT - 6)])  # the limit itself passes
+
+
+def test_a_binary_command_profile_is_named_as_not_text(tmp_path):
+    from rlmpc_jax import deploy
+
+    path = tmp_path / "profile.csv"
+    path.write_bytes(b"t,vx,vy,yaw_rate\n" + bytes(range(128, 256)))
+    with pytest.raises(ValueError, match=r"commands=.*profile\.csv'?: not a text CSV file "
+                       r"\(byte 0x80 is not UTF-8\)"):
+        deploy.load_command_profile(path)
+
+
+def test_mujoco_writes_its_log_into_the_run_folder_not_the_current_one(tmp_path, monkeypatch):
+    import mujoco
+
+    from rlmpc_jax import scene
+
+    if not hasattr(mujoco, "MjLogConfig"):
+        pytest.skip("MuJoCo before 3.4: no log settings")
+    monkeypatch.chdir(tmp_path)
+    saved = mujoco.MjLogConfig.get()
+    before = (saved.logfile, saved.logto_file)
+    try:
+        model = mujoco.MjModel.from_xml_string(
+            "<mujoco><worldbody><body><freejoint/><geom size='.1'/></body></worldbody></mujoco>")
+        data = mujoco.MjData(model)
+        scene.log_mujoco_into(tmp_path / "run")
+        (tmp_path / "run").mkdir()
+        data.qpos[0] = np.nan
+        mujoco.mj_step(model, data)  # a warning: MuJoCo logs it
+        assert (tmp_path / "run" / scene.MUJOCO_LOG).is_file()
+        assert not (tmp_path / scene.MUJOCO_LOG).exists()
+    finally:
+        config = mujoco.MjLogConfig.get()
+        config.logfile, config.logto_file = before
+        config.set()

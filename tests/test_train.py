@@ -476,6 +476,56 @@ def test_stop_and_resume_gives_the_uninterrupted_run(smoke_run, straight_run):
         policy.load_npz(straight_run / "policy.npz").kernels[-1].tobytes()
 
 
+def test_a_damaged_newest_checkpoint_resumes_exactly_from_the_one_before(smoke_run,
+                                                                         straight_run, tmp_path,
+                                                                         capsys):
+    """The newest checkpoint's saved training state cut in half (a kill on a disk that had not
+    flushed it): the resume says so in one line, restores 400 exactly (its own saved state) and
+    trains 400 → 800 again, ending bit for bit on the uninterrupted run's 800."""
+    from brax.training import checkpoint as brax_checkpoint
+
+    run = _copy_run(smoke_run, tmp_path)
+    arrays = run / "checkpoints" / "000000000800" / train.TRAINING_STATE / "arrays.npz"
+    arrays.write_bytes(arrays.read_bytes()[: arrays.stat().st_size // 2])
+    assert train.main([f"resume={run}", "total_steps=800"]) == 0
+    out = capsys.readouterr().out
+    assert "checkpoint 000000000800 has a damaged saved training state" in out
+    assert "resuming exactly from checkpoint 000000000400" in out
+    a = brax_checkpoint.load(str(run / "checkpoints" / "000000000800"))
+    b = brax_checkpoint.load(str(straight_run / "checkpoints" / "000000000800"))
+    for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert _adam_count(run / "checkpoints" / "000000000800") == 40
+
+
+def test_a_damaged_checkpoint_record_falls_back_in_one_line(smoke_run, tmp_path, capsys):
+    run = _copy_run(smoke_run, tmp_path)
+    record = run / "checkpoints" / "000000000800" / train.CHECKPOINT_RECORD
+    record.write_text(record.read_text()[:7])
+    path, found, _ = train.restorable_checkpoint(run, {})
+    assert path.name == "000000000400" and found["steps"] == 400
+    assert ("checkpoint 000000000800 has a damaged rlmpc_state.json; falling back to the "
+            "previous one") in capsys.readouterr().out
+
+
+def test_a_finished_run_with_a_damaged_policy_file_exports_it_again(smoke_run, tmp_path, capsys):
+    """policy.npz cut off and state.json emptied by a kill after the last epoch: the resume has
+    nothing to train, says what it found in one line each, and writes policy.npz again from the
+    newest checkpoint (the same network as before)."""
+    run = _copy_run(smoke_run, tmp_path)
+    before = policy.load_npz(run / "policy.npz")
+    (run / "policy.npz").write_bytes((run / "policy.npz").read_bytes()[:100])
+    (run / "state.json").write_text("")
+    assert train.main([f"resume={run}", "total_steps=800"]) == 0
+    out = capsys.readouterr().out
+    assert "state.json is damaged" in out and "800 of 800 steps already done" in out
+    assert "could not be read" in out and "exported again from checkpoint 000000000800" in out
+    after = policy.load_npz(run / "policy.npz")
+    assert after.train_steps == 800
+    for x, y in zip(before.kernels + before.biases, after.kernels + after.biases, strict=True):
+        np.testing.assert_array_equal(x, y)
+
+
 def test_resume_continues_the_saved_optimizer_state(smoke_run):
     """The Adam step count goes on from the checkpoint's (it would restart at 0 without the saved
     state): 10 training steps of 2 minibatches per epoch; only the newest two checkpoints keep

@@ -93,6 +93,18 @@ def _regular_file(name="afile"):
     return setup
 
 
+def _binary_file(name):
+    def setup(tmp, root):
+        (tmp / name).write_bytes(bytes(range(256)) * 8)
+    return setup
+
+
+def _json_file(name, value):
+    def setup(tmp, root):
+        (tmp / name).write_text(json.dumps(value))
+    return setup
+
+
 def _existing_run(tmp, root):
     run = tmp / "run"
     run.mkdir()
@@ -132,6 +144,7 @@ DEPLOY = "rlmpc_jax.deploy"
 EVAL = "rlmpc_jax.evaluate"
 EXP = "rlmpc_jax.experiments"
 CAP = "rlmpc_jax.experiments.capability"
+CURV = "rlmpc_jax.experiments.curves"
 BQP = "rlmpc_jax.bench.qp"
 BENV = "rlmpc_jax.bench.env"
 
@@ -139,6 +152,7 @@ SMOKE = ["preset=smoke", "out={tmp}/run"]
 DEP = ["duration=0.2", "progress=false"]
 EV = ["policy=none", "task=running", "envs=2", "episode_s=0.5"]
 EXQ = ["running", "quick=true", "seeds=1", "out={tmp}/exp"]
+CUQ = ["yaw", "quick=true", "seeds=1", "out={tmp}/curves"]
 BQ = ["out={tmp}/bench", "batches=1", "cholesky_batches=1", "accuracy_qps=2", "repeats=1"]
 BE = ["out={tmp}/bench", "envs=1", "steps=1", "repeats=1", "breakdown=0"]
 
@@ -230,6 +244,34 @@ PROBES = [
     ("bench.env robot=spot", BENV, BE + ["robot=spot"], None, {"bench": True}),
     ("bench.env envs=0", BENV, _with(BE, "envs=0"), None, {"bench": True}),
     ("bench.env steps=0", BENV, _with(BE, "steps=0"), None, {"bench": True}),
+    # The second probe's findings (docs/reliability.md, "Writes, run folders and long values"):
+    # outputs nobody can write, checked by writing before any work.
+    *[(f"{label} out= under /proc", module, _with(base, f"{key}=/proc/rlmpc_probe/{leaf}"), None,
+       opts)
+      for label, module, base, key, leaf, opts in (
+          ("train", TRAIN, SMOKE, "out", "run", {}),
+          ("deploy", DEPLOY, DEP, "out", "s.json", {}),
+          ("evaluate", EVAL, EV, "out", "e.json", {}),
+          ("experiments", EXP, EXQ, "out", "exp", {}),
+          ("curves", CURV, CUQ, "out", "curves", {}),
+          ("bench.qp", BQP, BQ, "out", "bench", {"bench": True}),
+          ("bench.env", BENV, BE, "out", "bench", {"bench": True}))],
+    *[(f"{label} out= with a 300-character name", module,
+       _with(base, f"{key}={{tmp}}/{'n' * 300}/{leaf}"), None, opts)
+      for label, module, base, key, leaf, opts in (
+          ("train", TRAIN, SMOKE, "out", "run", {}),
+          ("deploy", DEPLOY, DEP, "out", "s.json", {}),
+          ("evaluate", EVAL, EV, "out", "e.json", {}),
+          ("experiments", EXP, EXQ, "out", "exp", {}),
+          ("curves", CURV, CUQ, "out", "curves", {}))],
+    ("train task= of 100 k characters", TRAIN, SMOKE + ["task=" + "x" * 100_000], None, {}),
+    ("deploy robot= of 100 k characters", DEPLOY, DEP + ["robot=" + "x" * 100_000], None, {}),
+    ("deploy commands=<binary file>", DEPLOY, DEP + ["commands={tmp}/bin.csv"],
+     _binary_file("bin.csv"), {}),
+    ("experiments seed=2 (for seeds=): runs, and says so", EXP, _with(EXQ, "seed=2"), None,
+     {"timeout": 120}),
+    ("curves add_to= a JSON list", CURV, CUQ + ["add_to={tmp}/list.json"],
+     _json_file("list.json", []), {}),
 ]
 
 
@@ -332,7 +374,8 @@ def run_probe(root: pathlib.Path, probe, env) -> dict:
         if timed_out and not last:  # say what it was doing when stopped
             out_lines = _segments(stdout)
             last = ("(stdout) " + out_lines[-1])[:200] if out_lines else ""
-        row = {"name": name, "module": module, "argv": argv, "class": cls, "exit_code": code,
+        shown = [a if len(a) <= 200 else f"{a[:40]}... ({len(a):,} characters)" for a in argv]
+        row = {"name": name, "module": module, "argv": shown, "class": cls, "exit_code": code,
                "timed_out": timed_out, "timeout_s": timeout,
                "traceback_in_stderr": "Traceback" in stderr,
                "last_stderr_line": last,

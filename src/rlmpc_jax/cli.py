@@ -59,6 +59,18 @@ def _number(x) -> str:
     return str(int(x)) if float(x).is_integer() else f"{x:g}"
 
 
+MAX_ARGUMENT = 10_000  # characters of one command-line argument (PATH_MAX is 4096)
+
+
+def check_lengths(argv) -> None:
+    """ValueError (one short line, the argument's start only) for an argument longer than
+    MAX_ARGUMENT characters: no message then repeats it, no file name is built from it."""
+    for item in argv:
+        if len(str(item)) > MAX_ARGUMENT:
+            raise ValueError(f"an argument of {len(item):,} characters ({str(item)[:40]!r}...); "
+                             f"at most {MAX_ARGUMENT:,}")
+
+
 def _fill(template: str, **names) -> str:
     return template.format(**names)
 
@@ -536,6 +548,7 @@ def parse_values(argv, config, messages: Messages = Messages(), groups: dict | N
     the messages that name a default; usage: the help's usage line after the program, when not
     `[<name> ...] key=value ...`."""
     answer_help(argv, config, groups, positional, defaults, usage)
+    check_lengths(argv)
     table, groups, defaults = rules(config), groups or {}, defaults or {}
     keys = ", ".join(table)
     names = {"keys": keys, "sorted_keys": str(sorted(table))}

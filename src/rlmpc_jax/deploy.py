@@ -29,7 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.flatten_util import ravel_pytree
 
-from rlmpc_jax import cli, mpc, observation, qp, robots, scene, signals
+from rlmpc_jax import cli, files, mpc, observation, qp, robots, scene, signals
 from rlmpc_jax import conditions as cond_lib
 from rlmpc_jax import controller as ctl
 from rlmpc_jax import estimator as est
@@ -169,8 +169,15 @@ def load_command_profile(path) -> tuple[np.ndarray, np.ndarray]:
     path = pathlib.Path(path)
     if not path.is_file():
         raise ValueError(f"commands={str(path)!r} does not exist")
-    with path.open() as f:
-        header = [h.strip() for h in f.readline().split(",")]
+    try:
+        with path.open(encoding="utf-8") as f:
+            header = [h.strip() for h in f.readline(4096).split(",")]
+            f.read()  # the whole file is text, or the error comes here, before the run
+    except UnicodeDecodeError as err:
+        raise ValueError(f"commands={str(path)!r}: not a text CSV file (byte "
+                         f"{err.object[err.start]:#04x} is not UTF-8); "
+                         f"expected the header {','.join(COMMAND_COLUMNS)!r} and rows of "
+                         f"numbers") from None
     if tuple(header) != COMMAND_COLUMNS:
         raise ValueError(f"commands={str(path)!r}: header {','.join(header)!r}; expected "
                          f"{','.join(COMMAND_COLUMNS)!r}")
@@ -869,6 +876,7 @@ def run(args: DeployArgs, conditions: cond_lib.Conditions | None = None):
     conditions: the run's conditions (rlmpc_jax.conditions); default: drawn from the scenario
     `args.draw` for `args.seed`, or none (the nominal start, the scene's friction, no push)."""
     robot = robots.get(args.robot)
+    scene.log_mujoco_into(pathlib.Path(args.out).parent if args.out else None)
     twin = run_twin(args)
     profile = load_command_profile(args.commands) if args.commands else None  # fails first
     args, policy, notes = with_policy(args)
@@ -943,11 +951,13 @@ def _plot_write(args: DeployArgs, summary: dict, series: dict, mpc_times: list, 
 def _write_outputs(args: DeployArgs, summary: dict, series: dict):
     """The summary JSON (out=) and the time series .npz (log=), where asked for."""
     if args.out:
-        pathlib.Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        pathlib.Path(args.out).write_text(json.dumps(summary, indent=1))
+        try:
+            files.write_atomic(args.out, json.dumps(summary, indent=1))
+        except files.WriteError:  # the run is not lost: its summary goes to stdout
+            print(json.dumps(summary, indent=1, default=float))
+            raise
     if args.log:
-        pathlib.Path(args.log).parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(args.log, **series)
+        files.write_npz(args.log, compressed=True, **series)
 
 
 def summary_window_start(args: DeployArgs) -> float:
@@ -1051,11 +1061,18 @@ def _video_write(path, frames, summary):
         import imageio.v2 as imageio
     except ImportError:
         fallback = str(pathlib.Path(path).with_suffix(".frames.npz"))
-        np.savez_compressed(fallback, frames=np.asarray(frames))
+        files.write_npz(fallback, compressed=True, frames=np.asarray(frames))
         print(f"video={path}: imageio is not installed (pip install -e '.[video]'); wrote the "
               f"{len(frames)} frames to {fallback} instead", file=sys.stderr)
         return
-    imageio.mimsave(path, frames, fps=30)
+    # Encoded (by ffmpeg, into a file) under a temporary name beside it, then renamed into place.
+    target = pathlib.Path(path)
+    partial = target.with_name(f".{target.stem}.partial{target.suffix}")
+    try:
+        imageio.mimsave(partial, frames, fps=30)
+        partial.replace(target)
+    finally:
+        partial.unlink(missing_ok=True)
     summary["video"] = path
 
 

@@ -35,14 +35,13 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import pathlib
 import sys
 import time
 from typing import NamedTuple
 
 import numpy as np
 
-from rlmpc_jax import cli
+from rlmpc_jax import cli, files
 from rlmpc_jax.intervals import wilson
 
 CASE_KEYS = ("case", "envs", "seed", "out", "chunk")
@@ -803,11 +802,9 @@ def main_case(args: EvalArgs, given: dict) -> int:
     print(format_case(result))
     out = args.out
     if out:
-        path = pathlib.Path(out)
-        path.parent.mkdir(parents=True, exist_ok=True)
         # Per-env metrics and the run's facts; the per-tick series stay out (B × steps × 6).
-        path.write_text(json.dumps(_jsonable({k: v for k, v in result.items() if k != "series"}),
-                                   indent=1))
+        path = files.write_atomic(out, json.dumps(
+            _jsonable({k: v for k, v in result.items() if k != "series"}), indent=1))
         print(f"wrote {path}")
     return 0
 
@@ -851,9 +848,7 @@ def main(argv=None) -> int:
     print(format_table(result))
     out = args.out
     if out:
-        path = pathlib.Path(out)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        path.write_text(json.dumps(result, indent=1))
+        path = files.write_atomic(out, json.dumps(result, indent=1))
         print(f"wrote {path}")
     return 0
 

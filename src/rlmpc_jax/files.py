@@ -1,16 +1,26 @@
 """Output paths checked before any work starts, files written so that a kill never leaves half a
-file (numpy-free, lowest layer)."""
+file (the lowest layer; numpy only inside write_npz)."""
 from __future__ import annotations
 
+import io
 import os
 import pathlib
+import tempfile
+
+NAME_MAX = 255  # bytes of one path component on Linux's file systems (ext4, xfs, tmpfs)
+
+
+class WriteError(ValueError):
+    """A file that could not be written (full disk, read-only file system, ...): one line naming
+    the file and the system's reason; the old file, if any, is left as it was."""
 
 
 def check_writable(path, key: str = "out") -> pathlib.Path:
     """`path` as a Path if a file can be written there (its folder exists and is writable, or can
-    be made: the nearest existing ancestor is a writable folder); else ValueError, one line naming
-    `key=path` and why. Creates nothing."""
-    path = pathlib.Path(path)
+    be made: the nearest existing ancestor is a writable folder, probed by writing a file in it,
+    so that a read-only mount, /proc or a root-owned folder is found before any work); else
+    ValueError, one line naming `key=path` and why. Leaves nothing behind."""
+    path = _named(path, key)
     if path.is_dir():
         raise ValueError(f"{key}={path}: is a folder; give a file name")
     if path.exists() and not os.access(path, os.W_OK):
@@ -19,15 +29,32 @@ def check_writable(path, key: str = "out") -> pathlib.Path:
     return path
 
 
+def _named(path, key: str) -> pathlib.Path:
+    """`path` as a Path; ValueError for an empty name or a component longer than NAME_MAX
+    bytes (the message shows the component's start only)."""
+    if not str(path).strip():
+        raise ValueError(f"{key}={str(path)!r} is empty; give a name")
+    path = pathlib.Path(path)
+    for part in path.parts:
+        if len(os.fsencode(part)) > NAME_MAX:
+            raise ValueError(f"{key}=...: the name {part[:40]!r}... is "
+                             f"{len(os.fsencode(part))} bytes long; at most {NAME_MAX}")
+    return path
+
+
 def _check_can_make(path: pathlib.Path, folder: pathlib.Path, key: str) -> None:
     """ValueError unless `folder` exists as a writable folder or can be made: its nearest
-    existing ancestor is a writable folder."""
+    existing ancestor is a folder where a file can be written (a probe file, removed)."""
     while not folder.exists():
         folder = folder.parent
     if not folder.is_dir():
         raise ValueError(f"{key}={path}: {folder} is a file, not a folder")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise ValueError(f"{key}={path}: cannot write in {folder} (permission denied)")
+    try:
+        with tempfile.TemporaryFile(dir=folder, prefix=".rlmpc_probe_"):
+            pass
+    except OSError as err:
+        raise ValueError(f"{key}={path}: cannot write in {folder} "
+                         f"({err.strerror or type(err).__name__})") from None
 
 
 def check_writable_dir(path, key: str = "out") -> pathlib.Path:
@@ -35,7 +62,7 @@ def check_writable_dir(path, key: str = "out") -> pathlib.Path:
     (an empty name too: it would mean the current folder)."""
     if not str(path).strip():
         raise ValueError(f"{key}={str(path)!r} is empty; give a folder")
-    path = pathlib.Path(path)
+    path = _named(path, key)
     if path.exists() and not path.is_dir():
         raise ValueError(f"{key}={path}: is a file, not a folder")
     _check_can_make(path, path.absolute(), key)
@@ -45,17 +72,46 @@ def check_writable_dir(path, key: str = "out") -> pathlib.Path:
 def write_atomic(path, text: str | bytes) -> pathlib.Path:
     """Writes `text` (str, or bytes) to `path` so that a reader (or a kill) sees the old file or
     the whole new one, never a part: a temporary file in the same folder, flushed to disk,
-    renamed into place."""
+    renamed into place. WriteError (one line) when the system refuses (full disk, read-only
+    file system): the temporary file is removed, the old file left as it was."""
     path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp = None
     try:
-        with open(tmp, "wb" if isinstance(text, bytes) else "w") as f:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=".rlmpc_", suffix=".tmp")
+        with open(handle, "wb" if isinstance(text, bytes) else "w") as f:
             f.write(text)
             f.flush()
             os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, path)
+        tmp = None
+    except OSError as err:
+        raise WriteError(f"cannot write {path}: {err.strerror or err}") from None
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        if tmp is not None and os.path.exists(tmp):
+            os.unlink(tmp)
     return path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def write_npz(path, compressed: bool = False, **arrays) -> pathlib.Path:
+    """`numpy.savez` (`savez_compressed` if compressed) of `arrays` to `path` through
+    `write_atomic` (the archive is built in memory first)."""
+    import numpy as np
+
+    buffer = io.BytesIO()
+    (np.savez_compressed if compressed else np.savez)(buffer, **arrays)
+    return write_atomic(path, buffer.getvalue())
+
+
+def write_figure(path, figure, **savefig) -> pathlib.Path:
+    """A matplotlib figure saved to `path` through `write_atomic` (its format from the suffix)."""
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format=pathlib.Path(path).suffix.lstrip(".") or "png", **savefig)
+    return write_atomic(path, buffer.getvalue())

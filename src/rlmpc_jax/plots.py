@@ -11,9 +11,9 @@ extra). Numpy and matplotlib only: no controller, no loop.
 """
 from __future__ import annotations
 
-import pathlib
-
 import numpy as np
+
+from rlmpc_jax import files
 
 FOOT_NAMES = ("FR", "FL", "RR", "RL")
 
@@ -109,8 +109,6 @@ def rollout_figure(series: dict, summary: dict, path, attitude, heading, mpc_tim
               else "no fall")
     fig.suptitle((title + "\n" if title else "") + status, fontsize=10)
     fig.tight_layout()
-    path = pathlib.Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=90)
+    path = files.write_figure(path, fig, dpi=90)
     plt.close(fig)
     return path

@@ -39,7 +39,7 @@ import zipfile
 
 import numpy as np
 
-from rlmpc_jax import __version__, observation
+from rlmpc_jax import __version__, files, observation
 from rlmpc_jax.controller import ACTION_SIZE, MPC_ADMM, Action
 
 REQUIRED_KEYS = ("activation", "obs_mean", "obs_std", "action_low", "action_high", "obs_layout",
@@ -137,11 +137,7 @@ def save_npz(path, kernels, biases, obs_mean, obs_std, action_low, action_high, 
                   **{k: str(v) for k, v in provenance.items() if v is not None},
                   **({"init_policy": init_policy} if init_policy else {}),
                   **arrays)
-    path = pathlib.Path(path)
-    partial = path.with_name(path.name + ".partial")
-    with open(partial, "wb") as f:
-        np.savez(f, **fields)
-    os.replace(partial, path)
+    files.write_npz(path, **fields)
 
 
 def load_npz(path) -> NumpyPolicy:

@@ -48,6 +48,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from rlmpc_jax import files
+
 PMAP_AXIS_NAME = "i"  # brax.training.agents.ppo.train._PMAP_AXIS_NAME
 STATE_FORMAT = 1
 ARRAYS_FILE = "arrays.npz"
@@ -80,9 +82,8 @@ def save_state(directory: pathlib.Path, tree: dict, host: dict) -> None:
                             "dtype": str(arrays[f"a{i}"].dtype)}
                            for i, (path, _) in enumerate(leaves)],
                 "host": host}
-    with (directory / ARRAYS_FILE).open("wb") as f:
-        np.savez(f, **arrays)
-    (directory / MANIFEST_FILE).write_text(json.dumps(manifest) + "\n")
+    files.write_npz(directory / ARRAYS_FILE, **arrays)
+    files.write_atomic(directory / MANIFEST_FILE, json.dumps(manifest) + "\n")
 
 
 def read_state(directory: pathlib.Path) -> tuple[list[np.ndarray], dict]:

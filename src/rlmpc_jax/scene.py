@@ -339,6 +339,28 @@ def add_mjx_broad_phase(spec) -> None:
     spec.add_numeric(name="max_contact_points", data=[float(MJX_MAX_CONTACT_POINTS)])
 
 
+MUJOCO_LOG = "MUJOCO_LOG.TXT"
+
+
+def log_mujoco_into(folder=None) -> None:
+    """MuJoCo's warning log (MUJOCO_LOG.TXT, which MuJoCo C writes into the current folder by
+    default) goes into `folder` (an output folder of the run); None: no log file, unless a
+    caller in this process chose a folder already (the warnings still print on the console)."""
+    import pathlib
+
+    import mujoco
+
+    if not hasattr(mujoco, "MjLogConfig"):  # MuJoCo before 3.4 has no log settings
+        return
+    config = mujoco.MjLogConfig.get()
+    if folder is not None:
+        config.logfile = str(pathlib.Path(folder).absolute() / MUJOCO_LOG)
+        config.logto_file = True
+    elif not pathlib.Path(config.logfile).is_absolute():
+        config.logto_file = False
+    config.set()
+
+
 def build_model(robot: RobotConfig, terrain: TerrainConfig | None = None,
                 payload: Payload | None = None, mjx_broad_phase: bool = False):
     """A compiled `mujoco.MjModel` of the scene (see `build_spec`); mjx_broad_phase: with MJX's

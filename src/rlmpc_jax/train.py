@@ -82,11 +82,14 @@ not known yet), and a last line naming the run directory, the latest checkpoint 
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import dataclasses
 import functools
 import hashlib
+import io
 import json
+import os
 import pathlib
 import shutil
 import sys
@@ -95,7 +98,7 @@ from typing import Any, Dict, List, NamedTuple
 
 import numpy as np
 
-from rlmpc_jax import ASSETS_DIR, cli, signals
+from rlmpc_jax import ASSETS_DIR, cli, files, signals
 
 CONFIG_DIR = ASSETS_DIR.parent / "experiments" / "train"
 
@@ -246,10 +249,11 @@ def _foreign(out: pathlib.Path) -> list[str]:
     return found
 
 
-def prepare_run_dir(out: pathlib.Path, overwrite: bool) -> None:
+def prepare_run_dir(out: pathlib.Path, overwrite: bool, check_only: bool = False) -> None:
     """A fresh run's directory: refused if it holds a run (naming resume= and overwrite=true);
     with overwrite, that run's files are deleted first, and refused (nothing deleted) if the
-    folder also holds files a run does not write, under the run's names (`_foreign`)."""
+    folder also holds files a run does not write, under the run's names (`_foreign`).
+    check_only: the refusals alone, nothing deleted (before the folder is locked)."""
     found = [n for n in RUN_FILES if (out / n).exists()]
     if not found:
         return
@@ -261,6 +265,8 @@ def prepare_run_dir(out: pathlib.Path, overwrite: bool) -> None:
         raise ConfigError(f"overwrite=true: out={str(out)!r} holds files a training run does not "
                           f"write ({', '.join(foreign[:5])}{', ...' if len(foreign) > 5 else ''})"
                           f"; nothing deleted: move them or choose another out=")
+    if check_only:
+        return
     for name in found:
         path = out / name
         shutil.rmtree(path) if path.is_dir() else path.unlink()
@@ -310,6 +316,10 @@ def load_config(argv: list[str]):
     from omegaconf.errors import OmegaConfBaseException
 
     cli.answer_help(argv, TrainConfig, GROUPS)
+    try:
+        cli.check_lengths(argv)
+    except ValueError as err:
+        raise ConfigError(str(err)) from None
     for item in argv:
         if "=" not in item:
             raise ConfigError(f"argument {item!r} is not key=value "
@@ -501,7 +511,7 @@ def check_env_settings(out: pathlib.Path, env, resuming: bool) -> None:
     path = out / "env.json"
     now = env_settings(env)
     if not resuming:
-        path.write_text(json.dumps(now, indent=1) + "\n")
+        files.write_atomic(path, json.dumps(now, indent=1) + "\n")
         return
     if not path.is_file():
         print(f"[train] note: {out} has no env.json (a run from before it was written); the task, "
@@ -806,12 +816,11 @@ def _open_progress_csv(path: pathlib.Path, keep_below: int | None = None):
         if keep_below is None or step < keep_below:
             kept.append([by_name.get(c, "") for c in PROGRESS_COLUMNS])
     if not rows or header != PROGRESS_COLUMNS or len(kept) != len(body) or damaged:
-        tmp = path.with_suffix(".csv.tmp")
-        with tmp.open("w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(PROGRESS_COLUMNS)
-            writer.writerows(kept)
-        tmp.replace(path)
+        text = io.StringIO(newline="")
+        writer = csv.writer(text)
+        writer.writerow(PROGRESS_COLUMNS)
+        writer.writerows(kept)
+        files.write_atomic(path, text.getvalue())
     return path.open("a", newline="")
 
 
@@ -837,7 +846,7 @@ def save_checkpoint(out: pathlib.Path, step: int, params, ckpt_config, record: d
     name = f"{step:012d}"
     if save_state is not None:
         save_state(partial / name / TRAINING_STATE)
-    (partial / name / CHECKPOINT_RECORD).write_text(json.dumps(record) + "\n")
+    files.write_atomic(partial / name / CHECKPOINT_RECORD, json.dumps(record) + "\n")
     final = root / name
     if final.exists():
         shutil.rmtree(final)
@@ -859,30 +868,43 @@ def save_checkpoint(out: pathlib.Path, step: int, params, ckpt_config, record: d
 def restorable_checkpoint(out: pathlib.Path, state: dict) -> tuple[pathlib.Path, dict, object]:
     """(newest complete, readable checkpoint, its record {steps, wall_s, epoch_steps}, its params
     as brax.training.checkpoint.load reads them: read once, to check and to restore); an
-    incomplete or unreadable newer one is skipped with a note. A checkpoint from before records
-    were written counts its steps from its name. ConfigError when none can be restored."""
+    incomplete or damaged newer one (no record or a record that does not parse, params that do
+    not load, a saved training state whose archive fails its checksums) is skipped with a
+    one-line note naming it. A checkpoint from before records were written counts its steps
+    from its name. ConfigError when none can be restored."""
     from brax.training import checkpoint as brax_checkpoint
+
+    def skip(path, why):
+        print(f"[train] note: checkpoint {path.name} {why}; falling back to the previous one",
+              flush=True)
 
     candidates = sorted((p for p in (out / "checkpoints").glob("*") if p.name.isdigit()),
                         key=lambda p: int(p.name), reverse=True)
     for path in candidates:
         record_file = path / CHECKPOINT_RECORD
         if record_file.is_file():
-            record = json.loads(record_file.read_text())
+            try:
+                record = json.loads(record_file.read_text())
+                int(record["steps"])
+            except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+                skip(path, f"has a damaged {CHECKPOINT_RECORD}")
+                continue
         elif (path / "config.json").is_file():  # a checkpoint from before records
             same_step = int(state.get("steps", -1)) == int(path.name)
             record = {"steps": int(path.name),
                       "wall_s": state.get("wall_s") if same_step else None}
         else:
-            print(f"[train] note: checkpoint {path.name} is incomplete (a write that was cut "
-                  "off); falling back to the previous one", flush=True)
+            skip(path, "is incomplete (a write that was cut off)")
+            continue
+        damage = _training_state_damage(path)
+        if damage:
+            skip(path, f"has a damaged saved training state ({damage})")
             continue
         try:
             params = brax_checkpoint.load(str(path.resolve()))
         except Exception as err:  # orbax raises many kinds on a damaged checkpoint
             first = (str(err).splitlines() or [type(err).__name__])[0][:160]
-            print(f"[train] note: checkpoint {path.name} cannot be read ({first}); falling back "
-                  "to the previous one", flush=True)
+            skip(path, f"cannot be read ({first})")
             continue
         return path, record, params
     raise ConfigError(f"resume={str(out)!r}: no complete checkpoint under {out / 'checkpoints'}")
@@ -941,6 +963,32 @@ def progress_line(global_step: int, total_steps: int, elapsed: float, rate: floa
     return "  |  ".join(parts)
 
 
+def _training_state_damage(checkpoint: pathlib.Path) -> str:
+    """Why the checkpoint's saved training state cannot be read ("" when it is intact, or when
+    it has none: a params-only checkpoint): the manifest must parse and the archive hold one
+    member per leaf, each passing its CRC (every byte read, nothing kept)."""
+    import zipfile
+
+    from rlmpc_jax import ppo_loop
+
+    directory = checkpoint / TRAINING_STATE
+    manifest_file = directory / ppo_loop.MANIFEST_FILE
+    if not manifest_file.is_file():
+        return ""
+    try:
+        leaves = json.loads(manifest_file.read_text())["leaves"]
+        with zipfile.ZipFile(directory / ppo_loop.ARRAYS_FILE) as archive:
+            bad = archive.testzip()
+            members = len(archive.namelist())
+    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as err:
+        return f"{type(err).__name__}: {str(err)[:120]}"
+    if bad is not None:
+        return f"{bad} fails its checksum"
+    if members != len(leaves):
+        return f"{members} arrays where the manifest lists {len(leaves)}"
+    return ""
+
+
 def _has_training_state(checkpoint: pathlib.Path) -> bool:
     from rlmpc_jax import ppo_loop
 
@@ -969,8 +1017,7 @@ def _resume_point(cfg, out: pathlib.Path, env) -> _Resume:
     restore, record, restore_params = None, {}, None
     first_epoch_steps = epoch_steps(cfg)
     if cfg.resume:
-        state_file = out / "state.json"
-        state = json.loads(state_file.read_text()) if state_file.is_file() else {}
+        state = _read_state_json(out / "state.json")
         restore, record, restore_params = restorable_checkpoint(out, state)
         done_steps = int(record["steps"])
         wall_before = float(record.get("wall_s") or 0.0)
@@ -984,6 +1031,41 @@ def _resume_point(cfg, out: pathlib.Path, env) -> _Resume:
     exact = restore is not None and _has_training_state(restore)
     return _Resume(done_steps, wall_before, restore, record, restore_params, first_epoch_steps,
                    exact)
+
+
+def _repair_export(out: pathlib.Path, resume: _Resume, env, cfg) -> None:
+    """A finished run's policy.npz that does not load (a kill or a full disk while it was
+    written) is exported again from the checkpoint the resume found, with a note."""
+    from rlmpc_jax import policy as policy_lib
+
+    path = out / "policy.npz"
+    try:
+        policy_lib.load_npz(path)
+        return
+    except ValueError as err:
+        why = str(err).splitlines()[0][:160] if str(err) else type(err).__name__
+    if resume.restore_params is None:
+        return
+    export_policy(path, resume.restore_params, env, cfg, train_steps=resume.done_steps,
+                  init_policy=str(resume.record.get("init_policy", "")))
+    print(f"[train] note: {path} could not be read ({why}); exported again from checkpoint "
+          f"{resume.restore.name}", flush=True)
+
+
+def _read_state_json(path: pathlib.Path) -> dict:
+    """state.json's contents; {} (with a note) where it is missing, empty or damaged: the
+    checkpoints' own records count the steps then."""
+    if not path.is_file():
+        return {}
+    try:
+        state = json.loads(path.read_text())
+        if isinstance(state, dict):
+            return state
+    except (ValueError, UnicodeDecodeError):
+        pass
+    print(f"[train] note: {path} is damaged (not the JSON object a run writes); the steps are "
+          "counted from the checkpoints' records", flush=True)
+    return {}
 
 
 def _announce_restore(resume: _Resume) -> None:
@@ -1109,12 +1191,11 @@ class _RunLog:
     def write_state(self, global_step: int, wall: float) -> None:
         import jax
 
-        self.state_file.write_text(json.dumps({"steps": global_step, "wall_s": wall,
-                                               "total_steps": int(self.cfg.total_steps),
-                                               "epoch_steps": self.resume.first_epoch_steps,
-                                               "device": jax.devices()[0].device_kind,
-                                               **({"init_policy": self.init_policy}
-                                                  if self.init_policy else {})}))
+        files.write_atomic(self.state_file, json.dumps(
+            {"steps": global_step, "wall_s": wall, "total_steps": int(self.cfg.total_steps),
+             "epoch_steps": self.resume.first_epoch_steps,
+             "device": jax.devices()[0].device_kind,
+             **({"init_policy": self.init_policy} if self.init_policy else {})}))
 
     def close(self) -> None:
         self.csv_file.close()
@@ -1154,7 +1235,8 @@ class _Checkpointer:
                       init_policy=self.log.init_policy)
         if cfg.export_every and self.epochs_seen % cfg.export_every == 0:
             (out / "exports").mkdir(exist_ok=True)
-            shutil.copyfile(out / "policy.npz", out / "exports" / f"policy_{global_step}.npz")
+            files.write_atomic(out / "exports" / f"policy_{global_step}.npz",
+                               (out / "policy.npz").read_bytes())
         self.epochs_seen += 1
         # The evaluation follows this call: a run stopped during it resumes from here with its
         # wall-clock counted.
@@ -1228,7 +1310,6 @@ def train(cfg) -> dict:
     print(f"[train] {'resuming' if cfg.resume else 'starting'} {cfg.out}: task {cfg.task}, robot "
           f"{cfg.robot}; loading JAX and building the environment ...", flush=True)
     import jax
-    from omegaconf import OmegaConf
 
     _setup_jax(cfg)
     init_distributed(cfg)
@@ -1239,15 +1320,59 @@ def train(cfg) -> dict:
     env = make_env(cfg)  # the env.* overrides are checked before anything is written
     # The policy to start from, checked before anything is written (a resume has its own).
     start = load_init_policy(cfg, env) if cfg.init_policy and not cfg.resume else None
+    if not cfg.resume:  # a refused fresh run touches nothing, not even the lock file
+        prepare_run_dir(out, bool(cfg.overwrite), check_only=True)
+    with run_dir_lock(out):
+        return _train_in(cfg, out, env, start, device_count)
+
+
+LOCK_FILE = ".train.lock"
+
+
+@contextlib.contextmanager
+def run_dir_lock(out: pathlib.Path):
+    """Holds an exclusive lock on out/.train.lock (created with the folder) while the block
+    runs, so that a second training (fresh or resume=) on the same folder stops with a
+    ConfigError before it touches a file; released when the process ends, however it ends."""
+    import fcntl
+
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / LOCK_FILE, "a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            holder = lock.read().strip() or "unknown"
+            raise ConfigError(f"out={str(out)!r}: another training is running in this folder "
+                              f"(process {holder}); wait for it or stop it first") from None
+        lock.seek(0)
+        lock.truncate()
+        lock.write(str(os.getpid()))
+        lock.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def _train_in(cfg, out: pathlib.Path, env, start, device_count: int) -> dict:
+    """`train` once its run folder is locked (`run_dir_lock`)."""
+    import jax
+    from omegaconf import OmegaConf
+
     if not cfg.resume:
         prepare_run_dir(out, bool(cfg.overwrite))
     out.mkdir(parents=True, exist_ok=True)
+    from rlmpc_jax import scene
+
+    scene.log_mujoco_into(out)
     resume = _resume_point(cfg, out, env)
     remaining = int(cfg.total_steps) - resume.done_steps
     if remaining <= 0:
         print(f"[train] {out}: {resume.done_steps} of {cfg.total_steps} steps already done; "
               "nothing to do")
-        return json.loads((out / "state.json").read_text())
+        _repair_export(out, resume, env, cfg)
+        return _read_state_json(out / "state.json")
     _announce_restore(resume)
     if start is not None:
         noise = (f", the action noise (std {float(cfg.ppo.init_noise_std):g})"
@@ -1259,7 +1384,8 @@ def train(cfg) -> dict:
     # The provenance of a resumed fine-tuning: its checkpoint's record.
     provenance = (start.provenance if start is not None
                   else str(resume.record.get("init_policy", cfg.init_policy)))
-    (out / "config.yaml").write_text(OmegaConf.to_yaml(cfg))  # what runs (a resume's total_steps)
+    # What runs (a resume's total_steps).
+    files.write_atomic(out / "config.yaml", OmegaConf.to_yaml(cfg))
     if not cfg.resume:
         check_env_settings(out, env, resuming=False)
     eval_env = make_env(cfg)

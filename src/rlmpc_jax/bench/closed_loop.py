@@ -58,7 +58,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rlmpc_jax import cli, mpc, qp
+from rlmpc_jax import cli, files, mpc, qp
 from rlmpc_jax import controller as ctl
 from rlmpc_jax.bench import cli as bench_cli
 
@@ -445,7 +445,7 @@ def table_lines(stats: dict, iters) -> list[str]:
 
 
 def write_report(out: pathlib.Path, tag: str, result: dict) -> None:
-    (out / f"closed_loop_{tag}.json").write_text(json.dumps(result, indent=1))
+    files.write_atomic(out / f"closed_loop_{tag}.json", json.dumps(result, indent=1))
     iters = result["iters"]
     lines = [f"# ADMM on the closed loop's QPs against PIQP "
              f"({result['device']['device_kind']})", "",
@@ -473,7 +473,7 @@ def write_report(out: pathlib.Path, tag: str, result: dict) -> None:
         lines += ["## All tasks pooled", ""] + table_lines(result["pooled"], iters) + [""]
     if "total_s" in result:
         lines.append(f"Total wall time {result['total_s']:.0f} s.")
-    (out / f"closed_loop_{tag}.md").write_text("\n".join(lines) + "\n")
+    files.write_atomic(out / f"closed_loop_{tag}.md", "\n".join(lines) + "\n")
 
 
 def main(argv=None) -> int:

@@ -36,7 +36,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rlmpc_jax import cli, compat, envs, robots
+from rlmpc_jax import cli, compat, envs, files, robots
 from rlmpc_jax.bench import cli as bench_cli
 from rlmpc_jax.bench.qp import device_description, device_tag
 
@@ -358,9 +358,9 @@ def _run_variants(args, out: pathlib.Path, dev: dict, tag: str, deadline: float)
             print(f"  {name:26s} {n:5d} envs: ours {row['env_policy_steps_per_s']:9.0f} policy "
                   f"steps/s, plain MJX + PD {row['plain_policy_steps_per_s']:9.0f}, "
                   f"compile {c_env:.0f} s / {c_plain:.0f} s", flush=True)
-            stem.with_suffix(".json").write_text(json.dumps(result, indent=1))
+            files.write_atomic(stem.with_suffix(".json"), json.dumps(result, indent=1))
             lines = _variant_markdown(result, dev)
-            stem.with_suffix(".md").write_text("\n".join(lines) + "\n")
+            files.write_atomic(stem.with_suffix(".md"), "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 
@@ -393,7 +393,7 @@ def main(argv=None) -> int:
     programs = _programs(env, steps)
     if args.breakdown:
         result["breakdown"] = _breakdown(env, programs, args.breakdown, repeats)
-        (out / f"env_{tag}.json").write_text(json.dumps(result, indent=1))
+        files.write_atomic(out / f"env_{tag}.json", json.dumps(result, indent=1))
 
     lines = []
     for n in sizes:
@@ -402,9 +402,9 @@ def main(argv=None) -> int:
             print(f"  {n} envs: skipped (time budget)", flush=True)
             continue
         result["rows"].append(_size_row(env, programs, n, steps, repeats))
-        (out / f"env_{tag}.json").write_text(json.dumps(result, indent=1))
+        files.write_atomic(out / f"env_{tag}.json", json.dumps(result, indent=1))
         lines = _markdown(result, env, dev, steps, repeats)
-        (out / f"env_{tag}.md").write_text("\n".join(lines) + "\n")
+        files.write_atomic(out / f"env_{tag}.md", "\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

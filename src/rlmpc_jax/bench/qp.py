@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rlmpc_jax import cli, mpc, qp, robots
+from rlmpc_jax import cli, files, mpc, qp, robots
 from rlmpc_jax.bench import cli as bench_cli
 from rlmpc_jax.bench import problems
 from rlmpc_jax.precision import check_precision
@@ -230,7 +230,7 @@ def _build(robot, config, rpy, pos, omega, vel, vel_cmd, yaw_rate, height, feet,
 
 def write_report(out, dev, robot, config, iters, repeats, result):
     tag = device_tag(dev)
-    (out / f"qp_{tag}.json").write_text(json.dumps(result, indent=1))
+    files.write_atomic(out / f"qp_{tag}.json", json.dumps(result, indent=1))
     lines = [f"# MPC QP benchmark: {dev['device_kind']} ({dev['platform']}), robot {robot.name}",
              "",
              f"n = {config.num_variables} variables, m = {config.num_constraints} rows, ADMM "
@@ -264,7 +264,7 @@ def write_report(out, dev, robot, config, iters, repeats, result):
             lines.append(f"| {solver}{dev_note} | {r['batch']} | {r['build_ms']:.3f} | "
                          f"{r['build_solve_ms']:.3f} | {r['qps_per_s']:.0f} | "
                          f"{r['build_solve_compile_s']:.1f} |")
-    (out / f"qp_{tag}.md").write_text("\n".join(lines) + "\n")
+    files.write_atomic(out / f"qp_{tag}.md", "\n".join(lines) + "\n")
     return lines
 
 

@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import io
 import json
 import pathlib
 import sys
@@ -37,7 +38,7 @@ import time
 
 import numpy as np
 
-from rlmpc_jax import cli, conditions, files, signals
+from rlmpc_jax import cli, conditions, files, scene, signals
 from rlmpc_jax.estimator import ESTIMATORS, flat_ground_only
 from rlmpc_jax.experiments import runner
 from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context, success
@@ -186,14 +187,14 @@ def draw_options(args: ExperimentArgs) -> dict:
 
 
 def write_series(directory: pathlib.Path, series: dict) -> None:
-    directory.mkdir(parents=True, exist_ok=True)
     for name, cols in series.items():
         keys = list(cols)
-        with (directory / f"{name}.csv").open("w", newline="") as f:
-            writer = csv.writer(f)
-            writer.writerow(keys)
-            for row in zip(*(cols[k] for k in keys)):
-                writer.writerow([f"{v:.5g}" for v in row])
+        text = io.StringIO(newline="")
+        writer = csv.writer(text)
+        writer.writerow(keys)
+        for row in zip(*(cols[k] for k in keys)):
+            writer.writerow([f"{v:.5g}" for v in row])
+        files.write_atomic(directory / f"{name}.csv", text.getvalue())
 
 
 def _assemble(name, ctx, planned, results) -> tuple[list, dict]:
@@ -325,7 +326,7 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
     if not cpu:
         _write_mjx(names, out, planned, mjx_envs, command, ctx, mjx_jobs)
         table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
-        table_path.write_text(paper_table(out))
+        files.write_atomic(table_path, paper_table(out))
         return {}
     everything = [s for specs, _ in planned.values() for s in specs]
     print(f"{len(everything)} CPU-loop runs ({sum(s.sim_s for s in everything):.0f} s simulated) "
@@ -400,7 +401,7 @@ def _write_mjx(names, out, planned, envs, command, ctx, jobs: int = 1) -> None:
 
     def finish(name):
         cells_ = sorted(results[name], key=lambda c: (c["case"], c["robot"], c["controller"]))
-        (out / f"{name}_mjx.json").write_text(json.dumps(
+        files.write_atomic(out / f"{name}_mjx.json", json.dumps(
             {"scenario": name, "envs": envs, "device": device, "command": command, "jobs": jobs,
              "wall_s": time.perf_counter() - start[name], "cells": cells_}, indent=1,
             default=float))
@@ -455,14 +456,17 @@ def main(argv=None) -> int:
     default_out = f"results/replay_seed{args.seed}" if args.seed is not None else "results/paper"
     out = pathlib.Path(args.out if args.out is not None else default_out)
     try:  # before any run, not after the last
-        from rlmpc_jax import files
-
         files.check_writable_dir(out, "out")
         if args.table:
             files.check_writable(args.table, "table")
     except ValueError as err:
         print(f"experiments: {err}", file=sys.stderr)
         return 2
+    out.mkdir(parents=True, exist_ok=True)
+    scene.log_mujoco_into(out)  # the runs of jobs=1 (a worker's deploy sets its own)
+    if args.seed is not None:  # said, so that seed= given for seeds= is seen at once
+        print(f"experiments: seed={args.seed} replays that one draw alone (seeds= sets how many "
+              f"draws a cell runs), into {out}", file=sys.stderr, flush=True)
     ctx_kwargs = {"policies_dir": pathlib.Path(args.policies), "quick": args.quick,
                   "seeds": args.seeds, "estimator": args.estimator, "twin": args.twin,
                   "bars": args.bars, "ranges_override": ranges_override(draw_options(args))}

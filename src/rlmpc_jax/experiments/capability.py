@@ -28,7 +28,7 @@ import pathlib
 import re
 import sys
 
-from rlmpc_jax import cli, signals
+from rlmpc_jax import cli, files, signals
 from rlmpc_jax.estimator import ESTIMATORS
 from rlmpc_jax.experiments.scenarios import (
     Context,
@@ -144,7 +144,6 @@ def main(argv=None) -> int:
         print(err, file=sys.stderr)
         return 2
     estimator = args.estimator
-    from rlmpc_jax import files
 
     out = pathlib.Path(args.out if args.out is not None else run / "capability.json")
     try:
@@ -175,9 +174,9 @@ def main(argv=None) -> int:
         wall = f"{row['wall_s']:.0f} s" if row["wall_s"] is not None else "wall-clock unknown"
         print(f"[capability] {task} step {step:>11,} ({wall}): metric {result['metric']:.3f} "
               f"{'MET' if result['met'] else 'not met'}", flush=True)
-    out.write_text(json.dumps({"run": str(run), "task": task, "robot": first.robot,
-                               "estimator": estimator, "first_met": first_met, "rows": rows},
-                              indent=1) + "\n")
+    files.write_atomic(out, json.dumps({"run": str(run), "task": task, "robot": first.robot,
+                                        "estimator": estimator, "first_met": first_met,
+                                        "rows": rows}, indent=1) + "\n")
     if first_met is None:
         print(f"[capability] {task}: not reached by step {exports[-1][0]:,}")
     else:

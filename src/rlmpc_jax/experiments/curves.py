@@ -40,7 +40,7 @@ import pathlib
 import sys
 import time
 
-from rlmpc_jax import cli, files, signals
+from rlmpc_jax import cli, files, scene, signals
 from rlmpc_jax.estimator import ESTIMATORS, flat_ground_only
 from rlmpc_jax.experiments import ExperimentError, choice, runner, stats, whole
 from rlmpc_jax.experiments.scenarios import (
@@ -318,6 +318,8 @@ def main(argv=None) -> int:
     except ExperimentError as err:
         print(f"curves: {err}", file=sys.stderr)
         return 2
+    out.mkdir(parents=True, exist_ok=True)
+    scene.log_mujoco_into(out)  # the runs of jobs=1 (a worker's deploy sets its own)
     for name in dict.fromkeys(names):
         t = time.perf_counter()
         # A kill keeps the finished runs: the same command again runs only the rest.

@@ -15,7 +15,7 @@ import os
 import pathlib
 import sys
 
-from rlmpc_jax import cli
+from rlmpc_jax import cli, files
 
 NOTEBOOK_DIR = pathlib.Path(__file__).resolve().parents[3] / "notebooks"
 
@@ -52,7 +52,7 @@ def execute(results, figures, inplace: bool = False, names=None,
             except CellExecutionError as err:
                 raise NotebookError(f"{path.name}: {err.ename}: {err.evalue}") from None
             if inplace:
-                nbformat.write(notebook, path)
+                files.write_atomic(path, nbformat.writes(notebook))
     finally:
         for key, value in saved.items():
             if value is None:
