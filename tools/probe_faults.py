@@ -270,7 +270,7 @@ PROBES = [
      _binary_file("bin.csv"), {}),
     ("experiments seed=2 (for seeds=): runs, and says so", EXP, _with(EXQ, "seed=2"), None,
      {"timeout": 120}),
-    ("curves add_to= a JSON list", CURV, CUQ + ["add_to={tmp}/list.json"],
+    ("curves add_to= a JSON list", CURV, CUQ + ["controllers=rl", "add_to={tmp}/list.json"],
      _json_file("list.json", []), {}),
 ]
 
