@@ -503,6 +503,28 @@ def test_a_second_training_on_a_locked_run_folder_stops_before_any_file(tmp_path
     assert [p.name for p in run.iterdir()] == [train.LOCK_FILE]
 
 
+@pytest.mark.parametrize("command", ["experiments", "curves"])
+def test_a_second_experiments_or_curves_on_one_folder_stops_before_any_run(tmp_path, capsys,
+                                                                          command):
+    """Two processes into one out= would share the journal and the last writer's tables would
+    win: the second stops, exit 2, one line naming the folder and the holder."""
+    import os
+
+    from rlmpc_jax import experiments, files
+    from rlmpc_jax.experiments import curves
+
+    module, argv = {"experiments": (experiments, ["running", "quick=true", "seeds=1"]),
+                    "curves": (curves, ["yaw", "quick=true", "seeds=1"])}[command]
+    out = tmp_path / "out"
+    with files.folder_lock(out, module.LOCK_FILE, "holder"):
+        assert module.main(argv + [f"out={out}", f"policies={tmp_path}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1] == (f"{command}: out={str(out)!r}: another {command} run is running in this "
+                       f"folder (process {os.getpid()}); wait for it or stop it first")
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith("MUJOCO")) == \
+        [module.LOCK_FILE]
+
+
 def test_an_argument_of_100k_characters_is_one_short_line():
     from rlmpc_jax import cli, deploy
 

@@ -169,20 +169,19 @@ def load_command_profile(path) -> tuple[np.ndarray, np.ndarray]:
     path = pathlib.Path(path)
     if not path.is_file():
         raise ValueError(f"commands={str(path)!r} does not exist")
-    try:
-        with path.open(encoding="utf-8") as f:
-            header = [h.strip() for h in f.readline(4096).split(",")]
-            f.read()  # the whole file is text, or the error comes here, before the run
+    try:  # read once: the whole file is text, or the error comes here, before the run
+        lines = path.read_text(encoding="utf-8").splitlines()
     except UnicodeDecodeError as err:
         raise ValueError(f"commands={str(path)!r}: not a text CSV file (byte "
                          f"{err.object[err.start]:#04x} is not UTF-8); "
                          f"expected the header {','.join(COMMAND_COLUMNS)!r} and rows of "
                          f"numbers") from None
+    header = [h.strip() for h in (lines[0][:4096] if lines else "").split(",")]
     if tuple(header) != COMMAND_COLUMNS:
         raise ValueError(f"commands={str(path)!r}: header {','.join(header)!r}; expected "
                          f"{','.join(COMMAND_COLUMNS)!r}")
     try:
-        rows = np.atleast_2d(np.loadtxt(path, delimiter=",", skiprows=1, dtype=np.float64))
+        rows = np.atleast_2d(np.loadtxt(lines[1:], delimiter=",", dtype=np.float64))
     except ValueError as err:
         raise ValueError(f"commands={str(path)!r}: {err}") from None
     if rows.shape[0] == 0 or rows.shape[1] != 4 or not np.all(np.isfinite(rows)):

@@ -2,7 +2,7 @@
 file (the lowest layer; numpy only inside write_npz)."""
 from __future__ import annotations
 
-import io
+import contextlib
 import os
 import pathlib
 import tempfile
@@ -13,6 +13,38 @@ NAME_MAX = 255  # bytes of one path component on Linux's file systems (ext4, xfs
 class WriteError(ValueError):
     """A file that could not be written (full disk, read-only file system, ...): one line naming
     the file and the system's reason; the old file, if any, is left as it was."""
+
+
+class FolderBusy(ValueError):
+    """Another process holds the folder's lock (`folder_lock`): one line naming the folder, the
+    command and the holder's process id."""
+
+
+@contextlib.contextmanager
+def folder_lock(folder, lock_name: str, what: str, key: str = "out"):
+    """Holds an exclusive lock on folder/lock_name (the folder made if need be) while the block
+    runs, so that a second process of the same command on the same folder stops with FolderBusy
+    before it writes a file there; released when the process ends, however it ends (flock)."""
+    import fcntl
+
+    folder = pathlib.Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / lock_name, "a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            holder = lock.read().strip() or "unknown"
+            raise FolderBusy(f"{key}={str(folder)!r}: another {what} is running in this folder "
+                             f"(process {holder}); wait for it or stop it first") from None
+        lock.seek(0)
+        lock.truncate()
+        lock.write(str(os.getpid()))
+        lock.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 def check_writable(path, key: str = "out") -> pathlib.Path:
@@ -29,11 +61,11 @@ def check_writable(path, key: str = "out") -> pathlib.Path:
     return path
 
 
-def _named(path, key: str) -> pathlib.Path:
-    """`path` as a Path; ValueError for an empty name or a component longer than NAME_MAX
-    bytes (the message shows the component's start only)."""
+def _named(path, key: str, what: str = "file name") -> pathlib.Path:
+    """`path` as a Path; ValueError for an empty name (it would mean the current folder) or a
+    component longer than NAME_MAX bytes (the message shows the component's start only)."""
     if not str(path).strip():
-        raise ValueError(f"{key}={str(path)!r} is empty; give a name")
+        raise ValueError(f"{key}={str(path)!r} is empty; give a {what}")
     path = pathlib.Path(path)
     for part in path.parts:
         if len(os.fsencode(part)) > NAME_MAX:
@@ -60,9 +92,7 @@ def _check_can_make(path: pathlib.Path, folder: pathlib.Path, key: str) -> None:
 def check_writable_dir(path, key: str = "out") -> pathlib.Path:
     """`path` as a Path if it is (or can be made) a writable folder; else ValueError naming it
     (an empty name too: it would mean the current folder)."""
-    if not str(path).strip():
-        raise ValueError(f"{key}={str(path)!r} is empty; give a folder")
-    path = _named(path, key)
+    path = _named(path, key, "folder")
     if path.exists() and not path.is_dir():
         raise ValueError(f"{key}={path}: is a file, not a folder")
     _check_can_make(path, path.absolute(), key)
@@ -74,16 +104,43 @@ def write_atomic(path, text: str | bytes) -> pathlib.Path:
     the whole new one, never a part: a temporary file in the same folder, flushed to disk,
     renamed into place. WriteError (one line) when the system refuses (full disk, read-only
     file system): the temporary file is removed, the old file left as it was."""
+    return _write_through(path, lambda f: f.write(text.encode() if isinstance(text, str)
+                                                  else text))
+
+
+def write_npz(path, compressed: bool = False, **arrays) -> pathlib.Path:
+    """`numpy.savez` (`savez_compressed` if compressed) of `arrays` to `path` as `write_atomic`
+    writes, streamed into the temporary file (no copy of the archive in memory)."""
+    import numpy as np
+
+    save = np.savez_compressed if compressed else np.savez
+    return _write_through(path, lambda f: save(f, **arrays))
+
+
+def write_figure(path, figure, **savefig) -> pathlib.Path:
+    """A matplotlib figure saved to `path` as `write_atomic` writes (its format from the
+    suffix)."""
+    fmt = pathlib.Path(path).suffix.lstrip(".") or "png"
+    return _write_through(path, lambda f: figure.savefig(f, format=fmt, **savefig))
+
+
+_UMASK = os.umask(0o022)  # read once: os.umask can only be read by setting it
+os.umask(_UMASK)
+
+
+def _write_through(path, write) -> pathlib.Path:
+    """The atomic write of every writer above: write(binary file) into a temporary file in
+    path's folder, fsync, the mode an ordinary open would give, rename into place."""
     path = pathlib.Path(path)
     tmp = None
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         handle, tmp = tempfile.mkstemp(dir=path.parent, prefix=".rlmpc_", suffix=".tmp")
-        with open(handle, "wb" if isinstance(text, bytes) else "w") as f:
-            f.write(text)
+        with open(handle, "wb") as f:
+            write(f)
             f.flush()
             os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())
+        os.chmod(tmp, 0o666 & ~_UMASK)
         os.replace(tmp, path)
         tmp = None
     except OSError as err:
@@ -92,26 +149,3 @@ def write_atomic(path, text: str | bytes) -> pathlib.Path:
         if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
     return path
-
-
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
-
-
-def write_npz(path, compressed: bool = False, **arrays) -> pathlib.Path:
-    """`numpy.savez` (`savez_compressed` if compressed) of `arrays` to `path` through
-    `write_atomic` (the archive is built in memory first)."""
-    import numpy as np
-
-    buffer = io.BytesIO()
-    (np.savez_compressed if compressed else np.savez)(buffer, **arrays)
-    return write_atomic(path, buffer.getvalue())
-
-
-def write_figure(path, figure, **savefig) -> pathlib.Path:
-    """A matplotlib figure saved to `path` through `write_atomic` (its format from the suffix)."""
-    buffer = io.BytesIO()
-    figure.savefig(buffer, format=pathlib.Path(path).suffix.lstrip(".") or "png", **savefig)
-    return write_atomic(path, buffer.getvalue())

@@ -104,6 +104,28 @@ def read_state(directory: pathlib.Path) -> tuple[list[np.ndarray], dict]:
     return leaves, manifest
 
 
+def state_damage(directory: pathlib.Path) -> str:
+    """Why the training state saved in directory/ cannot be read ("" when it is intact, or when
+    there is none): the manifest must parse and the archive hold one member per leaf, each
+    passing its CRC. Every byte is read, nothing kept (`read_state` then loads it once)."""
+    import zipfile
+
+    if not (directory / MANIFEST_FILE).is_file():
+        return ""
+    try:
+        leaves = json.loads((directory / MANIFEST_FILE).read_text())["leaves"]
+        with zipfile.ZipFile(directory / ARRAYS_FILE) as archive:
+            bad = archive.testzip()
+            members = len(archive.namelist())
+    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as err:
+        return f"{type(err).__name__}: {str(err)[:120]}"
+    if bad is not None:
+        return f"{bad} fails its checksum"
+    if members != len(leaves):
+        return f"{members} arrays where the manifest lists {len(leaves)}"
+    return ""
+
+
 def fit_state(template: dict, leaves: list[np.ndarray], manifest: dict) -> tuple[dict, bool]:
     """The saved leaves in the template's structure (jnp arrays of the template's dtypes), and
     whether the env batch was re-split over another device count. StateMismatch names the first

@@ -874,6 +874,8 @@ def restorable_checkpoint(out: pathlib.Path, state: dict) -> tuple[pathlib.Path,
     from its name. ConfigError when none can be restored."""
     from brax.training import checkpoint as brax_checkpoint
 
+    from rlmpc_jax import ppo_loop
+
     def skip(path, why):
         print(f"[train] note: checkpoint {path.name} {why}; falling back to the previous one",
               flush=True)
@@ -896,7 +898,7 @@ def restorable_checkpoint(out: pathlib.Path, state: dict) -> tuple[pathlib.Path,
         else:
             skip(path, "is incomplete (a write that was cut off)")
             continue
-        damage = _training_state_damage(path)
+        damage = ppo_loop.state_damage(path / TRAINING_STATE)
         if damage:
             skip(path, f"has a damaged saved training state ({damage})")
             continue
@@ -961,32 +963,6 @@ def progress_line(global_step: int, total_steps: int, elapsed: float, rate: floa
         parts.append(f"reward terms ({source}) {_terms_text(terms)}")
     parts.append(f"ETA {_fmt_time(eta) if eta is not None and np.isfinite(eta) else '-'}")
     return "  |  ".join(parts)
-
-
-def _training_state_damage(checkpoint: pathlib.Path) -> str:
-    """Why the checkpoint's saved training state cannot be read ("" when it is intact, or when
-    it has none: a params-only checkpoint): the manifest must parse and the archive hold one
-    member per leaf, each passing its CRC (every byte read, nothing kept)."""
-    import zipfile
-
-    from rlmpc_jax import ppo_loop
-
-    directory = checkpoint / TRAINING_STATE
-    manifest_file = directory / ppo_loop.MANIFEST_FILE
-    if not manifest_file.is_file():
-        return ""
-    try:
-        leaves = json.loads(manifest_file.read_text())["leaves"]
-        with zipfile.ZipFile(directory / ppo_loop.ARRAYS_FILE) as archive:
-            bad = archive.testzip()
-            members = len(archive.namelist())
-    except (OSError, ValueError, KeyError, TypeError, zipfile.BadZipFile) as err:
-        return f"{type(err).__name__}: {str(err)[:120]}"
-    if bad is not None:
-        return f"{bad} fails its checksum"
-    if members != len(leaves):
-        return f"{members} arrays where the manifest lists {len(leaves)}"
-    return ""
 
 
 def _has_training_state(checkpoint: pathlib.Path) -> bool:
@@ -1331,28 +1307,14 @@ LOCK_FILE = ".train.lock"
 
 @contextlib.contextmanager
 def run_dir_lock(out: pathlib.Path):
-    """Holds an exclusive lock on out/.train.lock (created with the folder) while the block
-    runs, so that a second training (fresh or resume=) on the same folder stops with a
-    ConfigError before it touches a file; released when the process ends, however it ends."""
-    import fcntl
-
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / LOCK_FILE, "a+") as lock:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            lock.seek(0)
-            holder = lock.read().strip() or "unknown"
-            raise ConfigError(f"out={str(out)!r}: another training is running in this folder "
-                              f"(process {holder}); wait for it or stop it first") from None
-        lock.seek(0)
-        lock.truncate()
-        lock.write(str(os.getpid()))
-        lock.flush()
-        try:
+    """Holds an exclusive lock on out/.train.lock (`files.folder_lock`) while the block runs, so
+    that a second training (fresh or resume=) on the same folder stops with a ConfigError before
+    it touches a file."""
+    try:
+        with files.folder_lock(out, LOCK_FILE, "training"):
             yield
-        finally:
-            fcntl.flock(lock, fcntl.LOCK_UN)
+    except files.FolderBusy as err:
+        raise ConfigError(str(err)) from None
 
 
 def _train_in(cfg, out: pathlib.Path, env, start, device_count: int) -> dict:

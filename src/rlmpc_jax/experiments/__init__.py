@@ -470,7 +470,15 @@ def main(argv=None) -> int:
     ctx_kwargs = {"policies_dir": pathlib.Path(args.policies), "quick": args.quick,
                   "seeds": args.seeds, "estimator": args.estimator, "twin": args.twin,
                   "bars": args.bars, "ranges_override": ranges_override(draw_options(args))}
-    run(list(args.names), out, ctx_kwargs, args.table, args.jobs, args.seed,
-        command="python -m rlmpc_jax.experiments " + " ".join(argv),
-        mjx_envs=args.mjx, cpu=args.cpu, mjx_jobs=args.mjx_jobs)
+    try:  # one experiments process a folder: two would share the journal and the tables
+        with files.folder_lock(out, LOCK_FILE, "experiments run"):
+            run(list(args.names), out, ctx_kwargs, args.table, args.jobs, args.seed,
+                command="python -m rlmpc_jax.experiments " + " ".join(argv),
+                mjx_envs=args.mjx, cpu=args.cpu, mjx_jobs=args.mjx_jobs)
+    except files.FolderBusy as err:
+        print(f"experiments: {err}", file=sys.stderr)
+        return 2
     return 0
+
+
+LOCK_FILE = ".experiments.lock"

@@ -309,7 +309,6 @@ def main(argv=None) -> int:
         return 2
     names, jobs = args.names, args.jobs
     out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     ctx = Context(policies_dir=pathlib.Path(args.policies), quick=args.quick == "true",
                   seeds=args.seeds, estimator=args.estimator, twin=args.twin,
                   controllers=CONTROLLER_SETS[args.controllers])
@@ -320,6 +319,22 @@ def main(argv=None) -> int:
         return 2
     out.mkdir(parents=True, exist_ok=True)
     scene.log_mujoco_into(out)  # the runs of jobs=1 (a worker's deploy sets its own)
+    try:  # one curves process a folder: two would share the journals and the curve files
+        with files.folder_lock(out, LOCK_FILE, "curves run"):
+            _run_curves(names, ctx, jobs, args, other, out, argv)
+    except files.FolderBusy as err:
+        print(f"curves: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+LOCK_FILE = ".curves.lock"
+
+
+def _run_curves(names, ctx: Context, jobs: int, args, other: dict | None, out: pathlib.Path,
+                argv: list[str]) -> None:
+    """Each named curve run (its finished runs journaled), merged onto `other` (add_to=) and
+    written to out/curve_<name>.json."""
     for name in dict.fromkeys(names):
         t = time.perf_counter()
         # A kill keeps the finished runs: the same command again runs only the rest.
@@ -336,7 +351,6 @@ def main(argv=None) -> int:
             print(f"  {p['controller']:>8s} {p['params']}: {p['success']}/{p['n']} "
                   f"[{100 * p['wilson95'][0]:.0f}–{100 * p['wilson95'][1]:.0f} %]", flush=True)
         print(f"wrote {path} ({result['wall_s']:.0f} s)", flush=True)
-    return 0
 
 
 if __name__ == "__main__":
