@@ -89,7 +89,6 @@ import functools
 import hashlib
 import io
 import json
-import os
 import pathlib
 import shutil
 import sys
