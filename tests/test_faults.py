@@ -359,6 +359,44 @@ def test_a_signal_inside_interruptible_is_one_exception_and_the_handler_comes_ba
     assert not issubclass(signals.Interrupted, Exception)  # no `except Exception` swallows it
 
 
+@pytest.mark.parametrize("kind", ["pure_callback", "debug.callback"])
+def test_a_signal_inside_a_jax_host_callback_waits_for_the_computation(kind):
+    """A signal whose handler would run inside a host callback of a jitted computation (the
+    training epoch's episode logger, PIQP in the CPU loop) comes out as Interrupted once the
+    computation has returned, not as the computation's JaxRuntimeError (a traceback, or in the
+    CPU loop a 'solver fault')."""
+    import os
+    import signal
+    import time
+
+    import jax
+    import jax.numpy as jnp
+
+    from rlmpc_jax import signals
+
+    ran = []
+
+    def host(x):
+        os.kill(os.getpid(), signal.SIGTERM)
+        for _ in range(10 ** 5):  # the handler runs here, inside the callback
+            pass
+        ran.append(True)
+        return x
+
+    def computation(x):
+        if kind == "pure_callback":
+            return jax.pure_callback(host, jax.ShapeDtypeStruct((), jnp.float32), x) + 1
+        jax.debug.callback(host, x)
+        return x + 1
+
+    with pytest.raises(signals.Interrupted) as caught:
+        with signals.interruptible():
+            y = jax.block_until_ready(jax.jit(computation)(jnp.float32(1.0)))
+            assert float(y) == 2.0  # the computation finished, its result whole
+            time.sleep(20 * signals.DEFER_S)  # the signal, sent again, lands here
+    assert caught.value.name == "SIGTERM" and ran == [True]
+
+
 def test_deploy_stopped_by_sigterm_writes_the_part_it_simulated(tmp_path, monkeypatch, capsys):
     import os
     import signal

@@ -7,13 +7,18 @@
 
 `Interrupted` is a BaseException (as KeyboardInterrupt), so that no `except Exception` on the
 way up swallows it. A handler runs when the main thread next executes Python code: a jitted
-computation in flight (a training epoch) finishes first. Outside `interruptible()` the process's
-own handlers stand (a library call of `deploy.run` keeps Python's defaults).
+computation in flight (a training epoch) finishes first. That Python code can be a host callback
+of the computation itself (the training's episode logger, PIQP in the CPU loop), where an
+exception would come out as a JaxRuntimeError with a traceback, or as a solver fault; there the
+signal is put off and sent again every DEFER_S until it lands outside a callback. Outside
+`interruptible()` the process's own handlers stand (a library call of `deploy.run` keeps
+Python's defaults).
 """
 from __future__ import annotations
 
 import contextlib
 import functools
+import os
 import signal
 import sys
 import threading
@@ -31,7 +36,24 @@ class Interrupted(BaseException):
         super().__init__(self.name)
 
 
+DEFER_S = 0.05  # how soon a signal put off inside a host callback is sent again
+_CALLBACK_FILES = (os.path.join("jax", "_src", "callback.py"),)
+
+
+def _in_host_callback(frame) -> bool:
+    """Whether `frame` runs inside a JAX host callback (a pure_callback, io_callback or
+    debug.callback of a jitted computation)."""
+    while frame is not None:
+        if frame.f_code.co_filename.endswith(_CALLBACK_FILES):
+            return True
+        frame = frame.f_back
+    return False
+
+
 def _raise(signum, frame):
+    if _in_host_callback(frame):  # raised here it would be the computation's error
+        threading.Timer(DEFER_S, os.kill, (os.getpid(), signum)).start()
+        return
     raise Interrupted(signum)
 
 
