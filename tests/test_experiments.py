@@ -243,6 +243,33 @@ def test_heldout_flights_are_the_scenes_the_cpu_loop_builds():
                 == pytest.approx(dict(p.extra_params)["top_x"]))
 
 
+def test_the_heldout_table_marks_a_climb_only_where_the_intervals_part():
+    """curves.heldout_table: k/n with the Wilson interval and falls for both controllers; the
+    mark where the RL interval lies wholly above the baseline's (20/20 against 0/20), not where
+    they overlap (3/5 against 1/5) nor where the baseline is the better; "—" where a controller
+    has no rows."""
+    from rlmpc_jax.experiments import curves, stats
+
+    def point(riser, vx, controller, k, n, falls=0):
+        lo, hi = stats.wilson(k, n)
+        return {"params": {"riser_m": riser, "tread_m": 0.3, "steps": 6, "vx": vx},
+                "controller": controller, "n": n, "success": k, "rate": k / n if n else None,
+                "wilson95": [lo, hi], "falls": falls}
+
+    result = {"seeds": 20, "estimator": "kalman_uneven", "twin": "realistic", "points": [
+        point(0.10, 0.3, "rl", 20, 20), point(0.10, 0.3, "baseline", 0, 20, falls=3),
+        point(0.10, 0.4, "rl", 3, 5), point(0.10, 0.4, "baseline", 1, 5),
+        point(0.13, 0.3, "rl", 0, 20, falls=12), point(0.13, 0.3, "baseline", 20, 20),
+        point(0.13, 0.4, "baseline", 0, 20)]}
+    lines = curves.heldout_table(result).splitlines()
+    assert lines[0] == "| riser | tread | steps | 0.3 m/s: RL · baseline | 0.4 m/s: RL · baseline |"
+    assert lines[2] == ("| 10 cm | 30 cm | 6 | **climbs** 20/20 [84–100 %] · 0/20 [0–16 %], "
+                        "3 fell | 3/5 [23–88 %] · 1/5 [4–62 %] |")
+    assert lines[3] == ("| 13 cm | 30 cm | 6 | 0/20 [0–16 %], 12 fell · 20/20 [84–100 %] | "
+                        "— · 0/20 [0–16 %] |")
+    assert lines[5].startswith("1 of 4 cells: the RL-augmented controller climbs")
+
+
 def test_a_curve_split_by_controller_merges_into_the_whole(tmp_path, monkeypatch, capsys):
     """controllers=baseline, then controllers=rl add_to=<that file>: the merged curve has both
     controllers at every point, the same as one run of both, and each half ran only its own

@@ -247,6 +247,48 @@ def run_curve(curve: str, ctx: Context, jobs: int = 1, riser: str = "all",
             "rows": rows}
 
 
+def heldout_table(result: dict) -> str:
+    """The held-out stairs curve as a markdown table: a row per flight (riser, tread, steps), a
+    column per commanded speed, each cell both controllers' k/n with its 95 % Wilson interval and
+    falls; **climbs** marks a cell where the RL-augmented controller's interval lies wholly above
+    the baseline's (`stats.intervals_apart`), "—" a controller without rows."""
+    cells = {}
+    for p in result["points"]:
+        q = p["params"]
+        cells[(q["riser_m"], q["tread_m"], q["steps"]), q["vx"], p["controller"]] = p
+    flights = sorted({f for f, _, _ in cells}, key=lambda f: (f[0], f[2] == 1, f[1]))
+    speeds = sorted({v for _, v, _ in cells})
+
+    def text(p):
+        if p is None or not p["n"]:
+            return "—"
+        lo, hi = p["wilson95"]
+        falls = f", {p['falls']} fell" if p["falls"] else ""
+        return f"{p['success']}/{p['n']} [{100 * lo:.0f}–{100 * hi:.0f} %]{falls}"
+
+    head = "| riser | tread | steps | " + " | ".join(f"{v:g} m/s: RL · baseline" for v in speeds)
+    lines = [head + " |", "|---|---|---|" + "---|" * len(speeds)]
+    climbs = 0
+    for f in flights:
+        row = []
+        for v in speeds:
+            rl, base = cells.get((f, v, "rl")), cells.get((f, v, "baseline"))
+            mark = ""
+            if rl and base and rl["n"] and base["n"] and rl["rate"] > base["rate"] \
+                    and stats.intervals_apart(rl["wilson95"], base["wilson95"]):
+                mark, climbs = "**climbs** ", climbs + 1
+            row.append(f"{mark}{text(rl)} · {text(base)}")
+        lines.append(f"| {100 * f[0]:.0f} cm | {100 * f[1]:.0f} cm | {f[2]} | "
+                     + " | ".join(row) + " |")
+    lines.append("")
+    lines.append(f"{climbs} of {len(flights) * len(speeds)} cells: the RL-augmented controller "
+                 f"climbs where the baseline does not (its 95 % interval wholly above the "
+                 f"baseline's). Success: no fall and the trunk past the top of the flight. "
+                 f"{result['seeds']} seeds a cell, estimator={result['estimator']}, "
+                 f"twin={result['twin']}.")
+    return "\n".join(lines) + "\n"
+
+
 def _other_half(args: CurvesArgs, ctx: Context) -> dict | None:
     """The add_to= file's content, checked to be a run of the same curve and settings
     (ExperimentError names what differs); None without add_to=."""
@@ -346,6 +388,8 @@ def _run_curves(names, ctx: Context, jobs: int, args, other: dict | None, out: p
             result = merge(other, result)
         path = files.write_atomic(out / f"curve_{name}.json",
                                   json.dumps(result, indent=1, default=float))
+        if name == "heldout":
+            files.write_atomic(out / "curve_heldout.md", heldout_table(result))
         journal.remove()
         for p in result["points"]:
             print(f"  {p['controller']:>8s} {p['params']}: {p['success']}/{p['n']} "
