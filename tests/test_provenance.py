@@ -60,14 +60,15 @@ def test_policy_exported_now_matches_and_an_edited_fingerprint_is_reported(tmp_p
 
 
 def test_old_policy_files_load_with_unknown_provenance():
-    """The committed policies predate the fingerprint: loadable, the keys 'unknown', 'absent'."""
-    old = policy.load_npz(ROOT / "policies" / "a1_turning.npz")
+    """The policies committed before the fingerprint (the ideal plant's turning policy, kept
+    beside its retrained successor): loadable, the keys 'unknown', 'absent'."""
+    old = policy.load_npz(ROOT / "policies" / "a1_turning_ideal.npz")
     assert old.controller_fingerprint is None
     assert (old.estimator, old.randomization, old.git_revision, old.card) == ("unknown",) * 4
     assert policy.controller_status(old) == "absent"
-    line = policy.controller_mismatch(old, "policies/a1_turning.npz")
-    assert line.startswith("policy policies/a1_turning.npz: trained on an older controller "
-                           "(fingerprint absent; today's ")
+    line = policy.controller_mismatch(old, "policies/a1_turning_ideal.npz")
+    assert line.startswith("policy policies/a1_turning_ideal.npz: trained on an older "
+                           "controller (fingerprint absent; today's ")
 
 
 def test_fingerprint_is_stable_across_processes_and_follows_behaviour():
@@ -135,17 +136,19 @@ def test_table_marks_rl_cells_of_older_controller_policies(tmp_path, monkeypatch
 
 def test_evaluate_and_experiments_say_it_once(capsys, monkeypatch):
     """The same check in evaluate (policy= or case=) and the experiments (one line a policy
-    file, whatever the number of its runs), for the committed turning policy."""
+    file, whatever the number of its runs), for the committed running policy (of the ideal
+    plant, before the fingerprint)."""
     from rlmpc_jax import evaluate, experiments
     from rlmpc_jax.experiments import scenarios
 
     monkeypatch.chdir(ROOT)
-    line = policy.controller_mismatch(policy.load_npz("policies/a1_turning.npz"),
-                                      "policies/a1_turning.npz")
+    line = policy.controller_mismatch(policy.load_npz("policies/a1_running.npz"),
+                                      "policies/a1_running.npz")
+    assert line is not None
     capsys.readouterr()
-    args, _ = evaluate.parse_args(["case=policy=policies/a1_turning.npz yaw_rate=3", "envs=1"])
+    args, _ = evaluate.parse_args(["case=policy=policies/a1_running.npz vx=1", "envs=1"])
     evaluate._say_stale_policy(args)
     assert capsys.readouterr().err == f"[evaluate] {line}\n"
     ctx = scenarios.Context(policies_dir=pathlib.Path("policies"), quick=True, seeds=3)
-    experiments._say_stale_policies({"turning": scenarios.SCENARIOS["turning"](ctx)})
+    experiments._say_stale_policies({"running": scenarios.SCENARIOS["running"](ctx)})
     assert capsys.readouterr().err == f"[experiments] {line}; its rows are marked\n"
