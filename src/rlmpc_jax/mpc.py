@@ -12,7 +12,12 @@ rotated into the world frame here.
 
 Discretisation: matrix exponential of [[A, B], [0, 0]]·dt. Condensed QP over the horizon:
 X = A_qp x0 + B_qp U, cost ‖X − X_ref‖²_L + α‖U‖², i.e. H = 2(B_qpᵀ L B_qp + αI),
-g = 2 B_qpᵀ L (A_qp x0 − X_ref). Constraints per foot and step: friction pyramid
+g = 2 B_qpᵀ L (A_qp x0 − X_ref). `build_qp` forms H and g in closed form (`condensed_cost`): the
+model's A is nilpotent (A³ = 0, A²B = 0: forces and the constant drive ω and v, which drive Θ and
+p, which drive nothing), so the exponential is its second-order Taylor polynomial and the impulse
+response Ad^p Bd = P + (p + ½)Q is affine in the lag p (P = B dt, Q = AB dt²); with L the same
+diagonal every step, H's 12 × 12 blocks are four fixed N × N coefficient patterns times the four
+Gram matrices of P and Q, and B_qp is never formed. Constraints per foot and step: friction pyramid
 |f_x| ≤ μ f_z, |f_y| ≤ μ f_z and 0 ≤ f_z ≤ f_max·contact; a swing foot's rows become equalities
 (l = u = 0), forcing its whole force to zero.
 """
@@ -159,6 +164,58 @@ def condense(Ad, Bd, horizon: int):
     return A_qp, B_qp
 
 
+def _lag_coefficients(horizon: int):
+    """The fixed coefficients of `condensed_cost` (numpy float64).
+
+    With a = i − j + ½ and b = i − k + ½ summed over the steps i ≥ max(j, k):
+      cost (4, N, N): Σ 1, Σ b, Σ a, Σ ab, the weights of PᵀLP, PᵀLQ, QᵀLP, QᵀLQ in H's block
+        (j, k);
+      gradient (2, N, N): [i ≥ j] and (i − j + ½)[i ≥ j] at (j, i), the weights of the step-i
+        prediction error in g's block j through P and Q.
+    """
+    i = np.arange(horizon)[:, None, None]
+    j = np.arange(horizon)[None, :, None]
+    k = np.arange(horizon)[None, None, :]
+    on = (i >= j) & (i >= k)
+    a, b = i - j + 0.5, i - k + 0.5
+    cost = np.stack([np.sum(on * t, axis=0) for t in (1.0, b, a, a * b)])
+    lag = np.arange(horizon)[None, :] - np.arange(horizon)[:, None]  # (j, i) -> i − j
+    gradient = np.stack([(lag >= 0) * 1.0, (lag >= 0) * (lag + 0.5)])
+    return cost, gradient
+
+
+def condensed_cost(config: MPCConfig, A, B, x0, x_ref, weights):
+    """H = 2(B_qpᵀ L B_qp + αI) and g = 2 B_qpᵀ L (A_qp x0 − X_ref) of the model (A, B), without
+    forming the prediction matrices (module docstring): exact for the SRB model's A, B (A³ = 0,
+    A²B = 0, what `continuous_dynamics` builds), equal to the matrix-exponential route
+    (`discretize`, `condense`) up to rounding.
+
+    Args:
+      A (13, 13), B (13, 12): continuous model.  x0 (13,).  x_ref (13N,).  weights: (13,) diagonal
+      of L, every step.
+    Returns:
+      H (12N, 12N) symmetric, g (12N,).
+    """
+    dtype = B.dtype
+    horizon, dt = config.horizon, config.dt
+    cost, gradient = (jnp.asarray(c, dtype) for c in _lag_coefficients(horizon))
+    P = B * dt
+    Q = (A @ B) * dt ** 2  # Ad^p Bd = P + (p + ½) Q
+    WP, WQ = weights[:, None] * P, weights[:, None] * Q
+    grams = jnp.stack([P.T @ WP, P.T @ WQ, Q.T @ WP, Q.T @ WQ])  # (4, 12, 12)
+    k = B.shape[1]
+    H = jnp.einsum("tjk,tab->jakb", cost, grams).reshape(horizon * k, horizon * k)
+    H = 2.0 * (H + config.alpha * jnp.eye(horizon * k, dtype=dtype))
+    H = 0.5 * (H + H.T)
+    # Free prediction Ad^s x0 = x0 + s dt A x0 + (s dt)²/2 A² x0, s = 1..N (A³ = 0).
+    a1 = A @ x0
+    s = jnp.arange(1, horizon + 1, dtype=dtype)[:, None] * dt
+    error = x0[None] + s * a1[None] + 0.5 * s ** 2 * (A @ a1)[None] - x_ref.reshape(horizon, -1)
+    sums = jnp.einsum("tji,in->tjn", gradient, weights[None] * error)  # (2, N, 13)
+    g = 2.0 * (sums[0] @ P + sums[1] @ Q).reshape(-1)
+    return H, g
+
+
 def state_vector(state: BodyState):
     """(13,) = [rpy, pos, omega, vel, 1]."""
     one = jnp.ones((1,), state.pos.dtype)
@@ -221,7 +278,7 @@ def friction_constraints(config: MPCConfig, robot: RobotConfig, contact_plan, dt
 @full_float32
 def build_qp(robot: RobotConfig, config: MPCConfig, state: BodyState, command: Command,
              feet_world, contact_plan, d_alpha=None, d_accel=None, weights=None,
-             ref_xy0=None, ref_yaw0=None) -> DenseQP:
+             ref_xy0=None, ref_yaw0=None, condensing=condensed_cost) -> DenseQP:
     """The MPC's condensed QP.
 
     Args:
@@ -234,6 +291,9 @@ def build_qp(robot: RobotConfig, config: MPCConfig, state: BodyState, command: C
       d_alpha, d_accel: (3,) compensation accelerations in the heading frame (zeros: baseline).
       weights: (13,) state weights; default config.weights.
       ref_xy0, ref_yaw0: start of the integrated position / yaw reference (default: measured).
+      condensing: (config, A, B, x0, x_ref, weights) -> (H, g) before the support-force term;
+        default `condensed_cost` (the benchmark and the tests pass the matrix-exponential route of
+        `bench.qp_reference` to compare).
     Returns:
       DenseQP with n = 12N variables (U, step-major, feet FR, FL, RR, RL, xyz) and 20N rows.
     """
@@ -245,16 +305,10 @@ def build_qp(robot: RobotConfig, config: MPCConfig, state: BodyState, command: C
     Rz = rot_z(state.rpy[2]).astype(dtype)
     feet_rel_com = jnp.asarray(feet_world, dtype) - state.pos
     A, B = continuous_dynamics(robot, state.rpy[2], feet_rel_com, Rz @ d_alpha, Rz @ d_accel)
-    Ad, Bd = discretize(A, B, config.dt)
-    A_qp, B_qp = condense(Ad, Bd, config.horizon)
     w = jnp.asarray(config.weights if weights is None else weights, dtype)
-    L = jnp.tile(w, config.horizon)  # diagonal (13N,)
     x0 = state_vector(state)
     x_ref = reference_trajectory(config, state, command, ref_xy0, ref_yaw0).reshape(-1)
-    LB = L[:, None] * B_qp
-    H = 2.0 * (B_qp.T @ LB + config.alpha * jnp.eye(config.num_variables, dtype=dtype))
-    H = 0.5 * (H + H.T)
-    g = 2.0 * LB.T @ (A_qp @ x0 - x_ref)
+    H, g = condensing(config, A, B, x0, x_ref, w)
     if config.regularize_to_support:
         inertia_world = Rz @ jnp.asarray(robot.body_inertia, dtype) @ Rz.T
         support = support_forces(robot, contact_plan, feet_rel_com, Rz @ d_alpha, Rz @ d_accel,
