@@ -25,6 +25,7 @@ from rlmpc_jax import gait as gait_lib
 from rlmpc_jax import kinematics, mpc, swing
 from rlmpc_jax.precision import full_float32
 from rlmpc_jax.qp import ADMMSettings, QPSolver
+from rlmpc_jax.qp.friction import FOOT_BLOCK
 from rlmpc_jax.robots import RobotConfig
 from rlmpc_jax.rotations import wrap_angle
 from rlmpc_jax.types import Action, Command, Estimate  # noqa: F401 (part of its interface)
@@ -35,8 +36,9 @@ ACTION_SIZE = 18  # Δα (3), Δa (3), Δq (12)
 # 80 iterations a step from the previous solution shifted by one MPC step (`mpc_update`, the
 # solver's `shift`). 80 shifted is the least count within the open-loop accuracy bounds against
 # PIQP on every task's closed-loop QPs, the running task over its whole 15 s episode included
-# (docs/solver_accuracy.md; 40 suffice for turning, uncertainty and stairs).
-MPC_ADMM = ADMMSettings(iters=80)
+# (docs/solver_accuracy.md; 40 suffice for turning, uncertainty and stairs). C is the friction
+# pyramid, block diagonal (one 5 × 3 block a foot): its products use the blocks alone.
+MPC_ADMM = ADMMSettings(iters=80, blocks=FOOT_BLOCK)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -3,9 +3,11 @@ Pallas kernel `admm_pallas.py`); internal to the qp package.
 """
 from __future__ import annotations
 
+import functools
 from typing import TYPE_CHECKING
 
 import jax.numpy as jnp
+from jax.scipy.linalg import cho_solve
 
 from rlmpc_jax.qp.dense import DenseQP
 
@@ -13,16 +15,82 @@ if TYPE_CHECKING:
     from rlmpc_jax.qp.admm import ADMMSettings, ADMMWarmStart
 
 
-def _inf_norm_cols(a):
-    return jnp.max(jnp.abs(a), axis=0)
+class Constraints:
+    """C as the solver multiplies it: the dense (m, n) matrix, or, when ADMMSettings.blocks says
+    that C is block diagonal, its k diagonal blocks (k, r, c) (entries outside them are never
+    read). Products with the blocks drop the zeros of the dense ones; their nonzero terms are the
+    same, so the results agree to rounding. They are written as sums (and maxima) of r or c
+    elementwise terms, unrolled, which XLA fuses into one loop over the batch: on the CPU that is
+    ~5x faster than the dense product at batch 256 and 10x at 16, where an einsum over the blocks
+    (k tiny matrix products) or a reduction over the block's minor axis is slower than unrolled.
+    """
+
+    def __init__(self, C, blocks: tuple[int, int] | None):
+        m, n = C.shape
+        self.shape = (m, n)
+        self.blocks = blocks
+        if blocks is None:
+            self.matrix = C
+            return
+        r, c = blocks
+        k = m // r
+        if r < 1 or c < 1 or m != k * r or n != k * c:
+            raise ValueError(f"ADMMSettings.blocks={blocks} does not tile C of shape {(m, n)} "
+                             f"into diagonal blocks (need m = k·{r} and n = k·{c})")
+        four = C.reshape(k, r, k, c)
+        self.matrix = jnp.moveaxis(jnp.diagonal(four, axis1=0, axis2=2), -1, 0)  # (k, r, c)
+
+    def dot(self, v):
+        """C v: (n,) -> (m,)."""
+        if self.blocks is None:
+            return self.matrix @ v
+        k, r, c = self.matrix.shape
+        v = v.reshape(k, 1, c)
+        return _sum(self.matrix[:, :, j] * v[:, :, j] for j in range(c)).reshape(-1)
+
+    def dot_t(self, w):
+        """Cᵀ w: (m,) -> (n,)."""
+        if self.blocks is None:
+            return self.matrix.T @ w
+        k, r, c = self.matrix.shape
+        w = w.reshape(k, r, 1)
+        return _sum(self.matrix[:, i, :] * w[:, i, :] for i in range(r)).reshape(-1)
+
+    def scaled_abs_max(self, E, D):
+        """Column (n,) and row (m,) maxima of |E C D| (E (m,), D (n,) positive)."""
+        if self.blocks is None:
+            scaled = E[:, None] * jnp.abs(self.matrix) * D[None, :]
+            return jnp.max(scaled, axis=0), jnp.max(scaled, axis=1)
+        k, r, c = self.matrix.shape
+        scaled = E.reshape(k, r, 1) * jnp.abs(self.matrix) * D.reshape(k, 1, c)
+        col = functools.reduce(jnp.maximum, (scaled[:, i, :] for i in range(r)))
+        row = functools.reduce(jnp.maximum, (scaled[:, :, j] for j in range(c)))
+        return col.reshape(-1), row.reshape(-1)
+
+    def gram(self, w):
+        """Cᵀ diag(w) C (n, n) for w (m,)."""
+        if self.blocks is None:
+            return self.matrix.T @ (w[:, None] * self.matrix)
+        k, r, c = self.matrix.shape
+        weighted = w.reshape(k, r, 1) * self.matrix
+        blocks = _sum(self.matrix[:, i, :, None] * weighted[:, i, None, :]
+                      for i in range(r))  # (k, c, c)
+        eye = jnp.eye(k, dtype=blocks.dtype)
+        return (blocks[:, :, None, :] * eye[:, None, :, None]).reshape(k * c, k * c)
 
 
-def _equilibrate(H, g, C, iters: int):
+def _sum(terms):
+    return functools.reduce(lambda a, b: a + b, terms)
+
+
+def equilibrate(H, g, C: Constraints, iters: int):
     """Modified Ruiz equilibration of the KKT matrix [[H, Cᵀ], [C, 0]] plus cost scaling.
 
     The scaled problem is H̄ = c D H D, ḡ = c D g, C̄ = E C D. C̄ is never formed: C is usually the
     same constant for every robot of a batch, and keeping it unscaled lets XLA multiply a whole
-    batch of vectors by it as one matrix product.
+    batch of vectors by it as one matrix product. Nor is H̄ but at the end: the column norms of
+    the scaled H are c D_j max_i |H_ij| D_i (D, c > 0), one read of H a pass where rescaling H
+    each pass wrote it twice and read it three times.
     Returns (D (n,), E (m,), c (), H̄, ḡ).
     """
     dtype = H.dtype
@@ -30,31 +98,31 @@ def _equilibrate(H, g, C, iters: int):
     D = jnp.ones(n, dtype)
     E = jnp.ones(m, dtype)
     c = jnp.ones((), dtype)
-    abs_C = jnp.abs(C)
+    abs_H = jnp.abs(H)
+    col_H = jnp.max(abs_H, axis=0)  # column norms of the scaled H, c D H D
 
     def clip(s):
         return jnp.clip(s, 1e-4, 1e4)
 
     for _ in range(iters):  # static, small: unrolled
-        scaled_abs_C = E[:, None] * abs_C * D[None, :]
-        col = jnp.maximum(_inf_norm_cols(H), jnp.max(scaled_abs_C, axis=0))
-        row = jnp.max(scaled_abs_C, axis=1)
-        dD = 1.0 / jnp.sqrt(clip(col))
+        col_C, row = C.scaled_abs_max(E, D)
+        dD = 1.0 / jnp.sqrt(clip(jnp.maximum(col_H, col_C)))
         dE = 1.0 / jnp.sqrt(clip(row))
-        H = dD[:, None] * H * dD[None, :]
         g = dD * g
         D, E = D * dD, E * dE
+        col_H = c * D * jnp.max(abs_H * D[:, None], axis=0)
         # Cost scaling: keep the objective's curvature and gradient of order one.
-        gamma = 1.0 / clip(jnp.maximum(jnp.mean(_inf_norm_cols(H)), jnp.max(jnp.abs(g))))
-        H, g, c = gamma * H, gamma * g, gamma * c
-    return D, E, c, H, g
+        gamma = 1.0 / clip(jnp.maximum(jnp.mean(col_H), jnp.max(jnp.abs(g))))
+        col_H, g, c = gamma * col_H, gamma * g, gamma * c
+    return D, E, c, c * (D[:, None] * H * D[None, :]), g
 
 
-def scaled_problem(qp: DenseQP, s: ADMMSettings):
-    """The equilibrated problem ADMM iterates on, shared by every ADMM back end.
+def scaled_problem(qp: DenseQP, s: ADMMSettings, equilibrate=equilibrate):
+    """The equilibrated problem ADMM iterates on, shared by every ADMM back end. (equilibrate: the
+    benchmark passes the formula of before, `bench.qp_reference.equilibrate_reference`.)
 
-    Returns D (n,), E (m,), c (): variable, row and cost scaling; H̄ (n, n), ḡ (n,); l̄, ū (m,);
-    ρ (m,) per row (stiff for equalities, soft for free rows); K = H̄ + σI + C̄ᵀdiag(ρ)C̄ (n, n).
+    Returns C (`Constraints` of qp.C), D (n,), E (m,), c (): variable, row and cost scaling;
+    H̄ (n, n), ḡ (n,); l̄, ū (m,); ρ (m,) per row (stiff for equalities, soft for free rows).
     """
     H, g, C, l, u = qp
     dtype = H.dtype
@@ -63,8 +131,9 @@ def scaled_problem(qp: DenseQP, s: ADMMSettings):
         raise ValueError(f"inconsistent QP shapes: H {H.shape}, g {g.shape}, C {C.shape}, "
                          f"l {l.shape}, u {u.shape} (expected H (n, n), g (n,), C (m, n), "
                          f"l, u (m,))")
+    C = Constraints(C, s.blocks)
     if s.scaling_iters > 0:
-        D, E, c, Hs, gs = _equilibrate(H, g, C, s.scaling_iters)
+        D, E, c, Hs, gs = equilibrate(H, g, C, s.scaling_iters)
     else:
         D, E, c = jnp.ones(n, dtype), jnp.ones(m, dtype), jnp.ones((), dtype)
         Hs, gs = H, g
@@ -73,10 +142,21 @@ def scaled_problem(qp: DenseQP, s: ADMMSettings):
     is_free = ~jnp.isfinite(l) & ~jnp.isfinite(u)
     rho = jnp.where(is_eq, s.rho * s.rho_eq_scale,
                     jnp.where(is_free, s.rho_min, s.rho)).astype(dtype)
-    # K = H̄ + σI + C̄ᵀ diag(ρ) C̄, formed and factorised once per solve.
-    weighted = (rho * E * E)[:, None] * C
-    K = Hs + s.sigma * jnp.eye(n, dtype=dtype) + D[:, None] * (C.T @ weighted) * D[None, :]
-    return D, E, c, Hs, gs, ls, us, rho, K
+    return C, D, E, c, Hs, gs, ls, us, rho
+
+
+def kkt_matrix(C: Constraints, D, E, Hs, rho, s: ADMMSettings):
+    """K = H̄ + σI + C̄ᵀ diag(ρ) C̄ (n, n), formed and factorised once per solve."""
+    n = Hs.shape[0]
+    return (Hs + s.sigma * jnp.eye(n, dtype=Hs.dtype)
+            + D[:, None] * C.gram(rho * E * E) * D[None, :])
+
+
+def inverse(chol):
+    """K⁻¹ from K's Cholesky factor L (lower): L's solve against the identity. (K⁻¹ = L⁻ᵀL⁻¹ from
+    one triangular solve and a matrix product is no faster on the CPU, ~10 % slower at batch 1
+    and 256 with OpenBLAS on one thread, and its rounding error is about twice as large.)"""
+    return cho_solve((chol, True), jnp.eye(chol.shape[0], dtype=chol.dtype))
 
 
 def scaled_start(warm_start: ADMMWarmStart | None, D, E, c, ls, us):

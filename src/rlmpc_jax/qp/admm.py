@@ -7,6 +7,8 @@ fixed cost, usable inside `jax.jit`, `jax.vmap` and `lax.scan` on thousands of r
   * per-row penalty ρ: stiff (ρ·rho_eq_scale) on equality rows (l = u), ρ_min on free rows;
   * the linear system's matrix K = H + σI + Cᵀ diag(ρ) C is constant over the iterations, so it is
     inverted once (Cholesky) and each iteration is mat-vecs only;
+  * a block-diagonal C (the MPC's friction pyramid, one 5 × 3 block a foot) can be declared
+    (ADMMSettings.blocks): its products then use the blocks alone;
   * over-relaxation α; no ρ adaptation, no early exit (fixed cost on every robot);
   * warm start from the unscaled (x, z, y) of a previous solve.
 """
@@ -20,7 +22,7 @@ import jax.numpy as jnp
 from jax.scipy.linalg import cho_solve
 
 from rlmpc_jax.precision import check_precision
-from rlmpc_jax.qp._scaling import scaled_problem, scaled_start
+from rlmpc_jax.qp._scaling import Constraints, inverse, kkt_matrix, scaled_problem, scaled_start
 from rlmpc_jax.qp.dense import DenseQP, objective
 
 
@@ -40,6 +42,11 @@ class ADMMSettings:
     matmul_precision: precision of the matrix products, "highest" (true float32, the default) or
       "default" (JAX's: TensorFloat32 on recent NVIDIA GPUs, no effect on the CPU), for the
       benchmark's side-by-side (rlmpc_jax.precision says why the default is "highest").
+    blocks: None (C dense), or (r, c) when C is block diagonal with k blocks of r rows and c columns
+      (m = k·r, n = k·c): the MPC's friction pyramid, (5, 3) a foot (`qp.friction.FOOT_BLOCK`,
+      `controller.MPC_ADMM`). The products with C (scaling, K, iterations, residuals) then use the
+      blocks alone and never read C's other entries, which must be zero; the same iterates up to
+      float rounding, at ~1/k of the work.
     """
 
     iters: int = 60
@@ -51,9 +58,14 @@ class ADMMSettings:
     scaling_iters: int = 10
     linear_solver: str = "inverse"
     matmul_precision: str = "highest"
+    blocks: tuple[int, int] | None = None
 
     def __post_init__(self):
         check_precision(self.matmul_precision)
+        if self.blocks is not None:
+            if len(self.blocks) != 2 or min(self.blocks) < 1:
+                raise ValueError(f"blocks={self.blocks!r}; expected None or (rows, columns) >= 1")
+            object.__setattr__(self, "blocks", tuple(int(b) for b in self.blocks))  # hashable
         if self.linear_solver not in ("inverse", "cholesky"):
             raise ValueError(f"linear_solver={self.linear_solver!r}; allowed: inverse, cholesky")
         if self.iters < 1:
@@ -96,29 +108,41 @@ def _solve_one(qp: DenseQP, warm_start: ADMMWarmStart | None, s: ADMMSettings):
 
 
 def _solve_one_traced(qp: DenseQP, warm_start: ADMMWarmStart | None, s: ADMMSettings):
-    H, g, C, l, u = qp
-    dtype = H.dtype
-    n = g.shape[0]
-    D, E, c, Hs, gs, ls, us, rho, K = scaled_problem(qp, s)
+    C, D, E, c, Hs, gs, ls, us, rho = scaled_problem(qp, s)
+    system = linear_system(C, D, E, Hs, gs, rho, s)
+    start = scaled_start(warm_start, D, E, c, ls, us)
+    xs, zs, ys = iterate(C, D, E, ls, us, rho, system, start, s)
+    return unscaled_result(qp, C, D, E, c, xs, zs, ys, s)
+
+
+def linear_system(C: Constraints, D, E, Hs, gs, rho, s: ADMMSettings):
+    """What the iterations solve K x = b with, K = H̄ + σI + C̄ᵀdiag(ρ)C̄: (K⁻¹, K⁻¹ḡ) for
+    linear_solver "inverse", (L, ḡ) with L K's Cholesky factor for "cholesky"."""
+    chol = jnp.linalg.cholesky(kkt_matrix(C, D, E, Hs, rho, s))
+    if s.linear_solver == "inverse":
+        K_inv = inverse(chol)
+        return K_inv, K_inv @ gs
+    return chol, gs
+
+
+def iterate(C: Constraints, D, E, ls, us, rho, system, start, s: ADMMSettings):
+    """s.iters ADMM iterations on the scaled problem from start = (x, z, y); returns the scaled
+    (x, z, y). system: `linear_system`'s."""
+    matrix, rhs = system
 
     def scaled_C(v):  # C̄ v = E ⊙ C (D ⊙ v)
-        return E * (C @ (D * v))
+        return E * C.dot(D * v)
 
     def scaled_C_T(w):  # C̄ᵀ w = D ⊙ Cᵀ (E ⊙ w)
-        return D * (C.T @ (E * w))
+        return D * C.dot_t(E * w)
 
-    chol = jnp.linalg.cholesky(K)
     if s.linear_solver == "inverse":
-        K_inv = cho_solve((chol, True), jnp.eye(n, dtype=dtype))
-        K_inv_g = K_inv @ gs
-
         def solve_linear(x, z, y):  # K⁻¹(σx − ḡ + C̄ᵀ(ρz − y)): one mat-vec a robot
-            return K_inv @ (s.sigma * x + scaled_C_T(rho * z - y)) - K_inv_g
+            return matrix @ (s.sigma * x + scaled_C_T(rho * z - y)) - rhs
     else:
         def solve_linear(x, z, y):  # two triangular solves a robot
-            return cho_solve((chol, True), s.sigma * x - gs + scaled_C_T(rho * z - y))
+            return cho_solve((matrix, True), s.sigma * x - rhs + scaled_C_T(rho * z - y))
 
-    x0, z0, y0 = scaled_start(warm_start, D, E, c, ls, us)
     alpha = s.alpha
 
     def body(_, carry):
@@ -131,12 +155,17 @@ def _solve_one_traced(qp: DenseQP, warm_start: ADMMWarmStart | None, s: ADMMSett
         y_new = y + rho * (z_relax - z_new)
         return x_new, z_new, y_new
 
-    xs, zs, ys = jax.lax.fori_loop(0, s.iters, body, (x0, z0, y0))
+    return jax.lax.fori_loop(0, s.iters, body, start)
+
+
+def unscaled_result(qp: DenseQP, C: Constraints, D, E, c, xs, zs, ys, s: ADMMSettings):
+    """The solution x of the scaled iterates and its ADMMInfo (residuals of the unscaled QP)."""
+    H, g = qp.H, qp.g
     x = D * xs
     z = zs / E
     y = E * ys / c
-    primal = jnp.max(jnp.abs(C @ x - z))
-    dual = jnp.max(jnp.abs(H @ x + g + C.T @ y))
+    primal = jnp.max(jnp.abs(C.dot(x) - z))
+    dual = jnp.max(jnp.abs(H @ x + g + C.dot_t(y)))
     return x, ADMMInfo(primal, dual, ADMMWarmStart(x, z, y), jnp.asarray(s.iters, jnp.int32),
                        objective(qp, x))
 

@@ -5,7 +5,8 @@ is the friction pyramid C = kron(I_F, block) of `mpc.friction_constraints` (F = 
 variables foot-major: foot k's force is x[3k:3k+3]; rows foot-major: foot k's five pyramid rows
 are 5k..5k+4). Everything before and after the iterations — Ruiz equilibration, the ρ vector,
 K = H̄ + σI + C̄ᵀdiag(ρ)C̄, its Cholesky factor and K⁻¹, warm-start scaling, the final unscaling
-and residuals — is the plain JAX of `admm.py` (`scaled_problem`, `scaled_start`). Only the
+and residuals — is the plain JAX of `admm.py` (`scaled_problem`, `linear_system`,
+`scaled_start`, with C's products per foot: ADMMSettings.blocks = `friction.FOOT_BLOCK`). Only the
 `settings.iters` ADMM iterations run inside a single `pl.pallas_call` with grid=(B,): one program
 per robot, which loads that robot's K⁻¹ once and keeps it on chip for all iterations, where the
 XLA path re-reads it from HBM every iteration.
@@ -45,12 +46,11 @@ import jax
 import jax.numpy as jnp
 from jax.experimental import pallas as pl
 from jax.experimental.pallas import triton as plgpu
-from jax.scipy.linalg import cho_solve
 
 from rlmpc_jax.qp._scaling import scaled_problem, scaled_start
-from rlmpc_jax.qp.admm import ADMMInfo, ADMMSettings, ADMMWarmStart
+from rlmpc_jax.qp.admm import ADMMInfo, ADMMSettings, ADMMWarmStart, linear_system
 from rlmpc_jax.qp.dense import DenseQP, objective
-from rlmpc_jax.qp.friction import friction_matrix
+from rlmpc_jax.qp.friction import FOOT_BLOCK, friction_matrix
 
 COMPONENTS = 3  # force components per foot (fx, fy, fz)
 ROWS = 5        # pyramid rows per foot
@@ -91,11 +91,11 @@ def _prepare_one(H, g, l, u, C, warm, s: ADMMSettings):
 
 
 def _prepare_one_traced(H, g, l, u, C, warm, s: ADMMSettings):
-    D, E, c, _, gs, ls, us, rho, K = scaled_problem(DenseQP(H, g, C, l, u), s)
-    chol = jnp.linalg.cholesky(K)
-    K_inv = cho_solve((chol, True), jnp.eye(g.shape[0], dtype=H.dtype))
+    s = dataclasses.replace(s, linear_solver="inverse", blocks=FOOT_BLOCK)
+    C, D, E, c, Hs, gs, ls, us, rho = scaled_problem(DenseQP(H, g, C, l, u), s)
+    K_inv, K_inv_g = linear_system(C, D, E, Hs, gs, rho, s)
     x0, z0, y0 = scaled_start(warm, D, E, c, ls, us)
-    return D, E, c, ls, us, rho, K_inv, K_inv @ gs, x0, z0, y0
+    return D, E, c, ls, us, rho, K_inv, K_inv_g, x0, z0, y0
 
 
 def _to_lanes(v, per_foot: int, P: int, pad: float = 0.0):

@@ -7,6 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 
 ROWS_PER_FOOT = 5  # f_x ∓ μf_z, f_y ∓ μf_z, f_z
+# (rows, variables) of one foot's block of `friction_matrix`: the ADMMSettings.blocks of its QPs.
+FOOT_BLOCK = (ROWS_PER_FOOT, 3)
 
 
 def friction_block(mu: float) -> np.ndarray:
