@@ -40,8 +40,9 @@ Method, per task:
 
 Writes <out>/closed_loop_cpu.json and .md (the device's platform in the name: "cpu" or "gpu"),
 rewritten after every task so that a run stopped early keeps what it measured. The run sets
-OPENBLAS_NUM_THREADS=1 unless given (see `main`), and runs one ADMM solve per jitted computation
-(see `_AXES`). The default run takes about 4-5 minutes on the loaded 2-core development CPU.
+OPENBLAS_NUM_THREADS=1 unless given (`bench.one_blas_thread`), and runs one ADMM solve per jitted
+computation (see `_AXES`). The default run takes about 4-5 minutes on the loaded 2-core
+development CPU.
 """
 from __future__ import annotations
 
@@ -61,6 +62,7 @@ import numpy as np
 from rlmpc_jax import cli, mpc, qp
 from rlmpc_jax import controller as ctl
 from rlmpc_jax.bench import cli as bench_cli
+from rlmpc_jax.bench import one_blas_thread
 
 MODES = ("cold", "warm", "shifted")
 # bench/qp.py's open-loop accuracy bounds.
@@ -483,11 +485,7 @@ def main(argv=None) -> int:
     from rlmpc_jax import envs
     from rlmpc_jax.bench.qp import device_description
 
-    # Before the first computation loads LAPACK (scipy's OpenBLAS): one BLAS thread. With
-    # OpenBLAS's own threads on top of XLA's, a small Cholesky runs 5-20x slower on a loaded
-    # 2-core machine (0.7 against 3-17 ms per ADMM solve of a batch of 8 QPs). An explicit
-    # OPENBLAS_NUM_THREADS is kept.
-    os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+    one_blas_thread()  # before the first computation loads LAPACK
     start = time.perf_counter()
     tasks = args.tasks.split(",")
     for task in tasks:

@@ -4,17 +4,22 @@ against PIQP on the same QPs, and PIQP's own time per QP on one CPU core, all in
     python -m rlmpc_jax.bench.qp [robot=a1] [batches=1,64,1024,4096,16384] [repeats=20]
         [iters=60] [accuracy_qps=200] [solvers=inverse,cholesky(,pallas on GPU)]
         [cholesky_batches=1,4096] [precisions=highest(,default)]
-        [budget_s=420] [out=results/bench]
+        [budget_s=420] [out=results/bench] [stages=false]
 
 Writes <out>/qp_<device>.json and .md, rewritten after every stage so that a run stopped early
-keeps what it measured. Times are medians over `repeats` calls of a jitted, vmapped build+solve
-on rotating input sets (device synchronised); compile time is reported apart. Stages that would
-start after `budget_s` seconds are skipped and listed as such. Solver "pallas" is the ADMM with
+keeps what it measured; the run sets OPENBLAS_NUM_THREADS=1 unless given (`bench.one_blas_thread`).
+Times are medians over `repeats` calls of a jitted, vmapped build+solve on rotating input sets
+(device synchronised); compile time is reported apart. Stages that would start after `budget_s`
+seconds are skipped and listed as such. Solver "pallas" is the ADMM with
 its iterations in one Pallas/Triton kernel (`qp.admm_pallas`, GPU only); its rows also report the
 largest deviation of its forces from the XLA ADMM's on the same QPs. `precisions` lists the ADMM's
 matrix-product precisions to run side by side (ADMMSettings.matmul_precision): "highest", the
 controller's (true float32), and "default", JAX's (TensorFloat32 on recent NVIDIA GPUs, the same as
 "highest" on the CPU); each gets its throughput rows and its accuracy against PIQP.
+
+stages=true times the build and solve by stage instead (`bench.qp_stages`: build, scaling, K⁻¹,
+iterations, total; today's against the formulas of before issue 34's cuts, at each of `batches`)
+and writes <out>/qp_stages_<device>.json and .md; nothing else runs.
 """
 from __future__ import annotations
 
@@ -32,9 +37,10 @@ import numpy as np
 
 from rlmpc_jax import cli, mpc, qp, robots
 from rlmpc_jax.bench import cli as bench_cli
-from rlmpc_jax.bench import problems
+from rlmpc_jax.bench import one_blas_thread, problems, qp_stages
 from rlmpc_jax.precision import check_precision
 from rlmpc_jax.qp.admm_pallas import solve_admm_pallas
+from rlmpc_jax.qp.friction import FOOT_BLOCK
 
 
 @dataclasses.dataclass(frozen=True)
@@ -63,6 +69,9 @@ class QPBenchArgs:
                               help="skip the stages that would start after this many seconds")
     precisions: str = cli.arg("highest", cli.Text(about="comma-separated of highest, default"),
                               help="the ADMM's matrix-product precisions to run side by side")
+    stages: bool = cli.arg(False, cli.Flag(),
+                           help="instead, time the build and solve by stage, today's against "
+                                "the formulas of before issue 34 (qp_stages_<device>.json, .md)")
 
     def __post_init__(self):
         cli.check_fields(self)
@@ -256,6 +265,21 @@ def write_report(out, dev, robot, config, iters, repeats, result):
     return lines
 
 
+def _run_stages(argv, out, dev, robot, config, settings, args) -> int:
+    command = " ".join(["python -m rlmpc_jax.bench.qp", *argv])
+    result = {"command": command, "device": dev, "robot": robot.name, "n": config.num_variables,
+              "m": config.num_constraints, "iters": settings.iters, "repeats": args.repeats,
+              "rows": []}
+    for batch in args.batches:
+        print(f"stages at batch {batch}:", flush=True)
+        result["rows"] += qp_stages.stage_rows(robot, config, settings, batch, args.repeats,
+                                               args.input_sets)
+        lines = qp_stages.write_stage_report(out, dev, device_tag(dev), robot, config, settings,
+                                             args.repeats, command, result)
+    print("\n".join(lines))
+    return 0
+
+
 def main(argv=None) -> int:
     """`python -m rlmpc_jax.bench.qp key=value ...`; a bad argument: SystemExit, one line."""
     argv = sys.argv[1:] if argv is None else argv
@@ -263,6 +287,7 @@ def main(argv=None) -> int:
     dev = device_description()
     on_gpu = dev["platform"] == "gpu"
     args = parse(argv, on_gpu)
+    dev["openblas_num_threads"] = one_blas_thread()  # before the first computation loads LAPACK
     robot = robots.get(args.robot)
     config = mpc.MPCConfig()
     batches, cholesky_batches = list(args.batches), list(args.cholesky_batches)
@@ -282,13 +307,16 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     print(f"device: {dev['device_kind']} ({dev['platform']}), robot {robot.name}, "
           f"ADMM iters {iters}", flush=True)
+    # The MPC's QPs: C is the friction pyramid, one block a foot (as controller.MPC_ADMM's).
+    settings = qp.ADMMSettings(iters=iters, blocks=FOOT_BLOCK)
+    if args.stages:
+        return _run_stages(argv, out, dev, robot, config, settings, args)
     result = {"device": dev, "robot": robot.name, "n": config.num_variables,
               "m": config.num_constraints, "repeats": repeats, "throughput": {}}
 
     def report():
         return write_report(out, dev, robot, config, iters, repeats, result)
 
-    settings = qp.ADMMSettings(iters=iters)
     runs = [(solver, precision) for precision in precisions for solver in solvers]
     for solver, precision in runs:
         key = solver if precision == "highest" else f"{solver}, {precision} precision"
