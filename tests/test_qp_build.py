@@ -64,7 +64,8 @@ def numpy_condensed_cost(A, B, x0, x_ref, w):
 @pytest.mark.parametrize("robot_name", robots.ROBOT_NAMES)
 def test_closed_form_condensing_is_the_matrix_exponential_route(robot_name):
     """float64: `condensed_cost` equals a numpy / scipy construction (expm, B_qp block by block)
-    and the pre-cut formula to ~1e-13 on realistic models (compensation, yaw, lever arms)."""
+    and the pre-cut formula to ~1e-15 on realistic models (compensation, yaw, lever arms), and
+    its H is exactly symmetric."""
     robot = robots.get(robot_name)
     s = problems.sample(robot, CONFIG, 6, seed=21)
     with jax.enable_x64(True):
@@ -106,9 +107,10 @@ def built():
 def test_float32_build_equals_the_old_one_to_rounding(built):
     """H and g of the closed form against the pre-cut formula, both float32: ~4e-7 and ~1e-6
     of their largest entries, where float32 itself is ~1e-6 and ~6e-6 off float64; and no farther
-    from float64 than before. The constraints are the same arrays."""
+    from float64 than before. H exactly symmetric; the constraints are the same arrays."""
     fast, old, q64 = built
     assert rel_max(fast.H, old.H) <= 2e-6
+    assert np.array_equal(np.asarray(fast.H), np.asarray(fast.H).transpose(0, 2, 1))
     assert rel_max(fast.g, old.g) <= 1e-5
     assert rel_max(fast.H, q64.H) <= 1.5 * rel_max(old.H, q64.H) + 1e-7
     assert rel_max(fast.g, q64.g) <= 1.5 * rel_max(old.g, q64.g) + 1e-7

@@ -15,11 +15,11 @@ X = A_qp x0 + B_qp U, cost ‖X − X_ref‖²_L + α‖U‖², i.e. H = 2(B_qp�
 g = 2 B_qpᵀ L (A_qp x0 − X_ref). `build_qp` forms H and g in closed form (`condensed_cost`): the
 model's A is nilpotent (A³ = 0, A²B = 0: forces and the constant drive ω and v, which drive Θ and
 p, which drive nothing), so the exponential is its second-order Taylor polynomial and the impulse
-response Ad^p Bd = P + (p + ½)Q is affine in the lag p (P = B dt, Q = AB dt²); with L the same
-diagonal every step, H's 12 × 12 blocks are four fixed N × N coefficient patterns times the four
-Gram matrices of P and Q, and B_qp is never formed. Constraints per foot and step: friction pyramid
-|f_x| ≤ μ f_z, |f_y| ≤ μ f_z and 0 ≤ f_z ≤ f_max·contact; a swing foot's rows become equalities
-(l = u = 0), forcing its whole force to zero.
+response Ad^p Bd = P + (p + ½)Q is affine in the lag p (P = B dt, Q = AB dt², acting on disjoint
+states); with L the same diagonal every step, H's 12 × 12 blocks are two fixed N × N coefficient
+patterns times the Gram matrices PᵀLP and QᵀLQ, and B_qp is never formed. Constraints per foot
+and step: friction pyramid |f_x| ≤ μ f_z, |f_y| ≤ μ f_z and 0 ≤ f_z ≤ f_max·contact; a swing
+foot's rows become equalities (l = u = 0), forcing its whole force to zero.
 """
 from __future__ import annotations
 
@@ -168,8 +168,7 @@ def _lag_coefficients(horizon: int):
     """The fixed coefficients of `condensed_cost` (numpy float64).
 
     With a = i − j + ½ and b = i − k + ½ summed over the steps i ≥ max(j, k):
-      cost (4, N, N): Σ 1, Σ b, Σ a, Σ ab, the weights of PᵀLP, PᵀLQ, QᵀLP, QᵀLQ in H's block
-        (j, k);
+      cost (2, N, N): Σ 1 and Σ ab, the weights of PᵀLP and QᵀLQ in H's block (j, k), symmetric;
       gradient (2, N, N): [i ≥ j] and (i − j + ½)[i ≥ j] at (j, i), the weights of the step-i
         prediction error in g's block j through P and Q.
     """
@@ -177,8 +176,7 @@ def _lag_coefficients(horizon: int):
     j = np.arange(horizon)[None, :, None]
     k = np.arange(horizon)[None, None, :]
     on = (i >= j) & (i >= k)
-    a, b = i - j + 0.5, i - k + 0.5
-    cost = np.stack([np.sum(on * t, axis=0) for t in (1.0, b, a, a * b)])
+    cost = np.stack([np.sum(on * 1.0, axis=0), np.sum(on * (i - j + 0.5) * (i - k + 0.5), axis=0)])
     lag = np.arange(horizon)[None, :] - np.arange(horizon)[:, None]  # (j, i) -> i − j
     gradient = np.stack([(lag >= 0) * 1.0, (lag >= 0) * (lag + 0.5)])
     return cost, gradient
@@ -186,9 +184,12 @@ def _lag_coefficients(horizon: int):
 
 def condensed_cost(config: MPCConfig, A, B, x0, x_ref, weights):
     """H = 2(B_qpᵀ L B_qp + αI) and g = 2 B_qpᵀ L (A_qp x0 − X_ref) of the model (A, B), without
-    forming the prediction matrices (module docstring): exact for the SRB model's A, B (A³ = 0,
-    A²B = 0, what `continuous_dynamics` builds), equal to the matrix-exponential route
-    (`discretize`, `condense`) up to rounding.
+    forming the prediction matrices (module docstring). Exact for the SRB model's A, B, what
+    `continuous_dynamics` builds: A³ = 0 and A²B = 0, and P = B dt acts on ω, v (rows 6-11) where
+    Q = AB dt² acts on Θ, p (rows 0-5), so that with L diagonal PᵀLQ = 0 and block (j, k) of
+    B_qpᵀ L B_qp = Σ_{i ≥ max(j,k)} (P + aQ)ᵀL(P + bQ) is (N − max(j, k)) PᵀLP + (Σ ab) QᵀLQ.
+    Equal to the matrix-exponential route (`discretize`, `condense`) up to rounding; H is written
+    in one elementwise pass, exactly symmetric.
 
     Args:
       A (13, 13), B (13, 12): continuous model.  x0 (13,).  x_ref (13N,).  weights: (13,) diagonal
@@ -201,12 +202,15 @@ def condensed_cost(config: MPCConfig, A, B, x0, x_ref, weights):
     cost, gradient = (jnp.asarray(c, dtype) for c in _lag_coefficients(horizon))
     P = B * dt
     Q = (A @ B) * dt ** 2  # Ad^p Bd = P + (p + ½) Q
-    WP, WQ = weights[:, None] * P, weights[:, None] * Q
-    grams = jnp.stack([P.T @ WP, P.T @ WQ, Q.T @ WP, Q.T @ WQ])  # (4, 12, 12)
+
+    def gram(M):  # MᵀLM, exactly symmetric
+        G = M.T @ (weights[:, None] * M)
+        return 0.5 * (G + G.T)
+
     k = B.shape[1]
-    H = jnp.einsum("tjk,tab->jakb", cost, grams).reshape(horizon * k, horizon * k)
-    H = 2.0 * (H + config.alpha * jnp.eye(horizon * k, dtype=dtype))
-    H = 0.5 * (H + H.T)
+    H = sum(c[:, None, :, None] * G[None, :, None, :] for c, G in zip(cost, (gram(P), gram(Q))))
+    H = 2.0 * (H.reshape(horizon * k, horizon * k)
+               + config.alpha * jnp.eye(horizon * k, dtype=dtype))
     # Free prediction Ad^s x0 = x0 + s dt A x0 + (s dt)²/2 A² x0, s = 1..N (A³ = 0).
     a1 = A @ x0
     s = jnp.arange(1, horizon + 1, dtype=dtype)[:, None] * dt
