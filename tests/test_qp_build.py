@@ -15,7 +15,7 @@ from rlmpc_jax import controller, mpc, qp, robots
 from rlmpc_jax.bench import problems
 from rlmpc_jax.bench import qp_reference as reference
 from rlmpc_jax.qp import admm
-from rlmpc_jax.qp.friction import FOOT_BLOCK
+from rlmpc_jax.qp.friction import FOOT_BLOCK, friction_matrix
 
 CONFIG = mpc.MPCConfig()
 COUNT = 40
@@ -200,10 +200,14 @@ def test_equilibration_equals_the_old_one_to_rounding(built):
 
 
 def test_blocks_must_tile_C():
-    problem = qp.DenseQP(jnp.eye(6), jnp.zeros(6), jnp.eye(10, 6), -jnp.ones(10), jnp.ones(10))
+    problem = qp.DenseQP(jnp.eye(6), jnp.zeros(6), friction_matrix(2, 0.4), -jnp.ones(10),
+                         jnp.ones(10))
     with pytest.raises(ValueError, match="does not tile"):
         qp.solve_admm(problem, settings=qp.ADMMSettings(blocks=(5, 2)))
     with pytest.raises(ValueError, match="blocks"):
         qp.ADMMSettings(blocks=(0, 3))
     x, _ = qp.solve_admm(problem, settings=qp.ADMMSettings(blocks=(5, 3)))  # 2 blocks of 5 × 3
     assert x.shape == (6,)
+    with pytest.raises(ValueError, match="outside"):  # an entry off the blocks
+        qp.solve_admm(problem._replace(C=problem.C.at[7, 0].set(1.0)),
+                      settings=qp.ADMMSettings(blocks=(5, 3)))

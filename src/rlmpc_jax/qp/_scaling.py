@@ -6,7 +6,9 @@ from __future__ import annotations
 import functools
 from typing import TYPE_CHECKING
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jax.scipy.linalg import cho_solve
 
 from rlmpc_jax.qp.dense import DenseQP
@@ -18,11 +20,12 @@ if TYPE_CHECKING:
 class Constraints:
     """C as the solver multiplies it: the dense (m, n) matrix, or, when ADMMSettings.blocks says
     that C is block diagonal, its k diagonal blocks (k, r, c) (entries outside them are never
-    read). Products with the blocks drop the zeros of the dense ones; their nonzero terms are the
-    same, so the results agree to rounding. They are written as sums (and maxima) of r or c
-    elementwise terms, unrolled, which XLA fuses into one loop over the batch: on the CPU that is
-    ~5x faster than the dense product at batch 256 and 10x at 16, where an einsum over the blocks
-    (k tiny matrix products) or a reduction over the block's minor axis is slower than unrolled.
+    read; a concrete C, outside jit, is checked to have none). Products with the blocks drop the
+    zeros of the dense ones; their nonzero terms are the same, so the results agree to rounding.
+    They are written as sums (and maxima) of r or c elementwise terms, unrolled, which XLA fuses
+    into one loop over the batch: on the CPU that is ~5x faster than the dense product at batch
+    256 and 10x at 16, where an einsum over the blocks (k tiny matrix products) or a reduction
+    over the block's minor axis is slower than unrolled.
     """
 
     def __init__(self, C, blocks: tuple[int, int] | None):
@@ -37,6 +40,11 @@ class Constraints:
         if r < 1 or c < 1 or m != k * r or n != k * c:
             raise ValueError(f"ADMMSettings.blocks={blocks} does not tile C of shape {(m, n)} "
                              f"into diagonal blocks (need m = k·{r} and n = k·{c})")
+        if not isinstance(C, jax.core.Tracer):  # concrete: check the promise
+            off = np.abs(np.asarray(C)).reshape(k, r, k, c) * (1.0 - np.eye(k))[:, None, :, None]
+            if off.max(initial=0.0) > 0.0:
+                raise ValueError(f"ADMMSettings.blocks={blocks}: C has nonzero entries outside "
+                                 f"its diagonal {r} × {c} blocks")
         four = C.reshape(k, r, k, c)
         self.matrix = jnp.moveaxis(jnp.diagonal(four, axis1=0, axis2=2), -1, 0)  # (k, r, c)
 

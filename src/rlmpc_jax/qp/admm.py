@@ -45,7 +45,8 @@ class ADMMSettings:
     blocks: None (C dense), or (r, c) when C is block diagonal with k blocks of r rows and c columns
       (m = k·r, n = k·c): the MPC's friction pyramid, (5, 3) a foot (`qp.friction.FOOT_BLOCK`,
       `controller.MPC_ADMM`). The products with C (scaling, K, iterations, residuals) then use the
-      blocks alone and never read C's other entries, which must be zero; the same iterates up to
+      blocks alone and never read C's other entries, which must be zero (checked where C is
+      concrete, outside jit; under a trace the caller guarantees it); the same iterates up to
       float rounding, at ~1/k of the work.
     """
 
