@@ -95,7 +95,7 @@ from typing import Any, Dict, List, NamedTuple
 
 import numpy as np
 
-from rlmpc_jax import ASSETS_DIR, cli
+from rlmpc_jax import ASSETS_DIR, cli, signals
 
 CONFIG_DIR = ASSETS_DIR.parent / "experiments" / "train"
 
@@ -267,10 +267,40 @@ def prepare_run_dir(out: pathlib.Path, overwrite: bool) -> None:
     print(f"[train] overwrite=true: deleted the run in {out} ({', '.join(found)})", flush=True)
 
 
-def _yaml(path: pathlib.Path):
-    from omegaconf import OmegaConf
+def _yaml(path: pathlib.Path, role: str = ""):
+    """The YAML mapping in `path` (empty where the file is absent); a file that is not a readable
+    YAML mapping is a ConfigError of one line naming it and `role` (e.g. "resume=runs/x: its
+    config.yaml")."""
+    import yaml
+    from omegaconf import DictConfig, OmegaConf
 
-    return OmegaConf.load(path) if path.is_file() else OmegaConf.create({})
+    if not path.is_file():
+        return OmegaConf.create({})
+    try:
+        loaded = OmegaConf.load(path)
+    except (yaml.YAMLError, UnicodeDecodeError, OSError) as err:
+        where = getattr(err, "problem_mark", None)
+        at = f" at line {where.line + 1}" if where is not None else ""
+        raise ConfigError(f"{role or path}: {path} is not readable YAML{at} "
+                          f"({str(err).splitlines()[0]})") from None
+    if not isinstance(loaded, DictConfig):
+        raise ConfigError(f"{role or path}: {path} is not a mapping of key: value lines")
+    return loaded
+
+
+# The task registry's names (envs.TASK_NAMES; tests/test_train.py keeps them equal), known here
+# so that a misspelt task is refused before JAX loads (seconds on a laptop).
+TASK_NAMES = ("running", "turning", "uncertainty", "stairs", "blocks")
+
+
+def _check_names(cfg) -> None:
+    """task= and robot= against their names, before any JAX import (robots imports numpy only)."""
+    from rlmpc_jax import robots
+
+    if cfg.task not in TASK_NAMES:
+        raise ConfigError(f"task={cfg.task!r} unknown; allowed: {', '.join(TASK_NAMES)}")
+    if cfg.robot not in robots.ROBOT_NAMES:
+        raise ConfigError(f"robot={cfg.robot!r} unknown; allowed: {', '.join(robots.ROBOT_NAMES)}")
 
 
 def load_config(argv: list[str]):
@@ -297,7 +327,11 @@ def load_config(argv: list[str]):
             saved = pathlib.Path(resume) / "config.yaml"
             if not saved.is_file():
                 raise ConfigError(f"resume={resume!r}: no config.yaml there (not a run directory)")
-            before = OmegaConf.merge(schema, OmegaConf.load(saved))
+            saved_cfg = _yaml(saved, f"resume={resume!r}: its config.yaml")
+            if not len(saved_cfg):
+                raise ConfigError(f"resume={resume!r}: its config.yaml is empty (the run's "
+                                  "settings are lost; start a fresh run with a new out=)")
+            before = OmegaConf.merge(schema, saved_cfg)
             cfg = OmegaConf.merge(before, given)
             changed = [k for k in _changed_keys(OmegaConf.to_container(before),
                                                 OmegaConf.to_container(cfg))
@@ -319,9 +353,11 @@ def load_config(argv: list[str]):
             if not preset_file.is_file():
                 names = sorted(p.stem for p in (CONFIG_DIR / "presets").glob("*.yaml"))
                 raise ConfigError(f"preset={preset!r} unknown; allowed: {', '.join(names)}")
-            layers.append(_yaml(preset_file))
+            layers.append(_yaml(preset_file, f"preset={preset!r}"))
         layers.append(given)
-        return OmegaConf.merge(*layers)
+        cfg = OmegaConf.merge(*layers)
+        _check_names(cfg)
+        return cfg
     except OmegaConfBaseException as err:
         key = getattr(err, "full_key", None)
         first = str(err).splitlines()[0]
@@ -358,7 +394,7 @@ def init_distributed(cfg) -> None:
 
 
 def validate(cfg, device_count: int) -> None:
-    from rlmpc_jax import checks, envs, robots
+    from rlmpc_jax import checks
 
     p = cfg.ppo
     try:  # the values below the first layer: one line each, naming key, value and range
@@ -387,10 +423,7 @@ def validate(cfg, device_count: int) -> None:
     except ValueError as err:
         raise ConfigError(str(err)) from None
 
-    if cfg.task not in envs.TASK_NAMES:
-        raise ConfigError(f"task={cfg.task!r} unknown; allowed: {', '.join(envs.TASK_NAMES)}")
-    if cfg.robot not in robots.ROBOT_NAMES:
-        raise ConfigError(f"robot={cfg.robot!r} unknown; allowed: {', '.join(robots.ROBOT_NAMES)}")
+    _check_names(cfg)
     if cfg.num_envs < 1 or cfg.num_envs % device_count:
         raise ConfigError(f"num_envs={cfg.num_envs} must be a positive multiple of the device "
                           f"count ({device_count})")
@@ -496,6 +529,12 @@ def make_env(cfg):
 
     # Plain containers: an OmegaConf ListConfig would reach the env's JSON record (env.json).
     overrides = OmegaConf.to_container(cfg.env, resolve=True)
+    if overrides.get("physics") == "warp":
+        # Brax's batched training merges every Data field per env (envs.wrappers.AutoResetWrapper)
+        # and sizes no contact pool; MJX-Warp's contacts are one pool for the whole batch.
+        raise ConfigError("env.physics=warp: training runs on MJX-JAX only (the auto-reset's "
+                          "merge is per env, MJX-Warp pools the batch's contacts); allowed: "
+                          "env.physics=jax")
     try:
         return envs.make(cfg.task, robot=cfg.robot, **overrides)
     except TypeError as err:
@@ -1170,6 +1209,19 @@ def _setup_jax(cfg) -> None:
         jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+# Above this many environments a CPU run gets a note naming the CPU presets.
+CPU_ENVS_NOTE = 512
+
+
+def _warn_gpu_size_on_cpu(cfg, backend: str) -> None:
+    """One line when a GPU-sized training (the defaults: 2048 envs, 20 M steps) starts on a CPU."""
+    if backend == "cpu" and int(cfg.num_envs) > CPU_ENVS_NOTE:
+        print(f"[train] note: {cfg.num_envs} envs and {int(cfg.total_steps):,} steps on a CPU "
+              "(JAX found no GPU) is a GPU machine's size and takes days here; preset=cpu "
+              "(128 envs, 3 M steps: about 2 h on 2 cores) or preset=smoke (a few minutes) is "
+              "sized for a CPU", flush=True)
+
+
 def train(cfg) -> dict:
     """Run (or resume) a training; returns the final state.json contents."""
     # The first line before the imports (jax, MuJoCo, Brax: seconds on a loaded machine).
@@ -1182,6 +1234,7 @@ def train(cfg) -> dict:
     init_distributed(cfg)
     device_count = resolve_devices(cfg)
     validate(cfg, device_count * max(int(cfg.num_processes), 1))
+    _warn_gpu_size_on_cpu(cfg, jax.default_backend())
     out = pathlib.Path(cfg.out)
     env = make_env(cfg)  # the env.* overrides are checked before anything is written
     # The policy to start from, checked before anything is written (a resume has its own).
@@ -1229,18 +1282,38 @@ def train(cfg) -> dict:
 
 
 def main(argv=None) -> int:
-    """`python -m rlmpc_jax.train key=value ...` (`rlmpc-train`): exit status 2 on a bad config."""
+    """`python -m rlmpc_jax.train key=value ...` (`rlmpc-train`): exit status 2 on a bad config,
+    130/143 when SIGINT/SIGTERM stops it."""
     argv = sys.argv[1:] if argv is None else argv
+    cfg = None
     try:
-        cfg = load_config(argv)
-        train(cfg)
+        with signals.interruptible():
+            cfg = load_config(argv)
+            train(cfg)
     except ConfigError as err:
         print(f"train: {err}", file=sys.stderr)
         return 2
     except ValueError as err:  # e.g. an env override the task does not have
         print(f"train: {err}", file=sys.stderr)
         return 2
+    except signals.Interrupted as sig:
+        print(f"train: {interrupted_note(sig, cfg)}", file=sys.stderr)
+        return sig.exit_code
     return 0
+
+
+def interrupted_note(sig, cfg) -> str:
+    """The line a training stopped by SIGINT/SIGTERM ends with: what is kept, how to go on."""
+    out = pathlib.Path(str(cfg.out)) if cfg is not None else None
+    if out is None or not (out / "config.yaml").is_file():
+        return f"{sig.name}: stopped before the run directory was written; nothing to resume"
+    try:
+        done = f"at {int(json.loads((out / 'state.json').read_text())['steps']):,} steps "
+    except (OSError, ValueError, KeyError, TypeError):  # no epoch finished yet, or unreadable
+        done = ""
+    return (f"{sig.name}: stopped {done}(each finished epoch's checkpoint, policy.npz "
+            f"and progress.csv row are kept; the epoch in flight is lost); go on with: python -m "
+            f"rlmpc_jax.train resume={out}")
 
 
 if __name__ == "__main__":

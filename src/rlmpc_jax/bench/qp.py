@@ -2,7 +2,7 @@
 against PIQP on the same QPs, and PIQP's own time per QP on one CPU core, all in one run.
 
     python -m rlmpc_jax.bench.qp [robot=a1] [batches=1,64,1024,4096,16384] [repeats=20]
-        [iters=60] [accuracy_qps=200] [solvers=inverse,cholesky(,pallas on GPU)]
+        [iters=60] [accuracy_qps=200] [solvers=inverse,cholesky(,pallas,pallas_multi on GPU)]
         [cholesky_batches=1,4096] [precisions=highest(,default)]
         [budget_s=420] [out=results/bench] [stages=false]
 
@@ -10,9 +10,11 @@ Writes <out>/qp_<device>.json and .md, rewritten after every stage so that a run
 keeps what it measured; the run sets OPENBLAS_NUM_THREADS=1 unless given (`bench.one_blas_thread`).
 Times are medians over `repeats` calls of a jitted, vmapped build+solve on rotating input sets
 (device synchronised); compile time is reported apart. Stages that would start after `budget_s`
-seconds are skipped and listed as such. Solver "pallas" is the ADMM with
-its iterations in one Pallas/Triton kernel (`qp.admm_pallas`, GPU only); its rows also report the
-largest deviation of its forces from the XLA ADMM's on the same QPs. `precisions` lists the ADMM's
+seconds are skipped and listed as such. Solver "pallas" is the ADMM with its iterations in one
+Pallas/Triton kernel, one robot a program (`qp.admm_pallas`, GPU only), and "pallas_multi" the
+same kernel with several robots a program (`qp.admm_pallas_multi`, GPU only; the report gives its
+block sizes); their rows also report the largest deviation of their forces from the XLA ADMM's
+on the same QPs. `precisions` lists the ADMM's
 matrix-product precisions to run side by side (ADMMSettings.matmul_precision): "highest", the
 controller's (true float32), and "default", JAX's (TensorFloat32 on recent NVIDIA GPUs, the same as
 "highest" on the CPU); each gets its throughput rows and its accuracy against PIQP.
@@ -39,8 +41,13 @@ from rlmpc_jax import cli, mpc, qp, robots
 from rlmpc_jax.bench import cli as bench_cli
 from rlmpc_jax.bench import one_blas_thread, problems, qp_stages
 from rlmpc_jax.precision import check_precision
+from rlmpc_jax.qp import admm_pallas_multi
 from rlmpc_jax.qp.admm_pallas import solve_admm_pallas
 from rlmpc_jax.qp.friction import FOOT_BLOCK
+
+# The Pallas kernels (GPU only), by solver name: (QP batch, mu, settings) -> (x, info).
+KERNELS = {"pallas": solve_admm_pallas, "pallas_multi": admm_pallas_multi.solve_admm_pallas_multi}
+SOLVERS = ("inverse", "cholesky", *KERNELS)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -57,7 +64,7 @@ class QPBenchArgs:
     accuracy_qps: int = cli.arg(200, bench_cli.whole(1, 1 << 20),
                                 help="QPs compared with PIQP for the ADMM's accuracy")
     solvers: str = cli.arg("inverse,cholesky",
-                           cli.Text(about="comma-separated of inverse, cholesky, pallas"),
+                           cli.Text(about="comma-separated of " + ", ".join(SOLVERS)),
                            help="the ADMM's linear solvers to run")
     out: str = cli.arg("results/bench", cli.folder(),
                        help="results folder (qp_<device>.json and .md)")
@@ -82,7 +89,7 @@ def device_defaults(on_gpu: bool) -> dict:
     if not on_gpu:
         return {}
     return {"batches": (1, 64, 1024, 4096, 16384), "cholesky_batches": (1, 4096),
-            "solvers": "inverse,cholesky,pallas"}
+            "solvers": ",".join(SOLVERS)}
 
 
 def parse(argv, on_gpu: bool = False) -> QPBenchArgs:
@@ -165,9 +172,10 @@ def piqp_time_one_core(qp64, repeats=1):
 
 
 def throughput(robot, config, settings, batches, repeats, input_sets=3, deadline=None,
-               on_row=None, pallas=False):
-    """Build+solve timings per batch size; pallas=True solves with `admm_pallas` (GPU only), and
-    each row then also carries the kernel's largest deviation from `solve_admm` on its batch."""
+               on_row=None, kernel=None):
+    """Build+solve timings per batch size; kernel: None (the XLA ADMM) or a `KERNELS` name (GPU
+    only), whose rows then also carry the kernel's largest deviation from `solve_admm` on their
+    batch."""
     def build_only(*a):
         return jax.vmap(lambda *x: _build(robot, config, *x).H[0, 0])(*a)
 
@@ -178,12 +186,12 @@ def throughput(robot, config, settings, batches, repeats, input_sets=3, deadline
             return mpc.first_forces(sol)
         return jax.vmap(one)(*a)
 
-    def build_and_solve_pallas(*a):  # the batch built under vmap, its iterations in one kernel
+    def build_and_solve_kernel(*a):  # the batch built under vmap, its iterations in one kernel
         problems_batch = jax.vmap(lambda *x: _build(robot, config, *x))(*a)
-        sol, _ = solve_admm_pallas(problems_batch, config.mu, settings=settings)
+        sol, _ = KERNELS[kernel](problems_batch, config.mu, settings=settings)
         return jax.vmap(mpc.first_forces)(sol)
 
-    build_and_solve = build_and_solve_pallas if pallas else build_and_solve_xla
+    build_and_solve = build_and_solve_xla if kernel is None else build_and_solve_kernel
 
     rows = []
     for batch in batches:
@@ -207,11 +215,11 @@ def throughput(robot, config, settings, batches, repeats, input_sets=3, deadline
                 times.append(time.perf_counter() - t)
             row[f"{name}_ms"] = 1e3 * float(np.median(times))
         row["qps_per_s"] = batch / (row["build_solve_ms"] / 1e3)
-        if pallas:
+        if kernel is not None:
             reference = jax.jit(build_and_solve_xla)(*sets[0])
-            kernel = compiled(*sets[0])
+            forces = compiled(*sets[0])
             scale = jnp.maximum(jnp.max(jnp.abs(reference), axis=-1), 1.0)
-            row["max_rel_dev_from_xla"] = float(jnp.max(jnp.max(jnp.abs(kernel - reference), -1)
+            row["max_rel_dev_from_xla"] = float(jnp.max(jnp.max(jnp.abs(forces - reference), -1)
                                                         / scale))
         rows.append(row)
         print(f"  batch {batch:6d}: build {row['build_ms']:8.3f} ms, build+solve "
@@ -245,6 +253,10 @@ def write_report(out, dev, robot, config, iters, repeats, result):
             "Warm start (same robots 2 ms later), median rel. error cold -> warm: "
             + ", ".join(f"{k} it {v['cold_median_rel_err']:.1e} -> {v['warm_median_rel_err']:.1e}"
                         for k, v in acc["warm_start"].items()) + "."]
+    sizes = result.get("pallas_multi_block_sizes")
+    if sizes:
+        lines.append(f"pallas_multi block sizes (horizon {config.horizon}, float32): "
+                     + ", ".join(f"{k} {v}" for k, v in sizes.items()) + ".")
     piqp_t = result.get("piqp_one_core")
     if piqp_t:
         lines.append(f"PIQP (dense, float64, one CPU core): median {piqp_t['median_ms']:.3f} "
@@ -281,7 +293,8 @@ def _run_stages(argv, out, dev, robot, config, settings, args) -> int:
 
 
 def main(argv=None) -> int:
-    """`python -m rlmpc_jax.bench.qp key=value ...`; a bad argument: SystemExit, one line."""
+    """`python -m rlmpc_jax.bench.qp key=value ...`;
+    a bad argument: bench.cli.Refusal (exit 2, one line)."""
     argv = sys.argv[1:] if argv is None else argv
     start = time.perf_counter()
     dev = device_description()
@@ -294,14 +307,15 @@ def main(argv=None) -> int:
     repeats, iters, budget_s = args.repeats, args.iters, args.budget_s
     solvers = args.solvers.split(",")
     for solver in solvers:
-        if solver not in ("inverse", "cholesky", "pallas"):
-            raise SystemExit(f"unknown solver {solver!r}; allowed: inverse, cholesky, pallas")
-        if solver == "pallas" and not on_gpu:
-            raise SystemExit("solver 'pallas' needs a GPU (the kernel lowers through Triton)")
+        if solver not in SOLVERS:
+            raise bench_cli.Refusal(f"unknown solver {solver!r}; allowed: {', '.join(SOLVERS)}")
+        if solver in KERNELS and not on_gpu:
+            raise bench_cli.Refusal(f"solver {solver!r} needs a GPU "
+                                    "(the kernel lowers through Triton)")
     try:
         precisions = [check_precision(p) for p in args.precisions.split(",")]
     except ValueError as err:
-        raise SystemExit(f"precisions: {err}") from None
+        raise bench_cli.Refusal(f"precisions: {err}") from None
     deadline = start + budget_s
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -317,6 +331,14 @@ def main(argv=None) -> int:
     def report():
         return write_report(out, dev, robot, config, iters, repeats, result)
 
+    if "pallas_multi" in solvers:  # what the kernel will choose on this card
+        budget = admm_pallas_multi.device_budget()
+        try:
+            sizes = admm_pallas_multi.block_sizes(config.horizon, 4, **budget.limits())._asdict()
+        except ValueError as err:
+            sizes = {"refused": str(err)}
+        result["pallas_multi_block_sizes"] = {**sizes, "budget": budget.source}
+
     runs = [(solver, precision) for precision in precisions for solver in solvers]
     for solver, precision in runs:
         key = solver if precision == "highest" else f"{solver}, {precision} precision"
@@ -331,12 +353,12 @@ def main(argv=None) -> int:
 
         try:
             throughput(robot, config, s, sizes, repeats, args.input_sets, deadline,
-                       on_row, pallas=solver == "pallas")
+                       on_row, kernel=solver if solver in KERNELS else None)
         except Exception as err:  # noqa: BLE001 -- a kernel that fails to lower must not cost the rest
-            if solver != "pallas":
+            if solver not in KERNELS:
                 raise
             reason = f"failed: {type(err).__name__}: {str(err).splitlines()[0][:300]}"
-            print(f"  pallas {reason}", flush=True)
+            print(f"  {solver} {reason}", flush=True)
             done = result["throughput"].get(key, [])
             result["throughput"][key] = done + [
                 {"batch": b, "skipped": reason} for b in sizes[len(done):]]

@@ -37,7 +37,7 @@ import time
 
 import numpy as np
 
-from rlmpc_jax import cli, conditions, files
+from rlmpc_jax import cli, conditions, files, signals
 from rlmpc_jax.estimator import ESTIMATORS, flat_ground_only
 from rlmpc_jax.experiments import runner
 from rlmpc_jax.experiments.scenarios import SCENARIO_NAMES, SCENARIOS, Context, success
@@ -104,7 +104,7 @@ def choice(options) -> cli.Choice:
 class ExperimentArgs:
     """`python -m rlmpc_jax.experiments <name|all> ... key=value ...` (see the module's doc)."""
 
-    out: str | None = cli.arg(None, cli.Text(),
+    out: str | None = cli.arg(None, cli.folder(),
         help="results folder (unset: results/paper; a replay: results/replay_seed<k>)")
     table: str | None = cli.arg(None, cli.Text(),
                                 help="write the paper table here (unset: <out>/paper_table.md)")
@@ -429,18 +429,15 @@ def _write_mjx(names, out, planned, envs, command, ctx, jobs: int = 1) -> None:
             done_one(name, run_mjx_task(task, envs, ctx.ranges(draws[id(task)])), k)
         return
     import concurrent.futures as futures
-    import multiprocessing
 
-    context = multiprocessing.get_context("spawn")  # never fork a process that holds JAX
-    with futures.ProcessPoolExecutor(max_workers=jobs, mp_context=context,
-                                     initializer=_mjx_worker_init,
-                                     initargs=(0.9 / jobs,)) as pool:
+    with runner.worker_pool(jobs, _mjx_worker_init, (0.9 / jobs,)) as pool:
         pending = {pool.submit(run_mjx_task, task, envs, ctx.ranges(draws[id(task)])): name
                    for name, task in work}
         for k, future in enumerate(futures.as_completed(pending), 1):
             done_one(pending[future], future.result(), k)
 
 
+@signals.stops_cleanly("experiments", runner.KEPT_ON_SIGNAL)
 def main(argv=None) -> int:
     """`python -m rlmpc_jax.experiments ...` (`rlmpc-experiments`): the exit status (0; 2 bad
     arguments, one line on stderr)."""
@@ -449,6 +446,10 @@ def main(argv=None) -> int:
         args = parse(argv)
     except ExperimentError as err:
         print(f"experiments: {err}", file=sys.stderr)
+        return 2
+    if not pathlib.Path(args.policies).is_dir():
+        print(f"experiments: policies={args.policies!r} is not a folder (it holds the RL half's "
+              f"<robot>_<task>.npz; default policies)", file=sys.stderr)
         return 2
     # A replay of one seed goes beside the full results by default, never over them.
     default_out = f"results/replay_seed{args.seed}" if args.seed is not None else "results/paper"
