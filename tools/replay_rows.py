@@ -29,9 +29,6 @@ def _parse(argv: list[str]) -> dict:
     opts = {"policies": "policies", "jobs": "2", "out": "", "pick": ""}
     paths = []
     for a in argv:
-        if a in ("-h", "--help"):
-            print(__doc__)
-            sys.exit(0)
         key, eq, value = a.partition("=")
         if not eq:
             paths.append(a)
@@ -62,6 +59,9 @@ def _same_params(a: dict, b: dict) -> bool:
 
 
 def main(argv: list[str]) -> int:
+    from rlmpc_jax import cli
+
+    cli.answer_doc_help(argv, __doc__, words=False)
     try:
         opts = _parse(argv)
     except ValueError as err:
