@@ -267,7 +267,7 @@ def recorded_qps():
 
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(qp, "admm_solver", spying)
-        patch.setattr(deploy, "_LOOPS", {})  # a loop of its own, built with the spy
+        patch.setattr(deploy.loop, "_LOOPS", {})  # a loop of its own, built with the spy
         summary, _ = deploy.run(deploy.DeployArgs(robot="a1", gait="trot", vx=0.5, ramp_s=0.1,
                                                   duration=0.2, qp="admm", estimator="truth",
                                                   progress=False))

@@ -280,7 +280,7 @@ def test_training_and_the_cpu_loop_run_one_admm_setting(uncertainty_env):
     assert env._solver.settings is ctl.MPC_ADMM
     qpos0 = np.concatenate([[0.0, 0.0, robot.nominal_height, 1.0, 0.0, 0.0, 0.0],
                             robot.nominal_q]).astype(np.float32)
-    loop = deploy._Loop(robot, ctl.ControllerConfig(), "truth", "admm", qpos0, [])
+    loop = deploy.Loop(robot, ctl.ControllerConfig(), "truth", "admm", qpos0, [])
     assert loop.solver.settings is ctl.MPC_ADMM
     assert loop.solver.shift is env._solver.shift is qp.shift_warm_start
 

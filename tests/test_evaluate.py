@@ -119,7 +119,7 @@ def test_case_follows_the_cpu_loop_seed_by_seed(trot_case, trot_cpu):
         assert abs(r["mean_yaw_rate"][i] - summary["mean_yaw_rate"]) < 0.1
     assert r["survival"] == 1.0 and r["survival_ci95"] == pytest.approx(intervals.wilson(2, 2))
     assert "survival 2/2 = 1.000" in evaluate.format_case(r)
-    json.dumps(evaluate._jsonable(r))  # out= writes it (nan as null)
+    json.dumps(evaluate.jsonable(r))  # out= writes it (nan as null)
 
 
 def test_case_with_baseline_runs_both_controllers_in_one_batch(trot_case):

@@ -403,14 +403,14 @@ def test_deploy_stopped_by_sigterm_writes_the_part_it_simulated(tmp_path, monkey
 
     from rlmpc_jax import deploy
 
-    update = deploy._Progress.update
+    update = deploy.Progress.update
 
     def update_then_signal(self, i, steps):  # SIGTERM at 0.3 s of simulated time
         if i == 300:
             os.kill(os.getpid(), signal.SIGTERM)
         update(self, i, steps)
 
-    monkeypatch.setattr(deploy._Progress, "update", update_then_signal)
+    monkeypatch.setattr(deploy.Progress, "update", update_then_signal)
     out, log = tmp_path / "s.json", tmp_path / "t.npz"
     code = deploy.main(["duration=0.8", f"out={out}", f"log={log}", "progress=false"])
     err = capsys.readouterr().err

@@ -416,12 +416,23 @@ def keys(config, defaults: dict | None = None, nested: bool = False) -> list[Key
     return out
 
 
-def program(config) -> str:
-    """How the command whose config is `config` is started: `python -m <module>` for a module
-    of the package (run as __main__ too), `python <folder>/<file>.py` for a script."""
+def _command_module(config):
+    """The module of the command that `config` parses: the one its own module names as
+    COMMAND_MODULE (a package whose config lives in a submodule: `rlmpc_jax.train` for
+    train.config's TrainConfig), else its own module."""
+    import importlib
     import sys
 
     module = sys.modules.get(config.__module__)
+    command = getattr(module, "COMMAND_MODULE", None)
+    return importlib.import_module(command) if command else module
+
+
+def program(config) -> str:
+    """How the command whose config is `config` is started: `python -m <module>` for a module
+    of the package (run as __main__ too), `python <folder>/<file>.py` for a script."""
+
+    module = _command_module(config)
     spec = getattr(module, "__spec__", None)
     name = spec.name if spec is not None else config.__module__
     if name.startswith("rlmpc_jax"):
@@ -434,9 +445,8 @@ def program(config) -> str:
 def _summary(config) -> str:
     """The first sentence lines of the config's module docstring (what the command does): up to
     a blank or indented line."""
-    import sys
 
-    doc = getattr(sys.modules.get(config.__module__), "__doc__", None) or ""
+    doc = getattr(_command_module(config), "__doc__", None) or ""
     lines = []
     for line in doc.strip().splitlines():
         if not line.strip() or line.startswith(" "):

@@ -191,9 +191,9 @@ def scene_terrain(kind: str = "flat", step_height: float = 0.13, step_length: fl
                   num_steps: int = 4, friction: float = 0.8, seed: int = 0,
                   env_boxes: int | None = None) -> TerrainConfig:
     """The one TerrainConfig of a scene description, for every loop: the CPU loop's run
-    (`deploy._run_conditions`), an MJX case of it (`evaluate._case_scenes`) and the MJX env's own
-    scene (`QuadrupedEnv._terrain`, from its task), so that a held-out flight (riser, tread,
-    steps) is the same flight in all three.
+    (`deploy.episode._run_conditions`), an MJX case of it (`evaluate.cases._case_scenes`) and the
+    MJX env's own scene (`QuadrupedEnv._terrain`, from its task), so that a held-out flight
+    (riser, tread, steps) is the same flight in all three.
 
     kind: TERRAIN_KINDS; step_height, step_length, num_steps: the stairs' riser (m), tread (m)
     and steps up; friction: the ground's; seed: the blocks' (and the CPU loop's field) layout.
