@@ -218,7 +218,7 @@ def _rpy(quat):
 def test_reward_terms_are_the_weighted_sum(trot_env):
     """metrics["reward/<name>"] are RewardWeights' terms times their weights: recomputed here in
     float64 from the state (trunk height and attitude) and the logged errors, each matches, and
-    they add up to the reward, bit for bit in the env's own float32 order."""
+    they add up to the reward in the env's own float32 order (to one ulp)."""
     from rlmpc_jax.envs import rewards
 
     env, reset, step = trot_env
@@ -245,7 +245,9 @@ def test_reward_terms_are_the_weighted_sum(trot_env):
     total = np.float32(0.0)
     for name in rewards.TERMS:  # the env's order, float32
         total = np.float32(total + state.metrics[f"reward/{name}"])
-    assert total == np.float32(state.reward)
+    # Within one float32 ulp, not bit for bit: XLA may fuse a weight's product into the running
+    # sum (one rounding where the logged term and the addition have two).
+    assert abs(total - np.float32(state.reward)) <= np.spacing(np.float32(state.reward))
 
 
 def test_velocity_term_is_worse_for_a_worse_velocity(trot_env):

@@ -723,7 +723,8 @@ def test_policy_params_from_a_file_export_back_to_it(tmp_path):
             path = source
         cfg.init_policy = str(path)
         start = train.load_init_policy(cfg, env)
-        assert start.obs_count == (19005440 if distribution == "normal" else 5)
+        counted = int(np.load(source)["train_steps"])  # the file's own training's count
+        assert start.obs_count == (counted if distribution == "normal" else 5)
         networks = train.network_factory(cfg)(
             observation.OBSERVATION_SIZE, 18,
             preprocess_observations_fn=running_statistics.normalize)
