@@ -19,12 +19,15 @@ def _test_functions(path: pathlib.Path) -> set[str]:
 
 def _reached(path: pathlib.Path) -> set[str]:
     """The units a test file imports, and the units those import (a case reaches `plots` through
-    the `deploy` entry point it calls)."""
+    the `deploy` entry point it calls; for a package, any of its modules)."""
     direct = {module for _, module in _imports(path)}
     reached = {_unit(module) for module in direct}
     for module in direct:
         source = PACKAGE.parent.joinpath(*module.split("."))
-        for candidate in (source.with_suffix(".py"), source / "__init__.py"):
+        candidates = [source.with_suffix(".py")]
+        if source.is_dir() and "." in module:  # a subpackage, not the whole of rlmpc_jax
+            candidates += sorted(source.rglob("*.py"))
+        for candidate in candidates:
             if candidate.is_file():
                 reached |= {_unit(m) for _, m in _imports(candidate)}
     return reached
