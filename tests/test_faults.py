@@ -1,6 +1,7 @@
 """Fault injection: bad, damaged and diverged files and values give one clear line, the right
 exit code, and lose nothing (reliability: docs/reliability.md lists every probe)."""
 import json
+import re
 
 import numpy as np
 import pytest
@@ -506,6 +507,24 @@ def test_an_output_nobody_can_write_is_refused_before_the_work(tmp_path, where, 
     assert "\n" not in str(err.value) and len(str(err.value)) < 200
     with pytest.raises(ValueError, match=message):
         files.check_writable_dir(path.rsplit("/", 1)[0])
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("where, message", [
+    ("/proc/rlmpc_run", r"cannot write in /proc"),
+    ("{tmp}/" + "n" * 300, r"is 300 bytes long; at most 255"),
+])
+def test_train_refuses_a_run_folder_nobody_can_write_before_the_work(tmp_path, capsys, where,
+                                                                      message):
+    """train's out= is probed as every command's (it made the folder first and ended in a
+    FileNotFoundError / OSError traceback): exit 2, one line, nothing created."""
+    from rlmpc_jax import train
+
+    out = where.replace("{tmp}", str(tmp_path))
+    assert train.main(["preset=smoke", f"out={out}"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("train: out=") and "Traceback" not in err[0]
+    assert re.search(message, err[0]), err[0]
     assert list(tmp_path.iterdir()) == []
 
 

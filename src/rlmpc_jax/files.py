@@ -28,7 +28,11 @@ def folder_lock(folder, lock_name: str, what: str, key: str = "out"):
     import fcntl
 
     folder = pathlib.Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise ValueError(f"{key}={str(folder)!r}: cannot make the folder "
+                         f"({err.strerror or err})") from None
     with open(folder / lock_name, "a+") as lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)

@@ -122,6 +122,9 @@ def _warn_gpu_size_on_cpu(cfg, backend: str) -> None:
 
 def train(cfg) -> dict:
     """Run (or resume) a training; returns the final state.json contents."""
+    # The run folder probed by writing before anything else (ValueError, one line: /proc, a
+    # read-only mount, a 300-character name), as every command's out= is.
+    files.check_writable_dir(cfg.out, "resume" if cfg.resume else "out")
     # The first line before the imports (jax, MuJoCo, Brax: seconds on a loaded machine).
     print(f"[train] {'resuming' if cfg.resume else 'starting'} {cfg.out}: task {cfg.task}, robot "
           f"{cfg.robot}; loading JAX and building the environment ...", flush=True)
