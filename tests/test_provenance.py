@@ -107,14 +107,18 @@ def test_save_npz_refuses_an_unknown_provenance_key(tmp_path):
 
 
 def test_table_marks_rl_cells_of_older_controller_policies(tmp_path, monkeypatch):
-    """The committed running.json (written before the field) renders with its RL cell marked: the
-    policy file its rows name has no fingerprint. A recorded "current" is unmarked, and so is a
-    row whose policy file is not there; the baseline is never marked."""
+    """The committed running.json with its rows as written before the field (the field taken
+    out again) renders with its RL cell marked: the policy file its rows name has no
+    fingerprint. A recorded "current" is unmarked, and so is a row whose policy file is not
+    there; the baseline is never marked."""
     from rlmpc_jax.experiments import table
 
     monkeypatch.chdir(ROOT)
     result = json.loads((ROOT / "results" / "paper" / "running.json").read_text())
-    assert not any("policy_controller" in r for r in result["rows"])
+    assert {r.get("policy_controller") for r in result["rows"] if r["controller"] == "rl"} \
+        == {"absent"}  # stamped, as every committed row that ran a policy
+    result["rows"] = [{k: v for k, v in r.items() if k != "policy_controller"}
+                      for r in result["rows"]]
 
     def rendered(rows):
         (tmp_path / "running.json").write_text(json.dumps({**result, "rows": rows}))
