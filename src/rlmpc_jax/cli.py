@@ -431,7 +431,6 @@ def _command_module(config):
 def program(config) -> str:
     """How the command whose config is `config` is started: `python -m <module>` for a module
     of the package (run as __main__ too), `python <folder>/<file>.py` for a script."""
-
     module = _command_module(config)
     spec = getattr(module, "__spec__", None)
     name = spec.name if spec is not None else config.__module__
@@ -445,7 +444,6 @@ def program(config) -> str:
 def _summary(config) -> str:
     """The first sentence lines of the config's module docstring (what the command does): up to
     a blank or indented line."""
-
     doc = getattr(_command_module(config), "__doc__", None) or ""
     lines = []
     for line in doc.strip().splitlines():

@@ -53,7 +53,7 @@ from rlmpc_jax.experiments.scenarios import (
     stairs_terrain,
     turning_args,
 )
-from rlmpc_jax.experiments.table import policy_controller
+from rlmpc_jax.experiments.table import interval_text, policy_controller, verdict
 from rlmpc_jax.policy import git_revision
 from rlmpc_jax.twin import TWINS
 
@@ -251,7 +251,7 @@ def heldout_table(result: dict) -> str:
     """The held-out stairs curve as a markdown table: a row per flight (riser, tread, steps), a
     column per commanded speed, each cell both controllers' k/n with its 95 % Wilson interval and
     falls; **climbs** marks a cell where the RL-augmented controller's interval lies wholly above
-    the baseline's (`stats.intervals_apart`), "—" a controller without rows."""
+    the baseline's (`table.verdict`), "—" a controller without rows."""
     cells = {}
     for p in result["points"]:
         q = p["params"]
@@ -262,9 +262,8 @@ def heldout_table(result: dict) -> str:
     def text(p):
         if p is None or not p["n"]:
             return "—"
-        lo, hi = p["wilson95"]
         falls = f", {p['falls']} fell" if p["falls"] else ""
-        return f"{p['success']}/{p['n']} [{100 * lo:.0f}–{100 * hi:.0f} %]{falls}"
+        return f"{p['success']}/{p['n']} {interval_text(p['wilson95'])}{falls}"
 
     head = "| riser | tread | steps | " + " | ".join(f"{v:g} m/s: RL · baseline" for v in speeds)
     lines = [head + " |", "|---|---|---|" + "---|" * len(speeds)]
@@ -274,8 +273,7 @@ def heldout_table(result: dict) -> str:
         for v in speeds:
             rl, base = cells.get((f, v, "rl")), cells.get((f, v, "baseline"))
             mark = ""
-            if rl and base and rl["n"] and base["n"] and rl["rate"] > base["rate"] \
-                    and stats.intervals_apart(rl["wilson95"], base["wilson95"]):
+            if verdict(rl, base) == "supported (success)":  # the paper table's rule
                 mark, climbs = "**climbs** ", climbs + 1
             row.append(f"{mark}{text(rl)} · {text(base)}")
         lines.append(f"| {100 * f[0]:.0f} cm | {100 * f[1]:.0f} cm | {f[2]} | "
@@ -393,7 +391,7 @@ def _run_curves(names, ctx: Context, jobs: int, args, other: dict | None, out: p
         journal.remove()
         for p in result["points"]:
             print(f"  {p['controller']:>8s} {p['params']}: {p['success']}/{p['n']} "
-                  f"[{100 * p['wilson95'][0]:.0f}–{100 * p['wilson95'][1]:.0f} %]", flush=True)
+                  f"{interval_text(p['wilson95'])}", flush=True)
         print(f"wrote {path} ({result['wall_s']:.0f} s)", flush=True)
 
 

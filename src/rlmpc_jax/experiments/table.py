@@ -96,7 +96,8 @@ def policy_controller(row: dict) -> str | None:
     return _STATUS_OF_FILE[key]
 
 
-def _pct(interval) -> str:
+def interval_text(interval) -> str:
+    """A 95 % interval as the tables write it: '[70–97 %]'."""
     lo, hi = interval
     return f"[{100 * lo:.0f}–{100 * hi:.0f} %]"
 
@@ -116,7 +117,7 @@ def describe_cell(c: dict) -> str:
 def _describe(c: dict) -> str:
     if c["n"] == 0:
         return f"not run: {'; '.join(c['notes'])}" if c["notes"] else "not run"
-    text = f"{c['success']}/{c['n']} {_pct(c['wilson95'])}"
+    text = f"{c['success']}/{c['n']} {interval_text(c['wilson95'])}"
     values = c.get("values")
     if values is not None:
         label, unit, _ = METRIC_TEXT[c["metric"]]
@@ -189,7 +190,7 @@ def _mjx_text(mjx: dict, rl: dict | None, base: dict | None) -> str:
             parts.append(f"{name} {m.get('status', 'not run')}")
         elif m is not None:
             gap = f", gap {100 * (m['rate'] - c['rate']):+.0f} pts" if c["n"] else ""
-            parts.append(f"{name} {m['success']}/{m['n']} {_pct(m['wilson95'])}{gap}")
+            parts.append(f"{name} {m['success']}/{m['n']} {interval_text(m['wilson95'])}{gap}")
     return "; ".join(parts) if parts else "—"
 
 
