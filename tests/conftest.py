@@ -44,6 +44,7 @@ QUICK_TIER = {
                "tests/test_deploy.py::test_policy_file_round_trip_and_rejection"),
     "plots": ("tests/test_deploy.py::test_summary_and_log_files",),
     "observation": ("tests/test_deploy.py::test_policy_file_round_trip_and_rejection",),
+    "onboard": ("tests/test_onboard.py::test_the_mjx_env_and_the_cpu_loop_run_one_robot_step",),
     "policy": ("tests/test_provenance.py::test_old_policy_files_load_with_unknown_provenance",
                "tests/test_deploy.py::test_policy_file_round_trip_and_rejection"),
     "evaluate": ("tests/test_evaluate.py::test_bad_arguments_give_one_line",),

@@ -23,6 +23,8 @@ LAYERS = (
     ("swing", "twin", "estimator"),
     ("controller",),
     ("observation",),
+    # the robot's own step, sense -> estimate -> control -> actuate, both loops'
+    ("onboard",),
     # policies (numpy inference, export), the PPO loop
     ("policy", "ppo_loop"),
     # a picture of a run's time series (numpy and matplotlib only)

@@ -24,6 +24,8 @@
 #   CPU: the table's RL half (`controllers=rl add_to=<baseline half>`, 15 jobs) once the baseline
 #     half is done, riser by riser (13 cm first, `riser=`), each merged onto the one before:
 #     <work>/heldout_0.15/curve_heldout.json is the whole table.
+# CPU_JOB="<command line>": run on the CPU cores from the start, beside everything else, in the
+# work folder, its outputs under cpu_out/ (copied by every call).
 # POLICY_IN=<blocks policy> (copied at start) skips the blocks training: the RL half runs that
 # policy, and the GPU trains TRAIN instead (default: nothing), the GPU queue's step 2 in the same
 # hold: TRAIN="running:400 turning:700" trains each name for its seconds (SIGTERM at the end of
@@ -44,7 +46,7 @@ export PYTHONUNBUFFERED=1
 collect() {
   mkdir -p "$out"
   cp -a "$W/logs" "$out/" 2>/dev/null
-  for d in bench heldout_baseline heldout_0.13 heldout_0.10 heldout_0.15 eval; do
+  for d in bench heldout_baseline heldout_0.13 heldout_0.10 heldout_0.15 eval cpu_out; do
     [ -d "$W/$d" ] && cp -a "$W/$d" "$out/"
   done
   for run in "$W"/runs/*/; do
@@ -80,6 +82,15 @@ if [ "$mode" = _drive ]; then
       rm -rf "$W/heldout_baseline"; cp -a "$W/heldout_baseline_$riser" "$W/heldout_baseline"
     done
     touch "$W/baseline_done" ) &
+  # CPU_JOB: one more command line for the CPU cores from the start (run in the work folder,
+  # JAX on the CPU; its outputs under cpu_out/, which every call copies), e.g. the CPU loop's
+  # experiments of a table the policies do not change.
+  ( if [ -n "${CPU_JOB:-}" ]; then
+      mkdir -p "$W/cpu_out"
+      JAX_PLATFORMS=cpu OPENBLAS_NUM_THREADS=1 bash -c "$CPU_JOB" > logs/cpu_job.log 2>&1
+      echo "cpu job exit $?" >> logs/cpu_job.log
+    fi
+    touch "$W/cpu_done" ) &
   for task in ${BENCH_TASKS-running blocks}; do  # BENCH_TASKS="": the whole hold trains
     echo "driver: bench.env $task $(date -u +%T)"
     python3 -m rlmpc_jax.bench.env task=$task envs="${BENCH_ENVS:-4096}" out="$W/bench" > logs/bench_$task.log 2>&1
@@ -157,7 +168,7 @@ if [ "$mode" = _drive ]; then
     onto="$W/heldout_$riser/curve_heldout.json"
   done
   wait
-  while [ ! -f "$W/gpu_done" ]; do sleep 5; done
+  while [ ! -f "$W/gpu_done" ] || [ ! -f "$W/cpu_done" ]; do sleep 5; done
   touch "$W/done"
   echo "driver: done $(date -u +%T)"
   exit 0
@@ -186,7 +197,7 @@ echo "== driver"; cat "$W/logs/driver.log"
 for f in "$W"/logs/train_*.log; do
   [ -f "$f" ] && { echo "== $(basename "$f" .log)"; grep -E '^\[train\]' "$f" | tail -3; }
 done
-for f in heldout_baseline heldout_rl; do
+for f in heldout_baseline heldout_rl cpu_job; do
   echo "== $f"
   [ -f "$W/logs/$f.log" ] && tr '\r' '\n' < "$W/logs/$f.log" | grep -v '^ *$' | tail -2
 done

@@ -322,10 +322,10 @@ def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, se
 
 class Estimator(NamedTuple):
     """A state estimator: what the controller and the policy see (a pure-function version of
-    MIT Cheetah's GenericEstimator). The loops call it at the same points and never branch on
-    which one it is: `update` once a sim step with that step's sensor readings (the MJX env after
-    each physics step; the CPU loop before each control step, on the readings MuJoCo made in the
-    step before), `current` wherever the controller or the policy needs the estimate.
+    MIT Cheetah's GenericEstimator). The robot's step (`rlmpc_jax.onboard`, both loops) calls it
+    and never branches on which one it is: `update` once a sim step with the sensor readings of
+    the physics step before (and once at the start, on the start readings), `current` wherever
+    the controller or the policy needs the estimate.
 
     Fields:
       name: one of ESTIMATORS.
@@ -337,8 +337,6 @@ class Estimator(NamedTuple):
         touches) -> state.
       current: (state, truth_now: Estimate) -> Estimate: the estimate now (the truth: truth_now;
         the filter: its last update's).
-      peek: (state, truth_now: Estimate, sensors (34,)) -> Estimate: what it knows before this
-        step's update (the filter's position and velocity with the current IMU and encoders).
     """
 
     name: str
@@ -346,7 +344,6 @@ class Estimator(NamedTuple):
     init: Callable[[Estimate], Any]
     update: Callable[[Any, jax.Array, jax.Array], Any]
     current: Callable[[Any, Estimate], Estimate]
-    peek: Callable[[Any, Estimate, jax.Array], Estimate]
 
 
 class TruthState(NamedTuple):
@@ -364,8 +361,7 @@ def truth_estimator() -> Estimator:
     """The simulator's own state (the paper's training and its table runs)."""
     return Estimator("truth", False, lambda truth0: TruthState(),
                      lambda state, sensors, phase, contacts: state,
-                     lambda state, truth_now: truth_now,
-                     lambda state, truth_now, sensors: truth_now)
+                     lambda state, truth_now: truth_now)
 
 
 def kalman_estimator(robot: RobotConfig, gait: gait_lib.Gait, sim_dt: float,
@@ -388,13 +384,7 @@ def kalman_estimator(robot: RobotConfig, gait: gait_lib.Gait, sim_dt: float,
                                                  sensors_from_vector(sensors), stance, sim_dt,
                                                  progress))
 
-    def peek(state: KalmanEstimatorState, truth_now: Estimate, sensors) -> Estimate:
-        x = state.filter.x
-        rot = quat_to_rot(sensors[0:4] / jnp.linalg.norm(sensors[0:4]))
-        return Estimate(x[0:3], rot, rot_to_rpy(rot), x[3:6], rot @ sensors[4:7],
-                        sensors[10:22], sensors[22:34])
-
-    return Estimator(name, True, init, update, lambda state, truth_now: state.estimate, peek)
+    return Estimator(name, True, init, update, lambda state, truth_now: state.estimate)
 
 
 def make(name: str, robot: RobotConfig, gait: str, sim_dt: float) -> Estimator:

@@ -83,7 +83,6 @@ def _simulate(args: DeployArgs, robot, sim: Sim, loop: Loop, packed, rng, draw, 
     dt = model.opt.timestep
     steps = int(round(args.duration / dt))
     substeps = loop.config.substeps
-    capture_at = loop.capture_at
     no_action = np.zeros(ctl.ACTION_SIZE, np.float32)
     recorder = Recorder()
     mpc_times, policy_times = [], []
@@ -99,15 +98,17 @@ def _simulate(args: DeployArgs, robot, sim: Sim, loop: Loop, packed, rng, draw, 
         for i in range(steps):
             t = i * dt
             command = np.array([*commands[i], height], np.float32)
-            qpos, qvel = data.qpos.astype(np.float32), data.qvel.astype(np.float32)
             sensors, z = loop.sensor_inputs(read_sensors(sim), rng)
-            packed, sensed = loop.sense(packed, qpos, qvel, sensors, read_contact_sensors(sim), z,
-                                        i % substeps == capture_at)
+            readings = loop.readings(data.qpos, data.qvel, sensors, read_contact_sensors(sim), z)
             touching, contact_forces = foot_contacts(sim)
-            tick = i % substeps == 0
+            j = i % substeps
+            tick = j == 0
+            split = loop.split or (tick and pilot is not None)
+            if split:  # sensed (then at a tick the policy's frame), then the control
+                packed = loop.sense(packed, readings, j)
             if tick and pilot is not None:
                 t0 = time.perf_counter()
-                frame_now = loop.observe(packed, sensed, command, touching.astype(np.float32),
+                frame_now = loop.observe(packed, readings, command, touching.astype(np.float32),
                                          pilot.last_normalised)
                 if not pilot(frame_now):
                     fault = f"non-finite action at t = {t:.3f} s (the policy's output)"
@@ -116,7 +117,10 @@ def _simulate(args: DeployArgs, robot, sim: Sim, loop: Loop, packed, rng, draw, 
             action = pilot.action if pilot is not None else no_action
             t0 = time.perf_counter()
             try:
-                tau, packed, info = loop.act(packed, sensed, qvel, command, action, tick)
+                if split:
+                    tau, packed, info = loop.act(packed, readings, command, action, tick)
+                else:
+                    tau, packed, info = loop.sense_act(packed, readings, j, command, action, tick)
             except (qp.PIQPError, RuntimeError) as err:  # PIQP raises inside a jax callback
                 fault = f"solver failure at t = {t:.3f} s ({_first_line(err)[:160]})"
                 break

@@ -1,8 +1,9 @@
-"""The controller between MuJoCo C steps: the jitted MPC/policy tick and leg control of one run
-(`Loop`, cached per configuration), the policy step, the per-step record (`StepInfo`)."""
+"""The robot's step between MuJoCo C steps: `rlmpc_jax.onboard` jitted for one run (`Loop`,
+cached per configuration), the policy step, the per-step record (`StepInfo`)."""
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -13,7 +14,7 @@ from jax.flatten_util import ravel_pytree
 from rlmpc_jax import controller as ctl
 from rlmpc_jax import estimator as est
 from rlmpc_jax import gait as gait_lib
-from rlmpc_jax import mpc, observation, qp
+from rlmpc_jax import mpc, observation, onboard, qp
 from rlmpc_jax import twin as twin_lib
 from rlmpc_jax.deploy.args import DEFAULT_SWING_HEIGHT, DeployArgs
 
@@ -99,33 +100,51 @@ def _flatten_info(info: StepInfo):
     return ravel_pytree(tuple(info))[0]
 
 
-def _unflatten_info(flat) -> StepInfo:
-    flat = np.asarray(flat)
-    parts, start = [], 0
+def _info_slices():
+    slices, start = [], 0
     for shape in _INFO_SHAPES:
         size = int(np.prod(shape))
-        parts.append(flat[start:start + size].reshape(shape))
+        slices.append((start, start + size, shape))
         start += size
-    return StepInfo(*parts)
+    return tuple(slices)
+
+
+_INFO_SLICES = _info_slices()
+
+
+def _unflatten_info(flat) -> StepInfo:
+    flat = np.asarray(flat)
+    return StepInfo(*(flat[a:b].reshape(shape) for a, b, shape in _INFO_SLICES))
+
+
+# The plant's readings at a sim step, one float32 vector a call (`Loop.readings`): qpos (19),
+# qvel (18), the sensor vector (34), the foot contact sensors (4), the twin's normals z (68).
+_READINGS = ((0, 19), (19, 37), (37, 71), (71, 75), (75, 143))
+
+
+def _split_readings(flat):
+    """(onboard.Readings, z (68,)) of a `Loop.readings` vector."""
+    qpos, qvel, sensors, found, z = (flat[a:b] for a, b in _READINGS)
+    return onboard.Readings(qpos, qvel, sensors, found), z
 
 
 class Loop:
-    """The jitted pieces of one deployment, built once per robot/config.
+    """The robot's step (`rlmpc_jax.onboard`) between MuJoCo C steps, jitted, built once per
+    robot/config. The robot's state stays packed in one device vector between calls.
 
-    Each sim step the CPU loop calls `sensor_inputs` (noise), `sense`, at a tick `observe`
-    (the policy's frame), then `act` (the MPC at a tick, the leg control, the drives): the same
-    calls on the ideal robot and on a twin, whose pieces differ inside.
+    Each sim step j of an MPC period the CPU loop makes one readings vector (`sensor_inputs`,
+    `readings`); between ticks one call senses and acts (`sense_act`); at a tick it senses
+    (`sense`), the policy reads its frame (`observe`), then `act` runs the MPC and the leg
+    control. The same calls on the ideal robot and on a twin, whose steps differ inside.
     """
 
     def initial(self, qpos0, phase: float, sensors0=None):
-        """The packed controller and estimator state of a robot standing at qpos0, gait at
+        """The packed robot state (onboard.RobotState) of a robot standing at qpos0, gait at
         phase (and, on a twin, the plant's: its sensor delay line full of sensors0 (34,))."""
         dtype = jnp.float32
         truth0 = est.truth(jnp.asarray(qpos0, dtype), jnp.zeros(18, dtype))
-        ctrl0 = ctl.init_state(self.robot, self.config, truth0, self.solver, phase=phase)
-        state = (ctrl0, self.estimator.init(truth0))
-        if not self.ideal:
-            state = state + (twin_lib.plant_init(self.twin, truth0, sensors0),)
+        plant = None if self.ideal else twin_lib.plant_init(self.twin, truth0, sensors0)
+        state = onboard.initial(self.onboard, truth0, phase, plant)
         packed, self._unravel = ravel_pytree(state)
         return packed
 
@@ -141,149 +160,122 @@ class Loop:
 
     def __init__(self, robot, config: ctl.ControllerConfig, estimator: str, qp_backend: str,
                  qpos0, qp_times: list, twin: twin_lib.TwinConfig = twin_lib.TwinConfig()):
+        solver = (qp.piqp_solver(timings=qp_times) if qp_backend == "piqp"
+                  else qp.admm_solver(ctl.MPC_ADMM))
+        self.onboard = onboard.make(robot, config, estimator, solver, twin)
         # robot: the plant (its drives); self.robot: what the controller knows (twin's MPC model).
-        self.plant_robot = robot
-        self.twin, self.ideal = twin, twin_lib.is_ideal(twin)
-        robot = twin_lib.controller_robot(robot, twin)
-        self.robot, self.config = robot, config
-        # The sim step of an MPC period that captures the next tick's estimate (refuses a compute
-        # delay as long as the period).
-        self.capture_at = twin_lib.capture_step(twin, config.substeps)
-        self.estimator = est.make(estimator, robot, config.gait, config.sim_dt)
-        self.solver = (qp.piqp_solver(timings=qp_times) if qp_backend == "piqp"
-                       else qp.admm_solver(ctl.MPC_ADMM))
-        self.qp_times = qp_times
+        self.plant_robot, self.robot, self.config = robot, self.onboard.model, config
+        self.twin, self.ideal = twin, not self.onboard.twin_on
+        self.estimator, self.solver, self.qp_times = self.onboard.estimator, solver, qp_times
+        # On a twin sense and act stay two calls a step: fused, XLA rounds differently in
+        # float32 and the committed results/twin runs would not replay.
+        self.split = not self.ideal
         self.initial(qpos0, 0.0)  # the state's layout: sets the unravel the jitted steps use
-        if self.ideal:
-            self._build_ideal()
-        else:
-            self._build_twin()
+        self._build()
 
-    def _control(self, ctrl, mpc_estimate, estimate_now, command, action, run_mpc: bool,
-                 gain_scale=None):
-        """The MPC at a tick (on mpc_estimate) and the leg control (on estimate_now):
-        (torque command (12,), ctrl, the StepInfo flattened)."""
-        robot, config = self.robot, self.config
-        if run_mpc:
-            cmd = mpc.Command(command[0:2], command[2], command[3])
-            act = ctl.Action(action[0:3], action[3:6], action[6:18])
-            ctrl = ctl.mpc_update(robot, config, ctrl, mpc_estimate, cmd, act, self.solver)
-        tau, ctrl = ctl.low_level(robot, config, ctrl, estimate_now, gain_scale)
-        info = StepInfo(estimate_now.pos, estimate_now.vel, ctrl.forces, ctrl.contact_plan[0],
-                        ctl.feet_world(robot, estimate_now), ctrl.ground_height)
-        return tau, ctrl, _flatten_info(info)
+    def _build(self):
+        """The jitted calls: sense; act at a tick and between; sense and act fused (between
+        ticks); the policy's frame."""
+        unravel, robot = self._unravel, self.onboard
 
-    def _build_ideal(self):
-        """The ideal robot: one jitted call a sim step (estimator, MPC at a tick, leg control)."""
-        unravel, estimator, robot = self._unravel, self.estimator, self.robot
+        def sense(packed, flat, j):
+            readings, z = _split_readings(flat)
+            state = onboard.sense(robot, unravel(packed), readings, z)
+            now = onboard.estimate(robot, state, readings.qpos, readings.qvel)
+            return ravel_pytree(onboard.hold(robot, state, now, j))[0]
 
-        def step(packed, qpos, qvel, sensors, found, command, action, run_mpc: bool):
-            ctrl, est_state = unravel(packed)
-            est_state = estimator.update(est_state, sensors, ctrl.phase, found)
-            estimate_now = estimator.current(est_state, est.truth(qpos, qvel))
-            tau, ctrl, info = self._control(ctrl, estimate_now, estimate_now, command, action,
-                                            run_mpc)
-            packed, _ = ravel_pytree((ctrl, est_state))
-            return tau, packed, info
+        def act(packed, flat, command, action, run_mpc: bool):
+            """(packed, torques applied (12,), StepInfo flattened (35,)): three outputs (one
+            concatenated vector rounds the torques differently, and committed runs would not
+            replay)."""
+            readings, _ = _split_readings(flat)
+            state = unravel(packed)
+            now = onboard.estimate(robot, state, readings.qpos, readings.qvel)
+            if run_mpc:
+                state = onboard.mpc_tick(robot, state, now, _command(command), _action(action))
+            tau, state = onboard.leg_step(robot, state, now, readings.qvel[6:18])
+            ctrl = state.ctrl
+            info = StepInfo(now.pos, now.vel, ctrl.forces, ctrl.contact_plan[0],
+                            ctl.feet_world(robot.model, now), ctrl.ground_height)
+            return ravel_pytree(state)[0], tau, _flatten_info(info)
 
-        def observe(packed, qpos, qvel, sensors, found, command, contacts, last_action):
-            ctrl, est_state = unravel(packed)
-            seen = estimator.peek(est_state, est.truth(qpos, qvel), sensors)
-            cmd = mpc.Command(command[0:2], command[2], command[3])
-            return observation.frame(robot, seen, ctrl, cmd, contacts, last_action)
+        def sense_act(packed, flat, j, command, action, run_mpc: bool):
+            return act(sense(packed, flat, j), flat, command, action, run_mpc)
 
-        self._step = {True: jax.jit(lambda *a: step(*a, run_mpc=True)),
-                      False: jax.jit(lambda *a: step(*a, run_mpc=False))}
-        self._observe = jax.jit(observe)
-
-    def _build_twin(self):
-        """The twin (rlmpc_jax.twin), each sim step: sense (sensor model, estimator, the estimate
-        held for the next tick), then act (the MPC at a tick on the held estimate, the leg
-        control on the current one, the drives' delay and envelope); at a tick the policy reads
-        the held estimate in between. (Two calls a step: fused into one between ticks, XLA
-        rounds differently in float32 and the committed results/twin runs would not replay.)"""
-        unravel, estimator, robot, twin = self._unravel, self.estimator, self.robot, self.twin
-        noise_std, sim_dt = est.SENSOR_NOISE_STD, self.config.sim_dt
-        unravel_estimate = ravel_pytree(est.truth(jnp.zeros(19), jnp.zeros(18)))[1]
-
-        def sense(packed, qpos, qvel, sensors, found, z, capture):
-            ctrl, est_state, plant = unravel(packed)
-            if estimator.uses_sensors:
-                sensors, plant = twin_lib.corrupt_sensors(twin, plant, sensors, noise_std,
-                                                          z[:34], z[34:], sim_dt)
-            est_state = estimator.update(est_state, sensors, ctrl.phase, found)
-            estimate_now = estimator.current(est_state, est.truth(qpos, qvel))
-            plant = twin_lib.hold_estimate(plant, estimate_now, capture)
-            packed, _ = ravel_pytree((ctrl, est_state, plant))
-            return packed, ravel_pytree(estimate_now)[0]
-
-        def act(packed, estimate_flat, qvel, command, action, run_mpc: bool):
-            ctrl, est_state, plant = unravel(packed)
-            tau_cmd, ctrl, info = self._control(ctrl, plant.held, unravel_estimate(estimate_flat),
-                                                command, action, run_mpc,
-                                                (plant.draw.kp_scale, plant.draw.kd_scale))
-            tau, plant = twin_lib.plant_torque(self.plant_robot, twin, plant, tau_cmd,
-                                               qvel[6:18])
-            packed, _ = ravel_pytree((ctrl, est_state, plant))
-            return tau, packed, info
-
-        def observe_held(packed, command, contacts, last_action):
-            ctrl, est_state, plant = unravel(packed)
-            cmd = mpc.Command(command[0:2], command[2], command[3])
-            return observation.frame(robot, plant.held, ctrl, cmd, contacts, last_action)
+        def observe(packed, flat, command, contacts, last_action):
+            readings, _ = _split_readings(flat)
+            state = unravel(packed)
+            now = onboard.estimate(robot, state, readings.qpos, readings.qvel)
+            return onboard.observe(robot, state, now, _command(command), contacts, last_action)
 
         self._sense = jax.jit(sense)
-        self._act = {True: jax.jit(lambda *a: act(*a, run_mpc=True)),
-                     False: jax.jit(lambda *a: act(*a, run_mpc=False))}
-        self._observe_held = jax.jit(observe_held)
+        self._act = {tick: jax.jit(functools.partial(act, run_mpc=tick)) for tick in (True, False)}
+        self._sense_act = {tick: jax.jit(functools.partial(sense_act, run_mpc=tick))
+                           for tick in (True, False)}
+        self._observe = jax.jit(observe)
 
     # --- the calls of one sim step (the same on the ideal robot and a twin) ------------------
     def sensor_inputs(self, sensors, rng):
-        """(34,) float32 sensor vector and the (68,) float32 noise draws (None on the ideal
-        robot, which adds its white noise here) of the true readings `sensors` (34,) float64:
-        noise is drawn only for an estimator that reads the sensors."""
-        z = None
+        """(34,) float32 sensor vector and the (68,) float32 normals of the twin's sensor model
+        (zeros on the ideal robot, which adds its white noise here) of the true readings
+        `sensors` (34,) float64: noise is drawn only for an estimator that reads the sensors."""
+        z = np.zeros(68, np.float32)
         if self.ideal:
             if self.estimator.uses_sensors:
                 sensors = sensors + rng.normal(0.0, 1.0, sensors.shape) * est.SENSOR_NOISE_STD
-        else:  # the twin's sensor model (noise, bias walk, delays) runs inside its jitted steps
-            z = (rng.normal(0.0, 1.0, 68) if self.estimator.uses_sensors
-                 else np.zeros(68)).astype(np.float32)
+        elif self.estimator.uses_sensors:  # the twin's sensor model runs in `onboard.sense`
+            z = rng.normal(0.0, 1.0, 68).astype(np.float32)
         return sensors.astype(np.float32), z
 
-    def sense(self, packed, qpos, qvel, sensors, found, z, capture: bool):
-        """(packed, sensed): on a twin the estimator's step now; on the ideal robot the inputs
-        are kept for `act`, whose one call runs it. found: (4,) float32 the foot contact
-        sensors' readings (`read_contact_sensors`, exact and undelayed on a twin too)."""
-        if self.ideal:
-            return packed, (qpos, qvel, sensors, found)
-        return self._sense(packed, qpos, qvel, sensors, found, z, capture)
+    @staticmethod
+    def readings(qpos, qvel, sensors, found, z) -> np.ndarray:
+        """(143,) float32 one sim step's readings (onboard.Readings and the normals z) as the
+        jitted calls take them: qpos (19,), qvel (18,), sensors (34,), found (4,), z (68,)."""
+        return np.concatenate([qpos, qvel, sensors, found, z]).astype(np.float32, copy=False)
 
-    def observe(self, packed, sensed, command, contacts, last_action) -> np.ndarray:
-        """(FRAME_SIZE,) the policy's observation frame at a tick."""
-        if self.ideal:
-            return np.asarray(self._observe(packed, *sensed, command, contacts, last_action))
-        return np.asarray(self._observe_held(packed, command, contacts, last_action))
+    def sense(self, packed, readings, j: int):
+        """The packed state after sim step j's sensing (`onboard.sense`, then `onboard.hold` of
+        the estimate now)."""
+        return self._sense(packed, readings, np.int32(j))
 
-    def act(self, packed, sensed, qvel, command, action, run_mpc: bool):
-        """(torques (12,) numpy, packed, StepInfo): the control of one sim step."""
-        if self.ideal:
-            tau, packed, info = self._step[run_mpc](packed, *sensed, command, action)
-        else:
-            tau, packed, info = self._act[run_mpc](packed, sensed, qvel, command, action)
+    def observe(self, packed, readings, command, contacts, last_action) -> np.ndarray:
+        """(FRAME_SIZE,) the policy's observation frame at a tick (after `sense`)."""
+        return np.asarray(self._observe(packed, readings, command, contacts, last_action))
+
+    def act(self, packed, readings, command, action, run_mpc: bool):
+        """(torques (12,) numpy, packed, StepInfo): the control of a sim step already sensed."""
+        packed, tau, info = self._act[run_mpc](packed, readings, command, action)
+        return np.asarray(tau), packed, _unflatten_info(info)
+
+    def sense_act(self, packed, readings, j: int, command, action, run_mpc: bool):
+        """`sense` then `act` in one call."""
+        packed, tau, info = self._sense_act[run_mpc](packed, readings, np.int32(j), command,
+                                                     action)
         return np.asarray(tau), packed, _unflatten_info(info)
 
     def warm_up(self, packed, qpos, qvel, command, action, with_policy: bool):
         """Compile every jitted piece before the clock starts (the results are thrown away)."""
         sensors = np.r_[1.0, np.zeros(33)].astype(np.float32)
         zeros4 = np.zeros(4, np.float32)
-        packed, sensed = self.sense(packed, qpos, qvel, sensors, zeros4, np.zeros(68, np.float32),
-                                    True)
+        readings = self.readings(qpos, qvel, sensors, zeros4, np.zeros(68, np.float32))
+        sensed = self.sense(packed, readings, 0)
         for run_mpc in (True, False):
-            jax.block_until_ready(self.act(packed, sensed, qvel, command, action, run_mpc)[1])
+            jax.block_until_ready(self.act(sensed, readings, command, action, run_mpc)[1])
+            jax.block_until_ready(self.sense_act(packed, readings, 0, command, action,
+                                                 run_mpc)[1])
         if with_policy:
-            self.observe(packed, sensed, command, zeros4, action)
+            self.observe(sensed, readings, command, zeros4, action)
         self.qp_times.clear()
+
+
+def _command(command) -> mpc.Command:
+    """The MPC's Command of a (4,) [vx, vy, yaw rate, height] vector."""
+    return mpc.Command(command[0:2], command[2], command[3])
+
+
+def _action(action) -> ctl.Action:
+    """The Action of an (18,) [Δα, Δa, Δq] vector."""
+    return ctl.Action(action[0:3], action[3:6], action[6:18])
 
 
 class PolicyStep:

@@ -28,7 +28,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
-from rlmpc_jax import checks, cli, compat, estimator, mpc, observation, qp, robots, scene
+from rlmpc_jax import checks, cli, compat, estimator, mpc, observation, onboard, qp, robots, scene
 from rlmpc_jax import controller as ctl
 from rlmpc_jax import gait as gait_lib
 from rlmpc_jax import twin as twin_lib
@@ -45,6 +45,9 @@ class SubstepOut(NamedTuple):
     yaw_rate: () trunk yaw rate (rad/s).
     base: (13,) the trunk's qpos[0:7] and qvel[0:6] after the step; fell: () the fall test after
       it. Both None unless the episode runs a drawn condition (`reset_with`).
+    tau: (12,) the torques applied in the step; readings: (143,) what the robot sensed after it
+      (onboard.Readings and the normals z, the CPU loop's `deploy.Loop.readings` layout). Both
+      None unless the env traces the robot's step (QuadrupedEnv's trace_robot_step).
     """
 
     power: jax.Array
@@ -52,6 +55,13 @@ class SubstepOut(NamedTuple):
     yaw_rate: jax.Array
     base: jax.Array | None = None
     fell: jax.Array | None = None
+    tau: jax.Array | None = None
+    readings: jax.Array | None = None
+
+
+def _flat_readings(readings: onboard.Readings, z):
+    """(143,) the readings and normals in the CPU loop's `deploy.Loop.readings` layout."""
+    return jnp.concatenate([readings.qpos, readings.qvel, readings.sensors, readings.found, z])
 
 
 class EpisodeState(NamedTuple):
@@ -176,12 +186,18 @@ class QuadrupedEnv(Env):
 
     controller: a ControllerConfig instead of task.controller (self.task then holds it).
     terrain, payload: the scene (`scene.build_model`) instead of the task's; None = the task's
-    terrain (its top height) and no payload body (the task's payload is a trunk force)."""
+    terrain (its top height) and no payload body (the task's payload is a trunk force).
+    trace_robot_step: keep the readings sensed at reset (info["robot_start"] (143,)) and, after a
+    step, each sim step's applied torques and the readings sensed after it (info["robot_trace"]
+    (substeps, 12 + 143)), so that a test can replay the robot's step through the CPU loop."""
 
     def __init__(self, task: TaskConfig, robot: str = "a1", env: EnvConfig = EnvConfig(),
                  controller: ctl.ControllerConfig | None = None,
-                 terrain: scene.TerrainConfig | None = None, payload: scene.Payload | None = None):
+                 terrain: scene.TerrainConfig | None = None, payload: scene.Payload | None = None,
+                 trace_robot_step: bool = False):
         from mujoco import mjx
+
+        self._trace = trace_robot_step
 
         if controller is not None:  # instead of the task's
             task = dataclasses.replace(task, controller=controller)
@@ -190,8 +206,6 @@ class QuadrupedEnv(Env):
         self.robot = robots.get(robot)  # the plant
         self.twin = twin_lib.get(env.twin)
         self._twin_on = not twin_lib.is_ideal(self.twin)
-        # What the controller (MPC, leg control, filter, observation) knows of the robot.
-        self.ctl_robot = twin_lib.controller_robot(self.robot, self.twin)
         self.controller = task.controller
         self.terrain = terrain if terrain is not None else self._terrain(task, env)
         self.payload = payload
@@ -217,15 +231,18 @@ class QuadrupedEnv(Env):
                           else dataclasses.replace(ctl.MPC_ADMM, iters=env.admm_iters))
         self._solver = qp.admm_solver(self._settings)
         self._gait = gait_lib.get_gait(self.controller.gait)
-        # What the controller and the policy see (estimator.Estimator, as the CPU loop's).
-        self._estimator = estimator.make(env.estimator, self.ctl_robot, self.controller.gait,
-                                         self.controller.sim_dt)
+        # The robot's own step (rlmpc_jax.onboard), as the CPU loop's: what the controller and
+        # the policy see (its estimator.Estimator), the MPC, the leg control, the twin's drives.
+        self._onboard = onboard.make(self.robot, self.controller, env.estimator, self._solver,
+                                     self.twin)
+        self._estimator = self._onboard.estimator
+        # What the controller (MPC, leg control, filter, observation) knows of the robot.
+        self.ctl_robot = self._onboard.model
         estimator.require_terrain(env.estimator, task.terrain,
                                   f"env.estimator={env.estimator} with task {task.name!r}")
         bounds = np.concatenate([task.alpha_bound, task.accel_bound, np.full(12, task.dq_bound)])
         self.action_bounds = bounds.astype(np.float32)
         self._episode_steps = int(round(task.episode_s / self.controller.mpc.dt))
-        twin_lib.capture_step(self.twin, self.controller.substeps)  # refuses a too long delay
         substeps = self.controller.substeps
         if env.randomize.enabled and env.randomize.compute_delay_steps[1] >= substeps:
             raise ValueError(f"randomize.compute_delay_steps={env.randomize.compute_delay_steps}: "
@@ -450,27 +467,23 @@ class QuadrupedEnv(Env):
             data = data.replace(mocap_pos=layout)
         data = full_float32(self._mjx.forward)(self.episode_model(body), data)
         est = estimator.truth(data.qpos, data.qvel)
-        ctl_robot = self.ctl_robot
-        if conditions is None:
-            ctrl = ctl.init_state(ctl_robot, self.controller, est, self._solver)
-        else:
-            ctrl = ctl.init_state(ctl_robot, self.controller, est, self._solver,
-                                  phase=jnp.asarray(conditions.phase, jnp.float32))
-        est_state = self._estimator.init(est)
+        phase = 0.0 if conditions is None else jnp.asarray(conditions.phase, jnp.float32)
         command, schedule = self._initial_command(k_cmd)
         payload_force, payload_offset = self._payload(k_payload)
         plant = None
         if self._twin_on:
-            imu = estimator.sensors_from_state(data.qpos, data.qvel, data.qacc)
-            first = estimator.sensor_vector(estimator.Sensors(imu.quat, imu.gyro, imu.accel,
-                                                              data.qpos[7:19], data.qvel[6:18]))
             draw = twin_lib.draw_episode(self.twin, self.env_config.randomize,
                                          jax.random.fold_in(k_payload, 0x7A1))
             plant = twin_lib.plant_init(
-                self.twin, est, first, draw,
+                self.twin, est, self._true_sensors(data, data), draw,
                 twin_lib.longest_torque_delay(self.twin, self.env_config.randomize), body=body)
+        robot_state = onboard.initial(self._onboard, est, phase, plant)
+        # The robot senses the start readings before its first control step, as the CPU loop's.
+        readings, z = self._readings(data, data, jax.random.fold_in(k_cmd, 0x5E45))
+        robot_state = onboard.sense(self._onboard, robot_state, readings, z)
+        ctrl, est_state, plant = robot_state
         last_action = jnp.zeros(ctl.ACTION_SIZE, jnp.float32)
-        frame = self._frame(data, ctrl, command, last_action, est)
+        frame = self._frame(data, robot_state, command, last_action)
         episode = EpisodeState(
             ctrl=ctrl, command=command, command_target=schedule,
             disturbance=jnp.zeros(6, jnp.float32), payload_force=payload_force,
@@ -478,6 +491,9 @@ class QuadrupedEnv(Env):
             history=observation.initial_history(frame), step=jnp.zeros((), jnp.int32),
             estimator=est_state, plant=plant)
         info = {"episode": episode, "rng": rng}
+        if self._trace:  # the start readings; each step's torques and readings (`step`)
+            info["robot_start"] = _flat_readings(readings, z)
+            info["robot_trace"] = jnp.zeros((self.controller.substeps, 12 + 143), jnp.float32)
         if conditions is not None:
             info["conditions"] = jax.tree_util.tree_map(jnp.asarray, conditions)
             info["base_trace"] = jnp.zeros((self.controller.substeps, 13), jnp.float32)
@@ -510,29 +526,25 @@ class QuadrupedEnv(Env):
         # tick's (the CPU loop's policy reads the command of the tick it acts at), else this one.
         frame_command = (self._profile_command(episode.step + 1)
                          if task.command_mode == "profile" else command)
-        ctrl, plant = self._mpc_tick(episode, data, self._command_struct(command), act)
+        robot_state = self._mpc_tick(episode, data, self._command_struct(command), act)
         wrench = self._trunk_wrench(data, disturbance, episode.payload_force,
                                     episode.payload_offset)
         conditions = info.get("conditions")  # reset_with's episodes only
-        (data, ctrl, est_state, plant), outs = self._physics(
-            data, ctrl, episode.estimator, plant, wrench, conditions, episode.step, k_sensors)
+        (data, robot_state), outs = self._physics(data, robot_state, wrench, conditions,
+                                                  episode.step, k_sensors)
+        ctrl, est_state, plant = robot_state
         if conditions is not None:
             info["base_trace"], info["fall_trace"] = outs.base, outs.fell
+        if self._trace:
+            info["robot_trace"] = jnp.concatenate([outs.tau, outs.readings], axis=1)
         energy = outs.power.sum()
         vel_xy = outs.vel_xy.mean(0)
         yaw_rate = outs.yaw_rate.mean()
 
         est = estimator.truth(data.qpos, data.qvel)
-        seen = self._estimator.current(est_state, est)
         step = episode.step + 1
-        # The policy at the next tick sees what the MPC will: the held estimate on a twin with
-        # a compute delay.
-        policy_sees = seen
-        if self._twin_on:
-            no_delay = plant.draw.compute_delay == 0
-            policy_sees = jax.tree_util.tree_map(lambda now, held: jnp.where(no_delay, now, held),
-                                                 seen, plant.held)
-        frame = self._frame(data, ctrl, frame_command, normalised, policy_sees)
+        # The policy at the next tick sees what the MPC will (`onboard.observe`).
+        frame = self._frame(data, robot_state, frame_command, normalised)
         history = observation.push(episode.history, frame)
         info["episode"] = episode._replace(
             ctrl=ctrl, command=command, command_target=target, disturbance=disturbance,
@@ -547,48 +559,35 @@ class QuadrupedEnv(Env):
                              done=done.astype(jnp.float32), metrics=metrics, info=info)
 
     def _mpc_tick(self, episode: EpisodeState, data, cmd: mpc.Command, act: ctl.Action):
-        """The MPC at the policy step's tick, on the estimate now (on a twin: the one held for
-        this tick, captured the compute delay before). Returns (ctrl, plant)."""
-        config = self.controller
-        seen = self._seen(episode.estimator, data)
-        plant = episode.plant
-        if self._twin_on:  # the MPC (and the policy, at the step's end) use the held estimate
-            plant = twin_lib.hold_estimate(plant, seen,
-                                           twin_lib.captures(plant, 0, config.substeps))
-            ctrl = ctl.mpc_update(self.ctl_robot, config, episode.ctrl, plant.held, cmd, act,
-                                  self._solver)
-        else:
-            ctrl = ctl.mpc_update(self.robot, config, episode.ctrl, seen, cmd, act, self._solver)
-        return ctrl, plant
+        """The MPC at the policy step's tick (`onboard.mpc_tick`: on a twin on the estimate held
+        for this tick). Returns the onboard.RobotState."""
+        state = onboard.RobotState(episode.ctrl, episode.estimator, episode.plant)
+        now = onboard.estimate(self._onboard, state, data.qpos, data.qvel)
+        state = onboard.hold(self._onboard, state, now, 0)
+        return onboard.mpc_tick(self._onboard, state, now, cmd, act)
 
-    def _physics(self, data, ctrl, est_state, plant, wrench, conditions, step, k_sensors):
-        """`substeps` sim steps (a lax.scan): leg control on the estimate, the drives (on a twin),
-        the trunk's wrench (and a condition's pushes), MJX physics, the estimator's update.
+    def _physics(self, data, robot_state, wrench, conditions, step, k_sensors):
+        """`substeps` sim steps (a lax.scan) of the robot's step (`onboard`: leg control on the
+        estimate now, the drives on a twin), the trunk's wrench (and a condition's pushes), MJX
+        physics, then the robot's sensing of the step's readings (for the next sim step).
 
         Returns:
-          (data, ctrl, est_state, plant) after the last sim step.
+          (data, robot_state) after the last sim step.
           outs: SubstepOut, one a sim step (stacked).
         """
-        robot, config, ctl_robot = self.robot, self.controller, self.ctl_robot
-        twin_on, substeps = self._twin_on, config.substeps
+        config, robot = self.controller, self._onboard
+        substeps = config.substeps
         keys = jax.random.split(k_sensors, substeps)
+        plant = robot_state.plant
         model = self.episode_model(None if plant is None else plant.body)
 
         def substep(carry, xs):
-            data, ctrl, est_state, plant = carry
-            key = xs["key"]
+            data, state = carry
             e = estimator.truth(data.qpos, data.qvel)
-            seen = self._estimator.current(est_state, e)
-            if twin_on:
-                j = xs["j"]
-                plant = twin_lib.hold_estimate(plant, seen,
-                                               (j > 0) & twin_lib.captures(plant, j, substeps))
-                tau_cmd, ctrl = ctl.low_level(ctl_robot, config, ctrl, seen,
-                                              (plant.draw.kp_scale, plant.draw.kd_scale))
-                tau, plant = twin_lib.plant_torque(robot, self.twin, plant, tau_cmd,
-                                                   data.qvel[6:18])
-            else:
-                tau, ctrl = ctl.low_level(robot, config, ctrl, seen)
+            now = onboard.estimate(robot, state, data.qpos, data.qvel)
+            # (the tick's own capture was made before the MPC, `_mpc_tick`: -1 captures nothing)
+            state = onboard.hold(robot, state, now, jnp.where(xs["j"] > 0, xs["j"], -1))
+            tau, state = onboard.leg_step(robot, state, now, data.qvel[6:18])
             if conditions is None:
                 xfrc = data.xfrc_applied.at[self._trunk_id].set(wrench)
             else:
@@ -596,20 +595,23 @@ class QuadrupedEnv(Env):
                 xfrc = data.xfrc_applied.at[self._trunk_id].set(wrench + push)
             before = data
             data = self._mjx_step(model, data.replace(ctrl=tau, xfrc_applied=xfrc))
-            est_state, plant = self._update_estimator(est_state, ctrl, before, data, key, plant)
+            readings, z = self._readings(before, data, xs["key"])
+            state = onboard.sense(robot, state, readings, z)
             power = jnp.sum(jnp.abs(tau * data.qvel[6:18])) * config.sim_dt
             vel_body = e.rot.T @ e.vel
             out = SubstepOut(power, vel_body[:2], e.omega[2])
+            if self._trace:
+                out = out._replace(tau=tau, readings=_flat_readings(readings, z))
             if conditions is not None:  # the trunk and the fall test after this sim step
                 fell = self._fallen(data)
                 out = out._replace(base=jnp.concatenate([data.qpos[0:7], data.qvel[0:6]]),
                                    fell=fell)
-            return (data, ctrl, est_state, plant), out
+            return (data, state), out
 
         xs = {"key": keys, "j": jnp.arange(substeps, dtype=jnp.int32)}
         if conditions is not None:
             xs["sim_step"] = step * substeps + xs["j"]
-        return jax.lax.scan(substep, (data, ctrl, est_state, plant), xs)
+        return jax.lax.scan(substep, (data, robot_state), xs)
 
     def _reward(self, metrics, action, data, est, ctrl, command, vel_xy, yaw_rate, energy,
                 step):
@@ -681,40 +683,42 @@ class QuadrupedEnv(Env):
         """The estimator's current Estimate with the true state of `data`."""
         return self._estimator.current(est_state, estimator.truth(data.qpos, data.qvel))
 
-    def _update_estimator(self, est_state, ctrl, before, after, key, plant):
-        """The estimator's update after one sim step, as the CPU loop's, on that step's sensor
-        readings (`_sensors`; made only for an estimator that reads them) and foot contact
-        sensors (computed in the step, from `before`, as the CPU loop reads them after
-        mj_step). Returns (estimator state, plant)."""
-        if self._estimator.uses_sensors:
-            vector, plant = self._sensors(before, after, key, plant)
-        else:
+    def _readings(self, before, after, key):
+        """(onboard.Readings, z) of one sim step from `before` to `after` (at reset both the
+        start state), as the CPU loop reads MuJoCo after mj_step: the sensor vector
+        (`_true_sensors`; made only for an estimator that reads it, zeros otherwise) with the
+        ideal robot's white noise of estimator.SENSOR_NOISE_STD, or on a twin the true one and
+        its sensor model's standard normals z (68,) (zeros where unused); the foot contact
+        sensors of `after`."""
+        z = jnp.zeros(68, jnp.float32)
+        if not self._estimator.uses_sensors:
             vector = jnp.zeros(34, jnp.float32)
-        found = self.foot_contact_sensors(after)
-        return self._estimator.update(est_state, vector, ctrl.phase, found), plant
-
-    def _sensors(self, before, after, key, plant):
-        """The CPU loop's sensing after one sim step: the IMU as MuJoCo's sensors report it
-        (computed at the start of the step, `before`, with the step's acceleration), the encoders
-        after it, white noise of estimator.SENSOR_NOISE_STD (on a twin: its sensor model,
-        twin.corrupt_sensors). Returns ((34,) sensor vector, plant)."""
-        imu = estimator.sensors_from_state(before.qpos, before.qvel, after.qacc)
-        readings = estimator.Sensors(imu.quat, imu.gyro, imu.accel, after.qpos[7:19],
-                                     after.qvel[6:18])
-        if self._twin_on:
+        elif self._twin_on:
+            vector = self._true_sensors(before, after)
             z = jax.random.normal(key, (68,), jnp.float32)
-            vector, plant = twin_lib.corrupt_sensors(
-                self.twin, plant, estimator.sensor_vector(readings), estimator.SENSOR_NOISE_STD,
-                z[:34], z[34:], self.controller.sim_dt)
         else:
             noise = (jnp.asarray(estimator.SENSOR_NOISE_STD, jnp.float32)
                      * jax.random.normal(key, (34,), jnp.float32))
-            vector = estimator.sensor_vector(readings) + noise
-        return vector, plant
+            vector = self._true_sensors(before, after) + noise
+        return onboard.Readings(after.qpos, after.qvel, vector,
+                                self.foot_contact_sensors(after)), z
 
-    def _frame(self, data, ctrl, command, last_action, est):
-        return observation.frame(self.ctl_robot, est, ctrl, self._command_struct(command),
-                                 self._foot_contacts(data), last_action)
+    @staticmethod
+    def _true_sensors(before, after):
+        """(34,) the sensors' true readings after a sim step: the IMU as MuJoCo's sensors report
+        it (computed at the start of the step, `before`, with the step's acceleration), the
+        encoders after it (`estimator.sensor_vector` order)."""
+        imu = estimator.sensors_from_state(before.qpos, before.qvel, after.qacc)
+        return estimator.sensor_vector(estimator.Sensors(imu.quat, imu.gyro, imu.accel,
+                                                         after.qpos[7:19], after.qvel[6:18]))
+
+    def _frame(self, data, robot_state: onboard.RobotState, command, last_action):
+        """The policy's frame (`onboard.observe`) in `data` with `robot_state`, at the tick that
+        comes: with the tick's capture made (as `_mpc_tick` makes it again before the MPC)."""
+        now = onboard.estimate(self._onboard, robot_state, data.qpos, data.qvel)
+        robot_state = onboard.hold(self._onboard, robot_state, now, 0)
+        return onboard.observe(self._onboard, robot_state, now, self._command_struct(command),
+                               self._foot_contacts(data), last_action)
 
     def _command_struct(self, command):
         height = self.task.command_height

@@ -1,0 +1,85 @@
+"""The robot's step (rlmpc_jax.onboard) is one implementation: the MJX env's sim steps, replayed
+through the CPU loop's jitted calls (deploy.Loop) on the readings the env's robot sensed, give the
+same robot state, bit for bit, and the same torques to the last float32 bits.
+
+The torques are not bit for bit: the same functions compile into two XLA programs (the env's
+step, with MJX's physics, and the CPU loop's call), and the last operations of the leg control,
+a sum of terms of up to ~30 N m, round differently there (measured: at most 3.8e-6 N m, a few
+float32 ulp of the terms, with the states equal bit for bit on the ideal robot and within 2.4e-7
+on the twin, whose torque delay line holds them). The loops' former differences were 10⁴-10⁵
+times larger: the CPU loop's extra estimator update at the start alone moved the first
+torques by 0.24 N m here."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from jax.flatten_util import ravel_pytree
+
+from rlmpc_jax import deploy, onboard, robots
+from rlmpc_jax import twin as twin_lib
+from rlmpc_jax.envs import EnvConfig, QuadrupedEnv
+from rlmpc_jax.envs.tasks import get_task
+
+STEPS = 2  # policy steps: two MPC ticks and the leg control between them
+
+
+def _replay(env_config: EnvConfig, policy_tick: bool):
+    """(env torques, CPU-loop torques) (STEPS · substeps, 12) and the robot states after them."""
+    env = QuadrupedEnv(get_task("running"), "a1", env_config, trace_robot_step=True)
+    substeps = env.controller.substeps
+    state = jax.jit(env.reset)(jax.random.PRNGKey(3))
+    start = np.asarray(state.info["robot_start"])
+    qpos0 = np.asarray(state.pipeline_state.qpos)
+    step = jax.jit(env.step)
+    actions = np.asarray(jax.random.uniform(jax.random.PRNGKey(4), (STEPS, 18), jnp.float32,
+                                            -0.5, 0.5))
+    traces, commands = [], []
+    for k in range(STEPS):
+        state = step(state, jnp.asarray(actions[k]))
+        traces.append(np.asarray(state.info["robot_trace"]))
+        commands.append(np.asarray(state.info["episode"].command))
+    twin = twin_lib.get(env_config.twin)
+    loop = deploy.Loop(robots.get("a1"), env.controller, env_config.estimator, "admm", qpos0, [],
+                       twin)
+    packed = loop.initial(qpos0, 0.0, start[37:71])  # a twin's sensor line: the true start vector
+    height = np.float32(robots.get("a1").nominal_height)
+    env_tau, cpu_tau = [], []
+    readings = start
+    for k in range(STEPS):
+        command = np.array([*commands[k], height], np.float32)
+        action = (np.clip(actions[k], -1, 1) * env.action_bounds).astype(np.float32)
+        for j in range(substeps):
+            tick = j == 0
+            if loop.split or (tick and policy_tick):  # as deploy's _simulate calls them
+                packed = loop.sense(packed, readings, j)
+                tau, packed, _ = loop.act(packed, readings, command, action, tick)
+            else:
+                tau, packed, _ = loop.sense_act(packed, readings, j, command, action, tick)
+            cpu_tau.append(tau)
+            env_tau.append(traces[k][j, :12])
+            readings = traces[k][j, 12:]
+    packed = loop.sense(packed, readings, -1)  # the env senses the last readings (no hold)
+    episode = state.info["episode"]
+    env_state = ravel_pytree(onboard.RobotState(episode.ctrl, episode.estimator,
+                                                episode.plant))[0]
+    return np.array(env_tau), np.array(cpu_tau), np.asarray(env_state), np.asarray(packed)
+
+
+@pytest.mark.parametrize("env_config,policy_tick", [
+    (EnvConfig(estimator="kalman"), True),
+    (EnvConfig(estimator="kalman"), False),
+    (EnvConfig(estimator="kalman", twin="realistic"), True),
+])
+def test_the_mjx_env_and_the_cpu_loop_run_one_robot_step(env_config, policy_tick):
+    """Each sim step's torques agree within 1e-5 N m and the robot's state after two policy
+    steps exactly (on the twin within 1e-6: its torque line), on the ideal robot (the CPU
+    loop's fused sense-and-act between ticks; at a tick sense, then act, as with a policy, or
+    fused, as without) and on the twin (two calls a step), the Kalman filter reading the
+    sensors."""
+    env_tau, cpu_tau, env_state, cpu_state = _replay(env_config, policy_tick)
+    assert np.abs(env_tau).max() > 1.0  # the legs work: not a comparison of zeros
+    np.testing.assert_allclose(cpu_tau, env_tau, rtol=0, atol=1e-5)
+    if env_config.twin == "ideal":
+        np.testing.assert_array_equal(cpu_state, env_state)
+    else:
+        np.testing.assert_allclose(cpu_state, env_state, rtol=0, atol=1e-6)
