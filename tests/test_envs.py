@@ -152,11 +152,16 @@ def test_kalman_mode_mjx_follows_the_cpu_loop(mjx_trot):
     # Measured 0.009 MJX, 0.010 CPU loop (0.041 both with the flat filter's old velocity rows).
     assert 0.7 * cpu_rmse < mjx_rmse < 1.3 * cpu_rmse, (mjx_rmse, cpu_rmse)
     assert abs(vx[late].mean() - summary["mean_vx_body"]) < 0.06
-    # Truth mode from the same reset: same first observation, different ones once the filter runs.
+    # Truth mode from the same reset: the same state, but the first observation is already the
+    # filter's (the robot senses the start readings before its first step, as in the CPU loop,
+    # `onboard.sense`): its joint angles within the encoders' noise (1e-3 rad) of the truth's.
     truth_env = envs.make("uncertainty", **mjx_trot.kwargs)
     first = truth_env.reset(jax.random.PRNGKey(0))
-    np.testing.assert_allclose(np.asarray(first.obs),
-                               np.asarray(env.reset(jax.random.PRNGKey(0)).obs))
+    filtered = env.reset(jax.random.PRNGKey(0))
+    np.testing.assert_array_equal(np.asarray(first.pipeline_state.qpos),
+                                  np.asarray(filtered.pipeline_state.qpos))
+    q_error = np.abs(np.asarray(first.obs)[:12] - np.asarray(filtered.obs)[:12])
+    assert 1e-5 < q_error.max() < 5e-3, q_error
     truth_obs = np.asarray(jax.jit(truth_env.step)(first, jnp.zeros(env.action_size)).obs)
     assert np.abs(truth_obs - obs[0]).max() > 1e-4
 
