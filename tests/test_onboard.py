@@ -17,14 +17,27 @@ from jax.flatten_util import ravel_pytree
 
 from rlmpc_jax import deploy, onboard, robots
 from rlmpc_jax import twin as twin_lib
+from rlmpc_jax.deploy.episode import _robot_step
 from rlmpc_jax.envs import EnvConfig, QuadrupedEnv
 from rlmpc_jax.envs.tasks import get_task
 
 STEPS = 2  # policy steps: two MPC ticks and the leg control between them
 
 
+class _FixedPilot:
+    """A policy stand-in for the CPU loop: the env's action at every tick."""
+
+    def __init__(self):
+        self.action = self.last_normalised = np.zeros(18, np.float32)
+
+    def __call__(self, frame_now) -> bool:
+        return True
+
+
 def _replay(env_config: EnvConfig, policy_tick: bool):
-    """(env torques, CPU-loop torques) (STEPS · substeps, 12) and the robot states after them."""
+    """(env torques, CPU-loop torques) (STEPS · substeps, 12) and the robot states after them.
+    policy_tick: the CPU loop runs a policy (its ticks sense, observe, then act); else the
+    baseline's (the zero action; fused calls on the ideal robot)."""
     env = QuadrupedEnv(get_task("running"), "a1", env_config, trace_robot_step=True)
     substeps = env.controller.substeps
     state = jax.jit(env.reset)(jax.random.PRNGKey(3))
@@ -32,7 +45,7 @@ def _replay(env_config: EnvConfig, policy_tick: bool):
     qpos0 = np.asarray(state.pipeline_state.qpos)
     step = jax.jit(env.step)
     actions = np.asarray(jax.random.uniform(jax.random.PRNGKey(4), (STEPS, 18), jnp.float32,
-                                            -0.5, 0.5))
+                                            -0.5, 0.5)) * policy_tick
     traces, commands = [], []
     for k in range(STEPS):
         state = step(state, jnp.asarray(actions[k]))
@@ -45,16 +58,15 @@ def _replay(env_config: EnvConfig, policy_tick: bool):
     height = np.float32(robots.get("a1").nominal_height)
     env_tau, cpu_tau = [], []
     readings = start
+    pilot = _FixedPilot() if policy_tick else None
+    times = {"mpc": [], "policy": []}
     for k in range(STEPS):
         command = np.array([*commands[k], height], np.float32)
-        action = (np.clip(actions[k], -1, 1) * env.action_bounds).astype(np.float32)
-        for j in range(substeps):
-            tick = j == 0
-            if loop.split or (tick and policy_tick):  # as deploy's _simulate calls them
-                packed = loop.sense(packed, readings, j)
-                tau, packed, _ = loop.act(packed, readings, command, action, tick)
-            else:
-                tau, packed, _ = loop.sense_act(packed, readings, j, command, action, tick)
+        if pilot is not None:
+            pilot.action = (np.clip(actions[k], -1, 1) * env.action_bounds).astype(np.float32)
+        for j in range(substeps):  # deploy's own call of a sim step
+            tau, packed, _, _ = _robot_step(loop, packed, readings, j, command, pilot,
+                                            np.zeros(4), 0.0, times)
             cpu_tau.append(tau)
             env_tau.append(traces[k][j, :12])
             readings = traces[k][j, 12:]

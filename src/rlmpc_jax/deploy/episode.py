@@ -72,6 +72,44 @@ class _Outcome(NamedTuple):
     interrupted: object = None  # signals.Interrupted when SIGINT/SIGTERM cut the run short
 
 
+class _Fault(Exception):
+    """A fault of the robot's step (its one-line description): the run ends on it."""
+
+
+_NO_ACTION = np.zeros(ctl.ACTION_SIZE, np.float32)
+
+
+def _robot_step(loop: Loop, packed, readings, j: int, command, pilot: PolicyStep | None,
+                touching, t: float, times: dict):
+    """Sim step j of an MPC period on the robot (`rlmpc_jax.onboard` through `loop`): sensed,
+    at a tick the policy's frame and action, then the control. Returns (torques (12,), packed,
+    StepInfo, the action in force (18,)); appends the tick's call and the policy's time (s) to
+    times["mpc"] and times["policy"]; raises _Fault on a non-finite action or a solver failure."""
+    tick = j == 0
+    split = loop.split or (tick and pilot is not None)
+    if split:  # sensed (then at a tick the policy's frame), then the control
+        packed = loop.sense(packed, readings, j)
+    if tick and pilot is not None:
+        t0 = time.perf_counter()
+        frame_now = loop.observe(packed, readings, command, touching.astype(np.float32),
+                                 pilot.last_normalised)
+        if not pilot(frame_now):
+            raise _Fault(f"non-finite action at t = {t:.3f} s (the policy's output)")
+        times["policy"].append(time.perf_counter() - t0)
+    action = pilot.action if pilot is not None else _NO_ACTION
+    t0 = time.perf_counter()
+    try:
+        if split:
+            tau, packed, info = loop.act(packed, readings, command, action, tick)
+        else:
+            tau, packed, info = loop.sense_act(packed, readings, j, command, action, tick)
+    except (qp.PIQPError, RuntimeError) as err:  # PIQP raises inside a jax callback
+        raise _Fault(f"solver failure at t = {t:.3f} s ({_first_line(err)[:160]})") from err
+    if tick:
+        times["mpc"].append(time.perf_counter() - t0)
+    return tau, packed, info, action
+
+
 def _simulate(args: DeployArgs, robot, sim: Sim, loop: Loop, packed, rng, draw, profile,
               pilot: PolicyStep | None, renderer, frames: list) -> _Outcome:
     """The 1 kHz loop: sensors, estimator, at each tick the policy and the MPC, leg control,
@@ -83,9 +121,8 @@ def _simulate(args: DeployArgs, robot, sim: Sim, loop: Loop, packed, rng, draw, 
     dt = model.opt.timestep
     steps = int(round(args.duration / dt))
     substeps = loop.config.substeps
-    no_action = np.zeros(ctl.ACTION_SIZE, np.float32)
     recorder = Recorder()
-    mpc_times, policy_times = [], []
+    times = {"mpc": [], "policy": []}  # the tick's control call and the policy (s)
     fell, fall_time, why = False, None, ""
     fault = None  # a non-finite value or a solver failure ends the run as a fault (exit code 4)
     wall_start = time.perf_counter()
@@ -101,31 +138,12 @@ def _simulate(args: DeployArgs, robot, sim: Sim, loop: Loop, packed, rng, draw, 
             sensors, z = loop.sensor_inputs(read_sensors(sim), rng)
             readings = loop.readings(data.qpos, data.qvel, sensors, read_contact_sensors(sim), z)
             touching, contact_forces = foot_contacts(sim)
-            j = i % substeps
-            tick = j == 0
-            split = loop.split or (tick and pilot is not None)
-            if split:  # sensed (then at a tick the policy's frame), then the control
-                packed = loop.sense(packed, readings, j)
-            if tick and pilot is not None:
-                t0 = time.perf_counter()
-                frame_now = loop.observe(packed, readings, command, touching.astype(np.float32),
-                                         pilot.last_normalised)
-                if not pilot(frame_now):
-                    fault = f"non-finite action at t = {t:.3f} s (the policy's output)"
-                    break
-                policy_times.append(time.perf_counter() - t0)
-            action = pilot.action if pilot is not None else no_action
-            t0 = time.perf_counter()
             try:
-                if split:
-                    tau, packed, info = loop.act(packed, readings, command, action, tick)
-                else:
-                    tau, packed, info = loop.sense_act(packed, readings, j, command, action, tick)
-            except (qp.PIQPError, RuntimeError) as err:  # PIQP raises inside a jax callback
-                fault = f"solver failure at t = {t:.3f} s ({_first_line(err)[:160]})"
+                tau, packed, info, action = _robot_step(loop, packed, readings, i % substeps,
+                                                        command, pilot, touching, t, times)
+            except _Fault as err:
+                fault = str(err)
                 break
-            if tick:
-                mpc_times.append(time.perf_counter() - t0)
             if not np.all(np.isfinite(tau)):
                 fault = f"non-finite solver output (joint torques) at t = {t:.3f} s"
                 break
@@ -152,7 +170,7 @@ def _simulate(args: DeployArgs, robot, sim: Sim, loop: Loop, packed, rng, draw, 
     progress.close()
     if fault is not None:  # a fault ends the run as a failure: it counts as a fall, named
         fell, fall_time, why = True, len(recorder) * dt, fault
-    return _Outcome(recorder, fell, fall_time, why, fault, mpc_times, policy_times, wall,
+    return _Outcome(recorder, fell, fall_time, why, fault, times["mpc"], times["policy"], wall,
                     interrupted)
 
 
