@@ -109,6 +109,7 @@ def test_command_ramp_is_the_cpu_loops_and_the_envs():
     same function: forward share t / ramp_s up to 1, the yaw rate's over 0.5 s from a later
     steer, at a table of times."""
     from rlmpc_jax import envs
+    from rlmpc_jax.envs import commands
 
     ramp, yaw = conditions.command_ramp(np.array([0.0, 1.0, 2.0, 3.0]), 2.0, 0.0)
     np.testing.assert_array_equal(ramp, [0.0, 0.5, 1.0, 1.0])
@@ -120,6 +121,6 @@ def test_command_ramp_is_the_cpu_loops_and_the_envs():
     np.testing.assert_array_equal(deploy.command_table(args, [3.25]), [[1.0, 0.0, 1.0]])
     env = envs.make("running", command_mode="profile", vx_range=(1.0, 1.0), vy_range=(0.0, 0.0),
                     yaw_range=(2.0, 2.0), profile_ramp_s=2.0, profile_yaw_start_s=3.0)
-    table = env._profile_table()
+    table = commands.profile_table(env.task, env.controller)
     t = np.arange(len(table)) * env.controller.substeps * env.controller.sim_dt
     np.testing.assert_array_equal(table, deploy.command_table(args, t).astype(np.float32))

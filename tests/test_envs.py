@@ -1,5 +1,6 @@
 """The MJX environment against the CPU deployment loop, and its tasks."""
 import dataclasses
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -7,6 +8,7 @@ import numpy as np
 import pytest
 
 from rlmpc_jax import deploy, envs, observation
+from rlmpc_jax.envs import commands
 
 
 def test_make_rejects_unknown_names():
@@ -509,8 +511,9 @@ def test_disturbance_config_sets_the_draws():
     held = jnp.full(6, 7.0)
     for seed in range(4):
         key = jax.random.PRNGKey(seed)
-        np.testing.assert_array_equal(np.asarray(env._advance_disturbance(held, 8, key)), held)
-        fresh = np.asarray(env._advance_disturbance(held, 9, key))
+        advance = functools.partial(commands.advance_disturbance, env.task, env.controller)
+        np.testing.assert_array_equal(np.asarray(advance(held, 8, key)), held)
+        fresh = np.asarray(advance(held, 9, key))
         assert fresh[0] == 0.0 and fresh[1] == 0.0 and -50.0 <= fresh[2] < 0.0
         assert abs(fresh[3]) <= 0.1 * 50.0 + 2.0 and fresh[5] == 0.0
 
@@ -538,12 +541,13 @@ def test_forward_ramp_steers_to_a_yaw_target_in_its_range():
     dt = env.controller.mpc.dt
     targets = []
     for seed in range(8):
-        command, target = env._initial_command(jax.random.PRNGKey(seed))
+        command, target = commands.initial_command(env.task, env.controller,
+                                                   jax.random.PRNGKey(seed))
         assert np.all(np.asarray(command) == 0.0)
         assert 1.0 <= float(target[0]) <= 3.5 and -1.0 <= float(target[2]) <= 1.0
         for _ in range(3):
-            command, target = env._advance_command(command, target, jnp.int32(0),
-                                                   jax.random.PRNGKey(0))
+            command, target = commands.advance_command(env.task, env.controller, command, target,
+                                                       jnp.int32(0), jax.random.PRNGKey(0))
         expected_yaw = (np.sign(float(target[2]))
                         * min(abs(float(target[2])), 3 * env.task.ramp_rate * dt))
         np.testing.assert_allclose(float(command[2]), expected_yaw, rtol=1e-5, atol=1e-7)
@@ -552,7 +556,8 @@ def test_forward_ramp_steers_to_a_yaw_target_in_its_range():
     assert min(targets) < -0.1 and max(targets) > 0.1  # both directions drawn
     assert envs.get_task("running").yaw_range == (-1.0, 1.0)  # the committed policy's training
     straight = envs.make("running", yaw_range=(0.0, 0.0))
-    _, target = straight._initial_command(jax.random.PRNGKey(3))
+    _, target = commands.initial_command(straight.task, straight.controller,
+                                         jax.random.PRNGKey(3))
     assert float(target[2]) == 0.0
 
 
@@ -662,9 +667,10 @@ def test_profile_command_is_deploys_ramped_command():
             ramp = 1.0 if ramp_s <= 0 else min(1.0, t / ramp_s)
             yaw = min(1.0, max(0.0, (t - yaw_start_s) / 0.5)) if yaw_start_s > 0 else ramp
             expected = np.array([0.3 * ramp, 0.1 * ramp, 7.0 * yaw], np.float32)
-            np.testing.assert_array_equal(np.asarray(env._profile_command(k)), expected)
-            command, _ = env._advance_command(jnp.zeros(3), jnp.zeros(3), jnp.int32(k),
-                                              jax.random.PRNGKey(0))
+            profile = commands.profile_command(env.task, env.controller, k)
+            np.testing.assert_array_equal(np.asarray(profile), expected)
+            command, _ = commands.advance_command(env.task, env.controller, jnp.zeros(3),
+                                                 jnp.zeros(3), jnp.int32(k), jax.random.PRNGKey(0))
             np.testing.assert_array_equal(np.asarray(command), expected)
     with pytest.raises(ValueError, match="profile_ramp_s=-1"):
         envs.make("running", profile_ramp_s=-1.0)
@@ -719,7 +725,7 @@ def test_payload_offset_is_drawn_in_the_tasks_box():
     point gives that point, and a box is refused by axis when low > high."""
     env = envs.make("uncertainty", payload_max_kg=5.0, payload_offset_low=(0.05, -0.02, 0.01),
                     payload_offset_high=(0.05, -0.02, 0.01))
-    force, offset = env._payload(jax.random.PRNGKey(3))
+    force, offset = commands.draw_payload(env.task, jax.random.PRNGKey(3))
     np.testing.assert_allclose(offset, [0.05, -0.02, 0.01], rtol=1e-6)
     assert -5.0 * 9.81 <= float(force[2]) <= 0.0
     with pytest.raises(ValueError, match=r"low/high \(y\)=\(0.1, 0.05\): low > high"):

@@ -11,7 +11,9 @@ from rlmpc_jax import compat
 
 compat.import_mjx_quietly()  # before brax and the env import mujoco.mjx
 
-from rlmpc_jax.envs.quadruped_env import EnvConfig, EpisodeConditions, EpisodeState, QuadrupedEnv  # noqa: E402
+from rlmpc_jax.envs.env_config import EnvConfig  # noqa: E402
+from rlmpc_jax.envs.per_env import EpisodeConditions  # noqa: E402
+from rlmpc_jax.envs.quadruped_env import EpisodeState, QuadrupedEnv  # noqa: E402
 from rlmpc_jax.envs.tasks import (  # noqa: E402
     CONTROLLER_ALIASES,
     TASK_NAMES,

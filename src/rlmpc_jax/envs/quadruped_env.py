@@ -17,6 +17,10 @@ resolution and records the trunk's state and the fall test after every sim step
 `deploy.run` applies them, and `scene_batch(terrains, payloads)` gives each env the scene deploy
 builds for it (friction, payload place, block layout). Training never uses them and runs exactly
 as before.
+
+The env's pieces that stand alone: `env_config` (EnvConfig), `commands` (the command schedule,
+disturbances and payload of an episode), `per_env` (each env's terrain, body, scene and
+conditions), `rewards`.
 """
 from __future__ import annotations
 
@@ -28,11 +32,13 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
-from rlmpc_jax import checks, cli, compat, estimator, mpc, observation, onboard, qp, robots, scene
+from rlmpc_jax import compat, estimator, mpc, observation, onboard, qp, robots, scene
 from rlmpc_jax import controller as ctl
 from rlmpc_jax import gait as gait_lib
 from rlmpc_jax import twin as twin_lib
-from rlmpc_jax.envs import rewards
+from rlmpc_jax.envs import commands, per_env, rewards
+from rlmpc_jax.envs.env_config import EnvConfig
+from rlmpc_jax.envs.per_env import EpisodeConditions
 from rlmpc_jax.envs.tasks import TaskConfig
 from rlmpc_jax.precision import full_float32
 
@@ -97,88 +103,6 @@ class EpisodeState(NamedTuple):
     step: jax.Array
     estimator: Any
     plant: twin_lib.PlantState | None = None
-
-
-# EnvConfig.physics: MJX's implementations (mjx.put_model's impl=) the env can step.
-PHYSICS = ("jax", "warp")
-
-
-@dataclasses.dataclass(frozen=True)
-class EnvConfig:
-    """Environment parameters beyond the task: admm_iters (the MPC's ADMM iterations a step,
-    from the shifted warm start; default `controller.MPC_ADMM`'s, as the CPU loop's qp=admm),
-    reset_noise (joint angle noise at reset, rad), num_terrain_boxes (the block field's box
-    count; terrain "blocks" is the authors' static layout, as in the CPU loop),
-    estimator: what the controller and the policy see, "truth" (the simulator's state) or
-    "kalman" (the CPU loop's `estimator=kalman`: IMU and encoders with
-    estimator.SENSOR_NOISE_STD noise, the same Kalman filter at every sim step; flat ground only)
-    or "kalman_uneven" (the filter for any terrain, on the foot contact sensors too).
-    Rewards, metrics and the fall test always use the true state.
-    twin: the plant, "ideal" or "realistic" (`rlmpc_jax.twin`: drives, latency, the MPC's
-    nominal model, the sensor model), as the CPU loop's twin=.
-    randomize: domain randomisation on the twin (`twin.RandomizeConfig`, env.randomize.* in a
-    training config; a dict is accepted): per episode (at every reset) the motor strength, gain
-    scales, delays and noise scale, the ground friction, trunk mass and COM
-    (`QuadrupedEnv.episode_model`).
-    mjx_broad_phase: MJX collides only the nearest terrain boxes (`scene.add_mjx_broad_phase`;
-    exact within the measured contact counts); false: every foot and shin against every box.
-    physics: MJX's implementation that steps the plant, "jax" (MJX-JAX, the default) or "warp"
-    (MJX-Warp: MuJoCo Warp through JAX's FFI, on a CUDA GPU or Warp's CPU kernels; needs
-    pyproject.toml's `warp` extra, `compat.warp_missing`). docs/env.md says what was verified.
-    warp_batch: with physics=warp, how many envs one vmap steps together: MJX-Warp keeps the
-    contacts of all of them in one pool, made for this many envs (MuJoCo Warp's default per env
-    each); a larger batch overflows it (MuJoCo Warp warns, and drops contacts)."""
-
-    admm_iters: int = cli.meaning("the MPC's ADMM iterations a step (warm started)",
-                                  default=ctl.MPC_ADMM.iters)
-    reset_noise: float = cli.meaning("joint angle noise at reset (rad)", default=0.05)
-    num_terrain_boxes: int = cli.meaning("the block field's box count", default=24)
-    estimator: str = cli.meaning(
-        "the state the controller and policy see: truth, kalman or kalman_uneven", default="truth")
-    twin: str = cli.meaning("the plant: ideal or realistic", default="ideal")
-    randomize: twin_lib.RandomizeConfig = cli.meaning(
-        "domain randomisation of the twin per episode", default=twin_lib.RandomizeConfig())
-    mjx_broad_phase: bool = cli.meaning("collide only the nearest terrain boxes (false: every box)",
-                                        default=True)
-    physics: str = cli.meaning(
-        "MJX's physics implementation: jax, or warp (MuJoCo Warp, pip install -e \".[warp]\"; "
-        "not for training)",
-        default="jax")
-    warp_batch: int = cli.meaning(
-        "physics=warp: the envs one vmap steps together (sizes their shared contact pool; "
-        "evaluate sets its envs)",
-        default=1)
-
-    def __post_init__(self):
-        object.__setattr__(self, "randomize", twin_lib.RandomizeConfig.from_value(self.randomize))
-        checks.whole("admm_iters", self.admm_iters, 1, 1000)
-        checks.number("reset_noise", self.reset_noise, 0.0, 0.5)
-        checks.whole("num_terrain_boxes", self.num_terrain_boxes, 1, 256)
-        checks.choice("estimator", self.estimator, estimator.ESTIMATORS)
-        checks.choice("twin", self.twin, twin_lib.TWINS)
-        checks.flag("mjx_broad_phase", self.mjx_broad_phase)
-        checks.choice("physics", self.physics, PHYSICS)
-        checks.whole("warp_batch", self.warp_batch, 1, 1 << 20)
-        if self.randomize.enabled and self.twin == "ideal":
-            raise ValueError("randomize.enabled=true with twin=ideal: randomisation varies the "
-                             "twin's parameters; allowed: twin=realistic")
-
-
-class EpisodeConditions(NamedTuple):
-    """What one episode starts from and meets, as the CPU loop applies a draw
-    (`QuadrupedEnv.episode_conditions`); leaves are arrays, batched with a leading env axis.
-
-    qpos (nq,) initial position (trunk pose and joints).  phase () initial gait phase (on a
-    segment boundary).  push_start, push_stop (P,) int32: push p acts on the sim steps i with
-    push_start[p] <= i < push_stop[p] (i counts from 0 at reset; an unused slot has start = stop).
-    push_force (P, 2) world horizontal force on the trunk (N), summed where pushes overlap.
-    """
-
-    qpos: jax.Array
-    phase: jax.Array
-    push_start: jax.Array
-    push_stop: jax.Array
-    push_force: jax.Array
 
 
 class QuadrupedEnv(Env):
@@ -277,33 +201,11 @@ class QuadrupedEnv(Env):
 
     def terrain_randomization(self):
         """Brax `randomization_fn(sys, rng (B, 2)) -> (sys batched over B envs, in_axes)` that
-        gives each env its own terrain scale: env k's boxes (heights and centres) are the built
-        scene's, made at the range's top, scaled by lo/hi + (1 − lo/hi)·(k + ½)/B, so that the
-        step height (stairs) covers task.terrain_height_range evenly; blocks, drawn in
-        [0.07, hi] each, are scaled alike. None for flat ground or a single height.
-
-        The scales depend on B only, not on `rng`: the batched model is a constant of the
-        compiled training step, and one that changed with the seed (which a resume advances)
-        would miss the compilation cache on every resume. Scaling only lowers boxes, so MJX's
-        bounding volumes from the built model stay valid.
-        """
-        lo, hi = self.task.terrain_height_range
-        if self.task.terrain in ("flat", "field") or not lo < hi:
-            return None  # (a field's heights are drawn at every reset: `_reset`)
-        box_ids = np.array(scene.terrain_geom_ids(self.mj_model))
-
-        def randomize(sys, rng):
-            batch = rng.shape[0]
-            scale = lo / hi + (1.0 - lo / hi) * (jnp.arange(batch, dtype=jnp.float32) + 0.5) / batch
-            size = jnp.broadcast_to(sys.geom_size, (batch,) + sys.geom_size.shape)
-            pos = jnp.broadcast_to(sys.geom_pos, (batch,) + sys.geom_pos.shape)
-            size = size.at[:, box_ids, 2].multiply(scale[:, None])
-            pos = pos.at[:, box_ids, 2].multiply(scale[:, None])
-            batched = sys.tree_replace({"geom_size": size, "geom_pos": pos})
-            in_axes = jax.tree_util.tree_map(lambda _: None, sys)
-            return batched, in_axes.tree_replace({"geom_size": 0, "geom_pos": 0})
-
-        return randomize
+        gives each env its own scale of the task's terrain, spread evenly over
+        task.terrain_height_range (`per_env.terrain_randomization`); None for flat ground, a
+        field or a single height."""
+        return per_env.terrain_randomization(self.task.terrain, self.task.terrain_height_range,
+                                            self.mj_model)
 
     def randomization(self):
         """Brax `randomization_fn` of training: `terrain_randomization`'s per-env terrain (None
@@ -316,21 +218,9 @@ class QuadrupedEnv(Env):
 
     def episode_model(self, body: twin_lib.BodyDraw | None):
         """The MJX model an episode steps: the env's (`sys`; one env's slice under a per-env
-        terrain) with the episode's BodyDraw set, None: the env's as it is. The ground geoms'
-        friction (the floor's and the terrain's: they set the contact's, see scene.build_spec),
-        the trunk's mass (added; its subtree's and the world's with it, as mj_setConst adds
-        them) and COM (shifted): what `twin.apply_body_draw` and deploy's friction= make of the
-        CPU loop's model. Traced per env: the same cost as a batched model."""
-        sys = self.mjx_model
-        if body is None:
-            return sys
-        trunk, ground = self._trunk_id, self._ground_ids
-        subtree = sys.body_subtreemass.at[np.array([0, trunk])].add(body.trunk_mass_kg)
-        return sys.tree_replace({
-            "geom_friction": sys.geom_friction.at[ground, 0].set(body.friction),
-            "body_mass": sys.body_mass.at[trunk].add(body.trunk_mass_kg),
-            "body_ipos": sys.body_ipos.at[trunk].add(body.com_shift),
-            "body_subtreemass": subtree})
+        terrain) with the episode's BodyDraw (friction, trunk mass and COM) set, None: the env's
+        as it is (`per_env.episode_model`)."""
+        return per_env.episode_model(self.mjx_model, self._trunk_id, self._ground_ids, body)
 
     # --- Per-env scenes and conditions (evaluation of the CPU loop's scenarios) --------------
     def scene_batch(self, terrains, payloads, probes=()):
@@ -339,84 +229,24 @@ class QuadrupedEnv(Env):
         settings: the CPU loop's scene of each run, so friction, the payload's place (and the
         inertias MuJoCo derives from it) and the block layout are each env's own.
 
-        The scenes must have the env's structure (same bodies and geoms: the same terrain kind
-        and box count, a payload body where this env has one). Every model field that differs
-        between them is batched (in_axes 0); one that MJX keeps static raises ValueError.
-        probes: more (terrain, payload) scenes, not in the batch, whose differing fields are
-        batched too: a caller whose envs may happen to agree (the same draw twice) keeps the
-        batched structure, and so the compiled rollout, of the general case."""
+        The scenes must have the env's structure (the same terrain kind and box count, a payload
+        body where this env has one); the fields that differ are batched
+        (`per_env.scene_batch`). probes: more (terrain, payload) scenes, not in the batch, whose
+        differing fields are batched too: a caller whose envs may happen to agree (the same draw
+        twice) keeps the batched structure, and so the compiled rollout, of the general case."""
         if len(terrains) != len(payloads) or not terrains:
             raise ValueError(f"scene_batch: {len(terrains)} terrains and {len(payloads)} payloads; "
                              "need as many of each, at least one")
-        probes = list(probes)
-        scenes = list(zip(terrains, payloads)) + probes
-        base = self.mj_model
-        names = [f.name for f in dataclasses.fields(self.mjx_model)
-                 if f.name not in ("opt", "stat", "_impl", "_sizes") and hasattr(base, f.name)]
-        base_values = {n: np.asarray(getattr(base, n)) for n in names}
-        differing: dict[str, list] = {}
-        for k, (terrain, payload) in enumerate(scenes):
-            model = self._build_scene(terrain, payload)
-            if (model.nbody, model.ngeom, model.nq) != (base.nbody, base.ngeom, base.nq):
-                raise ValueError(f"scene_batch: scene {k}'s ({model.nbody} bodies, {model.ngeom} "
-                                 f"geoms) differs in structure from the env's ({base.nbody}, "
-                                 f"{base.ngeom}): same terrain kind and payload presence needed")
-            for n in names:
-                value = np.asarray(getattr(model, n))
-                if n in differing:
-                    differing[n].append(value)
-                elif (value.shape != base_values[n].shape
-                      or not np.array_equal(value, base_values[n])):
-                    differing[n] = [base_values[n]] * k + [value]
-        sys = self.mjx_model
-        replace, axes = {}, {}
-        for n, values in differing.items():
-            current = getattr(sys, n)
-            if not isinstance(current, jax.Array) or not np.allclose(
-                    np.asarray(current), base_values[n].astype(np.asarray(current).dtype)):
-                raise ValueError(f"scene_batch: model field {n} differs between the envs' scenes, "
-                                 "but MJX keeps it static (not batchable)")
-            values = values + [base_values[n]] * (len(scenes) - len(values))
-            replace[n] = jnp.asarray(np.stack(values[:len(terrains)]), current.dtype)
-            axes[n] = 0
-        in_axes = jax.tree_util.tree_map(lambda _: None, sys)
-        if not replace:
-            return sys, in_axes
-        return sys.tree_replace(replace), in_axes.tree_replace(axes)
+        models = [self._build_scene(terrain, payload)
+                  for terrain, payload in [*zip(terrains, payloads), *probes]]
+        return per_env.scene_batch(self.mj_model, self.mjx_model, models, len(terrains))
 
     def episode_conditions(self, draw=None, pushes: int | None = None) -> EpisodeConditions:
-        """The EpisodeConditions (numpy) of a `conditions.Conditions` draw, applied as deploy.run
-        applies it: trunk at (base_xy, nominal height + base_dz), orientation from (roll, pitch,
-        base_yaw), joints nominal + joint_offsets, the gait phase on the segment boundary below
-        gait_start, each push on the sim steps i with start_s <= i·dt < start_s + duration_s
-        (i·dt in float64, as the CPU loop's clock). draw None: the nominal start, no push.
-        pushes: push slots (>= the draw's pushes; default the draw's count), so that envs batch."""
-        from rlmpc_jax import conditions as cond_lib
-
-        robot, dt = self.robot, float(self.mj_model.opt.timestep)
-        qpos = cond_lib.start_qpos(draw, robot.nominal_height, robot.nominal_q, self.mj_model.qpos0)
-        phase = 0.0 if draw is None else draw.gait_phase(self._gait.segments)
-        drawn = () if draw is None else tuple(draw.pushes)
-        slots = len(drawn) if pushes is None else int(pushes)
-        if slots < len(drawn):
-            raise ValueError(f"episode_conditions: {len(drawn)} pushes drawn, {slots} slots")
-
-        def first_step(t_s):  # the first sim step i with i·dt >= t_s (float64 clock)
-            i = max(0, int(np.ceil(t_s / dt)))
-            while i > 0 and (i - 1) * dt >= t_s:
-                i -= 1
-            while i * dt < t_s:
-                i += 1
-            return i
-
-        start = np.zeros(slots, np.int32)
-        stop = np.zeros(slots, np.int32)
-        force = np.zeros((slots, 2), np.float32)
-        for p, push in enumerate(drawn):
-            start[p] = first_step(push.start_s)
-            stop[p] = first_step(push.start_s + push.duration_s)
-            force[p] = (push.fx, push.fy)
-        return EpisodeConditions(qpos.astype(np.float32), np.float32(phase), start, stop, force)
+        """The EpisodeConditions (numpy) of a `conditions.Conditions` draw on this env's robot,
+        model and gait, applied as deploy.run applies it (`per_env.episode_conditions`). draw
+        None: the nominal start, no push. pushes: push slots (default the draw's count)."""
+        return per_env.episode_conditions(draw, self.robot, self.mj_model, self._gait.segments,
+                                         pushes)
 
     # --- Brax Env interface -------------------------------------------------------------------
     @property
@@ -468,8 +298,8 @@ class QuadrupedEnv(Env):
         data = full_float32(self._mjx.forward)(self.episode_model(body), data)
         est = estimator.truth(data.qpos, data.qvel)
         phase = 0.0 if conditions is None else jnp.asarray(conditions.phase, jnp.float32)
-        command, schedule = self._initial_command(k_cmd)
-        payload_force, payload_offset = self._payload(k_payload)
+        command, schedule = commands.initial_command(self.task, self.controller, k_cmd)
+        payload_force, payload_offset = commands.draw_payload(self.task, k_payload)
         plant = None
         if self._twin_on:
             draw = twin_lib.draw_episode(self.twin, self.env_config.randomize,
@@ -508,7 +338,7 @@ class QuadrupedEnv(Env):
         """One policy step: the action scaled, the command and disturbance advanced, the MPC
         (`_mpc_tick`), `substeps` sim steps of leg control and physics (`_physics`), then the
         next observation and the reward (`_reward`)."""
-        task = self.task
+        task, config = self.task, self.controller
         info = dict(state.info)
         episode = info["episode"]
         data = state.pipeline_state
@@ -519,13 +349,13 @@ class QuadrupedEnv(Env):
         normalised = jnp.clip(action, -1.0, 1.0)
         scaled = normalised * jnp.asarray(self.action_bounds)
         act = ctl.Action(scaled[0:3], scaled[3:6], scaled[6:18])
-        command, target = self._advance_command(episode.command, episode.command_target,
-                                                episode.step, k_cmd)
-        disturbance = self._advance_disturbance(episode.disturbance, episode.step, k_dist)
-        # The command the observation frame of the next step shows: in profile mode the next
-        # tick's (the CPU loop's policy reads the command of the tick it acts at), else this one.
-        frame_command = (self._profile_command(episode.step + 1)
-                         if task.command_mode == "profile" else command)
+        command, target = commands.advance_command(task, config, episode.command,
+                                                   episode.command_target, episode.step, k_cmd)
+        disturbance = commands.advance_disturbance(task, config, episode.disturbance,
+                                                   episode.step, k_dist)
+        # The command the observation frame of the next step shows (the next tick's in profile
+        # mode: the CPU loop's policy reads the command of the tick it acts at).
+        frame_command = commands.observed_command(task, config, command, episode.step)
         robot_state = self._mpc_tick(episode, data, self._command_struct(command), act)
         wrench = self._trunk_wrench(data, disturbance, episode.payload_force,
                                     episode.payload_offset)
@@ -591,7 +421,7 @@ class QuadrupedEnv(Env):
             if conditions is None:
                 xfrc = data.xfrc_applied.at[self._trunk_id].set(wrench)
             else:
-                push = self._push_wrench(conditions, xs["sim_step"])
+                push = per_env.push_wrench(conditions, xs["sim_step"])
                 xfrc = data.xfrc_applied.at[self._trunk_id].set(wrench + push)
             before = data
             data = self._mjx_step(model, data.replace(ctrl=tau, xfrc_applied=xfrc))
@@ -725,32 +555,6 @@ class QuadrupedEnv(Env):
         height = self.robot.nominal_height if height is None else height
         return mpc.Command(command[0:2], command[2], jnp.asarray(height, jnp.float32))
 
-    def _push_wrench(self, conditions: EpisodeConditions, sim_step):
-        """(6,) world wrench of the conditions' pushes acting at sim step `sim_step`."""
-        active = (sim_step >= conditions.push_start) & (sim_step < conditions.push_stop)
-        fxy = jnp.sum(jnp.where(active[:, None], conditions.push_force, 0.0), axis=0)
-        return jnp.concatenate([fxy, jnp.zeros(4, fxy.dtype)]).astype(jnp.float32)
-
-    def _profile_table(self) -> np.ndarray:
-        """(n, 3) float32 profile command of every MPC tick until the ramps have ended (held
-        after): deploy's `ramped_command(t)` in float64 at t = (k · substeps) · sim_dt, its clock
-        at tick k, cast to float32 as the CPU loop casts it, so that the commands are its own."""
-        from rlmpc_jax import conditions as cond_lib
-
-        task, config = self.task, self.controller
-        ramps_end = max(task.profile_ramp_s, task.profile_yaw_start_s + cond_lib.YAW_RAMP_S)
-        n = int(np.ceil(ramps_end / config.mpc.dt)) + 2
-        t = (np.arange(n) * config.substeps) * config.sim_dt
-        ramp, yaw_ramp = cond_lib.command_ramp(t, task.profile_ramp_s, task.profile_yaw_start_s)
-        return np.stack([task.vx_range[1] * ramp, task.vy_range[1] * ramp,
-                         task.yaw_range[1] * yaw_ramp], axis=1).astype(np.float32)
-
-    def _profile_command(self, step):
-        """(3,) the profile command mode's (vx, vy, yaw rate) at MPC tick `step` (deploy's
-        `ramped_command` at the tick's time)."""
-        table = self._profile_table()
-        return jnp.asarray(table)[jnp.clip(jnp.asarray(step, jnp.int32), 0, table.shape[0] - 1)]
-
     def foot_contact_sensors(self, data):
         """(4,) float32 readings of robots.FOOT_CONTACT_SENSORS (MuJoCo's named contact
         sensors, `scene.add_foot_contact_sensors`) in `data` (the state of its last forward
@@ -780,84 +584,6 @@ class QuadrupedEnv(Env):
         feet = jnp.asarray(self._foot_ids)
         hits = ((geom[:, :1] == feet[None]) | (geom[:, 1:2] == feet[None])) & active[:, None]
         return jnp.any(hits, axis=0).astype(jnp.float32)
-
-    def _initial_command(self, rng):
-        task = self.task
-        k1, k2, k3, k4 = jax.random.split(rng, 4)
-        lo = jnp.array([task.vx_range[0], task.vy_range[0], task.yaw_range[0]], jnp.float32)
-        hi = jnp.array([task.vx_range[1], task.vy_range[1], task.yaw_range[1]], jnp.float32)
-        if task.command_mode == "uniform":
-            command = jax.random.uniform(k1, (3,), minval=lo, maxval=hi)
-            return command, command
-        if task.command_mode == "constant":
-            return hi, hi
-        if task.command_mode == "profile":
-            return self._profile_command(0), hi
-        if task.command_mode == "forward_ramp":
-            top = jax.random.uniform(k2, (), minval=lo[0], maxval=hi[0])
-            # Steering while running: a per-episode yaw-rate target in yaw_range (0 by default).
-            yaw = jax.random.uniform(k3, (), minval=lo[2], maxval=hi[2])
-            return jnp.zeros(3, jnp.float32), jnp.stack([top, jnp.float32(0.0), yaw])
-        if task.command_mode == "yaw_ramp":
-            top = jax.random.uniform(k3, (), minval=lo[2], maxval=hi[2])
-            sign = jnp.where(jax.random.bernoulli(k4), 1.0, -1.0)
-            return jnp.zeros(3, jnp.float32), jnp.array([0.0, 0.0, sign * top], jnp.float32)
-        # run_steer
-        return jnp.zeros(3, jnp.float32), hi
-
-    def _advance_command(self, command, target, step, rng):
-        """(command, target) (3,) each at env step `step` + 1 from those at `step` (int32 ()),
-        as task.command_mode moves them."""
-        task, dt = self.task, self.controller.mpc.dt
-        if task.command_mode == "uniform":
-            period = max(1, int(round(task.resample_s / dt)))
-            k1, k2 = jax.random.split(rng)
-            lo = jnp.array([task.vx_range[0], task.vy_range[0], task.yaw_range[0]], jnp.float32)
-            hi = jnp.array([task.vx_range[1], task.vy_range[1], task.yaw_range[1]], jnp.float32)
-            fresh = jax.random.uniform(k1, (3,), minval=lo, maxval=hi)
-            redraw = ((step + 1) % period == 0) & jax.random.bernoulli(k2, task.resample_prob)
-            command = jnp.where(redraw, fresh, command)
-            return command, command
-        if task.command_mode == "constant":
-            return command, target
-        if task.command_mode == "profile":
-            return self._profile_command(step), target
-        step = task.ramp_rate * dt
-        if task.command_mode == "run_steer":
-            vx = jnp.minimum(command[0] + step, target[0])
-            steer = vx >= target[0]
-            yaw = jnp.where(steer, target[2], 0.0)
-            return jnp.stack([vx, 0.0 * vx, yaw]), target
-        moved = command + jnp.sign(target - command) * jnp.minimum(jnp.abs(target - command), step)
-        return moved, target
-
-    def _advance_disturbance(self, current, step, rng):
-        """(6,) the trunk wrench at env step `step` + 1 from `current` (6,), at `step` (int32
-        ()): the authors' model (task.disturbance, `tasks.DisturbanceConfig`), every period_s,
-        with probability redraw_prob, a new force/moment; held in between."""
-        if not self.task.disturbances:
-            return current
-        d = self.task.disturbance
-        period = max(1, int(round(d.period_s / self.controller.mpc.dt)))
-        ks = jax.random.split(rng, 8)
-        fz = jnp.where(jax.random.bernoulli(ks[0], d.zero_fz_prob), 0.0,
-                       -d.fz_max * jax.random.uniform(ks[1]))
-        fxy = jax.random.uniform(ks[2], (2,), minval=-d.fxy_max, maxval=d.fxy_max)
-        tx = (fz * jax.random.uniform(ks[3], minval=-d.lever_max, maxval=d.lever_max)
-              + jax.random.uniform(ks[4], minval=-d.tx_max, maxval=d.tx_max))
-        ty = (fz * jax.random.uniform(ks[5], minval=-d.lever_max, maxval=d.lever_max)
-              + jax.random.uniform(ks[6], minval=-d.ty_max, maxval=d.ty_max))
-        fresh = jnp.array([fxy[0], fxy[1], fz, tx, ty, 0.0], jnp.float32)
-        redraw = ((step + 1) % period == 0) & jax.random.bernoulli(ks[7], d.redraw_prob)
-        return jnp.where(redraw, fresh, current)
-
-    def _payload(self, rng):
-        """Payload as a trunk load: weight m·g at a random offset (trunk frame)."""
-        k1, k2 = jax.random.split(rng)
-        mass = jax.random.uniform(k1, minval=0.0, maxval=self.task.payload_max_kg)
-        offset = jax.random.uniform(k2, (3,), minval=jnp.array(self.task.payload_offset_low),
-                                    maxval=jnp.array(self.task.payload_offset_high))
-        return jnp.array([0.0, 0.0, -9.81], jnp.float32) * mass, offset.astype(jnp.float32)
 
     def _trunk_wrench(self, data, disturbance, payload_force, payload_offset):
         """(6,) world force and torque on the trunk (about its COM, as xfrc_applied expects)."""
