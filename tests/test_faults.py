@@ -492,6 +492,26 @@ def test_a_write_the_disk_refuses_is_one_line_and_keeps_the_old_file(tmp_path, m
     assert sorted(p.name for p in tmp_path.iterdir()) == ["summary.json"]
 
 
+def test_an_output_on_a_full_disk_is_refused_before_the_work(tmp_path, monkeypatch):
+    """The output checks write a few kilobytes and sync them: a full disk (os.fsync refused with
+    ENOSPC, as it refuses on a full file system) fails check_writable and check_writable_dir in
+    one line naming the folder, before any work; nothing is left behind."""
+    import errno
+    import os
+
+    from rlmpc_jax import files
+
+    def full(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "fsync", full)
+    with pytest.raises(ValueError, match=r"out=.*s\.json: cannot write in .*No space left"):
+        files.check_writable(tmp_path / "s.json")
+    with pytest.raises(ValueError, match=r"out=.*run: cannot write in .*No space left"):
+        files.check_writable_dir(tmp_path / "run")
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("where, message", [
     ("/proc/rlmpc_out/s.json", r"cannot write in /proc"),
     ("{tmp}/" + "n" * 300 + "/s.json", r"is 300 bytes long; at most 255"),

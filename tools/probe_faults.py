@@ -17,7 +17,19 @@ Outcome classes:
   accepted        exit 0, or still running at the timeout while printing progress (a bad value
                   that started work), or (benchmarks) a file written under the probe's out=
   fault reported  exit code 4 from rlmpc_jax.deploy (a run ended as a fault, summary written)
+  stopped cleanly a signal probe: exit 130 (SIGINT) or 143 (SIGTERM), no traceback, a last line
+                  saying what was kept, and what the probe says must be kept (`keeps`) is there
+  orphans         a process of the probe's session still alive 5 s after its command ended
+                  (a worker left behind; the probe then kills them)
+  data loss       a signal probe's `keeps` file (the part done) is missing after the stop
+  skipped         a probe this machine cannot stage (a full disk without mount rights)
   other           anything else (e.g. nonzero exit with an empty stderr, or killed by a signal)
+
+Probes of more than one command (the third probe's list, docs/reliability.md): a signal sent to
+the command after it has started work (opts "signal": (seconds, SIGINT|SIGTERM)); a second
+command on a folder a first one holds (opts "holder": the first command's argv, started first
+and stopped after); an out= on a full disk (a 64 KiB tmpfs, filled, where the machine lets this
+process mount one; skipped where it does not).
 
 Stderr lines starting with "Failed to import warp" / "Failed to import mujoco_warp" are noise and
 never chosen as the last line. Writes per-probe rows (name, module, argv, class, exit code, last
@@ -43,7 +55,8 @@ import time
 import numpy as np
 
 TIMEOUT_S = 45.0
-CLASSES = ("clear error", "traceback", "hang", "accepted", "fault reported", "other")
+CLASSES = ("clear error", "stopped cleanly", "traceback", "hang", "accepted", "fault reported",
+           "orphans", "data loss", "skipped", "other")
 NOISE = ("Failed to import warp", "Failed to import mujoco_warp")
 TAIL_BYTES = 64 * 1024
 POLICY = "policies/a1_running.npz"  # relative to the checkout
@@ -155,6 +168,30 @@ EXQ = ["running", "quick=true", "seeds=1", "out={tmp}/exp"]
 CUQ = ["yaw", "quick=true", "seeds=1", "out={tmp}/curves"]
 BQ = ["out={tmp}/bench", "batches=1", "cholesky_batches=1", "accuracy_qps=2", "repeats=1"]
 BE = ["out={tmp}/bench", "envs=1", "steps=1", "repeats=1", "breakdown=0"]
+
+
+def _full_disk(tmp, root):
+    """A 64 KiB tmpfs at {tmp}/full, filled to the last byte (needs mount rights); its
+    teardown unmounts it. Raises _Skip where it cannot be made."""
+    full = tmp / "full"
+    full.mkdir()
+    made = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(full)],
+                          capture_output=True, text=True)
+    if made.returncode != 0:
+        raise _Skip(f"no tmpfs: {made.stderr.strip()[:80]}")
+    fd = os.open(full / "filler", os.O_WRONLY | os.O_CREAT)
+    try:
+        while os.write(fd, bytes(4096)):
+            pass
+    except OSError:  # ENOSPC: full
+        pass
+    finally:
+        os.close(fd)
+    return lambda: subprocess.run(["umount", str(full)], capture_output=True)
+
+
+class _Skip(Exception):
+    """A probe this machine cannot stage (its reason)."""
 
 
 def _with(base, *items):
@@ -272,6 +309,27 @@ PROBES = [
      {"timeout": 120}),
     ("curves add_to= a JSON list", CURV, CUQ + ["controllers=rl", "add_to={tmp}/list.json"],
      _json_file("list.json", []), {}),
+    # The third probe's list: signals, a folder held by another run, a full disk, orphans.
+    ("train SIGTERM while training", TRAIN, SMOKE,
+     None, {"signal": (75, signal.SIGTERM), "timeout": 240, "keeps": "run/config.yaml"}),
+    ("train SIGINT while training", TRAIN, SMOKE,
+     None, {"signal": (75, signal.SIGINT), "timeout": 240, "keeps": "run/config.yaml"}),
+    ("deploy SIGINT mid-run", DEPLOY, ["duration=30", "progress=false", "out={tmp}/s.json"],
+     None, {"signal": (25, signal.SIGINT), "timeout": 120, "keeps": "s.json"}),
+    ("deploy SIGTERM mid-run", DEPLOY, ["duration=30", "progress=false", "out={tmp}/s.json"],
+     None, {"signal": (25, signal.SIGTERM), "timeout": 120, "keeps": "s.json"}),
+    ("experiments jobs=2 SIGTERM mid-table", EXP,
+     ["turning", "quick=true", "seeds=4", "jobs=2", "out={tmp}/exp"],
+     None, {"signal": (70, signal.SIGTERM), "timeout": 240,
+            "keeps": "exp/.experiments_journal.jsonl"}),
+    ("experiments into an out= another experiments holds", EXP,
+     ["turning", "quick=true", "seeds=4", "out={tmp}/exp"], None,
+     {"holder": ["turning", "quick=true", "seeds=4", "out={tmp}/exp"], "timeout": 90}),
+    ("train into a run dir another train holds", TRAIN, SMOKE, None,
+     {"holder": SMOKE, "timeout": 120}),
+    ("deploy out= on a full disk", DEPLOY, DEP + ["out={tmp}/full/s.json"], _full_disk, {}),
+    ("experiments out= on a full disk", EXP, _with(EXQ, "out={tmp}/full/exp"), _full_disk, {}),
+    ("train out= on a full disk", TRAIN, _with(SMOKE, "out={tmp}/full/run"), _full_disk, {}),
 ]
 
 
@@ -314,78 +372,145 @@ def _progressing(stdout, stderr) -> bool:
     return not (len(norm) >= 5 and len(set(norm)) == 1)
 
 
+def _stop_group(proc) -> None:
+    """SIGTERM, then SIGKILL, to a probe's whole session (its process group)."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(proc.pid, sig)
+        except ProcessLookupError:
+            return
+        try:
+            proc.wait(timeout=5)
+        except subprocess.TimeoutExpired:
+            continue
+        time.sleep(0.5)
+
+
+def _group_alive(pgid: int) -> bool:
+    """Whether any process of the process group is alive (not a zombie of ours)."""
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+def _start(module, args, root, env):
+    return subprocess.Popen([sys.executable, "-m", module, *args], cwd=root, env=env,
+                            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, start_new_session=True)
+
+
 def run_probe(root: pathlib.Path, probe, env) -> dict:
     name, module, argv, setup, opts = probe
     timeout = opts.get("timeout", TIMEOUT_S)
     with tempfile.TemporaryDirectory(prefix="probe_") as tmp_name:
         tmp = pathlib.Path(tmp_name)
-        if setup:
-            setup(tmp, root)
-        args = [a.replace("{tmp}", tmp_name) for a in argv]
-        t0 = time.perf_counter()
-        proc = subprocess.Popen([sys.executable, "-m", module, *args], cwd=root, env=env,
-                                stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, start_new_session=True)
-        readers = [_Tail(proc.stdout), _Tail(proc.stderr)]
-        for r in readers:
-            r.start()
-        timed_out = False
         try:
-            proc.wait(timeout=timeout)
-        except subprocess.TimeoutExpired:
-            timed_out = True
-            for sig in (signal.SIGTERM, signal.SIGKILL):  # the probe's own process group
-                try:
-                    os.killpg(proc.pid, sig)
-                except ProcessLookupError:
-                    break
-                try:
-                    proc.wait(timeout=5)
-                    break
-                except subprocess.TimeoutExpired:
-                    continue
-        seconds = time.perf_counter() - t0
-        for r in readers:
+            teardown = setup(tmp, root) if setup else None
+        except _Skip as why:
+            return {"name": name, "module": module, "argv": argv, "class": "skipped",
+                    "exit_code": None, "timed_out": False, "timeout_s": timeout,
+                    "traceback_in_stderr": False, "last_stderr_line": str(why), "seconds": 0.0}
+        try:
+            return _run_staged(root, name, module, argv, opts, timeout, tmp, tmp_name, env)
+        finally:
+            if teardown is not None:
+                teardown()
+
+
+def _run_staged(root, name, module, argv, opts, timeout, tmp, tmp_name, env) -> dict:
+    """run_probe's command in its staged temporary directory (see the module docstring)."""
+    holder = None
+    if "holder" in opts:  # the first command, holding the folder, until the probe is done
+        holder = _start(module, [a.replace("{tmp}", tmp_name) for a in opts["holder"]], root,
+                        env)
+        holder_readers = [_Tail(holder.stdout), _Tail(holder.stderr)]
+        for r in holder_readers:
+            r.start()
+        time.sleep(opts.get("holder_s", 20))
+    args = [a.replace("{tmp}", tmp_name) for a in argv]
+    t0 = time.perf_counter()
+    proc = _start(module, args, root, env)
+    readers = [_Tail(proc.stdout), _Tail(proc.stderr)]
+    for r in readers:
+        r.start()
+    timed_out = False
+    signalled = None  # the signal, once sent
+    try:
+        if "signal" in opts:  # sent to the command itself once it has started work
+            after, sig = opts["signal"]
+            try:
+                proc.wait(timeout=after)
+            except subprocess.TimeoutExpired:
+                os.kill(proc.pid, sig)
+                signalled = sig
+        proc.wait(timeout=max(1.0, timeout - (time.perf_counter() - t0)))
+    except subprocess.TimeoutExpired:
+        timed_out = True
+        _stop_group(proc)
+    seconds = time.perf_counter() - t0
+    orphans = False
+    if not timed_out:
+        deadline = time.perf_counter() + 5.0
+        while _group_alive(proc.pid) and time.perf_counter() < deadline:
+            time.sleep(0.2)
+        orphans = _group_alive(proc.pid)
+        if orphans:
+            _stop_group(proc)
+    if holder is not None:
+        _stop_group(holder)
+        for r in holder_readers:
             r.join(timeout=5)
-        stdout, stderr = readers[0].text(), readers[1].text()
-        code = None if timed_out else proc.returncode
-        written = []
-        if opts.get("bench"):
-            bench = tmp / "bench"
-            written = sorted(str(p.relative_to(tmp)) for p in bench.rglob("*") if p.is_file()) \
-                if bench.is_dir() else []
-        stdout, stderr = stdout.replace(tmp_name, "{tmp}"), stderr.replace(tmp_name, "{tmp}")
-        err_lines = _segments(stderr)
-        last = err_lines[-1][:200] if err_lines else ""
-        if timed_out:
-            cls = "accepted" if _progressing(stdout, stderr) else "hang"
-        elif written:
-            cls = "accepted"
-        elif "Traceback" in stderr:
-            cls = "traceback"
-        elif code == 0:
-            cls = "accepted"
-        elif code == 4 and module == DEPLOY:
-            cls = "fault reported"
-        elif code is not None and code > 0 and last:
-            cls = "clear error"
-        else:
-            cls = "other"
-        if timed_out and not last:  # say what it was doing when stopped
-            out_lines = _segments(stdout)
-            last = ("(stdout) " + out_lines[-1])[:200] if out_lines else ""
-        shown = [a if len(a) <= 200 else f"{a[:40]}... ({len(a):,} characters)" for a in argv]
-        row = {"name": name, "module": module, "argv": shown, "class": cls, "exit_code": code,
-               "timed_out": timed_out, "timeout_s": timeout,
-               "traceback_in_stderr": "Traceback" in stderr,
-               "last_stderr_line": last,
-               "seconds": round(seconds, 1)}
-        if opts.get("bench"):
-            row["files_written"] = written
-        if "expect_stdout" in opts:  # the intended answer is a report in the output, not an error
-            row["expect_stdout"] = opts["expect_stdout"]
-            row["stdout_has_expected"] = opts["expect_stdout"] in stdout
-        return row
+    for r in readers:
+        r.join(timeout=5)
+    stdout, stderr = readers[0].text(), readers[1].text()
+    code = None if timed_out else proc.returncode
+    written = []
+    if opts.get("bench"):
+        bench = tmp / "bench"
+        written = sorted(str(p.relative_to(tmp)) for p in bench.rglob("*") if p.is_file()) \
+            if bench.is_dir() else []
+    stdout, stderr = stdout.replace(tmp_name, "{tmp}"), stderr.replace(tmp_name, "{tmp}")
+    err_lines = _segments(stderr)
+    last = err_lines[-1][:200] if err_lines else ""
+    lost = "keeps" in opts and not (tmp / opts["keeps"]).exists()
+    if timed_out:
+        cls = "accepted" if _progressing(stdout, stderr) else "hang"
+    elif orphans:
+        cls = "orphans"
+    elif "Traceback" in stderr:
+        cls = "traceback"
+    elif signalled is not None and lost:
+        cls = "data loss"
+    elif signalled is not None and code in (130, 143) and last:
+        cls = "stopped cleanly"
+    elif written:
+        cls = "accepted"
+    elif code == 0:
+        cls = "accepted"
+    elif code == 4 and module == DEPLOY:
+        cls = "fault reported"
+    elif code is not None and code > 0 and last:
+        cls = "clear error"
+    else:
+        cls = "other"
+    if timed_out and not last:  # say what it was doing when stopped
+        out_lines = _segments(stdout)
+        last = ("(stdout) " + out_lines[-1])[:200] if out_lines else ""
+    shown = [a if len(a) <= 200 else f"{a[:40]}... ({len(a):,} characters)" for a in argv]
+    row = {"name": name, "module": module, "argv": shown, "class": cls, "exit_code": code,
+           "timed_out": timed_out, "timeout_s": timeout, "orphans": orphans,
+           "signal": None if signalled is None else signal.Signals(signalled).name,
+           "traceback_in_stderr": "Traceback" in stderr,
+           "last_stderr_line": last,
+           "seconds": round(seconds, 1)}
+    if opts.get("bench"):
+        row["files_written"] = written
+    if "expect_stdout" in opts:  # the intended answer is a report in the output, not an error
+        row["expect_stdout"] = opts["expect_stdout"]
+        row["stdout_has_expected"] = opts["expect_stdout"] in stdout
+    return row
 
 
 def main(argv) -> int:

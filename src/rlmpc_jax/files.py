@@ -33,7 +33,12 @@ def folder_lock(folder, lock_name: str, what: str, key: str = "out"):
     except OSError as err:
         raise ValueError(f"{key}={str(folder)!r}: cannot make the folder "
                          f"({err.strerror or err})") from None
-    with open(folder / lock_name, "a+") as lock:
+    try:
+        lock = open(folder / lock_name, "a+")
+    except OSError as err:  # a full disk, a read-only folder
+        raise ValueError(f"{key}={str(folder)!r}: cannot write its lock file {lock_name} "
+                         f"({err.strerror or err})") from None
+    with lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except BlockingIOError:
@@ -41,14 +46,21 @@ def folder_lock(folder, lock_name: str, what: str, key: str = "out"):
             holder = lock.read().strip() or "unknown"
             raise FolderBusy(f"{key}={str(folder)!r}: another {what} is running in this folder "
                              f"(process {holder}); wait for it or stop it first") from None
-        lock.seek(0)
-        lock.truncate()
-        lock.write(str(os.getpid()))
-        lock.flush()
+        try:
+            lock.seek(0)
+            lock.truncate()
+            lock.write(str(os.getpid()))
+            lock.flush()
+        except OSError as err:
+            raise ValueError(f"{key}={str(folder)!r}: cannot write its lock file {lock_name} "
+                             f"({err.strerror or err})") from None
         try:
             yield
         finally:
             fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+PROBE_BYTES = 4096  # what the output checks write (and remove) to find a full disk
 
 
 def check_writable(path, key: str = "out") -> pathlib.Path:
@@ -85,9 +97,11 @@ def _check_can_make(path: pathlib.Path, folder: pathlib.Path, key: str) -> None:
         folder = folder.parent
     if not folder.is_dir():
         raise ValueError(f"{key}={path}: {folder} is a file, not a folder")
-    try:
-        with tempfile.TemporaryFile(dir=folder, prefix=".rlmpc_probe_"):
-            pass
+    try:  # a few kilobytes written and synced: a full disk refuses them
+        with tempfile.TemporaryFile(dir=folder, prefix=".rlmpc_probe_") as probe:
+            probe.write(bytes(PROBE_BYTES))
+            probe.flush()
+            os.fsync(probe.fileno())
     except OSError as err:
         raise ValueError(f"{key}={path}: cannot write in {folder} "
                          f"({err.strerror or type(err).__name__})") from None
