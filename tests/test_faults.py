@@ -645,3 +645,23 @@ def test_mujoco_writes_its_log_into_the_run_folder_not_the_current_one(tmp_path,
         config = mujoco.MjLogConfig.get()
         config.logfile, config.logto_file = before
         config.set()
+
+
+def test_a_stop_by_signal_ends_the_process_at_once_with_its_status():
+    """signals.exit_code_of: a command's status 143 (SIGTERM) or 130 (SIGINT) ends the process at
+    once (os._exit, its output flushed: the interpreter's teardown under XLA's threads once ended
+    a stopped training in a segmentation fault, exit -11, after its clean line); any other status
+    is returned for sys.exit."""
+    import subprocess
+    import sys
+
+    from rlmpc_jax import signals
+
+    assert signals.exit_code_of(lambda argv: 2, []) == 2
+    code = ("import atexit, sys; from rlmpc_jax import signals; "
+            "atexit.register(lambda: print('teardown ran')); print('line', flush=False); "
+            "sys.exit(signals.exit_code_of(lambda argv: 143, []))")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 143
+    assert done.stdout == "line\n"  # flushed; the interpreter's exit handlers never ran

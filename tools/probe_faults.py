@@ -21,7 +21,8 @@ Outcome classes:
                   saying what was kept, and what the probe says must be kept (`keeps`) is there
   orphans         a process of the probe's session still alive 5 s after its command ended
                   (a worker left behind; the probe then kills them)
-  data loss       a signal probe's `keeps` file (the part done) is missing after the stop
+  data loss       a probe's `keeps` file (the part a stopped command did, or the run of the
+                  command holding the folder) is missing afterwards
   skipped         a probe this machine cannot stage (a full disk without mount rights)
   other           anything else (e.g. nonzero exit with an empty stderr, or killed by a signal)
 
@@ -327,6 +328,9 @@ PROBES = [
      {"holder": ["turning", "quick=true", "seeds=4", "out={tmp}/exp"], "timeout": 90}),
     ("train into a run dir another train holds", TRAIN, SMOKE, None,
      {"holder": SMOKE, "timeout": 120}),
+    ("train overwrite=true into a run dir another train holds", TRAIN,
+     SMOKE + ["overwrite=true"], None,
+     {"holder": SMOKE, "timeout": 120, "keeps": "run/config.yaml"}),
     ("deploy out= on a full disk", DEPLOY, DEP + ["out={tmp}/full/s.json"], _full_disk, {}),
     ("experiments out= on a full disk", EXP, _with(EXQ, "out={tmp}/full/exp"), _full_disk, {}),
     ("train out= on a full disk", TRAIN, _with(SMOKE, "out={tmp}/full/run"), _full_disk, {}),
@@ -481,7 +485,7 @@ def _run_staged(root, name, module, argv, opts, timeout, tmp, tmp_name, env) -> 
         cls = "orphans"
     elif "Traceback" in stderr:
         cls = "traceback"
-    elif signalled is not None and lost:
+    elif lost:  # what the probe says must survive (the part done, the holder's run) is gone
         cls = "data loss"
     elif signalled is not None and code in (130, 143) and last:
         cls = "stopped cleanly"

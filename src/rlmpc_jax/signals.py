@@ -72,6 +72,28 @@ def interruptible():
             signal.signal(s, handler)
 
 
+def exit_now(code: int) -> None:
+    """End the process with `code` at once, its output flushed: for a command stopped by a
+    signal, whose files are all written by then. Python's normal exit would tear down the
+    interpreter under XLA's threads (a compilation or a computation still running when the
+    signal landed), which can end in a segmentation fault (exit -11) after the clean line."""
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):
+            pass
+    os._exit(code)
+
+
+def exit_code_of(main, argv) -> int:
+    """main(argv)'s exit status for a command's `__main__`: a status of a stop by SIGINT or
+    SIGTERM (130, 143) ends the process at once (`exit_now`)."""
+    code = main(argv)
+    if code in {128 + int(s) for s in SIGNALS}:
+        exit_now(code)
+    return code
+
+
 def stops_cleanly(prog: str, kept: str):
     """A command's main(argv) under `interruptible()`: a signal ends it with one line on stderr,
     "<prog>: SIGTERM: stopped; <kept>", and exit status 130 / 143, no traceback."""

@@ -1,5 +1,6 @@
 import sys
 
+from rlmpc_jax import signals
 from rlmpc_jax.experiments import main
 
-sys.exit(main(sys.argv[1:]))
+sys.exit(signals.exit_code_of(main, sys.argv[1:]))
