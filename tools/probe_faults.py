@@ -1,7 +1,7 @@
 """Fault probes: how the command-line tools answer bad input.
 
     python tools/probe_faults.py <checkout dir> [out=results/reliability/probes.json]
-        [only=<substring>]
+        [only=<substring>[|<substring>...]]
 
 Each probe is one CLI call with one bad value (or one bad file, written by its setup into a fresh
 temporary directory). It runs as a subprocess of `sys.executable -m <module> ...` with
@@ -315,14 +315,14 @@ PROBES = [
      None, {"signal": (75, signal.SIGTERM), "timeout": 240, "keeps": "run/config.yaml"}),
     ("train SIGINT while training", TRAIN, SMOKE,
      None, {"signal": (75, signal.SIGINT), "timeout": 240, "keeps": "run/config.yaml"}),
-    ("deploy SIGINT mid-run", DEPLOY, ["duration=30", "progress=false", "out={tmp}/s.json"],
-     None, {"signal": (25, signal.SIGINT), "timeout": 120, "keeps": "s.json"}),
-    ("deploy SIGTERM mid-run", DEPLOY, ["duration=30", "progress=false", "out={tmp}/s.json"],
-     None, {"signal": (25, signal.SIGTERM), "timeout": 120, "keeps": "s.json"}),
+    ("deploy SIGINT mid-run", DEPLOY, ["duration=120", "progress=false", "out={tmp}/s.json"],
+     None, {"signal": (50, signal.SIGINT), "timeout": 180, "keeps": "s.json"}),
+    ("deploy SIGTERM mid-run", DEPLOY, ["duration=120", "progress=false", "out={tmp}/s.json"],
+     None, {"signal": (50, signal.SIGTERM), "timeout": 180, "keeps": "s.json"}),
     ("experiments jobs=2 SIGTERM mid-table", EXP,
      ["turning", "quick=true", "seeds=4", "jobs=2", "out={tmp}/exp"],
      None, {"signal": (70, signal.SIGTERM), "timeout": 240,
-            "keeps": "exp/.experiments_journal.jsonl"}),
+            "keeps": "exp/.experiments_runs.jsonl"}),
     ("experiments into an out= another experiments holds", EXP,
      ["turning", "quick=true", "seeds=4", "out={tmp}/exp"], None,
      {"holder": ["turning", "quick=true", "seeds=4", "out={tmp}/exp"], "timeout": 90}),
@@ -544,7 +544,8 @@ def main(argv) -> int:
                                 text=True, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         commit = "unknown"
-    probes = [p for p in PROBES if options.get("only", "") in p[0]]
+    wanted = options.get("only", "").split("|")  # only=a|b: the probes naming a or b
+    probes = [p for p in PROBES if any(w in p[0] for w in wanted)]
     rows = []
     t0 = time.perf_counter()
     for i, probe in enumerate(probes):

@@ -85,9 +85,21 @@ def exit_now(code: int) -> None:
     os._exit(code)
 
 
+_KEPT: list = []
+
+
+def keep_until_exit(sig: Interrupted) -> None:
+    """Keep the stopped command's frames (the signal's traceback) alive until the process ends:
+    freed while unwinding, they would release XLA's executables and buffers under its running
+    threads, the other way a stopped training ended in a segmentation fault."""
+    _KEPT.append(sig)
+
+
 def exit_code_of(main, argv) -> int:
     """main(argv)'s exit status for a command's `__main__`: a status of a stop by SIGINT or
-    SIGTERM (130, 143) ends the process at once (`exit_now`)."""
+    SIGTERM (130, 143) ends the process at once (`exit_now`). For the commands that compute in
+    their own process (train, deploy, evaluate); not for those with a pool of workers
+    (experiments, curves), whose multiprocessing clean-up the normal exit runs."""
     code = main(argv)
     if code in {128 + int(s) for s in SIGNALS}:
         exit_now(code)

@@ -1,6 +1,5 @@
 import sys
 
-from rlmpc_jax import signals
 from rlmpc_jax.experiments import main
 
-sys.exit(signals.exit_code_of(main, sys.argv[1:]))
+sys.exit(main(sys.argv[1:]))

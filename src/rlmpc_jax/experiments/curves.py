@@ -396,4 +396,4 @@ def _run_curves(names, ctx: Context, jobs: int, args, other: dict | None, out: p
 
 
 if __name__ == "__main__":
-    sys.exit(signals.exit_code_of(main, sys.argv[1:]))
+    sys.exit(main(sys.argv[1:]))
