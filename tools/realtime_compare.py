@@ -49,9 +49,12 @@ def _commit(src: str) -> str:
 
 
 def main(argv) -> int:
-    if "--help" in argv or "-h" in argv or len(argv) < 2:
-        print(__doc__)
-        return 0 if ("--help" in argv or "-h" in argv) else 2
+    from rlmpc_jax import cli  # light: the standard library only
+
+    cli.answer_doc_help(argv, __doc__, words=False)
+    if len(argv) < 2:
+        print(__doc__.split("\n\n")[1], file=sys.stderr)
+        return 2
     repeats = 3
     if "--repeats" in argv:
         k = argv.index("--repeats")

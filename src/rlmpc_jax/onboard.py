@@ -14,9 +14,10 @@ sensor and torque delay lines, bias walk, held estimate and draws) and the plant
     tau, state = leg_step(robot, state, now, readings.qvel[6:18])   # leg control, the drives
     physics step with tau; its readings are the next step's
 
-The MJX env (`envs.quadruped_env`) scans the sim steps of a policy step with `mjx.step`, the tick
-peeled off as a static choice (its MPC runs once a policy step, not in a select every sim step),
-and senses the start readings at reset; the CPU loop (`deploy.loop`) calls the same functions,
+The MJX env (`envs.quadruped_env`) runs the tick's hold and MPC once before a `lax.scan` of a
+policy step's sim steps (leg step, `mjx.step`, sense of its readings): the tick a static choice,
+not a select that would run the MPC every sim step; it senses the start readings at reset, as
+the CPU loop's first step does. The CPU loop (`deploy.loop`) calls the same functions,
 jitted, between MuJoCo C steps. The two loops differ in the physics call, in how each draws its
 sensors' noise (numpy in the CPU loop, jax.random in MJX: the ideal robot's white noise is added
 by the loop, a twin's sensor model runs in `sense` on the loop's standard normals) and in what
