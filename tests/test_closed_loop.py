@@ -24,10 +24,11 @@ def recorded():
         jax.debug.callback(lambda *a: captured.append([np.asarray(v) for v in a]), *problem)
         return env_solver.solve(problem, warm)
 
-    env._solver = env_solver._replace(solve=spy)  # traced into env.step by record() below
+    robot = env._onboard  # the robot's step holds the solver the env's MPC tick calls
+    env._onboard = robot._replace(solver=env_solver._replace(solve=spy))  # traced by record()
     rec = cl.record(env, lambda obs: policy.forward(obs, jnp), ENVS, STEPS, seed=3, chunk=STEPS)
     jax.effects_barrier()
-    env._solver = env_solver
+    env._onboard = robot
     problems = cl.build_qps(env, rec.inputs)
     return env, rec, problems, captured
 
