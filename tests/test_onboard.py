@@ -54,7 +54,8 @@ def _replay(env_config: EnvConfig, policy_tick: bool):
     twin = twin_lib.get(env_config.twin)
     loop = deploy.Loop(robots.get("a1"), env.controller, env_config.estimator, "admm", qpos0, [],
                        twin)
-    packed = loop.initial(qpos0, 0.0, start[37:71])  # a twin's sensor line: the true start vector
+    sensors0 = onboard.split_readings(start)[0].sensors  # a twin: the true start vector
+    packed = loop.initial(qpos0, 0.0, sensors0)
     height = np.float32(robots.get("a1").nominal_height)
     env_tau, cpu_tau = [], []
     readings = start

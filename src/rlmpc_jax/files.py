@@ -33,11 +33,14 @@ def folder_lock(folder, lock_name: str, what: str, key: str = "out"):
     except OSError as err:
         raise ValueError(f"{key}={str(folder)!r}: cannot make the folder "
                          f"({err.strerror or err})") from None
+    def refused(err):  # a full disk, a read-only folder
+        return ValueError(f"{key}={str(folder)!r}: cannot write its lock file {lock_name} "
+                          f"({err.strerror or err})")
+
     try:
         lock = open(folder / lock_name, "a+")
-    except OSError as err:  # a full disk, a read-only folder
-        raise ValueError(f"{key}={str(folder)!r}: cannot write its lock file {lock_name} "
-                         f"({err.strerror or err})") from None
+    except OSError as err:
+        raise refused(err) from None
     with lock:
         try:
             fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
@@ -52,8 +55,7 @@ def folder_lock(folder, lock_name: str, what: str, key: str = "out"):
             lock.write(str(os.getpid()))
             lock.flush()
         except OSError as err:
-            raise ValueError(f"{key}={str(folder)!r}: cannot write its lock file {lock_name} "
-                             f"({err.strerror or err})") from None
+            raise refused(err) from None
         try:
             yield
         finally:

@@ -6,7 +6,7 @@ sensor and torque delay lines, bias walk, held estimate and draws) and the plant
 (`Readings`). Per sim step i of an MPC period (j = i mod substeps; j = 0 is the 33 Hz tick):
 
     state = sense(robot, state, readings, z)          # sensor model, estimator update
-    now = estimate(robot, state, qpos, qvel)          # what the controller sees
+    now = estimate(robot, state, truth)               # truth = estimator.truth(qpos, qvel)
     state = hold(robot, state, now, j)                # a twin keeps the next tick's estimate
     at a tick:  frame = observe(robot, state, now, command, contacts, last_action)
                 (the policy runs on the frame's history)
@@ -32,6 +32,7 @@ from __future__ import annotations
 from typing import Any, NamedTuple
 
 import jax
+import jax.numpy as jnp
 
 from rlmpc_jax import controller as ctl
 from rlmpc_jax import estimator as est
@@ -100,6 +101,26 @@ class Readings(NamedTuple):
     found: jax.Array
 
 
+# The readings of a sim step and the twin's normals as one float32 vector (the CPU loop's one
+# input a call; the MJX env's trace of its robot's step): its parts, in order, and their sizes.
+READINGS_LAYOUT = (("qpos", 19), ("qvel", 18), ("sensors", 34), ("found", 4), ("z", 68))
+READINGS_SIZE = sum(size for _, size in READINGS_LAYOUT)  # 143
+
+
+def flat_readings(readings: Readings, z, xp=jnp):
+    """(READINGS_SIZE,) the readings and the normals z (68,) in READINGS_LAYOUT (xp: jax.numpy,
+    or numpy for the CPU loop's host-side vector)."""
+    return xp.concatenate([readings.qpos, readings.qvel, readings.sensors, readings.found, z])
+
+
+def split_readings(flat):
+    """(Readings, z (68,)) of a READINGS_LAYOUT vector (READINGS_SIZE,)."""
+    parts, start = {}, 0
+    for name, size in READINGS_LAYOUT:
+        parts[name], start = flat[start:start + size], start + size
+    return Readings(parts["qpos"], parts["qvel"], parts["sensors"], parts["found"]), parts["z"]
+
+
 def initial(robot: Robot, truth0: est.Estimate, phase=0.0, plant=None) -> RobotState:
     """The state of a robot standing at truth0, gait at `phase`; plant: the twin's PlantState
     (`twin.plant_init`; required on a twin, ignored on the ideal robot)."""
@@ -134,10 +155,10 @@ def hold(robot: Robot, state: RobotState, now: est.Estimate, j) -> RobotState:
     return state._replace(plant=plant)
 
 
-def estimate(robot: Robot, state: RobotState, qpos, qvel) -> est.Estimate:
-    """The estimate now (the leg control's): the estimator's current one, with the simulator's
-    state qpos (19,), qvel (18,) for the truth."""
-    return robot.estimator.current(state.estimator, est.truth(qpos, qvel))
+def estimate(robot: Robot, state: RobotState, truth: est.Estimate) -> est.Estimate:
+    """The estimate now (the leg control's): the estimator's current one; truth: the
+    simulator's state (`estimator.truth(qpos, qvel)`, which the truth estimator returns)."""
+    return robot.estimator.current(state.estimator, truth)
 
 
 def seen_at_tick(robot: Robot, state: RobotState, now: est.Estimate) -> est.Estimate:

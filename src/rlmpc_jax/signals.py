@@ -50,11 +50,18 @@ def _in_host_callback(frame) -> bool:
     return False
 
 
+# Every Interrupted raised, kept to the end of the process: its traceback holds the stopped
+# command's frames, which freed while unwinding would release XLA's executables and buffers
+# under its running threads (a stopped training once ended in a segmentation fault that way).
+_RAISED: list = []
+
+
 def _raise(signum, frame):
     if _in_host_callback(frame):  # raised here it would be the computation's error
         threading.Timer(DEFER_S, os.kill, (os.getpid(), signum)).start()
         return
-    raise Interrupted(signum)
+    _RAISED.append(Interrupted(signum))
+    raise _RAISED[-1]
 
 
 @contextlib.contextmanager
@@ -83,16 +90,6 @@ def exit_now(code: int) -> None:
         except (OSError, ValueError):
             pass
     os._exit(code)
-
-
-_KEPT: list = []
-
-
-def keep_until_exit(sig: Interrupted) -> None:
-    """Keep the stopped command's frames (the signal's traceback) alive until the process ends:
-    freed while unwinding, they would release XLA's executables and buffers under its running
-    threads, the other way a stopped training ended in a segmentation fault."""
-    _KEPT.append(sig)
 
 
 def exit_code_of(main, argv) -> int:

@@ -60,5 +60,10 @@ class Action(NamedTuple):
     dq: jnp.ndarray
 
     @staticmethod
+    def of_vector(action) -> "Action":
+        """The Action of an (18,) [Δα, Δa, Δq] vector."""
+        return Action(action[0:3], action[3:6], action[6:18])
+
+    @staticmethod
     def zeros(dtype=jnp.float32) -> "Action":
         return Action(jnp.zeros(3, dtype), jnp.zeros(3, dtype), jnp.zeros(12, dtype))

@@ -250,7 +250,6 @@ def main(argv=None) -> int:
                     print(f"[deploy] {stale}", file=sys.stderr)
             summary, _ = run(args)
     except signals.Interrupted as sig:
-        signals.keep_until_exit(sig)
         part = getattr(sig, "summary", None)
         kept = (f"the summary of the {part['duration_s']:.2f} s simulated (marked interrupted) "
                 f"is written where out=/log= asked" if part is not None else "nothing written")

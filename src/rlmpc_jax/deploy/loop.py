@@ -117,17 +117,6 @@ def _unflatten_info(flat) -> StepInfo:
     return StepInfo(*(flat[a:b].reshape(shape) for a, b, shape in _INFO_SLICES))
 
 
-# The plant's readings at a sim step, one float32 vector a call (`Loop.readings`): qpos (19),
-# qvel (18), the sensor vector (34), the foot contact sensors (4), the twin's normals z (68).
-_READINGS = ((0, 19), (19, 37), (37, 71), (71, 75), (75, 143))
-
-
-def _split_readings(flat):
-    """(onboard.Readings, z (68,)) of a `Loop.readings` vector."""
-    qpos, qvel, sensors, found, z = (flat[a:b] for a, b in _READINGS)
-    return onboard.Readings(qpos, qvel, sensors, found), z
-
-
 class Loop:
     """The robot's step (`rlmpc_jax.onboard`) between MuJoCo C steps, jitted, built once per
     robot/config. The robot's state stays packed in one device vector between calls.
@@ -178,21 +167,25 @@ class Loop:
         ticks); the policy's frame."""
         unravel, robot = self._unravel, self.onboard
 
+        def now_of(state, readings):
+            return onboard.estimate(robot, state, est.truth(readings.qpos, readings.qvel))
+
         def sense(packed, flat, j):
-            readings, z = _split_readings(flat)
+            readings, z = onboard.split_readings(flat)
             state = onboard.sense(robot, unravel(packed), readings, z)
-            now = onboard.estimate(robot, state, readings.qpos, readings.qvel)
+            now = now_of(state, readings)
             return ravel_pytree(onboard.hold(robot, state, now, j))[0]
 
         def act(packed, flat, command, action, run_mpc: bool):
             """(packed, torques applied (12,), StepInfo flattened (35,)): three outputs (one
             concatenated vector rounds the torques differently, and committed runs would not
             replay)."""
-            readings, _ = _split_readings(flat)
+            readings, _ = onboard.split_readings(flat)
             state = unravel(packed)
-            now = onboard.estimate(robot, state, readings.qpos, readings.qvel)
+            now = now_of(state, readings)
             if run_mpc:
-                state = onboard.mpc_tick(robot, state, now, _command(command), _action(action))
+                state = onboard.mpc_tick(robot, state, now, _command(command),
+                                         ctl.Action.of_vector(action))
             tau, state = onboard.leg_step(robot, state, now, readings.qvel[6:18])
             ctrl = state.ctrl
             info = StepInfo(now.pos, now.vel, ctrl.forces, ctrl.contact_plan[0],
@@ -203,10 +196,10 @@ class Loop:
             return act(sense(packed, flat, j), flat, command, action, run_mpc)
 
         def observe(packed, flat, command, contacts, last_action):
-            readings, _ = _split_readings(flat)
+            readings, _ = onboard.split_readings(flat)
             state = unravel(packed)
-            now = onboard.estimate(robot, state, readings.qpos, readings.qvel)
-            return onboard.observe(robot, state, now, _command(command), contacts, last_action)
+            return onboard.observe(robot, state, now_of(state, readings), _command(command),
+                                   contacts, last_action)
 
         self._sense = jax.jit(sense)
         self._act = {tick: jax.jit(functools.partial(act, run_mpc=tick)) for tick in (True, False)}
@@ -229,9 +222,10 @@ class Loop:
 
     @staticmethod
     def readings(qpos, qvel, sensors, found, z) -> np.ndarray:
-        """(143,) float32 one sim step's readings (onboard.Readings and the normals z) as the
-        jitted calls take them: qpos (19,), qvel (18,), sensors (34,), found (4,), z (68,)."""
-        return np.concatenate([qpos, qvel, sensors, found, z]).astype(np.float32, copy=False)
+        """(onboard.READINGS_SIZE,) float32 one sim step's readings as the jitted calls take them
+        (`onboard.flat_readings`): qpos (19,), qvel (18,), sensors (34,), found (4,), z (68,)."""
+        flat = onboard.flat_readings(onboard.Readings(qpos, qvel, sensors, found), z, np)
+        return flat.astype(np.float32, copy=False)
 
     def sense(self, packed, readings, j: int):
         """The packed state after sim step j's sensing (`onboard.sense`, then `onboard.hold` of
@@ -271,11 +265,6 @@ class Loop:
 def _command(command) -> mpc.Command:
     """The MPC's Command of a (4,) [vx, vy, yaw rate, height] vector."""
     return mpc.Command(command[0:2], command[2], command[3])
-
-
-def _action(action) -> ctl.Action:
-    """The Action of an (18,) [Δα, Δa, Δq] vector."""
-    return ctl.Action(action[0:3], action[3:6], action[6:18])
 
 
 class PolicyStep:

@@ -65,11 +65,6 @@ class SubstepOut(NamedTuple):
     readings: jax.Array | None = None
 
 
-def _flat_readings(readings: onboard.Readings, z):
-    """(143,) the readings and normals in the CPU loop's `deploy.Loop.readings` layout."""
-    return jnp.concatenate([readings.qpos, readings.qvel, readings.sensors, readings.found, z])
-
-
 class EpisodeState(NamedTuple):
     """What one episode carries from env step to env step: State.info["episode"], which
     envs.wrappers.AutoResetWrapper replaces whole when the episode ends. Leaves are arrays, with
@@ -322,7 +317,7 @@ class QuadrupedEnv(Env):
             estimator=est_state, plant=plant)
         info = {"episode": episode, "rng": rng}
         if self._trace:  # the start readings; each step's torques and readings (`step`)
-            info["robot_start"] = _flat_readings(readings, z)
+            info["robot_start"] = onboard.flat_readings(readings, z)
             info["robot_trace"] = jnp.zeros((self.controller.substeps, 12 + 143), jnp.float32)
         if conditions is not None:
             info["conditions"] = jax.tree_util.tree_map(jnp.asarray, conditions)
@@ -348,7 +343,7 @@ class QuadrupedEnv(Env):
         k_sensors = jax.random.fold_in(info["rng"], 0x5E45)
         normalised = jnp.clip(action, -1.0, 1.0)
         scaled = normalised * jnp.asarray(self.action_bounds)
-        act = ctl.Action(scaled[0:3], scaled[3:6], scaled[6:18])
+        act = ctl.Action.of_vector(scaled)
         command, target = commands.advance_command(task, config, episode.command,
                                                    episode.command_target, episode.step, k_cmd)
         disturbance = commands.advance_disturbance(task, config, episode.disturbance,
@@ -392,7 +387,7 @@ class QuadrupedEnv(Env):
         """The MPC at the policy step's tick (`onboard.mpc_tick`: on a twin on the estimate held
         for this tick). Returns the onboard.RobotState."""
         state = onboard.RobotState(episode.ctrl, episode.estimator, episode.plant)
-        now = onboard.estimate(self._onboard, state, data.qpos, data.qvel)
+        now = self._seen(state, data)
         state = onboard.hold(self._onboard, state, now, 0)
         return onboard.mpc_tick(self._onboard, state, now, cmd, act)
 
@@ -414,7 +409,7 @@ class QuadrupedEnv(Env):
         def substep(carry, xs):
             data, state = carry
             e = estimator.truth(data.qpos, data.qvel)
-            now = onboard.estimate(robot, state, data.qpos, data.qvel)
+            now = onboard.estimate(robot, state, e)
             # (the tick's own capture was made before the MPC, `_mpc_tick`: -1 captures nothing)
             state = onboard.hold(robot, state, now, jnp.where(xs["j"] > 0, xs["j"], -1))
             tau, state = onboard.leg_step(robot, state, now, data.qvel[6:18])
@@ -431,7 +426,7 @@ class QuadrupedEnv(Env):
             vel_body = e.rot.T @ e.vel
             out = SubstepOut(power, vel_body[:2], e.omega[2])
             if self._trace:
-                out = out._replace(tau=tau, readings=_flat_readings(readings, z))
+                out = out._replace(tau=tau, readings=onboard.flat_readings(readings, z))
             if conditions is not None:  # the trunk and the fall test after this sim step
                 fell = self._fallen(data)
                 out = out._replace(base=jnp.concatenate([data.qpos[0:7], data.qvel[0:6]]),
@@ -507,11 +502,14 @@ class QuadrupedEnv(Env):
     def estimate(self, state: State):
         """The Estimate the controller and the policy see in `state` (its estimator's current
         one: the truth, or the filter's last update)."""
-        return self._seen(state.info["episode"].estimator, state.pipeline_state)
+        episode = state.info["episode"]
+        return self._seen(onboard.RobotState(episode.ctrl, episode.estimator, episode.plant),
+                          state.pipeline_state)
 
-    def _seen(self, est_state, data):
-        """The estimator's current Estimate with the true state of `data`."""
-        return self._estimator.current(est_state, estimator.truth(data.qpos, data.qvel))
+    def _seen(self, robot_state: onboard.RobotState, data):
+        """The estimate now (`onboard.estimate`) of `robot_state` with the true state of `data`."""
+        return onboard.estimate(self._onboard, robot_state,
+                                estimator.truth(data.qpos, data.qvel))
 
     def _readings(self, before, after, key):
         """(onboard.Readings, z) of one sim step from `before` to `after` (at reset both the
@@ -545,7 +543,7 @@ class QuadrupedEnv(Env):
     def _frame(self, data, robot_state: onboard.RobotState, command, last_action):
         """The policy's frame (`onboard.observe`) in `data` with `robot_state`, at the tick that
         comes: with the tick's capture made (as `_mpc_tick` makes it again before the MPC)."""
-        now = onboard.estimate(self._onboard, robot_state, data.qpos, data.qvel)
+        now = self._seen(robot_state, data)
         robot_state = onboard.hold(self._onboard, robot_state, now, 0)
         return onboard.observe(self._onboard, robot_state, now, self._command_struct(command),
                                self._foot_contacts(data), last_action)

@@ -213,7 +213,6 @@ def main(argv=None) -> int:
         print(f"train: {err}", file=sys.stderr)
         return 2
     except signals.Interrupted as sig:
-        signals.keep_until_exit(sig)
         print(f"train: {interrupted_note(sig, cfg)}", file=sys.stderr)
         return sig.exit_code
     return 0
