@@ -2,6 +2,7 @@
 import dataclasses
 import json
 import pathlib
+import shutil
 
 import numpy as np
 import pytest
@@ -130,13 +131,17 @@ def test_quick_running_scenario_end_to_end(tmp_path, constant_policy):
 
 
 def test_committed_running_policy_keeps_its_speed_while_steering(tmp_path):
-    """The paper's run-then-steer scenario (Fig. 5) with policies/a1_running.npz, full length: it
+    """The paper's run-then-steer scenario (Fig. 5) on the ideal plant with the ideal plant's
+    running policy (policies/a1_running_ideal.npz, the one of results/paper), full length: it
     holds 2.51 m/s at 0.48 rad/s while steering (results/paper/run_steer.json). A running policy
     trained without yaw commands turned the wrong way and fell there; the baseline holds 2.03
     m/s."""
     root = pathlib.Path(__file__).resolve().parents[1]
+    policies = tmp_path / "policies"
+    policies.mkdir()
+    shutil.copy(root / "policies" / "a1_running_ideal.npz", policies / "a1_running.npz")
     out = tmp_path / "results"
-    experiments.run(["run_steer"], out, {"policies_dir": root / "policies"})
+    experiments.run(["run_steer"], out, {"policies_dir": policies})
     rows = {r["controller"]: r for r in json.loads((out / "run_steer.json").read_text())["rows"]}
     rl, baseline = rows["rl"], rows["baseline"]
     assert rl["status"] == "ok" and not rl["fell"]
@@ -330,8 +335,6 @@ def test_a_curve_split_by_controller_merges_into_the_whole(tmp_path, monkeypatch
 def test_mjx_cells_run_a_rows_pair_in_one_batch(tmp_path, monkeypatch):
     """A row's baseline and RL cells whose cases differ only in policy= go to evaluate_case once,
     with_baseline=True, and each cell takes its own half's results."""
-    import shutil
-
     from rlmpc_jax import evaluate
 
     shutil.copy(pathlib.Path(__file__).parents[1] / "policies" / "a1_running.npz", tmp_path)

@@ -108,16 +108,20 @@ def test_save_npz_refuses_an_unknown_provenance_key(tmp_path):
 
 def test_table_marks_rl_cells_of_older_controller_policies(tmp_path, monkeypatch):
     """The committed running.json with its rows as written before the field (the field taken
-    out again) renders with its RL cell marked: the policy file its rows name has no
-    fingerprint. A recorded "current" is unmarked, and so is a row whose policy file is not
-    there; the baseline is never marked."""
+    out again) renders with its RL cell marked: the policy file its rows name (the ideal
+    plant's, under its name of today) has no fingerprint. A recorded "current" is unmarked,
+    and so is a row whose policy file is not there; the baseline is never marked."""
     from rlmpc_jax.experiments import table
 
     monkeypatch.chdir(ROOT)
     result = json.loads((ROOT / "results" / "paper" / "running.json").read_text())
     assert {r.get("policy_controller") for r in result["rows"] if r["controller"] == "rl"} \
         == {"absent"}  # stamped, as every committed row that ran a policy
+    # the rows' policy is the ideal plant's running policy, a1_running_ideal.npz since its
+    # retrained successor took its name
     result["rows"] = [{k: v for k, v in r.items() if k != "policy_controller"}
+                      | {"argv": [a.replace("a1_running.npz", "a1_running_ideal.npz")
+                                  for a in r["argv"]]}
                       for r in result["rows"]]
 
     def rendered(rows):
@@ -138,21 +142,27 @@ def test_table_marks_rl_cells_of_older_controller_policies(tmp_path, monkeypatch
     assert table.OLDER_NOTE not in rendered(moved)[0]
 
 
-def test_evaluate_and_experiments_say_it_once(capsys, monkeypatch):
+def test_evaluate_and_experiments_say_it_once(capsys, monkeypatch, tmp_path):
     """The same check in evaluate (policy= or case=) and the experiments (one line a policy
-    file, whatever the number of its runs), for the committed running policy (of the ideal
-    plant, before the fingerprint)."""
+    file, whatever the number of its runs), for the ideal plant's running policy (committed
+    before the fingerprint, kept beside its retrained successor)."""
     from rlmpc_jax import evaluate, experiments
     from rlmpc_jax.experiments import scenarios
 
     monkeypatch.chdir(ROOT)
-    line = policy.controller_mismatch(policy.load_npz("policies/a1_running.npz"),
-                                      "policies/a1_running.npz")
+    line = policy.controller_mismatch(policy.load_npz("policies/a1_running_ideal.npz"),
+                                      "policies/a1_running_ideal.npz")
     assert line is not None
     capsys.readouterr()
-    args, _ = evaluate.parse_args(["case=policy=policies/a1_running.npz vx=1", "envs=1"])
+    args, _ = evaluate.parse_args(["case=policy=policies/a1_running_ideal.npz vx=1", "envs=1"])
     evaluate._say_stale_policy(args)
     assert capsys.readouterr().err == f"[evaluate] {line}\n"
-    ctx = scenarios.Context(policies_dir=pathlib.Path("policies"), quick=True, seeds=3)
+    (tmp_path / "a1_running.npz").write_bytes((ROOT / "policies/a1_running_ideal.npz").read_bytes())
+    ctx = scenarios.Context(policies_dir=tmp_path, quick=True, seeds=3)
     experiments._say_stale_policies({"running": scenarios.SCENARIOS["running"](ctx)})
+    line = policy.controller_mismatch(policy.load_npz(tmp_path / "a1_running.npz"),
+                                      str(tmp_path / "a1_running.npz"))
     assert capsys.readouterr().err == f"[experiments] {line}; its rows are marked\n"
+    fresh = scenarios.Context(policies_dir=ROOT / "policies", quick=True, seeds=3)
+    experiments._say_stale_policies({"running": scenarios.SCENARIOS["running"](fresh)})
+    assert capsys.readouterr().err == ""  # the retrained running policy: today's controller

@@ -293,12 +293,13 @@ def test_resume_refuses_changed_task_settings(smoke_run, tmp_path, capsys):
 
 def test_capability_check_tells_the_running_policy_from_the_baseline(tmp_path):
     """The speed-goal reader on the paper's running scenario: the zero-action MPC peaks at 2.71 m/s
-    (results/paper/running.json), the committed running policy at 3.29 m/s (goal >= 3)."""
+    (results/paper/running.json), the ideal plant's running policy (policies/a1_running_ideal.npz)
+    at 3.29 m/s (goal >= 3)."""
     from rlmpc_jax.experiments import capability
 
     baseline = capability.check("running", "none")
     root = pathlib.Path(__file__).resolve().parents[1]
-    trained = capability.check("running", root / "policies" / "a1_running.npz")
+    trained = capability.check("running", root / "policies" / "a1_running_ideal.npz")
     assert not baseline["met"] and 2.5 < baseline["metric"] < 3.0
     on_estimate = capability.check("running", "none", estimator="kalman")  # noisy sensors, filter
     assert 2.5 < on_estimate["metric"] < 3.0 and on_estimate["metric"] != baseline["metric"]
@@ -306,7 +307,7 @@ def test_capability_check_tells_the_running_policy_from_the_baseline(tmp_path):
     run = tmp_path / "run"
     (run / "exports").mkdir(parents=True)
     for step in (2_000_000, 500_000):
-        shutil.copyfile(root / "policies" / "a1_running.npz",
+        shutil.copyfile(root / "policies" / "a1_running_ideal.npz",
                         run / "exports" / f"policy_{step}.npz")
     (run / "exports" / "policy_notes.npz").write_text("")  # not an export: ignored
     assert [s for s, _ in capability.exports_of(run)] == [500_000, 2_000_000]

@@ -23,7 +23,7 @@ import numpy as np
 DEPLOY_RUNS = {
     "baseline_trot": ["vx=0.8", "duration=1.2"],
     "baseline_kalman": ["vx=0.5", "duration=1.2", "estimator=kalman", "seed=2"],
-    "policy_running": ["policy=policies/a1_running.npz", "vx=2.0", "duration=1.2"],
+    "policy_running": ["policy=policies/a1_running_ideal.npz", "vx=2.0", "duration=1.2"],
     "turning_draw": ["policy=policies/a1_turning.npz", "yaw_rate=5", "duration=1.2",
                      "draw=turning", "seed=3"],
     "twin_kalman": ["policy=policies/a1_turning_kalman.npz", "yaw_rate=3", "duration=1.2",

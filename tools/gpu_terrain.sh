@@ -26,6 +26,9 @@
 #     <work>/heldout_0.15/curve_heldout.json is the whole table.
 # CPU_JOB="<command line>": run on the CPU cores from the start, beside everything else, in the
 # work folder, its outputs under cpu_out/ (copied by every call).
+# GPU_JOB="<command line>": run on the GPU once the TRAIN list and its evaluations are done (at
+# once with TRAIN empty), in the work folder, its outputs under gpu_out/ (copied by every call),
+# e.g. the paper table's MJX column at 1024 envs (docs/training.md).
 # POLICY_IN=<blocks policy> (copied at start) skips the blocks training: the RL half runs that
 # policy, and the GPU trains TRAIN instead (default: nothing), the GPU queue's step 2 in the same
 # hold: TRAIN="running:400 turning:700" trains each name for its seconds (SIGTERM at the end of
@@ -46,7 +49,7 @@ export PYTHONUNBUFFERED=1
 collect() {
   mkdir -p "$out"
   cp -a "$W/logs" "$out/" 2>/dev/null
-  for d in bench heldout_baseline heldout_0.13 heldout_0.10 heldout_0.15 eval cpu_out; do
+  for d in bench heldout_baseline heldout_0.13 heldout_0.10 heldout_0.15 eval cpu_out gpu_out; do
     [ -d "$W/$d" ] && cp -a "$W/$d" "$out/"
   done
   for run in "$W"/runs/*/; do
@@ -150,6 +153,12 @@ if [ "$mode" = _drive ]; then
     wait
     [ -f trained/a1_blocks_kalman_uneven.npz ] && [ ! -f "$W/policy_in.npz" ] &&
       cp trained/a1_blocks_kalman_uneven.npz policies/
+    if [ -n "${GPU_JOB:-}" ]; then
+      mkdir -p "$W/gpu_out"
+      echo "driver: gpu job $(date -u +%T)"
+      bash -c "$GPU_JOB" > logs/gpu_job.log 2>&1
+      echo "driver: gpu job exit $? $(date -u +%T)"
+    fi
     touch "$W/gpu_done" ) &
   gpu=$!
   # Without POLICY_IN the RL half needs the blocks policy trained above.
@@ -197,7 +206,7 @@ echo "== driver"; cat "$W/logs/driver.log"
 for f in "$W"/logs/train_*.log; do
   [ -f "$f" ] && { echo "== $(basename "$f" .log)"; grep -E '^\[train\]' "$f" | tail -3; }
 done
-for f in heldout_baseline heldout_rl cpu_job; do
+for f in heldout_baseline heldout_rl cpu_job gpu_job; do
   echo "== $f"
   [ -f "$W/logs/$f.log" ] && tr '\r' '\n' < "$W/logs/$f.log" | grep -v '^ *$' | tail -2
 done

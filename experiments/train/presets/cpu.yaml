@@ -3,8 +3,9 @@
 # 128 envs, `python -m rlmpc_jax.bench.env envs=32,128`, so more envs buy no speed there),
 # 256 trajectories of 20 steps per PPO update (5120 env steps), no evaluation rollouts during
 # training (one episode of sequential steps costs as much as ~25 updates there); a checkpoint
-# and policy.npz every 215 k steps. policies/a1_uncertainty.npz: 2.37 M steps in 99 minutes on
-# 2 cores (350-480 steps/s, first epoch after about 10 minutes).
+# and policy.npz every 215 k steps. An uncertainty policy of 2.37 M steps took 99 minutes on
+# 2 cores (350-480 steps/s, first epoch after about 10 minutes;
+# results/eval/a1_uncertainty_cpu_2.37M.json).
 num_envs: 128
 total_steps: 3000000
 ppo:
