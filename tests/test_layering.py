@@ -121,3 +121,40 @@ def test_the_design_documents_layer_table_is_this_order():
     rows = [line for line in table.splitlines()[2:] if line.startswith("|")]
     documented = [tuple(re.findall(r"`([a-z_]+)/?`", row.split("|")[2])) for row in rows]
     assert documented == [tuple(u for u in layer if u != "rlmpc_jax") for layer in LAYERS]
+
+
+# Files a concept each (docs/design.md): a module over this many lines, or a function over
+# that many, is a sign that a concept wants a file or a named piece of its own.
+MAX_MODULE_LINES, MAX_FUNCTION_LINES = 600, 80
+
+
+def sizes_over_limits(package: pathlib.Path) -> list[str]:
+    """Every module of `package` over MAX_MODULE_LINES lines and every function (nested ones
+    too, decorators and docstring included) over MAX_FUNCTION_LINES, as 'path: what (lines)'."""
+    over = []
+    for path in sorted(package.rglob("*.py")):
+        text = path.read_text()
+        name = path.relative_to(package.parent)
+        if (lines := len(text.splitlines())) > MAX_MODULE_LINES:
+            over.append(f"{name}: module ({lines} lines)")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                first = min([node.lineno] + [d.lineno for d in node.decorator_list])
+                if (lines := node.end_lineno - first + 1) > MAX_FUNCTION_LINES:
+                    over.append(f"{name}: {node.name} ({lines} lines)")
+    return over
+
+
+def test_no_module_over_600_lines_and_no_function_over_80():
+    assert sizes_over_limits(PACKAGE) == []
+
+
+def test_the_size_check_catches_a_long_function_and_a_long_module(tmp_path):
+    package = tmp_path / "pkg"
+    package.mkdir()
+    body = "\n".join(f"    x{i} = {i}" for i in range(MAX_FUNCTION_LINES))
+    (package / "long_function.py").write_text(f"def f():\n{body}\n")
+    (package / "long_module.py").write_text("x = 1\n" * (MAX_MODULE_LINES + 1))
+    (package / "fine.py").write_text("def g():\n    return 1\n")
+    assert sizes_over_limits(package) == ["pkg/long_function.py: f (81 lines)",
+                                          "pkg/long_module.py: module (601 lines)"]

@@ -303,8 +303,45 @@ def main(argv=None) -> int:
     dev["openblas_num_threads"] = one_blas_thread()  # before the first computation loads LAPACK
     robot = robots.get(args.robot)
     config = mpc.MPCConfig()
-    batches, cholesky_batches = list(args.batches), list(args.cholesky_batches)
-    repeats, iters, budget_s = args.repeats, args.iters, args.budget_s
+    solvers, precisions = _checked_solvers(args, on_gpu)
+    out = pathlib.Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    print(f"device: {dev['device_kind']} ({dev['platform']}), robot {robot.name}, "
+          f"ADMM iters {args.iters}", flush=True)
+    # The MPC's QPs: C is the friction pyramid, one block a foot (as controller.MPC_ADMM's).
+    settings = qp.ADMMSettings(iters=args.iters, blocks=FOOT_BLOCK)
+    if args.stages:
+        return _run_stages(argv, out, dev, robot, config, settings, args)
+    result = {"device": dev, "robot": robot.name, "n": config.num_variables,
+              "m": config.num_constraints, "repeats": args.repeats, "throughput": {}}
+
+    def report():
+        return write_report(out, dev, robot, config, args.iters, args.repeats, result)
+
+    if "pallas_multi" in solvers:  # what the kernel will choose on this card
+        budget = admm_pallas_multi.device_budget()
+        try:
+            sizes = admm_pallas_multi.block_sizes(config.horizon, 4, **budget.limits())._asdict()
+        except ValueError as err:
+            sizes = {"refused": str(err)}
+        result["pallas_multi_block_sizes"] = {**sizes, "budget": budget.source}
+    for precision in precisions:
+        for solver in solvers:
+            _throughput_of(solver, precision, robot, config, settings, args,
+                           start + args.budget_s, result, report)
+    qp64 = _accuracy_by_precision(precisions, robot, config, settings, args.accuracy_qps,
+                                  result, report)
+    print("PIQP on one CPU core ...", flush=True)
+    result["piqp_one_core"] = piqp_time_one_core(qp64)
+    print(f"  median {result['piqp_one_core']['median_ms']:.3f} ms per QP", flush=True)
+    result["total_s"] = time.perf_counter() - start
+    print("\n".join(report()))
+    return 0
+
+
+def _checked_solvers(args: QPBenchArgs, on_gpu: bool) -> tuple[list[str], list[str]]:
+    """The solvers and matmul precisions asked for, each checked (bench.cli.Refusal, one line:
+    an unknown solver, a kernel without a GPU, an unknown precision)."""
     solvers = args.solvers.split(",")
     for solver in solvers:
         if solver not in SOLVERS:
@@ -316,72 +353,57 @@ def main(argv=None) -> int:
         precisions = [check_precision(p) for p in args.precisions.split(",")]
     except ValueError as err:
         raise bench_cli.Refusal(f"precisions: {err}") from None
-    deadline = start + budget_s
-    out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    print(f"device: {dev['device_kind']} ({dev['platform']}), robot {robot.name}, "
-          f"ADMM iters {iters}", flush=True)
-    # The MPC's QPs: C is the friction pyramid, one block a foot (as controller.MPC_ADMM's).
-    settings = qp.ADMMSettings(iters=iters, blocks=FOOT_BLOCK)
-    if args.stages:
-        return _run_stages(argv, out, dev, robot, config, settings, args)
-    result = {"device": dev, "robot": robot.name, "n": config.num_variables,
-              "m": config.num_constraints, "repeats": repeats, "throughput": {}}
+    return solvers, precisions
 
-    def report():
-        return write_report(out, dev, robot, config, iters, repeats, result)
 
-    if "pallas_multi" in solvers:  # what the kernel will choose on this card
-        budget = admm_pallas_multi.device_budget()
-        try:
-            sizes = admm_pallas_multi.block_sizes(config.horizon, 4, **budget.limits())._asdict()
-        except ValueError as err:
-            sizes = {"refused": str(err)}
-        result["pallas_multi_block_sizes"] = {**sizes, "budget": budget.source}
+def _throughput_of(solver: str, precision: str, robot, config, settings, args: QPBenchArgs,
+                   deadline: float, result: dict, report) -> None:
+    """One solver's throughput rows at one precision into result["throughput"] (report()
+    after each row). A kernel that fails to lower marks its remaining batches skipped, with
+    the reason, and costs the others nothing."""
+    key = solver if precision == "highest" else f"{solver}, {precision} precision"
+    print(f"throughput, ADMM linear solver '{key}':", flush=True)
+    s = dataclasses.replace(settings, matmul_precision=precision,
+                            linear_solver="cholesky" if solver == "cholesky" else "inverse")
+    sizes = (list(args.batches) if solver != "cholesky" else
+             [b for b in args.batches if b in args.cholesky_batches])
 
-    runs = [(solver, precision) for precision in precisions for solver in solvers]
-    for solver, precision in runs:
-        key = solver if precision == "highest" else f"{solver}, {precision} precision"
-        print(f"throughput, ADMM linear solver '{key}':", flush=True)
-        s = dataclasses.replace(settings, matmul_precision=precision,
-                                linear_solver="cholesky" if solver == "cholesky" else "inverse")
-        sizes = batches if solver != "cholesky" else [b for b in batches if b in cholesky_batches]
+    def on_row(rows):
+        result["throughput"][key] = rows
+        report()
 
-        def on_row(rows, key=key):
-            result["throughput"][key] = rows
-            report()
+    try:
+        throughput(robot, config, s, sizes, args.repeats, args.input_sets, deadline,
+                   on_row, kernel=solver if solver in KERNELS else None)
+    except Exception as err:  # noqa: BLE001 -- a kernel that fails to lower must not cost the rest
+        if solver not in KERNELS:
+            raise
+        reason = f"failed: {type(err).__name__}: {str(err).splitlines()[0][:300]}"
+        print(f"  {solver} {reason}", flush=True)
+        done = result["throughput"].get(key, [])
+        result["throughput"][key] = done + [
+            {"batch": b, "skipped": reason} for b in sizes[len(done):]]
+        report()
 
-        try:
-            throughput(robot, config, s, sizes, repeats, args.input_sets, deadline,
-                       on_row, kernel=solver if solver in KERNELS else None)
-        except Exception as err:  # noqa: BLE001 -- a kernel that fails to lower must not cost the rest
-            if solver not in KERNELS:
-                raise
-            reason = f"failed: {type(err).__name__}: {str(err).splitlines()[0][:300]}"
-            print(f"  {solver} {reason}", flush=True)
-            done = result["throughput"].get(key, [])
-            result["throughput"][key] = done + [
-                {"batch": b, "skipped": reason} for b in sizes[len(done):]]
-            report()
 
+def _accuracy_by_precision(precisions: list[str], robot, config, settings, count: int,
+                           result: dict, report):
+    """The cold float32 ADMM against float64 PIQP on `count` QPs, at each precision, into
+    result["accuracy_by_precision"]; returns the last run's float64 QPs (for PIQP's timing)."""
     result["accuracy_by_precision"] = {}
+    qp64 = None
     for precision in precisions:
         print(f"accuracy: float32 ADMM (cold, {precision} matmul precision) against float64 "
               f"PIQP ...", flush=True)
         acc = accuracy(robot, config, dataclasses.replace(settings, matmul_precision=precision),
-                       args.accuracy_qps)
+                       count)
         qp64 = acc.pop("piqp_qps")
         result["accuracy_by_precision"][precision] = acc
         report()
         print(f"  median rel err {acc['median_rel_err']:.2e}, p95 {acc['p95_rel_err']:.2e}, "
               f"max violation {acc['max_violation_N']:.3f} N; warm start {acc['warm_start']}",
               flush=True)
-    print("PIQP on one CPU core ...", flush=True)
-    result["piqp_one_core"] = piqp_time_one_core(qp64)
-    print(f"  median {result['piqp_one_core']['median_ms']:.3f} ms per QP", flush=True)
-    result["total_s"] = time.perf_counter() - start
-    print("\n".join(report()))
-    return 0
+    return qp64
 
 
 if __name__ == "__main__":

@@ -1,4 +1,5 @@
-"""The loop of epochs (`run_epochs`) with its evaluations and saves, and `train`, its entry."""
+"""The loop of epochs (`run_epochs`) with its evaluations and saves, `train`, its entry, and
+`set_up`, the run before its first epoch."""
 from __future__ import annotations
 
 import pathlib
@@ -131,36 +132,23 @@ def train(environment, num_timesteps: int, *, eval_env=None, num_envs: int, epis
     assert batch_size * num_minibatches % num_envs == 0
     topology = device_topology(max_devices_per_host)
     steps = schedule(num_timesteps, num_evals, batch_size, unroll_length, num_minibatches)
-    # The keys, split as Brax splits them.
-    global_key, local_key, key_env, eval_key = seed_keys(seed, topology.process_id)
-    key_policy, key_value = jax.random.split(global_key)
     assert num_envs % topology.device_count == 0
-    wrapping = {"episode_length": episode_length, "wrap_env_fn": wrap_env_fn,
-                "randomization_fn": randomization_fn}
-    env, key_envs, env_state = reset_training_envs(environment, key_env, topology,
-                                                   num_envs=num_envs, announce=announce,
-                                                   **wrapping)
-    ppo_network, make_policy = make_networks(network_factory, env, env_state,
-                                             normalize_observations)
-    episode_logger = episode_logger_class()(
-        steps_between_logging=steps.env_step_per_training_step, progress_fn=progress_fn)
-    learner = make_learner(
-        env, ppo_network, make_policy, steps, learning_rate=learning_rate,
-        max_grad_norm=max_grad_norm, unroll_length=unroll_length,
-        num_unrolls=batch_size * num_minibatches // num_envs, num_minibatches=num_minibatches,
-        num_updates_per_batch=num_updates_per_batch,
-        log_episodes=episode_logger.update_episode_metrics if log_training_metrics else None,
-        entropy_cost=entropy_cost, discounting=discounting, reward_scaling=reward_scaling,
-        gae_lambda=gae_lambda, clipping_epsilon=clipping_epsilon)
-    training_state = init_training_state(ppo_network, learner.optimizer, key_policy, key_value,
-                                         env_state.obs, initial_params)
-    evaluator = None
-    if run_evals:
-        evaluator = make_evaluator(environment, eval_env, eval_key, make_policy,
-                                   num_eval_envs=num_eval_envs,
-                                   deterministic_eval=deterministic_eval, **wrapping)
-    state = LoopState(training_state, env_state, local_key, key_envs, eval_key)
-
+    state, learner, evaluator, make_policy, episode_logger = set_up(
+        environment, eval_env, topology, steps, seed=seed, num_envs=num_envs,
+        wrapping={"episode_length": episode_length, "wrap_env_fn": wrap_env_fn,
+                  "randomization_fn": randomization_fn},
+        network_factory=network_factory, normalize_observations=normalize_observations,
+        progress_fn=progress_fn, log_training_metrics=log_training_metrics, run_evals=run_evals,
+        num_eval_envs=num_eval_envs, deterministic_eval=deterministic_eval,
+        initial_params=initial_params, announce=announce,
+        learner_settings={
+            "learning_rate": learning_rate, "max_grad_norm": max_grad_norm,
+            "unroll_length": unroll_length,
+            "num_unrolls": batch_size * num_minibatches // num_envs,
+            "num_minibatches": num_minibatches, "num_updates_per_batch": num_updates_per_batch,
+            "entropy_cost": entropy_cost, "discounting": discounting,
+            "reward_scaling": reward_scaling, "gae_lambda": gae_lambda,
+            "clipping_epsilon": clipping_epsilon})
     state = restore(state, restore_state, restore_params, restore_step, topology=topology,
                     evaluator=evaluator, episode_logger=episode_logger, announce=announce)
     if num_timesteps == 0:
@@ -179,3 +167,40 @@ def train(environment, num_timesteps: int, *, eval_env=None, num_envs: int, epis
     params = current_params(state.training_state)
     brax_pmap.synchronize_hosts()
     return make_policy, params, metrics
+
+
+def set_up(environment, eval_env, topology: Topology, steps: Schedule, *, seed: int,
+           num_envs: int, wrapping: dict, network_factory, normalize_observations: bool,
+           progress_fn: Callable, log_training_metrics: bool, run_evals: bool,
+           num_eval_envs: int, deterministic_eval: bool, initial_params: Callable | None,
+           announce: Callable[[str], None], learner_settings: dict):
+    """The run before its first epoch, in Brax's order (its key splits unchanged): the keys, the
+    training envs reset, the networks, the episode logger, the learner (`make_learner` of
+    learner_settings), the training state (`initial_params` applied), the evaluator (None
+    without run_evals). wrapping: episode_length, wrap_env_fn, randomization_fn.
+
+    Returns (LoopState, learner, evaluator, make_policy, episode_logger)."""
+    import jax
+
+    global_key, local_key, key_env, eval_key = seed_keys(seed, topology.process_id)
+    key_policy, key_value = jax.random.split(global_key)
+    env, key_envs, env_state = reset_training_envs(environment, key_env, topology,
+                                                   num_envs=num_envs, announce=announce,
+                                                   **wrapping)
+    ppo_network, make_policy = make_networks(network_factory, env, env_state,
+                                             normalize_observations)
+    episode_logger = episode_logger_class()(
+        steps_between_logging=steps.env_step_per_training_step, progress_fn=progress_fn)
+    learner = make_learner(
+        env, ppo_network, make_policy, steps,
+        log_episodes=episode_logger.update_episode_metrics if log_training_metrics else None,
+        **learner_settings)
+    training_state = init_training_state(ppo_network, learner.optimizer, key_policy, key_value,
+                                         env_state.obs, initial_params)
+    evaluator = None
+    if run_evals:
+        evaluator = make_evaluator(environment, eval_env, eval_key, make_policy,
+                                   num_eval_envs=num_eval_envs,
+                                   deterministic_eval=deterministic_eval, **wrapping)
+    state = LoopState(training_state, env_state, local_key, key_envs, eval_key)
+    return state, learner, evaluator, make_policy, episode_logger

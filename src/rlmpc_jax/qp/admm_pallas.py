@@ -237,6 +237,32 @@ def _block_matvec(tile, a, groups: int, symmetric: bool):
     return out
 
 
+def _admm_rhs(x, z, y, E, rho, D, mu: float, sigma: float) -> list:
+    """One lane group's right-hand side a = σx + C̄ᵀ(ρz − y), with C̄ᵀw = D ⊙ Cᵀ(E ⊙ w) and Cᵀ
+    per foot (w0 + w1, w2 + w3, μ(w1 − w0 + w3 − w2) + w4). x, D: COMPONENTS arrays (lanes,);
+    z, y, E, rho: ROWS arrays (lanes,). Returns COMPONENTS arrays."""
+    w = [E[r] * (rho[r] * z[r] - y[r]) for r in range(ROWS)]
+    ct_w = (w[0] + w[1], w[2] + w[3], mu * ((w[1] - w[0]) + (w[3] - w[2])) + w[4])
+    return [sigma * x[c] + D[c] * ct_w[c] for c in range(COMPONENTS)]
+
+
+def _admm_update(x_tilde, x, z, y, E, rho, lo, hi, D, mu: float, alpha: float) -> tuple:
+    """One lane group's relaxed x, z (projected on [l̄, ū]) and y updates from x̃ = K⁻¹(a − ḡ):
+    z̃ = C̄x̃ = E ⊙ C(D ⊙ x̃), C per foot (fx − μfz, fx + μfz, fy − μfz, fy + μfz, fz). Shapes as
+    `_admm_rhs`'s; returns (x (COMPONENTS,), z (ROWS,), y (ROWS,)) tuples of (lanes,)."""
+    f = [D[c] * x_tilde[c] for c in range(COMPONENTS)]
+    mfz = mu * f[2]
+    cz = (f[0] - mfz, f[0] + mfz, f[1] - mfz, f[1] + mfz, f[2])
+    x_new = tuple(alpha * x_tilde[c] + (1.0 - alpha) * x[c] for c in range(COMPONENTS))
+    zs, ys = [], []
+    for r in range(ROWS):
+        z_relax = alpha * (E[r] * cz[r]) + (1.0 - alpha) * z[r]
+        zr = jnp.minimum(jnp.maximum(z_relax + y[r] / rho[r], lo[r]), hi[r])
+        zs.append(zr)
+        ys.append(y[r] + rho[r] * (z_relax - zr))
+    return x_new, tuple(zs), tuple(ys)
+
+
 def _make_kernel(mu: float, sigma: float, alpha: float, iters: int, layout: KernelLayout):
     groups = len(layout.lanes)
     pairs = k_pairs(groups, layout.symmetric)
@@ -276,36 +302,16 @@ def _make_kernel(mu: float, sigma: float, alpha: float, iters: int, layout: Kern
             def tile(s, t):
                 return load_tile((s, t), off) if held is None else held[s, t]
 
-            # a = σx + C̄ᵀ(ρz − y), C̄ᵀw = D ⊙ Cᵀ(E ⊙ w);
-            # Cᵀ per foot: (w0 + w1, w2 + w3, μ(w1 − w0 + w3 − w2) + w4).
-            a = []
-            for p in range(groups):
-                w = [E[p][r] * (rho[p][r] * z[p][r] - y[p][r]) for r in range(ROWS)]
-                ct_w = (w[0] + w[1], w[2] + w[3], mu * ((w[1] - w[0]) + (w[3] - w[2])) + w[4])
-                a.append([sigma * x[p][c] + D[p][c] * ct_w[c] for c in range(COMPONENTS)])
+            a = [_admm_rhs(x[p], z[p], y[p], E[p], rho[p], D[p], mu, sigma)
+                 for p in range(groups)]
             # x̃ = K⁻¹a − K⁻¹ḡ: elementwise products and one row reduction per segment and group.
             ka = _block_matvec(tile, [a[s % groups][s // groups]
                                       for s in range(COMPONENTS * groups)],
                                groups, layout.symmetric)
-            x_new, z_new, y_new = [], [], []
-            for p in range(groups):
-                x_tilde = [ka[c * groups + p] - kg[p][c] for c in range(COMPONENTS)]
-                # z̃ = C̄x̃ = E ⊙ C(D ⊙ x̃); C per foot: (fx − μfz, fx + μfz, fy − μfz, fy + μfz, fz).
-                f = [D[p][c] * x_tilde[c] for c in range(COMPONENTS)]
-                mfz = mu * f[2]
-                cz = (f[0] - mfz, f[0] + mfz, f[1] - mfz, f[1] + mfz, f[2])
-                x_new.append(tuple(alpha * x_tilde[c] + (1.0 - alpha) * x[p][c]
-                                   for c in range(COMPONENTS)))
-                zs, ys = [], []
-                for r in range(ROWS):
-                    z_relax = alpha * (E[p][r] * cz[r]) + (1.0 - alpha) * z[p][r]
-                    zr = jnp.minimum(jnp.maximum(z_relax + y[p][r] / rho[p][r], lo[p][r]),
-                                     hi[p][r])
-                    zs.append(zr)
-                    ys.append(y[p][r] + rho[p][r] * (z_relax - zr))
-                z_new.append(tuple(zs))
-                y_new.append(tuple(ys))
-            return tuple(x_new), tuple(z_new), tuple(y_new)
+            new = [_admm_update([ka[c * groups + p] - kg[p][c] for c in range(COMPONENTS)],
+                                x[p], z[p], y[p], E[p], rho[p], lo[p], hi[p], D[p], mu, alpha)
+                   for p in range(groups)]
+            return tuple(tuple(g[i] for g in new) for i in range(3))
 
         start = (tuple(tuple(ref[..., c, :] for c in range(COMPONENTS)) for ref in x_refs),
                  tuple(tuple(ref[..., r, :] for r in range(ROWS)) for ref in z_refs),
