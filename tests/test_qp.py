@@ -122,3 +122,14 @@ def test_qp_package_does_not_import_the_mpc():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                          env={**__import__("os").environ, "JAX_PLATFORMS": "cpu"}).stdout
     assert "rlmpc_jax.qp.admm_pallas" in out and "rlmpc_jax.mpc" not in out, out
+
+
+def test_each_solver_of_the_qp_benchmark_has_its_share_of_the_budget():
+    """bench.qp's solvers share 80 % of budget_s equally, in order, each passing on what it
+    leaves (its deadline is absolute): a slow first solver cannot skip the kernels' rows, and
+    the accuracy runs keep the last 20 %."""
+    from rlmpc_jax.bench import qp as bench_qp
+
+    deadlines = [bench_qp.share_deadline(300.0, k, 4) for k in range(4)]
+    assert deadlines == pytest.approx([60.0, 120.0, 180.0, 240.0])
+    assert bench_qp.share_deadline(300.0, 0, 1) == pytest.approx(240.0)

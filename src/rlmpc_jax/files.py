@@ -33,6 +33,7 @@ def folder_lock(folder, lock_name: str, what: str, key: str = "out"):
     except OSError as err:
         raise ValueError(f"{key}={str(folder)!r}: cannot make the folder "
                          f"({err.strerror or err})") from None
+
     def refused(err):  # a full disk, a read-only folder
         return ValueError(f"{key}={str(folder)!r}: cannot write its lock file {lock_name} "
                           f"({err.strerror or err})")

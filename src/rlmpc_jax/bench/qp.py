@@ -9,12 +9,13 @@ against PIQP on the same QPs, and PIQP's own time per QP on one CPU core, all in
 Writes <out>/qp_<device>.json and .md, rewritten after every stage so that a run stopped early
 keeps what it measured; the run sets OPENBLAS_NUM_THREADS=1 unless given (`bench.one_blas_thread`).
 Times are medians over `repeats` calls of a jitted, vmapped build+solve on rotating input sets
-(device synchronised); compile time is reported apart. Stages that would start after `budget_s`
-seconds are skipped and listed as such. Solver "pallas" is the ADMM with its iterations in one
-Pallas/Triton kernel, one robot a program (`qp.admm_pallas`, GPU only), and "pallas_multi" the
-same kernel with several robots a program (`qp.admm_pallas_multi`, GPU only; the report gives its
-block sizes); their rows also report the largest deviation of their forces from the XLA ADMM's
-on the same QPs. `precisions` lists the ADMM's
+(device synchronised); compile time is reported apart. Each solver (at each precision) has an
+equal share of 80 % of `budget_s` (`share_deadline`; what one leaves goes to the next): its
+batches that would start after its share are skipped and listed as such. Solver "pallas" is the
+ADMM with its iterations in one Pallas/Triton kernel, one robot a program (`qp.admm_pallas`, GPU
+only), and "pallas_multi" the same kernel with several robots a program (`qp.admm_pallas_multi`,
+GPU only; the report gives its block sizes); their rows also report the largest deviation of
+their forces from the XLA ADMM's on the same QPs. `precisions` lists the ADMM's
 matrix-product precisions to run side by side (ADMMSettings.matmul_precision): "highest", the
 controller's (true float32), and "default", JAX's (TensorFloat32 on recent NVIDIA GPUs, the same as
 "highest" on the CPU); each gets its throughput rows and its accuracy against PIQP.
@@ -73,7 +74,7 @@ class QPBenchArgs:
     cholesky_batches: tuple[int, ...] = cli.arg((1, 256), bench_cli.wholes(),
                                                 help="batch sizes of the Cholesky solver's rows")
     budget_s: float = cli.arg(420.0, bench_cli.positive(),
-                              help="skip the stages that would start after this many seconds")
+                              help="the run's time: each solver's rows get an equal share of 80 %")
     precisions: str = cli.arg("highest", cli.Text(about="comma-separated of highest, default"),
                               help="the ADMM's matrix-product precisions to run side by side")
     stages: bool = cli.arg(False, cli.Flag(),
@@ -325,10 +326,10 @@ def main(argv=None) -> int:
         except ValueError as err:
             sizes = {"refused": str(err)}
         result["pallas_multi_block_sizes"] = {**sizes, "budget": budget.source}
-    for precision in precisions:
-        for solver in solvers:
-            _throughput_of(solver, precision, robot, config, settings, args,
-                           start + args.budget_s, result, report)
+    runs = [(solver, precision) for precision in precisions for solver in solvers]
+    for k, (solver, precision) in enumerate(runs):
+        _throughput_of(solver, precision, robot, config, settings, args,
+                       start + share_deadline(args.budget_s, k, len(runs)), result, report)
     qp64 = _accuracy_by_precision(precisions, robot, config, settings, args.accuracy_qps,
                                   result, report)
     print("PIQP on one CPU core ...", flush=True)
@@ -337,6 +338,16 @@ def main(argv=None) -> int:
     result["total_s"] = time.perf_counter() - start
     print("\n".join(report()))
     return 0
+
+
+THROUGHPUT_SHARE = 0.8  # of budget_s; the rest for the accuracy runs and PIQP's timing
+
+
+def share_deadline(budget_s: float, k: int, runs: int) -> float:
+    """Seconds from the start by which run k of `runs` (a solver at a precision) must have
+    started its last batch: each run's equal share of THROUGHPUT_SHARE · budget_s, what one
+    leaves passed on to the next, so that one slow solver cannot take the others' rows."""
+    return THROUGHPUT_SHARE * budget_s * (k + 1) / runs
 
 
 def _checked_solvers(args: QPBenchArgs, on_gpu: bool) -> tuple[list[str], list[str]]:
