@@ -11,9 +11,11 @@ each piece of a sim step timed alone, median over N calls (default 2000; a tick'
     the same tick with the ADMM instead (the tick's JAX part);
   - MuJoCo's `mj_step`, and the loop's own per-step Python (`read_sensors`, `sensor_inputs`,
     `readings`, `foot_contacts`, `fall_reason`);
-then a 4-s `deploy vx=1.0` run's realtime factor, and the budget: per simulated second 1000 sim
-steps and 33 ticks of these costs, with the realtime factor they bound. Writes OUT_STEM.json and
-OUT_STEM.md (default results/bench/realtime_budget_cpu). Compilation is before every clock.
+the budget: per simulated second 1000 sim steps and 33 ticks of these costs, with the realtime
+factor they bound; then a 4-s `deploy vx=1.0` run with its calls timed where they run (the
+robot's step between ticks and at ticks, MuJoCo, the foot contacts, the recording, the rest).
+Writes OUT_STEM.json and OUT_STEM.md (default results/bench/realtime_budget_cpu). Compilation is
+before every clock.
 """
 from __future__ import annotations
 
@@ -107,13 +109,46 @@ def measure(repeats: int) -> dict:
     return us
 
 
-def deploy_run() -> dict:
-    from rlmpc_jax.deploy import episode
+def deploy_run() -> tuple[dict, dict]:
+    """A 4-s `deploy vx=1.0` run with its calls timed where they run (wrapped for this run only):
+    (its summary, {part: total s}) for the robot's step between ticks and at ticks, MuJoCo's
+    step, the foot contacts and the recording, and "rest" (the loop's wall clock less those)."""
+    import mujoco
 
-    with tempfile.TemporaryDirectory() as tmp:
-        out = pathlib.Path(tmp) / "s.json"
-        episode.main(["vx=1.0", "duration=4", "progress=false", f"out={out}"])
-        return json.loads(out.read_text())
+    from rlmpc_jax.deploy import episode
+    from rlmpc_jax.deploy.loop import Loop
+
+    spent = {"between_ticks": 0.0, "ticks": 0.0, "mj_step": 0.0, "foot_contacts": 0.0,
+             "recording": 0.0}
+
+    def timed(fn, part_of):
+        def wrapper(*args, **kwargs):
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                spent[part_of(args, kwargs)] += time.perf_counter() - t0
+        return wrapper
+
+    saved = (Loop.sense_act, mujoco.mj_step, episode.foot_contacts, episode.Recorder.append)
+    Loop.sense_act = timed(Loop.sense_act,
+                           lambda a, k: "ticks" if a[-1] else "between_ticks")
+    mujoco.mj_step = timed(mujoco.mj_step, lambda a, k: "mj_step")
+    episode.foot_contacts = timed(episode.foot_contacts, lambda a, k: "foot_contacts")
+    episode.Recorder.append = timed(episode.Recorder.append, lambda a, k: "recording")
+    try:
+        with tempfile.TemporaryDirectory() as tmp:
+            out = pathlib.Path(tmp) / "s.json"
+            episode.main(["vx=1.0", "duration=1", "progress=false", f"out={out}"])  # warm
+            spent.update(dict.fromkeys(spent, 0.0))
+            episode.main(["vx=1.0", "duration=4", "progress=false", f"out={out}"])
+            summary = json.loads(out.read_text())
+    finally:
+        Loop.sense_act, mujoco.mj_step, episode.foot_contacts, episode.Recorder.append = saved
+    wall = summary["duration_s"] / summary["realtime_factor"]
+    per_sim_s = {part: s / summary["duration_s"] for part, s in spent.items()}
+    per_sim_s["rest"] = wall / summary["duration_s"] - sum(per_sim_s.values())
+    return summary, per_sim_s
 
 
 def budget(us: dict, substeps: int = 30) -> dict:
@@ -154,13 +189,14 @@ def main(argv) -> int:
     print(f"realtime_budget: timing the loop's calls ({repeats} each) ...", flush=True)
     us = measure(repeats)
     print("realtime_budget: a 4-s deploy run ...", flush=True)
-    summary = deploy_run()
+    summary, in_run = deploy_run()
     b = budget(us)
     result = {"cpus": os.cpu_count(), "machine": platform.processor() or platform.machine(),
               "repeats": repeats, "call_us": us, "budget": b,
               "deploy_realtime_factor": summary["realtime_factor"],
               "deploy_mpc_solve_ms_median": summary["mpc_solve_ms_median"],
-              "deploy_mpc_step_ms_median": summary["mpc_step_ms_median"]}
+              "deploy_mpc_step_ms_median": summary["mpc_step_ms_median"],
+              "deploy_s_per_simulated_s": in_run}
     stem.with_suffix(".json").write_text(json.dumps(result, indent=1) + "\n")
     rows = [("the floor of a jitted call (trivial function, same arguments, 2 numpy outputs)",
              "jit_floor"),
@@ -190,7 +226,12 @@ def main(argv) -> int:
            "the sum above (which leaves out the recording, the finiteness checks and the "
            "progress line, and times each call alone, standing); in the run a tick's call took "
            f"{summary['mpc_step_ms_median']:.2f} ms (median; alone above "
-           f"{us['tick_piqp'] / 1e3:.2f}) and PIQP {summary['mpc_solve_ms_median']:.2f} ms."]
+           f"{us['tick_piqp'] / 1e3:.2f}) and PIQP {summary['mpc_solve_ms_median']:.2f} ms.",
+           "", "The same run, its calls timed where they run (s of wall clock a simulated "
+           "second; `rest`: the loop's wall clock less the parts, i.e. its other Python):", "",
+           "| part | s |", "|---|---|"]
+    md += [f"| {part.replace('_', ' ')} | {s:.3f} |" for part, s in in_run.items()]
+    md += [f"| the whole loop | {sum(in_run.values()):.3f} |"]
     stem.with_suffix(".md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
     return 0
