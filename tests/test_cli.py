@@ -4,7 +4,7 @@ import dataclasses
 
 import pytest
 
-from rlmpc_jax import cli, deploy
+from rlmpc_jax import cli, deploy, script_cli
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,3 +174,16 @@ def test_every_console_script_is_a_main_of_argv(monkeypatch, capsys):
     monkeypatch.setattr("sys.argv", ["rlmpc-deploy", "vx=9"])
     assert deploy.main() == 2
     assert "vx=9 outside the allowed range" in capsys.readouterr().err
+
+
+def test_a_scripts_flag_value_is_taken_checked_and_removed():
+    """script_cli.take_option (tools' `--repeats N`): the value by its rule and argv without the
+    pair; the default where the flag is absent; one line for a missing or refused value."""
+    whole = cli.Number(1, 100, whole=True)
+    take = script_cli.take_option
+    assert take(["a", "--repeats", "5", "b"], "--repeats", whole, 3) == (5, ["a", "b"])
+    assert take(["a", "b"], "--repeats", whole, 3) == (3, ["a", "b"])
+    with pytest.raises(ValueError, match=r"^--repeats takes a value: whole number in 1 \.\. 100$"):
+        take(["a", "--repeats"], "--repeats", whole, 3)
+    with pytest.raises(ValueError, match=r"^--repeats=0 outside the allowed range 1 \.\. 100$"):
+        take(["--repeats", "0"], "--repeats", whole, 3)

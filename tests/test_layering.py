@@ -15,6 +15,8 @@ LAYERS = (
      "signals"),
     # the one key=value parser of the entry points (checks output paths with `files`)
     ("cli",),
+    # the command line of the scripts in tools/: --help from the docstring, `flag VALUE`
+    ("script_cli",),
     # robot facts, the QP solvers, gait clocks, the scenarios' random draws
     ("robots", "qp", "gait", "conditions"),
     # kinematics, scenes, the convex MPC

@@ -133,9 +133,9 @@ def compare(a: dict, b: dict, path="") -> list[str]:
 
 
 def main(argv) -> int:
-    from rlmpc_jax import cli  # light: the standard library only
+    from rlmpc_jax import script_cli  # light: the standard library only
 
-    cli.answer_doc_help(argv, __doc__)
+    script_cli.answer_doc_help(argv, __doc__)
     wanted = {"deploy": 2, "env": 2, "evaluate": 2, "compare": 3}
     if not argv or wanted.get(argv[0]) != len(argv):
         print(__doc__, file=sys.stderr)

@@ -89,9 +89,9 @@ def _anchor(title: str) -> str:
 
 
 def main(argv) -> int:
-    from rlmpc_jax import cli  # light: the standard library only
+    from rlmpc_jax import script_cli  # light: the standard library only
 
-    cli.answer_doc_help(argv, __doc__, words=False)
+    script_cli.answer_doc_help(argv, __doc__, words=False)
     out = pathlib.Path(argv[0] if argv else ROOT / "docs" / "cli.md")
     out.write_text(document())
     print(f"wrote {out}")

@@ -47,9 +47,9 @@ def compare(first: pathlib.Path, second: pathlib.Path) -> str:
 
 
 def main(argv) -> int:
-    from rlmpc_jax import cli  # light: the standard library only
+    from rlmpc_jax import script_cli  # light: the standard library only
 
-    cli.answer_doc_help(argv, __doc__)
+    script_cli.answer_doc_help(argv, __doc__)
     if len(argv) not in (2, 3):
         print(__doc__.strip().splitlines()[2].strip(), file=sys.stderr)
         return 2

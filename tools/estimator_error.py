@@ -105,9 +105,9 @@ def summarise(rows: list[dict]) -> list[dict]:
 
 
 def main(argv: list[str]) -> None:
-    from rlmpc_jax import cli  # light: the standard library only
+    from rlmpc_jax import script_cli  # light: the standard library only
 
-    cli.answer_doc_help(argv, __doc__, words=False)
+    script_cli.answer_doc_help(argv, __doc__, words=False)
     if not argv or "=" in argv[0]:
         raise SystemExit("usage: python tools/estimator_error.py OUT.json [seeds=5] [jobs=2] "
                          "[only=TERRAIN:ESTIMATOR]")

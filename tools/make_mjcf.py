@@ -178,9 +178,9 @@ def build(name: str, facts: dict) -> str:
 
 
 def main(argv: list[str]) -> None:
-    from rlmpc_jax import cli  # light: the standard library only
+    from rlmpc_jax import script_cli  # light: the standard library only
 
-    cli.answer_doc_help(argv, __doc__, words=False)
+    script_cli.answer_doc_help(argv, __doc__, words=False)
     default_facts = pathlib.Path(__file__).resolve().parent.parent / "assets" / "robot_facts.json"
     facts_path = pathlib.Path(argv[0] if argv else str(default_facts))
     facts = json.loads(facts_path.read_text())

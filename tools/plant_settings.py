@@ -175,9 +175,9 @@ def report(result: dict) -> str:
 
 
 def main(argv) -> int:
-    from rlmpc_jax import cli  # light: the standard library only
+    from rlmpc_jax import script_cli  # light: the standard library only
 
-    cli.answer_doc_help(argv, __doc__)
+    script_cli.answer_doc_help(argv, __doc__)
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     part = argv[0] if argv else "all"
     out = pathlib.Path(argv[1] if len(argv) > 1 else "results/bench")

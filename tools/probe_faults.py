@@ -400,9 +400,14 @@ def _group_alive(pgid: int) -> bool:
 
 
 def _start(module, args, root, env):
-    return subprocess.Popen([sys.executable, "-m", module, *args], cwd=root, env=env,
+    """(process, [stdout tail, stderr tail]): the command in its own session, its output read."""
+    proc = subprocess.Popen([sys.executable, "-m", module, *args], cwd=root, env=env,
                             stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, start_new_session=True)
+    readers = [_Tail(proc.stdout), _Tail(proc.stderr)]
+    for r in readers:
+        r.start()
+    return proc, readers
 
 
 def run_probe(root: pathlib.Path, probe, env) -> dict:
@@ -427,18 +432,12 @@ def _run_staged(root, name, module, argv, opts, timeout, tmp, tmp_name, env) -> 
     """run_probe's command in its staged temporary directory (see the module docstring)."""
     holder = None
     if "holder" in opts:  # the first command, holding the folder, until the probe is done
-        holder = _start(module, [a.replace("{tmp}", tmp_name) for a in opts["holder"]], root,
-                        env)
-        holder_readers = [_Tail(holder.stdout), _Tail(holder.stderr)]
-        for r in holder_readers:
-            r.start()
+        holder, holder_readers = _start(
+            module, [a.replace("{tmp}", tmp_name) for a in opts["holder"]], root, env)
         time.sleep(opts.get("holder_s", 20))
     args = [a.replace("{tmp}", tmp_name) for a in argv]
     t0 = time.perf_counter()
-    proc = _start(module, args, root, env)
-    readers = [_Tail(proc.stdout), _Tail(proc.stderr)]
-    for r in readers:
-        r.start()
+    proc, readers = _start(module, args, root, env)
     timed_out = False
     signalled = None  # the signal, once sent
     try:
@@ -479,26 +478,8 @@ def _run_staged(root, name, module, argv, opts, timeout, tmp, tmp_name, env) -> 
     err_lines = _segments(stderr)
     last = err_lines[-1][:200] if err_lines else ""
     lost = "keeps" in opts and not (tmp / opts["keeps"]).exists()
-    if timed_out:
-        cls = "accepted" if _progressing(stdout, stderr) else "hang"
-    elif orphans:
-        cls = "orphans"
-    elif "Traceback" in stderr:
-        cls = "traceback"
-    elif lost:  # what the probe says must survive (the part done, the holder's run) is gone
-        cls = "data loss"
-    elif signalled is not None and code in (130, 143) and last:
-        cls = "stopped cleanly"
-    elif written:
-        cls = "accepted"
-    elif code == 0:
-        cls = "accepted"
-    elif code == 4 and module == DEPLOY:
-        cls = "fault reported"
-    elif code is not None and code > 0 and last:
-        cls = "clear error"
-    else:
-        cls = "other"
+    cls = _classify(module, code, timed_out, orphans, lost, signalled, written, stdout, stderr,
+                    last)
     if timed_out and not last:  # say what it was doing when stopped
         out_lines = _segments(stdout)
         last = ("(stdout) " + out_lines[-1])[:200] if out_lines else ""
@@ -517,10 +498,32 @@ def _run_staged(root, name, module, argv, opts, timeout, tmp, tmp_name, env) -> 
     return row
 
 
-def main(argv) -> int:
-    from rlmpc_jax import cli  # light: the standard library only
+def _classify(module, code, timed_out, orphans, lost, signalled, written, stdout, stderr,
+              last) -> str:
+    """The probe's outcome class (the module docstring's list), first match in that order."""
+    if timed_out:
+        return "accepted" if _progressing(stdout, stderr) else "hang"
+    if orphans:
+        return "orphans"
+    if "Traceback" in stderr:
+        return "traceback"
+    if lost:  # what the probe says must survive (the part done, the holder's run) is gone
+        return "data loss"
+    if signalled is not None and code in (130, 143) and last:
+        return "stopped cleanly"
+    if written or code == 0:
+        return "accepted"
+    if code == 4 and module == DEPLOY:
+        return "fault reported"
+    if code is not None and code > 0 and last:
+        return "clear error"
+    return "other"
 
-    cli.answer_doc_help(argv, __doc__, words=False)
+
+def main(argv) -> int:
+    from rlmpc_jax import script_cli  # light: the standard library only
+
+    script_cli.answer_doc_help(argv, __doc__, words=False)
     if not argv or "=" in argv[0]:
         print(__doc__.split("\n\n")[1], file=sys.stderr)
         return 2

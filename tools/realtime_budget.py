@@ -47,7 +47,7 @@ def measure(repeats: int) -> dict:
     import numpy as np
 
     from rlmpc_jax import controller as ctl
-    from rlmpc_jax import robots
+    from rlmpc_jax import robots, scene
     from rlmpc_jax import twin as twin_lib
     from rlmpc_jax.deploy import episode
     from rlmpc_jax.deploy import sim as sim_lib
@@ -96,8 +96,7 @@ def measure(repeats: int) -> dict:
 
     us["mj_step"] = _median_us(one_step, repeats) - _median_us(
         lambda: mujoco.mj_copyData(sim.data, sim.model, state), repeats)
-    boxes = sim_lib.scene.scene_boxes(sim.model, sim.data,
-                                      sim_lib.scene.terrain_geom_ids(sim.model))
+    boxes = scene.scene_boxes(sim.model, sim.data, scene.terrain_geom_ids(sim.model))
 
     def python_per_step():
         s, zz = loop.sensor_inputs(sim_lib.read_sensors(sim), rng)
@@ -166,21 +165,15 @@ def budget(us: dict, substeps: int = 30) -> dict:
 
 
 def main(argv) -> int:
-    from rlmpc_jax import cli  # light: the standard library only
+    from rlmpc_jax import cli, script_cli  # light: the standard library only
 
-    cli.answer_doc_help(argv, __doc__, words=False)
-    repeats = 2000
-    if "--repeats" in argv:
-        k = argv.index("--repeats")
-        try:
-            repeats = int(argv[k + 1])
-        except (IndexError, ValueError):
-            print("realtime_budget: --repeats takes a whole number (10 .. 100000)", file=sys.stderr)
-            return 2
-        argv = argv[:k] + argv[k + 2:]
-        if not 10 <= repeats <= 100000:
-            print(f"realtime_budget: --repeats {repeats} outside 10 .. 100000", file=sys.stderr)
-            return 2
+    script_cli.answer_doc_help(argv, __doc__, words=False)
+    try:
+        repeats, argv = script_cli.take_option(
+            argv, "--repeats", cli.Number(10, 100000, whole=True), 2000)
+    except ValueError as err:
+        print(f"realtime_budget: {err}", file=sys.stderr)
+        return 2
     if len(argv) > 1 or any(a.startswith("-") for a in argv):
         print(__doc__.split("\n\n")[1], file=sys.stderr)
         return 2

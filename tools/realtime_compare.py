@@ -49,17 +49,18 @@ def _commit(src: str) -> str:
 
 
 def main(argv) -> int:
-    from rlmpc_jax import cli  # light: the standard library only
+    from rlmpc_jax import cli, script_cli  # light: the standard library only
 
-    cli.answer_doc_help(argv, __doc__, words=False)
+    script_cli.answer_doc_help(argv, __doc__, words=False)
+    try:
+        repeats, argv = script_cli.take_option(argv, "--repeats", cli.Number(1, 100, whole=True),
+                                               3)
+    except ValueError as err:
+        print(f"realtime_compare: {err}", file=sys.stderr)
+        return 2
     if len(argv) < 2:
         print(__doc__.split("\n\n")[1], file=sys.stderr)
         return 2
-    repeats = 3
-    if "--repeats" in argv:
-        k = argv.index("--repeats")
-        repeats = int(argv[k + 1])
-        argv = argv[:k] + argv[k + 2:]
     before, after = argv[0], argv[1]
     stem = pathlib.Path(argv[2] if len(argv) > 2 else "results/bench/realtime_cpu")
     for src in (before, after):

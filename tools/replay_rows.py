@@ -59,9 +59,9 @@ def _same_params(a: dict, b: dict) -> bool:
 
 
 def main(argv: list[str]) -> int:
-    from rlmpc_jax import cli
+    from rlmpc_jax import script_cli
 
-    cli.answer_doc_help(argv, __doc__, words=False)
+    script_cli.answer_doc_help(argv, __doc__, words=False)
     try:
         opts = _parse(argv)
     except ValueError as err:

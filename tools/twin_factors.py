@@ -39,9 +39,9 @@ def _one(job):
 
 
 def main(argv) -> int:
-    from rlmpc_jax import cli  # light: the standard library only
+    from rlmpc_jax import script_cli  # light: the standard library only
 
-    cli.answer_doc_help(argv, __doc__, words=False)
+    script_cli.answer_doc_help(argv, __doc__, words=False)
     options = dict(a.split("=", 1) for a in argv if "=" in a)
     unknown = sorted(set(options) - {"seeds", "jobs", "out"})
     if unknown or any("=" not in a for a in argv):

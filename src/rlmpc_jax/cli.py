@@ -511,39 +511,6 @@ def answer_help(argv, config, groups: dict | None = None, positional: Positional
         raise SystemExit(0)
 
 
-def doc_usage(doc: str) -> list[str]:
-    """The command lines of a script's docstring: its lines that start with `python ` (less a
-    trailing # comment), each with its more indented continuation lines."""
-    out, indent = [], None
-    for line in doc.splitlines():
-        text = line.split("  #")[0].rstrip()
-        depth = len(line) - len(line.lstrip())
-        if text.strip().startswith("python "):
-            out.append(text.strip())
-            indent = depth
-        elif out and indent is not None and depth > indent and text.strip():
-            out[-1] += " " + text.strip()
-        else:
-            indent = None
-    return out
-
-
-def doc_help_text(doc: str) -> str:
-    """The --help text of a script without a key=value schema: `usage: <its first command
-    line>`, its other command lines, then its docstring."""
-    commands = doc_usage(doc) or ["python <script>"]
-    lines = [f"usage: {commands[0]}"] + [f"       {c}" for c in commands[1:]]
-    return "\n".join(lines + ["", doc.strip(), ""])
-
-
-def answer_doc_help(argv, doc: str, words: bool = True) -> None:
-    """If the command line asks for help (--help, -h; with words, the bare word help): print
-    `doc_help_text(doc)` to stdout and exit with status 0; else nothing."""
-    if wants_help(argv, words):
-        print(doc_help_text(doc), end="", flush=True)
-        raise SystemExit(0)
-
-
 def parse_values(argv, config, messages: Messages = Messages(), groups: dict | None = None,
                  positional: Positional | None = None, defaults: dict | None = None,
                  usage: str | None = None) -> dict:

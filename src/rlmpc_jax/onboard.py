@@ -102,23 +102,25 @@ class Readings(NamedTuple):
 
 
 # The readings of a sim step and the twin's normals as one float32 vector (the CPU loop's one
-# input a call; the MJX env's trace of its robot's step): its parts, in order, and their sizes.
-READINGS_LAYOUT = (("qpos", 19), ("qvel", 18), ("sensors", 34), ("found", 4), ("z", 68))
+# input a call; the MJX env's trace of its robot's step): Readings' fields in their order, then
+# z, with their sizes.
+READINGS_LAYOUT = tuple(zip(Readings._fields + ("z",), (19, 18, 34, 4, 68)))
 READINGS_SIZE = sum(size for _, size in READINGS_LAYOUT)  # 143
 
 
 def flat_readings(readings: Readings, z, xp=jnp):
     """(READINGS_SIZE,) the readings and the normals z (68,) in READINGS_LAYOUT (xp: jax.numpy,
     or numpy for the CPU loop's host-side vector)."""
-    return xp.concatenate([readings.qpos, readings.qvel, readings.sensors, readings.found, z])
+    return xp.concatenate([*readings, z])
 
 
 def split_readings(flat):
     """(Readings, z (68,)) of a READINGS_LAYOUT vector (READINGS_SIZE,)."""
-    parts, start = {}, 0
-    for name, size in READINGS_LAYOUT:
-        parts[name], start = flat[start:start + size], start + size
-    return Readings(parts["qpos"], parts["qvel"], parts["sensors"], parts["found"]), parts["z"]
+    parts, start = [], 0
+    for _, size in READINGS_LAYOUT:
+        parts.append(flat[start:start + size])
+        start += size
+    return Readings(*parts[:-1]), parts[-1]
 
 
 def initial(robot: Robot, truth0: est.Estimate, phase=0.0, plant=None) -> RobotState:

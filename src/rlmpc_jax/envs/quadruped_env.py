@@ -51,9 +51,10 @@ class SubstepOut(NamedTuple):
     yaw_rate: () trunk yaw rate (rad/s).
     base: (13,) the trunk's qpos[0:7] and qvel[0:6] after the step; fell: () the fall test after
       it. Both None unless the episode runs a drawn condition (`reset_with`).
-    tau: (12,) the torques applied in the step; readings: (143,) what the robot sensed after it
-      (onboard.Readings and the normals z, the CPU loop's `deploy.Loop.readings` layout). Both
-      None unless the env traces the robot's step (QuadrupedEnv's trace_robot_step).
+    tau: (12,) the torques applied in the step; readings: (onboard.READINGS_SIZE,) what the
+      robot sensed after it (onboard.Readings and the normals z, `onboard.READINGS_LAYOUT`, the
+      CPU loop's input). Both None unless the env traces the robot's step (QuadrupedEnv's
+      trace_robot_step).
     """
 
     power: jax.Array
@@ -318,7 +319,8 @@ class QuadrupedEnv(Env):
         info = {"episode": episode, "rng": rng}
         if self._trace:  # the start readings; each step's torques and readings (`step`)
             info["robot_start"] = onboard.flat_readings(readings, z)
-            info["robot_trace"] = jnp.zeros((self.controller.substeps, 12 + 143), jnp.float32)
+            info["robot_trace"] = jnp.zeros((self.controller.substeps, 12 + onboard.READINGS_SIZE),
+                                            jnp.float32)
         if conditions is not None:
             info["conditions"] = jax.tree_util.tree_map(jnp.asarray, conditions)
             info["base_trace"] = jnp.zeros((self.controller.substeps, 13), jnp.float32)
