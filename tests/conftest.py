@@ -54,6 +54,7 @@ QUICK_TIER = {
                     # every entry point's parser: capability, curves, notebooks, bench
                     "tests/test_readme.py::test_every_readme_command_is_known_and_parses"),
     "cli": ("tests/test_cli.py::test_every_rule_parses_its_text_to_the_typed_value",),
+    "script_cli": ("tests/test_cli.py::test_a_scripts_flag_value_is_taken_checked_and_removed",),
     "train": ("tests/test_train.py::test_bad_config_is_rejected",
               "tests/test_train.py::test_training_presets_are_valid_configurations"),
     "ppo_loop": ("tests/test_train.py::test_training_loop_is_brax_ppo",),
