@@ -211,3 +211,21 @@ def test_blocks_must_tile_C():
     with pytest.raises(ValueError, match="outside"):  # an entry off the blocks
         qp.solve_admm(problem._replace(C=problem.C.at[7, 0].set(1.0)),
                       settings=qp.ADMMSettings(blocks=(5, 3)))
+
+
+def test_sampled_contact_plans_equal_one_call_a_robot():
+    """`problems._contact_plans` (one call a gait) against the loop it replaced, one
+    `gait.contact_plan` call a robot on the same draws: equal, and every gait drawn."""
+    from rlmpc_jax import gait
+
+    batch = 48
+    rng = np.random.default_rng(4)
+    expected = []
+    for _ in range(batch):
+        g = gait.get_gait(problems.PLAN_GAITS[rng.integers(len(problems.PLAN_GAITS))])
+        expected.append(np.asarray(gait.contact_plan(g, rng.uniform(0, 1), CONFIG.horizon,
+                                                     CONFIG.dt)))
+    plans = problems._contact_plans(np.random.default_rng(4), batch, CONFIG)
+    np.testing.assert_array_equal(plans, np.stack(expected).astype(np.float64))
+    patterns = {p.tobytes() for p in plans}
+    assert len(patterns) > len(problems.PLAN_GAITS)  # phases and gaits differ between robots

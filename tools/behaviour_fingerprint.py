@@ -26,7 +26,7 @@ DEPLOY_RUNS = {
     "policy_running": ["policy=policies/a1_running_ideal.npz", "vx=2.0", "duration=1.2"],
     "turning_draw": ["policy=policies/a1_turning.npz", "yaw_rate=5", "duration=1.2",
                      "draw=turning", "seed=3"],
-    "twin_kalman": ["policy=policies/a1_turning_kalman.npz", "yaw_rate=3", "duration=1.2",
+    "twin_kalman": ["policy=policies/a1_turning_kalman_ideal.npz", "yaw_rate=3", "duration=1.2",
                     "estimator=kalman", "twin=realistic", "seed=1"],
     "twin_truth_admm": ["vx=1.0", "duration=1.0", "twin=realistic", "qp=admm"],
     "stairs_policy": ["policy=policies/a1_stairs.npz", "vx=0.3", "duration=1.2",

@@ -61,16 +61,31 @@ def sample(robot: RobotConfig, config: mpc.MPCConfig, batch: int, seed: int = 0,
     feet_world = np.einsum("bij,bkj->bki", _rot_z(yaw), feet_body)
     feet_world[..., :2] += pos[:, None, :2]
     feet_world[..., 2] = robot.foot_radius + rng.uniform(-0.005, 0.005, (batch, 4))
-    plans = []
-    for i in range(batch):
-        g = gait.get_gait(PLAN_GAITS[rng.integers(len(PLAN_GAITS))])
-        plans.append(np.asarray(gait.contact_plan(g, rng.uniform(0, 1), config.horizon, config.dt)))
-    contact_plan = np.stack(plans).astype(np.float64)
+    contact_plan = _contact_plans(rng, batch, config)
     scale = 1.0 if compensation else 0.0
     d_alpha = scale * rng.uniform(-1, 1, (batch, 3)) * D_ALPHA_BOUND
     d_accel = scale * rng.uniform(-1, 1, (batch, 3)) * D_ACCEL_BOUND
     return MPCSample(rpy, pos, omega, vel, vel_cmd, yaw_rate, height, feet_world,
                      contact_plan, d_alpha, d_accel)
+
+
+def _contact_plans(rng, batch: int, config: mpc.MPCConfig) -> np.ndarray:
+    """(batch, horizon, 4) float64 contact plans: robot i draws its gait from PLAN_GAITS, then
+    its phase, in that order robot after robot (the draws of one `contact_plan` call a robot);
+    the plans of one gait are computed in one call, not one JAX dispatch a robot (at 16384
+    robots that loop took minutes)."""
+    names = np.empty(batch, dtype=np.int64)
+    phases = np.empty(batch)
+    for i in range(batch):
+        names[i] = rng.integers(len(PLAN_GAITS))
+        phases[i] = rng.uniform(0, 1)
+    plans = np.empty((batch, config.horizon, 4))
+    for k, name in enumerate(PLAN_GAITS):
+        rows = np.flatnonzero(names == k)
+        if rows.size:
+            plans[rows] = np.asarray(gait.contact_plan(gait.get_gait(name), phases[rows],
+                                                       config.horizon, config.dt))
+    return plans
 
 
 def _rot_z(yaw):

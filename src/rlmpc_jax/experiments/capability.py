@@ -1,7 +1,7 @@
 """When did a training run reach its task's paper capability (Sec. III)? The speed goal of training.
 
     python -m rlmpc_jax.experiments.capability <run dir> [out=<run dir>/capability.json]
-                                               [estimator=truth|kalman]
+                                               [estimator=truth|kalman] [twin=ideal|realistic]
 
 Reads the run's kept exports (<run dir>/exports/policy_<step>.npz, written with `export_every=N`;
 the latest policy.npz too) and runs each, RL-augmented, in the CPU deployment loop with PIQP on the
@@ -15,6 +15,8 @@ paper scenario of its task (the same commands as `rlmpc_jax.experiments`):
 
 estimator=kalman runs the loop on the Kalman filter's state with sensor noise (seed 0), for a
 run trained with `env.estimator=kalman`; the default is the true state, as the paper table.
+twin= is the plant (rlmpc_jax.twin); unset, the one the run was trained on (the exports' `twin`
+field), so a policy trained on the twin is read on the twin (seed 0's draw of its conditions).
 Each export is matched to the run's progress.csv row of the same step for the training wall-clock
 (compilation included). Writes a JSON with one row per export and the first step that meets the
 capability; prints a line per export.
@@ -30,6 +32,7 @@ import sys
 
 from rlmpc_jax import cli, files, signals
 from rlmpc_jax.estimator import ESTIMATORS
+from rlmpc_jax.twin import TWINS
 from rlmpc_jax.experiments.scenarios import (
     Context,
     _stairs_metrics,
@@ -46,17 +49,20 @@ TASKS = ("turning", "running", "uncertainty", "stairs")
 # The full-length scenarios (quick=False), as the committed paper table.
 CONTEXT = Context(policies_dir=pathlib.Path("."))
 USAGE = ("python -m rlmpc_jax.experiments.capability <run dir> [out=<file>] "
-         f"[estimator={'|'.join(ESTIMATORS)}]")
+         f"[estimator={'|'.join(ESTIMATORS)}] [twin={'|'.join(TWINS)}]")
 
 
 @dataclasses.dataclass(frozen=True)
 class CapabilityArgs:
-    """`python -m rlmpc_jax.experiments.capability <run dir> [out=<file>] [estimator=...]`."""
+    """`python -m rlmpc_jax.experiments.capability <run dir> [out=<file>] [estimator=...]
+    [twin=...]`."""
 
     out: str | None = cli.arg(None, cli.Text(),
                               help="write the JSON here (unset: <run dir>/capability.json)")
     estimator: str = cli.arg("truth", cli.Choice(ESTIMATORS),
         help="the state the loop runs on (kalman: for a run trained with env.estimator=kalman)")
+    twin: str | None = cli.arg(None, cli.Choice(TWINS),
+        help="the plant (rlmpc_jax.twin); unset: the one the run's exports were trained on")
 
 
 def parse(argv) -> tuple[pathlib.Path, CapabilityArgs]:
@@ -71,13 +77,14 @@ def parse(argv) -> tuple[pathlib.Path, CapabilityArgs]:
 
 
 def check(task: str, policy, ground_from_stance_feet: bool = False,
-          estimator: str = "truth") -> dict:
+          estimator: str = "truth", twin: str = "ideal") -> dict:
     """{"met": bool, "metric": float, "detail": ...} for one policy file (or "none": the baseline
-    MPC) on its task's capability, with the deployment loop's `estimator` (truth | kalman)."""
-    ctx = dataclasses.replace(CONTEXT, estimator=estimator)
+    MPC) on its task's capability, with the deployment loop's `estimator` (truth | kalman) on the
+    plant `twin` (ideal | realistic)."""
+    ctx = dataclasses.replace(CONTEXT, estimator=estimator, twin=twin)
     ground = [("ground_from_stance_feet", True)] if ground_from_stance_feet else []
     common = ground + [("robot", "a1"), ("policy", str(policy)), ("seed", 0),
-                       ("estimator", estimator)]
+                       ("estimator", estimator), ("twin", twin)]
     if task == "turning":
         means, falls = [], []
         for sign in (+1, -1):
@@ -163,10 +170,13 @@ def main(argv=None) -> int:
         print(f"{run}: task {task!r} has no capability check; allowed: {', '.join(TASKS)}",
               file=sys.stderr)
         return 2
+    twin = args.twin if args.twin is not None else first.twin
     walls = wall_clock(run)
     rows, first_met = [], None
+    print(f"[capability] {task}: {len(exports)} exports, estimator {estimator}, plant {twin}",
+          flush=True)
     for (step, path), loaded in zip(exports, policies):
-        result = check(task, path, loaded.ground_from_stance_feet, estimator)
+        result = check(task, path, loaded.ground_from_stance_feet, estimator, twin)
         row = {"step": step, "wall_s": walls.get(step), "file": path.name, **result}
         rows.append(row)
         if result["met"] and first_met is None:
@@ -175,7 +185,8 @@ def main(argv=None) -> int:
         print(f"[capability] {task} step {step:>11,} ({wall}): metric {result['metric']:.3f} "
               f"{'MET' if result['met'] else 'not met'}", flush=True)
     files.write_atomic(out, json.dumps({"run": str(run), "task": task, "robot": first.robot,
-                                        "estimator": estimator, "first_met": first_met,
+                                        "estimator": estimator, "twin": twin,
+                                        "first_met": first_met,
                                         "rows": rows}, indent=1) + "\n")
     if first_met is None:
         print(f"[capability] {task}: not reached by step {exports[-1][0]:,}")

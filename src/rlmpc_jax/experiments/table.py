@@ -97,9 +97,16 @@ def policy_controller(row: dict) -> str | None:
 
 
 def interval_text(interval) -> str:
-    """A 95 % interval as the tables write it: '[70–97 %]'."""
+    """A 95 % interval as the tables write it: '[70–97 %]'; one decimal where it is narrower than
+    5 points (an MJX cell of 1024 envs: '[82.6–87.0 %]', not '[83–87 %]' or '[100–100 %]')."""
     lo, hi = interval
-    return f"[{100 * lo:.0f}–{100 * hi:.0f} %]"
+    digits = 1 if hi - lo < 0.05 else 0
+    return f"[{100 * lo:.{digits}f}–{100 * hi:.{digits}f} %]"
+
+
+def gap_text(points: float) -> str:
+    """A success-rate gap in whole points with its sign: '+5', '-6'; '+0' for |gap| < 0.5."""
+    return f"{round(points):+d}"
 
 
 OLDER_MARK = "†"
@@ -189,7 +196,7 @@ def _mjx_text(mjx: dict, rl: dict | None, base: dict | None) -> str:
         if m is not None and "success" not in m:  # the MJX case failed: say so
             parts.append(f"{name} {m.get('status', 'not run')}")
         elif m is not None:
-            gap = f", gap {100 * (m['rate'] - c['rate']):+.0f} pts" if c["n"] else ""
+            gap = f", gap {gap_text(100 * (m['rate'] - c['rate']))} pts" if c["n"] else ""
             parts.append(f"{name} {m['success']}/{m['n']} {interval_text(m['wilson95'])}{gap}")
     return "; ".join(parts) if parts else "—"
 
