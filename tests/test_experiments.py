@@ -500,3 +500,17 @@ def test_a_corrupt_or_foreign_results_file_costs_its_cells_not_the_table(tmp_pat
     run_steer = [line for line in intact if line.startswith("| run 2.5 m/s then steer")]
     assert run_steer and all(line in damaged for line in run_steer)
     assert any(line.startswith("| turn in place") and "not run" in line for line in damaged)
+
+
+@pytest.mark.parametrize("headline, rows", [("paper_table.md", "twin"),
+                                            ("paper_table_ideal.md", "paper")])
+def test_the_headline_tables_are_their_folders_rows(headline, rows, monkeypatch):
+    """results/paper_table.md is the robot twin's table (results/twin's rows) and
+    results/paper_table_ideal.md the ideal plant's (results/paper's): each is what
+    table.paper_table renders of its folder's committed rows today, byte for byte, so a re-run
+    row that was not re-rendered into the headline table fails here."""
+    root = pathlib.Path(__file__).resolve().parents[1]
+    monkeypatch.chdir(root)  # the rows name their policy files relative to the repository
+    text = table.paper_table(root / "results" / rows)
+    assert text == (root / "results" / headline).read_text()
+    assert text == (root / "results" / rows / "paper_table.md").read_text()

@@ -1,6 +1,6 @@
 """Reproduce the paper's experiments in the CPU deployment loop, as distributions over seeds.
 
-    python -m rlmpc_jax.experiments <name|all> [out=results/paper] [table=<out>/paper_table.md]
+    python -m rlmpc_jax.experiments <name|all> [out=results/paper] [table=<a copy's path>]
         [quick=false] [seeds=20] [seed=<k>] [jobs=1] [policies=policies]
         [estimator=truth|kalman|kalman_uneven] [twin=ideal|realistic] [bars=false]
         [draw.<field>=<value> ...]
@@ -14,10 +14,11 @@ e.g. `draw.friction=0.3,0.5 draw.pushes=0`). `jobs=N` runs the deployments in N 
 (progress with an ETA on stderr). Writes <out>/<name>.json (one row per run and a summary per cell:
 success k/n with a 95 % Wilson interval, the metric over the runs that stayed up, the falls),
 <out>/timeseries/<name>/<case>_<robot>_<controller>_seed0.csv (50 Hz, seed 0 of each cell), and
-regenerates the paper table (`table=`, default <out>/paper_table.md) from every scenario JSON in
-<out>. `quick=true` shortens every run (the small results set the notebooks are tested on).
-`twin=` is the plant every run meets (`rlmpc_jax.twin`; default ideal, the plant the committed
-policies were trained on and the committed tables ran).
+regenerates the paper table <out>/paper_table.md from every scenario JSON in <out> (`table=`:
+and a copy there, e.g. `out=results/twin table=results/paper_table.md`, the headline table).
+`quick=true` shortens every run (the small results set the notebooks are tested on). `twin=` is
+the plant every run meets (`rlmpc_jax.twin`; default ideal, the plant the policies before the
+controller fingerprint were trained on; results/twin and the headline table are twin=realistic).
 
 `mjx=N` also runs every cell's case in the batched MJX env (ADMM), N envs at once, env i with
 seed i's draw (`evaluate.evaluate_case`), into <out>/<name>_mjx.json; the table sets the MJX
@@ -108,7 +109,7 @@ class ExperimentArgs:
     out: str | None = cli.arg(None, cli.folder(),
         help="results folder (unset: results/paper; a replay: results/replay_seed<k>)")
     table: str | None = cli.arg(None, cli.Text(),
-                                help="write the paper table here (unset: <out>/paper_table.md)")
+                                help="also write the paper table here (always: <out>/...)")
     quick: bool = cli.arg(False, flag(), help="short runs (a smoke test, not the table's numbers)")
     seeds: int = cli.arg(20, whole(1, 100), help="seeds (randomised draws) per cell")
     seed: int | None = cli.arg(None, whole(0, 2**31 - 1), help="replay this seed alone")
@@ -325,8 +326,7 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
     _say_stale_policies(planned)
     if not cpu:
         _write_mjx(names, out, planned, mjx_envs, command, ctx, mjx_jobs)
-        table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
-        files.write_atomic(table_path, paper_table(out))
+        _write_table(out, table_path, paper_table(out))
         return {}
     everything = [s for specs, _ in planned.values() for s in specs]
     print(f"{len(everything)} CPU-loop runs ({sum(s.sim_s for s in everything):.0f} s simulated) "
@@ -370,12 +370,22 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
     if mjx_envs:
         _write_mjx(names, out, planned, mjx_envs, command, ctx, mjx_jobs)
     table = paper_table(out, command=command)
-    table_path = pathlib.Path(table_path) if table_path else out / "paper_table.md"
-    files.write_atomic(table_path, table)
+    written = _write_table(out, table_path, table)
     journal.remove()
     print(table)
-    print(f"wrote {out}/<scenario>.json and {table_path} ({time.perf_counter() - start:.0f} s)")
+    print(f"wrote {out}/<scenario>.json and {written} ({time.perf_counter() - start:.0f} s)")
     return results
+
+
+def _write_table(out: pathlib.Path, table_path, table: str) -> str:
+    """<out>/paper_table.md, and the same text at table_path where one is given (the headline
+    copy, e.g. results/paper_table.md of results/twin). Returns the paths written, for the log."""
+    paths = [out / "paper_table.md"]
+    if table_path and pathlib.Path(table_path).resolve() != paths[0].resolve():
+        paths.append(pathlib.Path(table_path))
+    for path in paths:
+        files.write_atomic(path, table)
+    return " and ".join(str(p) for p in paths)
 
 
 def _mjx_worker_init(fraction: float):

@@ -32,7 +32,6 @@ import sys
 
 from rlmpc_jax import cli, files, signals
 from rlmpc_jax.estimator import ESTIMATORS
-from rlmpc_jax.twin import TWINS
 from rlmpc_jax.experiments.scenarios import (
     Context,
     _stairs_metrics,
@@ -44,6 +43,7 @@ from rlmpc_jax.experiments.scenarios import (
     stairs_terrain,
     turning_args,
 )
+from rlmpc_jax.twin import TWINS
 
 TASKS = ("turning", "running", "uncertainty", "stairs")
 # The full-length scenarios (quick=False), as the committed paper table.

@@ -1,4 +1,5 @@
-"""results/paper_table.md: our distributions beside the paper's claims (Sec. III), from the
+"""The paper table (results/paper_table.md: the twin's, results/twin; results/paper_table_ideal.md:
+the ideal plant's, results/paper): our distributions beside the paper's claims (Sec. III), from the
 scenario JSONs.
 
 Each cell of ours is one case × robot × controller over its seeds: success k/n with a 95 % Wilson
