@@ -514,3 +514,17 @@ def test_the_headline_tables_are_their_folders_rows(headline, rows, monkeypatch)
     text = table.paper_table(root / "results" / rows)
     assert text == (root / "results" / headline).read_text()
     assert text == (root / "results" / rows / "paper_table.md").read_text()
+
+
+def test_table_writes_a_copy_beside_the_folders_own_table(tmp_path):
+    """`table=` is a copy: <out>/paper_table.md is always written, so the folder's table never
+    goes stale behind a headline copy; table= naming <out>/paper_table.md itself writes it once."""
+    out = tmp_path / "twin"
+    out.mkdir()
+    said = experiments._write_table(out, tmp_path / "headline.md", "T\n")
+    assert (out / "paper_table.md").read_text() == (tmp_path / "headline.md").read_text() == "T\n"
+    assert said == f"{out / 'paper_table.md'} and {tmp_path / 'headline.md'}"
+    own = str(out / "paper_table.md")
+    assert experiments._write_table(out, out / "paper_table.md", "U\n") == own
+    assert experiments._write_table(out, None, "V\n") == own
+    assert (out / "paper_table.md").read_text() == "V\n"
