@@ -1,11 +1,17 @@
-"""Which part of the robot twin costs the running baseline its speed: one factor at a time.
+"""Which part of the robot twin costs a row of the paper table: one factor at a time.
 
-    python tools/twin_factors.py [seeds=5] [jobs=2] [out=results/twin/factors_running.json]
+    python tools/twin_factors.py [case=running] [seeds=5] [jobs=2] [out=<json>]
 
-The paper's running row (flying trot, command ramped to 3.5 m/s, 10 s, A1, baseline = zero
-action, CPU loop, PIQP, true state) for seeds 0 .. seeds-1 of its randomised draws, on the ideal
-plant, on twin=realistic, and on the ideal plant with one of the twin's parts switched on through
-deploy's twin.<field>= values. Prints, per plant, the runs that stayed up and their peak speed.
+case=running (default): the paper's running row (flying trot, command ramped to 3.5 m/s, 10 s,
+A1, baseline = zero action), read as the peak speed of the runs that stayed up.
+case=aliengo_stairs: the zero-shot transfer's stairs row on AlienGo (the A1 stairs policy,
+policies/a1_stairs.npz, trot at 0.3 m/s onto the 13 cm flight, 20 s), read as the runs that
+reach the top (the table's success) and their furthest x.
+Each: CPU loop, PIQP, true state, seeds 0 .. seeds-1 of the row's randomised draws (the table's
+own: seed k here is seed k there), on the ideal plant, on twin=realistic, and on the ideal plant
+with one of the twin's parts switched on through deploy's twin.<field>= values. Prints, per
+plant, the runs that stayed up and the row's reading; writes every run to out (default
+results/twin/factors_<case>.json).
 """
 from __future__ import annotations
 
@@ -26,16 +32,38 @@ FACTORS = {
                                                        ("compute_delay_steps", 4))},
     "nominal MPC model only": {"twin_set": (("mpc_model", "nominal"),)},
 }
-BASE = dict(gait="flying_trot", vx=3.5, ramp_s=5.2, duration=10.0, robot="a1", policy="none",
-            estimator="truth", draw="running", progress=False)
-
+# Each case's deploy arguments (the table row's command line, less the seed and the plant).
+CASES = {
+    "running": dict(gait="flying_trot", vx=3.5, ramp_s=5.2, duration=10.0, robot="a1",
+                    policy="none", estimator="truth", draw="running", progress=False),
+    "aliengo_stairs": dict(gait="trot", vx=0.3, swing_height=0.08, terrain="stairs",
+                           step_height=0.13, duration=20.0, ground_from_stance_feet=True,
+                           robot="aliengo", policy="policies/a1_stairs.npz", estimator="truth",
+                           draw="transfer", progress=False),
+}
 
 def _one(job):
-    name, seed = job
+    """(plant, seed, fell, peak speed (m/s), furthest x of the trunk (m), reached the top)."""
+    case, name, seed = job
     from rlmpc_jax import deploy
+    from rlmpc_jax.experiments.scenarios import stairs_terrain
 
-    summary, _ = deploy.run(deploy.DeployArgs(**BASE, seed=seed, **FACTORS[name]))
-    return name, seed, bool(summary["fell"]), float(summary["peak_vx_body"])
+    summary, series = deploy.run(deploy.DeployArgs(**CASES[case], seed=seed, **FACTORS[name]))
+    max_x = float(series["base_pos"][:, 0].max())
+    return (name, seed, bool(summary["fell"]), float(summary["peak_vx_body"]), max_x,
+            bool(max_x >= stairs_terrain()[1]))
+
+
+def _reading(case: str, mine: list) -> str:
+    """One plant's line: the runs up and the case's reading over them."""
+    up = [r for r in mine if not r[2]]
+    if case == "running":
+        peaks = np.array([r[3] for r in up])
+        spread = f" ± {peaks.std(ddof=1):.2f}" if len(peaks) > 1 else ""
+        return f"up {len(up)}/{len(mine)}  peak {peaks.mean():.2f}{spread} m/s"
+    top = sum(1 for r in up if r[5])
+    reach = ", ".join(f"{r[4]:.2f}" for r in mine)
+    return f"up {len(up)}/{len(mine)}  at the top {top}/{len(mine)}  furthest x (m): {reach}"
 
 
 def main(argv) -> int:
@@ -43,25 +71,26 @@ def main(argv) -> int:
 
     script_cli.answer_doc_help(argv, __doc__, words=False)
     options = dict(a.split("=", 1) for a in argv if "=" in a)
-    unknown = sorted(set(options) - {"seeds", "jobs", "out"})
-    if unknown or any("=" not in a for a in argv):
-        print(__doc__.strip().splitlines()[2].strip(), file=sys.stderr)
+    unknown = sorted(set(options) - {"case", "seeds", "jobs", "out"})
+    case = options.get("case", "running")
+    if unknown or any("=" not in a for a in argv) or case not in CASES:
+        what = (f"case={case} is not one of {', '.join(CASES)}" if case not in CASES
+                else __doc__.strip().splitlines()[2].strip())
+        print(f"twin_factors: {what}", file=sys.stderr)
         return 2
     seeds, jobs = int(options.get("seeds", "5")), int(options.get("jobs", "2"))
-    out = pathlib.Path(options.get("out", "results/twin/factors_running.json"))
-    work = [(name, k) for name in FACTORS for k in range(seeds)]
+    out = pathlib.Path(options.get("out", f"results/twin/factors_{case}.json"))
+    work = [(case, name, k) for name in FACTORS for k in range(seeds)]
     with mp.get_context("spawn").Pool(jobs) as pool:
         rows = pool.map(_one, work)
-    result = {"command": "python tools/twin_factors.py " + " ".join(argv), "base": BASE,
-              "factors": FACTORS, "rows": [dict(zip(("plant", "seed", "fell", "peak_vx_body"), r))
-                                           for r in rows]}
+    keys = ("plant", "seed", "fell", "peak_vx_body", "max_x", "reached_top")
+    result = {"command": "python tools/twin_factors.py " + " ".join(argv), "case": case,
+              "base": CASES[case], "factors": FACTORS,
+              "rows": [dict(zip(keys, r)) for r in rows]}
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))
     for name in FACTORS:
-        mine = [r for r in rows if r[0] == name]
-        peaks = np.array([r[3] for r in mine if not r[2]])
-        spread = f" ± {peaks.std(ddof=1):.2f}" if len(peaks) > 1 else ""
-        print(f"{name:36s} up {len(peaks)}/{len(mine)}  peak {peaks.mean():.2f}{spread} m/s")
+        print(f"{name:36s} {_reading(case, [r for r in rows if r[0] == name])}")
     return 0
 
 
