@@ -18,6 +18,20 @@ ROBOT = robots.get("a1")
 BATCH = 5
 
 
+@pytest.fixture(scope="module", autouse=True)
+def _no_cache_writes():
+    """This module's programs are not written to the persistent compilation cache: in two
+    fresh-clone CI runs on the 2-core machine (2026-12-24) XLA's serialization of the
+    interpreted Pallas kernel's program aborted the test worker (SIGABRT in
+    `compilation_cache.put_executable_and_time`, both times in
+    test_other_horizons_and_an_unbatched_problem, never when the module runs alone). Reads are
+    kept; the kernels compile in seconds."""
+    before = jax.config.jax_persistent_cache_min_compile_time_secs
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1e9)
+    yield
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", before)
+
+
 def relative_error(x, ref):
     x, ref = np.asarray(x, np.float64), np.asarray(ref, np.float64)
     return np.linalg.norm(x - ref, axis=-1) / np.maximum(np.linalg.norm(ref, axis=-1), 1e-6)
