@@ -5,8 +5,9 @@
 case=running (default): the paper's running row (flying trot, command ramped to 3.5 m/s, 10 s,
 A1, baseline = zero action), read as the peak speed of the runs that stayed up.
 case=aliengo_stairs: the zero-shot transfer's stairs row on AlienGo (the A1 stairs policy,
-policies/a1_stairs.npz, trot at 0.3 m/s onto the 13 cm flight, 20 s), read as the runs that
-reach the top (the table's success) and their furthest x.
+policies/a1_stairs.npz, trot at 0.3 m/s onto the 13 cm flight, 20 s): the table's own runs
+(`experiments.scenarios.transfer`, scored by `scenarios.execute`), read as the runs that reach
+the top (the table's success) and their furthest x.
 Each: CPU loop, PIQP, true state, seeds 0 .. seeds-1 of the row's randomised draws (the table's
 own: seed k here is seed k there), on the ideal plant, on twin=realistic, and on the ideal plant
 with one of the twin's parts switched on through deploy's twin.<field>= values. Prints, per
@@ -15,6 +16,7 @@ results/twin/factors_<case>.json).
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import multiprocessing as mp
 import pathlib
@@ -32,26 +34,38 @@ FACTORS = {
                                                        ("compute_delay_steps", 4))},
     "nominal MPC model only": {"twin_set": (("mpc_model", "nominal"),)},
 }
-# Each case's deploy arguments (the table row's command line, less the seed and the plant).
-CASES = {
-    "running": dict(gait="flying_trot", vx=3.5, ramp_s=5.2, duration=10.0, robot="a1",
-                    policy="none", estimator="truth", draw="running", progress=False),
-    "aliengo_stairs": dict(gait="trot", vx=0.3, swing_height=0.08, terrain="stairs",
-                           step_height=0.13, duration=20.0, ground_from_stance_feet=True,
-                           robot="aliengo", policy="policies/a1_stairs.npz", estimator="truth",
-                           draw="transfer", progress=False),
-}
+# The running case's deploy arguments (the table row's command line, less the seed and the plant).
+RUNNING = dict(gait="flying_trot", vx=3.5, ramp_s=5.2, duration=10.0, robot="a1", policy="none",
+               estimator="truth", draw="running", progress=False)
+CASES = ("running", "aliengo_stairs")
+
+
+def _aliengo_stairs_spec(seed: int):
+    """The paper table's own run of the transfer's AlienGo stairs row, RL, seed `seed`
+    (`experiments.scenarios.transfer`: its deploy settings, draw and success rule)."""
+    from rlmpc_jax.experiments import scenarios
+
+    ctx = scenarios.Context(policies_dir=pathlib.Path("policies"), only_seed=seed,
+                            controllers=("rl",))
+    return next(s for s in scenarios.transfer(ctx)[0]
+                if s.robot == "aliengo" and s.case == "stairs_stairs13cm")
+
 
 def _one(job):
     """(plant, seed, fell, peak speed (m/s), furthest x of the trunk (m), reached the top)."""
     case, name, seed = job
-    from rlmpc_jax import deploy
-    from rlmpc_jax.experiments.scenarios import stairs_terrain
+    if case == "running":
+        from rlmpc_jax import deploy
 
-    summary, series = deploy.run(deploy.DeployArgs(**CASES[case], seed=seed, **FACTORS[name]))
-    max_x = float(series["base_pos"][:, 0].max())
-    return (name, seed, bool(summary["fell"]), float(summary["peak_vx_body"]), max_x,
-            bool(max_x >= stairs_terrain()[1]))
+        summary, _ = deploy.run(deploy.DeployArgs(**RUNNING, seed=seed, **FACTORS[name]))
+        return name, seed, bool(summary["fell"]), float(summary["peak_vx_body"]), None, None
+    from rlmpc_jax.experiments import scenarios
+
+    spec = _aliengo_stairs_spec(seed)  # the plant's fields after the row's own settings
+    row, _ = scenarios.execute(dataclasses.replace(
+        spec, settings=spec.settings + tuple(FACTORS[name].items())))
+    return (name, seed, bool(row["fell"]), float(row["peak_vx_body"]), float(row["max_x"]),
+            bool(row["reached_top"]))
 
 
 def _reading(case: str, mine: list) -> str:
@@ -84,8 +98,9 @@ def main(argv) -> int:
     with mp.get_context("spawn").Pool(jobs) as pool:
         rows = pool.map(_one, work)
     keys = ("plant", "seed", "fell", "peak_vx_body", "max_x", "reached_top")
+    base = RUNNING if case == "running" else list(_aliengo_stairs_spec(0).argv)
     result = {"command": "python tools/twin_factors.py " + " ".join(argv), "case": case,
-              "base": CASES[case], "factors": FACTORS,
+              "base": base, "factors": FACTORS,
               "rows": [dict(zip(keys, r)) for r in rows]}
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(result, indent=1))
