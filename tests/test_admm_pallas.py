@@ -1,6 +1,9 @@
 """The Pallas ADMM kernels (interpreted on the CPU) against qp.solve_admm on realistic MPC QPs,
 and the several-robot kernel's block sizes."""
 import dataclasses
+import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -16,20 +19,6 @@ from rlmpc_jax.qp.admm_pallas import friction_matrix, k_values, solve_admm_palla
 CONFIG = mpc.MPCConfig()  # horizon 10: 40 feet, padded to 64 lanes in the kernel
 ROBOT = robots.get("a1")
 BATCH = 5
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _no_cache_writes():
-    """This module's programs are not written to the persistent compilation cache: in two
-    fresh-clone CI runs on the 2-core machine (2026-12-24) XLA's serialization of the
-    interpreted Pallas kernel's program aborted the test worker (SIGABRT in
-    `compilation_cache.put_executable_and_time`, both times in
-    test_other_horizons_and_an_unbatched_problem, never when the module runs alone). Reads are
-    kept; the kernels compile in seconds."""
-    before = jax.config.jax_persistent_cache_min_compile_time_secs
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1e9)
-    yield
-    jax.config.update("jax_persistent_cache_min_compile_time_secs", before)
 
 
 def relative_error(x, ref):
@@ -106,7 +95,19 @@ def test_kernel_variants_match(mpc_qps, variant):
 
 
 def test_other_horizons_and_an_unbatched_problem():
-    """Horizon 8 (32 feet: no lane padding) and 3 (12 feet -> 16 lanes), other mu and settings."""
+    """Horizon 8 (32 feet: no lane padding) and 3 (12 feet -> 16 lanes), other mu and settings.
+
+    Run in a process of its own: in three fresh-clone suite runs on the 2-core machine
+    (2026-12-24) XLA killed the test worker while compiling or caching this test's interpreted
+    kernel programs (SIGABRT in the cache write twice, SIGSEGV in the compilation once), never
+    when the module runs alone; a crash here then fails this test only, with its output."""
+    if os.environ.get("RLMPC_PALLAS_ISOLATED") != "1":
+        done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                               f"{__file__}::test_other_horizons_and_an_unbatched_problem"],
+                              env={**os.environ, "RLMPC_PALLAS_ISOLATED": "1"},
+                              capture_output=True, text=True, timeout=900)
+        assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+        return
     settings = qp.ADMMSettings(iters=25, rho=0.01, alpha=1.4)
     for horizon in (8, 3):
         config = dataclasses.replace(CONFIG, horizon=horizon, mu=0.6)
