@@ -31,12 +31,19 @@ part() {  # part NAME SECONDS module args...
   echo "$name exit $?" | tee -a "$out/logs/$name.log"
   tail -n 12 "$out/logs/$name.log"
 }
-qp_s=$(( limit * 30 / 100 )); flat_s=$(( limit * 25 / 100 )); field_s=$(( limit * 30 / 100 ))
+if python3 -c "import warp" 2>/dev/null; then have_warp=1; else have_warp=0; fi
+# Shares of LIMIT_S: bench.qp's twelve rows (three solvers, four batches, each batch's inputs
+# sampled and compiled apart) need about a third; without warp its share goes to the others.
+if [ $have_warp = 1 ]; then
+  qp_s=$(( limit * 30 / 100 )); flat_s=$(( limit * 25 / 100 )); field_s=$(( limit * 30 / 100 ))
+else
+  qp_s=$(( limit * 36 / 100 )); flat_s=$(( limit * 30 / 100 )); field_s=$(( limit * 34 / 100 ))
+fi
 part qp "$qp_s" rlmpc_jax.bench.qp batches=1,1024,4096,16384 solvers=inverse,pallas,pallas_multi \
     iters=80
 part env_flat "$flat_s" rlmpc_jax.bench.env task=running envs=1024,4096,8192
 part env_field "$field_s" rlmpc_jax.bench.env task=blocks envs=1024,4096,8192
-if python3 -c "import warp" 2>/dev/null; then
+if [ $have_warp = 1 ]; then
   part env_warp $(( limit * 15 / 100 )) rlmpc_jax.bench.env task=running envs=1024 \
       variants=trained,trained_warp steps=5 repeats=3
 else
