@@ -163,10 +163,11 @@ def test_a_policy_trained_on_the_estimate_is_taken_with_that_estimator(tmp_path)
     assert kalman.policy_path(None) is None
 
 
-def test_mjx_cells_sit_beside_the_cpu_cells(tmp_path, monkeypatch):
+def test_mjx_cells_sit_beside_the_cpu_cells(tmp_path, monkeypatch, capsys):
     """mjx=N: each cell's case goes to evaluate.evaluate_case with the scenario's ranges (seed
     offsets and success rule as in the CPU loop), lands in <name>_mjx.json, and the table sets
-    its success and the gap to the CPU loop's rate beside the CPU cell."""
+    its success and the gap to the CPU loop's rate beside the CPU cell. A controller without its
+    policy file is said on stderr and is a cell that says so, in the MJX column too."""
     from rlmpc_jax import evaluate
 
     calls = []
@@ -190,7 +191,13 @@ def test_mjx_cells_sit_beside_the_cpu_cells(tmp_path, monkeypatch):
     cpu = [c for c in json.loads((out / "running.json").read_text())["cells"]
            if c["controller"] == "baseline"][0]
     gap = round(100 * (0.75 - cpu["rate"]))
-    assert f"base 3/4 [30–95 %], gap {gap:+d} pts" in (out / "paper_table.md").read_text()
+    table = (out / "paper_table.md").read_text()
+    assert f"base 3/4 [30–95 %], gap {gap:+d} pts" in table
+    missing = f"no policy file {tmp_path / 'none' / 'a1_running.npz'}"
+    assert mjx["cells"][1] == {"case": cell["case"], "robot": "a1", "controller": "rl",
+                               "status": f"not run: {missing}"}
+    assert f"RL not run: {missing}; base 3/4" in table
+    assert f"running {cell['case']} a1 rl not run: {missing}" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("argv, message", [

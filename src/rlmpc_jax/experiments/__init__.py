@@ -319,10 +319,9 @@ def run(names, out: pathlib.Path, ctx_kwargs: dict, table_path: pathlib.Path | N
             continue
         specs, missing = SCENARIOS[name](ctx)
         planned[name] = (specs, missing)
-        for m in missing:  # said, not only written into the table
-            if "policy file unusable" in str(m.get("status", "")):
-                print(f"experiments: note: {name} {m['case']} {m['robot']} {m['controller']} "
-                      f"not run: {m['status']}", file=sys.stderr)
+        for m in missing:  # said, not only written into the table (a missing or unusable file)
+            print(f"experiments: note: {name} {m['case']} {m['robot']} {m['controller']} "
+                  f"not run: {m['status']}", file=sys.stderr)
     _say_stale_policies(planned)
     if not cpu:
         _write_mjx(names, out, planned, mjx_envs, command, ctx, mjx_jobs)
@@ -405,7 +404,11 @@ def _write_mjx(names, out, planned, envs, command, ctx, jobs: int = 1) -> None:
     device = jax.devices()[0].device_kind
     work = [(name, task) for name in names for task in mjx_tasks(planned[name][0])]
     draws = {id(task): _draw_of(task[0]) for _, task in work}
-    results = {name: [] for name in names}
+    # A controller that cannot run (its policy file missing or unusable) is a cell that says why,
+    # in the MJX column as in the CPU loop's, never a row without its RL half.
+    results = {name: [{"case": m["case"], "robot": m["robot"], "controller": m["controller"],
+                       "status": f"not run: {m['status']}"} for m in planned[name][1]]
+               for name in names}
     left = {name: sum(1 for n, _ in work if n == name) for name in names}
     start = {name: time.perf_counter() for name in names}
 
