@@ -34,7 +34,7 @@
 # hold: TRAIN="running:400 turning:700" trains each name for its seconds (SIGTERM at the end of
 # its share; `follow ... TRAIN_LEFT_S` moves the current one's), one after the other, from its
 # committed file (`init_policy=policies/a1_<name>.npz`; INIT=none: from scratch), then evaluates
-# it in MJX at EVAL_ENVS envs beside the next training. Names: running, turning, uncertainty,
+# it in MJX at EVAL_ENVS envs beside the next training. Names: running, turning, uncertainty, stairs,
 # turning_kalman (task turning on env.estimator=kalman), blocks (the blocks recipe above). Each
 # name's run is <work>/runs/<name>, its policy <work>/trained/a1_<name>.npz, its evaluation
 # <work>/eval/a1_<name>.json (docs/training.md).
@@ -132,7 +132,7 @@ if [ "$mode" = _drive ]; then
   }
   spec() {  # NAME -> its task and arguments
     case $1 in
-      running|turning|uncertainty) echo "$1";;
+      running|turning|uncertainty|stairs) echo "$1";;
       turning_kalman) echo "turning env.estimator=kalman";;
       blocks|blocks_kalman_uneven) echo "blocks env.estimator=kalman_uneven";;
       *) echo "driver: unknown TRAIN name $1" >&2; return 1;;
