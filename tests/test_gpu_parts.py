@@ -35,9 +35,9 @@ def test_parts_taken_one_by_one_join_to_the_same_bytes(tmp_path):
     parts = sorted((tmp_path / "parts").iterdir())
     assert [p.name for p in parts] == ["1", "2", "3"]  # 2.5 MiB in parts of at most 1 MiB
     assert all(f.stat().st_size <= 2**20 for p in parts for f in p.iterdir())
-    for part in parts:  # each call carries one part folder
-        assert _run("take", part, tmp_path / "store", cwd=tmp_path).returncode == 0
-    joined = _run("join", tmp_path / "store", tmp_path / "wheels", cwd=tmp_path)
+    for part in parts:  # each call carries one part folder; paths relative, as on the machine
+        assert _run("take", f"parts/{part.name}", "store", cwd=tmp_path).returncode == 0
+    joined = _run("join", "store", "wheels", cwd=tmp_path)
     assert joined.returncode == 0, joined.stderr
     assert (tmp_path / "wheels" / name).read_bytes() == data
 

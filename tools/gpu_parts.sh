@@ -53,6 +53,7 @@ case $mode in
   join)
     store=${2:-}; out=${3:-}
     [ -d "$store" ] || die 2 "join: STORE='$store' is not a folder"
+    store=$(cd "$store" && pwd)  # the checksum is read from OUT_DIR
     [ -n "$out" ] || die 2 "join: name OUT_DIR, the folder of the joined file"
     sums=("$store"/*.sha256)
     [ -f "${sums[0]}" ] || die 2 "join: no part in '$store' (take them first)"
