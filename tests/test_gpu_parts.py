@@ -60,14 +60,40 @@ def test_a_missing_or_damaged_part_is_one_line(tmp_path):
     assert not (tmp_path / "wheels" / name).exists()  # no damaged wheel left to install
 
 
+def test_a_name_with_spaces_and_one_part(tmp_path):
+    """A file smaller than one part is one part; a name with spaces survives split, take, join."""
+    wheel = tmp_path / "my pkg.whl"
+    wheel.write_bytes(b"abc" * 1000)
+    assert _run("split", wheel, "parts", cwd=tmp_path).returncode == 0
+    assert [p.name for p in (tmp_path / "parts").iterdir()] == ["1"]
+    took = _run("take", "parts/1", "store", cwd=tmp_path)
+    assert took.stdout == "took my pkg.whl.part.000 into store\n"
+    assert _run("join", "store", "out", cwd=tmp_path).returncode == 0
+    assert (tmp_path / "out" / "my pkg.whl").read_bytes() == wheel.read_bytes()
+
+
+def test_a_store_of_two_files_is_refused(tmp_path):
+    for name in ("a.whl", "b.whl"):
+        (tmp_path / name).write_bytes(name.encode() * 100)
+        _run("split", tmp_path / name, f"parts_{name}", cwd=tmp_path)
+        _run("take", f"parts_{name}/1", "store", cwd=tmp_path)
+    done = _run("join", "store", "out", cwd=tmp_path)
+    assert done.returncode == 2 and "holds the parts of 2 files" in done.stderr
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("args, message", [
     (["split", "nofile", "parts"], "split: FILE='nofile' is not a file"),
+    (["split", "empty.whl", "parts"], "split: FILE='empty.whl' is empty"),
+    (["split", "w.whl", "taken"], "split: DIR='taken' exists"),
     (["split", "w.whl", "parts", "0"], "split: MIB='0'; allowed: a whole number 1 .. 60"),
     (["take", "parts/9", "store"], "take: PART_DIR='parts/9' is not a folder"),
     (["pack"], "mode='pack'; allowed: split, take, join"),
 ])
 def test_bad_arguments_are_one_line(tmp_path, args, message):
     (tmp_path / "w.whl").write_bytes(b"x")
+    (tmp_path / "empty.whl").write_bytes(b"")
+    (tmp_path / "taken").mkdir()
     done = _run(*args, cwd=tmp_path)
     assert done.returncode == 2 and message in done.stderr
     assert len(done.stderr.splitlines()) == 1

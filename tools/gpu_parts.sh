@@ -22,6 +22,7 @@ case $mode in
   split)
     file=${2:-}; dir=${3:-}; mib=${4:-36}
     [ -f "$file" ] || die 2 "split: FILE='$file' is not a file"
+    [ -s "$file" ] || die 2 "split: FILE='$file' is empty"
     [ -n "$dir" ] || die 2 "split: name DIR, the folder of the parts"
     [[ $mib =~ ^[1-9][0-9]*$ ]] && [ "$mib" -le 60 ] ||
       die 2 "split: MIB='$mib'; allowed: a whole number 1 .. 60"
@@ -38,9 +39,11 @@ case $mode in
       echo "${#parts[@]}" > "$dir/$k/$name.parts"
     done
     rmdir "$dir/.split"
-    top=$(git rev-parse --show-toplevel 2>/dev/null) && {
-      rel=$(realpath --relative-to="$top" "$dir")
-      grep -qxF "/$rel/" "$top/.git/info/exclude" 2>/dev/null || echo "/$rel/" >> "$top/.git/info/exclude"; }
+    # DIR inside a checkout: ignored there (its info/exclude, also from a worktree)
+    top=$(cd "$dir" && git rev-parse --show-toplevel 2>/dev/null) &&
+      exclude=$(cd "$dir" && git rev-parse --path-format=absolute --git-common-dir)/info/exclude &&
+      rel=$(realpath --relative-to="$top" "$dir") && {
+        grep -qxF "/$rel/" "$exclude" 2>/dev/null || echo "/$rel/" >> "$exclude"; }
     echo "$name: $k parts of at most $mib MiB in $dir/1 .. $dir/$k (sha256 $sum)"
     ;;
   take)
@@ -48,23 +51,26 @@ case $mode in
     [ -d "$part_dir" ] || die 2 "take: PART_DIR='$part_dir' is not a folder (name it in carry)"
     [ -n "$store" ] || die 2 "take: name STORE, the folder the parts gather in"
     mkdir -p "$store" && cp "$part_dir"/* "$store/" || die 2 "take: cannot copy into '$store'"
-    echo "took $(cd "$part_dir" && ls ./*.part.* | xargs -n1 basename) into $store"
+    for part in "$part_dir"/*.part.*; do echo "took $(basename "$part") into $store"; done
     ;;
   join)
     store=${2:-}; out=${3:-}
     [ -d "$store" ] || die 2 "join: STORE='$store' is not a folder"
-    store=$(cd "$store" && pwd)  # the checksum is read from OUT_DIR
     [ -n "$out" ] || die 2 "join: name OUT_DIR, the folder of the joined file"
+    shopt -s nullglob
     sums=("$store"/*.sha256)
-    [ -f "${sums[0]}" ] || die 2 "join: no part in '$store' (take them first)"
+    [ ${#sums[@]} -gt 0 ] || die 2 "join: no part in '$store' (take them first)"
+    [ ${#sums[@]} -eq 1 ] || die 2 "join: '$store' holds the parts of ${#sums[@]} files; one a STORE"
     name=$(basename "${sums[0]}" .sha256)
-    want=$(cat "$store/$name.parts")
+    want=$(cat "$store/$name.parts" 2>/dev/null)
+    [[ $want =~ ^[1-9][0-9]*$ ]] || die 2 "join: '$store/$name.parts' is missing or not a count"
     have=$(find "$store" -maxdepth 1 -name "$name.part.*" | wc -l)
     [ "$have" -eq "$want" ] || die 2 "join: $have of $want parts of $name in '$store'"
     mkdir -p "$out"
-    cat "$store/$name".part.* > "$out/$name"
-    (cd "$out" && sha256sum --status -c "$store/$name.sha256") ||
-      { rm -f "$out/$name"; die 1 "join: $name's sha256 differs from the split's (a part damaged)"; }
+    cat "$store/$name".part.* > "$out/.$name.joining"
+    [ "$(sha256sum < "$out/.$name.joining" | cut -d' ' -f1)" = "$(cut -d' ' -f1 "$store/$name.sha256")" ] ||
+      { rm -f "$out/.$name.joining"; die 1 "join: $name's sha256 differs from the split's (a part damaged)"; }
+    mv "$out/.$name.joining" "$out/$name"
     echo "$out/$name: $want parts joined, sha256 matches"
     ;;
   -h|--help)
