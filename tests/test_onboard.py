@@ -2,13 +2,22 @@
 through the CPU loop's jitted calls (deploy.Loop) on the readings the env's robot sensed, give the
 same robot state, bit for bit, and the same torques to the last float32 bits.
 
-The torques are not bit for bit: the same functions compile into two XLA programs (the env's
-step, with MJX's physics, and the CPU loop's call), and the last operations of the leg control,
-a sum of terms of up to ~30 N m, round differently there (measured: at most 3.8e-6 N m, a few
-float32 ulp of the terms, with the states equal bit for bit on the ideal robot and within 2.4e-7
-on the twin, whose torque delay line holds them). The loops' former differences were 10⁴-10⁵
-times larger: the CPU loop's extra estimator update at the start alone moved the first
-torques by 0.24 N m here."""
+On a CPU with fused multiply-adds (AVX2, AVX-512) the torques are not bit for bit: the same
+functions compile into two XLA programs (the env's step, with MJX's physics, and the CPU loop's
+call), and LLVM contracts a product and a sum into one FMA in one program and not in the other,
+so the last operations of the leg control, a sum of terms of up to ~30 N m, round differently
+(measured: at most 3.8e-6 N m, a few float32 ulp of the terms, with the states equal bit for bit
+on the ideal robot and within 4.8e-7 on the twin, whose torque delay line holds them). With XLA
+limited to an instruction set without FMA (`XLA_FLAGS=--xla_cpu_max_isa=SSE4_2`, in a process of
+its own, as XLA reads its flags at start) both programs round alike and the torques and states
+are equal bit for bit, on the ideal robot and on the twin: that is the test that the two loops
+run one function. The loops' former differences were 10⁴-10⁵ times larger: the CPU loop's extra
+estimator update at the start alone moved the first torques by 0.24 N m here."""
+import os
+import platform
+import subprocess
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -78,21 +87,41 @@ def _replay(env_config: EnvConfig, policy_tick: bool):
     return np.array(env_tau), np.array(cpu_tau), np.asarray(env_state), np.asarray(packed)
 
 
-@pytest.mark.parametrize("env_config,policy_tick", [
-    (EnvConfig(estimator="kalman"), True),
-    (EnvConfig(estimator="kalman"), False),
-    (EnvConfig(estimator="kalman", twin="realistic"), True),
-])
-def test_the_mjx_env_and_the_cpu_loop_run_one_robot_step(env_config, policy_tick):
-    """Each sim step's torques agree within 1e-5 N m and the robot's state after two policy
-    steps exactly (on the twin within 1e-6: its torque line), on the ideal robot (the CPU
-    loop's fused sense-and-act between ticks; at a tick sense, then act, as with a policy, or
-    fused, as without) and on the twin (two calls a step), the Kalman filter reading the
-    sensors."""
-    env_tau, cpu_tau, env_state, cpu_state = _replay(env_config, policy_tick)
+CASES = [(EnvConfig(estimator="kalman"), True),
+         (EnvConfig(estimator="kalman"), False),
+         (EnvConfig(estimator="kalman", twin="realistic"), True)]
+NO_FMA = "--xla_cpu_max_isa=SSE4_2"
+
+
+def test_the_mjx_env_and_the_cpu_loop_run_one_robot_step_on_the_default_isa():
+    """On this machine's own instruction set (FMA where it has one), the twin with a policy (the
+    case of the largest difference): each sim step's torques within 1e-5 N m, the robot's state
+    after two policy steps within 1e-6 (its torque line)."""
+    env_tau, cpu_tau, env_state, cpu_state = _replay(*CASES[2])
     assert np.abs(env_tau).max() > 1.0  # the legs work: not a comparison of zeros
     np.testing.assert_allclose(cpu_tau, env_tau, rtol=0, atol=1e-5)
-    if env_config.twin == "ideal":
+    np.testing.assert_allclose(cpu_state, env_state, rtol=0, atol=1e-6)
+
+
+@pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"),
+                    reason="--xla_cpu_max_isa=SSE4_2 names an x86-64 instruction set")
+def test_without_fma_the_mjx_env_and_the_cpu_loop_give_the_same_torques_bit_for_bit():
+    """XLA without fused multiply-adds (`--xla_cpu_max_isa=SSE4_2`, this test in a process of
+    its own): every sim step's torques and the robot's state after two policy steps equal bit
+    for bit, on the ideal robot (the CPU loop's fused sense-and-act between ticks; at a tick
+    sense, then act, as with a policy, or fused, as without) and on the twin (two calls a step),
+    the Kalman filter reading the sensors."""
+    if NO_FMA not in os.environ.get("XLA_FLAGS", ""):
+        flags = f"{os.environ.get('XLA_FLAGS', '')} {NO_FMA}".strip()
+        done = subprocess.run(
+            [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+             f"{__file__}::test_without_fma_the_mjx_env_and_the_cpu_loop_give_the_same_torques_bit_for_bit"],
+            env={**os.environ, "XLA_FLAGS": flags}, capture_output=True, text=True, timeout=1500)
+        assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
+        assert "1 passed" in done.stdout, done.stdout[-3000:]
+        return
+    for env_config, policy_tick in CASES:
+        env_tau, cpu_tau, env_state, cpu_state = _replay(env_config, policy_tick)
+        assert np.abs(env_tau).max() > 1.0  # the legs work: not a comparison of zeros
+        np.testing.assert_array_equal(cpu_tau, env_tau)
         np.testing.assert_array_equal(cpu_state, env_state)
-    else:
-        np.testing.assert_allclose(cpu_state, env_state, rtol=0, atol=1e-6)
