@@ -14,6 +14,16 @@ jax.config.update("jax_compilation_cache_dir",
                                  os.path.join(tempfile.gettempdir(), "rlmpc_jax_cache")))
 jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
+# The interpreted Pallas kernels' tests run in a process of their own
+# (tests/test_admm_pallas_process.py), which sets RLMPC_PALLAS_ISOLATED=1, without the persistent
+# cache: in fresh-clone suite runs on the 2-core machine XLA killed the test worker while
+# compiling or caching those programs (SIGABRT in the cache write three times, in two of the
+# module's tests; SIGSEGV in the compilation once), never with the module alone.
+PALLAS_ISOLATED = os.environ.get("RLMPC_PALLAS_ISOLATED") == "1"
+collect_ignore = [] if PALLAS_ISOLATED else ["test_admm_pallas.py"]
+if PALLAS_ISOLATED:
+    jax.config.update("jax_enable_compilation_cache", False)
+
 
 # The quick tier (`pytest -m quick`, README.md): one small case of each layer, named here rather
 # than marked in each file so that the tier reads in one place. Keys are the package's units (the
@@ -21,8 +31,7 @@ jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 # here, that every case exists, and that each case's file imports its unit.
 QUICK_TIER = {
     "qp": ("tests/test_qp.py::test_cold_float32_admm_matches_piqp",  # the ADMM against PIQP
-           "tests/test_qp.py::test_piqp_known_solution",
-           "tests/test_admm_pallas.py::test_cold_start_matches_solve_admm"),
+           "tests/test_qp.py::test_piqp_known_solution"),
     "mpc": ("tests/test_mpc.py::test_condensed_prediction_matches_rollout",
             "tests/test_mpc.py::test_hover_forces_carry_the_weight"),
     "gait": ("tests/test_gait.py::test_trot_plan_by_hand",),
@@ -44,7 +53,8 @@ QUICK_TIER = {
                "tests/test_deploy.py::test_policy_file_round_trip_and_rejection"),
     "plots": ("tests/test_deploy.py::test_summary_and_log_files",),
     "observation": ("tests/test_deploy.py::test_policy_file_round_trip_and_rejection",),
-    "onboard": ("tests/test_onboard.py::test_the_mjx_env_and_the_cpu_loop_run_one_robot_step",),
+    "onboard": ("tests/test_onboard.py::"
+                "test_the_mjx_env_and_the_cpu_loop_run_one_robot_step_on_the_default_isa",),
     "policy": ("tests/test_provenance.py::test_old_policy_files_load_with_unknown_provenance",
                "tests/test_deploy.py::test_policy_file_round_trip_and_rejection"),
     "evaluate": ("tests/test_evaluate.py::test_bad_arguments_give_one_line",),

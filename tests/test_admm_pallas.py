@@ -1,9 +1,11 @@
 """The Pallas ADMM kernels (interpreted on the CPU) against qp.solve_admm on realistic MPC QPs,
-and the several-robot kernel's block sizes."""
+and the several-robot kernel's block sizes.
+
+Collected only in a process of its own (tests/test_admm_pallas_process.py runs this file with
+RLMPC_PALLAS_ISOLATED=1, tests/conftest.py): in fresh-clone suite runs on the 2-core machine XLA
+killed the test worker while compiling or caching the interpreted kernels' programs, in two of
+these tests, never when the module ran alone."""
 import dataclasses
-import os
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -95,19 +97,7 @@ def test_kernel_variants_match(mpc_qps, variant):
 
 
 def test_other_horizons_and_an_unbatched_problem():
-    """Horizon 8 (32 feet: no lane padding) and 3 (12 feet -> 16 lanes), other mu and settings.
-
-    Run in a process of its own: in three fresh-clone suite runs on the 2-core machine
-    (2026-12-24) XLA killed the test worker while compiling or caching this test's interpreted
-    kernel programs (SIGABRT in the cache write twice, SIGSEGV in the compilation once), never
-    when the module runs alone; a crash here then fails this test only, with its output."""
-    if os.environ.get("RLMPC_PALLAS_ISOLATED") != "1":
-        done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                               f"{__file__}::test_other_horizons_and_an_unbatched_problem"],
-                              env={**os.environ, "RLMPC_PALLAS_ISOLATED": "1"},
-                              capture_output=True, text=True, timeout=900)
-        assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-        return
+    """Horizon 8 (32 feet: no lane padding) and 3 (12 feet -> 16 lanes), other mu and settings."""
     settings = qp.ADMMSettings(iters=25, rho=0.01, alpha=1.4)
     for horizon in (8, 3):
         config = dataclasses.replace(CONFIG, horizon=horizon, mu=0.6)
