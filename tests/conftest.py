@@ -9,10 +9,16 @@ import pytest  # noqa: E402
 
 # Many tests compile the same jitted controller and environment functions: a persistent
 # compilation cache (per machine, outside the repository) turns the repeats into loads.
-jax.config.update("jax_compilation_cache_dir",
-                  os.environ.get("RLMPC_JAX_CACHE",
-                                 os.path.join(tempfile.gettempdir(), "rlmpc_jax_cache")))
-jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+# RLMPC_JAX_CACHE=off (.ci/run) runs without it: on a cold cache XLA aborted a test worker while
+# writing an entry four times in fresh-clone runs on the 2-core machine (bench.qp's programs as
+# well as the Pallas kernels'), and a CI clone's cache starts cold and is thrown away.
+_CACHE = os.environ.get("RLMPC_JAX_CACHE",
+                        os.path.join(tempfile.gettempdir(), "rlmpc_jax_cache"))
+if _CACHE == "off":
+    jax.config.update("jax_enable_compilation_cache", False)
+else:
+    jax.config.update("jax_compilation_cache_dir", _CACHE)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 # The interpreted Pallas kernels' tests run in a process of their own
 # (tests/test_admm_pallas_process.py), which sets RLMPC_PALLAS_ISOLATED=1, without the persistent
