@@ -9,9 +9,9 @@ import pytest  # noqa: E402
 
 # Many tests compile the same jitted controller and environment functions: a persistent
 # compilation cache (per machine, outside the repository) turns the repeats into loads.
-# RLMPC_JAX_CACHE=off (.ci/run) runs without it: on a cold cache XLA aborted a test worker while
-# writing an entry four times in fresh-clone runs on the 2-core machine (bench.qp's programs as
-# well as the Pallas kernels'), and a CI clone's cache starts cold and is thrown away.
+# RLMPC_JAX_CACHE=off runs without it (on a cold cache XLA aborted a test worker while writing an
+# entry in fresh-clone runs on the 2-core machine; without the cache one run still lost a worker,
+# to a segfault in a compilation: README.md).
 _CACHE = os.environ.get("RLMPC_JAX_CACHE",
                         os.path.join(tempfile.gettempdir(), "rlmpc_jax_cache"))
 if _CACHE == "off":
