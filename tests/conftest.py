@@ -21,14 +21,32 @@ else:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
 # The interpreted Pallas kernels' tests run in a process of their own
-# (tests/test_admm_pallas_process.py), which sets RLMPC_PALLAS_ISOLATED=1, without the persistent
-# cache: in fresh-clone suite runs on the 2-core machine XLA killed the test worker while
-# compiling or caching those programs (SIGABRT in the cache write three times, in two of the
-# module's tests; SIGSEGV in the compilation once), never with the module alone.
-PALLAS_ISOLATED = os.environ.get("RLMPC_PALLAS_ISOLATED") == "1"
-collect_ignore = [] if PALLAS_ISOLATED else ["test_admm_pallas.py"]
-if PALLAS_ISOLATED:
-    jax.config.update("jax_enable_compilation_cache", False)
+# (tests/test_admm_pallas_process.py, with RLMPC_PALLAS_ISOLATED=1 and RLMPC_JAX_CACHE=off): in
+# fresh-clone suite runs on the 2-core machine XLA killed the test worker while compiling or
+# caching those programs (SIGABRT in the cache write three times, in two of the module's tests;
+# SIGSEGV in the compilation once), never with the module alone.
+collect_ignore = [] if os.environ.get("RLMPC_PALLAS_ISOLATED") == "1" else ["test_admm_pallas.py"]
+
+
+@pytest.fixture
+def in_own_process():
+    """run(target, **env) -> passed: pytest on `target` (a file or a node id) in a fresh process
+    with the environment variables `env` added (XLA reads its flags, and a crash stays there);
+    asserts that it exits 0 and that every test it ran passed, with its output when not."""
+    import re
+    import subprocess
+    import sys
+
+    def run(target: str, **env) -> int:
+        done = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                               target], env={**os.environ, **env}, capture_output=True,
+                              text=True, timeout=1500)
+        tail = done.stdout[-4000:] + done.stderr[-3000:]
+        assert done.returncode == 0, tail
+        summary = re.search(r"^(\d+) passed(?:, [^\n]*)? in ", done.stdout, re.MULTILINE)
+        assert summary and not re.search(r"\d+ (failed|skipped|error)", summary.group(0)), tail
+        return int(summary.group(1))
+    return run
 
 
 # The quick tier (`pytest -m quick`, README.md): one small case of each layer, named here rather

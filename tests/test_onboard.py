@@ -15,8 +15,6 @@ run one function. The loops' former differences were 10⁴-10⁵ times larger: t
 estimator update at the start alone moved the first torques by 0.24 N m here."""
 import os
 import platform
-import subprocess
-import sys
 
 import jax
 import jax.numpy as jnp
@@ -105,7 +103,8 @@ def test_the_mjx_env_and_the_cpu_loop_run_one_robot_step_on_the_default_isa():
 
 @pytest.mark.skipif(platform.machine() not in ("x86_64", "AMD64"),
                     reason="--xla_cpu_max_isa=SSE4_2 names an x86-64 instruction set")
-def test_without_fma_the_mjx_env_and_the_cpu_loop_give_the_same_torques_bit_for_bit():
+def test_without_fma_the_mjx_env_and_the_cpu_loop_give_the_same_torques_bit_for_bit(
+        in_own_process):
     """XLA without fused multiply-adds (`--xla_cpu_max_isa=SSE4_2`, this test in a process of
     its own): every sim step's torques and the robot's state after two policy steps equal bit
     for bit, on the ideal robot (the CPU loop's fused sense-and-act between ticks; at a tick
@@ -113,12 +112,8 @@ def test_without_fma_the_mjx_env_and_the_cpu_loop_give_the_same_torques_bit_for_
     the Kalman filter reading the sensors."""
     if NO_FMA not in os.environ.get("XLA_FLAGS", ""):
         flags = f"{os.environ.get('XLA_FLAGS', '')} {NO_FMA}".strip()
-        done = subprocess.run(
-            [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-             f"{__file__}::test_without_fma_the_mjx_env_and_the_cpu_loop_give_the_same_torques_bit_for_bit"],
-            env={**os.environ, "XLA_FLAGS": flags}, capture_output=True, text=True, timeout=1500)
-        assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
-        assert "1 passed" in done.stdout, done.stdout[-3000:]
+        name = "test_without_fma_the_mjx_env_and_the_cpu_loop_give_the_same_torques_bit_for_bit"
+        assert in_own_process(f"{__file__}::{name}", XLA_FLAGS=flags) == 1
         return
     for env_config, policy_tick in CASES:
         env_tau, cpu_tau, env_state, cpu_state = _replay(env_config, policy_tick)
