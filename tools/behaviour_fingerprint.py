@@ -29,7 +29,7 @@ DEPLOY_RUNS = {
     "twin_kalman": ["policy=policies/a1_turning_kalman_ideal.npz", "yaw_rate=3", "duration=1.2",
                     "estimator=kalman", "twin=realistic", "seed=1"],
     "twin_truth_admm": ["vx=1.0", "duration=1.0", "twin=realistic", "qp=admm"],
-    "stairs_policy": ["policy=policies/a1_stairs.npz", "vx=0.3", "duration=1.2",
+    "stairs_policy": ["policy=policies/a1_stairs_ideal.npz", "vx=0.3", "duration=1.2",
                       "terrain=stairs"],
     "payload": ["vx=0.5", "duration=1.0", "payload_kg=5", "payload_offset=0.05,0,0"],
 }

@@ -262,12 +262,13 @@ TASKS = {
     # to the second in the best of its envs (2/1, 2/0, 2/1 in the others), none sunk, though
     # the Δq actions fell more often with it (2 of 12 envs survived against 4 of 12). The
     # zero-action MPC stops at the riser either way (0.86 m).
-    # The committed policies/a1_stairs.npz (20.3 M steps) was trained on this task's flight (risers
+    # policies/a1_stairs_ideal.npz (20.3 M steps) was trained on this task's flight (risers
     # spread over 2-13 cm across the envs, the controller following the ground from its stance
-    # feet, 0.3 m/s), but by an older controller than today's (before the reference-trajectory
-    # and friction fixes, on the ideal plant): its file carries no controller_fingerprint, so
-    # deploy/evaluate/experiments say it was trained on an older controller. It is tested on the
-    # 13 cm flight it trained on, so the stairs row is not a held-out test.
+    # feet, 0.3 m/s) by an older controller than today's, on the ideal plant (its file carries no
+    # controller_fingerprint). policies/a1_stairs.npz is that policy trained on further, 10.3 M
+    # steps on the twin (preset gpu: twin=realistic with randomisation) by today's controller
+    # (results/train/stairs_twin_*). Both are tested on the 13 cm flight they trained on, so the
+    # stairs row is not a held-out test.
     # `env.terrain=blocks` trains on the authors' static blocks (scene kind "blocks", the
     # paper table's layout) instead; the task `blocks` trains on the random block field.
     "stairs": TaskConfig(
