@@ -425,7 +425,7 @@ def test_deploy_takes_the_policys_swing_height_and_names_its_plant(tmp_path):
     assert notes == [f"{path} was trained with swing_height=0.11; it runs with "
                      "swing_height=0.08 here",
                      f"{path} was trained on twin=realistic; it runs on twin=ideal here"]
-    # The committed policies record neither: the defaults (0.08 m, ideal), no note.
+    # The ideal plant's stairs policy records neither: the defaults (0.08 m, ideal), no note.
     args, loaded, notes = deploy.with_policy(deploy.DeployArgs(
         policy=str(ROOT / "policies/a1_stairs_ideal.npz")))
     assert (loaded.swing_height, loaded.twin, args.swing_height, notes) == (None, "ideal", 0.08, [])
