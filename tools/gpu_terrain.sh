@@ -20,7 +20,8 @@
 #     preset's twin=realistic with randomisation; from the committed blocks policy when there is
 #     one, INIT=none: from scratch) for TRAIN_S seconds, then stopped (SIGTERM); its latest export
 #     (written at every epoch, renamed into place) becomes <work>/policies/a1_blocks_kalman_uneven.npz;
-#   GPU: the policy's MJX evaluation on its task (EVAL_ENVS envs, 1024), beside
+#   GPU: the policy's MJX evaluation on its task (EVAL_ENVS envs, 1024; cut off after
+#     EVAL_TIMEOUT_S s, 400: alone on the card it takes about 220 s), beside
 #   CPU: the table's RL half (`controllers=rl add_to=<baseline half>`, 15 jobs) once the baseline
 #     half is done, riser by riser (13 cm first, `riser=`), each merged onto the one before:
 #     <work>/heldout_0.15/curve_heldout.json is the whole table.
@@ -125,7 +126,7 @@ if [ "$mode" = _drive ]; then
     echo "driver: train $name exit $? $(date -u +%T)"
     cp "runs/$name/policy.npz" "trained/a1_$name.npz" || return 1
     local est=(); for a in "$@"; do case $a in env.estimator=*) est=("$a");; esac; done
-    ( timeout 400 python3 -m rlmpc_jax.evaluate policy="trained/a1_$name.npz" \
+    ( timeout "${EVAL_TIMEOUT_S:-400}" python3 -m rlmpc_jax.evaluate policy="trained/a1_$name.npz" \
           envs="${EVAL_ENVS:-1024}" "${est[@]}" env.twin=realistic \
           out="eval/a1_$name.json" > "logs/eval_$name.log" 2>&1
       echo "driver: eval $name exit $? $(date -u +%T)" ) &
