@@ -177,3 +177,32 @@ def test_bad_command_profile_gives_one_line(tmp_path, capsys, text, message):
     assert deploy.main([f"commands={profile}", "duration=0.1", "progress=false"]) == 2
     err = capsys.readouterr().err.strip()
     assert message in err and "\n" not in err
+
+
+@pytest.mark.parametrize("twin_set, policy", [((), False), ((("compute_delay_steps", 0),), False),
+                                              ((("compute_delay_steps", 7),), True)])
+def test_the_twin_loop_leaves_out_only_the_sense_calls_that_change_nothing(monkeypatch, tmp_path,
+                                                                           twin_set, policy):
+    """On a twin with the true state the CPU loop calls `sense` only at the step that holds the
+    next tick's estimate (`Loop.senses_at`): the run is the one that senses at every step, bit
+    for bit (torques, states, the held estimate the MPC reads), for the twin's compute delay,
+    none (the capture at the tick) and 7 steps, with and without a policy's ticks."""
+    from rlmpc_jax.deploy.loop import Loop
+
+    path = None
+    if policy:  # a random network: its actions move the MPC, so a wrong hold would show
+        path = tmp_path / "p.npz"
+        random_policy(path, scale=1.0)
+    args = deploy.DeployArgs(vx=1.0, duration=0.4, progress=False, twin="realistic",
+                             twin_set=twin_set, seed=2, draw="running",
+                             policy=str(path) if path else "none")
+    calls = []
+    real = Loop.sense
+    monkeypatch.setattr(Loop, "sense", lambda self, *a: calls.append(a[2]) or real(self, *a))
+    _, skipped = deploy.run(args)
+    left_out = 400 - len(calls)
+    monkeypatch.setattr(Loop, "senses_at", lambda self, j: True)
+    _, every = deploy.run(args)
+    assert left_out > 300  # the skip is there: one call an MPC period (13 or 14 in 400 steps)
+    for key in every:
+        np.testing.assert_array_equal(skipped[key], every[key], err_msg=key)

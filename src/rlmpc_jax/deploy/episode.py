@@ -87,7 +87,7 @@ def _robot_step(loop: Loop, packed, readings, j: int, command, pilot: PolicyStep
     times["mpc"] and times["policy"]; raises _Fault on a non-finite action or a solver failure."""
     tick = j == 0
     split = loop.split or (tick and pilot is not None)
-    if split:  # sensed (then at a tick the policy's frame), then the control
+    if split and loop.senses_at(j):  # sensed (then at a tick the policy's frame), then the control
         packed = loop.sense(packed, readings, j)
     if tick and pilot is not None:
         t0 = time.perf_counter()

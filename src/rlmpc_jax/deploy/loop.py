@@ -124,7 +124,9 @@ class Loop:
     Each sim step j of an MPC period the CPU loop makes one readings vector (`sensor_inputs`,
     `readings`); between ticks one call senses and acts (`sense_act`); at a tick it senses
     (`sense`), the policy reads its frame (`observe`), then `act` runs the MPC and the leg
-    control. The same calls on the ideal robot and on a twin, whose steps differ inside.
+    control. The same calls on the ideal robot and on a twin, whose steps differ inside; on a
+    twin `sense` and `act` are two calls every sim step, `sense` left out where it cannot change
+    the state (`senses_at`: the true state, away from the capture step).
     """
 
     def initial(self, qpos0, phase: float, sensors0=None):
@@ -160,7 +162,20 @@ class Loop:
         # float32 and the committed results/twin runs would not replay.
         self.split = not self.ideal
         self.initial(qpos0, 0.0)  # the state's layout: sets the unravel the jitted steps use
+        # An estimator without memory (the truth) has an update that changes nothing, so `sense`
+        # can change the state only where a twin holds the next tick's estimate: the capture
+        # step (`twin.captures`; the CPU loop's draw is the twin's own, `twin.fixed_draw`).
+        truth0 = est.truth(jnp.asarray(qpos0, jnp.float32), jnp.zeros(18, jnp.float32))
+        self._memoryless = not jax.tree_util.tree_leaves(self.estimator.init(truth0))
+        self._capture_step = (None if self.ideal
+                              else twin_lib.capture_step(twin, config.substeps))
         self._build()
+
+    def senses_at(self, j: int) -> bool:
+        """Whether `sense` at sim step j of an MPC period can change the packed state; where it
+        cannot (a memoryless estimator, no capture at j) it returns its input bit for bit, and
+        the loop leaves the call out (one jitted call a sim step fewer on a twin)."""
+        return not self._memoryless or j == self._capture_step
 
     def _build(self):
         """The jitted calls: sense; act at a tick and between; sense and act fused (between
