@@ -200,7 +200,7 @@ def test_the_twin_loop_leaves_out_only_the_sense_calls_that_change_nothing(monke
     real = Loop.sense
     monkeypatch.setattr(Loop, "sense", lambda self, *a: calls.append(a[2]) or real(self, *a))
     _, skipped = deploy.run(args)
-    left_out = 400 - len(calls)
+    left_out = len(skipped["time"]) - len(calls)  # 400 sim steps
     monkeypatch.setattr(Loop, "senses_at", lambda self, j: True)
     _, every = deploy.run(args)
     assert left_out > 300  # the skip is there: one call an MPC period (13 or 14 in 400 steps)

@@ -137,6 +137,9 @@ class Loop:
         plant = None if self.ideal else twin_lib.plant_init(self.twin, truth0, sensors0)
         state = onboard.initial(self.onboard, truth0, phase, plant)
         packed, self._unravel = ravel_pytree(state)
+        # An estimator without memory (the truth: no leaves in its state) has an update that
+        # changes nothing (`senses_at`).
+        self._memoryless = not jax.tree_util.tree_leaves(state.estimator)
         return packed
 
     @classmethod
@@ -162,11 +165,9 @@ class Loop:
         # float32 and the committed results/twin runs would not replay.
         self.split = not self.ideal
         self.initial(qpos0, 0.0)  # the state's layout: sets the unravel the jitted steps use
-        # An estimator without memory (the truth) has an update that changes nothing, so `sense`
-        # can change the state only where a twin holds the next tick's estimate: the capture
-        # step (`twin.captures`; the CPU loop's draw is the twin's own, `twin.fixed_draw`).
-        truth0 = est.truth(jnp.asarray(qpos0, jnp.float32), jnp.zeros(18, jnp.float32))
-        self._memoryless = not jax.tree_util.tree_leaves(self.estimator.init(truth0))
+        # With a memoryless estimator `sense` can change the state only where a twin holds the
+        # next tick's estimate: the capture step (`twin.captures`; the CPU loop's draw is the
+        # twin's own, `twin.fixed_draw`).
         self._capture_step = (None if self.ideal
                               else twin_lib.capture_step(twin, config.substeps))
         self._build()
