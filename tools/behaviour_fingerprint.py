@@ -24,7 +24,7 @@ DEPLOY_RUNS = {
     "baseline_trot": ["vx=0.8", "duration=1.2"],
     "baseline_kalman": ["vx=0.5", "duration=1.2", "estimator=kalman", "seed=2"],
     "policy_running": ["policy=policies/a1_running_ideal.npz", "vx=2.0", "duration=1.2"],
-    "turning_draw": ["policy=policies/a1_turning.npz", "yaw_rate=5", "duration=1.2",
+    "turning_draw": ["policy=policies/a1_turning_ideal.npz", "yaw_rate=5", "duration=1.2",
                      "draw=turning", "seed=3"],
     "twin_kalman": ["policy=policies/a1_turning_kalman_ideal.npz", "yaw_rate=3", "duration=1.2",
                     "estimator=kalman", "twin=realistic", "seed=1"],
@@ -101,7 +101,7 @@ def env_fingerprint() -> dict:
     return out
 
 
-EVALUATE_CASE = ["policy=policies/a1_turning.npz", "gait=flying_trot", "yaw_rate=5", "ramp_s=0.5",
+EVALUATE_CASE = ["policy=policies/a1_turning_ideal.npz", "gait=flying_trot", "yaw_rate=5", "ramp_s=0.5",
                  "duration=1.2", "draw=turning"]
 
 
