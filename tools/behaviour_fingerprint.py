@@ -101,8 +101,8 @@ def env_fingerprint() -> dict:
     return out
 
 
-EVALUATE_CASE = ["policy=policies/a1_turning_ideal.npz", "gait=flying_trot", "yaw_rate=5", "ramp_s=0.5",
-                 "duration=1.2", "draw=turning"]
+EVALUATE_CASE = ["policy=policies/a1_turning_ideal.npz", "gait=flying_trot", "yaw_rate=5",
+                 "ramp_s=0.5", "duration=1.2", "draw=turning"]
 
 
 def evaluate_fingerprint() -> dict:
