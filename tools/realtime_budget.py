@@ -51,7 +51,7 @@ def measure(repeats: int, case: str = "ideal") -> dict:
     import numpy as np
 
     from rlmpc_jax import controller as ctl
-    from rlmpc_jax import robots, scene
+    from rlmpc_jax import onboard, robots, scene
     from rlmpc_jax import twin as twin_lib
     from rlmpc_jax.deploy import episode
     from rlmpc_jax.deploy import sim as sim_lib
@@ -89,12 +89,10 @@ def measure(repeats: int, case: str = "ideal") -> dict:
         us["sense"] = _median_us(lambda: loop.sense(p, readings, 1), repeats)
         us["act"] = _median_us(lambda: loop.act(p, readings, command, action, False)[0],
                                repeats)
-        state = loop._unravel(p)
-        sensed = jax.numpy.asarray(sensors)
+        state, (sensed, _) = loop._unravel(p), onboard.split_readings(jax.numpy.asarray(readings))
         update = jax.jit(loop.onboard.estimator.update)
-        us["filter_update"] = _median_us(lambda: update(state.estimator, sensed,
-                                                        state.ctrl.phase, readings[-72:-68]),
-                                         repeats)
+        us["filter_update"] = _median_us(lambda: update(state.estimator, sensed.sensors,
+                                                        state.ctrl.phase, sensed.found), repeats)
     else:
         us["robot_step"] = _median_us(lambda: loop.sense_act(p, readings, 1, command, action,
                                                              False)[0], repeats)

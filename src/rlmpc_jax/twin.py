@@ -275,21 +275,27 @@ def hold_estimate(plant: PlantState, estimate, capture):
     return plant._replace(held=held)
 
 
-def capture_step(twin: TwinConfig, substeps: int):
+def _capture_index(delay, substeps: int):
     """The sim step within an MPC period (0 = the tick) at which the next tick's estimate is
-    captured: substeps − compute_delay_steps, 0 without delay."""
+    captured under a compute delay of `delay` sim steps (an int, or traced): substeps − delay,
+    0 without delay."""
+    return (substeps - delay) * (delay != 0)
+
+
+def capture_step(twin: TwinConfig, substeps: int) -> int:
+    """`_capture_index` of the twin's own compute delay (the CPU loop's draw), checked to be
+    below the MPC period (ValueError in one line otherwise)."""
     d = twin.compute_delay_steps
     if d >= substeps:
         raise ValueError(f"twin.compute_delay_steps={d} must be below the MPC period's "
                          f"{substeps} sim steps")
-    return 0 if d == 0 else substeps - d
+    return _capture_index(d, substeps)
 
 
 def captures(plant: PlantState, j, substeps: int):
     """Whether sim step j of an MPC period (0 = the tick; j may be traced) captures the next
-    tick's estimate under the episode's compute delay (`capture_step`'s rule, traced)."""
-    d = plant.draw.compute_delay
-    return jnp.where(d == 0, j == 0, j == substeps - d)
+    tick's estimate under the episode's compute delay (`_capture_index`)."""
+    return j == _capture_index(plant.draw.compute_delay, substeps)
 
 
 # --- Domain randomisation ---------------------------------------------------------------------
