@@ -16,8 +16,8 @@ arguments: the set-up (`device_topology`, `schedule`, `reset_training_envs`, `ma
 (`restore_saved_state`, `restore_brax_params`), the jitted epoch over a `Learner` (its static
 parts): `minibatch_step` < `sgd_step` < `training_step` (a `rollout`, the normaliser update,
 the SGD epochs) < `training_epoch` (`pmapped_training_epoch` maps it over the devices), and
-the host loop: `training_epoch_with_timing`, `advance_epoch`, `run_epochs` with the checkpoint
-hook's `make_saver`, `evaluate`.
+the host loop: `training_epoch_with_timing` (with `log_training_episodes`), `advance_epoch`,
+`run_epochs` with the checkpoint hook's `make_saver`, `evaluate`.
 
 Its state at an epoch boundary is a `LoopState`: Brax's `TrainingState` (optimizer state, params,
 normaliser, env steps), the training environments' states, the local PRNG key, key_envs, the
@@ -30,11 +30,16 @@ one the state is carried over, the env batch re-split, but the per-device keys a
 means differ; with several processes only the TrainingState, the same on all of them, is
 restored). `restore_params=` is Brax's params-only restore, for checkpoints without it.
 
-Two departures from Brax that change no result: no evaluator is built when run_evals is off
-(Brax builds one and compiles its reset), and the params handed to the evaluation are plain
+Three departures from Brax that change no result: no evaluator is built when run_evals is off
+(Brax builds one and compiles its reset); the params handed to the evaluation are plain
 arrays (Brax's carry the device mesh they came from, so its jitted evaluation is compiled again
-at the second evaluation; here once). The training epoch is compiled ahead of its first call,
-so that its compilation is announced and the first epoch's steps/s is the training's alone.
+at the second evaluation; here once); the training steps' rollout episodes reach the episode
+logger after the epoch, as its outputs (`log_training_episodes`), not from inside it through
+`jax.debug.callback`: the logger gets the same arrays in the same order, and the epoch, with no
+host callback, goes into JAX's persistent compilation cache (a program with one is never
+written there, so each run compiled its epoch anew). The training epoch is compiled ahead of
+its first call, so that its compilation is announced and the first epoch's steps/s is the
+training's alone.
 
 The package, a concept a module (lower ones first; each imports only those above it):
   state    the training state on disk (arrays.npz + manifest.json) and its fit
@@ -49,6 +54,7 @@ from rlmpc_jax.ppo_loop.epoch import (  # noqa: F401
     EpochClock,
     Learner,
     advance_epoch,
+    log_training_episodes,
     make_learner,
     minibatch_step,
     pmapped_training_epoch,

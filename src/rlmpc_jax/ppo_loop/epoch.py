@@ -26,7 +26,8 @@ class Learner:
     device: E = envs/device, T = unroll_length, N = B * M / devices rollout rows per training
     step (B batch_size, M num_minibatches), num_unrolls = B * M / num_envs unrolls per env.
     loss_and_pgrad: `make_loss_and_pgrad`'s; log_episodes: the training-episode logger's
-    update_episode_metrics (None: not logged)."""
+    update_episode_metrics (None: not logged), called after each epoch with each of its
+    training steps' rollout episodes (`log_training_episodes`)."""
     env: Any
     make_policy: Callable
     optimizer: Any
@@ -121,8 +122,12 @@ def rollout(learner: Learner, env_state, policy, key):
 def training_step(learner: Learner, carry, unused_t):
     """One PPO update (Brax's training_step): a `rollout` with the current policy, the normaliser
     updated with its observations, num_updates_per_batch `sgd_step`s. carry: (TrainingState,
-    env_state (leaves (E, ...)), key (2,)). Returns (carry, metrics, each
-    (num_updates_per_batch, M))."""
+    env_state (leaves (E, ...)), key (2,)). Returns (carry, (metrics, each
+    (num_updates_per_batch, M); episodes)): episodes, where learner.log_episodes is set, the
+    rollout's (episode_metrics {name: (N, T)}, episode_done (N, T)) for the episode logger,
+    else (). Brax hands them to its logger here, through `jax.debug.callback`; they leave the
+    epoch as outputs instead, so that the epoch has no host callback (JAX writes no program with
+    one to its persistent compilation cache, and every training run would compile it anew)."""
     import jax
     from brax.training.acme import running_statistics
     from brax.training.agents.ppo import train as brax_ppo
@@ -143,24 +148,47 @@ def training_step(learner: Learner, carry, unused_t):
     new_training_state = brax_ppo.TrainingState(
         optimizer_state=optimizer_state, params=params, normalizer_params=normalizer_params,
         env_steps=training_state.env_steps + learner.schedule.env_step_per_training_step)
+    episodes = ()
     if learner.log_episodes is not None:
-        jax.debug.callback(learner.log_episodes,
-                           data.extras["state_extras"]["episode_metrics"],
-                           data.extras["state_extras"]["episode_done"], metrics)
-    return (new_training_state, state, new_key), metrics
+        episodes = (data.extras["state_extras"]["episode_metrics"],
+                    data.extras["state_extras"]["episode_done"])
+    return (new_training_state, state, new_key), (metrics, episodes)
 
 
 def training_epoch(learner: Learner, training_state, env_state, key):
     """num_training_steps_per_epoch `training_step`s, on one device (`pmapped_training_epoch`
-    maps it). key (2,); returns (training_state, env_state, loss metrics averaged, each ())."""
+    maps it). key (2,); returns (training_state, env_state, loss metrics averaged, each (),
+    logged): logged, where learner.log_episodes is set, (episodes, loss metrics) of every
+    training step, leaves (S, ...) with S = num_training_steps_per_epoch (`training_step`'s),
+    for `log_training_episodes`; else ()."""
     import jax
     import jax.numpy as jnp
 
-    (training_state, env_state, _), loss_metrics = jax.lax.scan(
+    (training_state, env_state, _), (loss_metrics, episodes) = jax.lax.scan(
         functools.partial(training_step, learner), (training_state, env_state, key), (),
         length=learner.schedule.num_training_steps_per_epoch)
+    logged = (episodes, loss_metrics) if learner.log_episodes is not None else ()
     loss_metrics = jax.tree_util.tree_map(jnp.mean, loss_metrics)
-    return training_state, env_state, loss_metrics
+    return training_state, env_state, loss_metrics, logged
+
+
+def log_training_episodes(log_episodes: Callable | None, logged) -> None:
+    """Hands each training step's rollout episodes and loss metrics to the episode logger
+    (log_episodes(episode_metrics, episode_done, metrics), Brax's update_episode_metrics), in
+    the order the steps ran, device by device: what Brax's callback does from inside the epoch.
+    logged: the pmapped `training_epoch`'s, leaves (devices, S, ...)."""
+    if log_episodes is None:
+        return
+    import jax
+
+    (episode_metrics, episode_done), loss_metrics = jax.device_get(logged)
+    devices, steps = episode_done.shape[:2]
+    for d in range(devices):
+        for s in range(steps):
+            def pick(x):
+                return x[d, s]
+            log_episodes(jax.tree_util.tree_map(pick, episode_metrics), episode_done[d, s],
+                         jax.tree_util.tree_map(pick, loss_metrics))
 
 
 def pmapped_training_epoch(learner: Learner):
@@ -180,11 +208,13 @@ class EpochClock(NamedTuple):
 
 
 def training_epoch_with_timing(epoch_fn, clock: EpochClock, training_state, env_state, keys,
-                               schedule: Schedule, announce: Callable[[str], None]):
+                               schedule: Schedule, announce: Callable[[str], None],
+                               log_episodes: Callable | None = None):
     """One pmapped epoch (epoch_fn: `pmapped_training_epoch`'s), compiled ahead at the first
-    call, so that its compilation is announced and not counted; keys (devices, 2). Returns
-    (training_state, env_state, metrics {training/sps, training/walltime, training/<loss>},
-    clock)."""
+    call, so that its compilation is announced and not counted; keys (devices, 2); then its
+    training episodes to log_episodes (`log_training_episodes`, after the clock: the epoch's
+    time is the device's). Returns (training_state, env_state, metrics {training/sps,
+    training/walltime, training/<loss>}, clock)."""
     import jax
     import jax.numpy as jnp
 
@@ -197,10 +227,11 @@ def training_epoch_with_timing(epoch_fn, clock: EpochClock, training_state, env_
         announce(f"training epoch compiled in {time.time() - t:.0f} s; training ...")
     t = time.time()
     result = compiled(training_state, env_state, keys)
-    training_state, env_state, metrics = strip_weak_type(result)
+    training_state, env_state, metrics = strip_weak_type(result[:3])
     metrics = jax.tree_util.tree_map(jnp.mean, metrics)
     jax.tree_util.tree_map(lambda x: x.block_until_ready(), metrics)
     epoch_training_time = time.time() - t
+    log_training_episodes(log_episodes, result[3])
     walltime = clock.walltime + epoch_training_time
     sps = schedule.env_steps_per_epoch / epoch_training_time
     metrics = {"training/sps": sps, "training/walltime": walltime,
@@ -209,16 +240,18 @@ def training_epoch_with_timing(epoch_fn, clock: EpochClock, training_state, env_
 
 
 def advance_epoch(epoch_fn, clock: EpochClock, state: LoopState, topology: Topology,
-                  schedule: Schedule, announce: Callable[[str], None]):
-    """The next epoch of the loop: its keys split off the local key, the timed epoch, the
-    env keys split on (Brax's, for its resets between evaluations). Returns (state,
-    training metrics, clock)."""
+                  schedule: Schedule, announce: Callable[[str], None],
+                  log_episodes: Callable | None = None):
+    """The next epoch of the loop: its keys split off the local key, the timed epoch (its
+    training episodes to log_episodes), the env keys split on (Brax's, for its resets between
+    evaluations). Returns (state, training metrics, clock)."""
     import jax
 
     epoch_key, local_key = jax.random.split(state.local_key)
     epoch_keys = jax.random.split(epoch_key, topology.local_devices_to_use)
     training_state, env_state, metrics, clock = training_epoch_with_timing(
-        epoch_fn, clock, state.training_state, state.env_state, epoch_keys, schedule, announce)
+        epoch_fn, clock, state.training_state, state.env_state, epoch_keys, schedule, announce,
+        log_episodes)
     key_envs = jax.vmap(lambda x, s: jax.random.split(x[0], s), in_axes=(0, None))(
         state.key_envs, state.key_envs.shape[1])
     return (LoopState(training_state, env_state, local_key, key_envs, state.eval_key),

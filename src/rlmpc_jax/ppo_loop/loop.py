@@ -63,11 +63,13 @@ def evaluate(evaluator, eval_key, params, training_metrics: dict) -> tuple[dict,
 def run_epochs(state: LoopState, epoch_fn, *, topology: Topology, schedule: Schedule,
                evaluator, evaluate_initial: bool, make_policy, episode_logger,
                progress_fn: Callable, policy_params_fn: Callable,
-               announce: Callable[[str], None]) -> tuple[LoopState, dict]:
+               announce: Callable[[str], None],
+               log_episodes: Callable | None = None) -> tuple[LoopState, dict]:
     """Brax's loop over epochs from a replicated state: the initial evaluation (where
     evaluate_initial), then num_evals_after_init epochs, each followed (process 0) by
     policy_params_fn (the checkpoint hook, with `make_saver`), the evaluation (evaluator not
-    None) and progress_fn. Returns (state, the last metrics)."""
+    None) and progress_fn; each epoch's training episodes go to log_episodes (the learner's)
+    before its row. Returns (state, the last metrics)."""
     # The run's global step (Brax counts from 0 after a restore; here the count is restored).
     current_step = int(unpmap(state.training_state.env_steps))
     metrics, next_eval_key = {}, state.eval_key
@@ -81,7 +83,7 @@ def run_epochs(state: LoopState, epoch_fn, *, topology: Topology, schedule: Sche
     state, clock = state._replace(eval_key=next_eval_key), EpochClock()
     for _ in range(schedule.num_evals_after_init):
         state, training_metrics, clock = advance_epoch(epoch_fn, clock, state, topology,
-                                                       schedule, announce)
+                                                       schedule, announce, log_episodes)
         current_step = int(unpmap(state.training_state.env_steps))
         if topology.process_id != 0:
             continue
@@ -162,7 +164,7 @@ def train(environment, num_timesteps: int, *, eval_env=None, num_envs: int, epis
         evaluator=evaluator,
         evaluate_initial=topology.process_id == 0 and num_evals > 1 and run_evals,
         make_policy=make_policy, episode_logger=episode_logger, progress_fn=progress_fn,
-        policy_params_fn=policy_params_fn, announce=announce)
+        policy_params_fn=policy_params_fn, announce=announce, log_episodes=learner.log_episodes)
     brax_pmap.assert_is_replicated(state.training_state)
     params = current_params(state.training_state)
     brax_pmap.synchronize_hosts()
