@@ -20,6 +20,14 @@ else:
     jax.config.update("jax_compilation_cache_dir", _CACHE)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
 
+
+@pytest.fixture(scope="session")
+def jax_cache(tmp_path_factory):
+    """The folder for `train ... compilation_cache=` (train sets JAX's cache folder to it for the
+    rest of the process): this suite's persistent cache, so that the training tests' epochs are
+    loads from the second suite run on; a fresh folder where the suite runs without one."""
+    return tmp_path_factory.mktemp("jaxcache") if _CACHE == "off" else _CACHE
+
 # The interpreted Pallas kernels' tests run in a process of their own
 # (tests/test_admm_pallas_process.py, with RLMPC_PALLAS_ISOLATED=1 and RLMPC_JAX_CACHE=off): in
 # fresh-clone suite runs on the 2-core machine XLA killed the test worker while compiling or

@@ -120,3 +120,44 @@ def test_uneven_filter_in_mjx_follows_the_cpu_loop(mjx_trot):
     print(f"velocity estimate RMSE: MJX {mjx_rmse:.4f} m/s, CPU loop {cpu_rmse:.4f} m/s")
     assert mjx_rmse < 0.03 and cpu_rmse < 0.03, (mjx_rmse, cpu_rmse)
     assert abs(vx[late].mean() - summary["mean_vx_body"]) < 0.06
+
+
+def _random_covariance(rng, n=18):
+    a = rng.standard_normal((n, n)) * 0.01
+    return a @ a.T + 1e-4 * np.eye(n)
+
+
+@pytest.mark.parametrize("name", ["kalman", "kalman_uneven"])
+def test_the_filter_correction_is_the_dense_sequential_and_the_batch_update(name):
+    """`measurement_update` (the rows as differences of columns) against two independent ones:
+    the dense sequential scalar updates (P h, h·P h, h·x as matrix products) bit for bit in
+    float32, and the batch update K = P Hᵀ (H P Hᵀ + R)⁻¹ of all rows at once, the same
+    estimate for a diagonal R, in float64 to 1e-9. A swapped index or sign fails both."""
+    rows = estimator.measurement_rows(estimator.FILTERS[name])
+    assert rows.shape == ((16, 18) if name == "kalman" else (12, 18))
+    rng = np.random.default_rng(0)
+
+    def dense(x, P, y, r):
+        H = jnp.asarray(rows, x.dtype)
+
+        def update(i, carry):
+            x, P = carry
+            Ph = P @ H[i]
+            gain = Ph / (H[i] @ Ph + r[i])
+            return x + gain * (y[i] - H[i] @ x), P - jnp.outer(gain, Ph)
+        return jax.lax.fori_loop(0, H.shape[0], update, (x, P))
+
+    sparse = jax.jit(lambda x, P, y, r: estimator.measurement_update(x, P, rows, y, r))
+    for _ in range(5):
+        x, P = rng.standard_normal(18), _random_covariance(rng)
+        y, r = rng.standard_normal(len(rows)), rng.uniform(1e-6, 1e-2, len(rows))
+        f32 = [jnp.asarray(v, jnp.float32) for v in (x, P, y, r)]
+        for got, want in zip(sparse(*f32), jax.jit(dense)(*f32)):
+            np.testing.assert_array_equal(np.asarray(got), np.asarray(want))
+        with jax.enable_x64(True):
+            f64 = [jnp.asarray(v, jnp.float64) for v in (x, P, y, r)]
+            x1, P1 = sparse(*f64)
+            S = rows @ P @ rows.T + np.diag(r)
+            K = P @ rows.T @ np.linalg.inv(S)
+            np.testing.assert_allclose(np.asarray(x1), x + K @ (y - rows @ x), atol=1e-9)
+            np.testing.assert_allclose(np.asarray(P1), P - K @ rows @ P, atol=1e-9)

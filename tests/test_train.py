@@ -14,11 +14,6 @@ from rlmpc_jax import deploy, observation, policy, train
 
 
 @pytest.fixture(scope="module")
-def jax_cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("jaxcache")
-
-
-@pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory, jax_cache):
     out = tmp_path_factory.mktemp("runs") / "smoke"
     assert train.main(["preset=smoke", f"out={out}", f"compilation_cache={jax_cache}"]) == 0

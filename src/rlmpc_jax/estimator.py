@@ -203,9 +203,66 @@ def _rolling(robot: RobotConfig, sensors: Sensors, rot):
     return jnp.cross(omega_calf_world, jnp.array([0.0, 0.0, robot.foot_radius], dtype))
 
 
+def measurement_rows(config: KalmanConfig) -> np.ndarray:
+    """(M, 18) the rows H of the legs' scalar measurements (`_leg_measurements`' order), which
+    do not depend on the readings: p_foot − p per leg and axis (M = 12), the trunk velocity per
+    stance leg and axis (+ 12 with config.foot_velocity), each foot's height (+ 4 with
+    config.floor)."""
+    rows = []
+    for leg in range(4):
+        for k in range(3):
+            h = np.zeros(18)
+            h[k], h[6 + 3 * leg + k] = -1.0, 1.0
+            rows.append(h)
+    for _ in range(4 if config.foot_velocity else 0):
+        for k in range(3):
+            rows.append(np.eye(18)[3 + k])
+    for leg in range(4 if config.floor else 0):
+        rows.append(np.eye(18)[6 + 3 * leg + 2])
+    return np.stack(rows)
+
+
+def _row_terms(rows: np.ndarray):
+    """((a, ca), (b, cb)) of rows (M, 18) with one or two nonzero entries each, ±1: each row is
+    cb e_b + ca e_a ((M,) indices and coefficients; ca = 0 where the row has one entry). Its
+    products with a vector are then sums of one or two exact products, the dense products'
+    value bit for bit."""
+    nonzero = [np.flatnonzero(h) for h in rows]
+    assert all(len(n) in (1, 2) and set(np.abs(h[n])) == {1.0} for h, n in zip(rows, nonzero))
+    b = np.array([n[-1] for n in nonzero], np.int32)
+    a = np.array([n[0] for n in nonzero], np.int32)
+    cb = np.array([h[i] for h, i in zip(rows, b)], np.float32)
+    ca = np.array([h[n[0]] if len(n) == 2 else 0.0 for h, n in zip(rows, nonzero)], np.float32)
+    return (jnp.asarray(a), jnp.asarray(ca)), (jnp.asarray(b), jnp.asarray(cb))
+
+
+def measurement_update(x, P, rows: np.ndarray, y, r):
+    """The Kalman filter's correction: one scalar update per measurement, in order (R is
+    diagonal), of the state x (18,) and covariance P (18, 18) by the values y (M,) of the rows
+    (M, 18) (numpy, `measurement_rows`: one or two entries of ±1 each) with noise variances r
+    (M,). A row's products are a difference of two columns (`_row_terms`), the dense products'
+    numbers bit for bit at a fraction of their cost. Returns (x, P)."""
+    (a, ca), (b, cb) = _row_terms(rows)
+
+    def h_dot(i, v):
+        """Row i of H times v (18,), or times each row of v (18, 18)."""
+        return cb[i] * v[..., b[i]] + ca[i] * v[..., a[i]]
+
+    def update(i, carry):
+        x, P = carry
+        Ph = h_dot(i, P)  # P h
+        s = h_dot(i, Ph) + r[i]
+        gain = Ph / s
+        x = x + gain * (y[i] - h_dot(i, x))
+        P = P - jnp.outer(gain, Ph)
+        return x, P
+
+    return jax.lax.fori_loop(0, rows.shape[0], update, (x, P))
+
+
 def _leg_measurements(robot: RobotConfig, config: KalmanConfig, sensors: Sensors, rot, rolling,
                       swing, stance_scale):
-    """The legs' 28 scalar measurements of the filter state, one row each.
+    """The legs' scalar measurements of the filter state (their rows: `measurement_rows`).
 
     Args:
       sensors: the readings.
@@ -214,7 +271,6 @@ def _leg_measurements(robot: RobotConfig, config: KalmanConfig, sensors: Sensors
       swing: (4,) bool swinging feet.
       stance_scale: (4,) noise multiplier of a stance foot (contact trust).
     Returns (M = 12, + 12 with config.foot_velocity, + 4 with config.floor):
-      H: (M, 18) measurement rows.
       y: (M,) measured values.
       r: (M,) measurement noise variances.
     """
@@ -228,25 +284,21 @@ def _leg_measurements(robot: RobotConfig, config: KalmanConfig, sensors: Sensors
     # (Leaving out the rolling term biases v by about ω_leg · r: 5-10 % at a trot.)
     vel_from_feet = rolling - (jnp.cross(omega_body, feet_trunk) + foot_vel_trunk) @ rot.T
 
-    rows, values, noise = [], [], []
+    values, noise = [], []
     for leg in range(4):
         for k in range(3):  # p_foot − p = R fk(q)
-            h = jnp.zeros(18, dtype).at[k].set(-1.0).at[6 + 3 * leg + k].set(1.0)
-            rows.append(h)
             values.append(feet_rel_world[leg, k])
             noise.append(jnp.asarray(config.meas_foot_pos, dtype))
     for leg in range(4 if config.foot_velocity else 0):
         scale = jnp.where(swing[leg], config.swing_scale, stance_scale[leg])
         for k in range(3):
-            rows.append(jnp.zeros(18, dtype).at[3 + k].set(1.0))
             values.append(vel_from_feet[leg, k])
             noise.append(scale * config.meas_foot_vel)
     for leg in range(4 if config.floor else 0):
         scale = jnp.where(swing[leg], config.swing_scale, stance_scale[leg])
-        rows.append(jnp.zeros(18, dtype).at[6 + 3 * leg + 2].set(1.0))
         values.append(jnp.asarray(config.ground_height + robot.foot_radius, dtype))
         noise.append(scale * config.meas_foot_height)
-    return jnp.stack(rows), jnp.stack(values), jnp.stack(noise).astype(dtype) ** 2
+    return jnp.stack(values), jnp.stack(noise).astype(dtype) ** 2
 
 
 @full_float32
@@ -296,19 +348,8 @@ def kalman_step(robot: RobotConfig, config: KalmanConfig, state: KalmanState, se
                               (dt * foot_process).astype(dtype)])
     P = F @ state.P @ F.T + jnp.diag(q_diag)
 
-    H, y, r = _leg_measurements(robot, config, sensors, rot, rolling, swing, stance_scale)
-
-    def update(i, carry):
-        x, P = carry
-        h = H[i]
-        Ph = P @ h
-        s = h @ Ph + r[i]
-        gain = Ph / s
-        x = x + gain * (y[i] - h @ x)
-        P = P - jnp.outer(gain, Ph)
-        return x, P
-
-    x, P = jax.lax.fori_loop(0, H.shape[0], update, (x, P))
+    y, r = _leg_measurements(robot, config, sensors, rot, rolling, swing, stance_scale)
+    x, P = measurement_update(x, P, measurement_rows(config), y, r)
     P = 0.5 * (P + P.T)
     estimate = Estimate(pos=x[0:3], rot=rot, rpy=rot_to_rpy(rot), vel=x[3:6], omega=omega_world,
                         q=sensors.q, qd=sensors.qd)
