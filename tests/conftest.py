@@ -12,19 +12,13 @@ import pytest  # noqa: E402
 # RLMPC_JAX_CACHE=off runs without it (on a cold cache XLA aborted a test worker while writing an
 # entry in fresh-clone runs on the 2-core machine; without the cache one run still lost a worker,
 # to a segfault in a compilation: README.md).
-# The two test workers share it. JAX writes an entry in place and without a lock unless the
-# cache has a size limit; then each read and write holds a file lock (`filelock`). Without one a
-# worker could read an entry the other was still writing, and XLA aborted it (README: workers
-# killed while reading or writing entries). The folder is not the one used before the limit:
-# an entry written without a limit has no access-time file, which the limit's accounting reads.
 _CACHE = os.environ.get("RLMPC_JAX_CACHE",
-                        os.path.join(tempfile.gettempdir(), "rlmpc_jax_cache_locked"))
+                        os.path.join(tempfile.gettempdir(), "rlmpc_jax_cache"))
 if _CACHE == "off":
     jax.config.update("jax_enable_compilation_cache", False)
 else:
     jax.config.update("jax_compilation_cache_dir", _CACHE)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
-    jax.config.update("jax_compilation_cache_max_size", 32 * 2 ** 30)
 
 
 @pytest.fixture(scope="session")
