@@ -203,23 +203,29 @@ def _rolling(robot: RobotConfig, sensors: Sensors, rot):
     return jnp.cross(omega_calf_world, jnp.array([0.0, 0.0, robot.foot_radius], dtype))
 
 
+def _layout(config: KalmanConfig) -> list[tuple[str, int, int]]:
+    """The legs' scalar measurements in order, (kind, leg, axis) each: p_foot − p per leg and
+    axis ("foot_pos", 12), the trunk velocity per stance leg and axis ("foot_vel", + 12 with
+    config.foot_velocity), each foot's height ("floor", axis 2, + 4 with config.floor). The one
+    order of `measurement_rows` and `_leg_measurements`."""
+    return ([("foot_pos", leg, k) for leg in range(4) for k in range(3)]
+            + [("foot_vel", leg, k) for leg in range(4 if config.foot_velocity else 0)
+               for k in range(3)]
+            + [("floor", leg, 2) for leg in range(4 if config.floor else 0)])
+
+
 def measurement_rows(config: KalmanConfig) -> np.ndarray:
-    """(M, 18) the rows H of the legs' scalar measurements (`_leg_measurements`' order), which
-    do not depend on the readings: p_foot − p per leg and axis (M = 12), the trunk velocity per
-    stance leg and axis (+ 12 with config.foot_velocity), each foot's height (+ 4 with
-    config.floor)."""
-    rows = []
-    for leg in range(4):
-        for k in range(3):
-            h = np.zeros(18)
-            h[k], h[6 + 3 * leg + k] = -1.0, 1.0
-            rows.append(h)
-    for _ in range(4 if config.foot_velocity else 0):
-        for k in range(3):
-            rows.append(np.eye(18)[3 + k])
-    for leg in range(4 if config.floor else 0):
-        rows.append(np.eye(18)[6 + 3 * leg + 2])
-    return np.stack(rows)
+    """(M, 18) the rows H of the legs' scalar measurements (`_layout`'s order), which do not
+    depend on the readings."""
+    rows = np.zeros((len(_layout(config)), 18))
+    for i, (kind, leg, k) in enumerate(_layout(config)):
+        if kind == "foot_pos":
+            rows[i, k], rows[i, 6 + 3 * leg + k] = -1.0, 1.0
+        elif kind == "foot_vel":
+            rows[i, 3 + k] = 1.0
+        else:
+            rows[i, 6 + 3 * leg + 2] = 1.0
+    return rows
 
 
 def _row_terms(rows: np.ndarray):
@@ -285,19 +291,18 @@ def _leg_measurements(robot: RobotConfig, config: KalmanConfig, sensors: Sensors
     vel_from_feet = rolling - (jnp.cross(omega_body, feet_trunk) + foot_vel_trunk) @ rot.T
 
     values, noise = [], []
-    for leg in range(4):
-        for k in range(3):  # p_foot − p = R fk(q)
+    for kind, leg, k in _layout(config):
+        if kind == "foot_pos":  # p_foot − p = R fk(q)
             values.append(feet_rel_world[leg, k])
             noise.append(jnp.asarray(config.meas_foot_pos, dtype))
-    for leg in range(4 if config.foot_velocity else 0):
+            continue
         scale = jnp.where(swing[leg], config.swing_scale, stance_scale[leg])
-        for k in range(3):
+        if kind == "foot_vel":
             values.append(vel_from_feet[leg, k])
             noise.append(scale * config.meas_foot_vel)
-    for leg in range(4 if config.floor else 0):
-        scale = jnp.where(swing[leg], config.swing_scale, stance_scale[leg])
-        values.append(jnp.asarray(config.ground_height + robot.foot_radius, dtype))
-        noise.append(scale * config.meas_foot_height)
+        else:
+            values.append(jnp.asarray(config.ground_height + robot.foot_radius, dtype))
+            noise.append(scale * config.meas_foot_height)
     return jnp.stack(values), jnp.stack(noise).astype(dtype) ** 2
 
 
