@@ -7,6 +7,13 @@ import tempfile  # noqa: E402
 import jax  # noqa: E402
 import pytest  # noqa: E402
 
+# A test whose xdist worker XLA kills runs once more in a fresh worker (tests/worker_crash.py).
+from worker_crash import (  # noqa: E402, F401
+    pytest_handlecrashitem,
+    pytest_report_teststatus,
+    pytest_terminal_summary,
+)
+
 # Many tests compile the same jitted controller and environment functions: a persistent
 # compilation cache (per machine, outside the repository) turns the repeats into loads.
 # RLMPC_JAX_CACHE=off runs without it (on a cold cache XLA aborted a test worker while writing an
