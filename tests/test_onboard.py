@@ -65,7 +65,7 @@ def _replay(env_config: EnvConfig, policy_tick: bool):
     packed = loop.initial(qpos0, 0.0, sensors0)
     height = np.float32(robots.get("a1").nominal_height)
     env_tau, cpu_tau = [], []
-    readings = start
+    readings = loop.readings_parts(start)
     pilot = _FixedPilot() if policy_tick else None
     times = {"mpc": [], "policy": []}
     for k in range(STEPS):
@@ -77,12 +77,12 @@ def _replay(env_config: EnvConfig, policy_tick: bool):
                                             np.zeros(4), 0.0, times)
             cpu_tau.append(tau)
             env_tau.append(traces[k][j, :12])
-            readings = traces[k][j, 12:]
+            readings = loop.readings_parts(traces[k][j, 12:])
     packed = loop.sense(packed, readings, -1)  # the env senses the last readings (no hold)
     episode = state.info["episode"]
     env_state = ravel_pytree(onboard.RobotState(episode.ctrl, episode.estimator,
                                                 episode.plant))[0]
-    return np.array(env_tau), np.array(cpu_tau), np.asarray(env_state), np.asarray(packed)
+    return np.array(env_tau), np.array(cpu_tau), np.asarray(env_state), loop.packing.flat(packed)
 
 
 CASES = [(EnvConfig(estimator="kalman"), True),

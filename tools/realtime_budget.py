@@ -76,7 +76,8 @@ def measure(repeats: int, case: str = "ideal") -> dict:
     readings = loop.readings(sim.data.qpos, sim.data.qvel, sensors,
                              sim_lib.read_contact_sensors(sim), z)
     j = np.int32(1)
-    trivial = jax.jit(lambda packed, flat, j, command, action: (packed, flat[:12], flat[:35]))
+    trivial = jax.jit(lambda packed, parts, j, command, action: (packed, parts[0][:12],
+                                                                 parts[0][:35]))
 
     def floor():
         _, tau, info = trivial(p, readings, j, command, action)
@@ -89,7 +90,8 @@ def measure(repeats: int, case: str = "ideal") -> dict:
         us["sense"] = _median_us(lambda: loop.sense(p, readings, 1), repeats)
         us["act"] = _median_us(lambda: loop.act(p, readings, command, action, False)[0],
                                repeats)
-        state, (sensed, _) = loop._unravel(p), onboard.split_readings(jax.numpy.asarray(readings))
+        state = loop.packing.unpack(p)
+        sensed, _ = onboard.split_readings(np.concatenate(readings))
         update = jax.jit(loop.onboard.estimator.update)
         us["filter_update"] = _median_us(lambda: update(state.estimator, sensed.sensors,
                                                         state.ctrl.phase, sensed.found), repeats)

@@ -117,9 +117,71 @@ def _unflatten_info(flat) -> StepInfo:
     return StepInfo(*(flat[a:b].reshape(shape) for a, b, shape in _INFO_SLICES))
 
 
+# XLA:CPU runs a program's operations one after the other in the calling thread only when every
+# buffer they touch is at most 512 bytes (128 float32); otherwise its executor hands ready
+# operations to its thread pool, and each call waits for that pool's thread (on the 2-core
+# machine the ideal robot's step between ticks: 135 µs with one 143-float readings vector, 62 µs
+# with it in two parts; docs/benchmarks.md). So the jitted calls take and give the robot's state
+# and its readings in parts of at most this size.
+PART_FLOATS = 128
+
+
+class StatePacking:
+    """The robot's state (a pytree) as a tuple of float32 vectors, the form the jitted calls take
+    and give back. Where every leaf fits, parts of at most PART_FLOATS: the leaves in tree order,
+    each whole in one part, converted to float32 and back with `lax.convert_element_type` as
+    `ravel_pytree` does (the bool and int32 leaves are small integers, exact in float32). Where a
+    leaf is larger (the filter's 18 x 18 covariance) the executor hands operations to its pool
+    whatever the parts, and the state is one part, `ravel_pytree`'s vector: in parts the Kalman
+    runs were slower and rounded differently. `flat` is `ravel_pytree`'s vector either way."""
+
+    def __init__(self, state):
+        leaves, self.treedef = jax.tree_util.tree_flatten(state)
+        self.leaves = [(np.shape(leaf), jnp.result_type(leaf)) for leaf in leaves]
+        sizes = [int(np.prod(shape)) for shape, _ in self.leaves]
+        self._unravel = ravel_pytree(state)[1]
+        self.parts = None  # leaf indices of each part; None: one part, ravel_pytree's
+        if max(sizes, default=0) <= PART_FLOATS:
+            self.parts, part, size = [], [], 0
+            for i, n in enumerate(sizes):
+                if part and size + n > PART_FLOATS:
+                    self.parts.append(part)
+                    part, size = [], 0
+                part.append(i)
+                size += n
+            self.parts.append(part)
+
+    def pack(self, state) -> tuple:
+        if self.parts is None:
+            return (ravel_pytree(state)[0],)
+        leaves = jax.tree_util.tree_leaves(state)
+        return tuple(jnp.concatenate([jax.lax.convert_element_type(jnp.ravel(leaves[i]),
+                                                                   jnp.float32) for i in part])
+                     for part in self.parts)
+
+    def unpack(self, packed):
+        if self.parts is None:
+            return self._unravel(packed[0])
+        leaves = [None] * len(self.leaves)
+        for part, vector in zip(self.parts, packed):
+            start = 0
+            for i in part:
+                shape, dtype = self.leaves[i]
+                n = int(np.prod(shape))
+                leaves[i] = jax.lax.convert_element_type(vector[start:start + n].reshape(shape),
+                                                         dtype)
+                start += n
+        return jax.tree_util.tree_unflatten(self.treedef, leaves)
+
+    def flat(self, packed) -> np.ndarray:
+        """(n,) float32 `ravel_pytree`'s vector of the packed state (for comparisons)."""
+        return np.asarray(ravel_pytree(self.unpack(packed))[0])
+
+
 class Loop:
     """The robot's step (`rlmpc_jax.onboard`) between MuJoCo C steps, jitted, built once per
-    robot/config. The robot's state stays packed in one device vector between calls.
+    robot/config. The robot's state stays packed on the device between calls, in the parts of
+    `StatePacking`.
 
     Each sim step j of an MPC period the CPU loop makes one readings vector (`sensor_inputs`,
     `readings`); between ticks one call senses and acts (`sense_act`); at a tick it senses
@@ -136,7 +198,8 @@ class Loop:
         truth0 = est.truth(jnp.asarray(qpos0, dtype), jnp.zeros(18, dtype))
         plant = None if self.ideal else twin_lib.plant_init(self.twin, truth0, sensors0)
         state = onboard.initial(self.onboard, truth0, phase, plant)
-        packed, self._unravel = ravel_pytree(state)
+        self.packing = StatePacking(state)
+        packed = self.packing.pack(state)
         # An estimator without memory (the truth: no leaves in its state) has an update that
         # changes nothing (`senses_at`).
         self._memoryless = not jax.tree_util.tree_leaves(state.estimator)
@@ -181,22 +244,22 @@ class Loop:
     def _build(self):
         """The jitted calls: sense; act at a tick and between; sense and act fused (between
         ticks); the policy's frame."""
-        unravel, robot = self._unravel, self.onboard
+        unravel, pack, robot = self.packing.unpack, self.packing.pack, self.onboard
 
         def now_of(state, readings):
             return onboard.estimate(robot, state, est.truth(readings.qpos, readings.qvel))
 
-        def sense(packed, flat, j):
-            readings, z = onboard.split_readings(flat)
+        def sense(packed, parts, j):
+            readings, z = onboard.split_readings(jnp.concatenate(parts))
             state = onboard.sense(robot, unravel(packed), readings, z)
             now = now_of(state, readings)
-            return ravel_pytree(onboard.hold(robot, state, now, j))[0]
+            return pack(onboard.hold(robot, state, now, j))
 
-        def act(packed, flat, command, action, run_mpc: bool):
+        def act(packed, parts, command, action, run_mpc: bool):
             """(packed, torques applied (12,), StepInfo flattened (35,)): three outputs (one
             concatenated vector rounds the torques differently, and committed runs would not
             replay)."""
-            readings, _ = onboard.split_readings(flat)
+            readings, _ = onboard.split_readings(jnp.concatenate(parts))
             state = unravel(packed)
             now = now_of(state, readings)
             if run_mpc:
@@ -206,13 +269,13 @@ class Loop:
             ctrl = state.ctrl
             info = StepInfo(now.pos, now.vel, ctrl.forces, ctrl.contact_plan[0],
                             ctl.feet_world(robot.model, now), ctrl.ground_height)
-            return ravel_pytree(state)[0], tau, _flatten_info(info)
+            return pack(state), tau, _flatten_info(info)
 
-        def sense_act(packed, flat, j, command, action, run_mpc: bool):
-            return act(sense(packed, flat, j), flat, command, action, run_mpc)
+        def sense_act(packed, parts, j, command, action, run_mpc: bool):
+            return act(sense(packed, parts, j), parts, command, action, run_mpc)
 
-        def observe(packed, flat, command, contacts, last_action):
-            readings, _ = onboard.split_readings(flat)
+        def observe(packed, parts, command, contacts, last_action):
+            readings, _ = onboard.split_readings(jnp.concatenate(parts))
             state = unravel(packed)
             return onboard.observe(robot, state, now_of(state, readings), _command(command),
                                    contacts, last_action)
@@ -237,11 +300,18 @@ class Loop:
         return sensors.astype(np.float32), z
 
     @staticmethod
-    def readings(qpos, qvel, sensors, found, z) -> np.ndarray:
-        """(onboard.READINGS_SIZE,) float32 one sim step's readings as the jitted calls take them
-        (`onboard.flat_readings`): qpos (19,), qvel (18,), sensors (34,), found (4,), z (68,)."""
+    def readings(qpos, qvel, sensors, found, z) -> tuple[np.ndarray, np.ndarray]:
+        """One sim step's readings as the jitted calls take them (`readings_parts` of
+        `onboard.flat_readings`): qpos (19,), qvel (18,), sensors (34,), found (4,), z (68,)."""
         flat = onboard.flat_readings(onboard.Readings(qpos, qvel, sensors, found), z, np)
-        return flat.astype(np.float32, copy=False)
+        return Loop.readings_parts(flat)
+
+    @staticmethod
+    def readings_parts(flat) -> tuple[np.ndarray, np.ndarray]:
+        """A READINGS_LAYOUT vector (onboard.READINGS_SIZE,) in the two float32 parts the jitted
+        calls take (each at most PART_FLOATS): the readings (75,) and the normals z (68,)."""
+        flat = np.asarray(flat, np.float32)
+        return flat[:_READINGS_HEAD], flat[_READINGS_HEAD:]
 
     def sense(self, packed, readings, j: int):
         """The packed state after sim step j's sensing (`onboard.sense`, then `onboard.hold` of
@@ -276,6 +346,10 @@ class Loop:
         if with_policy:
             self.observe(sensed, readings, command, zeros4, action)
         self.qp_times.clear()
+
+
+# The readings' first part: Readings' fields (qpos, qvel, sensors, found); the second is z.
+_READINGS_HEAD = onboard.READINGS_SIZE - dict(onboard.READINGS_LAYOUT)["z"]
 
 
 def _command(command) -> mpc.Command:
