@@ -280,6 +280,8 @@ class Loop:
             return onboard.observe(robot, state, now_of(state, readings), _command(command),
                                    contacts, last_action)
 
+        # The un-jitted functions, for tools/parts_compare.py's one-vector variant.
+        self.functions = {"sense": sense, "act": act, "sense_act": sense_act}
         self._sense = jax.jit(sense)
         self._act = {tick: jax.jit(functools.partial(act, run_mpc=tick)) for tick in (True, False)}
         self._sense_act = {tick: jax.jit(functools.partial(sense_act, run_mpc=tick))
