@@ -6,6 +6,8 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from rlmpc_jax.experiments import runner
 
 # Four independent batched solves of 8 QPs of 120 variables (the MPC's size) in one jit, called
@@ -73,3 +75,49 @@ def test_one_xla_cpu_thread_in_entry_points_and_workers(monkeypatch):
         assert pool.submit(os.getenv, "NPROC").result(timeout=200) == "1"
     bare = _python(POOL_THREADS, timeout=200).split()
     assert bare[0] == "None" and int(bare[1]) == min(os.cpu_count(), len(os.sched_getaffinity(0)))
+
+
+# The ideal robot's step between ticks (`Loop.sense_act`), 300 calls in a fresh process after
+# `run_calls_inline(estimator)`: whether it turned the CPU client's calls inline, the context
+# switches of every thread a call, and a hash of the torques.
+INLINE_CASE = """
+import hashlib, os, sys
+import numpy as np
+from rlmpc_jax.deploy.loop import Loop, run_calls_inline
+print(run_calls_inline(sys.argv[1]))
+from rlmpc_jax import controller as ctl, onboard, robots
+robot = robots.get("a1")
+qpos0 = np.r_[0, 0, robot.nominal_height, 1, 0, 0, 0, robot.nominal_q].astype(np.float32)
+loop = Loop(robot, ctl.ControllerConfig(gait="trot"), "truth", "piqp", qpos0, [])
+packed = loop.initial(qpos0, 0.0)
+parts = loop.readings_parts(np.r_[qpos0, np.zeros(onboard.READINGS_SIZE - 19)])
+command, action = np.array([1, 0, 0, 0.3], np.float32), np.zeros(ctl.ACTION_SIZE, np.float32)
+def switches():
+    total = 0
+    for task in os.listdir("/proc/self/task"):
+        with open(f"/proc/self/task/{task}/status") as f:
+            total += sum(int(l.split(":")[1]) for l in f if "ctxt_switches" in l)
+    return total
+tau = loop.sense_act(packed, parts, 3, command, action, False)[0]
+start = switches()
+for _ in range(300):
+    loop.sense_act(packed, parts, 3, command, action, False)
+print((switches() - start) / 300, hashlib.sha256(tau.tobytes()).hexdigest())
+"""
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/task"), reason="counts switches in /proc")
+def test_the_cpu_loop_on_the_true_state_runs_its_calls_inline_with_the_same_numbers():
+    """deploy.loop.run_calls_inline: with the true state the CPU client runs the loop's calls in
+    the calling thread (no context switch a call, where asynchronous dispatch hands each to its
+    worker thread and back); with a filter it leaves the default; the torques are the same."""
+    runs = {}
+    for estimator in ("truth", "kalman"):
+        done = subprocess.run([sys.executable, "-c", INLINE_CASE, estimator], env=_clean_env(),
+                              timeout=400, capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr[-2000:]
+        turned, line = done.stdout.strip().splitlines()[-2:]
+        runs[estimator] = (turned, float(line.split()[0]), line.split()[1])
+    assert runs["truth"][0] == "True" and runs["kalman"][0] == "False", runs
+    assert runs["truth"][1] < 0.5 < 1.5 < runs["kalman"][1], runs
+    assert runs["truth"][2] == runs["kalman"][2], runs

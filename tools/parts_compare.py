@@ -1,7 +1,7 @@
 """The CPU loop's robot step with its state and readings in parts (`deploy.loop.StatePacking`,
 `Loop.readings_parts`) against the same calls taking one vector each, side by side in one process.
 
-    python tools/parts_compare.py [OUT_STEM] [--repeats N]
+    python tools/parts_compare.py [OUT_STEM] [--repeats N] [--dispatch inline|async]
 
 XLA:CPU runs a program's operations in the calling thread only when every buffer is at most 512
 bytes; otherwise its executor hands them to its thread pool and the call waits for that thread
@@ -14,8 +14,10 @@ jit that takes `ravel_pytree`'s vector of the state and the readings' one 143-fl
 Rounds alternate between (a) and (b), 7 rounds of N calls each (default 1000), each call waiting
 for its torques; the table gives the median µs a call, the thread context switches a call
 (/proc, every thread of the process) and whether (a) and (b) give the same numbers bit for bit.
-The robot stands at its start pose, trotting in place at 1 m/s command. Writes OUT_STEM.json and
-OUT_STEM.md (default results/bench/parts_compare_cpu), with the machine's CPU count.
+The robot stands at its start pose, trotting in place at 1 m/s command. --dispatch: the CPU
+client's calls inline in the calling thread (the default, as the CPU loop runs them:
+`deploy.loop.run_calls_inline`) or asynchronous (JAX's default). Writes OUT_STEM.json and
+OUT_STEM.md (default results/bench/parts_compare_cpu_<dispatch>), with the machine's CPU count.
 """
 from __future__ import annotations
 
@@ -154,22 +156,29 @@ def main(argv) -> int:
     try:
         calls, argv = script_cli.take_option(argv, "--repeats", cli.Number(10, 100000, whole=True),
                                              1000)
+        dispatch, argv = script_cli.take_option(argv, "--dispatch",
+                                                cli.Choice(("inline", "async")), "inline")
     except ValueError as err:
         print(f"parts_compare: {err}", file=sys.stderr)
         return 2
     if len(argv) > 1 or any(a.startswith("-") for a in argv):
         print(__doc__.split("\n\n")[1], file=sys.stderr)
         return 2
-    stem = pathlib.Path(argv[0] if argv else "results/bench/parts_compare_cpu")
+    stem = pathlib.Path(argv[0] if argv else f"results/bench/parts_compare_cpu_{dispatch}")
     stem.parent.mkdir(parents=True, exist_ok=True)
+    if dispatch == "inline":
+        from rlmpc_jax.deploy.loop import run_calls_inline
+
+        run_calls_inline()
     rows = measure(calls)
     result = {"cpus": os.cpu_count(), "machine": platform.processor() or platform.machine(),
-              "calls_per_round": calls, "rounds": ROUNDS, "rows": rows}
+              "dispatch": dispatch, "calls_per_round": calls, "rounds": ROUNDS, "rows": rows}
     stem.with_suffix(".json").write_text(json.dumps(result, indent=1) + "\n")
     md = [f"# The robot step's state and readings in parts against one vector each "
-          f"({os.cpu_count()} CPUs)", "",
-          f"`python tools/parts_compare.py`: median of {ROUNDS} alternating rounds of {calls} "
-          f"calls, each waiting for its torques; context switches of every thread a call.", "",
+          f"({os.cpu_count()} CPUs, the CPU client's calls {dispatch})", "",
+          f"`python tools/parts_compare.py --dispatch {dispatch}`: median of {ROUNDS} alternating "
+          f"rounds of {calls} calls, each waiting for its torques; context switches of every "
+          f"thread a call.", "",
           "| sim step between ticks | state parts (floats) | one vector (µs) | parts (µs) | "
           "switches, one vector | parts | same numbers |", "|---|---|---|---|---|---|---|"]
     for row in rows:

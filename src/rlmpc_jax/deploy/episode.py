@@ -16,7 +16,7 @@ from rlmpc_jax import controller as ctl
 from rlmpc_jax import gait as gait_lib
 from rlmpc_jax import qp, robots, scene, signals
 from rlmpc_jax.deploy.args import DeployArgs, load_command_profile, parse_args, run_twin
-from rlmpc_jax.deploy.loop import Loop, PolicyStep, with_policy
+from rlmpc_jax.deploy.loop import Loop, PolicyStep, run_calls_inline, with_policy
 from rlmpc_jax.deploy.record import (
     Progress,
     Recorder,
@@ -241,6 +241,7 @@ def main(argv=None) -> int:
     try:
         with signals.interruptible():
             args = parse_args(argv)
+            run_calls_inline(args.estimator)  # before the process's first computation
             if args.policy != "none":
                 from rlmpc_jax import policy as policy_lib
 

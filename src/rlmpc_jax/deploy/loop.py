@@ -117,6 +117,24 @@ def _unflatten_info(flat) -> StepInfo:
     return StepInfo(*(flat[a:b].reshape(shape) for a, b, shape in _INFO_SLICES))
 
 
+def run_calls_inline(estimator: str) -> bool:
+    """With the true state, let XLA's CPU client run each call in the calling thread
+    (`jax_cpu_enable_async_dispatch` off); returns whether it did. The CPU loop waits for every
+    call's torques anyway; with asynchronous dispatch each call went to the client's worker
+    thread and back, two context switches a call (the ideal robot's step between ticks 85 ->
+    18 µs, the twin's 82 -> 22 µs, the same numbers: tools/parts_compare.py). With a filter
+    (`kalman`, `kalman_uneven`) its 18 x 18 covariance sends the programs to the executor's pool
+    either way, and asynchronous dispatch lets the twin's second call be dispatched while the
+    first runs (166 against 203 µs inline): those runs keep it. JAX reads the setting when it
+    creates the CPU client, at a process's first computation: the CPU loop's entry points
+    (deploy, experiments, capability, curves) and the experiment workers call this first; later
+    in a process (library use after other computations) it changes nothing."""
+    if estimator != "truth":
+        return False
+    jax.config.update("jax_cpu_enable_async_dispatch", False)
+    return True
+
+
 # XLA:CPU runs a program's operations one after the other in the calling thread only when every
 # buffer they touch is at most 512 bytes (128 float32); otherwise its executor hands ready
 # operations to its thread pool, and each call waits for that pool's thread (on the 2-core

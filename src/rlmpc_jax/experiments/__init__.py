@@ -461,6 +461,9 @@ def main(argv=None) -> int:
     except ExperimentError as err:
         print(f"experiments: {err}", file=sys.stderr)
         return 2
+    from rlmpc_jax.deploy.loop import run_calls_inline
+
+    run_calls_inline(args.estimator)  # before the process's first computation
     if not pathlib.Path(args.policies).is_dir():
         print(f"experiments: policies={args.policies!r} is not a folder (it holds the RL half's "
               f"<robot>_<task>.npz; default policies)", file=sys.stderr)

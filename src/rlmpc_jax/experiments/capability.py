@@ -150,6 +150,9 @@ def main(argv=None) -> int:
     except ValueError as err:
         print(err, file=sys.stderr)
         return 2
+    from rlmpc_jax.deploy.loop import run_calls_inline
+
+    run_calls_inline(args.estimator)  # before the process's first computation
     estimator = args.estimator
 
     out = pathlib.Path(args.out if args.out is not None else run / "capability.json")

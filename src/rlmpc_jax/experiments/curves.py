@@ -347,6 +347,9 @@ def main(argv=None) -> int:
     except ExperimentError as err:
         print(f"curves: {err}", file=sys.stderr)
         return 2
+    from rlmpc_jax.deploy.loop import run_calls_inline
+
+    run_calls_inline(args.estimator)  # before the process's first computation
     names, jobs = args.names, args.jobs
     out = pathlib.Path(args.out)
     ctx = Context(policies_dir=pathlib.Path(args.policies), quick=args.quick == "true",

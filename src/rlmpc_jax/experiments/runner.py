@@ -55,11 +55,15 @@ def worker_pool(jobs: int, initializer, initargs=()):
     pool.shutdown(wait=True)
 
 
-def worker_init():
-    """A worker process's set-up: JAX on the CPU (unless told otherwise), one BLAS thread."""
+def worker_init(estimator: str = "truth"):
+    """A worker process's set-up: JAX on the CPU (unless told otherwise), one BLAS thread, the
+    CPU client's calls inline for runs on the true state (`deploy.loop.run_calls_inline`)."""
     os.environ.setdefault("JAX_PLATFORMS", "cpu")
     for key in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(key, "1")
+    from rlmpc_jax.deploy.loop import run_calls_inline
+
+    run_calls_inline(estimator)
 
 
 def execute_safely(spec: scenarios.RunSpec):
@@ -192,7 +196,9 @@ def run_specs(specs: list, jobs: int = 1, label: str = "runs",
         for i in order:
             finished(i, execute_safely(specs[i]))
         return results
-    with worker_pool(jobs, worker_init) as pool:
+    estimators = {dict(spec.settings).get("estimator", "truth") for spec in specs}
+    estimator = estimators.pop() if len(estimators) == 1 else "mixed"  # inline for truth only
+    with worker_pool(jobs, worker_init, (estimator,)) as pool:
         pending = {pool.submit(execute_safely, specs[i]): i for i in order}
         for future in futures.as_completed(pending):
             finished(pending[future], future.result())
