@@ -137,10 +137,11 @@ def run_calls_inline(estimator: str) -> bool:
 
 # XLA:CPU runs a program's operations one after the other in the calling thread only when every
 # buffer they touch is at most 512 bytes (128 float32); otherwise its executor hands ready
-# operations to its thread pool, and each call waits for that pool's thread (on the 2-core
-# machine the ideal robot's step between ticks: 135 µs with one 143-float readings vector, 62 µs
-# with it in two parts; docs/benchmarks.md). So the jitted calls take and give the robot's state
-# and its readings in parts of at most this size.
+# operations to its thread pool, and each call waits for that pool's thread (the ideal robot's
+# step between ticks with one 143-float readings vector and one state vector 159 µs, in parts
+# 85 µs, with asynchronous dispatch on the 2-core machine: tools/parts_compare.py,
+# docs/benchmarks.md). So the jitted calls take and give the robot's state and its readings in
+# parts of at most this size.
 PART_FLOATS = 128
 
 
