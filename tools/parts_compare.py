@@ -169,7 +169,7 @@ def main(argv) -> int:
     if dispatch == "inline":
         from rlmpc_jax.deploy.loop import run_calls_inline
 
-        run_calls_inline()
+        run_calls_inline("truth")  # for the whole process: the filter's row shows it inline too
     rows = measure(calls)
     result = {"cpus": os.cpu_count(), "machine": platform.processor() or platform.machine(),
               "dispatch": dispatch, "calls_per_round": calls, "rounds": ROUNDS, "rows": rows}
