@@ -82,7 +82,8 @@ def _replay(env_config: EnvConfig, policy_tick: bool):
     episode = state.info["episode"]
     env_state = ravel_pytree(onboard.RobotState(episode.ctrl, episode.estimator,
                                                 episode.plant))[0]
-    return np.array(env_tau), np.array(cpu_tau), np.asarray(env_state), loop.packing.flat(packed)
+    return (np.array(env_tau), np.array(cpu_tau), np.asarray(env_state),
+            np.asarray(loop.packing.flat(packed)))
 
 
 CASES = [(EnvConfig(estimator="kalman"), True),

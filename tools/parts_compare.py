@@ -48,10 +48,9 @@ def _variants(estimator: str, twin_name: str):
     import jax
     import jax.numpy as jnp
     import numpy as np
-    from jax.flatten_util import ravel_pytree
 
     from rlmpc_jax import controller as ctl
-    from rlmpc_jax import onboard, robots
+    from rlmpc_jax import robots
     from rlmpc_jax import twin as twin_lib
     from rlmpc_jax.deploy.loop import Loop
 
@@ -79,19 +78,13 @@ def _variants(estimator: str, twin_name: str):
                                                    action)
         raw = None
 
-    def to_parts(state_vector, readings_vector):
-        unravel = ravel_pytree(packing.unpack(packed))[1]
-        head = onboard.READINGS_SIZE - dict(onboard.READINGS_LAYOUT)["z"]
-        return packing.pack(unravel(state_vector)), (readings_vector[:head],
-                                                     readings_vector[head:])
-
     def one_vector(fn):
         def wrapped(state_vector, readings_vector, *rest):
-            p, r = to_parts(state_vector, readings_vector)
-            out = fn(p, r, *rest)
-            if isinstance(out, tuple) and len(out) == 3:
-                return (ravel_pytree(packing.unpack(out[0]))[0],) + tuple(out[1:])
-            return ravel_pytree(packing.unpack(out))[0]
+            out = fn(packing.from_flat(state_vector), Loop.readings_parts(readings_vector, jnp),
+                     *rest)
+            if isinstance(out, tuple) and len(out) == 3:  # act: (state, tau, info)
+                return (packing.flat(out[0]),) + tuple(out[1:])
+            return packing.flat(out)  # sense: the state
         return jax.jit(wrapped)
 
     if raw is not None:
@@ -101,7 +94,7 @@ def _variants(estimator: str, twin_name: str):
         sense_v = one_vector(lambda p, r, jj: fns["sense"](p, r, jj))
         act_v = one_vector(lambda p, r: fns["act"](p, r, command, action, run_mpc=False))
         vector_step = lambda v, fv: act_v(sense_v(v, fv, j), fv)  # noqa: E731
-    state_vector = jnp.asarray(packing.flat(packed))
+    state_vector = packing.flat(packed)
     return (parts_step, (packed, parts)), (vector_step, (state_vector, flat)), packing
 
 

@@ -217,8 +217,9 @@ def _layout(config: KalmanConfig) -> list[tuple[str, int, int]]:
 def measurement_rows(config: KalmanConfig) -> np.ndarray:
     """(M, 18) the rows H of the legs' scalar measurements (`_layout`'s order), which do not
     depend on the readings."""
-    rows = np.zeros((len(_layout(config)), 18))
-    for i, (kind, leg, k) in enumerate(_layout(config)):
+    layout = _layout(config)
+    rows = np.zeros((len(layout), 18))
+    for i, (kind, leg, k) in enumerate(layout):
         if kind == "foot_pos":
             rows[i, k], rows[i, 6 + 3 * leg + k] = -1.0, 1.0
         elif kind == "foot_vel":

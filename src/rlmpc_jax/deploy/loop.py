@@ -152,7 +152,8 @@ class StatePacking:
     `ravel_pytree` does (the bool and int32 leaves are small integers, exact in float32). Where a
     leaf is larger (the filter's 18 x 18 covariance) the executor hands operations to its pool
     whatever the parts, and the state is one part, `ravel_pytree`'s vector: in parts the Kalman
-    runs were slower and rounded differently. `flat` is `ravel_pytree`'s vector either way."""
+    runs were slower and rounded differently. `flat` is `ravel_pytree`'s vector either way and
+    `from_flat` its inverse (both traceable)."""
 
     def __init__(self, state):
         leaves, self.treedef = jax.tree_util.tree_flatten(state)
@@ -192,9 +193,13 @@ class StatePacking:
                 start += n
         return jax.tree_util.tree_unflatten(self.treedef, leaves)
 
-    def flat(self, packed) -> np.ndarray:
-        """(n,) float32 `ravel_pytree`'s vector of the packed state (for comparisons)."""
-        return np.asarray(ravel_pytree(self.unpack(packed))[0])
+    def flat(self, packed):
+        """(n,) float32 `ravel_pytree`'s vector of the packed state."""
+        return ravel_pytree(self.unpack(packed))[0]
+
+    def from_flat(self, vector) -> tuple:
+        """The packed state of `ravel_pytree`'s vector (n,) of a state of this layout."""
+        return self.pack(self._unravel(vector))
 
 
 class Loop:
@@ -210,19 +215,16 @@ class Loop:
     the state (`senses_at`: the true state, away from the capture step).
     """
 
-    def initial(self, qpos0, phase: float, sensors0=None):
-        """The packed robot state (onboard.RobotState) of a robot standing at qpos0, gait at
-        phase (and, on a twin, the plant's: its sensor delay line full of sensors0 (34,))."""
+    def _start(self, qpos0, phase: float, sensors0=None) -> onboard.RobotState:
         dtype = jnp.float32
         truth0 = est.truth(jnp.asarray(qpos0, dtype), jnp.zeros(18, dtype))
         plant = None if self.ideal else twin_lib.plant_init(self.twin, truth0, sensors0)
-        state = onboard.initial(self.onboard, truth0, phase, plant)
-        self.packing = StatePacking(state)
-        packed = self.packing.pack(state)
-        # An estimator without memory (the truth: no leaves in its state) has an update that
-        # changes nothing (`senses_at`).
-        self._memoryless = not jax.tree_util.tree_leaves(state.estimator)
-        return packed
+        return onboard.initial(self.onboard, truth0, phase, plant)
+
+    def initial(self, qpos0, phase: float, sensors0=None):
+        """The packed robot state (onboard.RobotState) of a robot standing at qpos0, gait at
+        phase (and, on a twin, the plant's: its sensor delay line full of sensors0 (34,))."""
+        return self.packing.pack(self._start(qpos0, phase, sensors0))
 
     @classmethod
     def cached(cls, robot, config, estimator: str, qp_backend: str, qpos0,
@@ -246,7 +248,11 @@ class Loop:
         # On a twin sense and act stay two calls a step: fused, XLA rounds differently in
         # float32 and the committed results/twin runs would not replay.
         self.split = not self.ideal
-        self.initial(qpos0, 0.0)  # the state's layout: sets the unravel the jitted steps use
+        state = self._start(qpos0, 0.0)
+        self.packing = StatePacking(state)  # the state's layout, the jitted steps' and initial's
+        # An estimator without memory (the truth: no leaves in its state) has an update that
+        # changes nothing (`senses_at`).
+        self._memoryless = not jax.tree_util.tree_leaves(state.estimator)
         # With a memoryless estimator `sense` can change the state only where a twin holds the
         # next tick's estimate: the capture step (`twin.captures`; the CPU loop's draw is the
         # twin's own, `twin.fixed_draw`).
@@ -328,10 +334,11 @@ class Loop:
         return Loop.readings_parts(flat)
 
     @staticmethod
-    def readings_parts(flat) -> tuple[np.ndarray, np.ndarray]:
+    def readings_parts(flat, xp=np) -> tuple:
         """A READINGS_LAYOUT vector (onboard.READINGS_SIZE,) in the two float32 parts the jitted
-        calls take (each at most PART_FLOATS): the readings (75,) and the normals z (68,)."""
-        flat = np.asarray(flat, np.float32)
+        calls take (each at most PART_FLOATS): the readings (75,) and the normals z (68,) (xp:
+        numpy for the loop's host-side vector, or jax.numpy)."""
+        flat = xp.asarray(flat, xp.float32)
         return flat[:_READINGS_HEAD], flat[_READINGS_HEAD:]
 
     def sense(self, packed, readings, j: int):
